@@ -1,0 +1,5 @@
+"""``python -m omnifuse``: the same entry point as the ``omnifuse`` console script."""
+
+from omnifuse.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,72 @@
+"""The ``omnifuse`` command line: one thin module per command (``cmd_*.py``), found at start-up.
+
+Each command module defines ``register(subparsers)``, which adds its parser and sets ``run=`` to a function
+taking the parsed arguments and returning the exit code. Heavy imports (MuJoCo, Rerun, Dask) stay inside the
+command functions, so ``omnifuse --help`` is fast and the core install runs without the extras.
+
+Errors: an :class:`~omnifuse.errors.OmnifuseError` (bad input) prints one line ``omnifuse: error: ...`` and
+exits 2; any other exception prints one line ``omnifuse: internal error: ...`` and exits 70
+(``OMNIFUSE_DEBUG=1`` shows the traceback). Ctrl-C exits 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import pkgutil
+import sys
+from collections.abc import Sequence
+
+from omnifuse import __version__
+from omnifuse.errors import OmnifuseError
+
+EXIT_USAGE = 2
+EXIT_INTERNAL = 70
+EXIT_INTERRUPTED = 130
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports usage errors as one line, like every other omnifuse error."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(EXIT_USAGE, f"omnifuse: error: {self.prog}: {message} (see --help)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="omnifuse",
+        description="State estimation for omnidirectional tracked vehicles (Fieden 2025 kinematics + EKF).",
+    )
+    parser.add_argument("--version", action="version", version=f"omnifuse {__version__}")
+    subparsers = parser.add_subparsers(title="commands", metavar="COMMAND", parser_class=_Parser)
+    package = sys.modules[__name__]
+    for info in sorted(pkgutil.iter_modules(package.__path__), key=lambda m: m.name):
+        if info.name.startswith("cmd_"):
+            importlib.import_module(f"{__name__}.{info.name}").register(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    run = getattr(args, "run", None)
+    if run is None:
+        parser.print_help(sys.stderr)
+        return EXIT_USAGE
+    try:
+        return int(run(args) or 0)
+    except OmnifuseError as exc:
+        print(f"omnifuse: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("omnifuse: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        return 0
+    except Exception as exc:  # the last line of defence: never a traceback for a user
+        if os.environ.get("OMNIFUSE_DEBUG"):
+            raise
+        print(f"omnifuse: internal error: {type(exc).__name__}: {exc} (OMNIFUSE_DEBUG=1 shows where)",
+              file=sys.stderr)
+        return EXIT_INTERNAL

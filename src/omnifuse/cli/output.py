@@ -1,0 +1,38 @@
+"""How commands report: exactly one JSON object on stdout with ``--json``, readable text without it."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from typing import Any
+
+import numpy as np
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, np.generic):
+        return _plain(value.item())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None  # JSON has no NaN or infinity
+    return value
+
+
+def to_json(result: dict[str, Any]) -> str:
+    return json.dumps(_plain(result), indent=2, allow_nan=False)
+
+
+def emit(result: dict[str, Any], as_json: bool, text: str) -> None:
+    """Print ``result`` as one JSON object, or ``text`` for a person."""
+    sys.stdout.write((to_json(result) if as_json else text.rstrip("\n")) + "\n")
+    sys.stdout.flush()
+
+
+def add_json_flag(parser: Any) -> None:
+    parser.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")

@@ -1,0 +1,213 @@
+"""Vehicle descriptions (TOML): loading, validation and writing.
+
+The schema is fixed by ``CONTRACT.md``::
+
+    name = "paper-omnitrack"
+    [[tracks]]                  # any number >= 2; none = a robot whose twist comes from /wheel/odom
+    name = "track_1"            # joint name in sensor_msgs/JointState
+    lateral_offset_m = 0.30     # y_n in base_link, left positive
+    roller_delta_deg = 45.0     # the paper's delta: free-rolling line, from the paper's lateral axis
+    gear_ratio = 1.0            # motor speed / drive-wheel speed (paper i_MB, Eq. 1)
+    drive_wheel_radius_m = 0.05 # paper r_KN (Eq. 2)
+    direction = 1               # +1 or -1
+    [imu]                       # optional
+    frame_id = "imu_link"
+    rotation_rpy_deg = [0.0, 0.0, 0.0]
+
+Every error names the file, the track (by index and name) and the key.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from omnifuse.errors import OmnifuseError
+
+_TOP_KEYS = {"name", "tracks", "imu"}
+_TRACK_KEYS = {
+    "name": str,
+    "lateral_offset_m": float,
+    "roller_delta_deg": float,
+    "gear_ratio": float,
+    "drive_wheel_radius_m": float,
+    "direction": int,
+}
+_IMU_KEYS = {"frame_id": str, "rotation_rpy_deg": list}
+
+
+@dataclass(frozen=True, slots=True)
+class Track:
+    """One omni-track running system b_n (paper Fig. 6)."""
+
+    name: str
+    lateral_offset_m: float
+    roller_delta_deg: float
+    gear_ratio: float
+    drive_wheel_radius_m: float
+    direction: int
+
+    @property
+    def tan_delta(self) -> float:
+        """tan(delta_n): how much lateral body speed the rollers turn into track speed."""
+        return math.tan(math.radians(self.roller_delta_deg))
+
+
+@dataclass(frozen=True, slots=True)
+class ImuMount:
+    """Where the IMU sits: its frame_id and its orientation in base_link (roll, pitch, yaw, fixed axes)."""
+
+    frame_id: str = "base_link"
+    rotation_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class Vehicle:
+    """A vehicle: its tracks (possibly none) and its IMU mounting (None = IMU axes are base_link's)."""
+
+    name: str
+    tracks: tuple[Track, ...]
+    imu: ImuMount | None = None
+    source: str = field(default="<memory>", compare=False)
+
+    @property
+    def track_names(self) -> tuple[str, ...]:
+        return tuple(t.name for t in self.tracks)
+
+    @property
+    def is_twist_source(self) -> bool:
+        """True for a robot with no tracks, whose velocity comes from a twist topic (``/wheel/odom``)."""
+        return not self.tracks
+
+
+def load_vehicle(path: str | Path) -> Vehicle:
+    """Read and validate a vehicle description file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise OmnifuseError(f"{path}: no such vehicle description") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise OmnifuseError(f"{path}: cannot read vehicle description: {exc}") from None
+    return parse_vehicle(text, source=str(path))
+
+
+def parse_vehicle(text: str, source: str = "<string>") -> Vehicle:
+    """Parse and validate the TOML text of a vehicle description; ``source`` names it in errors."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise OmnifuseError(f"{source}: not valid TOML: {exc}") from None
+    return vehicle_from_dict(doc, source)
+
+
+def vehicle_from_dict(doc: dict[str, Any], source: str = "<dict>") -> Vehicle:
+    """Validate a parsed description (a dict as tomllib returns it)."""
+    unknown = sorted(set(doc) - _TOP_KEYS)
+    if unknown:
+        raise OmnifuseError(f"{source}: unknown key(s) {', '.join(unknown)} (allowed: name, tracks, imu)")
+    name = doc.get("name", Path(source).stem)
+    if not isinstance(name, str):
+        raise OmnifuseError(f"{source}: key 'name' must be a string, got {type(name).__name__}")
+    raw_tracks = doc.get("tracks", [])
+    if not isinstance(raw_tracks, list) or not all(isinstance(t, dict) for t in raw_tracks):
+        raise OmnifuseError(f"{source}: 'tracks' must be an array of tables ([[tracks]])")
+    if len(raw_tracks) == 1:
+        raise OmnifuseError(
+            f"{source}: a single track cannot determine the body velocity; give two or more [[tracks]], "
+            "or none for a robot whose twist comes from /wheel/odom"
+        )
+    tracks = tuple(_parse_track(i, t, source) for i, t in enumerate(raw_tracks))
+    names = [t.name for t in tracks]
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        raise OmnifuseError(f"{source}: track name(s) {', '.join(dupes)} used more than once")
+    imu = _parse_imu(doc["imu"], source) if "imu" in doc else None
+    return Vehicle(name=name, tracks=tracks, imu=imu, source=source)
+
+
+def _where(source: str, index: int, raw: dict[str, Any]) -> str:
+    label = raw.get("name") if isinstance(raw.get("name"), str) else None
+    return f"{source}: track {index + 1}" + (f" ('{label}')" if label else "")
+
+
+def _number(value: Any, kind: type, where: str, key: str) -> float | int:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise OmnifuseError(f"{where}: key '{key}' must be a number, got {type(value).__name__} {value!r}")
+    if kind is int:
+        if isinstance(value, float) and not value.is_integer():
+            raise OmnifuseError(f"{where}: key '{key}' must be a whole number, got {value!r}")
+        return int(value)
+    if not math.isfinite(value):
+        raise OmnifuseError(f"{where}: key '{key}' must be finite, got {value!r}")
+    return float(value)
+
+
+def _parse_track(index: int, raw: dict[str, Any], source: str) -> Track:
+    where = _where(source, index, raw)
+    unknown = sorted(set(raw) - set(_TRACK_KEYS))
+    if unknown:
+        raise OmnifuseError(f"{where}: unknown key(s) {', '.join(unknown)}")
+    missing = [k for k in _TRACK_KEYS if k not in raw]
+    if missing:
+        raise OmnifuseError(f"{where}: missing key(s) {', '.join(missing)}")
+    values: dict[str, Any] = {}
+    for key, kind in _TRACK_KEYS.items():
+        value = raw[key]
+        if kind is str:
+            if not isinstance(value, str) or not value:
+                raise OmnifuseError(f"{where}: key '{key}' must be a non-empty string, got {value!r}")
+            values[key] = value
+        else:
+            values[key] = _number(value, kind, where, key)
+    if values["direction"] not in (1, -1):
+        raise OmnifuseError(f"{where}: key 'direction' must be +1 or -1, got {values['direction']}")
+    for key in ("gear_ratio", "drive_wheel_radius_m"):
+        if values[key] <= 0:
+            raise OmnifuseError(f"{where}: key '{key}' must be positive, got {values[key]}")
+    return Track(**values)
+
+
+def _parse_imu(raw: Any, source: str) -> ImuMount:
+    where = f"{source}: [imu]"
+    if not isinstance(raw, dict):
+        raise OmnifuseError(f"{where} must be a table")
+    unknown = sorted(set(raw) - set(_IMU_KEYS))
+    if unknown:
+        raise OmnifuseError(f"{where}: unknown key(s) {', '.join(unknown)} (allowed: frame_id, rotation_rpy_deg)")
+    frame_id = raw.get("frame_id", "imu_link")
+    if not isinstance(frame_id, str) or not frame_id:
+        raise OmnifuseError(f"{where}: key 'frame_id' must be a non-empty string, got {frame_id!r}")
+    rpy = raw.get("rotation_rpy_deg", [0.0, 0.0, 0.0])
+    if not isinstance(rpy, list) or len(rpy) != 3:
+        raise OmnifuseError(f"{where}: key 'rotation_rpy_deg' must be a list of 3 numbers, got {rpy!r}")
+    angles = tuple(_number(v, float, where, "rotation_rpy_deg") for v in rpy)
+    return ImuMount(frame_id=frame_id, rotation_rpy_deg=angles)  # type: ignore[arg-type]
+
+
+def vehicle_to_toml(vehicle: Vehicle) -> str:
+    """Write a description back as TOML (e.g. for a log's ``vehicle.toml`` attachment); parse_vehicle inverts it."""
+    lines = [f"name = {_toml_str(vehicle.name)}", ""]
+    for t in vehicle.tracks:
+        lines += [
+            "[[tracks]]",
+            f"name = {_toml_str(t.name)}",
+            f"lateral_offset_m = {t.lateral_offset_m!r}",
+            f"roller_delta_deg = {t.roller_delta_deg!r}",
+            f"gear_ratio = {t.gear_ratio!r}",
+            f"drive_wheel_radius_m = {t.drive_wheel_radius_m!r}",
+            f"direction = {t.direction}",
+            "",
+        ]
+    if vehicle.imu is not None:
+        rpy = ", ".join(repr(float(a)) for a in vehicle.imu.rotation_rpy_deg)
+        lines += ["[imu]", f"frame_id = {_toml_str(vehicle.imu.frame_id)}", f"rotation_rpy_deg = [{rpy}]", ""]
+    return "\n".join(lines)
+
+
+def _toml_str(value: str) -> str:
+    escaped = value.replace("\\", "\\\\").replace('"', '\\"')
+    return f'"{escaped}"'
