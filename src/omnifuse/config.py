@@ -79,10 +79,11 @@ def config_from_dict(doc: dict[str, Any], source: str = "<dict>") -> Config:
     allowed = {f.name for f in fields(Topics)}
     bad = sorted(set(raw_topics) - allowed)
     if bad:
-        raise OmnifuseError(f"{source}: [topics]: unknown key(s) {', '.join(bad)} (allowed: {', '.join(sorted(allowed))})")
+        allowed_text = ", ".join(sorted(allowed))
+        raise OmnifuseError(f"{source}: [topics]: unknown key(s) {', '.join(bad)} (allowed: {allowed_text})")
     for key, value in raw_topics.items():
         if not isinstance(value, str) or not value.startswith("/"):
-            raise OmnifuseError(f"{source}: [topics]: key '{key}' must be a topic name starting with '/', got {value!r}")
+            raise OmnifuseError(f"{source}: [topics]: key '{key}' must be a topic starting with '/', not {value!r}")
     raw_filter = doc.get("filter", {})
     if not isinstance(raw_filter, dict):
         raise OmnifuseError(f"{source}: [filter] must be a table")
