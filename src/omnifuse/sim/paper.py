@@ -1,0 +1,422 @@
+"""The paper's multibody experiment in MuJoCo: Fieden (2025) Section 2.3, Tables 5 and 6, reproduced.
+
+Each run (Section 2.2): 1 s of settling with the tracks held (q_n = 0), then 1 s of motion with the
+displacements q_n(t) = q_dot_n * t rising linearly (q_1 = q_3, q_2 = q_4, a pure translation). Point R's end
+position RS (paper frame, mm, from its position at the start of the motion) is compared with the kinematic RK of
+Eq. 11 (:func:`omnifuse.paper.module_position`) as ``e = |RS - RK| / |RK|`` (the paper's e, recomputed from RS
+and the exact RK, since the paper's printed Table 5 has misprints: see ``data/paper-tables.json``).
+
+- Table 5: the 9 cases of Tables 2-4 (roller sets delta_1/delta_2 = 45/135, 30/150, 30/135; track speeds
+  q_dot_1/q_dot_2 = 100/-100, 100/0, 100/50 mm/s), 100 kg.
+- Table 6: case 1 at a total mass of 60, 80, 100 and 120 kg (body k takes the difference).
+
+``python -m omnifuse.sim.paper [--json] [--timestep-study]`` prints the tables (``omnifuse simulate paper`` calls
+:func:`run_paper_experiment` and :func:`format_paper_report`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from importlib import resources
+from typing import Any
+
+from omnifuse.errors import OmnifuseError
+from omnifuse.paper import module_position
+from omnifuse.sim.paper_model import PaperModelParams, paper_model_xml, slide_joint_name
+
+Progress = Callable[[str], None]
+
+SETTLE_S = 1.0
+MOTION_S = 1.0
+MASSES_KG = (60.0, 80.0, 100.0, 120.0)
+TIMESTEP_STUDY_S = (0.0005, 0.001, 0.002, 0.003, 0.005)
+
+
+@dataclass(frozen=True, slots=True)
+class PaperCase:
+    """One row of Tables 2-4: roller angles delta_1, delta_2 [deg] and track speeds q_dot_1, q_dot_2 [mm/s]."""
+
+    id: int
+    delta1: float
+    delta2: float
+    qdot1: float
+    qdot2: float
+
+    @property
+    def deltas_deg(self) -> tuple[float, float, float, float]:
+        """delta_1..delta_4: module P34 copies module L12 (delta_3 = delta_1, delta_4 = delta_2)."""
+        return (self.delta1, self.delta2, self.delta1, self.delta2)
+
+    @property
+    def roller_set(self) -> str:
+        return f"{self.delta1:g}/{self.delta2:g}"
+
+
+@dataclass(frozen=True, slots=True)
+class RunResult:
+    """Point R's displacement over the motion second, paper frame [mm]; ``diverged`` if MuJoCo went unstable."""
+
+    rx_mm: float
+    ry_mm: float
+    yaw_deg: float
+    diverged: bool
+
+
+def load_paper_tables() -> dict[str, Any]:
+    """The paper's cases and printed tables (``omnifuse/data/paper-tables.json``)."""
+    text = resources.files("omnifuse").joinpath("data/paper-tables.json").read_text(encoding="utf-8")
+    return json.loads(text)
+
+
+def paper_cases(tables: dict[str, Any] | None = None) -> list[PaperCase]:
+    """The 9 cases of Section 2.3 / Tables 2-4, in the paper's order."""
+    tables = tables or load_paper_tables()
+    return [
+        PaperCase(id=c["id"], delta1=c["delta1"], delta2=c["delta2"], qdot1=c["qdot1"], qdot2=c["qdot2"])
+        for c in tables["kinematic_cases"]
+    ]
+
+
+def kinematic_end_position(case: PaperCase, motion_s: float = MOTION_S) -> tuple[float, float]:
+    """RK: Eq. 11 with q_n = q_dot_n * t (mm)."""
+    pos = module_position(case.delta1, case.delta2, case.qdot1 * motion_s, case.qdot2 * motion_s)
+    return pos.x, pos.y
+
+
+def position_error_percent(rs: tuple[float, float], rk: tuple[float, float]) -> float:
+    """The paper's e = |RS - RK| / |RK| in percent (Section 3)."""
+    return 100.0 * math.hypot(rs[0] - rk[0], rs[1] - rk[1]) / math.hypot(*rk)
+
+
+@contextmanager
+def _captured_mujoco_warnings() -> Iterator[list[str]]:
+    """Collect MuJoCo's warnings (e.g. an unstable step) instead of letting it print them; restore after."""
+    import mujoco
+
+    caught: list[str] = []
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(caught.append)
+    try:
+        yield caught
+    finally:
+        mujoco.set_mju_user_warning(previous)
+
+
+def simulate_case(
+    case: PaperCase,
+    params: PaperModelParams | None = None,
+    settle_s: float = SETTLE_S,
+    motion_s: float = MOTION_S,
+) -> RunResult:
+    """One ADAMS-like run: settle with q = 0, then drive q_n(t) = q_dot_n * t; return R's displacement.
+
+    Each step sets the position actuators to q_n(t) and the velocity feed-forward to q_dot_n, both taken at
+    the step's start time (the displacement rises linearly from 0, as in the paper's linear excitation).
+    """
+    import mujoco
+    import numpy as np
+
+    p = params or PaperModelParams()
+    model = mujoco.MjModel.from_xml_string(paper_model_xml(case.deltas_deg, p))
+    data = mujoco.MjData(model)
+    rates = np.array([case.qdot1, case.qdot2, case.qdot1, case.qdot2]) / 1000.0  # m/s
+    pos_ids = [model.actuator(f"pos{n}").id for n in range(1, 5)]
+    vel_ids = [model.actuator(f"vel{n}").id for n in range(1, 5)]
+    for n in range(1, 5):
+        if model.jnt_type[model.joint(slide_joint_name(n)).id] != mujoco.mjtJoint.mjJNT_SLIDE:
+            raise OmnifuseError(f"paper model: joint {slide_joint_name(n)} is not a slide joint")
+    bad = mujoco.mjtWarning.mjWARN_BADQACC
+    dt = model.opt.timestep
+    n_settle, n_motion = round(settle_s / dt), round(motion_s / dt)
+    with _captured_mujoco_warnings():
+        mujoco.mj_step(model, data, nstep=n_settle)
+        start = data.qpos[:2].copy()
+        t0 = data.time
+        for _ in range(n_motion):
+            tau = data.time - t0
+            data.ctrl[pos_ids] = rates * tau
+            data.ctrl[vel_ids] = rates
+            mujoco.mj_step(model, data)
+            if data.warning[bad].number:
+                break
+    diverged = bool(data.warning[bad].number) or not np.all(np.isfinite(data.qpos))
+    if diverged:
+        return RunResult(math.nan, math.nan, math.nan, True)
+    w, _, _, z = data.qpos[3:7]
+    disp = (data.qpos[:2] - start) * 1000.0
+    return RunResult(float(disp[0]), float(disp[1]), math.degrees(2.0 * math.atan2(z, w)), False)
+
+
+def _row(rs: RunResult, rk: tuple[float, float]) -> dict[str, Any]:
+    e = math.nan if rs.diverged else position_error_percent((rs.rx_mm, rs.ry_mm), rk)
+    return {"RxS": rs.rx_mm, "RyS": rs.ry_mm, "RxK": rk[0], "RyK": rk[1], "e_percent": e, "diverged": rs.diverged}
+
+
+def _round(row: dict[str, Any], digits: int = 3) -> dict[str, Any]:
+    return {k: (round(v, digits) if isinstance(v, float) and math.isfinite(v) else v) for k, v in row.items()}
+
+
+def run_paper_experiment(
+    progress: Progress | None = None,
+    *,
+    timestep: float | None = None,
+    params: PaperModelParams | None = None,
+) -> dict[str, Any]:
+    """Run Tables 5 and 6 (13 runs of 2 s) and compare with the kinematics and with the paper.
+
+    Returns ``{"table5": [{"id", "RxS", "RyS", "RxK", "RyK", "e_percent", "paper_e_percent"}, ...],
+    "table6": [{"mass_kg", ...same...}, ...], "summary": {...}}``, positions in mm. ``paper_e_percent`` is the
+    paper's e recomputed from its printed RS and the exact RK (the printed e is ``paper_e_printed``).
+    ``timestep`` overrides the model's step (the timestep study).
+    """
+    import mujoco
+
+    base = params or PaperModelParams()
+    if timestep is not None:
+        base = dataclasses.replace(base, timestep_s=float(timestep))
+    tables = load_paper_tables()
+    cases = paper_cases(tables)
+    printed5 = {int(r[0]): r for r in tables["table5_simulation_vs_kinematics"]["rows"]}
+    printed6 = {float(r[0]): r for r in tables["table6_mass_study"]["rows"]}
+    total = len(cases) + len(MASSES_KG)
+    say = progress or (lambda _msg: None)
+    started = time.perf_counter()
+
+    table5 = []
+    for i, case in enumerate(cases, start=1):
+        rk = kinematic_end_position(case)
+        row = {"id": case.id, **_row(simulate_case(case, base), rk)}
+        printed = printed5[case.id]
+        row["paper_RxS"], row["paper_RyS"] = float(printed[1]), float(printed[2])
+        row["paper_e_percent"] = position_error_percent((printed[1], printed[2]), rk)
+        row["paper_e_printed"] = float(printed[-1])
+        row["roller_set"] = case.roller_set
+        table5.append(row)
+        say(
+            f"paper: run {i}/{total}: case {case.id} (delta {case.roller_set}, q_dot {case.qdot1:g}/"
+            f"{case.qdot2:g} mm/s): e = {row['e_percent']:.2f} % (paper {row['paper_e_percent']:.2f} %)"
+        )
+
+    mass_case = cases[0]  # Table 6: delta 45/135, q_dot 100/-100 mm/s
+    rk = kinematic_end_position(mass_case)
+    table6 = []
+    for j, mass in enumerate(MASSES_KG, start=len(cases) + 1):
+        row = {"mass_kg": mass, **_row(simulate_case(mass_case, dataclasses.replace(base, total_mass_kg=mass)), rk)}
+        printed = printed6[mass]
+        row["paper_RxS"], row["paper_RyS"] = float(printed[1]), float(printed[2])
+        row["paper_e_percent"] = position_error_percent((printed[1], printed[2]), rk)
+        row["paper_e_printed"] = float(printed[-1])
+        table6.append(row)
+        say(
+            f"paper: run {j}/{total}: mass {mass:g} kg: e = {row['e_percent']:.2f} % "
+            f"(paper {row['paper_e_percent']:.2f} %)"
+        )
+
+    summary = _summary(table5, table6, base)
+    summary["wall_time_s"] = round(time.perf_counter() - started, 3)
+    summary["mujoco_version"] = mujoco.__version__
+    return {"table5": [_round(r) for r in table5], "table6": [_round(r) for r in table6], "summary": summary}
+
+
+def _mean(values: Sequence[float]) -> float:
+    return sum(values) / len(values)
+
+
+def _summary(table5: list[dict[str, Any]], table6: list[dict[str, Any]], p: PaperModelParams) -> dict[str, Any]:
+    ours = [r["e_percent"] for r in table5]
+    paper = [r["paper_e_percent"] for r in table5]
+    diverged = any(r["diverged"] for r in table5 + table6)
+    sets = list(dict.fromkeys(r["roller_set"] for r in table5))
+
+    def set_means(key: str) -> dict[str, float]:
+        return {s: _mean([r[key] for r in table5 if r["roller_set"] == s]) for s in sets}
+
+    ours_sets, paper_sets = set_means("e_percent"), set_means("paper_e_percent")
+    worst = max(table5, key=lambda r: r["e_percent"] if math.isfinite(r["e_percent"]) else math.inf)
+    paper_worst = max(table5, key=lambda r: r["paper_e_percent"])
+    mass_e = [r["e_percent"] for r in table6]
+    paper_mass_e = [r["paper_e_percent"] for r in table6]
+    mean_e = _mean(ours)
+    return _round(
+        {
+            "mean_e_percent": mean_e,
+            "paper_mean_e_percent": _mean(paper),
+            "worst_e_percent": worst["e_percent"],
+            "worst_id": worst["id"],
+            "paper_worst_e_percent": paper_worst["paper_e_percent"],
+            "paper_worst_id": paper_worst["id"],
+            "set_mean_e_percent": {k: round(v, 3) for k, v in ours_sets.items()},
+            "paper_set_mean_e_percent": {k: round(v, 3) for k, v in paper_sets.items()},
+            "worst_roller_set": max(ours_sets, key=lambda s: ours_sets[s] if math.isfinite(ours_sets[s]) else 1e9),
+            "paper_worst_roller_set": max(paper_sets, key=paper_sets.__getitem__),
+            "mass_spread_percent_points": max(mass_e) - min(mass_e),
+            "paper_mass_spread_percent_points": max(paper_mass_e) - min(paper_mass_e),
+            "diverged": diverged,
+            "settings": _settings(p),
+        }
+    )
+
+
+def _settings(p: PaperModelParams) -> dict[str, Any]:
+    return {
+        "timestep_s": p.timestep_s,
+        "settle_s": SETTLE_S,
+        "motion_s": MOTION_S,
+        "cone": p.cone,
+        "impratio": p.impratio,
+        "solref": list(p.solref),
+        "solimp": list(p.solimp),
+        "friction": p.friction,
+        "integrator": p.integrator,
+        "slide_kp_N_per_m": p.slide_kp,
+        "slide_kv_Ns_per_m": p.slide_kv,
+        "total_mass_kg": p.total_mass_kg,
+        "body_mass_kg": p.body_mass_kg,
+        "roller": {
+            "shape": "capsule",
+            "radius_m": p.roller_radius_m,
+            "half_length_m": p.roller_half_length_m,
+            "spacing_m": p.roller_spacing_m,
+            "per_track": 2,
+        },
+        "track_x_m": list(p.track_x_m),
+    }
+
+
+def run_timestep_study(
+    timesteps: Sequence[float] = TIMESTEP_STUDY_S,
+    progress: Progress | None = None,
+    params: PaperModelParams | None = None,
+) -> dict[str, Any]:
+    """Table 5 at several MuJoCo steps: how far each is from the finest step, and whether it diverged."""
+    say = progress or (lambda _msg: None)
+    runs = []
+    for dt in timesteps:
+        result = run_paper_experiment(timestep=dt, params=params)
+        s = result["summary"]
+        runs.append(
+            {
+                "timestep_s": dt,
+                "e_percent": [r["e_percent"] for r in result["table5"]],
+                "mean_e_percent": s["mean_e_percent"],
+                "worst_e_percent": s["worst_e_percent"],
+                "diverged": s["diverged"],
+                "wall_time_s": s["wall_time_s"],
+            }
+        )
+        say(f"paper: timestep {dt * 1000:g} ms: mean e {s['mean_e_percent']} %, diverged {s['diverged']}")
+    ref = min(runs, key=lambda r: r["timestep_s"])["e_percent"]
+    for r in runs:
+        diffs = [abs(a - b) for a, b in zip(r["e_percent"], ref, strict=True)]
+        r["max_change_vs_finest_percent_points"] = round(max(diffs), 3) if not r["diverged"] else None
+    return {"reference_timestep_s": min(timesteps), "runs": runs}
+
+
+def _fmt(value: Any, width: int, digits: int = 2) -> str:
+    if isinstance(value, float):
+        return f"{value:{width}.{digits}f}" if math.isfinite(value) else f"{'diverged':>{width}}"
+    return f"{value!s:>{width}}"
+
+
+def format_paper_report(result: dict[str, Any]) -> str:
+    """Tables 5 and 6 side by side with the paper's values (RS ours and paper, RK, e ours and paper)."""
+    head = f"{'RxS':>8} {'RyS':>7} | {'paper RxS':>9} {'RyS':>6} | {'RxK':>8} {'RyK':>6} | {'e %':>5} {'paper e %':>9}"
+    lines = [
+        "Table 5: end position of point R after 1 s of motion (mm, paper frame); MuJoCo beam model vs ADAMS",
+        f"{'id':>2} {'delta':>6} " + head,
+    ]
+    for r in result["table5"]:
+        lines.append(
+            f"{r['id']:>2} {r.get('roller_set', ''):>6} {_fmt(r['RxS'], 8)} {_fmt(r['RyS'], 7)} | "
+            f"{_fmt(r['paper_RxS'], 9)} {_fmt(r['paper_RyS'], 6)} | {_fmt(r['RxK'], 8)} {_fmt(r['RyK'], 6)} | "
+            f"{_fmt(r['e_percent'], 5)} {_fmt(r['paper_e_percent'], 9)}"
+        )
+    lines += ["", "Table 6: case 1 (delta 45/135, q_dot 100/-100 mm/s) at different total mass", f"{'kg':>9} " + head]
+    for r in result["table6"]:
+        lines.append(
+            f"{r['mass_kg']:>9g} {_fmt(r['RxS'], 8)} {_fmt(r['RyS'], 7)} | "
+            f"{_fmt(r['paper_RxS'], 9)} {_fmt(r['paper_RyS'], 6)} | {_fmt(r['RxK'], 8)} {_fmt(r['RyK'], 6)} | "
+            f"{_fmt(r['e_percent'], 5)} {_fmt(r['paper_e_percent'], 9)}"
+        )
+    s = result["summary"]
+    st = s["settings"]
+    sets = s["set_mean_e_percent"]
+    lines += [
+        "",
+        f"mean e {_fmt(s['mean_e_percent'], 0)} % (paper {s['paper_mean_e_percent']:.2f} %), worst "
+        f"{_fmt(s['worst_e_percent'], 0)} % in case {s['worst_id']} (paper {s['paper_worst_e_percent']:.2f} % in case "
+        f"{s['paper_worst_id']})",
+        "mean e per roller set: "
+        + ", ".join(f"{k} {_fmt(v, 0)} % (paper {s['paper_set_mean_e_percent'][k]:.2f} %)" for k, v in sets.items())
+        + f"; worst set {s['worst_roller_set']} (paper {s['paper_worst_roller_set']})",
+        f"mass 60-120 kg changes e by {_fmt(s['mass_spread_percent_points'], 0)} points "
+        f"(paper {s['paper_mass_spread_percent_points']:.2f})",
+        f"MuJoCo {s.get('mujoco_version', '?')}: dt {st['timestep_s'] * 1000:g} ms, {st['cone']} cone, impratio "
+        f"{st['impratio']:g}, solref {' '.join(f'{v:g}' for v in st['solref'])}, solimp "
+        f"{' '.join(f'{v:g}' for v in st['solimp'])}, friction {st['friction']:g}, drive kp {st['slide_kp_N_per_m']:g} "
+        f"N/m + kv {st['slide_kv_Ns_per_m']:g} N s/m; {s.get('wall_time_s', 0):.1f} s wall",
+        "paper e % is recomputed from the paper's printed RS and the exact RK (its Table 5 has misprints).",
+    ]
+    if s.get("diverged"):
+        lines.append("WARNING: at least one run diverged (MuJoCo reported an unstable step)")
+    return "\n".join(lines)
+
+
+def format_timestep_study(study: dict[str, Any]) -> str:
+    """The timestep study as a table: e per case at each step, and the largest change from the finest step."""
+    lines = [
+        "Timestep study: Table 5's e (%) at each MuJoCo step",
+        f"{'dt ms':>6} " + " ".join(f"{i:>5}" for i in range(1, 10)) + f" {'mean':>6} {'worst':>6} {'max dif':>7}",
+    ]
+    for r in study["runs"]:
+        change = r["max_change_vs_finest_percent_points"]
+        lines.append(
+            f"{r['timestep_s'] * 1000:>6g} "
+            + " ".join(_fmt(e, 5) for e in r["e_percent"])
+            + f" {_fmt(r['mean_e_percent'], 6)} {_fmt(r['worst_e_percent'], 6)} "
+            + (f"{change:>7.2f}" if change is not None else f"{'-':>7}")
+        )
+    lines.append(
+        f"max dif: largest |e(dt) - e({study['reference_timestep_s'] * 1000:g} ms)| over the 9 cases, "
+        "in percentage points; 'diverged': MuJoCo reported an unstable step"
+    )
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m omnifuse.sim.paper [--json] [--timestep-study]``."""
+    import argparse
+    import sys
+
+    from omnifuse.cli.output import emit
+
+    parser = argparse.ArgumentParser(prog="python -m omnifuse.sim.paper", description=__doc__.split("\n")[0])
+    parser.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
+    parser.add_argument("--timestep-study", action="store_true", help="rerun Table 5 at 0.5, 1, 2, 3, 5 ms")
+    defaults = PaperModelParams()
+    parser.add_argument("--timestep", type=float, default=defaults.timestep_s, help="MuJoCo step [s]")
+    parser.add_argument("--kp", type=float, default=defaults.slide_kp, help="drive position gain [N/m]")
+    parser.add_argument("--kv", type=float, default=defaults.slide_kv, help="drive velocity gain [N s/m]")
+    args = parser.parse_args(argv)
+    params = dataclasses.replace(defaults, timestep_s=args.timestep, slide_kp=args.kp, slide_kv=args.kv)
+
+    def progress(msg: str) -> None:
+        print(msg, file=sys.stderr, flush=True)
+
+    if args.timestep_study:
+        study = run_timestep_study(progress=progress, params=params)
+        emit(study, args.json, format_timestep_study(study))
+    else:
+        result = run_paper_experiment(progress=progress, params=params)
+        emit(result, args.json, format_paper_report(result))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
