@@ -20,11 +20,13 @@ mujoco = pytest.importorskip("mujoco")
 
 from omnifuse.errors import OmnifuseError  # noqa: E402
 from omnifuse.sim.paper import (  # noqa: E402
+    error_trace,
     format_paper_report,
     kinematic_end_position,
     load_paper_tables,
     paper_cases,
     run_paper_experiment,
+    transient_study,
 )
 from omnifuse.sim.paper_model import PaperModelParams, paper_model_xml, roller_axis  # noqa: E402
 
@@ -152,3 +154,32 @@ def test_module_entry_prints_one_json_object() -> None:
     doc = json.loads(proc.stdout)
     assert len(doc["table5"]) == 9 and len(doc["table6"]) == 4
     assert "run 13/13" in proc.stderr
+
+
+def test_error_is_a_start_up_transient_and_steady_speed_matches_the_kinematics() -> None:
+    rows = {r["id"]: r for r in transient_study()}
+    for r in rows.values():
+        assert r["de_100ms_mm"] > 0.75 * r["de_1s_mm"], r  # most of the end error is there after 0.1 s
+        assert r["steady_speed_error_body_mm_s"] < 0.1, r  # in body k's frame the kinematics holds
+
+
+def test_error_trace_ends_at_the_table_row_and_plots(result: dict, tmp_path: Path) -> None:
+    trace = error_trace(paper_cases()[3])
+    assert len(trace) == 1000 and trace[-1][0] == pytest.approx(1.0)
+    row = result["table5"][3]
+    assert trace[-1][1] == pytest.approx(row["RxK"] - row["RxS"], abs=1e-2)
+    assert trace[-1][2] == pytest.approx(row["RyK"] - row["RyS"], abs=1e-2)
+    pytest.importorskip("matplotlib")
+    from omnifuse.sim.paper_plot import plot_error_traces
+
+    out = plot_error_traces(tmp_path / "fig16.png", case_ids=(2,))
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 10_000
+    with pytest.raises(OmnifuseError, match="no Table 5 case 12"):
+        plot_error_traces(tmp_path / "x.png", case_ids=(12,))
+
+
+def test_equality_drive_also_reproduces_the_table() -> None:
+    out = run_paper_experiment(params=PaperModelParams(drive="equality"))
+    assert max(r["e_percent"] for r in out["table5"]) < 3.0
+    assert abs(out["summary"]["mean_e_percent"] - out["summary"]["paper_mean_e_percent"]) < 0.5
+    assert out["summary"]["worst_roller_set"] == "30/150"

@@ -28,7 +28,7 @@ from typing import Any
 
 from omnifuse.errors import OmnifuseError
 from omnifuse.paper import module_position
-from omnifuse.sim.paper_model import PaperModelParams, paper_model_xml, slide_joint_name
+from omnifuse.sim.paper_model import PaperModelParams, paper_model_xml
 
 Progress = Callable[[str], None]
 
@@ -65,7 +65,10 @@ class RunResult:
     rx_mm: float
     ry_mm: float
     yaw_deg: float
+    """Body k's yaw at the end of the motion (the kinematics assumes none)."""
     diverged: bool
+    trace: tuple[tuple[float, float, float, float], ...] = ()
+    """(t [s] from the start of the motion, R_x [mm], R_y [mm], yaw [deg]) after every step, when asked for."""
 
 
 def load_paper_tables() -> dict[str, Any]:
@@ -113,11 +116,14 @@ def simulate_case(
     params: PaperModelParams | None = None,
     settle_s: float = SETTLE_S,
     motion_s: float = MOTION_S,
+    trace: bool = False,
 ) -> RunResult:
     """One ADAMS-like run: settle with q = 0, then drive q_n(t) = q_dot_n * t; return R's displacement.
 
-    Each step sets the position actuators to q_n(t) and the velocity feed-forward to q_dot_n, both taken at
-    the step's start time (the displacement rises linearly from 0, as in the paper's linear excitation).
+    Actuator drive: each step sets the position actuators to q_n(t) and the velocity feed-forward to q_dot_n,
+    taken at the step's start (the excitation rises linearly from 0 with a step in speed, as in the paper).
+    Equality drive: each step moves the constraint's target to q_n at the step's end. With ``trace``, the result
+    also holds R's displacement after every step of the motion (time from the start of the motion).
     """
     import mujoco
     import numpy as np
@@ -126,31 +132,113 @@ def simulate_case(
     model = mujoco.MjModel.from_xml_string(paper_model_xml(case.deltas_deg, p))
     data = mujoco.MjData(model)
     rates = np.array([case.qdot1, case.qdot2, case.qdot1, case.qdot2]) / 1000.0  # m/s
-    pos_ids = [model.actuator(f"pos{n}").id for n in range(1, 5)]
-    vel_ids = [model.actuator(f"vel{n}").id for n in range(1, 5)]
-    for n in range(1, 5):
-        if model.jnt_type[model.joint(slide_joint_name(n)).id] != mujoco.mjtJoint.mjJNT_SLIDE:
-            raise OmnifuseError(f"paper model: joint {slide_joint_name(n)} is not a slide joint")
+    if p.drive == "actuator":
+        pos_ids = [model.actuator(f"pos{n}").id for n in range(1, 5)]
+        vel_ids = [model.actuator(f"vel{n}").id for n in range(1, 5)]
+    else:
+        eq_ids = [model.equality(f"drive{n}").id for n in range(1, 5)]
     bad = mujoco.mjtWarning.mjWARN_BADQACC
     dt = model.opt.timestep
     n_settle, n_motion = round(settle_s / dt), round(motion_s / dt)
+    samples: list[tuple[float, float, float, float]] = []
     with _captured_mujoco_warnings():
         mujoco.mj_step(model, data, nstep=n_settle)
         start = data.qpos[:2].copy()
         t0 = data.time
         for _ in range(n_motion):
             tau = data.time - t0
-            data.ctrl[pos_ids] = rates * tau
-            data.ctrl[vel_ids] = rates
+            if p.drive == "actuator":
+                data.ctrl[pos_ids] = rates * tau
+                data.ctrl[vel_ids] = rates
+            else:
+                model.eq_data[eq_ids, 0] = rates * (tau + dt)
             mujoco.mj_step(model, data)
             if data.warning[bad].number:
                 break
-    diverged = bool(data.warning[bad].number) or not np.all(np.isfinite(data.qpos))
-    if diverged:
+            if trace:
+                d = (data.qpos[:2] - start) * 1000.0
+                yaw = math.degrees(2.0 * math.atan2(data.qpos[6], data.qpos[3]))
+                samples.append((data.time - t0, float(d[0]), float(d[1]), yaw))
+    if data.warning[bad].number or not np.all(np.isfinite(data.qpos)):
         return RunResult(math.nan, math.nan, math.nan, True)
     w, _, _, z = data.qpos[3:7]
     disp = (data.qpos[:2] - start) * 1000.0
-    return RunResult(float(disp[0]), float(disp[1]), math.degrees(2.0 * math.atan2(z, w)), False)
+    return RunResult(float(disp[0]), float(disp[1]), math.degrees(2.0 * math.atan2(z, w)), False, tuple(samples))
+
+
+def error_trace(case: PaperCase, params: PaperModelParams | None = None) -> list[tuple[float, float, float]]:
+    """The paper's Figure 16 for any case: (t [s], Delta e_x, Delta e_y [mm]) with Delta e = RK(t) - RS(t).
+
+    RK(t) is Eq. 11 at q_n = q_dot_n * t, so the curves show where the simulation leaves the kinematics.
+    """
+    run = simulate_case(case, params, trace=True)
+    out = []
+    for t, x, y, _yaw in run.trace:
+        k = module_position(case.delta1, case.delta2, case.qdot1 * t, case.qdot2 * t)
+        out.append((t, k.x - x, k.y - y))
+    return out
+
+
+def transient_study(params: PaperModelParams | None = None) -> list[dict[str, Any]]:
+    """Where the error comes from, per Table 5 case: |RK - RS| after 50 ms, 100 ms and 1 s of motion, the
+    steady speed error over the last 0.5 s in the world frame and in body k's (yawed) frame, and the end yaw.
+    """
+    import numpy as np
+
+    rows = []
+    for case in paper_cases():
+        run = simulate_case(case, params, trace=True)
+        if run.diverged:
+            rows.append({"id": case.id, "diverged": True})
+            continue
+        tr = np.array(run.trace)
+        dt = tr[1, 0] - tr[0, 0]
+
+        def error_at(t: float, tr: np.ndarray = tr, dt: float = dt, case: PaperCase = case) -> float:
+            i = min(len(tr) - 1, round(t / dt) - 1)
+            k = module_position(case.delta1, case.delta2, case.qdot1 * tr[i, 0], case.qdot2 * tr[i, 0])
+            return math.hypot(k.x - tr[i, 1], k.y - tr[i, 2])
+
+        half = len(tr) // 2
+        v_world = (tr[-1, 1:3] - tr[half - 1, 1:3]) / (tr[-1, 0] - tr[half - 1, 0])
+        yaw = math.radians(float(np.mean(tr[half:, 3])))
+        c, s = math.cos(yaw), math.sin(yaw)
+        v_body = np.array([c * v_world[0] + s * v_world[1], -s * v_world[0] + c * v_world[1]])
+        vk = np.array(kinematic_end_position(case, motion_s=1.0))  # mm after 1 s = velocity in mm/s
+        rows.append(
+            _round(
+                {
+                    "id": case.id,
+                    "de_50ms_mm": error_at(0.05),
+                    "de_100ms_mm": error_at(0.1),
+                    "de_1s_mm": error_at(1.0),
+                    "steady_speed_error_world_mm_s": float(np.linalg.norm(v_world - vk)),
+                    "steady_speed_error_body_mm_s": float(np.linalg.norm(v_body - vk)),
+                    "end_yaw_deg": run.yaw_deg,
+                    "diverged": False,
+                }
+            )
+        )
+    return rows
+
+
+def format_transient_study(rows: list[dict[str, Any]]) -> str:
+    """The transient study as a table."""
+    lines = [
+        "Where Table 5's error arises: |RK - RS| (mm) after 50 ms, 100 ms, 1 s of motion; steady speed error over",
+        "the last 0.5 s (mm/s) in the world frame and in body k's yawed frame; body k's yaw at the end (deg)",
+        f"{'id':>2} {'50 ms':>6} {'100 ms':>6} {'1 s':>6} {'v world':>8} {'v body':>7} {'yaw':>7}",
+    ]
+    for r in rows:
+        if r.get("diverged"):
+            lines.append(f"{r['id']:>2} diverged")
+            continue
+        lines.append(
+            f"{r['id']:>2} {r['de_50ms_mm']:6.2f} {r['de_100ms_mm']:6.2f} {r['de_1s_mm']:6.2f} "
+            f"{r['steady_speed_error_world_mm_s']:8.3f} {r['steady_speed_error_body_mm_s']:7.3f} "
+            f"{r['end_yaw_deg']:7.3f}"
+        )
+    return "\n".join(lines)
 
 
 def _row(rs: RunResult, rk: tuple[float, float]) -> dict[str, Any]:
@@ -390,31 +478,47 @@ def format_timestep_study(study: dict[str, Any]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m omnifuse.sim.paper [--json] [--timestep-study]``."""
+    """``python -m omnifuse.sim.paper [--json] [--timestep-study | --transient] [--plot OUT.png] [model options]``."""
     import argparse
     import sys
 
     from omnifuse.cli.output import emit
 
+    defaults = PaperModelParams()
     parser = argparse.ArgumentParser(prog="python -m omnifuse.sim.paper", description=__doc__.split("\n")[0])
     parser.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     parser.add_argument("--timestep-study", action="store_true", help="rerun Table 5 at 0.5, 1, 2, 3, 5 ms")
-    defaults = PaperModelParams()
+    parser.add_argument("--transient", action="store_true", help="where the error arises (per case, over time)")
+    parser.add_argument("--plot", metavar="OUT.png", help="also write Figure 16's error curves for cases 2 and 4")
     parser.add_argument("--timestep", type=float, default=defaults.timestep_s, help="MuJoCo step [s]")
+    parser.add_argument("--drive", choices=("actuator", "equality"), default=defaults.drive, help="how q_n is driven")
     parser.add_argument("--kp", type=float, default=defaults.slide_kp, help="drive position gain [N/m]")
     parser.add_argument("--kv", type=float, default=defaults.slide_kv, help="drive velocity gain [N s/m]")
     args = parser.parse_args(argv)
-    params = dataclasses.replace(defaults, timestep_s=args.timestep, slide_kp=args.kp, slide_kv=args.kv)
 
     def progress(msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
 
-    if args.timestep_study:
-        study = run_timestep_study(progress=progress, params=params)
-        emit(study, args.json, format_timestep_study(study))
-    else:
-        result = run_paper_experiment(progress=progress, params=params)
-        emit(result, args.json, format_paper_report(result))
+    try:
+        params = dataclasses.replace(
+            defaults, timestep_s=args.timestep, slide_kp=args.kp, slide_kv=args.kv, drive=args.drive
+        )
+        if args.plot:
+            from omnifuse.sim.paper_plot import plot_error_traces
+
+            progress(f"paper: wrote {plot_error_traces(args.plot, params=params)}")
+        if args.transient:
+            rows = transient_study(params)
+            emit({"transient": rows}, args.json, format_transient_study(rows))
+        elif args.timestep_study:
+            study = run_timestep_study(progress=progress, params=params)
+            emit(study, args.json, format_timestep_study(study))
+        else:
+            result = run_paper_experiment(progress=progress, params=params)
+            emit(result, args.json, format_paper_report(result))
+    except OmnifuseError as exc:
+        print(f"omnifuse: error: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 

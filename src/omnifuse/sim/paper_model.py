@@ -59,12 +59,19 @@ class PaperModelParams:
     impratio: float = 1.0
     solref: tuple[float, float] = (0.02, 1.0)
     solimp: tuple[float, float, float] = (0.9, 0.95, 0.001)
+    drive: str = "actuator"
+    """How q_n(t) is prescribed: ``"actuator"`` (a stiff position actuator plus a velocity feed-forward, the
+    default) or ``"equality"`` (a joint equality constraint whose target moves, the nearest MuJoCo analogue of
+    ADAMS's motion constraint; MuJoCo's constraints are soft, with ``drive_timeconst_s``)."""
     slide_kp: float = 1.0e6
     """Position gain [N/m] of the actuator prescribing q_n."""
     slide_kv: float = 1.0e3
     """Velocity gain [N s/m] of the feed-forward actuator (its ctrl is q_dot_n)."""
+    drive_timeconst_s: float = 0.002
+    """solref time constant of the equality drive (MuJoCo raises it to at least 2 timesteps)."""
     integrator: str = "implicitfast"
-    """Implicit in velocity, so the stiff actuator damping is stable at dt 1-5 ms."""
+    """Implicit in velocity (the actuators' damping); the position gain stays explicit, so the drive's own
+    stability bounds the step: kp 1e6 N/m on a 3 kg beam diverges at 5 ms."""
 
     @property
     def body_mass_kg(self) -> float:
@@ -92,6 +99,8 @@ def _check(params: PaperModelParams, deltas_deg: Sequence[float]) -> None:
         )
     if params.cone not in ("pyramidal", "elliptic"):
         raise OmnifuseError(f"paper model: cone must be 'pyramidal' or 'elliptic', got {params.cone!r}")
+    if params.drive not in ("actuator", "equality"):
+        raise OmnifuseError(f"paper model: drive must be 'actuator' or 'equality', got {params.drive!r}")
     if params.timestep_s <= 0:
         raise OmnifuseError(f"paper model: timestep_s must be positive, got {params.timestep_s:g}")
 
@@ -104,8 +113,9 @@ def slide_joint_name(track: int) -> str:
 def paper_model_xml(deltas_deg: Sequence[float], params: PaperModelParams | None = None) -> str:
     """MJCF of the beam model with roller angles ``deltas_deg`` (delta_1..delta_4, degrees, paper convention).
 
-    Actuators come in pairs per track n (1-based): ``pos{n}`` (ctrl = q_n [m]) and ``vel{n}`` (ctrl = q_dot_n
-    [m/s]); their sum ``kp (q_ref - q) + kv (q_dot_ref - q_dot)`` prescribes the displacement.
+    With ``drive="actuator"``, actuators come in pairs per track n (1-based): ``pos{n}`` (ctrl = q_n [m]) and
+    ``vel{n}`` (ctrl = q_dot_n [m/s]); their sum ``kp (q_ref - q) + kv (q_dot_ref - q_dot)`` prescribes the
+    displacement. With ``drive="equality"``, equality ``drive{n}`` holds q_n at its ``eq_data[0]``.
     """
     p = params or PaperModelParams()
     _check(p, deltas_deg)
@@ -129,10 +139,18 @@ def paper_model_xml(deltas_deg: Sequence[float], params: PaperModelParams | None
             f'        <geom class="frame" type="box" size="0.02 {p.roller_spacing_m / 2:.9g} 0.01" '
             f'mass="{p.beam_mass_kg:.9g}"/>\n' + "\n".join(rollers) + "\n      </body>"
         )
-    actuators = []
+    drives = []
     for n in range(1, len(p.track_x_m) + 1):
-        actuators.append(f'    <position name="pos{n}" joint="{slide_joint_name(n)}" kp="{p.slide_kp:.9g}"/>')
-        actuators.append(f'    <velocity name="vel{n}" joint="{slide_joint_name(n)}" kv="{p.slide_kv:.9g}"/>')
+        joint = slide_joint_name(n)
+        if p.drive == "actuator":
+            drives.append(f'    <position name="pos{n}" joint="{joint}" kp="{p.slide_kp:.9g}"/>')
+            drives.append(f'    <velocity name="vel{n}" joint="{joint}" kv="{p.slide_kv:.9g}"/>')
+        else:  # q_n = eq_data[0], moved every step
+            drives.append(
+                f'    <joint name="drive{n}" joint1="{joint}" polycoef="0 0 0 0 0" '
+                f'solref="{p.drive_timeconst_s:.9g} 1"/>'
+            )
+    drive_tag = "actuator" if p.drive == "actuator" else "equality"
     return f"""<mujoco model="fieden2025-beam-model">
   <compiler angle="radian"/>
   <option timestep="{p.timestep_s:.9g}" cone="{p.cone}" impratio="{p.impratio:.9g}" integrator="{p.integrator}"/>
@@ -156,8 +174,8 @@ def paper_model_xml(deltas_deg: Sequence[float], params: PaperModelParams | None
 {chr(10).join(beams)}
     </body>
   </worldbody>
-  <actuator>
-{chr(10).join(actuators)}
-  </actuator>
+  <{drive_tag}>
+{chr(10).join(drives)}
+  </{drive_tag}>
 </mujoco>
 """
