@@ -362,6 +362,8 @@ def _settings(p: PaperModelParams) -> dict[str, Any]:
         "solimp": list(p.solimp),
         "friction": p.friction,
         "integrator": p.integrator,
+        "drive": p.drive,
+        "drive_timeconst_s": p.drive_timeconst_s if p.drive == "equality" else None,
         "slide_kp_N_per_m": p.slide_kp,
         "slide_kv_Ns_per_m": p.slide_kv,
         "total_mass_kg": p.total_mass_kg,
@@ -375,6 +377,70 @@ def _settings(p: PaperModelParams) -> dict[str, Any]:
         },
         "track_x_m": list(p.track_x_m),
     }
+
+
+# The settings FACTS.md found to matter, and the drive's gains and kind: (label, overrides of PaperModelParams).
+SENSITIVITY_VARIANTS: tuple[tuple[str, dict[str, Any]], ...] = (
+    ("default", {}),
+    ("elliptic cone", {"cone": "elliptic"}),
+    ("impratio 10", {"impratio": 10.0}),
+    ("solimp 0.99 0.999 0.001", {"solimp": (0.99, 0.999, 0.001)}),
+    ("friction 0.5", {"friction": 0.5}),
+    ("friction 0.85 (ADAMS dynamic)", {"friction": 0.85}),
+    ("solref 0.01 1", {"solref": (0.01, 1.0)}),
+    ("drive kp 3e5", {"slide_kp": 3.0e5}),
+    ("drive kp 3e6", {"slide_kp": 3.0e6}),
+    ("drive kv 0", {"slide_kv": 0.0}),
+    ("drive kv 3e3", {"slide_kv": 3.0e3}),
+    ("drive kv 2e4", {"slide_kv": 2.0e4}),
+    ("equality drive (tc 2 ms)", {"drive": "equality"}),
+    ("equality drive (tc 5 ms)", {"drive": "equality", "drive_timeconst_s": 0.005}),
+    ("roller radius 45 mm", {"roller_radius_m": 0.045}),
+    ("rollers 0.2 m apart", {"roller_spacing_m": 0.2}),
+)
+
+
+def run_sensitivity_study(
+    variants: Sequence[tuple[str, dict[str, Any]]] = SENSITIVITY_VARIANTS,
+    progress: Progress | None = None,
+    params: PaperModelParams | None = None,
+) -> list[dict[str, Any]]:
+    """Tables 5-6 under each variant of the settings: mean and worst e, worst roller set, mass spread."""
+    say = progress or (lambda _msg: None)
+    base = params or PaperModelParams()
+    rows = []
+    for label, overrides in variants:
+        s = run_paper_experiment(params=dataclasses.replace(base, **overrides))["summary"]
+        rows.append(
+            {
+                "variant": label,
+                "overrides": {k: list(v) if isinstance(v, tuple) else v for k, v in overrides.items()},
+                "mean_e_percent": s["mean_e_percent"],
+                "worst_e_percent": s["worst_e_percent"],
+                "worst_id": s["worst_id"],
+                "worst_roller_set": s["worst_roller_set"],
+                "mass_spread_percent_points": s["mass_spread_percent_points"],
+                "diverged": s["diverged"],
+            }
+        )
+        say(f"paper: variant {label}: mean e {s['mean_e_percent']} %, worst {s['worst_e_percent']} %")
+    return rows
+
+
+def format_sensitivity_study(rows: list[dict[str, Any]], paper_mean: float | None = None) -> str:
+    """The sensitivity study as a table."""
+    lines = [
+        "Sensitivity of Tables 5-6 to the settings (each row changes one thing from the default)",
+        f"{'variant':<30} {'mean e %':>8} {'worst e %':>9} {'case':>4} {'worst set':>9} {'mass spread':>11}",
+    ]
+    for r in rows:
+        lines.append(
+            f"{r['variant']:<30} {_fmt(r['mean_e_percent'], 8)} {_fmt(r['worst_e_percent'], 9)} {r['worst_id']!s:>4} "
+            f"{r['worst_roller_set']:>9} {_fmt(r['mass_spread_percent_points'], 11)}"
+        )
+    if paper_mean is not None:
+        lines.append(f"paper (ADAMS): mean e {paper_mean:.2f} %, worst 2.57 % in case 4 (30/150), mass spread 0.04")
+    return "\n".join(lines)
 
 
 def run_timestep_study(
@@ -435,6 +501,10 @@ def format_paper_report(result: dict[str, Any]) -> str:
     s = result["summary"]
     st = s["settings"]
     sets = s["set_mean_e_percent"]
+    if st["drive"] == "equality":
+        drive = f"equality drive (solref {st['drive_timeconst_s']:g} 1)"
+    else:
+        drive = f"drive kp {st['slide_kp_N_per_m']:g} N/m + kv {st['slide_kv_Ns_per_m']:g} N s/m"
     lines += [
         "",
         f"mean e {_fmt(s['mean_e_percent'], 0)} % (paper {s['paper_mean_e_percent']:.2f} %), worst "
@@ -447,8 +517,8 @@ def format_paper_report(result: dict[str, Any]) -> str:
         f"(paper {s['paper_mass_spread_percent_points']:.2f})",
         f"MuJoCo {s.get('mujoco_version', '?')}: dt {st['timestep_s'] * 1000:g} ms, {st['cone']} cone, impratio "
         f"{st['impratio']:g}, solref {' '.join(f'{v:g}' for v in st['solref'])}, solimp "
-        f"{' '.join(f'{v:g}' for v in st['solimp'])}, friction {st['friction']:g}, drive kp {st['slide_kp_N_per_m']:g} "
-        f"N/m + kv {st['slide_kv_Ns_per_m']:g} N s/m; {s.get('wall_time_s', 0):.1f} s wall",
+        f"{' '.join(f'{v:g}' for v in st['solimp'])}, friction {st['friction']:g}, {drive}; "
+        f"{s.get('wall_time_s', 0):.1f} s wall",
         "paper e % is recomputed from the paper's printed RS and the exact RK (its Table 5 has misprints).",
     ]
     if s.get("diverged"):
@@ -489,6 +559,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     parser.add_argument("--timestep-study", action="store_true", help="rerun Table 5 at 0.5, 1, 2, 3, 5 ms")
     parser.add_argument("--transient", action="store_true", help="where the error arises (per case, over time)")
+    parser.add_argument("--sensitivity", action="store_true", help="Tables 5-6 under variants of the settings")
     parser.add_argument("--plot", metavar="OUT.png", help="also write Figure 16's error curves for cases 2 and 4")
     parser.add_argument("--timestep", type=float, default=defaults.timestep_s, help="MuJoCo step [s]")
     parser.add_argument("--drive", choices=("actuator", "equality"), default=defaults.drive, help="how q_n is driven")
@@ -507,7 +578,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             from omnifuse.sim.paper_plot import plot_error_traces
 
             progress(f"paper: wrote {plot_error_traces(args.plot, params=params)}")
-        if args.transient:
+        if args.sensitivity:
+            rows = run_sensitivity_study(progress=progress, params=params)
+            paper_mean = run_paper_experiment(params=params)["summary"]["paper_mean_e_percent"]
+            emit({"sensitivity": rows}, args.json, format_sensitivity_study(rows, paper_mean))
+        elif args.transient:
             rows = transient_study(params)
             emit({"transient": rows}, args.json, format_transient_study(rows))
         elif args.timestep_study:
