@@ -183,3 +183,11 @@ def test_equality_drive_also_reproduces_the_table() -> None:
     assert max(r["e_percent"] for r in out["table5"]) < 3.0
     assert abs(out["summary"]["mean_e_percent"] - out["summary"]["paper_mean_e_percent"]) < 0.5
     assert out["summary"]["worst_roller_set"] == "30/150"
+
+
+def test_a_speed_ramp_removes_most_of_the_error(result: dict) -> None:
+    # The error is start-up slip: ramping the track speed up over 0.2 s (not the paper's profile) cuts it.
+    ramped = run_paper_experiment(params=PaperModelParams(speed_ramp_s=0.2))
+    assert ramped["table5"][0]["RxK"] == pytest.approx(-90.0, abs=1e-6)  # 0.9 s of full speed
+    assert ramped["table5"][0]["paper_e_percent"] == pytest.approx(result["table5"][0]["paper_e_percent"])
+    assert ramped["summary"]["mean_e_percent"] < result["summary"]["mean_e_percent"] / 3

@@ -86,9 +86,23 @@ def paper_cases(tables: dict[str, Any] | None = None) -> list[PaperCase]:
     ]
 
 
-def kinematic_end_position(case: PaperCase, motion_s: float = MOTION_S) -> tuple[float, float]:
-    """RK: Eq. 11 with q_n = q_dot_n * t (mm)."""
-    pos = module_position(case.delta1, case.delta2, case.qdot1 * motion_s, case.qdot2 * motion_s)
+def excitation(t: float, ramp_s: float = 0.0) -> tuple[float, float]:
+    """The drive profile as multiples of q_dot_n: (q_n / q_dot_n [s], speed / q_dot_n) at time t of the motion.
+
+    ``ramp_s = 0`` is the paper's linear excitation q_n = q_dot_n t (a step in speed); otherwise the speed rises
+    linearly over ``ramp_s`` and q_n = q_dot_n (t - ramp_s / 2) after it.
+    """
+    if ramp_s <= 0.0:
+        return t, 1.0  # the speed steps to q_dot_n at t = 0
+    if t < ramp_s:
+        return t * t / (2.0 * ramp_s), t / ramp_s
+    return t - ramp_s / 2.0, 1.0
+
+
+def kinematic_end_position(case: PaperCase, motion_s: float = MOTION_S, ramp_s: float = 0.0) -> tuple[float, float]:
+    """RK: Eq. 11 with the track displacements q_n driven for ``motion_s`` (mm)."""
+    s, _ = excitation(motion_s, ramp_s)
+    pos = module_position(case.delta1, case.delta2, case.qdot1 * s, case.qdot2 * s)
     return pos.x, pos.y
 
 
@@ -148,10 +162,11 @@ def simulate_case(
         for _ in range(n_motion):
             tau = data.time - t0
             if p.drive == "actuator":
-                data.ctrl[pos_ids] = rates * tau
-                data.ctrl[vel_ids] = rates
+                q, v = excitation(tau, p.speed_ramp_s)
+                data.ctrl[pos_ids] = rates * q
+                data.ctrl[vel_ids] = rates * v
             else:
-                model.eq_data[eq_ids, 0] = rates * (tau + dt)
+                model.eq_data[eq_ids, 0] = rates * excitation(tau + dt, p.speed_ramp_s)[0]
             mujoco.mj_step(model, data)
             if data.warning[bad].number:
                 break
@@ -171,11 +186,12 @@ def error_trace(case: PaperCase, params: PaperModelParams | None = None) -> list
 
     RK(t) is Eq. 11 at q_n = q_dot_n * t, so the curves show where the simulation leaves the kinematics.
     """
+    ramp = (params or PaperModelParams()).speed_ramp_s
     run = simulate_case(case, params, trace=True)
     out = []
     for t, x, y, _yaw in run.trace:
-        k = module_position(case.delta1, case.delta2, case.qdot1 * t, case.qdot2 * t)
-        out.append((t, k.x - x, k.y - y))
+        kx, ky = kinematic_end_position(case, t, ramp)
+        out.append((t, kx - x, ky - y))
     return out
 
 
@@ -185,6 +201,7 @@ def transient_study(params: PaperModelParams | None = None) -> list[dict[str, An
     """
     import numpy as np
 
+    ramp = (params or PaperModelParams()).speed_ramp_s
     rows = []
     for case in paper_cases():
         run = simulate_case(case, params, trace=True)
@@ -196,8 +213,8 @@ def transient_study(params: PaperModelParams | None = None) -> list[dict[str, An
 
         def error_at(t: float, tr: np.ndarray = tr, dt: float = dt, case: PaperCase = case) -> float:
             i = min(len(tr) - 1, round(t / dt) - 1)
-            k = module_position(case.delta1, case.delta2, case.qdot1 * tr[i, 0], case.qdot2 * tr[i, 0])
-            return math.hypot(k.x - tr[i, 1], k.y - tr[i, 2])
+            kx, ky = kinematic_end_position(case, tr[i, 0], ramp)
+            return math.hypot(kx - tr[i, 1], ky - tr[i, 2])
 
         half = len(tr) // 2
         v_world = (tr[-1, 1:3] - tr[half - 1, 1:3]) / (tr[-1, 0] - tr[half - 1, 0])
@@ -278,11 +295,11 @@ def run_paper_experiment(
 
     table5 = []
     for i, case in enumerate(cases, start=1):
-        rk = kinematic_end_position(case)
+        rk = kinematic_end_position(case, MOTION_S, base.speed_ramp_s)
         row = {"id": case.id, **_row(simulate_case(case, base), rk)}
         printed = printed5[case.id]
         row["paper_RxS"], row["paper_RyS"] = float(printed[1]), float(printed[2])
-        row["paper_e_percent"] = position_error_percent((printed[1], printed[2]), rk)
+        row["paper_e_percent"] = position_error_percent((printed[1], printed[2]), kinematic_end_position(case))
         row["paper_e_printed"] = float(printed[-1])
         row["roller_set"] = case.roller_set
         table5.append(row)
@@ -292,13 +309,14 @@ def run_paper_experiment(
         )
 
     mass_case = cases[0]  # Table 6: delta 45/135, q_dot 100/-100 mm/s
-    rk = kinematic_end_position(mass_case)
+    rk = kinematic_end_position(mass_case, MOTION_S, base.speed_ramp_s)
+    paper_rk = kinematic_end_position(mass_case)  # the paper's experiment: no ramp
     table6 = []
     for j, mass in enumerate(MASSES_KG, start=len(cases) + 1):
         row = {"mass_kg": mass, **_row(simulate_case(mass_case, dataclasses.replace(base, total_mass_kg=mass)), rk)}
         printed = printed6[mass]
         row["paper_RxS"], row["paper_RyS"] = float(printed[1]), float(printed[2])
-        row["paper_e_percent"] = position_error_percent((printed[1], printed[2]), rk)
+        row["paper_e_percent"] = position_error_percent((printed[1], printed[2]), paper_rk)
         row["paper_e_printed"] = float(printed[-1])
         table6.append(row)
         say(
@@ -363,6 +381,7 @@ def _settings(p: PaperModelParams) -> dict[str, Any]:
         "friction": p.friction,
         "integrator": p.integrator,
         "drive": p.drive,
+        "speed_ramp_s": p.speed_ramp_s,
         "drive_timeconst_s": p.drive_timeconst_s if p.drive == "equality" else None,
         "slide_kp_N_per_m": p.slide_kp,
         "slide_kv_Ns_per_m": p.slide_kv,
@@ -396,6 +415,7 @@ SENSITIVITY_VARIANTS: tuple[tuple[str, dict[str, Any]], ...] = (
     ("equality drive (tc 2 ms)", {"drive": "equality"}),
     ("equality drive (tc 5 ms)", {"drive": "equality", "drive_timeconst_s": 0.005}),
     ("roller radius 45 mm", {"roller_radius_m": 0.045}),
+    ("speed ramp 0.2 s (not the paper's)", {"speed_ramp_s": 0.2}),
     ("rollers 0.2 m apart", {"roller_spacing_m": 0.2}),
 )
 
@@ -431,11 +451,11 @@ def format_sensitivity_study(rows: list[dict[str, Any]], paper_mean: float | Non
     """The sensitivity study as a table."""
     lines = [
         "Sensitivity of Tables 5-6 to the settings (each row changes one thing from the default)",
-        f"{'variant':<30} {'mean e %':>8} {'worst e %':>9} {'case':>4} {'worst set':>9} {'mass spread':>11}",
+        f"{'variant':<36} {'mean e %':>8} {'worst e %':>9} {'case':>4} {'worst set':>9} {'mass spread':>11}",
     ]
     for r in rows:
         lines.append(
-            f"{r['variant']:<30} {_fmt(r['mean_e_percent'], 8)} {_fmt(r['worst_e_percent'], 9)} {r['worst_id']!s:>4} "
+            f"{r['variant']:<36} {_fmt(r['mean_e_percent'], 8)} {_fmt(r['worst_e_percent'], 9)} {r['worst_id']!s:>4} "
             f"{r['worst_roller_set']:>9} {_fmt(r['mass_spread_percent_points'], 11)}"
         )
     if paper_mean is not None:
@@ -521,6 +541,11 @@ def format_paper_report(result: dict[str, Any]) -> str:
         f"{s.get('wall_time_s', 0):.1f} s wall",
         "paper e % is recomputed from the paper's printed RS and the exact RK (its Table 5 has misprints).",
     ]
+    if st.get("speed_ramp_s"):
+        lines.append(
+            f"NOTE: the track speed ramps up over {st['speed_ramp_s']:g} s (the paper steps it), so RK is shorter "
+            "than the paper's and only our e compares with it"
+        )
     if s.get("diverged"):
         lines.append("WARNING: at least one run diverged (MuJoCo reported an unstable step)")
     return "\n".join(lines)
@@ -565,6 +590,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--drive", choices=("actuator", "equality"), default=defaults.drive, help="how q_n is driven")
     parser.add_argument("--kp", type=float, default=defaults.slide_kp, help="drive position gain [N/m]")
     parser.add_argument("--kv", type=float, default=defaults.slide_kv, help="drive velocity gain [N s/m]")
+    parser.add_argument("--ramp", type=float, default=0.0, help="track speed ramp at the start [s] (paper: 0)")
     args = parser.parse_args(argv)
 
     def progress(msg: str) -> None:
@@ -572,7 +598,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     try:
         params = dataclasses.replace(
-            defaults, timestep_s=args.timestep, slide_kp=args.kp, slide_kv=args.kv, drive=args.drive
+            defaults,
+            timestep_s=args.timestep,
+            slide_kp=args.kp,
+            slide_kv=args.kv,
+            drive=args.drive,
+            speed_ramp_s=args.ramp,
         )
         if args.plot:
             from omnifuse.sim.paper_plot import plot_error_traces

@@ -67,6 +67,9 @@ class PaperModelParams:
     """Position gain [N/m] of the actuator prescribing q_n."""
     slide_kv: float = 1.0e3
     """Velocity gain [N s/m] of the feed-forward actuator (its ctrl is q_dot_n)."""
+    speed_ramp_s: float = 0.0
+    """Time over which the track speed rises from 0 to q_dot_n at the start of the motion. 0 (the paper's linear
+    excitation) steps the speed; a ramp is not the paper's experiment but shows how much of e is start-up slip."""
     drive_timeconst_s: float = 0.002
     """solref time constant of the equality drive (MuJoCo raises it to at least 2 timesteps)."""
     integrator: str = "implicitfast"
@@ -101,6 +104,8 @@ def _check(params: PaperModelParams, deltas_deg: Sequence[float]) -> None:
         raise OmnifuseError(f"paper model: cone must be 'pyramidal' or 'elliptic', got {params.cone!r}")
     if params.drive not in ("actuator", "equality"):
         raise OmnifuseError(f"paper model: drive must be 'actuator' or 'equality', got {params.drive!r}")
+    if params.speed_ramp_s < 0:
+        raise OmnifuseError(f"paper model: speed_ramp_s must be >= 0, got {params.speed_ramp_s:g}")
     if params.timestep_s <= 0:
         raise OmnifuseError(f"paper model: timestep_s must be positive, got {params.timestep_s:g}")
 
