@@ -20,15 +20,14 @@ mujoco = pytest.importorskip("mujoco")
 
 from omnifuse.errors import OmnifuseError  # noqa: E402
 from omnifuse.sim.paper import (  # noqa: E402
-    error_trace,
     format_paper_report,
     kinematic_end_position,
     load_paper_tables,
     paper_cases,
     run_paper_experiment,
-    transient_study,
 )
 from omnifuse.sim.paper_model import PaperModelParams, paper_model_xml, roller_axis  # noqa: E402
+from omnifuse.sim.paper_studies import error_trace, transient_study  # noqa: E402
 
 SRC = Path(__file__).resolve().parents[2] / "src"
 

@@ -35,7 +35,6 @@ Progress = Callable[[str], None]
 SETTLE_S = 1.0
 MOTION_S = 1.0
 MASSES_KG = (60.0, 80.0, 100.0, 120.0)
-TIMESTEP_STUDY_S = (0.0005, 0.001, 0.002, 0.003, 0.005)
 
 
 @dataclass(frozen=True, slots=True)
@@ -181,89 +180,27 @@ def simulate_case(
     return RunResult(float(disp[0]), float(disp[1]), math.degrees(2.0 * math.atan2(z, w)), False, tuple(samples))
 
 
-def error_trace(case: PaperCase, params: PaperModelParams | None = None) -> list[tuple[float, float, float]]:
-    """The paper's Figure 16 for any case: (t [s], Delta e_x, Delta e_y [mm]) with Delta e = RK(t) - RS(t).
-
-    RK(t) is Eq. 11 at q_n = q_dot_n * t, so the curves show where the simulation leaves the kinematics.
-    """
-    ramp = (params or PaperModelParams()).speed_ramp_s
-    run = simulate_case(case, params, trace=True)
-    out = []
-    for t, x, y, _yaw in run.trace:
-        kx, ky = kinematic_end_position(case, t, ramp)
-        out.append((t, kx - x, ky - y))
-    return out
-
-
-def transient_study(params: PaperModelParams | None = None) -> list[dict[str, Any]]:
-    """Where the error comes from, per Table 5 case: |RK - RS| after 50 ms, 100 ms and 1 s of motion, the
-    steady speed error over the last 0.5 s in the world frame and in body k's (yawed) frame, and the end yaw.
-    """
-    import numpy as np
-
-    ramp = (params or PaperModelParams()).speed_ramp_s
-    rows = []
-    for case in paper_cases():
-        run = simulate_case(case, params, trace=True)
-        if run.diverged:
-            rows.append({"id": case.id, "diverged": True})
-            continue
-        tr = np.array(run.trace)
-        dt = tr[1, 0] - tr[0, 0]
-
-        def error_at(t: float, tr: np.ndarray = tr, dt: float = dt, case: PaperCase = case) -> float:
-            i = min(len(tr) - 1, round(t / dt) - 1)
-            kx, ky = kinematic_end_position(case, tr[i, 0], ramp)
-            return math.hypot(kx - tr[i, 1], ky - tr[i, 2])
-
-        half = len(tr) // 2
-        v_world = (tr[-1, 1:3] - tr[half - 1, 1:3]) / (tr[-1, 0] - tr[half - 1, 0])
-        yaw = math.radians(float(np.mean(tr[half:, 3])))
-        c, s = math.cos(yaw), math.sin(yaw)
-        v_body = np.array([c * v_world[0] + s * v_world[1], -s * v_world[0] + c * v_world[1]])
-        vk = np.array(kinematic_end_position(case, motion_s=1.0))  # mm after 1 s = velocity in mm/s
-        rows.append(
-            _round(
-                {
-                    "id": case.id,
-                    "de_50ms_mm": error_at(0.05),
-                    "de_100ms_mm": error_at(0.1),
-                    "de_1s_mm": error_at(1.0),
-                    "steady_speed_error_world_mm_s": float(np.linalg.norm(v_world - vk)),
-                    "steady_speed_error_body_mm_s": float(np.linalg.norm(v_body - vk)),
-                    "end_yaw_deg": run.yaw_deg,
-                    "diverged": False,
-                }
-            )
-        )
-    return rows
-
-
-def format_transient_study(rows: list[dict[str, Any]]) -> str:
-    """The transient study as a table."""
-    lines = [
-        "Where Table 5's error arises: |RK - RS| (mm) after 50 ms, 100 ms, 1 s of motion; steady speed error over",
-        "the last 0.5 s (mm/s) in the world frame and in body k's yawed frame; body k's yaw at the end (deg)",
-        f"{'id':>2} {'50 ms':>6} {'100 ms':>6} {'1 s':>6} {'v world':>8} {'v body':>7} {'yaw':>7}",
-    ]
-    for r in rows:
-        if r.get("diverged"):
-            lines.append(f"{r['id']:>2} diverged")
-            continue
-        lines.append(
-            f"{r['id']:>2} {r['de_50ms_mm']:6.2f} {r['de_100ms_mm']:6.2f} {r['de_1s_mm']:6.2f} "
-            f"{r['steady_speed_error_world_mm_s']:8.3f} {r['steady_speed_error_body_mm_s']:7.3f} "
-            f"{r['end_yaw_deg']:7.3f}"
-        )
-    return "\n".join(lines)
-
-
-def _row(rs: RunResult, rk: tuple[float, float]) -> dict[str, Any]:
+def _compare_run(case: PaperCase, params: PaperModelParams, printed: Sequence[float]) -> dict[str, Any]:
+    """Simulate ``case``; compare RS with RK, and the paper's printed RS with the paper's exact RK (no ramp)."""
+    rs = simulate_case(case, params)
+    rk = kinematic_end_position(case, MOTION_S, params.speed_ramp_s)
     e = math.nan if rs.diverged else position_error_percent((rs.rx_mm, rs.ry_mm), rk)
-    return {"RxS": rs.rx_mm, "RyS": rs.ry_mm, "RxK": rk[0], "RyK": rk[1], "e_percent": e, "diverged": rs.diverged}
+    paper_rs = (float(printed[1]), float(printed[2]))
+    return {
+        "RxS": rs.rx_mm,
+        "RyS": rs.ry_mm,
+        "RxK": rk[0],
+        "RyK": rk[1],
+        "e_percent": e,
+        "paper_RxS": paper_rs[0],
+        "paper_RyS": paper_rs[1],
+        "paper_e_percent": position_error_percent(paper_rs, kinematic_end_position(case)),
+        "paper_e_printed": float(printed[-1]),
+        "diverged": rs.diverged,
+    }
 
 
-def _round(row: dict[str, Any], digits: int = 3) -> dict[str, Any]:
+def round_floats(row: dict[str, Any], digits: int = 3) -> dict[str, Any]:
     return {k: (round(v, digits) if isinstance(v, float) and math.isfinite(v) else v) for k, v in row.items()}
 
 
@@ -295,13 +232,7 @@ def run_paper_experiment(
 
     table5 = []
     for i, case in enumerate(cases, start=1):
-        rk = kinematic_end_position(case, MOTION_S, base.speed_ramp_s)
-        row = {"id": case.id, **_row(simulate_case(case, base), rk)}
-        printed = printed5[case.id]
-        row["paper_RxS"], row["paper_RyS"] = float(printed[1]), float(printed[2])
-        row["paper_e_percent"] = position_error_percent((printed[1], printed[2]), kinematic_end_position(case))
-        row["paper_e_printed"] = float(printed[-1])
-        row["roller_set"] = case.roller_set
+        row = {"id": case.id, **_compare_run(case, base, printed5[case.id]), "roller_set": case.roller_set}
         table5.append(row)
         say(
             f"paper: run {i}/{total}: case {case.id} (delta {case.roller_set}, q_dot {case.qdot1:g}/"
@@ -309,15 +240,10 @@ def run_paper_experiment(
         )
 
     mass_case = cases[0]  # Table 6: delta 45/135, q_dot 100/-100 mm/s
-    rk = kinematic_end_position(mass_case, MOTION_S, base.speed_ramp_s)
-    paper_rk = kinematic_end_position(mass_case)  # the paper's experiment: no ramp
     table6 = []
     for j, mass in enumerate(MASSES_KG, start=len(cases) + 1):
-        row = {"mass_kg": mass, **_row(simulate_case(mass_case, dataclasses.replace(base, total_mass_kg=mass)), rk)}
-        printed = printed6[mass]
-        row["paper_RxS"], row["paper_RyS"] = float(printed[1]), float(printed[2])
-        row["paper_e_percent"] = position_error_percent((printed[1], printed[2]), paper_rk)
-        row["paper_e_printed"] = float(printed[-1])
+        params = dataclasses.replace(base, total_mass_kg=mass)
+        row = {"mass_kg": mass, **_compare_run(mass_case, params, printed6[mass])}
         table6.append(row)
         say(
             f"paper: run {j}/{total}: mass {mass:g} kg: e = {row['e_percent']:.2f} % "
@@ -327,7 +253,11 @@ def run_paper_experiment(
     summary = _summary(table5, table6, base)
     summary["wall_time_s"] = round(time.perf_counter() - started, 3)
     summary["mujoco_version"] = mujoco.__version__
-    return {"table5": [_round(r) for r in table5], "table6": [_round(r) for r in table6], "summary": summary}
+    return {
+        "table5": [round_floats(r) for r in table5],
+        "table6": [round_floats(r) for r in table6],
+        "summary": summary,
+    }
 
 
 def _mean(values: Sequence[float]) -> float:
@@ -349,7 +279,7 @@ def _summary(table5: list[dict[str, Any]], table6: list[dict[str, Any]], p: Pape
     mass_e = [r["e_percent"] for r in table6]
     paper_mass_e = [r["paper_e_percent"] for r in table6]
     mean_e = _mean(ours)
-    return _round(
+    return round_floats(
         {
             "mean_e_percent": mean_e,
             "paper_mean_e_percent": _mean(paper),
@@ -398,104 +328,18 @@ def _settings(p: PaperModelParams) -> dict[str, Any]:
     }
 
 
-# The settings FACTS.md found to matter, and the drive's gains and kind: (label, overrides of PaperModelParams).
-SENSITIVITY_VARIANTS: tuple[tuple[str, dict[str, Any]], ...] = (
-    ("default", {}),
-    ("elliptic cone", {"cone": "elliptic"}),
-    ("impratio 10", {"impratio": 10.0}),
-    ("solimp 0.99 0.999 0.001", {"solimp": (0.99, 0.999, 0.001)}),
-    ("friction 0.5", {"friction": 0.5}),
-    ("friction 0.85 (ADAMS dynamic)", {"friction": 0.85}),
-    ("solref 0.01 1", {"solref": (0.01, 1.0)}),
-    ("drive kp 3e5", {"slide_kp": 3.0e5}),
-    ("drive kp 3e6", {"slide_kp": 3.0e6}),
-    ("drive kv 0", {"slide_kv": 0.0}),
-    ("drive kv 3e3", {"slide_kv": 3.0e3}),
-    ("drive kv 2e4", {"slide_kv": 2.0e4}),
-    ("equality drive (tc 2 ms)", {"drive": "equality"}),
-    ("equality drive (tc 5 ms)", {"drive": "equality", "drive_timeconst_s": 0.005}),
-    ("roller radius 45 mm", {"roller_radius_m": 0.045}),
-    ("speed ramp 0.2 s (not the paper's)", {"speed_ramp_s": 0.2}),
-    ("rollers 0.2 m apart", {"roller_spacing_m": 0.2}),
-)
-
-
-def run_sensitivity_study(
-    variants: Sequence[tuple[str, dict[str, Any]]] = SENSITIVITY_VARIANTS,
-    progress: Progress | None = None,
-    params: PaperModelParams | None = None,
-) -> list[dict[str, Any]]:
-    """Tables 5-6 under each variant of the settings: mean and worst e, worst roller set, mass spread."""
-    say = progress or (lambda _msg: None)
-    base = params or PaperModelParams()
-    rows = []
-    for label, overrides in variants:
-        s = run_paper_experiment(params=dataclasses.replace(base, **overrides))["summary"]
-        rows.append(
-            {
-                "variant": label,
-                "overrides": {k: list(v) if isinstance(v, tuple) else v for k, v in overrides.items()},
-                "mean_e_percent": s["mean_e_percent"],
-                "worst_e_percent": s["worst_e_percent"],
-                "worst_id": s["worst_id"],
-                "worst_roller_set": s["worst_roller_set"],
-                "mass_spread_percent_points": s["mass_spread_percent_points"],
-                "diverged": s["diverged"],
-            }
-        )
-        say(f"paper: variant {label}: mean e {s['mean_e_percent']} %, worst {s['worst_e_percent']} %")
-    return rows
-
-
-def format_sensitivity_study(rows: list[dict[str, Any]], paper_mean: float | None = None) -> str:
-    """The sensitivity study as a table."""
-    lines = [
-        "Sensitivity of Tables 5-6 to the settings (each row changes one thing from the default)",
-        f"{'variant':<36} {'mean e %':>8} {'worst e %':>9} {'case':>4} {'worst set':>9} {'mass spread':>11}",
-    ]
-    for r in rows:
-        lines.append(
-            f"{r['variant']:<36} {_fmt(r['mean_e_percent'], 8)} {_fmt(r['worst_e_percent'], 9)} {r['worst_id']!s:>4} "
-            f"{r['worst_roller_set']:>9} {_fmt(r['mass_spread_percent_points'], 11)}"
-        )
-    if paper_mean is not None:
-        lines.append(f"paper (ADAMS): mean e {paper_mean:.2f} %, worst 2.57 % in case 4 (30/150), mass spread 0.04")
-    return "\n".join(lines)
-
-
-def run_timestep_study(
-    timesteps: Sequence[float] = TIMESTEP_STUDY_S,
-    progress: Progress | None = None,
-    params: PaperModelParams | None = None,
-) -> dict[str, Any]:
-    """Table 5 at several MuJoCo steps: how far each is from the finest step, and whether it diverged."""
-    say = progress or (lambda _msg: None)
-    runs = []
-    for dt in timesteps:
-        result = run_paper_experiment(timestep=dt, params=params)
-        s = result["summary"]
-        runs.append(
-            {
-                "timestep_s": dt,
-                "e_percent": [r["e_percent"] for r in result["table5"]],
-                "mean_e_percent": s["mean_e_percent"],
-                "worst_e_percent": s["worst_e_percent"],
-                "diverged": s["diverged"],
-                "wall_time_s": s["wall_time_s"],
-            }
-        )
-        say(f"paper: timestep {dt * 1000:g} ms: mean e {s['mean_e_percent']} %, diverged {s['diverged']}")
-    ref = min(runs, key=lambda r: r["timestep_s"])["e_percent"]
-    for r in runs:
-        diffs = [abs(a - b) for a, b in zip(r["e_percent"], ref, strict=True)]
-        r["max_change_vs_finest_percent_points"] = round(max(diffs), 3) if not r["diverged"] else None
-    return {"reference_timestep_s": min(timesteps), "runs": runs}
-
-
-def _fmt(value: Any, width: int, digits: int = 2) -> str:
+def cell(value: Any, width: int, digits: int = 2) -> str:
     if isinstance(value, float):
         return f"{value:{width}.{digits}f}" if math.isfinite(value) else f"{'diverged':>{width}}"
     return f"{value!s:>{width}}"
+
+
+def _compared(r: dict[str, Any]) -> str:
+    """One row's RS (ours, the paper's), RK and e (ours, the paper's)."""
+    return (
+        f"{cell(r['RxS'], 8)} {cell(r['RyS'], 7)} | {cell(r['paper_RxS'], 9)} {cell(r['paper_RyS'], 6)} | "
+        f"{cell(r['RxK'], 8)} {cell(r['RyK'], 6)} | {cell(r['e_percent'], 5)} {cell(r['paper_e_percent'], 9)}"
+    )
 
 
 def format_paper_report(result: dict[str, Any]) -> str:
@@ -505,19 +349,9 @@ def format_paper_report(result: dict[str, Any]) -> str:
         "Table 5: end position of point R after 1 s of motion (mm, paper frame); MuJoCo beam model vs ADAMS",
         f"{'id':>2} {'delta':>6} " + head,
     ]
-    for r in result["table5"]:
-        lines.append(
-            f"{r['id']:>2} {r.get('roller_set', ''):>6} {_fmt(r['RxS'], 8)} {_fmt(r['RyS'], 7)} | "
-            f"{_fmt(r['paper_RxS'], 9)} {_fmt(r['paper_RyS'], 6)} | {_fmt(r['RxK'], 8)} {_fmt(r['RyK'], 6)} | "
-            f"{_fmt(r['e_percent'], 5)} {_fmt(r['paper_e_percent'], 9)}"
-        )
+    lines += [f"{r['id']:>2} {r.get('roller_set', ''):>6} " + _compared(r) for r in result["table5"]]
     lines += ["", "Table 6: case 1 (delta 45/135, q_dot 100/-100 mm/s) at different total mass", f"{'kg':>9} " + head]
-    for r in result["table6"]:
-        lines.append(
-            f"{r['mass_kg']:>9g} {_fmt(r['RxS'], 8)} {_fmt(r['RyS'], 7)} | "
-            f"{_fmt(r['paper_RxS'], 9)} {_fmt(r['paper_RyS'], 6)} | {_fmt(r['RxK'], 8)} {_fmt(r['RyK'], 6)} | "
-            f"{_fmt(r['e_percent'], 5)} {_fmt(r['paper_e_percent'], 9)}"
-        )
+    lines += [f"{r['mass_kg']:>9g} " + _compared(r) for r in result["table6"]]
     s = result["summary"]
     st = s["settings"]
     sets = s["set_mean_e_percent"]
@@ -527,13 +361,13 @@ def format_paper_report(result: dict[str, Any]) -> str:
         drive = f"drive kp {st['slide_kp_N_per_m']:g} N/m + kv {st['slide_kv_Ns_per_m']:g} N s/m"
     lines += [
         "",
-        f"mean e {_fmt(s['mean_e_percent'], 0)} % (paper {s['paper_mean_e_percent']:.2f} %), worst "
-        f"{_fmt(s['worst_e_percent'], 0)} % in case {s['worst_id']} (paper {s['paper_worst_e_percent']:.2f} % in case "
+        f"mean e {cell(s['mean_e_percent'], 0)} % (paper {s['paper_mean_e_percent']:.2f} %), worst "
+        f"{cell(s['worst_e_percent'], 0)} % in case {s['worst_id']} (paper {s['paper_worst_e_percent']:.2f} % in case "
         f"{s['paper_worst_id']})",
         "mean e per roller set: "
-        + ", ".join(f"{k} {_fmt(v, 0)} % (paper {s['paper_set_mean_e_percent'][k]:.2f} %)" for k, v in sets.items())
+        + ", ".join(f"{k} {cell(v, 0)} % (paper {s['paper_set_mean_e_percent'][k]:.2f} %)" for k, v in sets.items())
         + f"; worst set {s['worst_roller_set']} (paper {s['paper_worst_roller_set']})",
-        f"mass 60-120 kg changes e by {_fmt(s['mass_spread_percent_points'], 0)} points "
+        f"mass 60-120 kg changes e by {cell(s['mass_spread_percent_points'], 0)} points "
         f"(paper {s['paper_mass_spread_percent_points']:.2f})",
         f"MuJoCo {s.get('mujoco_version', '?')}: dt {st['timestep_s'] * 1000:g} ms, {st['cone']} cone, impratio "
         f"{st['impratio']:g}, solref {' '.join(f'{v:g}' for v in st['solref'])}, solimp "
@@ -551,33 +385,20 @@ def format_paper_report(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def format_timestep_study(study: dict[str, Any]) -> str:
-    """The timestep study as a table: e per case at each step, and the largest change from the finest step."""
-    lines = [
-        "Timestep study: Table 5's e (%) at each MuJoCo step",
-        f"{'dt ms':>6} " + " ".join(f"{i:>5}" for i in range(1, 10)) + f" {'mean':>6} {'worst':>6} {'max dif':>7}",
-    ]
-    for r in study["runs"]:
-        change = r["max_change_vs_finest_percent_points"]
-        lines.append(
-            f"{r['timestep_s'] * 1000:>6g} "
-            + " ".join(_fmt(e, 5) for e in r["e_percent"])
-            + f" {_fmt(r['mean_e_percent'], 6)} {_fmt(r['worst_e_percent'], 6)} "
-            + (f"{change:>7.2f}" if change is not None else f"{'-':>7}")
-        )
-    lines.append(
-        f"max dif: largest |e(dt) - e({study['reference_timestep_s'] * 1000:g} ms)| over the 9 cases, "
-        "in percentage points; 'diverged': MuJoCo reported an unstable step"
-    )
-    return "\n".join(lines)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m omnifuse.sim.paper [--json] [--timestep-study | --transient] [--plot OUT.png] [model options]``."""
     import argparse
     import sys
 
     from omnifuse.cli.output import emit
+    from omnifuse.sim.paper_studies import (
+        format_sensitivity_study,
+        format_timestep_study,
+        format_transient_study,
+        run_sensitivity_study,
+        run_timestep_study,
+        transient_study,
+    )
 
     defaults = PaperModelParams()
     parser = argparse.ArgumentParser(prog="python -m omnifuse.sim.paper", description=__doc__.split("\n")[0])

@@ -6,8 +6,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from omnifuse.errors import OmnifuseError
-from omnifuse.sim.paper import error_trace, paper_cases
+from omnifuse.sim.paper import paper_cases
 from omnifuse.sim.paper_model import PaperModelParams
+from omnifuse.sim.paper_studies import error_trace
 
 
 def plot_error_traces(
