@@ -10,8 +10,9 @@ and the exact RK, since the paper's printed Table 5 has misprints: see ``data/pa
   q_dot_1/q_dot_2 = 100/-100, 100/0, 100/50 mm/s), 100 kg.
 - Table 6: case 1 at a total mass of 60, 80, 100 and 120 kg (body k takes the difference).
 
-``python -m omnifuse.sim.paper [--json] [--timestep-study]`` prints the tables (``omnifuse simulate paper`` calls
-:func:`run_paper_experiment` and :func:`format_paper_report`).
+``python -m omnifuse.sim.paper [--json]`` prints the tables (``omnifuse simulate paper`` calls
+:func:`run_paper_experiment` and :func:`format_paper_report`); ``--transient``, ``--timestep-study``,
+``--sensitivity`` and ``--plot`` run the studies of :mod:`omnifuse.sim.paper_studies`.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from importlib import resources
 from typing import Any
 
 from omnifuse.errors import OmnifuseError
+from omnifuse.geometry import yaw_from_quat
 from omnifuse.paper import module_position
 from omnifuse.sim.paper_model import PaperModelParams, paper_model_xml
 
@@ -110,6 +112,12 @@ def position_error_percent(rs: tuple[float, float], rk: tuple[float, float]) -> 
     return 100.0 * math.hypot(rs[0] - rk[0], rs[1] - rk[1]) / math.hypot(*rk)
 
 
+def _yaw_deg(wxyz: Sequence[float]) -> float:
+    """Yaw [deg] of a MuJoCo free joint's quaternion (w, x, y, z)."""
+    w, x, y, z = wxyz
+    return math.degrees(yaw_from_quat((x, y, z, w)))
+
+
 @contextmanager
 def _captured_mujoco_warnings() -> Iterator[list[str]]:
     """Collect MuJoCo's warnings (e.g. an unstable step) instead of letting it print them; restore after."""
@@ -136,7 +144,7 @@ def simulate_case(
     Actuator drive: each step sets the position actuators to q_n(t) and the velocity feed-forward to q_dot_n,
     taken at the step's start (the excitation rises linearly from 0 with a step in speed, as in the paper).
     Equality drive: each step moves the constraint's target to q_n at the step's end. With ``trace``, the result
-    also holds R's displacement after every step of the motion (time from the start of the motion).
+    also holds R's displacement and body k's yaw after every step of the motion.
     """
     import mujoco
     import numpy as np
@@ -171,13 +179,11 @@ def simulate_case(
                 break
             if trace:
                 d = (data.qpos[:2] - start) * 1000.0
-                yaw = math.degrees(2.0 * math.atan2(data.qpos[6], data.qpos[3]))
-                samples.append((data.time - t0, float(d[0]), float(d[1]), yaw))
+                samples.append((data.time - t0, float(d[0]), float(d[1]), _yaw_deg(data.qpos[3:7])))
     if data.warning[bad].number or not np.all(np.isfinite(data.qpos)):
         return RunResult(math.nan, math.nan, math.nan, True)
-    w, _, _, z = data.qpos[3:7]
     disp = (data.qpos[:2] - start) * 1000.0
-    return RunResult(float(disp[0]), float(disp[1]), math.degrees(2.0 * math.atan2(z, w)), False, tuple(samples))
+    return RunResult(float(disp[0]), float(disp[1]), _yaw_deg(data.qpos[3:7]), False, tuple(samples))
 
 
 def _compare_run(case: PaperCase, params: PaperModelParams, printed: Sequence[float]) -> dict[str, Any]:
@@ -201,6 +207,7 @@ def _compare_run(case: PaperCase, params: PaperModelParams, printed: Sequence[fl
 
 
 def round_floats(row: dict[str, Any], digits: int = 3) -> dict[str, Any]:
+    """``row`` with its finite floats rounded to ``digits`` (the tables print to 0.01 mm and 0.01 %)."""
     return {k: (round(v, digits) if isinstance(v, float) and math.isfinite(v) else v) for k, v in row.items()}
 
 
@@ -329,6 +336,7 @@ def _settings(p: PaperModelParams) -> dict[str, Any]:
 
 
 def cell(value: Any, width: int, digits: int = 2) -> str:
+    """A table cell: a float with ``digits`` decimals ("diverged" for NaN), anything else as text."""
     if isinstance(value, float):
         return f"{value:{width}.{digits}f}" if math.isfinite(value) else f"{'diverged':>{width}}"
     return f"{value!s:>{width}}"
@@ -431,9 +439,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             progress(f"paper: wrote {plot_error_traces(args.plot, params=params)}")
         if args.sensitivity:
-            rows = run_sensitivity_study(progress=progress, params=params)
-            paper_mean = run_paper_experiment(params=params)["summary"]["paper_mean_e_percent"]
-            emit({"sensitivity": rows}, args.json, format_sensitivity_study(rows, paper_mean))
+            study = run_sensitivity_study(progress=progress, params=params)
+            emit(study, args.json, format_sensitivity_study(study))
         elif args.transient:
             rows = transient_study(params)
             emit({"transient": rows}, args.json, format_transient_study(rows))

@@ -127,42 +127,41 @@ def run_sensitivity_study(
     variants: Sequence[tuple[str, dict[str, Any]]] = SENSITIVITY_VARIANTS,
     progress: Progress | None = None,
     params: PaperModelParams | None = None,
-) -> list[dict[str, Any]]:
-    """Tables 5-6 under each variant of the settings: mean and worst e, worst roller set, mass spread."""
+) -> dict[str, Any]:
+    """Tables 5-6 under each variant of the settings: mean and worst e, worst roller set, mass spread.
+
+    Returns ``{"paper": {...the same figures for ADAMS...}, "variants": [{"variant", "overrides", ...}, ...]}``.
+    """
     say = progress or (lambda _msg: None)
     base = params or PaperModelParams()
-    rows = []
+    figures = ("mean_e_percent", "worst_e_percent", "worst_id", "worst_roller_set", "mass_spread_percent_points")
+    rows, paper = [], {}
     for label, overrides in variants:
         s = run_paper_experiment(params=dataclasses.replace(base, **overrides))["summary"]
+        paper = {k: s[f"paper_{k}"] for k in figures}
         rows.append(
             {
                 "variant": label,
                 "overrides": {k: list(v) if isinstance(v, tuple) else v for k, v in overrides.items()},
-                "mean_e_percent": s["mean_e_percent"],
-                "worst_e_percent": s["worst_e_percent"],
-                "worst_id": s["worst_id"],
-                "worst_roller_set": s["worst_roller_set"],
-                "mass_spread_percent_points": s["mass_spread_percent_points"],
+                **{k: s[k] for k in figures},
                 "diverged": s["diverged"],
             }
         )
         say(f"paper: variant {label}: mean e {s['mean_e_percent']} %, worst {s['worst_e_percent']} %")
-    return rows
+    return {"paper": paper, "variants": rows}
 
 
-def format_sensitivity_study(rows: list[dict[str, Any]], paper_mean: float | None = None) -> str:
-    """The sensitivity study as a table."""
+def format_sensitivity_study(study: dict[str, Any]) -> str:
+    """The sensitivity study as a table, the paper's figures last."""
     lines = [
         "Sensitivity of Tables 5-6 to the settings (each row changes one thing from the default)",
         f"{'variant':<36} {'mean e %':>8} {'worst e %':>9} {'case':>4} {'worst set':>9} {'mass spread':>11}",
     ]
-    for r in rows:
+    for r in [*study["variants"], {"variant": "paper (ADAMS)", **study["paper"]}]:
         lines.append(
             f"{r['variant']:<36} {cell(r['mean_e_percent'], 8)} {cell(r['worst_e_percent'], 9)} {r['worst_id']!s:>4} "
             f"{r['worst_roller_set']:>9} {cell(r['mass_spread_percent_points'], 11)}"
         )
-    if paper_mean is not None:
-        lines.append(f"paper (ADAMS): mean e {paper_mean:.2f} %, worst 2.57 % in case 4 (30/150), mass spread 0.04")
     return "\n".join(lines)
 
 
