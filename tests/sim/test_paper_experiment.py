@@ -190,3 +190,16 @@ def test_a_speed_ramp_removes_most_of_the_error(result: dict) -> None:
     assert ramped["table5"][0]["RxK"] == pytest.approx(-90.0, abs=1e-6)  # 0.9 s of full speed
     assert ramped["table5"][0]["paper_e_percent"] == pytest.approx(result["table5"][0]["paper_e_percent"])
     assert ramped["summary"]["mean_e_percent"] < result["summary"]["mean_e_percent"] / 3
+
+
+def test_module_entry_bad_option_is_one_line_and_nonzero() -> None:
+    env = {**os.environ, "PYTHONPATH": f"{SRC}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    proc = subprocess.run(
+        [sys.executable, "-m", "omnifuse.sim.paper", "--timestep", "-0.001"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=60,
+    )
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert proc.stderr.strip().splitlines() == ["omnifuse: error: paper model: timestep_s must be positive, got -0.001"]
