@@ -36,7 +36,7 @@ SRC = Path(__file__).resolve().parents[2] / "src"
 def result() -> dict:
     messages: list[str] = []
     out = run_paper_experiment(progress=messages.append)
-    assert len(messages) == 13  # one progress line per run
+    assert sum(m.startswith("paper: run ") for m in messages) == 13  # one progress line per run
     return out
 
 

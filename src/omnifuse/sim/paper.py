@@ -216,13 +216,16 @@ def run_paper_experiment(
     *,
     timestep: float | None = None,
     params: PaperModelParams | None = None,
+    continuous: bool = True,
 ) -> dict[str, Any]:
     """Run Tables 5 and 6 (13 runs of 2 s) and compare with the kinematics and with the paper.
 
     Returns ``{"table5": [{"id", "RxS", "RyS", "RxK", "RyK", "e_percent", "paper_e_percent"}, ...],
     "table6": [{"mass_kg", ...same...}, ...], "summary": {...}}``, positions in mm. ``paper_e_percent`` is the
     paper's e recomputed from its printed RS and the exact RK (the printed e is ``paper_e_printed``).
-    ``timestep`` overrides the model's step (the timestep study).
+    ``timestep`` overrides the model's step (the timestep study). With ``continuous``, Table 5's rows also hold
+    the continuous-track model's end position and e on the same case (``RxC``, ``RyC``, ``continuous_e_percent``;
+    docs/sim.md) and the summary its figures under ``"continuous"``.
     """
     import mujoco
 
@@ -258,6 +261,9 @@ def run_paper_experiment(
         )
 
     summary = _summary(table5, table6, base)
+    if continuous:
+        summary["continuous"] = _add_continuous_model(table5, cases)
+        say(f"paper: continuous-track model on the 9 cases: {summary['continuous'].get('note', 'done')}")
     summary["wall_time_s"] = round(time.perf_counter() - started, 3)
     summary["mujoco_version"] = mujoco.__version__
     return {
@@ -265,6 +271,35 @@ def run_paper_experiment(
         "table6": [round_floats(r) for r in table6],
         "summary": summary,
     }
+
+
+def _add_continuous_model(table5: list[dict[str, Any]], cases: list[PaperCase]) -> dict[str, Any]:
+    """Run the sim engineer's continuous-track model on Table 5's cases; add its columns to ``table5``."""
+    try:
+        from omnifuse.sim.continuous_cases import continuous_paper_cases
+    except ImportError as exc:
+        return {"available": False, "note": f"the continuous-track model is not available ({exc})"}
+    by_id = {int(r["id"]): r for r in continuous_paper_cases()}
+    for row, case in zip(table5, cases, strict=True):
+        c = by_id[case.id]
+        row["RxC"], row["RyC"] = float(c["RxS"]), float(c["RyS"])
+        row["continuous_e_percent"] = position_error_percent((row["RxC"], row["RyC"]), kinematic_end_position(case))
+    e = [r["continuous_e_percent"] for r in table5]
+    sets = list(dict.fromkeys(r["roller_set"] for r in table5))
+    set_means = {s: _mean([r["continuous_e_percent"] for r in table5 if r["roller_set"] == s]) for s in sets}
+    worst = max(table5, key=lambda r: r["continuous_e_percent"])
+    return round_floats(
+        {
+            "available": True,
+            "model": "continuous tracks (rollers with surface velocity), omnifuse.sim.continuous_cases",
+            "mean_e_percent": _mean(e),
+            "worst_e_percent": worst["continuous_e_percent"],
+            "worst_id": worst["id"],
+            "set_mean_e_percent": {k: round(v, 3) for k, v in set_means.items()},
+            "worst_roller_set": max(set_means, key=set_means.__getitem__),
+            "note": f"mean e {_mean(e):.2f} %, worst {worst['continuous_e_percent']:.2f} % in case {worst['id']}",
+        }
+    )
 
 
 def _mean(values: Sequence[float]) -> float:
@@ -353,11 +388,18 @@ def _compared(r: dict[str, Any]) -> str:
 def format_paper_report(result: dict[str, Any]) -> str:
     """Tables 5 and 6 side by side with the paper's values (RS ours and paper, RK, e ours and paper)."""
     head = f"{'RxS':>8} {'RyS':>7} | {'paper RxS':>9} {'RyS':>6} | {'RxK':>8} {'RyK':>6} | {'e %':>5} {'paper e %':>9}"
+    cont = all("RxC" in r for r in result["table5"])
     lines = [
-        "Table 5: end position of point R after 1 s of motion (mm, paper frame); MuJoCo beam model vs ADAMS",
-        f"{'id':>2} {'delta':>6} " + head,
+        "Table 5: end position of point R after 1 s of motion (mm, paper frame); MuJoCo beam model vs ADAMS"
+        + ("; last columns: the continuous-track model" if cont else ""),
+        f"{'id':>2} {'delta':>6} " + head + (f" | {'cont RxS':>8} {'RyS':>6} {'e %':>5}" if cont else ""),
     ]
-    lines += [f"{r['id']:>2} {r.get('roller_set', ''):>6} " + _compared(r) for r in result["table5"]]
+    lines += [
+        f"{r['id']:>2} {r.get('roller_set', ''):>6} "
+        + _compared(r)
+        + (f" | {cell(r['RxC'], 8)} {cell(r['RyC'], 6)} {cell(r['continuous_e_percent'], 5)}" if cont else "")
+        for r in result["table5"]
+    ]
     lines += ["", "Table 6: case 1 (delta 45/135, q_dot 100/-100 mm/s) at different total mass", f"{'kg':>9} " + head]
     lines += [f"{r['mass_kg']:>9g} " + _compared(r) for r in result["table6"]]
     s = result["summary"]
@@ -383,6 +425,15 @@ def format_paper_report(result: dict[str, Any]) -> str:
         f"{s.get('wall_time_s', 0):.1f} s wall",
         "paper e % is recomputed from the paper's printed RS and the exact RK (its Table 5 has misprints).",
     ]
+    c = s.get("continuous")
+    if c and c.get("available"):
+        lines.insert(
+            -2,
+            f"continuous-track model (docs/sim.md): mean e {c['mean_e_percent']:.2f} %, worst "
+            f"{c['worst_e_percent']:.2f} % in case {c['worst_id']}, worst set {c['worst_roller_set']}",
+        )
+    elif c:
+        lines.append(f"NOTE: {c['note']}")
     if st.get("speed_ramp_s"):
         lines.append(
             f"NOTE: the track speed ramps up over {st['speed_ramp_s']:g} s (the paper steps it), so RK is shorter "

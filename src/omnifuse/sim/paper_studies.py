@@ -137,7 +137,7 @@ def run_sensitivity_study(
     figures = ("mean_e_percent", "worst_e_percent", "worst_id", "worst_roller_set", "mass_spread_percent_points")
     rows, paper = [], {}
     for label, overrides in variants:
-        s = run_paper_experiment(params=dataclasses.replace(base, **overrides))["summary"]
+        s = run_paper_experiment(params=dataclasses.replace(base, **overrides), continuous=False)["summary"]
         paper = {k: s[f"paper_{k}"] for k in figures}
         rows.append(
             {
@@ -174,7 +174,7 @@ def run_timestep_study(
     say = progress or (lambda _msg: None)
     runs = []
     for dt in timesteps:
-        result = run_paper_experiment(timestep=dt, params=params)
+        result = run_paper_experiment(timestep=dt, params=params, continuous=False)
         s = result["summary"]
         runs.append(
             {
