@@ -1,0 +1,254 @@
+"""ROS 2 CDR (XCDR1, as ``ros2 bag`` writes it) for the four message types, to and from :mod:`omnifuse.messages`.
+
+Hand-written with precompiled ``struct`` formats for the fixed layouts: these four types are all omnifuse reads
+on its hot path, and a direct decoder is several times faster than a generic one (see tools/bench_replay.py).
+The bytes are identical to rosbags' and rclcpp's serialisation (tests/io/test_cdr.py checks against rosbags
+and mcap-ros2-support).
+
+Layout rules (OMG CDR): a 4-byte encapsulation header (``00 01`` little endian, ``00 00`` big endian, two option
+bytes), then fields in order, each primitive aligned to its size relative to the end of the header; a string is a
+uint32 length including its NUL, the bytes and the NUL; a sequence is a uint32 count then the elements (aligned
+only when there is at least one).
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable
+
+from omnifuse.errors import OmnifuseError
+from omnifuse.io.ros2_types import IMU, JOINT_STATE, ODOMETRY, TF_MESSAGE
+from omnifuse.messages import Imu, JointState, Message, Odometry, TFMessage, TransformStamped
+
+_HEADER_LE = b"\x00\x01\x00\x00"
+_NS = 1_000_000_000
+
+
+class CdrError(OmnifuseError):
+    """A message whose bytes do not decode as the type its channel names."""
+
+
+# ----------------------------------------------------------------------------------------------------- encoding
+def _stamp(stamp_ns: int) -> tuple[int, int]:
+    sec, nanosec = divmod(int(stamp_ns), _NS)
+    if not -(2**31) <= sec < 2**31:
+        raise CdrError(f"stamp {stamp_ns} ns does not fit builtin_interfaces/Time (int32 seconds)")
+    return sec, nanosec
+
+
+def _pad(out: bytearray, size: int) -> None:
+    rem = (len(out) - 4) % size
+    if rem:
+        out += b"\x00" * (size - rem)
+
+
+def _put_string(out: bytearray, text: str) -> None:
+    _pad(out, 4)
+    raw = text.encode()
+    out += struct.pack("<I", len(raw) + 1)
+    out += raw
+    out += b"\x00"
+
+
+def _put_header(out: bytearray, stamp_ns: int, frame_id: str) -> None:
+    out += struct.pack("<iI", *_stamp(stamp_ns))
+    _put_string(out, frame_id)
+
+
+def _put_doubles(out: bytearray, values: tuple[float, ...] | list[float], fmt: str) -> None:
+    _pad(out, 8)
+    out += struct.pack(fmt, *values)
+
+
+def _put_double_seq(out: bytearray, values: tuple[float, ...]) -> None:
+    _pad(out, 4)
+    out += struct.pack("<I", len(values))
+    if values:
+        _put_doubles(out, values, f"<{len(values)}d")
+
+
+def encode_imu(msg: Imu) -> bytes:
+    out = bytearray(_HEADER_LE)
+    _put_header(out, msg.stamp_ns, msg.frame_id)
+    _put_doubles(out, (*msg.orientation, *msg.orientation_covariance, *msg.angular_velocity,
+                       *msg.angular_velocity_covariance, *msg.linear_acceleration,
+                       *msg.linear_acceleration_covariance), "<37d")
+    return bytes(out)
+
+
+def encode_joint_state(msg: JointState) -> bytes:
+    out = bytearray(_HEADER_LE)
+    _put_header(out, msg.stamp_ns, msg.frame_id)
+    _pad(out, 4)
+    out += struct.pack("<I", len(msg.name))
+    for name in msg.name:
+        _put_string(out, name)
+    _put_double_seq(out, msg.position)
+    _put_double_seq(out, msg.velocity)
+    _put_double_seq(out, msg.effort)
+    return bytes(out)
+
+
+def encode_odometry(msg: Odometry) -> bytes:
+    out = bytearray(_HEADER_LE)
+    _put_header(out, msg.stamp_ns, msg.frame_id)
+    _put_string(out, msg.child_frame_id)
+    _put_doubles(out, (*msg.position, *msg.orientation, *msg.pose_covariance, *msg.linear, *msg.angular,
+                       *msg.twist_covariance), "<85d")
+    return bytes(out)
+
+
+def encode_tf_message(msg: TFMessage) -> bytes:
+    out = bytearray(_HEADER_LE)
+    out += struct.pack("<I", len(msg.transforms))
+    for tf in msg.transforms:
+        _pad(out, 4)
+        _put_header(out, tf.stamp_ns, tf.frame_id)
+        _put_string(out, tf.child_frame_id)
+        _put_doubles(out, (*tf.translation, *tf.rotation), "<7d")
+    return bytes(out)
+
+
+_ENCODERS: dict[type, Callable] = {
+    Imu: encode_imu, JointState: encode_joint_state, Odometry: encode_odometry, TFMessage: encode_tf_message,
+}
+
+
+def encode(msg: Message) -> bytes:
+    """The CDR bytes (little endian, with the encapsulation header) of a message dataclass."""
+    try:
+        return _ENCODERS[type(msg)](msg)
+    except KeyError:
+        raise TypeError(f"cannot encode {type(msg).__name__} as a ROS 2 message") from None
+
+
+# ----------------------------------------------------------------------------------------------------- decoding
+class _Formats:
+    """Precompiled structs for one byte order."""
+
+    def __init__(self, order: str) -> None:
+        self.head = struct.Struct(order + "iII")      # stamp sec, nanosec, frame_id length
+        self.u32 = struct.Struct(order + "I")
+        self.imu = struct.Struct(order + "37d")
+        self.odom = struct.Struct(order + "85d")
+        self.tf = struct.Struct(order + "7d")
+        self.order = order
+
+
+_LE = _Formats("<")
+_BE = _Formats(">")
+
+
+def _formats(data: bytes | memoryview) -> _Formats:
+    kind = data[1] if len(data) >= 4 else -1
+    if kind == 1:
+        return _LE
+    if kind == 0:
+        return _BE
+    raise CdrError(f"not a CDR message (encapsulation header {bytes(data[:4]).hex() or 'missing'})")
+
+
+def _align(pos: int, size: int) -> int:
+    rem = (pos - 4) % size
+    return pos + size - rem if rem else pos
+
+
+def _string_at(f: _Formats, data: bytes | memoryview, pos: int) -> tuple[str, int]:
+    pos = _align(pos, 4)
+    (n,) = f.u32.unpack_from(data, pos)
+    pos += 4
+    end = pos + n
+    if n == 0 or end > len(data):
+        raise CdrError("string runs past the end of the message")
+    return bytes(data[pos:end - 1]).decode("utf-8", "replace"), end
+
+
+def _header_at(f: _Formats, data: bytes | memoryview, pos: int) -> tuple[int, str, int]:
+    """(stamp_ns, frame_id, next position) of a std_msgs/Header at ``pos`` (4-aligned)."""
+    sec, nanosec, n = f.head.unpack_from(data, pos)
+    start = pos + 12
+    end = start + n
+    if n == 0 or end > len(data):
+        raise CdrError("frame_id runs past the end of the message")
+    return sec * _NS + nanosec, bytes(data[start:end - 1]).decode("utf-8", "replace"), end
+
+
+def _double_seq_at(f: _Formats, data: bytes | memoryview, pos: int) -> tuple[tuple[float, ...], int]:
+    pos = _align(pos, 4)
+    (n,) = f.u32.unpack_from(data, pos)
+    pos += 4
+    if n == 0:
+        return (), pos
+    pos = _align(pos, 8)
+    end = pos + 8 * n
+    if end > len(data):
+        raise CdrError("float64 sequence runs past the end of the message")
+    return struct.unpack_from(f"{f.order}{n}d", data, pos), end
+
+
+def decode_imu(data: bytes | memoryview) -> Imu:
+    f = _formats(data)
+    stamp_ns, frame_id, pos = _header_at(f, data, 4)
+    v = f.imu.unpack_from(data, _align(pos, 8))
+    return Imu(stamp_ns, frame_id, v[0:4], v[4:13], v[13:16], v[16:25], v[25:28], v[28:37])
+
+
+def decode_joint_state(data: bytes | memoryview) -> JointState:
+    f = _formats(data)
+    stamp_ns, frame_id, pos = _header_at(f, data, 4)
+    pos = _align(pos, 4)
+    (count,) = f.u32.unpack_from(data, pos)
+    pos += 4
+    if count > len(data):
+        raise CdrError("joint name count larger than the message")
+    names = []
+    for _ in range(count):
+        name, pos = _string_at(f, data, pos)
+        names.append(name)
+    position, pos = _double_seq_at(f, data, pos)
+    velocity, pos = _double_seq_at(f, data, pos)
+    effort, pos = _double_seq_at(f, data, pos)
+    return JointState(stamp_ns, tuple(names), position, velocity, effort, frame_id)
+
+
+def decode_odometry(data: bytes | memoryview) -> Odometry:
+    f = _formats(data)
+    stamp_ns, frame_id, pos = _header_at(f, data, 4)
+    child, pos = _string_at(f, data, pos)
+    v = f.odom.unpack_from(data, _align(pos, 8))
+    return Odometry(stamp_ns, frame_id, child, v[0:3], v[3:7], v[7:43], v[43:46], v[46:49], v[49:85])
+
+
+def decode_tf_message(data: bytes | memoryview) -> TFMessage:
+    f = _formats(data)
+    (count,) = f.u32.unpack_from(data, 4)
+    if count > len(data):
+        raise CdrError("transform count larger than the message")
+    pos = 8
+    transforms = []
+    for _ in range(count):
+        stamp_ns, frame_id, pos = _header_at(f, data, _align(pos, 4))
+        child, pos = _string_at(f, data, pos)
+        pos = _align(pos, 8)
+        v = f.tf.unpack_from(data, pos)
+        pos += 56
+        transforms.append(TransformStamped(stamp_ns, frame_id, child, v[0:3], v[3:7]))
+    return TFMessage(tuple(transforms))
+
+
+DECODERS: dict[str, Callable[[bytes | memoryview], Message]] = {
+    IMU: decode_imu, JOINT_STATE: decode_joint_state, ODOMETRY: decode_odometry, TF_MESSAGE: decode_tf_message,
+}
+"""Decoder per ROS 2 type name (``sensor_msgs/msg/Imu`` spelling)."""
+
+
+def decode(ros_type: str, data: bytes | memoryview) -> Message:
+    """Decode CDR bytes of ``ros_type``; :class:`CdrError` when they do not fit the type."""
+    try:
+        decoder = DECODERS[ros_type]
+    except KeyError:
+        raise CdrError(f"omnifuse does not decode {ros_type}") from None
+    try:
+        return decoder(data)
+    except struct.error as exc:
+        raise CdrError(f"{ros_type}: message too short ({len(data)} bytes): {exc}") from None

@@ -1,0 +1,85 @@
+"""The hand-written CDR codec produces rosbags' bytes exactly and decodes them back field for field."""
+
+from __future__ import annotations
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from rosbags_convert import TYPESTORE, from_rosbags, to_rosbags
+
+from omnifuse.io import cdr
+from omnifuse.io.ros2_types import TYPE_OF_CLASS
+from omnifuse.messages import (
+    NO_ORIENTATION9,
+    ZERO9,
+    Imu,
+    JointState,
+    Odometry,
+    TFMessage,
+    TransformStamped,
+)
+
+CASES = [
+    Imu(1_700_000_000_123_456_789, "imu_link", (0.1, 0.2, 0.3, 0.9), tuple(float(i) for i in range(9)),
+        (0.01, -0.02, 0.5), ZERO9, (0.1, 0.2, 9.81), tuple(float(i) / 7 for i in range(9))),
+    Imu(5, "", (0.0, 0.0, 0.0, 1.0), NO_ORIENTATION9, (0.0, 0.0, 0.0), ZERO9, (0.0, 0.0, 0.0), ZERO9),
+    JointState(42, ("track_1", "track_22", "t3"), (1.0, 2.0, 3.0), (0.5, -0.5, 0.25), ()),
+    JointState(42, ("a",), (), (7.0,), (), "base"),
+    JointState(0, (), (), (), ()),
+    JointState(-1_500_000_000, ("odd_len",), (1.5,), (), (2.5,), "f"),
+    Odometry(99, "odom", "base_link", (1.0, 2.0, 0.0), (0.0, 0.0, 0.38, 0.92), tuple(float(i) for i in range(36)),
+             (0.3, 0.1, 0.0), (0.0, 0.0, 0.2), tuple(float(-i) for i in range(36))),
+    Odometry(1, "o", "", (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), (0.0,) * 36, (0.0,) * 3, (0.0,) * 3, (0.0,) * 36),
+    TFMessage((TransformStamped(7, "odom", "base_link", (1.0, 2.0, 0.0), (0.0, 0.0, 0.0, 1.0)),
+               TransformStamped(8, "base_link", "imu_link_x", (0.1, 0.0, 0.2), (0.0, 0.7, 0.0, 0.7)))),
+    TFMessage(()),
+]
+
+
+@pytest.mark.parametrize("msg", CASES, ids=lambda m: type(m).__name__)
+def test_encode_gives_rosbags_bytes_and_decodes_back(msg):
+    ros_type = TYPE_OF_CLASS[type(msg)]
+    expected = bytes(TYPESTORE.serialize_cdr(to_rosbags(msg), ros_type))
+    assert cdr.encode(msg) == expected
+    assert cdr.decode(ros_type, expected) == msg
+    assert from_rosbags(TYPESTORE.deserialize_cdr(cdr.encode(msg), ros_type)) == msg
+
+
+names = st.lists(st.text(max_size=9), max_size=5).map(tuple)
+floats = st.lists(st.floats(allow_nan=False), max_size=5).map(tuple)
+
+
+@settings(max_examples=150, deadline=None)
+@given(stamp=st.integers(-(2**31) * 10**9, 2**31 * 10**9 - 1), frame=st.text(max_size=12), name=names,
+       position=floats, velocity=floats, effort=floats)
+def test_joint_state_round_trip_matches_rosbags(stamp, frame, name, position, velocity, effort):
+    msg = JointState(stamp, name, position, velocity, effort, frame)
+    data = cdr.encode(msg)
+    assert data == bytes(TYPESTORE.serialize_cdr(to_rosbags(msg), "sensor_msgs/msg/JointState"))
+    assert cdr.decode("sensor_msgs/msg/JointState", data) == msg
+
+
+def test_big_endian_cdr_decodes():
+    msg = CASES[0]
+    data = bytes(TYPESTORE.serialize_cdr(to_rosbags(msg), "sensor_msgs/msg/Imu", little_endian=False))
+    assert data[:2] == b"\x00\x00"
+    assert cdr.decode("sensor_msgs/msg/Imu", data) == msg
+
+
+@pytest.mark.parametrize("msg", CASES, ids=lambda m: type(m).__name__)
+def test_truncated_message_is_a_clear_error(msg):
+    ros_type = TYPE_OF_CLASS[type(msg)]
+    data = cdr.encode(msg)
+    for cut in range(len(data)):
+        with pytest.raises(cdr.CdrError):
+            cdr.decode(ros_type, data[:cut])
+
+
+def test_unknown_type_is_refused():
+    with pytest.raises(cdr.CdrError, match="does not decode"):
+        cdr.decode("std_msgs/msg/String", b"\x00\x01\x00\x00")
+
+
+def test_stamp_beyond_int32_seconds_is_a_clear_error():
+    with pytest.raises(cdr.CdrError, match="int32 seconds"):
+        cdr.encode(JointState(2**31 * 10**9, ("a",), (), (1.0,)))

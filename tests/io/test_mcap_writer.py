@@ -1,0 +1,187 @@
+"""LogWriter files are read back by independent readers (rosbags, mcap-ros2-support) field for field."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from logdata import motion_messages, paper_vehicle, write_motion_log
+from mcap.reader import NonSeekingReader, make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rosbags.rosbag2 import Reader
+from rosbags_convert import TYPESTORE, from_rosbags
+
+from omnifuse.errors import OmnifuseError
+from omnifuse.io import cdr
+from omnifuse.io.mcap_writer import LogWriter
+from omnifuse.messages import TFMessage, TransformStamped
+from omnifuse.vehicle import parse_vehicle
+
+SRC = Path(__file__).resolve().parents[2] / "src"
+
+
+@pytest.fixture(scope="module")
+def log(tmp_path_factory) -> Path:
+    return write_motion_log(tmp_path_factory.mktemp("w") / "motion.mcap", duration_s=3.0)
+
+
+def test_rosbags_reads_every_message_field_for_field(log):
+    expected = list(motion_messages(paper_vehicle(), 3.0))
+    got = []
+    with Reader(log) as reader:
+        assert {c.topic: c.msgtype for c in reader.connections} == {
+            "/imu": "sensor_msgs/msg/Imu", "/joint_states": "sensor_msgs/msg/JointState",
+            "/ground_truth/odom": "nav_msgs/msg/Odometry"}
+        for conn, timestamp, data in reader.messages():
+            msg = from_rosbags(TYPESTORE.deserialize_cdr(data, conn.msgtype))
+            assert timestamp == msg.stamp_ns
+            got.append((conn.topic, msg))
+    assert len(got) == len(expected) == 3 * 200 + 1 + 2 * (3 * 100 + 1)
+    assert sorted(got, key=lambda tm: (tm[1].stamp_ns, tm[0])) == sorted(expected,
+                                                                         key=lambda tm: (tm[1].stamp_ns, tm[0]))
+
+
+def test_mcap_ros2_decodes_every_message(log):
+    expected = {(t, m.stamp_ns): m for t, m in motion_messages(paper_vehicle(), 3.0)}
+    seen = 0
+    with open(log, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
+        assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
+        assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
+        for schema, channel, message, ros_msg in reader.iter_decoded_messages():
+            mine = expected[(channel.topic, message.log_time)]
+            assert ros_msg.header.stamp.sec * 10**9 + ros_msg.header.stamp.nanosec == mine.stamp_ns
+            if schema.name == "sensor_msgs/msg/Imu":
+                assert list(ros_msg.orientation_covariance) == list(mine.orientation_covariance)
+                assert (ros_msg.angular_velocity.z, ros_msg.linear_acceleration.z) == (
+                    mine.angular_velocity[2], mine.linear_acceleration[2])
+                assert (ros_msg.orientation.z, ros_msg.orientation.w) == mine.orientation[2:]
+            elif schema.name == "sensor_msgs/msg/JointState":
+                assert tuple(ros_msg.name) == mine.name
+                assert tuple(ros_msg.velocity) == mine.velocity
+                assert tuple(ros_msg.position) == mine.position
+                assert list(ros_msg.effort) == []
+            else:
+                assert ros_msg.child_frame_id == mine.child_frame_id
+                assert (ros_msg.pose.pose.position.x, ros_msg.pose.pose.position.y) == mine.position[:2]
+                assert ros_msg.twist.twist.angular.z == mine.angular[2]
+                assert tuple(ros_msg.pose.covariance) == mine.pose_covariance
+            seen += 1
+    assert seen == len(expected)
+
+
+def test_vehicle_attachment_and_metadata(log):
+    with open(log, "rb") as f:
+        reader = make_reader(f)
+        attachments = list(reader.iter_attachments())
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert [(a.name, a.media_type) for a in attachments] == [("vehicle.toml", "application/toml")]
+    assert parse_vehicle(attachments[0].data.decode()) == paper_vehicle()
+    assert metadata["test"] == {"motion": "forward, sideways, turn, diagonal"}
+    assert metadata["omnifuse"]["version"]
+
+
+def test_tf_messages_and_raw_copies(tmp_path):
+    path = tmp_path / "tf.mcap"
+    tf = TFMessage((TransformStamped(5, "odom", "base_link", (1.0, 2.0, 0.0), (0.0, 0.0, 0.0, 1.0)),))
+    with LogWriter(path, vehicle=None) as log:
+        log.write("/tf", tf, log_time_ns=9)
+        log.write_raw("/tf2", "tf2_msgs/msg/TFMessage", cdr.encode(tf), 10)
+        with pytest.raises(OmnifuseError, match="already carries"):
+            log.write("/tf", paper_joint_state())
+    with Reader(path) as reader:
+        rows = [(c.topic, t, from_rosbags(TYPESTORE.deserialize_cdr(d, c.msgtype))) for c, t, d in reader.messages()]
+    assert rows == [("/tf", 9, tf), ("/tf2", 10, tf)]
+
+
+def paper_joint_state():
+    return next(m for t, m in motion_messages(paper_vehicle(), 0.01) if t == "/joint_states")
+
+
+def test_unwritable_path_is_a_clear_error(tmp_path):
+    with pytest.raises(OmnifuseError, match="cannot write"):
+        LogWriter(tmp_path / "no" / "such" / "dir.mcap")
+
+
+def test_writer_finishes_the_file_when_the_body_raises(tmp_path):
+    path = tmp_path / "err.mcap"
+    with pytest.raises(RuntimeError), LogWriter(path, vehicle=paper_vehicle()) as log:
+        for topic, msg in motion_messages(paper_vehicle(), 0.5):
+            log.write(topic, msg)
+        raise RuntimeError("user code failed")
+    with Reader(path) as reader:
+        assert reader.message_count == 101 + 51 + 51
+
+
+RECORDER = """
+import sys, time
+sys.path.insert(0, {tests!r})
+from logdata import motion_messages, paper_vehicle
+from omnifuse.io.mcap_writer import LogWriter
+log = LogWriter({path!r}, vehicle=paper_vehicle(), chunk_size=4096, flush_interval_s=0.05)
+n = 0
+for topic, msg in motion_messages(paper_vehicle(), 1000.0):
+    log.write(topic, msg)
+    n += 1
+    if n % 50 == 0:
+        time.sleep(0.005)
+        print(n, flush=True)
+"""
+
+
+def test_live_recording_survives_kill_9(tmp_path):
+    path = tmp_path / "live.mcap"
+    code = RECORDER.format(tests=str(Path(__file__).parent), path=str(path))
+    env = {**os.environ, "PYTHONPATH": str(SRC)}
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, env=env, text=True)
+    written = 0
+    deadline = time.monotonic() + 20
+    while written < 3000 and time.monotonic() < deadline:
+        written = int(proc.stdout.readline())
+    time.sleep(0.2)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    proc.stdout.close()
+    count = 0
+    with open(path, "rb") as f:
+        try:
+            for schema, _channel, message in NonSeekingReader(f).iter_messages(log_time_order=False):
+                cdr.decode(schema.name, message.data)
+                count += 1
+        except Exception:  # the torn last chunk ends the stream
+            pass
+    assert written >= 3000
+    # Everything but the last flush interval's chunk is there (at most a few hundred messages at this rate).
+    assert count >= written - 600, (count, written)
+
+
+def write_with_rosbags(directory: Path, duration_s: float = 1.0) -> Path:
+    """A ROS 2 bag (mcap storage) written by rosbags, as ``ros2 bag record`` would; returns the .mcap inside."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags_convert import to_rosbags
+
+    from omnifuse.io.ros2_types import ros_type_of
+
+    with Writer(directory, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conns = {}
+        for topic, msg in motion_messages(paper_vehicle(), duration_s):
+            ros_type = ros_type_of(msg)
+            if topic not in conns:
+                conns[topic] = writer.add_connection(topic, ros_type, typestore=TYPESTORE)
+            writer.write(conns[topic], msg.stamp_ns, TYPESTORE.serialize_cdr(to_rosbags(msg), ros_type))
+    return next(directory.glob("*.mcap"))
+
+
+def test_omnifuse_decodes_a_log_rosbags_wrote(tmp_path):
+    path = write_with_rosbags(tmp_path / "bag")
+    expected = sorted(motion_messages(paper_vehicle(), 1.0), key=lambda tm: (tm[1].stamp_ns, tm[0]))
+    with open(path, "rb") as f:
+        got = [(c.topic, cdr.decode(s.name, m.data)) for s, c, m in make_reader(f).iter_messages()]
+    assert sorted(got, key=lambda tm: (tm[1].stamp_ns, tm[0])) == expected
