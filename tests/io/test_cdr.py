@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from rosbags_convert import TYPESTORE, from_rosbags, to_rosbags
+from logs_rosbags import TYPESTORE, from_rosbags, to_rosbags
 
 from omnifuse.io import cdr
 from omnifuse.io.ros2_types import TYPE_OF_CLASS

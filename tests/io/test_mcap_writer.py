@@ -10,11 +10,11 @@ import time
 from pathlib import Path
 
 import pytest
-from logdata import motion_messages, paper_vehicle, write_motion_log
+from logs_rosbags import TYPESTORE, from_rosbags
+from logs_testdata import motion_messages, paper_vehicle, write_motion_log
 from mcap.reader import NonSeekingReader, make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2 import Reader
-from rosbags_convert import TYPESTORE, from_rosbags
 
 from omnifuse.errors import OmnifuseError
 from omnifuse.io import cdr
@@ -123,7 +123,7 @@ def test_writer_finishes_the_file_when_the_body_raises(tmp_path):
 RECORDER = """
 import sys, time
 sys.path.insert(0, {tests!r})
-from logdata import motion_messages, paper_vehicle
+from logs_testdata import motion_messages, paper_vehicle
 from omnifuse.io.mcap_writer import LogWriter
 log = LogWriter({path!r}, vehicle=paper_vehicle(), chunk_size=4096, flush_interval_s=0.05)
 n = 0
@@ -164,8 +164,8 @@ def test_live_recording_survives_kill_9(tmp_path):
 
 def write_with_rosbags(directory: Path, duration_s: float = 1.0) -> Path:
     """A ROS 2 bag (mcap storage) written by rosbags, as ``ros2 bag record`` would; returns the .mcap inside."""
+    from logs_rosbags import to_rosbags
     from rosbags.rosbag2 import StoragePlugin, Writer
-    from rosbags_convert import to_rosbags
 
     from omnifuse.io.ros2_types import ros_type_of
 

@@ -1,0 +1,282 @@
+"""Read an MCAP log by role: ``(role, message)`` in log-time order, streaming, recovering a damaged file.
+
+::
+
+    log = read_log("run.mcap", config.topics)        # opens, checks the topics, reads the summary
+    vehicle = log.vehicle(args.vehicle)              # --vehicle, else the log's vehicle.toml attachment
+    for role, msg in log.messages():                 # omnifuse.messages dataclasses
+        ...
+    log.loss                                         # what could not be read (after iterating)
+    log.skipped                                      # channels present but not used: {topic: type}
+
+Topics map to roles through :class:`omnifuse.config.Topics` (every topic remappable). A channel on a role's topic
+with another message type is an error that names both; a log lacking the topics a command needs is an error
+that lists the topics it has.
+"""
+
+from __future__ import annotations
+
+import importlib
+import struct
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from mcap import records as mr
+
+from omnifuse.errors import OmnifuseError
+from omnifuse.io.cdr import DECODERS, CdrError
+from omnifuse.io.mcap_scan import Damage, LogIndex, McapWalker
+from omnifuse.io.mcap_writer import VEHICLE_ATTACHMENT
+from omnifuse.io.ros2_types import IMU, JOINT_STATE, MESSAGE_ENCODING, ODOMETRY, TF_MESSAGE, normalise_type_name
+from omnifuse.messages import (
+    INPUT_ROLES,
+    ROLE_ESTIMATE,
+    ROLE_GROUND_TRUTH,
+    ROLE_IMU,
+    ROLE_JOINT_STATES,
+    ROLE_TF,
+    ROLE_TF_STATIC,
+    ROLE_WHEEL_ODOM,
+    Message,
+)
+from omnifuse.vehicle import Vehicle, load_vehicle, parse_vehicle
+
+if TYPE_CHECKING:
+    from omnifuse.config import Topics
+
+TYPE_OF_ROLE: dict[str, str] = {
+    ROLE_JOINT_STATES: JOINT_STATE, ROLE_IMU: IMU, ROLE_WHEEL_ODOM: ODOMETRY, ROLE_GROUND_TRUTH: ODOMETRY,
+    ROLE_ESTIMATE: ODOMETRY, ROLE_TF: TF_MESSAGE, ROLE_TF_STATIC: TF_MESSAGE,
+}
+"""The ROS 2 type a role's topic must carry."""
+
+
+@dataclass
+class LossReport:
+    """What could not be read from a log: counts as far as the file's own indexes allow."""
+
+    damaged: bool = False
+    chunks_damaged: int = 0
+    bytes_lost: int = 0
+    messages_lost: int | None = 0          # exact; None when unknowable (see the estimate)
+    messages_lost_estimate: int = 0
+    undecodable: int = 0                   # messages whose bytes did not decode as their type
+    summary_missing: bool = False
+    problems: list[str] = field(default_factory=list)
+
+    @staticmethod
+    def from_index(index: LogIndex, read: int, undecodable: int = 0) -> LossReport:
+        """Sum up a walk's damage; ``read`` is how many messages (all channels) were read."""
+        damage: list[Damage] = index.damage
+        report = LossReport(undecodable=undecodable)
+        report.summary_missing = not index.has_summary
+        report.chunks_damaged = sum(1 for d in damage if d.chunk)
+        report.bytes_lost = sum(d.length for d in damage)
+        report.damaged = bool(damage) or undecodable > 0
+        report.problems = [d.what for d in damage[:10]] + ([f"... and {len(damage) - 10} more"]
+                                                             if len(damage) > 10 else [])
+        exact = [d.messages_lost for d in damage if d.chunk]
+        if index.statistics is not None:
+            report.messages_lost = max(0, index.statistics.message_count - read)
+        elif any(m is None for m in exact):
+            report.messages_lost = None
+        else:
+            report.messages_lost = sum(m or 0 for m in exact)
+        if report.messages_lost is not None:
+            report.messages_lost += undecodable
+        estimates = sum(d.messages_lost_estimate if d.messages_lost is None else d.messages_lost
+                        for d in damage if d.chunk)
+        report.messages_lost_estimate = (report.messages_lost if report.messages_lost is not None
+                                         else estimates + undecodable)
+        return report
+
+    @property
+    def lost_anything(self) -> bool:
+        return self.chunks_damaged > 0 or self.undecodable > 0 or bool(self.messages_lost) or self.bytes_lost > 0
+
+    def warning(self, path: str) -> str | None:
+        """One line for stderr, or None when nothing was lost."""
+        if not self.damaged:
+            return None
+        if not self.lost_anything:
+            return f"{path}: damaged but no messages lost ({'; '.join(self.problems[:2])})"
+        lost = (f"{self.messages_lost} messages lost" if self.messages_lost is not None
+                else f"about {self.messages_lost_estimate} messages lost")
+        parts = [lost, f"{self.chunks_damaged} chunk(s) damaged", f"{self.bytes_lost} bytes unreadable"]
+        if self.undecodable:
+            parts.append(f"{self.undecodable} messages did not decode")
+        return f"{path}: damaged log: {', '.join(parts)} ({self.problems[0] if self.problems else ''})"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "damaged": self.damaged, "chunks_damaged": self.chunks_damaged, "bytes_lost": self.bytes_lost,
+            "messages_lost": self.messages_lost, "messages_lost_estimate": self.messages_lost_estimate,
+            "undecodable": self.undecodable, "summary_missing": self.summary_missing, "problems": self.problems,
+        }
+
+
+@dataclass(frozen=True, slots=True)
+class ChannelInfo:
+    """One channel of a log: its topic, ROS type, message count (None if unknown yet) and role (None: unused)."""
+
+    id: int
+    topic: str
+    type: str
+    encoding: str
+    count: int | None
+    role: str | None
+
+
+class LogReader:
+    """A log opened for reading by role; see the module docstring. Use :func:`read_log` to open one."""
+
+    def __init__(self, path: str | Path, topics: Topics | None = None, roles: Iterable[str] = INPUT_ROLES) -> None:
+        self.path = str(path)
+        self.topics = topics if topics is not None else _default_topics()
+        self.roles = tuple(roles)
+        self._walker = McapWalker(path)
+        self.index = self._walker.index
+        self.loss: LossReport = LossReport()
+        self.messages_read = 0
+        if not self.index.has_summary:
+            # No summary (a truncated or unfinished file): walk it once to learn its channels and attachments.
+            for _ in self._walker.messages(lambda _channel: False):
+                pass
+            self.loss = LossReport.from_index(self.index, sum(self.index.message_counts.values()))
+        self._role_of_channel = self._map_roles()
+
+    # ------------------------------------------------------------------------------------------------ channels
+    def _map_roles(self) -> dict[int, str]:
+        out: dict[int, str] = {}
+        wanted = {getattr(self.topics, role): role for role in self.roles}
+        for channel in self.index.channels.values():
+            role = wanted.get(channel.topic)
+            if role is None:
+                continue
+            ros_type = normalise_type_name(self.index.schema_name(channel.id))
+            if ros_type != TYPE_OF_ROLE[role] or channel.message_encoding != MESSAGE_ENCODING:
+                raise OmnifuseError(
+                    f"{self.path}: topic {channel.topic} ({role}) carries {ros_type or 'no schema'} "
+                    f"({channel.message_encoding}); omnifuse expects {TYPE_OF_ROLE[role]} (cdr). "
+                    f"Remap with --topic {role}=/other/topic")
+            out[channel.id] = role
+        return out
+
+    def channels(self) -> list[ChannelInfo]:
+        """Every channel, in id order, with its message count where known."""
+        counts = self._counts()
+        return [ChannelInfo(c.id, c.topic, normalise_type_name(self.index.schema_name(c.id)), c.message_encoding,
+                            counts.get(c.id) if counts is not None else None, self._role_of_channel.get(c.id))
+                for c in sorted(self.index.channels.values(), key=lambda c: c.id)]
+
+    def _counts(self) -> dict[int, int] | None:
+        if self.index.walked:
+            return self.index.message_counts
+        if self.index.statistics is not None:
+            return dict(self.index.statistics.channel_message_counts)
+        return None
+
+    @property
+    def roles_present(self) -> set[str]:
+        return set(self._role_of_channel.values())
+
+    @property
+    def skipped(self) -> dict[str, str]:
+        """Channels present but not used: {topic: ROS type}."""
+        return {c.topic: c.type for c in self.channels() if c.role is None}
+
+    def require(self, *roles: str, any_of: Iterable[str] = ()) -> None:
+        """Raise an error naming the log's topics unless it has every role in ``roles`` and one of ``any_of``."""
+        missing = [r for r in roles if r not in self.roles_present]
+        options = tuple(any_of)
+        if options and not self.roles_present.intersection(options):
+            missing.append(" or ".join(options))
+        if not missing:
+            return
+        wanted = ", ".join(
+            " or ".join(f"{getattr(self.topics, r)} ({TYPE_OF_ROLE[r].rsplit('/', 1)[-1]})" for r in m.split(" or "))
+            for m in missing)
+        have = ", ".join(f"{c.topic} ({c.type})" for c in self.channels()) or "no channels at all"
+        roles_hint = " ".join(f"--topic {m.split(' or ')[0]}=/your/topic" for m in missing)
+        raise OmnifuseError(f"{self.path}: no {wanted} in this log; it has: {have}. Remap with {roles_hint}")
+
+    # -------------------------------------------------------------------------------------------- attachments
+    @property
+    def vehicle_toml(self) -> str | None:
+        for attachment in self.index.attachments:
+            if attachment.name == VEHICLE_ATTACHMENT:
+                return attachment.data.decode("utf-8", "replace")
+        return None
+
+    def vehicle(self, override: str | Path | None = None) -> Vehicle:
+        """``--vehicle`` when given, else the log's ``vehicle.toml`` attachment (else an error saying so)."""
+        if override is not None:
+            return load_vehicle(override)
+        text = self.vehicle_toml
+        if text is None:
+            raise OmnifuseError(f"{self.path}: has no {VEHICLE_ATTACHMENT} attachment; pass --vehicle V.toml")
+        return parse_vehicle(text, f"{self.path}:{VEHICLE_ATTACHMENT}")
+
+    @property
+    def metadata(self) -> dict[str, dict[str, str]]:
+        return {m.name: dict(m.metadata) for m in self.index.metadata}
+
+    @property
+    def attachments(self) -> list[mr.Attachment]:
+        return list(self.index.attachments)
+
+    # ------------------------------------------------------------------------------------------------ messages
+    def messages(self) -> Iterator[tuple[str, Message]]:
+        """``(role, message)`` for every readable message of a mapped topic, in log-time order.
+
+        Memory stays bounded (one chunk or two at a time). Afterwards :attr:`loss` says what was lost.
+        """
+        role_of = self._role_of_channel
+        decoders = {cid: DECODERS[TYPE_OF_ROLE[role]] for cid, role in role_of.items()}
+        undecodable = 0
+        read = 0
+        for _log_time, channel_id, data in self._walker.messages(lambda c: c.id in role_of):
+            try:
+                msg = decoders[channel_id](data)
+            except (CdrError, struct.error, ValueError, IndexError):
+                undecodable += 1
+                continue
+            read += 1
+            yield role_of[channel_id], msg
+        self.messages_read = read
+        self.loss = LossReport.from_index(self.index, sum(self.index.message_counts.values()), undecodable)
+
+    def raw_messages(self, wanted: Iterable[str] | None = None) -> Iterator[tuple[ChannelInfo, int, memoryview]]:
+        """(channel, log time, CDR bytes) of the given topics (all when None), in log-time order (for copying)."""
+        topics = None if wanted is None else set(wanted)
+        infos = {c.id: c for c in self.channels()}
+        for log_time, channel_id, data in self._walker.messages(lambda c: topics is None or c.topic in topics):
+            info = infos.get(channel_id)
+            if info is None:  # a channel first seen in this walk
+                infos = {c.id: c for c in self.channels()}
+                info = infos[channel_id]
+            yield info, log_time, data
+        self.loss = LossReport.from_index(self.index, sum(self.index.message_counts.values()))
+
+    def close(self) -> None:
+        self._walker.close()
+
+    def __enter__(self) -> LogReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _default_topics() -> Topics:
+    # omnifuse.config and omnifuse.estimator import each other: the estimator package must load first.
+    import omnifuse.estimator  # noqa: F401
+
+    return importlib.import_module("omnifuse.config").Topics()
+
+
+def read_log(path: str | Path, topics: Topics | None = None, roles: Iterable[str] = INPUT_ROLES) -> LogReader:
+    """Open ``path`` for reading by role (the interface the brief names); see :class:`LogReader`."""
+    return LogReader(path, topics, roles)

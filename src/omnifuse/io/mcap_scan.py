@@ -1,0 +1,453 @@
+"""Walk an MCAP file record by record: fast on a sound file, and recovering what is readable from a damaged one.
+
+Why not only ``mcap.reader``: its seeking reader yields nothing from a truncated file, and its non-seeking reader
+stops at the first damaged record and builds a Python object per message. This walker reads the data section in
+file order, decompresses one chunk at a time (bounded memory), hands out raw message bytes as memoryviews of the
+wanted channels only, and on damage
+
+- truncated file: decompresses the cut chunk as far as its bytes go and keeps every complete message in it;
+- a chunk whose CRC or compression is broken: drops that chunk (its bytes cannot be trusted), counts its messages
+  from the message index records that follow it, and carries on;
+- unreadable bytes (a broken record length): searches forward for the next plausible chunk and carries on.
+
+Every loss is recorded as a :class:`Damage` (where, how many bytes, how many messages when knowable). The rare
+records (schemas, channels, attachments, metadata, summary) are parsed with mcap's own record classes.
+
+Messages come out in log-time order: each chunk is sorted by log time and merged with what is pending from earlier
+chunks, releasing only messages older than every chunk not yet read (known from the summary's chunk indexes; for
+a file without summary, the next chunk's start time, which is exact for files written in time order).
+"""
+
+from __future__ import annotations
+
+import bisect
+import operator
+import struct
+import zlib
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from io import BytesIO
+from operator import itemgetter
+from pathlib import Path
+from typing import Any
+
+import zstandard
+from mcap import records as mr
+from mcap.data_stream import ReadDataStream
+
+from omnifuse.errors import OmnifuseError
+
+MAGIC = b"\x89MCAP0\r\n"
+OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_MESSAGE_INDEX, OP_CHUNK_INDEX = range(1, 9)
+OP_ATTACHMENT, OP_ATTACHMENT_INDEX, OP_STATISTICS, OP_METADATA, OP_METADATA_INDEX, OP_SUMMARY_OFFSET = range(9, 15)
+OP_DATA_END = 15
+_KNOWN_OPS = frozenset(range(1, 16))
+_REC = struct.Struct("<BQ")
+_MSG = struct.Struct("<HIQQ")             # channel id, sequence, log time, publish time
+_CHUNK_HEAD = struct.Struct("<QQQII")     # start, end, uncompressed size, uncompressed crc, compression length
+_U64 = struct.Struct("<Q")
+_FOOTER_LEN = 9 + 20
+_MAX_ATTACHMENT_KEPT = 16 * 1024 * 1024
+_SCAN_BLOCK = 1 << 20
+
+RawMessage = tuple[int, int, memoryview]
+"""(log time [ns], channel id, CDR bytes)."""
+
+
+@dataclass(slots=True)
+class Damage:
+    """One damaged or missing part of a file."""
+
+    offset: int
+    length: int                       # file bytes that could not be used
+    what: str
+    chunk: bool = False               # a chunk (message data) was affected, not only an index or the summary
+    messages_lost: int | None = None  # exact, where the file's own indexes say
+    messages_lost_estimate: int = 0   # best estimate (from sizes) where they cannot
+
+
+@dataclass
+class LogIndex:
+    """What is known about a file: from its summary when it has a sound one, else from walking it."""
+
+    path: str
+    file_size: int
+    schemas: dict[int, mr.Schema] = field(default_factory=dict)
+    channels: dict[int, mr.Channel] = field(default_factory=dict)
+    attachments: list[mr.Attachment] = field(default_factory=list)
+    metadata: list[mr.Metadata] = field(default_factory=list)
+    statistics: mr.Statistics | None = None
+    chunk_indexes: list[mr.ChunkIndex] = field(default_factory=list)
+    has_summary: bool = False
+    data_end: int = 0
+    damage: list[Damage] = field(default_factory=list)
+    message_counts: dict[int, int] = field(default_factory=dict)   # per channel, counted by the last walk
+    walked: bool = False
+
+    def schema_name(self, channel_id: int) -> str:
+        channel = self.channels[channel_id]
+        schema = self.schemas.get(channel.schema_id)
+        return schema.name if schema is not None else ""
+
+
+def _parse(cls: Any, content: bytes | memoryview) -> Any:
+    return cls.read(ReadDataStream(BytesIO(bytes(content))))
+
+
+class McapWalker:
+    """One MCAP file opened for walking. ``index`` holds what is known so far."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = str(path)
+        try:
+            self._file = open(path, "rb")  # noqa: SIM115 (closed in close())
+        except FileNotFoundError:
+            raise OmnifuseError(f"{path}: no such file") from None
+        except IsADirectoryError:
+            raise OmnifuseError(f"{path}: is a directory, not an MCAP file (a ROS 2 bag? pass the .mcap inside)")\
+                from None
+        except OSError as exc:
+            raise OmnifuseError(f"{path}: cannot read: {exc.strerror or exc}") from None
+        self._file.seek(0, 2)
+        size = self._file.tell()
+        self._file.seek(0)
+        head = self._file.read(8)
+        if head != MAGIC:
+            self._file.close()
+            what = "empty file" if size == 0 else "no MCAP magic at the start"
+            raise OmnifuseError(f"{path}: not an MCAP file ({what})")
+        self.index = LogIndex(self.path, size, data_end=size)
+        self._read_summary()
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> McapWalker:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ----------------------------------------------------------------------------------------------- summary
+    def _read_summary(self) -> None:
+        index, f = self.index, self._file
+        if index.file_size < 8 + _FOOTER_LEN + 8:
+            return
+        f.seek(index.file_size - 8 - _FOOTER_LEN)
+        tail = f.read(_FOOTER_LEN + 8)
+        if tail[-8:] != MAGIC or tail[0] != OP_FOOTER or _U64.unpack_from(tail, 1)[0] != 20:
+            return
+        summary_start, summary_offset_start, summary_crc = struct.unpack_from("<QQI", tail, 9)
+        footer_at = index.file_size - 8 - _FOOTER_LEN
+        if not 8 <= summary_start <= footer_at:
+            return
+        f.seek(summary_start)
+        data = f.read(footer_at - summary_start)
+        if summary_crc:
+            crc = zlib.crc32(struct.pack("<BQQQ", OP_FOOTER, 20, summary_start, summary_offset_start),
+                             zlib.crc32(data))
+            if crc != summary_crc:
+                return
+        try:
+            self._parse_summary(data)
+        except Exception:  # a summary that does not parse is as good as none: walk the file instead
+            index.schemas.clear(), index.channels.clear(), index.attachments.clear(), index.metadata.clear()
+            index.chunk_indexes.clear()
+            index.statistics = None
+            return
+        index.has_summary = True
+        index.data_end = summary_start
+
+    def _parse_summary(self, data: bytes) -> None:
+        index = self.index
+        attachment_refs, metadata_refs = [], []
+        pos = 0
+        while pos + 9 <= len(data):
+            op, length = _REC.unpack_from(data, pos)
+            content = data[pos + 9:pos + 9 + length]
+            if len(content) != length:
+                raise ValueError("summary record runs past the footer")
+            if op == OP_SCHEMA:
+                schema = _parse(mr.Schema, content)
+                index.schemas[schema.id] = schema
+            elif op == OP_CHANNEL:
+                channel = _parse(mr.Channel, content)
+                index.channels[channel.id] = channel
+            elif op == OP_STATISTICS:
+                index.statistics = _parse(mr.Statistics, content)
+            elif op == OP_CHUNK_INDEX:
+                index.chunk_indexes.append(_parse(mr.ChunkIndex, content))
+            elif op == OP_ATTACHMENT_INDEX:
+                attachment_refs.append(_parse(mr.AttachmentIndex, content))
+            elif op == OP_METADATA_INDEX:
+                metadata_refs.append(_parse(mr.MetadataIndex, content))
+            pos += 9 + length
+        index.chunk_indexes.sort(key=lambda c: c.chunk_start_offset)
+        for ref in attachment_refs:
+            if ref.data_size <= _MAX_ATTACHMENT_KEPT:
+                index.attachments.append(self._record_at(ref.offset, OP_ATTACHMENT, mr.Attachment))
+        for ref in metadata_refs:
+            index.metadata.append(self._record_at(ref.offset, OP_METADATA, mr.Metadata))
+
+    def _record_at(self, offset: int, opcode: int, cls: Any) -> Any:
+        self._file.seek(offset)
+        head = self._file.read(9)
+        op, length = _REC.unpack(head)
+        if op != opcode:
+            raise ValueError(f"expected record {opcode} at {offset}, found {op}")
+        return _parse(cls, self._file.read(length))
+
+    # ------------------------------------------------------------------------------------------------- walking
+    def messages(self, wanted: Callable[[mr.Channel], bool] | None = None) -> Iterator[RawMessage]:
+        """Every readable message of the channels ``wanted`` accepts (all when None), in log-time order.
+
+        Walking resets and refills ``index.damage`` and ``index.message_counts`` (all channels, wanted or not),
+        and fills the schemas, channels, attachments and metadata a file without summary carries.
+        """
+        index = self.index
+        index.damage = []
+        index.message_counts = {}
+        wanted_ids: set[int] = set()
+        decided: set[int] = set()
+
+        def accept(channel_id: int) -> bool:
+            if channel_id not in decided:
+                decided.add(channel_id)
+                channel = index.channels.get(channel_id)
+                if channel is not None and (wanted is None or wanted(channel)):
+                    wanted_ids.add(channel_id)
+            return channel_id in wanted_ids
+
+        thresholds = self._release_thresholds()
+        pending: list[RawMessage] = []
+        pending_times: list[int] = []
+        for release_before, batch in self._batches(accept, wanted_ids, thresholds):
+            cut = bisect.bisect_left(pending_times, release_before)
+            if cut:
+                yield from pending[:cut]
+            rest = pending[cut:]
+            times = [m[0] for m in batch]
+            if not rest and all(map(operator.le, times, times[1:])):
+                pending, pending_times = batch, times  # the common case: a chunk in time order after the last
+            else:
+                pending = sorted(rest + batch, key=itemgetter(0))
+                pending_times = [m[0] for m in pending]
+        yield from pending
+        index.walked = True
+
+    def _release_thresholds(self) -> dict[int, int]:
+        """Chunk offset -> the earliest start time of it and every later chunk (from the summary)."""
+        out: dict[int, int] = {}
+        earliest = 2**64
+        for chunk in reversed(self.index.chunk_indexes):
+            earliest = min(earliest, chunk.message_start_time)
+            out[chunk.chunk_start_offset] = earliest
+        return out
+
+    def _batches(self, accept: Callable[[int], bool], wanted_ids: set[int],
+                 thresholds: dict[int, int]) -> Iterator[tuple[int, list[RawMessage]]]:
+        """(release-before time, messages) per chunk (or per loose message), in file order."""
+        index, f = self.index, self._file
+        counts = index.message_counts
+        collect_meta = not index.has_summary
+        end = index.data_end
+        pos = 8
+        last_bad_chunk: Damage | None = None
+        while pos < end:
+            f.seek(pos)
+            head = f.read(9)
+            if len(head) < 9:
+                self._lost_tail(pos, "file ends inside a record header")
+                return
+            op, length = _REC.unpack(head)
+            if op not in _KNOWN_OPS or (op == OP_FOOTER and pos + 9 + length + 8 != index.file_size):
+                resume = self._resync(pos + 1)
+                index.damage.append(Damage(pos, resume - pos, f"unreadable bytes at offset {pos}", chunk=True))
+                last_bad_chunk = index.damage[-1]
+                pos = resume
+                continue
+            if pos + 9 + length > index.file_size:
+                content = f.read()
+                if op == OP_CHUNK:
+                    yield from self._chunk(memoryview(content), pos, accept, wanted_ids, thresholds, truncated=True)
+                else:
+                    self._lost_tail(pos, "file ends inside a record")
+                return
+            if op == OP_CHUNK:
+                batches = list(self._chunk(memoryview(f.read(length)), pos, accept, wanted_ids, thresholds))
+                last_bad_chunk = index.damage[-1] if index.damage and index.damage[-1].offset == pos else None
+                yield from batches
+            elif op == OP_MESSAGE_INDEX:
+                if last_bad_chunk is not None and last_bad_chunk.messages_lost is not None:
+                    # channel id u16, then a u32 byte length of (u64 time, u64 offset) pairs
+                    entries = struct.unpack_from("<HI", f.read(6))[1] // 16
+                    last_bad_chunk.messages_lost += entries
+            elif op == OP_MESSAGE:
+                content = f.read(length)
+                channel_id, _seq, log_time, _pub = _MSG.unpack_from(content)
+                counts[channel_id] = counts.get(channel_id, 0) + 1
+                if accept(channel_id):
+                    yield log_time, [(log_time, channel_id, memoryview(content)[22:])]
+            elif op in (OP_SCHEMA, OP_CHANNEL):
+                self._definition(op, f.read(length))
+            elif op == OP_ATTACHMENT and collect_meta:
+                if length <= _MAX_ATTACHMENT_KEPT + 1024:
+                    self._safely(lambda c: index.attachments.append(_parse(mr.Attachment, c)), f.read(length), pos)
+            elif op == OP_METADATA and collect_meta:
+                self._safely(lambda c: index.metadata.append(_parse(mr.Metadata, c)), f.read(length), pos)
+            elif op == OP_DATA_END:
+                if not index.has_summary:
+                    index.damage.append(Damage(pos, 0, "summary or footer missing or damaged; message data complete"))
+                return
+            pos += 9 + length
+        if not index.has_summary:
+            index.damage.append(Damage(end, 0, "file ends without a data-end record, summary or footer"))
+
+    def _safely(self, parse: Callable[[bytes], None], content: bytes, pos: int) -> None:
+        try:
+            parse(content)
+        except Exception:  # a damaged attachment or metadata record loses that record only
+            self.index.damage.append(Damage(pos, len(content) + 9, f"unreadable record at offset {pos}"))
+
+    def _definition(self, op: int, content: bytes | memoryview) -> None:
+        index = self.index
+        if op == OP_SCHEMA:
+            schema = _parse(mr.Schema, content)
+            index.schemas.setdefault(schema.id, schema)
+        else:
+            channel = _parse(mr.Channel, content)
+            index.channels.setdefault(channel.id, channel)
+
+    def _lost_tail(self, pos: int, what: str) -> None:
+        self.index.damage.append(Damage(pos, self.index.file_size - pos, f"{what} at offset {pos}"))
+
+    def _chunk(self, content: memoryview, pos: int, accept: Callable[[int], bool], wanted_ids: set[int],
+               thresholds: dict[int, int], truncated: bool = False) -> Iterator[tuple[int, list[RawMessage]]]:
+        index = self.index
+        damage = Damage(pos, len(content) + 9, "", chunk=True)
+        try:
+            start, _end, usize, crc, clen = _CHUNK_HEAD.unpack_from(content)
+            compression = bytes(content[32:32 + clen]).decode()
+            (rlen,) = _U64.unpack_from(content, 32 + clen)
+            body = content[40 + clen:40 + clen + rlen]
+        except (struct.error, UnicodeDecodeError):
+            damage.what = f"chunk at offset {pos}: " + ("header cut off" if truncated else "bad header")
+            index.damage.append(damage)
+            return
+        data, problem = _decompress(compression, body, usize, complete=not truncated)
+        if problem is None and not truncated and crc and zlib.crc32(data) != crc:
+            problem = "CRC mismatch"
+        if problem is not None and not truncated:
+            damage.what = f"chunk at offset {pos}: {problem}; dropped"
+            damage.messages_lost = 0   # counted from the message index records that follow it
+            damage.messages_lost_estimate = 0
+            index.damage.append(damage)
+            return
+        batch, parsed_bytes, total = self._chunk_records(memoryview(data), accept, wanted_ids)
+        if truncated:
+            # Only estimates are possible: the cut chunk's message index went with the rest of the file.
+            per_message = parsed_bytes / total if total else 0.0
+            damage.what = (f"file cut inside the chunk at offset {pos}: kept its first {total} messages" +
+                           (f" ({problem})" if problem else ""))
+            used = round(len(body) * parsed_bytes / len(data)) if data else 0
+            damage.length = max(0, len(content) + 9 - used)
+            damage.messages_lost_estimate = round(max(0, usize - parsed_bytes) / per_message) if per_message else 0
+            index.damage.append(damage)
+        release_before = thresholds.get(pos, start)
+        if batch:
+            yield release_before, batch
+
+    def _chunk_records(self, data: memoryview, accept: Callable[[int], bool],
+                       wanted_ids: set[int]) -> tuple[list[RawMessage], int, int]:
+        """The wanted messages of a chunk's records, how many bytes of complete records it held, how many messages."""
+        counts = self.index.message_counts
+        rec_unpack, msg_unpack = _REC.unpack_from, _MSG.unpack_from
+        out: list[RawMessage] = []
+        size = len(data)
+        pos = total = 0
+        while pos + 9 <= size:
+            op, length = rec_unpack(data, pos)
+            start = pos + 9
+            end = start + length
+            if end > size:
+                break
+            if op == OP_MESSAGE:
+                channel_id, _seq, log_time, _pub = msg_unpack(data, start)
+                counts[channel_id] = counts.get(channel_id, 0) + 1
+                total += 1
+                if channel_id in wanted_ids or accept(channel_id):
+                    out.append((log_time, channel_id, data[start + 22:end]))
+            elif op in (OP_SCHEMA, OP_CHANNEL):
+                self._definition(op, data[start:end])
+            pos = end
+        return out, pos, total
+
+    def _resync(self, start: int) -> int:
+        """The offset of the next plausible chunk (or data-end record) at or after ``start``, else the file end."""
+        f, size = self._file, self.index.data_end
+        pos = start
+        while pos < size:
+            f.seek(pos)
+            block = f.read(_SCAN_BLOCK + 64)
+            if not block:
+                break
+            i = 0
+            while True:
+                hits = [j for j in (block.find(b"\x06", i), block.find(b"\x0f", i)) if 0 <= j < _SCAN_BLOCK]
+                if not hits:
+                    break
+                j = min(hits)
+                if self._plausible(pos + j):
+                    return pos + j
+                i = j + 1
+            pos += _SCAN_BLOCK
+        return size
+
+    def _plausible(self, pos: int) -> bool:
+        f, size = self._file, self.index.file_size
+        f.seek(pos)
+        head = f.read(9 + 40 + 4)
+        if len(head) < 9:
+            return False
+        op, length = _REC.unpack_from(head)
+        if op == OP_DATA_END:
+            return length == 4
+        if pos + 9 + length > size or len(head) < 9 + 40:
+            return False
+        start, end, usize, _crc, clen = _CHUNK_HEAD.unpack_from(head, 9)
+        if clen not in (0, 3, 4) or start > end or usize > 1 << 34:
+            return False
+        compression = head[9 + 32:9 + 32 + clen]
+        if compression not in (b"", b"lz4", b"zstd"):
+            return False
+        f.seek(pos + 9 + 32 + clen)
+        (rlen,) = _U64.unpack(f.read(8))
+        return rlen == length - 40 - clen
+
+
+def _decompress(compression: str, body: memoryview, usize: int, complete: bool) -> tuple[bytes, str | None]:
+    """Decompressed chunk records and a problem (None when fine). A truncated body gives what it holds."""
+    if compression == "":
+        return bytes(body), None
+    if compression == "zstd":
+        if complete:
+            try:
+                return zstandard.ZstdDecompressor().decompress(body, max_output_size=usize), None
+            except zstandard.ZstdError as exc:
+                return b"", f"zstd: {exc}"
+        try:
+            return zstandard.ZstdDecompressor().decompressobj().decompress(bytes(body)), None
+        except zstandard.ZstdError as exc:
+            return b"", f"zstd: {exc}"
+    if compression == "lz4":
+        try:
+            import lz4.frame
+        except ImportError:
+            return b"", "lz4 compression needs the lz4 package (pip install lz4)"
+        try:
+            if complete:
+                return lz4.frame.decompress(bytes(body)), None
+            return lz4.frame.LZ4FrameDecompressor().decompress(bytes(body)), None
+        except RuntimeError as exc:
+            return b"", f"lz4: {exc}"
+    return b"", f"unknown compression {compression!r}"

@@ -1,0 +1,159 @@
+"""read_log: roles through remappable topics, log-time order, helpful errors, and recovery of damaged files."""
+
+from __future__ import annotations
+
+import random
+from pathlib import Path
+
+import pytest
+from logs_testdata import motion_messages, paper_vehicle, write_motion_log
+from test_mcap_writer import write_with_rosbags
+
+from omnifuse.config import Topics
+from omnifuse.errors import OmnifuseError
+from omnifuse.io.mcap_reader import read_log
+from omnifuse.io.mcap_writer import LogWriter
+from omnifuse.io.topics import apply_topic_overrides
+from omnifuse.messages import ROLE_GROUND_TRUTH, ROLE_IMU, ROLE_JOINT_STATES
+
+DURATION = 4.0
+EXPECTED = 4 * 200 + 1 + 2 * (4 * 100 + 1)
+
+
+@pytest.fixture(scope="module")
+def log(tmp_path_factory) -> Path:
+    return write_motion_log(tmp_path_factory.mktemp("r") / "motion.mcap", duration_s=DURATION, chunk_size=8192)
+
+
+def test_reads_every_role_in_log_time_order(log):
+    reader = read_log(log)
+    got = list(reader.messages())
+    stamps = [m.stamp_ns for _, m in got]
+    assert stamps == sorted(stamps)
+    expected = {(t, m.stamp_ns): m for t, m in motion_messages(paper_vehicle(), DURATION)}
+    role_topic = {ROLE_IMU: "/imu", ROLE_JOINT_STATES: "/joint_states", ROLE_GROUND_TRUTH: "/ground_truth/odom"}
+    assert len(got) == EXPECTED
+    assert all(expected[(role_topic[r], m.stamp_ns)] == m for r, m in got)
+    assert not reader.loss.damaged
+    assert reader.vehicle() == paper_vehicle()
+    assert reader.metadata["test"]["motion"].startswith("forward")
+
+
+def test_topics_are_remappable(tmp_path):
+    path = write_motion_log(tmp_path / "m.mcap", 1.0, topics={"/imu": "/my/imu", "/joint_states": "/tracks"})
+    topics = apply_topic_overrides(Topics(), ["imu=/my/imu", "joint_states=/tracks"])
+    reader = read_log(path, topics)
+    roles = {r for r, _ in reader.messages()}
+    assert roles == {ROLE_IMU, ROLE_JOINT_STATES, ROLE_GROUND_TRUTH}
+    default = read_log(path)
+    assert default.skipped == {"/my/imu": "sensor_msgs/msg/Imu", "/tracks": "sensor_msgs/msg/JointState"}
+    with pytest.raises(OmnifuseError) as err:
+        default.require(ROLE_IMU, any_of=(ROLE_JOINT_STATES, "wheel_odom"))
+    assert "/my/imu (sensor_msgs/msg/Imu)" in str(err.value) and "/tracks" in str(err.value)
+    assert "--topic imu=" in str(err.value)
+
+
+def test_bad_topic_override_is_a_clear_error():
+    with pytest.raises(OmnifuseError, match="ROLE=TOPIC"):
+        apply_topic_overrides(Topics(), ["gyro=/x"])
+    with pytest.raises(OmnifuseError, match="start with"):
+        apply_topic_overrides(Topics(), ["imu=x"])
+
+
+def test_topic_with_the_wrong_type_names_both(tmp_path):
+    path = tmp_path / "wrong.mcap"
+    js = next(m for t, m in motion_messages(paper_vehicle(), 0.01) if t == "/joint_states")
+    with LogWriter(path) as w:
+        w.write("/imu", js)
+    with pytest.raises(OmnifuseError, match=r"/imu .*JointState.*expects sensor_msgs/msg/Imu"):
+        read_log(path)
+
+
+def test_no_vehicle_attachment_asks_for_one(tmp_path):
+    path = write_motion_log(tmp_path / "nv.mcap", 0.2, with_vehicle=False)
+    with pytest.raises(OmnifuseError, match=r"no vehicle\.toml attachment; pass --vehicle"):
+        read_log(path).vehicle()
+    assert read_log(path).vehicle(Path(__file__).resolve().parents[2] / "datasets/vehicles/paper-omnitrack.toml")
+
+
+def test_reads_a_bag_rosbags_wrote(tmp_path):
+    path = write_with_rosbags(tmp_path / "bag", 1.0)
+    got = list(read_log(path).messages())
+    expected = sorted(motion_messages(paper_vehicle(), 1.0), key=lambda tm: tm[1].stamp_ns)
+    assert [m for _, m in got] == [m for _, m in expected]
+
+
+def test_not_an_mcap_file(tmp_path):
+    for content, what in ((b"", "empty file"), (b"hello world, not a log", "no MCAP magic")):
+        path = tmp_path / "x.mcap"
+        path.write_bytes(content)
+        with pytest.raises(OmnifuseError, match=what):
+            read_log(path)
+    with pytest.raises(OmnifuseError, match="no such file"):
+        read_log(tmp_path / "missing.mcap")
+
+
+def _count(path: Path) -> tuple[int, object]:
+    reader = read_log(path)
+    n = sum(1 for _ in reader.messages())
+    return n, reader.loss
+
+
+def test_truncated_at_many_offsets_yields_what_is_readable_monotonically(log, tmp_path):
+    data = log.read_bytes()
+    offsets = sorted({*range(0, len(data), max(1, len(data) // 60)), len(data) - 1, len(data) - 30, 9, 200})
+    previous = -1
+    for cut in offsets:
+        path = tmp_path / "cut.mcap"
+        path.write_bytes(data[:cut])
+        if cut < 8:
+            with pytest.raises(OmnifuseError, match="not an MCAP file"):
+                read_log(path)
+            continue
+        n, loss = _count(path)
+        assert n >= previous, f"cut at {cut}: {n} < {previous}"
+        previous = n
+        assert loss.damaged
+        assert n + (loss.messages_lost_estimate or 0) <= EXPECTED
+    assert previous >= EXPECTED - 200   # the last chunk at most
+
+
+def test_corrupt_chunk_in_the_middle_loses_that_chunk_only(log, tmp_path):
+    data = bytearray(log.read_bytes())
+    reader = read_log(log)
+    chunks = reader.index.chunk_indexes
+    victim = chunks[len(chunks) // 2]
+    inside = victim.chunk_start_offset + victim.chunk_length // 2
+    data[inside:inside + 16] = bytes(random.Random(1).randrange(256) for _ in range(16))
+    path = tmp_path / "corrupt.mcap"
+    path.write_bytes(bytes(data))
+    n, loss = _count(path)
+    assert loss.chunks_damaged == 1
+    assert loss.messages_lost is not None and loss.messages_lost > 0
+    assert n + loss.messages_lost == EXPECTED
+
+
+def test_garbage_record_header_is_skipped_to_the_next_chunk(log, tmp_path):
+    data = bytearray(log.read_bytes())
+    chunks = read_log(log).index.chunk_indexes
+    victim = chunks[3]
+    data[victim.chunk_start_offset:victim.chunk_start_offset + 9] = b"\xff" * 9
+    path = tmp_path / "garbage.mcap"
+    path.write_bytes(bytes(data))
+    n, loss = _count(path)
+    assert loss.chunks_damaged >= 1
+    assert EXPECTED - 300 < n < EXPECTED
+    assert n + loss.messages_lost == EXPECTED
+
+
+def test_out_of_order_chunks_are_merged_into_log_time_order(tmp_path):
+    path = tmp_path / "ooo.mcap"
+    msgs = list(motion_messages(paper_vehicle(), 2.0))
+    # interleave two halves: chunks overlap in time
+    half = len(msgs) // 2
+    order = [m for pair in zip(msgs[half:], msgs[:half], strict=False) for m in pair]
+    with LogWriter(path, chunk_size=2048) as w:
+        for topic, msg in order:
+            w.write(topic, msg)
+    stamps = [m.stamp_ns for _, m in read_log(path).messages()]
+    assert stamps == sorted(stamps) and len(stamps) == len(order)
