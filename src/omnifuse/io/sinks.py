@@ -1,0 +1,88 @@
+"""Sinks for :func:`omnifuse.runner.run`: estimates into an MCAP file, trajectories into memory for metrics."""
+
+from __future__ import annotations
+
+from array import array
+
+from omnifuse.estimator import Estimate
+from omnifuse.geometry import yaw_from_quat
+from omnifuse.io.mcap_writer import LogWriter
+from omnifuse.messages import ROLE_GROUND_TRUTH, Message, Odometry, TFMessage, TransformStamped
+from omnifuse.metrics import Trajectory
+
+
+def odometry_to_tf(odom: Odometry) -> TFMessage:
+    """The /tf message of an odometry pose (``frame_id`` -> ``child_frame_id``)."""
+    return TFMessage((TransformStamped(odom.stamp_ns, odom.frame_id, odom.child_frame_id, odom.position,
+                                       odom.orientation),))
+
+
+class McapSink:
+    """Writes each estimate as ``nav_msgs/Odometry`` on ``estimate_topic`` and ``odom -> base_link`` on ``tf_topic``.
+
+    ``copy_roles`` maps input roles to the topics they are copied to (``--with-input``, and the ground truth so
+    that ``omnifuse evaluate`` works on the output). The writer is closed with the sink.
+    """
+
+    def __init__(self, writer: LogWriter, estimate_topic: str = "/omnifuse/odom", tf_topic: str = "/tf",
+                 copy_roles: dict[str, str] | None = None) -> None:
+        self.writer = writer
+        self.estimate_topic = estimate_topic
+        self.tf_topic = tf_topic
+        self.copy_roles = copy_roles or {}
+
+    def on_input(self, role: str, msg: Message) -> None:
+        topic = self.copy_roles.get(role)
+        if topic is not None:
+            self.writer.write(topic, msg)
+
+    def on_estimate(self, estimate: Estimate) -> None:
+        odom = estimate.to_odometry()
+        self.writer.write(self.estimate_topic, odom)
+        self.writer.write(self.tf_topic, odometry_to_tf(odom))
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+class PoseRecorder:
+    """Planar poses (stamp, x, y, yaw) in compact arrays: 32 bytes a pose."""
+
+    def __init__(self) -> None:
+        self.stamps = array("q")
+        self.x = array("d")
+        self.y = array("d")
+        self.yaw = array("d")
+
+    def add(self, stamp_ns: int, x: float, y: float, yaw: float) -> None:
+        self.stamps.append(stamp_ns)
+        self.x.append(x)
+        self.y.append(y)
+        self.yaw.append(yaw)
+
+    def add_odometry(self, odom: Odometry) -> None:
+        self.add(odom.stamp_ns, odom.position[0], odom.position[1], yaw_from_quat(odom.orientation))
+
+    def __len__(self) -> int:
+        return len(self.stamps)
+
+    def trajectory(self) -> Trajectory:
+        return Trajectory.from_lists(self.stamps, self.x, self.y, self.yaw)
+
+
+class TrajectorySink:
+    """Keeps the estimated trajectory and the ground truth (where the log has it) for metrics and plots."""
+
+    def __init__(self) -> None:
+        self.estimate = PoseRecorder()
+        self.truth = PoseRecorder()
+
+    def on_input(self, role: str, msg: Message) -> None:
+        if role == ROLE_GROUND_TRUTH and isinstance(msg, Odometry):
+            self.truth.add_odometry(msg)
+
+    def on_estimate(self, estimate: Estimate) -> None:
+        self.estimate.add(estimate.stamp_ns, estimate.x, estimate.y, estimate.yaw)
+
+    def close(self) -> None:
+        pass

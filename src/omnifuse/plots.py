@@ -1,0 +1,76 @@
+"""PNG plots of an evaluation (matplotlib, Agg backend): trajectories overlaid, position and yaw error over time."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from omnifuse.errors import OmnifuseError
+from omnifuse.metrics import Trajectory, align_se2, associate
+
+
+def plot_evaluation(estimate: Trajectory, truth: Trajectory, metrics: dict, path: str | Path,
+                    title: str = "", align: bool = False) -> Path:
+    """Write a three-panel PNG: x-y paths (truth, estimate), position error [m] and yaw error [deg] over time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    est, tru = associate(estimate, truth)
+    if align:
+        est = align_se2(est, tru)
+    t = (est.stamps_ns - truth.stamps_ns[0]) * 1e-9
+    pos_err = np.hypot(est.x - tru.x, est.y - tru.y)
+    yaw_err = np.degrees(np.angle(np.exp(1j * (est.yaw - tru.yaw))))
+
+    fig = plt.figure(figsize=(12, 6.5), layout="constrained")
+    grid = fig.add_gridspec(2, 2, width_ratios=[1.15, 1])
+    ax_xy = fig.add_subplot(grid[:, 0])
+    ax_pos = fig.add_subplot(grid[0, 1])
+    ax_yaw = fig.add_subplot(grid[1, 1], sharex=ax_pos)
+
+    ax_xy.plot(truth.x, truth.y, color="black", lw=2.0, label="ground truth")
+    ax_xy.plot(est.x, est.y, color="tab:orange", lw=1.3, label="estimate" + (" (SE(2)-aligned)" if align else ""))
+    ax_xy.plot(truth.x[0], truth.y[0], "o", color="tab:green", ms=8, label="start")
+    ax_xy.plot(truth.x[-1], truth.y[-1], "s", color="black", ms=7, label="truth end")
+    ax_xy.plot(est.x[-1], est.y[-1], "s", color="tab:orange", ms=7, label="estimate end")
+    ax_xy.set_aspect("equal", adjustable="datalim")
+    ax_xy.set_xlabel("x in odom [m]")
+    ax_xy.set_ylabel("y in odom [m]")
+    ax_xy.grid(True, alpha=0.3)
+    ax_xy.legend(loc="best", fontsize=9)
+
+    ate = metrics.get("ate_rmse_m")
+    ax_pos.plot(t, pos_err, color="tab:red", lw=1.2)
+    if ate is not None:
+        ax_pos.axhline(ate, color="tab:red", ls="--", lw=0.8, label=f"ATE RMSE {ate:.3f} m")
+        ax_pos.legend(loc="upper left", fontsize=9)
+    ax_pos.set_ylabel("position error [m]")
+    ax_pos.grid(True, alpha=0.3)
+
+    yaw_rmse = metrics.get("yaw_rmse_deg")
+    ax_yaw.plot(t, yaw_err, color="tab:blue", lw=1.2)
+    ax_yaw.axhline(0.0, color="black", lw=0.6)
+    if yaw_rmse is not None:
+        ax_yaw.plot([], [], " ", label=f"yaw RMSE {yaw_rmse:.2f} deg")
+        ax_yaw.legend(loc="upper left", fontsize=9)
+    ax_yaw.set_ylabel("yaw error [deg]")
+    ax_yaw.set_xlabel("time since start of truth [s]")
+    ax_yaw.grid(True, alpha=0.3)
+
+    final = metrics.get("final_error_m")
+    pct = metrics.get("final_error_percent")
+    summary = f"final error {final:.3f} m" if final is not None else ""
+    if pct is not None:
+        summary += f" ({pct:.2f} % of {metrics.get('path_length_m', 0):.1f} m)"
+    fig.suptitle(f"{title}   {summary}".strip(), fontsize=11)
+    out = Path(path)
+    try:
+        fig.savefig(out, dpi=110)
+    except OSError as exc:
+        raise OmnifuseError(f"{out}: cannot write the plot: {exc.strerror or exc}") from None
+    finally:
+        plt.close(fig)
+    return out

@@ -1,0 +1,94 @@
+"""Drive measurements through the one pipeline to the sinks: shared by replay (source: a log) and live (UDP).
+
+::
+
+    summary = run(source, Pipeline(vehicle, config), [McapSink(...), TrajectorySink()])
+
+``source`` yields ``(role, message)`` (roles from :mod:`omnifuse.messages`); every message goes to every sink's
+``on_input`` (so a sink can copy inputs or collect the ground truth), and every role but the ground truth goes to
+the pipeline (truth must never reach the estimate). Each estimate the pipeline returns goes to every sink's
+``on_estimate``; at the end the pipeline is drained with ``finish()`` and the sinks are closed, also when the
+source fails or the user interrupts, so nothing recorded is lost.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from typing import Any, Protocol
+
+from omnifuse.estimator import Estimate, Pipeline
+from omnifuse.messages import ROLE_GROUND_TRUTH, Message
+
+PROGRESS_EVERY = 4096
+"""Messages between progress callbacks (a clock read per message would cost more than the check)."""
+
+
+class Sink(Protocol):
+    """Where inputs and estimates go: an MCAP file, Rerun, a socket, a list in a test."""
+
+    def on_input(self, role: str, msg: Message) -> None: ...
+
+    def on_estimate(self, estimate: Estimate) -> None: ...
+
+    def close(self) -> None: ...
+
+
+Progress = Callable[[int, int], None]
+"""Called as ``progress(messages_so_far, latest_stamp_ns)`` every :data:`PROGRESS_EVERY` messages."""
+
+
+def run(source: Iterable[tuple[str, Message]], pipeline: Pipeline, sinks: list[Sink],
+        progress: Progress | None = None) -> dict[str, Any]:
+    """Feed every message of ``source`` through ``pipeline`` to ``sinks``; return a JSON-able summary.
+
+    The summary has ``inputs`` (count per role), ``estimates``, ``first_stamp_ns``/``last_stamp_ns`` (of the
+    inputs), ``wall_time_s``, ``final_pose`` (``x``, ``y``, ``yaw`` of the last estimate, or None) and the
+    pipeline's own ``summary()`` under ``pipeline``.
+    """
+    counts: dict[str, int] = {}
+    estimates = 0
+    last: Estimate | None = None
+    first_stamp: int | None = None
+    last_stamp: int | None = None
+    start = time.perf_counter()
+    n = 0
+
+    def deliver(batch: list[Estimate]) -> None:
+        nonlocal estimates, last
+        for estimate in batch:
+            for sink in sinks:
+                sink.on_estimate(estimate)
+        if batch:
+            estimates += len(batch)
+            last = batch[-1]
+
+    try:
+        for role, msg in source:
+            n += 1
+            counts[role] = counts.get(role, 0) + 1
+            stamp = msg.stamp_ns
+            if first_stamp is None:
+                first_stamp = stamp
+            last_stamp = stamp
+            for sink in sinks:
+                sink.on_input(role, msg)
+            if role != ROLE_GROUND_TRUTH:
+                batch = pipeline.push(role, msg)
+                if batch:
+                    deliver(batch)
+            if progress is not None and n % PROGRESS_EVERY == 0:
+                progress(n, stamp)
+        deliver(pipeline.finish())
+    finally:
+        for sink in sinks:
+            sink.close()
+    return {
+        "inputs": counts,
+        "estimates": estimates,
+        "first_stamp_ns": first_stamp,
+        "last_stamp_ns": last_stamp,
+        "wall_time_s": time.perf_counter() - start,
+        "final_pose": None if last is None else {"x": last.x, "y": last.y, "yaw": last.yaw},
+        "pipeline": pipeline.summary(),
+    }
