@@ -117,7 +117,19 @@ class McapWalker:
             what = "empty file" if size == 0 else "no MCAP magic at the start"
             raise OmnifuseError(f"{path}: not an MCAP file ({what})")
         self.index = LogIndex(self.path, size, data_end=size)
+        self._skip = 22
+        self.profile = self._read_profile()
         self._read_summary()
+
+    def _read_profile(self) -> str:
+        """The header record's profile (``ros2`` for ROS 2 logs), or "" when unreadable."""
+        head = self._file.read(9)
+        try:
+            op, length = _REC.unpack(head)
+            header = _parse(mr.Header, self._file.read(min(length, 4096))) if op == OP_HEADER else None
+        except Exception:  # a damaged header record: the profile is only informative
+            return ""
+        return header.profile if header is not None else ""
 
     def close(self) -> None:
         self._file.close()
@@ -198,8 +210,12 @@ class McapWalker:
         return _parse(cls, self._file.read(length))
 
     # ------------------------------------------------------------------------------------------------- walking
-    def messages(self, wanted: Callable[[mr.Channel], bool] | None = None) -> Iterator[RawMessage]:
+    def messages(self, wanted: Callable[[mr.Channel], bool] | None = None,
+                 with_header: bool = False) -> Iterator[RawMessage]:
         """Every readable message of the channels ``wanted`` accepts (all when None), in log-time order.
+
+        The bytes are the message's data, or with ``with_header`` the whole message record (channel id u16,
+        sequence u32, log time u64, publish time u64, data), for copying a message exactly.
 
         Walking resets and refills ``index.damage`` and ``index.message_counts`` (all channels, wanted or not),
         and fills the schemas, channels, attachments and metadata a file without summary carries.
@@ -221,6 +237,7 @@ class McapWalker:
         thresholds = self._release_thresholds()
         pending: list[RawMessage] = []
         pending_times: list[int] = []
+        self._skip = 0 if with_header else 22
         for release_before, batch in self._batches(accept, wanted_ids, thresholds):
             cut = bisect.bisect_left(pending_times, release_before)
             if cut:
@@ -287,7 +304,7 @@ class McapWalker:
                 channel_id, _seq, log_time, _pub = _MSG.unpack_from(content)
                 counts[channel_id] = counts.get(channel_id, 0) + 1
                 if accept(channel_id):
-                    yield log_time, [(log_time, channel_id, memoryview(content)[22:])]
+                    yield log_time, [(log_time, channel_id, memoryview(content)[self._skip:])]
             elif op in (OP_SCHEMA, OP_CHANNEL):
                 self._definition(op, f.read(length))
             elif op == OP_ATTACHMENT and collect_meta:
@@ -365,6 +382,7 @@ class McapWalker:
         out: list[RawMessage] = []
         size = len(data)
         pos = total = 0
+        skip = self._skip
         while pos + 9 <= size:
             op, length = rec_unpack(data, pos)
             start = pos + 9
@@ -376,7 +394,7 @@ class McapWalker:
                 counts[channel_id] = counts.get(channel_id, 0) + 1
                 total += 1
                 if channel_id in wanted_ids or accept(channel_id):
-                    out.append((log_time, channel_id, data[start + 22:end]))
+                    out.append((log_time, channel_id, data[start + skip:end]))
             elif op in (OP_SCHEMA, OP_CHANNEL):
                 self._definition(op, data[start:end])
             pos = end

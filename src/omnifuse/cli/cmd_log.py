@@ -1,0 +1,86 @@
+"""``omnifuse log info FILE`` and ``omnifuse log recover IN OUT``: inspect a log; rescue a damaged one."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from omnifuse.cli.output import add_json_flag, emit
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("log", help="inspect an MCAP log, or recover a damaged one",
+                                   description="Inspect or recover MCAP logs (any channels, ROS 2 or not).")
+    sub = parser.add_subparsers(title="actions", metavar="ACTION", required=True, parser_class=type(parser))
+    info = sub.add_parser("info", help="channels, types, counts, rates, duration, gaps, attachments, metadata",
+                          description="Describe a log. Works on a truncated or damaged file: it reports what is "
+                          "readable and counts what was lost.")
+    info.add_argument("file", metavar="FILE.mcap")
+    add_json_flag(info)
+    info.set_defaults(run=run_info)
+    rec = sub.add_parser("recover", help="copy everything readable from a damaged log into a complete new file",
+                         description="Read a truncated or damaged MCAP (e.g. a recording cut by a crash or a full "
+                         "disk) as far as it goes and write every readable message, exactly, with its schemas, "
+                         "channels, attachments and metadata, into a valid file; report what was lost.")
+    rec.add_argument("input", metavar="IN.mcap")
+    rec.add_argument("output", metavar="OUT.mcap")
+    add_json_flag(rec)
+    rec.set_defaults(run=run_recover)
+
+
+def _loss_warning(path: str, loss: dict[str, Any]) -> None:
+    from omnifuse.io.mcap_reader import LossReport
+
+    line = LossReport(**loss).warning(path)
+    if line:
+        print(f"omnifuse: warning: {line}", file=sys.stderr)
+
+
+def _fmt(value: float | None, fmt: str) -> str:
+    return "-" if value is None else format(value, fmt)
+
+
+def run_info(args: argparse.Namespace) -> int:
+    from omnifuse.io.log_info import log_info
+
+    info = log_info(args.file)
+    _loss_warning(args.file, info["loss"])
+    lines = [f"{info['file']}: {info['size_bytes']} bytes, profile {info['profile'] or '-'}, {info['messages']} "
+             f"messages over {info['duration_s']:.3f} s"
+             + (f", {info['chunks']} chunks ({', '.join(info['compression'])})" if info["chunks"] is not None else
+                ", no summary (unfinished or damaged file)")]
+    width = max([len(c["topic"]) for c in info["channels"]] + [5])
+    type_width = max([len(c["type"]) for c in info["channels"]] + [4])
+    lines.append(f"  {'topic':<{width}}  {'type':<{type_width}}  {'count':>8}  {'rate Hz':>8}  {'max gap s':>9}  gaps")
+    for c in info["channels"]:
+        lines.append(f"  {c['topic']:<{width}}  {c['type']:<{type_width}}  {c['count']:>8}  "
+                     f"{_fmt(c['rate_hz'], '8.2f')}  {_fmt(c['max_interval_s'], '9.3f')}  {c['gaps']}"
+                     + ("".join(f"  [{g['length_s']:.3f} s at {g['at_s']:.2f} s]" for g in c["longest_gaps"][:3])))
+    for a in info["attachments"]:
+        lines.append(f"attachment {a['name']} ({a['media_type']}, {a['size_bytes']} bytes)")
+    for name, values in info["metadata"].items():
+        shown = ", ".join(f"{k}={_short(v)}" for k, v in values.items())
+        lines.append(f"metadata {name}: {shown}")
+    emit(info, args.json, "\n".join(lines))
+    return 0
+
+
+def _short(value: str, limit: int = 60) -> str:
+    flat = value.replace("\n", " ")
+    return flat if len(flat) <= limit else flat[:limit - 3] + "..."
+
+
+def run_recover(args: argparse.Namespace) -> int:
+    from omnifuse.io.recover import recover
+
+    result = recover(args.input, args.output)
+    loss = result["loss"]
+    _loss_warning(args.input, loss)
+    lost = (f"{loss['messages_lost']} messages lost" if loss["messages_lost"] is not None
+            else f"about {loss['messages_lost_estimate']} messages lost")
+    text = (f"recovered {result['messages']} messages on {result['channels']} channels, {result['attachments']} "
+            f"attachment(s), {result['metadata']} metadata record(s) into {args.output}; {lost}, "
+            f"{loss['chunks_damaged']} chunk(s) damaged, {loss['bytes_lost']} bytes unreadable")
+    emit(result, args.json, text)
+    return 0
