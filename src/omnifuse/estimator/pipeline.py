@@ -1,16 +1,20 @@
 """The one pipeline shared by replay and live: measurements in (any order), estimates out.
 
-PLACEHOLDER (foundation): dead reckoning from the tracks' forward kinematics with gyro yaw rate, so that the
-log, simulation and live layers can be built against the final API. The estimator issue replaces the inside
-with the EKF; the API below stays:
-
-    pipeline = Pipeline(vehicle, config)
-    for role, msg in source:                 # role: omnifuse.messages.ROLE_*
+    pipeline = Pipeline(vehicle, config)          # config: omnifuse.config.Config (None = defaults)
+    for role, msg in source:                      # role: omnifuse.messages.ROLE_*
         for estimate in pipeline.push(role, msg):
             sink(estimate)
-    for estimate in pipeline.finish():       # drains the reordering window
+    for estimate in pipeline.finish():            # drains the reordering window
         sink(estimate)
-    pipeline.summary()                       # JSON-able counts: processed, rejected, ...
+    pipeline.summary()                            # JSON-able counts: received, applied, rejected, gated, ...
+
+    Pipeline(vehicle, config, record=True) ... pipeline.smoothed()   # RTS-smoothed estimates (offline replay)
+
+Inside: a :class:`~omnifuse.estimator.ordering.ReorderQueue` puts measurements in stamp order; each one is
+checked and converted (:mod:`omnifuse.estimator.inputs`), the filter (:mod:`omnifuse.estimator.ekf`, or the UKF)
+is predicted to its stamp and updated through its measurement model (:mod:`omnifuse.estimator.models`), with
+Mahalanobis gating per sensor. Estimates come on a fixed grid of measurement time (``estimate_rate_hz``), or
+after every velocity measurement when that is 0. Diagnostics names: docs/estimator.md.
 """
 
 from __future__ import annotations
@@ -22,10 +26,31 @@ from typing import Any
 import numpy as np
 
 from omnifuse.config import Config
+from omnifuse.errors import OmnifuseError
+from omnifuse.estimator.ekf import EkfCore
+from omnifuse.estimator.inputs import GravityCheck, ImuDecoder, JointDecoder, decode_twist
+from omnifuse.estimator.models import gyro_jacobian, twist_jacobian, yaw_jacobian
+from omnifuse.estimator.ordering import TIME_RESET, ReorderQueue
+from omnifuse.estimator.smoother import Node, rts_smooth
+from omnifuse.estimator.state import GYRO_BIAS, SLIP, STATE_NAMES, YAW, initial_state, noise_densities
 from omnifuse.geometry import quat_from_rpy, wrap_angle
-from omnifuse.kinematics import forward, motor_rates_to_track_speeds
-from omnifuse.messages import ROLE_IMU, ROLE_JOINT_STATES, Imu, JointState, Message, Odometry
+from omnifuse.kinematics import constraint_matrix
+from omnifuse.messages import (
+    ROLE_IMU,
+    ROLE_JOINT_STATES,
+    ROLE_TF_STATIC,
+    ROLE_WHEEL_ODOM,
+    Imu,
+    JointState,
+    Message,
+    Odometry,
+    TFMessage,
+)
 from omnifuse.vehicle import Vehicle
+
+MEASUREMENT_ROLES = (ROLE_JOINT_STATES, ROLE_IMU, ROLE_WHEEL_ODOM)
+_EXPECTED = {ROLE_JOINT_STATES: JointState, ROLE_IMU: Imu, ROLE_WHEEL_ODOM: Odometry}
+_GYRO_FRESH_NS = 100_000_000  # a gyro reading older than this is not used to judge the tracks' slip
 
 
 @dataclass(slots=True)
@@ -61,45 +86,381 @@ class Estimate:
         )
 
 
-class Pipeline:
-    """Orders measurements by stamp and feeds the estimator (placeholder: dead reckoning)."""
+def _gate(mahalanobis: float) -> float:
+    """NIS threshold of a Mahalanobis gate (0 = off)."""
+    return mahalanobis * mahalanobis
 
-    def __init__(self, vehicle: Vehicle, config: Config | None = None) -> None:
+
+class Pipeline:
+    """Orders measurements by stamp, checks them and feeds the filter; see the module docstring."""
+
+    def __init__(self, vehicle: Vehicle, config: Config | None = None, *, record: bool = False) -> None:
         self.vehicle = vehicle
         self.config = config or Config()
-        self._t_ns: int | None = None
-        self._pose = np.zeros(3)
-        self._twist = np.zeros(3)
-        self._gyro_z: float | None = None
-        self._counts: dict[str, int] = {}
+        fs = self.config.filter
+        self.settings = fs
+        self.record = record
+        x0, P0 = initial_state(fs)
+        q = noise_densities(fs)
+        if fs.kind == "ukf":
+            from omnifuse.estimator.ukf import UkfCore
+
+            self.core: Any = UkfCore(x0, P0, q, fs.max_predict_step_s, (fs.rotation_slip_min, fs.rotation_slip_max))
+        else:
+            self.core = EkfCore(x0, P0, q, fs.max_predict_step_s, (fs.rotation_slip_min, fs.rotation_slip_max),
+                                backend=fs.backend)
+        # tracks: the kinematic model (paper Eqs. 1-2 + CONTRACT constraint), its least squares and residual
+        self.A: np.ndarray | None = None
+        if vehicle.tracks:
+            self.A = np.ascontiguousarray(constraint_matrix(vehicle))
+            pinv = np.linalg.pinv(self.A)
+            self._omega_row = pinv[2].copy()
+            self._residual_proj = np.eye(len(vehicle.tracks)) - self.A @ pinv
+            self._residual_dof = len(vehicle.tracks) - int(np.linalg.matrix_rank(self.A))
+            self.joints = JointDecoder(vehicle)
+            self._innovation_names = [f"innovation/{name}" for name in vehicle.track_names]
+        self.primary_role = ROLE_WHEEL_ODOM if vehicle.is_twist_source else ROLE_JOINT_STATES
+        # IMU mounting: the description's [imu], else /tf_static, else identity
+        if vehicle.imu is not None:
+            q_bi = quat_from_rpy(*(math.radians(a) for a in vehicle.imu.rotation_rpy_deg))
+            self._mount_source = "vehicle"
+            self._imu_frame = vehicle.imu.frame_id
+        else:
+            q_bi = (0.0, 0.0, 0.0, 1.0)
+            self._mount_source = "identity"
+            self._imu_frame = "base_link"
+        self.imu = ImuDecoder(q_bi, fs.quaternion_norm_tolerance)
+        self._tf_mounts: dict[str, tuple[float, float, float, float]] = {}
+        self._gravity = GravityCheck(fs.gravity_warning_deg)
+        self._yaw_offset: float | None = None
+        self._H_gyro = gyro_jacobian()
+        self._H_yaw = yaw_jacobian()
+        self._H_twist = twist_jacobian()
+        self._R1 = np.zeros((1, 1))
+        self._z1 = np.zeros(1)
+        self._gates = {ROLE_JOINT_STATES: _gate(fs.tracks_gate_mahalanobis), "gyro": _gate(fs.gyro_gate_mahalanobis),
+                       "imu_yaw": _gate(fs.imu_yaw_gate_mahalanobis),
+                       ROLE_WHEEL_ODOM: _gate(fs.wheel_odom_gate_mahalanobis)}
+        self.queue = ReorderQueue(round(fs.reorder_window_s * 1e9), round(fs.time_jump_s * 1e9))
+        self._period_ns = round(1e9 / fs.estimate_rate_hz) if fs.estimate_rate_hz > 0 else 0
+        self._t: int | None = None
+        self._next_emit: int | None = None
+        self._last_gyro: tuple[int, float] | None = None
+        self._diag: dict[str, float] = {}
+        self._received: dict[str, int] = {}
+        self._applied: dict[str, int] = {}
+        self._rejected: dict[str, dict[str, int]] = {}
+        self._gated = {"tracks": 0, "gyro": 0, "imu_yaw": 0, "wheel_odom": 0}
+        self._covariance_replaced: dict[str, int] = {}
+        self._ignored = 0
+        self._forward_jumps = 0
+        self._estimates = 0
+        self._warned: set[str] = set()
+        self.warnings: list[str] = []
+        self._nodes: list[Node] = []
+        self._emitted: list[tuple[int, Estimate]] = []
+
+    # --- public API ------------------------------------------------------------------------------------
 
     def push(self, role: str, msg: Message) -> list[Estimate]:
-        self._counts[role] = self._counts.get(role, 0) + 1
-        if role == ROLE_IMU and isinstance(msg, Imu):
-            self._gyro_z = msg.angular_velocity[2]
+        """Add one measurement (any order within the reordering window); returns the estimates it completes."""
+        self._received[role] = self._received.get(role, 0) + 1
+        if role == ROLE_TF_STATIC:
+            self._tf_static(msg)
             return []
-        if role != ROLE_JOINT_STATES or not isinstance(msg, JointState):
+        expected = _EXPECTED.get(role)
+        if expected is None:
+            self._ignored += 1
             return []
-        by_name = dict(zip(msg.name, msg.velocity, strict=False))
-        if any(name not in by_name for name in self.vehicle.track_names):
+        if not isinstance(msg, expected):
+            self._reject(role, "wrong_type")
             return []
-        speeds = motor_rates_to_track_speeds([by_name[n] for n in self.vehicle.track_names], self.vehicle)
-        body = forward(self.vehicle, speeds, self.config.filter.track_speed_sigma_mps)
-        twist = body.twist.copy()
-        if self._gyro_z is not None and math.isfinite(self._gyro_z):
-            twist[2] = self._gyro_z
-        if self._t_ns is not None:
-            dt = (msg.stamp_ns - self._t_ns) * 1e-9
-            if dt > 0:
-                c, s = math.cos(self._pose[2]), math.sin(self._pose[2])
-                self._pose += dt * np.array([c * twist[0] - s * twist[1], s * twist[0] + c * twist[1], twist[2]])
-                self._pose[2] = wrap_angle(self._pose[2])
-        self._t_ns = msg.stamp_ns
-        self._twist = twist
-        return [Estimate(msg.stamp_ns, *self._pose.tolist(), twist, np.eye(3) * 1e-4, body.covariance)]
+        stamp = msg.stamp_ns
+        if not isinstance(stamp, int) or stamp < 0:
+            self._reject(role, "bad_stamp")
+            return []
+        released = self.queue.push(stamp, role, msg)
+        if not released:
+            return []
+        out: list[Estimate] = []
+        for stamp_ns, r, m in released:
+            self._apply(stamp_ns, r, m, out)
+        return out
 
     def finish(self) -> list[Estimate]:
-        return []
+        """Apply everything still held in the reordering window; the last estimate is at the last stamp."""
+        out: list[Estimate] = []
+        for stamp_ns, r, m in self.queue.drain():
+            self._apply(stamp_ns, r, m, out)
+        if self._t is not None and self._period_ns and self._next_emit is not None and self._next_emit <= self._t:
+            self._emit(self._t, out)
+            self._next_emit = self._t + self._period_ns
+        return out
+
+    def smoothed(self) -> list[Estimate]:
+        """RTS-smoothed estimates at the stamps of every estimate emitted so far (needs ``record=True``)."""
+        if not self.record:
+            raise OmnifuseError("smoothing needs the pipeline built with record=True")
+        if not self._nodes:
+            return []
+        self._close_node()
+        xs, Ps = rts_smooth(self._nodes)
+        out = []
+        for index, est in self._emitted:
+            x, P = xs[index], Ps[index]
+            out.append(Estimate(est.stamp_ns, float(x[0]), float(x[1]), float(x[2]), x[3:6].copy(),
+                                P[:3, :3].copy(), P[3:6, 3:6].copy(), {"smoothed": 1.0}))
+        return out
+
+    @property
+    def state(self) -> np.ndarray:
+        """The current state vector (see :mod:`omnifuse.estimator.state`), a copy."""
+        return self.core.x.copy()
+
+    @property
+    def covariance(self) -> np.ndarray:
+        return self.core.P.copy()
 
     def summary(self) -> dict[str, Any]:
-        return {"received": dict(self._counts)}
+        """JSON-able counts and the final state."""
+        x = self.core.x
+        return {
+            "filter": {"kind": self.core.kind, "backend": self.core.backend},
+            "received": dict(self._received),
+            "applied": dict(self._applied),
+            "rejected": {k: dict(v) for k, v in self._rejected.items()},
+            "rejected_total": sum(sum(v.values()) for v in self._rejected.values()),
+            "gated": dict(self._gated),
+            "covariance_replaced": dict(self._covariance_replaced),
+            "time": dict(self.queue.counts, forward_jumps=self._forward_jumps),
+            "ignored": self._ignored,
+            "estimates": self._estimates,
+            "imu": {"mount_source": self._mount_source,
+                    "yaw_offset_deg": None if self._yaw_offset is None else math.degrees(self._yaw_offset),
+                    "gravity_angle_deg": self._gravity.angle_deg},
+            "state": {n: float(v) for n, v in zip(STATE_NAMES, x, strict=True)},
+            "warnings": list(self.warnings),
+            "warnings_count": len(self.warnings),
+        }
+
+    # --- internals -------------------------------------------------------------------------------------
+
+    def _reject(self, sensor: str, reason: str) -> None:
+        by = self._rejected.setdefault(sensor, {})
+        by[reason] = by.get(reason, 0) + 1
+
+    def _warn(self, key: str, text: str) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            self.warnings.append(text)
+
+    def _tf_static(self, msg: Message) -> None:
+        if not isinstance(msg, TFMessage):
+            self._reject(ROLE_TF_STATIC, "wrong_type")
+            return
+        for tf in msg.transforms:
+            q = tf.rotation
+            n = math.sqrt(sum(c * c for c in q)) if all(math.isfinite(c) for c in q) else 0.0
+            if abs(n - 1.0) > self.settings.quaternion_norm_tolerance:
+                self._reject(ROLE_TF_STATIC, "non_unit_quaternion")
+                continue
+            if tf.frame_id.lstrip("/") == "base_link":
+                self._tf_mounts[tf.child_frame_id.lstrip("/")] = tuple(c / n for c in q)  # type: ignore[assignment]
+
+    def _imu_frame_check(self, frame_id: str) -> None:
+        frame = frame_id.lstrip("/")
+        if frame == self._imu_frame or not frame:
+            return
+        if self._mount_source != "vehicle" and frame in self._tf_mounts:
+            self.imu.set_mount(self._tf_mounts[frame])
+            self._mount_source = "tf_static"
+            self._imu_frame = frame
+            return
+        if frame != "base_link":
+            self._warn(f"frame:{frame}", f"imu: messages in frame '{frame}' but no mounting for it (vehicle [imu] or "
+                       f"/tf_static base_link -> {frame}): using the '{self._imu_frame}' mounting")
+
+    def _apply(self, stamp: int, role: str, msg: Any, out: list[Estimate]) -> None:
+        if role == TIME_RESET:
+            self._t = None
+            self._last_gyro = None
+            return
+        self._advance(stamp, out)
+        if role == ROLE_JOINT_STATES:
+            ok = self._tracks(stamp, msg)
+        elif role == ROLE_IMU:
+            ok = self._imu(stamp, msg)
+        else:
+            ok = self._twist(msg)
+        if ok:
+            self._applied[role] = self._applied.get(role, 0) + 1
+        if not self._period_ns and role == self.primary_role:
+            self._emit(stamp, out)
+
+    def _advance(self, stamp: int, out: list[Estimate]) -> None:
+        """Emit the grid estimates before ``stamp`` and predict the filter to it."""
+        if self._t is None:
+            self._t = stamp
+            if self._next_emit is None or self._period_ns == 0 or self._next_emit < stamp:
+                self._next_emit = stamp
+            if self.record and not self._nodes:
+                self._new_node(stamp, np.eye(len(self.core.x)))
+            return
+        if stamp - self._t > 10 * self.queue.jump_ns:
+            self._forward_jumps += 1
+            if self._period_ns:
+                self._next_emit = stamp
+        if self._period_ns:
+            while self._next_emit < stamp:  # type: ignore[operator]
+                self._predict_to(self._next_emit)  # type: ignore[arg-type]
+                self._emit(self._next_emit, out)  # type: ignore[arg-type]
+                self._next_emit += self._period_ns  # type: ignore[operator]
+        self._predict_to(stamp)
+
+    def _predict_to(self, stamp: int) -> None:
+        dt = (stamp - self._t) * 1e-9  # type: ignore[operator]
+        if dt <= 0.0:
+            return
+        if self.record:
+            self._close_node()
+        self.core.predict(dt)
+        self._t = stamp
+        if self.record:
+            self._new_node(stamp, self.core.F_last.copy())
+
+    def _new_node(self, stamp: int, F: np.ndarray) -> None:
+        self._nodes.append(Node(stamp, self.core.x.copy(), self.core.P.copy(), F))
+
+    def _close_node(self) -> None:
+        node = self._nodes[-1]
+        node.x_post = self.core.x.copy()
+        node.P_post = self.core.P.copy()
+
+    def _emit(self, stamp: int, out: list[Estimate]) -> None:
+        x = self.core.x
+        P = self.core.P
+        diag = self._diag
+        diag["slip/rotation_factor"] = float(x[SLIP])
+        diag["slip/rotation_factor_sigma"] = math.sqrt(max(P[SLIP, SLIP], 0.0))
+        diag["gyro_bias"] = float(x[GYRO_BIAS])
+        diag["gyro_bias_sigma"] = math.sqrt(max(P[GYRO_BIAS, GYRO_BIAS], 0.0))
+        diag["sigma/yaw_deg"] = math.degrees(math.sqrt(max(P[YAW, YAW], 0.0)))
+        est = Estimate(stamp, float(x[0]), float(x[1]), float(x[2]), x[3:6].copy(), P[:3, :3].copy(),
+                       P[3:6, 3:6].copy(), dict(diag))
+        self._estimates += 1
+        if self.record:
+            self._emitted.append((len(self._nodes) - 1, est))
+        out.append(est)
+
+    # --- sensors -----------------------------------------------------------------------------------------
+
+    def _tracks(self, stamp: int, msg: JointState) -> bool:
+        if self.A is None:
+            self._reject(ROLE_JOINT_STATES, "no_tracks_in_vehicle")
+            return False
+        s, reason = self.joints.track_speeds(msg)
+        if s is None:
+            if reason != "no_rate_yet":
+                self._reject(ROLE_JOINT_STATES, reason)
+            return False
+        fs = self.settings
+        x = self.core.x
+        var = fs.track_speed_sigma_mps**2
+        residual_rms = 0.0
+        if self._residual_dof > 0:
+            r = self._residual_proj @ s
+            rr = float(r @ r) / self._residual_dof
+            residual_rms = math.sqrt(rr)
+            var += fs.track_residual_gain * max(0.0, rr - fs.track_speed_sigma_mps**2)
+        omega_tracks = float(self._omega_row @ s)
+        g = self._last_gyro
+        if g is not None and stamp - g[0] <= _GYRO_FRESH_NS:
+            disagreement = abs(omega_tracks - (g[1] - x[GYRO_BIAS]))
+        else:
+            disagreement = abs(omega_tracks) * abs(1.0 - x[SLIP])
+        var += (fs.slip_noise_mps_per_radps * disagreement) ** 2
+        R = np.diag(np.full(s.shape[0], var))
+        nis, ok, y = self.core.update_tracks(s, self.A, R, self._gates[ROLE_JOINT_STATES])
+        diag = self._diag
+        for name, value in zip(self._innovation_names, y.tolist(), strict=True):
+            diag[name] = value
+        diag["nis/tracks"] = nis
+        diag["slip/track_residual_mps"] = residual_rms
+        diag["slip/gyro_disagreement_radps"] = float(disagreement)
+        diag["slip/track_noise_scale"] = math.sqrt(var) / fs.track_speed_sigma_mps
+        if not ok:
+            self._gated["tracks"] += 1
+            diag["gated/tracks"] = float(self._gated["tracks"])
+        return ok
+
+    def _imu(self, stamp: int, msg: Imu) -> bool:
+        fs = self.settings
+        self._imu_frame_check(msg.frame_id)
+        rate, var, reason = self.imu.gyro_z(msg)
+        used = False
+        if reason:
+            self._reject("imu_gyro", reason)
+        else:
+            if var is None or not fs.use_message_covariance:
+                if var is None:
+                    self._covariance_replaced["imu_gyro"] = self._covariance_replaced.get("imu_gyro", 0) + 1
+                var = fs.gyro_sigma_radps**2
+            self._z1[0] = rate
+            self._R1[0, 0] = var
+            nis, ok, _ = self.core.update_linear(self._z1, self._H_gyro, self._R1, self._gates["gyro"])
+            self._diag["nis/gyro"] = nis
+            if ok:
+                used = True
+                self._last_gyro = (stamp, rate)
+            else:
+                self._gated["gyro"] += 1
+                self._diag["gated/gyro"] = float(self._gated["gyro"])
+            if not self._gravity.done:
+                accel = self.imu.accel_base(msg)
+                if accel is not None:
+                    text = self._gravity.add(accel, rate - float(self.core.x[GYRO_BIAS]))
+                    if text:
+                        self._warn("gravity", text)
+        cov = msg.orientation_covariance
+        if len(cov) == 0 or cov[0] == -1.0:
+            return used
+        yaw, var, reason = self.imu.base_yaw(msg)
+        if reason:
+            self._reject("imu_orientation", reason)
+            return used
+        if self._yaw_offset is None:
+            # relative mode: the IMU's world frame is aligned with odom at its first valid orientation
+            self._yaw_offset = wrap_angle(yaw - float(self.core.x[YAW]))
+            return True
+        if var is None or not fs.use_message_covariance:
+            if var is None:
+                self._covariance_replaced["imu_orientation"] = self._covariance_replaced.get("imu_orientation", 0) + 1
+            var = fs.imu_yaw_sigma_rad**2
+        self._z1[0] = wrap_angle(yaw - self._yaw_offset)
+        self._R1[0, 0] = var
+        nis, ok, y = self.core.update_linear(self._z1, self._H_yaw, self._R1, self._gates["imu_yaw"], True)
+        self._diag["nis/imu_yaw"] = nis
+        self._diag["innovation/imu_yaw"] = float(y[0])
+        if not ok:
+            self._gated["imu_yaw"] += 1
+            self._diag["gated/imu_yaw"] = float(self._gated["imu_yaw"])
+        return used or ok
+
+    def _twist(self, msg: Odometry) -> bool:
+        fs = self.settings
+        z, variances, reason = decode_twist(msg)
+        if z is None:
+            self._reject(ROLE_WHEEL_ODOM, reason)
+            return False
+        configured = (fs.wheel_odom_linear_sigma_mps**2, fs.wheel_odom_linear_sigma_mps**2,
+                      fs.wheel_odom_angular_sigma_radps**2)
+        if any(v is None for v in variances):
+            self._covariance_replaced[ROLE_WHEEL_ODOM] = self._covariance_replaced.get(ROLE_WHEEL_ODOM, 0) + 1
+        R = np.diag([c if v is None or not fs.use_message_covariance else v
+                     for v, c in zip(variances, configured, strict=True)])
+        nis, ok, _ = self.core.update_linear(z, self._H_twist, R, self._gates[ROLE_WHEEL_ODOM])
+        self._diag["nis/wheel_odom"] = nis
+        if not ok:
+            self._gated["wheel_odom"] += 1
+            self._diag["gated/wheel_odom"] = float(self._gated["wheel_odom"])
+        return ok

@@ -1,4 +1,11 @@
-"""Filter settings: the ``[filter]`` table of the estimator config. Noise values carry their units in the name."""
+"""Filter settings: the ``[filter]`` table of the estimator config. Noise values carry their units in the name.
+
+Units: ``_mps`` m/s, ``_radps`` rad/s, ``_deg`` degrees (only where a human types an angle), ``_s`` seconds,
+``_hz`` hertz. Process noise is given as a white-noise density: ``_rthz`` = per square root of hertz, so that
+the variance of a random-walk state grows by ``density**2 * dt`` (e.g. ``accel_noise_mps2_rthz`` [m/s^2/sqrt(Hz)]
+makes Var(v_x) grow by ``accel_noise_mps2_rthz**2 * dt`` [(m/s)^2]). Gates are Mahalanobis distances (the
+square root of the normalised innovation squared, in "sigmas"); 0 turns a gate off.
+"""
 
 from __future__ import annotations
 
@@ -8,25 +15,103 @@ from typing import Any
 
 from omnifuse.errors import OmnifuseError
 
+FILTER_KINDS = ("ekf", "ukf")
+BACKENDS = ("auto", "numba", "numpy")
+
 
 @dataclass(frozen=True, slots=True)
 class FilterSettings:
-    track_speed_sigma_mps: float = 0.01       # per-track speed noise [m/s]
-    gyro_sigma_radps: float = 0.005           # gyro rate noise [rad/s]
-    reorder_window_s: float = 0.05            # how long to hold measurements for late arrivals [s]
+    """The ``[filter]`` table; every field is a TOML key (see datasets/config/default.toml, docs/estimator.md)."""
+
+    kind: str = "ekf"                          # "ekf" (fast path) or "ukf" (filterpy's UnscentedKalmanFilter)
+    backend: str = "auto"                      # EKF kernels: "auto" (numba if installed), "numba", "numpy"
+    # measurement noise (used when a message carries no usable covariance, or use_message_covariance = false)
+    track_speed_sigma_mps: float = 0.01        # per-track speed noise [m/s]
+    gyro_sigma_radps: float = 0.005            # gyro z rate noise [rad/s]
+    imu_yaw_sigma_deg: float = 1.0             # IMU absolute yaw noise [deg]
+    wheel_odom_linear_sigma_mps: float = 0.02  # twist source v_x, v_y noise [m/s]
+    wheel_odom_angular_sigma_radps: float = 0.02  # twist source omega noise [rad/s]
+    use_message_covariance: bool = True        # take a message's own (valid) covariance over the values above
+    # adaptive encoder noise (slip)
+    track_residual_gain: float = 1.0           # adds gain * (tracks' least-squares residual)^2 / (N - 3) [(m/s)^2]
+    slip_noise_mps_per_radps: float = 0.05     # adds (this * |omega_tracks - omega_gyro|)^2 [(m/s)^2] per track
+    # process noise densities
+    accel_noise_mps2_rthz: float = 1.0         # v_x, v_y random walk
+    yaw_accel_noise_radps2_rthz: float = 2.0   # omega random walk
+    position_noise_m_rthz: float = 0.001       # x, y (keeps P well conditioned at rest)
+    yaw_noise_rad_rthz: float = 0.0005         # yaw
+    gyro_bias_noise_radps_rthz: float = 0.0002  # gyro z bias random walk
+    rotation_slip_noise_rthz: float = 0.01     # rotation-slip factor k random walk [1/sqrt(s)]
+    # initial state
+    initial_twist_sigma_mps: float = 0.05      # v_x, v_y [m/s] (the vehicle starts near rest)
+    initial_omega_sigma_radps: float = 0.05    # omega [rad/s]
+    initial_gyro_bias_sigma_radps: float = 0.02  # gyro z bias [rad/s]
+    initial_rotation_slip: float = 1.0         # k: achieved / commanded yaw rate (1 = kinematic model)
+    initial_rotation_slip_sigma: float = 0.3   # its standard deviation
+    rotation_slip_min: float = 0.05            # k is kept inside [min, max]
+    rotation_slip_max: float = 1.5
+    # Mahalanobis gates [sigmas]; 0 = off
+    tracks_gate_mahalanobis: float = 0.0
+    gyro_gate_mahalanobis: float = 8.0
+    imu_yaw_gate_mahalanobis: float = 4.0
+    wheel_odom_gate_mahalanobis: float = 0.0
+    # time
+    reorder_window_s: float = 0.05             # how long to hold measurements for late arrivals [s]
+    time_jump_s: float = 1.0                   # older than the last applied stamp by more: a backward time jump [s]
+    max_predict_step_s: float = 0.05           # longer predictions are split into steps of at most this [s]
+    estimate_rate_hz: float = 50.0             # estimates on a fixed grid of measurement time; 0 = one per
+    #                                            velocity measurement (joint_states, or wheel_odom without tracks)
+    # input checks
+    quaternion_norm_tolerance: float = 0.01    # |norm - 1| above this: the quaternion is rejected
+    gravity_warning_deg: float = 15.0          # warn when gravity at rest is further than this from base_link +z
+
+    @property
+    def imu_yaw_sigma_rad(self) -> float:
+        return math.radians(self.imu_yaw_sigma_deg)
+
+
+def _check(settings: FilterSettings, source: str) -> None:
+    if settings.kind not in FILTER_KINDS:
+        raise OmnifuseError(f"{source}: [filter]: key 'kind' must be one of {', '.join(FILTER_KINDS)}, "
+                            f"got {settings.kind!r}")
+    if settings.backend not in BACKENDS:
+        raise OmnifuseError(f"{source}: [filter]: key 'backend' must be one of {', '.join(BACKENDS)}, "
+                            f"got {settings.backend!r}")
+    positive = ("track_speed_sigma_mps", "gyro_sigma_radps", "imu_yaw_sigma_deg", "wheel_odom_linear_sigma_mps",
+                "wheel_odom_angular_sigma_radps", "initial_twist_sigma_mps", "initial_omega_sigma_radps",
+                "initial_gyro_bias_sigma_radps", "initial_rotation_slip", "rotation_slip_min",
+                "max_predict_step_s", "quaternion_norm_tolerance", "time_jump_s")
+    for key in positive:
+        if getattr(settings, key) <= 0:
+            raise OmnifuseError(f"{source}: [filter]: key '{key}' must be positive, got {getattr(settings, key)}")
+    for f in fields(settings):
+        value = getattr(settings, f.name)
+        if isinstance(value, float) and value < 0:
+            raise OmnifuseError(f"{source}: [filter]: key '{f.name}' must not be negative, got {value}")
+    if settings.rotation_slip_max <= settings.rotation_slip_min:
+        raise OmnifuseError(f"{source}: [filter]: rotation_slip_max must be above rotation_slip_min")
 
 
 def settings_from_dict(raw: dict[str, Any], source: str) -> FilterSettings:
+    """Validate a parsed ``[filter]`` table; errors name the file and the key."""
     known = {f.name: f for f in fields(FilterSettings)}
     bad = sorted(set(raw) - set(known))
     if bad:
         raise OmnifuseError(f"{source}: [filter]: unknown key(s) {', '.join(bad)}")
     values: dict[str, Any] = {}
+    defaults = FilterSettings()
     for key, value in raw.items():
-        default = getattr(FilterSettings(), key)
-        if isinstance(default, float):
+        default = getattr(defaults, key)
+        if isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise OmnifuseError(f"{source}: [filter]: key '{key}' must be true or false, got {value!r}")
+        elif isinstance(default, float):
             if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
                 raise OmnifuseError(f"{source}: [filter]: key '{key}' must be a finite number, got {value!r}")
             value = float(value)
+        elif isinstance(default, str) and not isinstance(value, str):
+            raise OmnifuseError(f"{source}: [filter]: key '{key}' must be a string, got {value!r}")
         values[key] = value
-    return FilterSettings(**values)
+    settings = FilterSettings(**values)
+    _check(settings, source)
+    return settings
