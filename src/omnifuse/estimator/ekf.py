@@ -6,7 +6,8 @@ Predict (state model :func:`omnifuse.estimator.state.process_model`), split into
     x <- f(x, dt),   P <- F P F^T + Q,   Q = diag(q) dt
 
 Update with innovation y = z - h(x) (yaw components wrapped into [-pi, pi)), Joseph form so that P stays
-symmetric positive definite over millions of steps (as filterpy's ExtendedKalmanFilter.update)::
+symmetric positive definite over millions of steps (as filterpy's ExtendedKalmanFilter.update); angles (yaw,
+psi) are wrapped into [-pi, pi) after each step::
 
     S = H P H^T + R,   K = P H^T S^-1,   NIS = y^T S^-1 y
     x <- x + K y,      P <- (I - K H) P (I - K H)^T + K R K^T
@@ -29,7 +30,7 @@ import numpy as np
 from omnifuse.errors import OmnifuseError
 from omnifuse.estimator.jit import NUMBA_AVAILABLE, jitable, njit
 from omnifuse.estimator.models import tracks_model
-from omnifuse.estimator.state import DIM_X, SLIP, YAW, process_model
+from omnifuse.estimator.state import DIM_X, IMU_YAW_OFFSET, SLIP, YAW, process_model
 
 MAX_SUBSTEPS = 200
 
@@ -64,6 +65,7 @@ def joseph_update(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R:
     K = PHT @ SI
     x += K @ y
     x[YAW] = (x[YAW] + math.pi) % (2.0 * math.pi) - math.pi
+    x[IMU_YAW_OFFSET] = (x[IMU_YAW_OFFSET] + math.pi) % (2.0 * math.pi) - math.pi
     I_KH = np.eye(DIM_X) - K @ H
     Pn = I_KH @ P @ I_KH.T + K @ R @ K.T
     P[:, :] = 0.5 * (Pn + Pn.T)

@@ -14,7 +14,7 @@ the yaw rate omega / k; the body achieves omega (rotation slip k, observable by 
     dh_n/dv_x = A_n0,  dh_n/dv_y = A_n1,  dh_n/domega = A_n2 / k,  dh_n/dk = -A_n2 omega / k^2
 
 Gyro z (in base_link, after the IMU mounting rotation) [rad/s]:  h = omega + b_g.
-IMU yaw (relative to odom after alignment) [rad]:                 h = yaw (innovation wrapped into [-pi, pi)).
+IMU yaw of base_link in the IMU's world frame [rad]:              h = yaw + psi (innovation wrapped).
 Body twist (nav_msgs/Odometry from any robot) [m/s, m/s, rad/s]:  h = (v_x, v_y, omega).
 """
 
@@ -23,12 +23,12 @@ from __future__ import annotations
 import numpy as np
 
 from omnifuse.estimator.jit import jitable
-from omnifuse.estimator.state import DIM_X, GYRO_BIAS, OMEGA, SLIP, VX, VY, YAW
+from omnifuse.estimator.state import DIM_X, GYRO_BIAS, IMU_YAW_OFFSET, OMEGA, SLIP, VX, VY, YAW
 
 
 @jitable
 def tracks_model(x: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """h(x) = A @ (v_x, v_y, omega / k) and H (N x 8)."""
+    """h(x) = A @ (v_x, v_y, omega / k) and H (N x 9)."""
     n = A.shape[0]
     k = x[SLIP]
     w_cmd = x[OMEGA] / k
@@ -42,7 +42,7 @@ def tracks_model(x: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def gyro_jacobian() -> np.ndarray:
-    """H (1 x 8) of h = omega + b_g."""
+    """H (1 x 9) of h = omega + b_g."""
     H = np.zeros((1, DIM_X))
     H[0, OMEGA] = 1.0
     H[0, GYRO_BIAS] = 1.0
@@ -50,14 +50,15 @@ def gyro_jacobian() -> np.ndarray:
 
 
 def yaw_jacobian() -> np.ndarray:
-    """H (1 x 8) of h = yaw."""
+    """H (1 x 9) of h = yaw + psi."""
     H = np.zeros((1, DIM_X))
     H[0, YAW] = 1.0
+    H[0, IMU_YAW_OFFSET] = 1.0
     return H
 
 
 def twist_jacobian() -> np.ndarray:
-    """H (3 x 8) of h = (v_x, v_y, omega)."""
+    """H (3 x 9) of h = (v_x, v_y, omega)."""
     H = np.zeros((3, DIM_X))
     H[0, VX] = 1.0
     H[1, VY] = 1.0

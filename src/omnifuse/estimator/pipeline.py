@@ -21,18 +21,25 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from omnifuse.config import Config
 from omnifuse.errors import OmnifuseError
 from omnifuse.estimator.ekf import EkfCore
 from omnifuse.estimator.inputs import GravityCheck, ImuDecoder, JointDecoder, decode_twist
 from omnifuse.estimator.models import gyro_jacobian, twist_jacobian, yaw_jacobian
 from omnifuse.estimator.ordering import TIME_RESET, ReorderQueue
 from omnifuse.estimator.smoother import Node, rts_smooth
-from omnifuse.estimator.state import GYRO_BIAS, SLIP, STATE_NAMES, YAW, initial_state, noise_densities
+from omnifuse.estimator.state import (
+    GYRO_BIAS,
+    IMU_YAW_OFFSET,
+    SLIP,
+    STATE_NAMES,
+    YAW,
+    initial_state,
+    noise_densities,
+)
 from omnifuse.geometry import quat_from_rpy, wrap_angle
 from omnifuse.kinematics import constraint_matrix
 from omnifuse.messages import (
@@ -47,6 +54,9 @@ from omnifuse.messages import (
     TFMessage,
 )
 from omnifuse.vehicle import Vehicle
+
+if TYPE_CHECKING:  # omnifuse.config imports estimator.settings, so import it lazily here
+    from omnifuse.config import Config
 
 MEASUREMENT_ROLES = (ROLE_JOINT_STATES, ROLE_IMU, ROLE_WHEEL_ODOM)
 _EXPECTED = {ROLE_JOINT_STATES: JointState, ROLE_IMU: Imu, ROLE_WHEEL_ODOM: Odometry}
@@ -95,6 +105,8 @@ class Pipeline:
     """Orders measurements by stamp, checks them and feeds the filter; see the module docstring."""
 
     def __init__(self, vehicle: Vehicle, config: Config | None = None, *, record: bool = False) -> None:
+        from omnifuse.config import Config
+
         self.vehicle = vehicle
         self.config = config or Config()
         fs = self.config.filter
@@ -132,7 +144,7 @@ class Pipeline:
         self.imu = ImuDecoder(q_bi, fs.quaternion_norm_tolerance)
         self._tf_mounts: dict[str, tuple[float, float, float, float]] = {}
         self._gravity = GravityCheck(fs.gravity_warning_deg)
-        self._yaw_offset: float | None = None
+        self._yaw_aligned = False
         self._H_gyro = gyro_jacobian()
         self._H_yaw = yaw_jacobian()
         self._H_twist = twist_jacobian()
@@ -236,7 +248,7 @@ class Pipeline:
             "ignored": self._ignored,
             "estimates": self._estimates,
             "imu": {"mount_source": self._mount_source,
-                    "yaw_offset_deg": None if self._yaw_offset is None else math.degrees(self._yaw_offset),
+                    "yaw_offset_deg": math.degrees(float(x[IMU_YAW_OFFSET])) if self._yaw_aligned else None,
                     "gravity_angle_deg": self._gravity.angle_deg},
             "state": {n: float(v) for n, v in zip(STATE_NAMES, x, strict=True)},
             "warnings": list(self.warnings),
@@ -345,6 +357,7 @@ class Pipeline:
         diag["gyro_bias"] = float(x[GYRO_BIAS])
         diag["gyro_bias_sigma"] = math.sqrt(max(P[GYRO_BIAS, GYRO_BIAS], 0.0))
         diag["sigma/yaw_deg"] = math.degrees(math.sqrt(max(P[YAW, YAW], 0.0)))
+        diag["imu_yaw_offset_deg"] = math.degrees(float(x[IMU_YAW_OFFSET]))
         est = Estimate(stamp, float(x[0]), float(x[1]), float(x[2]), x[3:6].copy(), P[:3, :3].copy(),
                        P[3:6, 3:6].copy(), dict(diag))
         self._estimates += 1
@@ -428,15 +441,14 @@ class Pipeline:
         if reason:
             self._reject("imu_orientation", reason)
             return used
-        if self._yaw_offset is None:
-            # relative mode: the IMU's world frame is aligned with odom at its first valid orientation
-            self._yaw_offset = wrap_angle(yaw - float(self.core.x[YAW]))
-            return True
         if var is None or not fs.use_message_covariance:
             if var is None:
                 self._covariance_replaced["imu_orientation"] = self._covariance_replaced.get("imu_orientation", 0) + 1
             var = fs.imu_yaw_sigma_rad**2
-        self._z1[0] = wrap_angle(yaw - self._yaw_offset)
+        if not self._yaw_aligned:
+            self._align_yaw(yaw, var)
+            return True
+        self._z1[0] = yaw
         self._R1[0, 0] = var
         nis, ok, y = self.core.update_linear(self._z1, self._H_yaw, self._R1, self._gates["imu_yaw"], True)
         self._diag["nis/imu_yaw"] = nis
@@ -445,6 +457,20 @@ class Pipeline:
             self._gated["imu_yaw"] += 1
             self._diag["gated/imu_yaw"] = float(self._gated["imu_yaw"])
         return used or ok
+
+    def _align_yaw(self, yaw: float, var: float) -> None:
+        """Relative mode: psi = z - yaw at the first valid orientation, with its exact covariance.
+
+        psi's variance is R + P_yaw and its cross-covariance -P[yaw, :], so later IMU yaws refine both.
+        """
+        x, P = self.core.x, self.core.P
+        psi = IMU_YAW_OFFSET
+        x[psi] = wrap_angle(yaw - float(x[YAW]))
+        row = -P[YAW, :].copy()
+        row[psi] = var + P[YAW, YAW]
+        P[psi, :] = row
+        P[:, psi] = row
+        self._yaw_aligned = True
 
     def _twist(self, msg: Odometry) -> bool:
         fs = self.settings

@@ -42,6 +42,7 @@ class FilterSettings:
     yaw_noise_rad_rthz: float = 0.0005         # yaw
     gyro_bias_noise_radps_rthz: float = 0.0002  # gyro z bias random walk
     rotation_slip_noise_rthz: float = 0.01     # rotation-slip factor k random walk [1/sqrt(s)]
+    imu_yaw_offset_noise_rad_rthz: float = 0.0002  # drift of the IMU world frame's yaw against odom
     # initial state
     initial_twist_sigma_mps: float = 0.05      # v_x, v_y [m/s] (the vehicle starts near rest)
     initial_omega_sigma_radps: float = 0.05    # omega [rad/s]

@@ -6,7 +6,7 @@ step's updates. The extended RTS smoother (Rauch, Tung, Striebel 1965; Saerkkae 
 Smoothing") runs backwards::
 
     C_k   = P_k F_{k+1}^T (P_{k+1}^-)^-1
-    xs_k  = x_k + C_k (xs_{k+1} - x_{k+1}^-)          (yaw differences wrapped into [-pi, pi))
+    xs_k  = x_k + C_k (xs_{k+1} - x_{k+1}^-)          (angle differences wrapped into [-pi, pi))
     Ps_k  = P_k + C_k (Ps_{k+1} - P_{k+1}^-) C_k^T
 
 This is filterpy's ``KalmanFilter.rts_smoother`` recursion, with the predicted states taken from the filter's
@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from omnifuse.estimator.state import YAW
+from omnifuse.estimator.state import IMU_YAW_OFFSET, YAW
 
 
 @dataclass(slots=True)
@@ -40,8 +40,9 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def rts_smooth(nodes: list[Node], angle_index: int | None = YAW) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """Smoothed states and covariances for every node (posteriors must be set)."""
+def rts_smooth(nodes: list[Node], angles: tuple[int, ...] = (YAW, IMU_YAW_OFFSET)
+               ) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Smoothed states and covariances for every node (posteriors must be set); ``angles``: wrapped indices."""
     n = len(nodes)
     xs: list[np.ndarray] = [np.empty(0)] * n
     Ps: list[np.ndarray] = [np.empty(0)] * n
@@ -53,11 +54,11 @@ def rts_smooth(nodes: list[Node], angle_index: int | None = YAW) -> tuple[list[n
         P = node.P_post
         C = np.linalg.solve(nxt.P_prior.T, (P @ nxt.F.T).T).T  # P F^T (P^-)^-1 without an explicit inverse
         dx = xs[k + 1] - nxt.x_prior
-        if angle_index is not None:
-            dx[angle_index] = _wrap(dx[angle_index])
+        for i in angles:
+            dx[i] = _wrap(dx[i])
         x = node.x_post + C @ dx  # type: ignore[operator]
-        if angle_index is not None:
-            x[angle_index] = _wrap(x[angle_index])
+        for i in angles:
+            x[i] = _wrap(x[i])
         Pk = P + C @ (Ps[k + 1] - nxt.P_prior) @ C.T  # type: ignore[operator]
         xs[k] = x
         Ps[k] = 0.5 * (Pk + Pk.T)

@@ -2,22 +2,24 @@
 
 State vector x (8,), in SI units::
 
-    x = [ x, y, yaw,  v_x, v_y, omega,  b_g,  k ]
-          |  odom  |  |  base_link  |   |      |
-          m  m  rad   m/s  m/s rad/s  rad/s   -
+    x = [ x, y, yaw,  v_x, v_y, omega,  b_g,  k,  psi ]
+          |  odom  |  |  base_link  |   |      |   |
+          m  m  rad   m/s  m/s rad/s  rad/s   -  rad
 
 - (x, y, yaw): pose of base_link in odom (REP-103);
 - (v_x, v_y, omega): body twist in base_link, the *achieved* motion;
 - b_g: gyro z bias [rad/s] (gyro reads omega + b_g);
 - k: rotation-slip factor, the fraction of the tracks' commanded yaw rate that the body achieves (the tracks'
-  implied yaw rate is omega / k; about 0.40 at 45/135 rollers and 0.77 at 30/150 in MuJoCo).
+  implied yaw rate is omega / k; about 0.40 at 45/135 rollers and 0.77 at 30/150 in MuJoCo);
+- psi: yaw of odom in the IMU's own world frame [rad] (relative mode: set from the first valid orientation,
+  then refined by every accepted IMU yaw, since odom's yaw is known exactly only at the start).
 
 Process model f (constant body twist over dt, Euler step; bias and k constant)::
 
     x'   = x + dt (cos(yaw) v_x - sin(yaw) v_y)
     y'   = y + dt (sin(yaw) v_x + cos(yaw) v_y)
     yaw' = wrap(yaw + dt omega)
-    v_x', v_y', omega', b_g', k' = v_x, v_y, omega, b_g, k
+    v_x', v_y', omega', b_g', k', psi' = v_x, v_y, omega, b_g, k, psi
 
 driven by white noise: Q = diag(q) * dt with q the densities squared (FilterSettings ``*_rthz``), i.e. random
 walks on the twist (white acceleration), the bias and k. F = df/dx is the Jacobian below.
@@ -32,14 +34,14 @@ import numpy as np
 from omnifuse.estimator.jit import jitable
 from omnifuse.estimator.settings import FilterSettings
 
-X, Y, YAW, VX, VY, OMEGA, GYRO_BIAS, SLIP = range(8)
-DIM_X = 8
-STATE_NAMES = ("x", "y", "yaw", "v_x", "v_y", "omega", "gyro_bias", "rotation_slip")
+X, Y, YAW, VX, VY, OMEGA, GYRO_BIAS, SLIP, IMU_YAW_OFFSET = range(9)
+DIM_X = 9
+STATE_NAMES = ("x", "y", "yaw", "v_x", "v_y", "omega", "gyro_bias", "rotation_slip", "imu_yaw_offset")
 
 
 @jitable
 def process_model(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """f(x, dt) and its Jacobian F (8x8) for a step of ``dt`` [s]; yaw wrapped into [-pi, pi)."""
+    """f(x, dt) and its Jacobian F (9x9) for a step of ``dt`` [s]; yaw wrapped into [-pi, pi)."""
     c = math.cos(x[YAW])
     s = math.sin(x[YAW])
     vx = x[VX]
@@ -60,20 +62,20 @@ def process_model(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def noise_densities(settings: FilterSettings) -> np.ndarray:
-    """q (8,): the squared white-noise densities, so that Q = diag(q) * dt."""
+    """q (9,): the squared white-noise densities, so that Q = diag(q) * dt."""
     return np.array([
         settings.position_noise_m_rthz**2, settings.position_noise_m_rthz**2, settings.yaw_noise_rad_rthz**2,
         settings.accel_noise_mps2_rthz**2, settings.accel_noise_mps2_rthz**2,
         settings.yaw_accel_noise_radps2_rthz**2, settings.gyro_bias_noise_radps_rthz**2,
-        settings.rotation_slip_noise_rthz**2,
+        settings.rotation_slip_noise_rthz**2, settings.imu_yaw_offset_noise_rad_rthz**2,
     ])
 
 
 def initial_state(settings: FilterSettings) -> tuple[np.ndarray, np.ndarray]:
-    """x0 (at the odom origin, at rest, k = initial_rotation_slip) and P0 (diagonal)."""
+    """x0 (at the odom origin, at rest, k = initial_rotation_slip) and P0 (diagonal; psi is set at alignment)."""
     x0 = np.zeros(DIM_X)
     x0[SLIP] = settings.initial_rotation_slip
     sigma = np.array([1e-6, 1e-6, 1e-6, settings.initial_twist_sigma_mps, settings.initial_twist_sigma_mps,
                       settings.initial_omega_sigma_radps, settings.initial_gyro_bias_sigma_radps,
-                      settings.initial_rotation_slip_sigma])
+                      settings.initial_rotation_slip_sigma, 0.0])
     return x0, np.diag(sigma**2)
