@@ -156,6 +156,9 @@ class EkfCore:
             self._clamp_slip()
         return nis, ok, y
 
+    def changed(self) -> None:
+        """x or P were edited in place (IMU yaw alignment): nothing to refresh for the EKF."""
+
     def _clamp_slip(self) -> None:
         k = self.x[SLIP]
         if k < self.slip_min:

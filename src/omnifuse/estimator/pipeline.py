@@ -118,6 +118,11 @@ class Pipeline:
             from omnifuse.estimator.ukf import UkfCore
 
             self.core: Any = UkfCore(x0, P0, q, fs.max_predict_step_s, (fs.rotation_slip_min, fs.rotation_slip_max))
+        elif fs.kind == "filterpy-ekf":
+            from omnifuse.estimator.reference import FilterpyEkfCore
+
+            self.core = FilterpyEkfCore(x0, P0, q, fs.max_predict_step_s,
+                                        (fs.rotation_slip_min, fs.rotation_slip_max))
         else:
             self.core = EkfCore(x0, P0, q, fs.max_predict_step_s, (fs.rotation_slip_min, fs.rotation_slip_max),
                                 backend=fs.backend)
@@ -470,6 +475,7 @@ class Pipeline:
         row[psi] = var + P[YAW, YAW]
         P[psi, :] = row
         P[:, psi] = row
+        self.core.changed()
         self._yaw_aligned = True
 
     def _twist(self, msg: Odometry) -> bool:

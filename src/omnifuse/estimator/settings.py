@@ -15,7 +15,7 @@ from typing import Any
 
 from omnifuse.errors import OmnifuseError
 
-FILTER_KINDS = ("ekf", "ukf")
+FILTER_KINDS = ("ekf", "ukf", "filterpy-ekf")
 BACKENDS = ("auto", "numba", "numpy")
 
 
@@ -23,7 +23,8 @@ BACKENDS = ("auto", "numba", "numpy")
 class FilterSettings:
     """The ``[filter]`` table; every field is a TOML key (see datasets/config/default.toml, docs/estimator.md)."""
 
-    kind: str = "ekf"                          # "ekf" (fast path) or "ukf" (filterpy's UnscentedKalmanFilter)
+    kind: str = "ekf"                          # "ekf" (fast path), "ukf" (filterpy's UnscentedKalmanFilter),
+    #                                            "filterpy-ekf" (the reference: filterpy's EKF, slow)
     backend: str = "auto"                      # EKF kernels: "auto" (numba if installed), "numba", "numpy"
     # measurement noise (used when a message carries no usable covariance, or use_message_covariance = false)
     track_speed_sigma_mps: float = 0.01        # per-track speed noise [m/s]

@@ -72,10 +72,10 @@ def noise_densities(settings: FilterSettings) -> np.ndarray:
 
 
 def initial_state(settings: FilterSettings) -> tuple[np.ndarray, np.ndarray]:
-    """x0 (at the odom origin, at rest, k = initial_rotation_slip) and P0 (diagonal; psi is set at alignment)."""
+    """x0 (odom origin, at rest, k = initial_rotation_slip) and P0 (diagonal; psi is set at alignment)."""
     x0 = np.zeros(DIM_X)
     x0[SLIP] = settings.initial_rotation_slip
     sigma = np.array([1e-6, 1e-6, 1e-6, settings.initial_twist_sigma_mps, settings.initial_twist_sigma_mps,
                       settings.initial_omega_sigma_radps, settings.initial_gyro_bias_sigma_radps,
-                      settings.initial_rotation_slip_sigma, 0.0])
+                      settings.initial_rotation_slip_sigma, 1.0])
     return x0, np.diag(sigma**2)

@@ -1,0 +1,111 @@
+"""The reference implementation: the same model run by a plain filterpy ``ExtendedKalmanFilter``.
+
+``[filter] kind = "filterpy-ekf"`` selects it (slow; for checking): tests compare the fast path
+(:class:`omnifuse.estimator.ekf.EkfCore`, numba or numpy) against it to 1e-9, and ``tools/bench_filter.py``
+times both. The models are the very same functions (:mod:`omnifuse.estimator.state`,
+:mod:`omnifuse.estimator.models`); only the predict/update algebra is filterpy's (Joseph form, explicit inverse).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+
+from omnifuse.estimator.models import tracks_model
+from omnifuse.estimator.state import DIM_X, IMU_YAW_OFFSET, SLIP, YAW, process_model
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _angle_residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
+    y = np.subtract(z, hx)
+    y[0] = _wrap(y[0])
+    return y
+
+
+def predict_steps(dt: float, max_step: float) -> tuple[int, float]:
+    """How the fast path splits a prediction: ``n`` equal steps of ``h`` [s] (``ekf.predict``)."""
+    from omnifuse.estimator.ekf import MAX_SUBSTEPS
+
+    n = math.ceil(dt / max_step) if dt > max_step else 1
+    n = min(n, MAX_SUBSTEPS)
+    return n, dt / n
+
+
+class FilterpyEkfCore:
+    """Same interface as :class:`omnifuse.estimator.ekf.EkfCore`, computed by filterpy."""
+
+    kind = "filterpy-ekf"
+    backend = "filterpy"
+
+    def __init__(self, x0: np.ndarray, P0: np.ndarray, q: np.ndarray, max_step_s: float,
+                 slip_bounds: tuple[float, float]) -> None:
+        self.ekf = ExtendedKalmanFilter(dim_x=DIM_X, dim_z=1)
+        self.ekf.x = np.array(x0, dtype=float)
+        self.ekf.P = np.array(P0, dtype=float)
+        self.q = np.asarray(q, dtype=float)
+        self.max_step_s = max_step_s
+        self.slip_min, self.slip_max = slip_bounds
+        self.F_last = np.eye(DIM_X)
+        self._x_next = self.ekf.x
+        self.ekf.predict_x = self._predict_x  # the nonlinear f(x) instead of filterpy's F @ x
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.ekf.x
+
+    @property
+    def P(self) -> np.ndarray:
+        return self.ekf.P
+
+    def _predict_x(self, u: object = 0) -> None:
+        self.ekf.x = self._x_next
+
+    def predict(self, dt: float) -> None:
+        n, h = predict_steps(dt, self.max_step_s)
+        F_total = np.eye(DIM_X)
+        for _ in range(n):
+            self._x_next, F = process_model(self.ekf.x, h)
+            self.ekf.F = F
+            self.ekf.Q = np.diag(self.q * h)
+            self.ekf.predict()
+            F_total = F @ F_total
+        self.F_last = F_total
+
+    def _gate(self, y: np.ndarray, H: np.ndarray, R: np.ndarray, gate_nis: float) -> tuple[float, bool]:
+        S = H @ self.ekf.P @ H.T + R
+        nis = float(y @ np.linalg.inv(S) @ y)
+        return nis, not (gate_nis > 0.0 and not nis <= gate_nis)
+
+    def _after(self) -> None:
+        x = self.ekf.x
+        x[YAW] = _wrap(x[YAW])
+        x[IMU_YAW_OFFSET] = _wrap(x[IMU_YAW_OFFSET])
+        x[SLIP] = min(max(x[SLIP], self.slip_min), self.slip_max)
+
+    def update_tracks(self, z: np.ndarray, A: np.ndarray, R: np.ndarray,
+                      gate_nis: float) -> tuple[float, bool, np.ndarray]:
+        h, H = tracks_model(self.ekf.x, A)
+        y = z - h
+        nis, ok = self._gate(y, H, R, gate_nis)
+        if ok:
+            self.ekf.update(z, HJacobian=lambda _x: H, Hx=lambda _x: h, R=R)
+            self._after()
+        return nis, ok, y
+
+    def update_linear(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, gate_nis: float,
+                      wrap_yaw: bool = False) -> tuple[float, bool, np.ndarray]:
+        residual = _angle_residual if wrap_yaw else np.subtract
+        y = residual(z, H @ self.ekf.x)
+        nis, ok = self._gate(y, H, R, gate_nis)
+        if ok:
+            self.ekf.update(z, HJacobian=lambda _x: H, Hx=lambda x: H @ x, R=R, residual=residual)
+            self._after()
+        return nis, ok, y
+
+    def changed(self) -> None:
+        """x or P were edited in place (IMU yaw alignment): nothing to refresh here."""
