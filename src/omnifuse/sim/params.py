@@ -1,0 +1,99 @@
+"""Physical parameters of the simulated vehicle (MuJoCo continuous-track model).
+
+Defaults describe the paper's vehicle (Fieden 2025, Section 2.2): 100 kg in total, of which 86 kg is the body,
+about 0.6 m x 0.6 m, 30 mm free rollers, rubber on concrete (friction about 1). A scenario's ``[physics]`` table
+overrides any field by name; unknown names are errors.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+from typing import Any
+
+from omnifuse.errors import OmnifuseError
+
+
+@dataclass(frozen=True, slots=True)
+class PhysicalParams:
+    """Masses [kg], dimensions [m], contact and solver settings of the continuous-track model."""
+
+    body_mass_kg: float = 86.0               # body k (paper: 86 of 100 kg)
+    track_mass_kg: float = 3.5               # each track (4 x 3.5 + 86 = 100 kg)
+    body_length_m: float = 0.6               # along x (the tracks)
+    body_width_m: float = 0.6                # along y
+    body_height_m: float = 0.15
+    track_width_m: float = 0.1               # visual only
+    roller_radius_m: float = 0.03            # the paper's rollers
+    roller_length_m: float = 0.04            # cylindrical part of a capsule roller, along its axis
+    rollers_per_patch: int = 6               # ground rollers under each track's contact patch
+    contact_patch_length_m: float = 0.4      # first to last roller centre, along the track
+    friction: float = 1.0                    # along the roller axis (rubber on concrete)
+    rolling_friction: float = 0.0            # along the free-rolling line (0 = ideal free rollers)
+    solref: tuple[float, float] = (0.05, 2.0)    # soft, overdamped: less hopping while rollers scrub
+    solimp: tuple[float, float, float] = (0.9, 0.95, 0.001)
+    timestep_s: float = 0.001               # 1 ms: sensor periods are whole steps
+    cone: str = "pyramidal"
+    impratio: float = 1.0
+    motor_time_constant_s: float = 0.02      # first-order lag of each track drive behind its command
+    imu_position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)   # IMU site in base_link
+    settle_s: float = 0.5                    # unrecorded settling on the ground before t = 0
+
+    @property
+    def total_mass_kg(self) -> float:
+        """Body plus tracks for the paper's four tracks (the model adds ``track_mass_kg`` per track)."""
+        return self.body_mass_kg + 4 * self.track_mass_kg
+
+
+_TUPLE_LENGTHS = {"solref": 2, "solimp": 3, "imu_position_m": 3}
+_POSITIVE = {
+    "body_mass_kg", "body_length_m", "body_width_m", "body_height_m", "track_width_m", "roller_radius_m",
+    "roller_length_m", "contact_patch_length_m", "friction", "timestep_s", "impratio",
+}
+
+
+def params_from_dict(raw: dict[str, Any], where: str, base: PhysicalParams | None = None) -> PhysicalParams:
+    """Override ``base`` (default :class:`PhysicalParams`) with the keys of a ``[physics]`` table.
+
+    ``where`` names the file and table in errors (e.g. ``"circle.toml: [physics]"``).
+    """
+    base = base or PhysicalParams()
+    known = {f.name for f in fields(PhysicalParams)}
+    unknown = sorted(set(raw) - known)
+    if unknown:
+        raise OmnifuseError(f"{where}: unknown key(s) {', '.join(unknown)} (allowed: {', '.join(sorted(known))})")
+    values: dict[str, Any] = {}
+    for key, value in raw.items():
+        default = getattr(base, key)
+        if isinstance(default, tuple):
+            n = _TUPLE_LENGTHS[key]
+            if not isinstance(value, list) or len(value) != n:
+                raise OmnifuseError(f"{where}: key '{key}' must be a list of {n} numbers, got {value!r}")
+            values[key] = tuple(_number(v, where, key) for v in value)
+        elif isinstance(default, str):
+            if value not in ("pyramidal", "elliptic"):
+                raise OmnifuseError(f"{where}: key '{key}' must be \"pyramidal\" or \"elliptic\", got {value!r}")
+            values[key] = value
+        elif isinstance(default, int):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 2:
+                raise OmnifuseError(f"{where}: key '{key}' must be a whole number >= 2, got {value!r}")
+            values[key] = value
+        else:
+            number = _number(value, where, key)
+            if key in _POSITIVE and number <= 0:
+                raise OmnifuseError(f"{where}: key '{key}' must be positive, got {number}")
+            if number < 0:
+                raise OmnifuseError(f"{where}: key '{key}' must not be negative, got {number}")
+            values[key] = number
+    return replace(base, **values)
+
+
+def _number(value: Any, where: str, key: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise OmnifuseError(f"{where}: key '{key}' must be a finite number, got {value!r}")
+    return float(value)
+
+
+def params_to_dict(params: PhysicalParams) -> dict[str, Any]:
+    """The parameters as plain TOML-able values (for log metadata)."""
+    return {f.name: (list(v) if isinstance(v := getattr(params, f.name), tuple) else v) for f in fields(params)}
