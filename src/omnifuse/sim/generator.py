@@ -29,12 +29,12 @@ from omnifuse.sim.scenario import Scenario
 from omnifuse.sim.sensors import (
     STREAM_TRANSPORT,
     ImuErrors,
+    arrival_times_ns,
     draw_imu_errors,
     encoder_readings,
     imu_readings,
     quat_multiply_array,
     rng_for,
-    transport_delays_ns,
     yaw_quat_array,
 )
 
@@ -88,7 +88,7 @@ def simulate(scenario: Scenario, progress: Progress | None = None) -> SimRecord:
     tick_steps = math.gcd(*periods.values())
     every = {k: v // tick_steps for k, v in periods.items()}
     tick = tick_steps * dt
-    n = int(math.floor(scenario.duration_s / tick + 1e-9)) + 1
+    n = math.floor(scenario.duration_s / tick + 1e-9) + 1
     times = np.arange(n) * tick
 
     mujoco.mj_step(model, data, nstep=max(1, round(p.settle_s / dt)))   # settle on the ground, unrecorded
@@ -111,7 +111,7 @@ def simulate(scenario: Scenario, progress: Progress | None = None) -> SimRecord:
     patches = _patch_updater(scenario, cv, data) if scenario.patches else None
     hold = _HeadingHold(scenario, errors, a_matrix[:, 2], every["imu"] * tick) if scenario.control.heading_hold \
         else None
-    report_every = max(1, int(round(1.0 / tick)))
+    report_every = max(1, round(1.0 / tick))
     min_contacts = 10**9
     t0 = time.perf_counter()
     for k in range(n):
@@ -258,7 +258,7 @@ def record_messages(record: SimRecord, topics: Any = None) -> list[tuple[str, Me
     gyro_cov = _diag9((imu_s.gyro_noise_radps ** 2,) * 3)
     accel_cov = _diag9((imu_s.accel_noise_mps2 ** 2,) * 3)
     imu_stamps = stamps[ii]
-    delays = transport_delays_ns(len(imu_stamps), imu_s.latency_s, imu_s.jitter_s, transport)
+    arrivals = arrival_times_ns(imu_stamps, imu_s.latency_s, imu_s.jitter_s, transport)
     no_orientation = (0.0, 0.0, 0.0, 1.0)
     for k, stamp in enumerate(imu_stamps.tolist()):
         msg = Imu(stamp_ns=stamp, frame_id=frame,
@@ -267,17 +267,17 @@ def record_messages(record: SimRecord, topics: Any = None) -> list[tuple[str, Me
                   angular_velocity_covariance=gyro_cov,
                   linear_acceleration=tuple(imu.linear_acceleration[k].tolist()),
                   linear_acceleration_covariance=accel_cov)
-        out.append((topics.imu, msg, stamp + int(delays[k])))
+        out.append((topics.imu, msg, int(arrivals[k])))
 
     ei = slice(None, None, record.encoder_every)
     enc = encoder_readings(record.motor_angle[ei], enc_s, sc.seed)
     names = sc.vehicle.track_names
     enc_stamps = stamps[ei]
-    delays = transport_delays_ns(len(enc_stamps), enc_s.latency_s, enc_s.jitter_s, transport)
+    arrivals = arrival_times_ns(enc_stamps, enc_s.latency_s, enc_s.jitter_s, transport)
     for k, stamp in enumerate(enc_stamps.tolist()):
         msg = JointState(stamp_ns=stamp, name=names, position=tuple(enc.position[k].tolist()),
                          velocity=tuple(enc.velocity[k].tolist()))
-        out.append((topics.joint_states, msg, stamp + int(delays[k])))
+        out.append((topics.joint_states, msg, int(arrivals[k])))
 
     gi = slice(None, None, record.ground_truth_every)
     pos, quat = ground_truth_in_odom(record)

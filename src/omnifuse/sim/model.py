@@ -62,8 +62,8 @@ def roller_height(params: PhysicalParams) -> float:
 
 
 def start_height(params: PhysicalParams) -> float:
-    """Initial z of base_link: rollers 2 mm above the floor, so the vehicle drops and settles."""
-    return -roller_height(params) + params.roller_radius_m + 0.002
+    """Initial z of base_link: rollers just touching the floor (the soft contact then sinks to equilibrium)."""
+    return -roller_height(params) + params.roller_radius_m
 
 
 def build_mjcf(vehicle: Vehicle, params: PhysicalParams) -> str:
@@ -84,9 +84,9 @@ def build_mjcf(vehicle: Vehicle, params: PhysicalParams) -> str:
     friction = [p.friction, max(p.rolling_friction, _MIN_FRICTION), _MIN_FRICTION, _MIN_FRICTION, _MIN_FRICTION]
     for i, track in enumerate(vehicle.tracks):
         y = track.lateral_offset_m
+        track_size = [p.contact_patch_length_m / 2 + p.roller_radius_m, p.track_width_m / 2, p.roller_radius_m * 0.8]
         geoms.append(
-            f'<geom name="track_{i}" type="box" pos="{_fmt([0, y, z_r])}"'
-            f' size="{_fmt([p.contact_patch_length_m / 2 + p.roller_radius_m, p.track_width_m / 2, p.roller_radius_m * 0.8])}"'
+            f'<geom name="track_{i}" type="box" pos="{_fmt([0, y, z_r])}" size="{_fmt(track_size)}"'
             f' mass="{_fmt(p.track_mass_kg)}" rgba="0.15 0.15 0.15 0.6" group="1"/>'
         )
         d = math.radians(track.roller_delta_deg)

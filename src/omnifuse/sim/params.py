@@ -37,7 +37,7 @@ class PhysicalParams:
     impratio: float = 1.0
     motor_time_constant_s: float = 0.02      # first-order lag of each track drive behind its command
     imu_position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)   # IMU site in base_link
-    settle_s: float = 0.5                    # unrecorded settling on the ground before t = 0
+    settle_s: float = 1.0                    # unrecorded settling on the ground before t = 0
 
     @property
     def total_mass_kg(self) -> float:

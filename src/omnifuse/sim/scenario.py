@@ -15,8 +15,8 @@ The schema (every table optional except the commands; unknown keys are errors na
     [control]
     ramp_s = 0.5                           # default ramp of each command (smoothstep from the previous twist)
     heading_hold = false                   # PID on the IMU's orientation (the paper's proposal)
-    heading_kp = 2.0                       # [1/s]
-    heading_ki = 0.5                       # [1/s^2]
+    heading_kp = 4.0                       # [1/s]
+    heading_ki = 2.0                       # [1/s^2]
     heading_kd = 0.0                       # [-]
     max_correction_radps = 1.0
 
@@ -84,8 +84,8 @@ class FrictionPatch:
 class ControlSettings:
     ramp_s: float = 0.5
     heading_hold: bool = False
-    heading_kp: float = 2.0
-    heading_ki: float = 0.5
+    heading_kp: float = 4.0
+    heading_ki: float = 2.0
     heading_kd: float = 0.0
     max_correction_radps: float = 1.0
 

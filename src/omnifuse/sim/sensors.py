@@ -9,7 +9,7 @@ MuJoCo's sensor ``noise`` attribute is only metadata, so every error is added he
   ``psi_err`` = constant unknown offset + slow drift + magnetic-disturbance segments + white noise;
 * encoders: motor angle quantised to whole counts (``counts_per_rev`` at the motor), rate from the count
   difference over the sample period (as firmware does), optional extra rate noise;
-* transport: each message arrives ``latency + Exp(jitter)`` after its stamp (the log time).
+* transport: each message arrives ``latency + Exp(jitter)`` after its stamp (the log time), first in first out.
 """
 
 from __future__ import annotations
@@ -134,7 +134,13 @@ def encoder_readings(motor_angle: np.ndarray, settings: EncoderSettings, seed: i
     return EncoderReadings(position=position, velocity=velocity)
 
 
-def transport_delays_ns(n: int, latency_s: float, jitter_s: float, rng: np.random.Generator) -> np.ndarray:
-    """Arrival delays [ns] of n messages: constant latency plus exponential jitter (never negative)."""
+def arrival_times_ns(stamps_ns: np.ndarray, latency_s: float, jitter_s: float,
+                     rng: np.random.Generator) -> np.ndarray:
+    """Log (arrival) times [ns] of one sensor's messages: stamp + latency + exponential jitter, in order.
+
+    One sensor's link is first in, first out, so a message never arrives before the one sent before it.
+    """
+    n = len(stamps_ns)
     jitter = rng.exponential(jitter_s, n) if jitter_s > 0 else np.zeros(n)
-    return np.round((latency_s + jitter) * 1e9).astype(np.int64)
+    arrival = np.asarray(stamps_ns, dtype=np.int64) + np.round((latency_s + jitter) * 1e9).astype(np.int64)
+    return np.maximum.accumulate(arrival)

@@ -1,0 +1,122 @@
+"""``omnifuse simulate``: MuJoCo datasets (one scenario, a sweep of many) and the paper's experiment.
+
+    omnifuse simulate SCENARIO.toml -o OUT.mcap [--seed N] [--json]
+    omnifuse simulate --sweep SWEEP.toml --out DIR [--workers N] [--scheduler ADDRESS] [--json]
+    omnifuse simulate paper [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from omnifuse.cli.output import add_json_flag, emit
+from omnifuse.errors import OmnifuseError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "simulate", help="generate MuJoCo datasets (MCAP with ground truth), sweeps, the paper's experiment",
+        description="Simulate a scenario (datasets/scenarios/*.toml) with the continuous-track MuJoCo model and "
+        "write an MCAP log (/joint_states, /imu, /ground_truth/odom, vehicle.toml attachment, the scenario as "
+        "metadata); or run a sweep of scenarios x seeds x parameters in parallel; or 'paper': the paper's "
+        "beam experiment (Tables 5-6).",
+    )
+    parser.add_argument("scenario", nargs="?", metavar="SCENARIO.toml|paper",
+                        help="scenario file, or 'paper' for the paper's Tables 5-6 experiment")
+    parser.add_argument("-o", "--output", metavar="OUT.mcap", help="the log to write (single scenario)")
+    parser.add_argument("--seed", type=int, help="replace the scenario's seed")
+    parser.add_argument("--sweep", metavar="SWEEP.toml", help="run a sweep file instead of one scenario")
+    parser.add_argument("--out", metavar="DIR", help="output directory of a sweep")
+    parser.add_argument("--workers", type=int, help="local worker processes of a sweep (default: CPU count)")
+    parser.add_argument("--scheduler", metavar="ADDRESS",
+                        help="run the sweep on the Dask distributed cluster at ADDRESS (tcp://host:8786)")
+    add_json_flag(parser)
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.sweep:
+        if args.scenario:
+            raise OmnifuseError("give either a scenario or --sweep, not both")
+        return _run_sweep(args)
+    if args.scenario is None:
+        raise OmnifuseError("simulate needs a SCENARIO.toml, 'paper', or --sweep SWEEP.toml (see --help)")
+    if args.scenario == "paper" and not Path("paper").exists():
+        return _run_paper(args)
+    return _run_scenario(args)
+
+
+def _progress(label: str) -> Any:
+    state = {"next": 0.0, "start": time.perf_counter()}
+
+    def report(done: float, total: float) -> None:
+        fraction = done / total if total > 0 else 1.0
+        if fraction + 1e-9 >= state["next"]:
+            wall = time.perf_counter() - state["start"]
+            print(f"simulate: {label}: {done:7.1f}/{total:.1f} s simulated ({100 * fraction:3.0f}%, "
+                  f"{wall:.1f} s wall)", file=sys.stderr, flush=True)
+            state["next"] = fraction + 0.1 if fraction < 1 else 2.0
+
+    return report
+
+
+def _run_scenario(args: argparse.Namespace) -> int:
+    from omnifuse.sim.generator import write_log
+    from omnifuse.sim.scenario import load_scenario
+
+    if not args.output:
+        raise OmnifuseError("simulate SCENARIO.toml needs -o OUT.mcap")
+    scenario = load_scenario(args.scenario, seed=args.seed)
+    output = Path(args.output)
+    partial = output.with_name(output.name + ".part")
+    try:
+        summary = write_log(scenario, partial, progress=_progress(scenario.name))
+        partial.replace(output)
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
+    summary["output"] = str(output)
+    pose = summary["final_pose"]
+    text = (f"wrote {output}: {summary['messages']} messages, {summary['duration_s']:.1f} s simulated at "
+            f"{summary['realtime_factor']:.0f}x real time\n"
+            f"final pose (odom): x {pose['x']:.3f} m, y {pose['y']:.3f} m, yaw {pose['yaw']:.3f} rad; "
+            f"path {summary['path_length_m']:.2f} m")
+    emit(summary, args.json, text)
+    return 0
+
+
+def _run_sweep(args: argparse.Namespace) -> int:
+    from omnifuse.sim.sweep import load_sweep, run_sweep
+
+    if not args.out:
+        raise OmnifuseError("--sweep needs --out DIR")
+    if args.workers is not None and args.workers < 1:
+        raise OmnifuseError(f"--workers must be at least 1, got {args.workers}")
+    runs = load_sweep(args.sweep, args.out)
+    print(f"sweep: {len(runs)} runs into {args.out}", file=sys.stderr, flush=True)
+    manifest = run_sweep(runs, args.out, workers=args.workers, scheduler=args.scheduler)
+    c = manifest["counts"]
+    failed = [r for r in manifest["runs"] if r["status"] == "failed"]
+    text = (f"sweep: {c['ok']} written, {c['skipped']} already complete, {c['failed']} failed "
+            f"({manifest['wall_s']:.1f} s); manifest {Path(args.out) / 'manifest.json'}")
+    text += "".join(f"\n  failed: {r['name']}: {r['error']}" for r in failed)
+    emit(manifest, args.json, text)
+    return 1 if failed else 0
+
+
+def _run_paper(args: argparse.Namespace) -> int:
+    try:
+        from omnifuse.sim.paper import format_paper_report, run_paper_experiment
+    except ImportError as exc:
+        raise OmnifuseError(f"the paper experiment is not available in this build ({exc})") from None
+
+    def progress(*values: Any) -> None:
+        print("simulate paper: " + " ".join(str(v) for v in values), file=sys.stderr, flush=True)
+
+    result = run_paper_experiment(progress=progress)
+    emit(result, args.json, format_paper_report(result))
+    return 0

@@ -1,0 +1,93 @@
+"""The simulator's MCAP: every contract topic, ROS 2 types and encodings, the vehicle.toml attachment and the
+scenario metadata, read back with mcap + rosbags (not omnifuse's reader); and the CLI around it."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from sim_testing import SCENARIOS, read_log, scenario_text, stamp_ns, twist_commands
+
+from omnifuse.sim.generator import write_log
+from omnifuse.sim.scenario import load_scenario
+from omnifuse.vehicle import parse_vehicle
+
+
+@pytest.fixture(scope="module")
+def square_log(tmp_path_factory):
+    path = tmp_path_factory.mktemp("sim") / "square.mcap"
+    scenario = load_scenario(SCENARIOS / "square-magnetic.toml", overrides={"duration_s": 12.0})
+    summary = write_log(scenario, path)
+    return path, scenario, summary
+
+
+def test_log_has_every_contract_topic_with_ros2_types(square_log):
+    path, scenario, summary = square_log
+    log = read_log(path)
+    assert log["types"] == {
+        "/imu": "sensor_msgs/msg/Imu ros2msg cdr",
+        "/joint_states": "sensor_msgs/msg/JointState ros2msg cdr",
+        "/ground_truth/odom": "nav_msgs/msg/Odometry ros2msg cdr",
+    }
+    counts = {t: len(m) for t, m in log["messages"].items()}
+    assert counts == {"/imu": 12 * 200 + 1, "/joint_states": 12 * 100 + 1, "/ground_truth/odom": 12 * 100 + 1}
+    assert summary["messages"] == sum(counts.values())
+    for topic, msgs in log["messages"].items():
+        stamps = np.array([stamp_ns(m.header) for m in msgs])
+        assert np.all(np.diff(stamps) > 0), topic
+        assert np.all(np.array(log["log_times"][topic]) >= stamps), topic
+    js = log["messages"]["/joint_states"][-1]
+    assert list(js.name) == list(scenario.vehicle.track_names)
+    assert len(js.position) == len(js.velocity) == 4
+
+
+def test_log_carries_the_vehicle_and_the_scenario(square_log):
+    path, scenario, _ = square_log
+    log = read_log(path)
+    media, data = log["attachments"]["vehicle.toml"]
+    assert media == "application/toml"
+    assert parse_vehicle(data.decode()) == scenario.vehicle
+    meta = log["metadata"]["scenario"]
+    assert meta["name"] == "square-magnetic" and meta["seed"] == "5"
+    assert "magnetic_disturbances" in meta["toml"]
+    assert float(log["metadata"]["physics"]["body_mass_kg"]) == 86.0
+
+
+def test_ground_truth_starts_at_the_odom_origin_and_imu_yaw_is_offset(square_log):
+    path, scenario, _ = square_log
+    log = read_log(path)
+    gt = log["messages"]["/ground_truth/odom"]
+    first = gt[0].pose.pose
+    assert (first.position.x, first.position.y) == (0.0, 0.0)
+    assert gt[-1].pose.pose.position.x > 1.0          # the first side of the square: 1.2 m along x
+    q = log["messages"]["/imu"][0].orientation
+    yaw = math.degrees(math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y ** 2 + q.z ** 2)))
+    assert abs(yaw - scenario.sensors.imu.yaw_offset_deg) < 2.0     # the IMU's world frame is not odom
+
+
+def test_cli_simulate_writes_a_log_and_reports_json(cli, tmp_path):
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(scenario_text(twist_commands((0.2, (0.1, 0.0, 0.0))), duration_s=2.0))
+    out = tmp_path / "short.mcap"
+    result = cli("simulate", scenario, "-o", out, "--seed", "9", "--json")
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["seed"] == 9 and summary["output"] == str(out)
+    assert abs(summary["final_pose"]["x"] - 0.1 * 1.8) < 0.01
+    assert "simulated" in result.stderr                      # progress on stderr
+    assert read_log(out)["metadata"]["scenario"]["seed"] == "9"
+    assert not (tmp_path / "short.mcap.part").exists()
+
+
+def test_cli_simulate_bad_scenario_is_one_line_error(cli, tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(scenario_text(twist_commands((0.0, (0.1, 0.0, 0.0))) + "[physics]\nfrction = 0.5\n"))
+    result = cli("simulate", bad, "-o", tmp_path / "x.mcap")
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(bad) in lines[0] and "frction" in lines[0]
+    assert not (tmp_path / "x.mcap").exists()
+    missing = cli("simulate", tmp_path / "nope.toml", "-o", tmp_path / "x.mcap")
+    assert missing.returncode == 2 and "no such scenario" in missing.stderr

@@ -1,0 +1,67 @@
+"""Sweeps: scenarios x seeds x parameters on a Dask LocalCluster and on local processes; every file is read
+back; a re-run skips complete outputs; a failed run is reported and the others still complete."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from sim_testing import read_log, scenario_text, twist_commands
+
+from omnifuse.errors import OmnifuseError
+from omnifuse.sim.sweep import MANIFEST, load_sweep, run_sweep
+
+
+def _write_sweep(tmp_path, parameters: str, seeds: str = "[1, 2]"):
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(scenario_text(twist_commands((0.1, (0.1, 0.05, 0.0)))))
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(f'scenarios = ["short.toml"]\nseeds = {seeds}\nduration_s = 1.0\n[parameters]\n{parameters}')
+    return sweep
+
+
+def test_sweep_on_a_dask_local_cluster_writes_every_run(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    sweep = _write_sweep(tmp_path, '"physics.friction" = [0.6, 1.0]\n'
+                                   '"vehicle.roller_delta_deg" = [[45, 135, 45, 135], [90, 90, 90, 90]]\n')
+    out = tmp_path / "out"
+    runs = load_sweep(sweep, out)
+    assert len(runs) == 2 * 2 * 2 and len({r.name for r in runs}) == 8
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as c:
+        manifest = run_sweep(runs, out, scheduler=c.scheduler_address, report=None)
+    # the singular 90-deg layout fails at run time; it is reported and the other runs complete
+    assert manifest["counts"] == {"ok": 4, "skipped": 0, "failed": 4}
+    for run in manifest["runs"]:
+        if run["parameters"]["vehicle.roller_delta_deg"][0] == 90:
+            assert run["status"] == "failed" and "90 deg" in run["error"]
+            continue
+        log = read_log(run["output"])
+        assert {t: len(m) for t, m in log["messages"].items()} == {"/imu": 201, "/joint_states": 101,
+                                                                   "/ground_truth/odom": 101}
+        assert log["metadata"]["scenario"]["seed"] == str(run["seed"])
+        assert float(log["metadata"]["physics"]["friction"]) == run["parameters"]["physics.friction"]
+    assert not list(out.glob("*.part"))
+    on_disk = json.loads((out / MANIFEST).read_text())
+    assert on_disk["counts"] == manifest["counts"]
+
+
+def test_rerun_skips_complete_outputs_on_local_processes(tmp_path, cli):
+    sweep = _write_sweep(tmp_path, '"sensors.imu.gyro_noise_radps" = [0.001, 0.01]\n', seeds="[3]")
+    out = tmp_path / "out"
+    first = cli("simulate", "--sweep", sweep, "--out", out, "--workers", "2", "--json")
+    assert first.returncode == 0, first.stderr
+    assert json.loads(first.stdout)["counts"] == {"ok": 2, "skipped": 0, "failed": 0}
+    assert "[2/2]" in first.stderr
+    stamps = {p.name: p.stat().st_mtime_ns for p in out.glob("*.mcap")}
+    second = cli("simulate", "--sweep", sweep, "--out", out, "--json")
+    assert json.loads(second.stdout)["counts"] == {"ok": 0, "skipped": 2, "failed": 0}
+    assert {p.name: p.stat().st_mtime_ns for p in out.glob("*.mcap")} == stamps
+
+
+def test_bad_sweep_files_are_errors(tmp_path):
+    with pytest.raises(OmnifuseError, match="unknown key"):
+        bad = tmp_path / "bad.toml"
+        bad.write_text('scenarios = ["x.toml"]\nseed = [1]\n')
+        load_sweep(bad, tmp_path)
+    with pytest.raises(OmnifuseError, match="frction"):
+        load_sweep(_write_sweep(tmp_path, '"physics.frction" = [1.0]\n'), tmp_path)
