@@ -40,6 +40,8 @@ from omnifuse.sim.sensors import (
 
 START_TIME_NS = 1_767_225_600_000_000_000   # 2026-01-01T00:00:00Z: a realistic epoch for every dataset's t = 0
 Progress = Callable[[float, float], None]    # (simulated seconds done, total)
+PATCH_UPDATE_S = 0.02      # friction patches are looked up at 50 Hz (rollers move ~4 mm between looks)
+_SPEED_EPS = 1e-9          # m/s: a drive this close to its target is at it
 
 
 @dataclass
@@ -103,12 +105,11 @@ def simulate(scenario: Scenario, progress: Progress | None = None) -> SimRecord:
     sl = cv.sensor_slices
     rec = np.empty((n, model.nsensordata))
     track_speed = np.empty((n, len(vehicle.tracks)))
-    motor_angle = np.empty_like(track_speed)
     speeds = np.zeros(len(vehicle.tracks))
-    theta = np.zeros(len(vehicle.tracks))
     ids, tracks, dirs = cv.roller_geoms, cv.roller_track, cv.link_velocity_in_geom
     surfacevel = model.geom_surfacevel
     patches = _patch_updater(scenario, cv, data) if scenario.patches else None
+    patch_every = max(1, round(PATCH_UPDATE_S / tick))
     hold = _HeadingHold(scenario, errors, a_matrix[:, 2], every["imu"] * tick) if scenario.control.heading_hold \
         else None
     report_every = max(1, round(1.0 / tick))
@@ -116,26 +117,35 @@ def simulate(scenario: Scenario, progress: Progress | None = None) -> SimRecord:
     t0 = time.perf_counter()
     for k in range(n):
         rec[k] = data.sensordata
-        motor_angle[k] = theta
         target = speed_cmd[k]
         if hold is not None:
             if k % every["imu"] == 0:
                 hold.update(k // every["imu"], rec[k, sl["imu_quat"]], twist_cmd[k, 2])
             target = target + hold.correction * hold.omega_column
-        speeds += alpha * (target - speeds)
+        error = target - speeds
+        if np.abs(error).max() > _SPEED_EPS:   # converged drives keep their surface velocities untouched
+            speeds = speeds + alpha * error
+            surfacevel[ids, :3] = speeds[tracks, None] * dirs
+        elif error.any():
+            speeds = target.copy()
+            surfacevel[ids, :3] = speeds[tracks, None] * dirs
         track_speed[k] = speeds
-        surfacevel[ids, :3] = speeds[tracks, None] * dirs
-        if patches is not None:
+        if patches is not None and k % patch_every == 0:
             patches()
-        min_contacts = min(min_contacts, data.ncon)
+        ncon = data.ncon
+        if ncon < min_contacts:
+            min_contacts = ncon
         if k + 1 < n:
             mujoco.mj_step(model, data, nstep=tick_steps)
-            theta += speeds * motor_per_speed * tick
         if progress is not None and k % report_every == 0:
             progress(times[k], scenario.duration_s)
     wall = time.perf_counter() - t0
     if progress is not None:
         progress(scenario.duration_s, scenario.duration_s)
+
+    # motor angle at tick k: the executed speeds integrated over the chunks before it (paper Eq. 2 per track)
+    motor_angle = np.zeros_like(track_speed)
+    motor_angle[1:] = np.cumsum(track_speed[:-1] * motor_per_speed * tick, axis=0)
 
     def wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
         return q[:, [1, 2, 3, 0]]
@@ -260,32 +270,32 @@ def record_messages(record: SimRecord, topics: Any = None) -> list[tuple[str, Me
     imu_stamps = stamps[ii]
     arrivals = arrival_times_ns(imu_stamps, imu_s.latency_s, imu_s.jitter_s, transport)
     no_orientation = (0.0, 0.0, 0.0, 1.0)
-    for k, stamp in enumerate(imu_stamps.tolist()):
-        msg = Imu(stamp_ns=stamp, frame_id=frame,
-                  orientation=tuple(imu.orientation[k].tolist()) if imu_s.orientation else no_orientation,
-                  orientation_covariance=orient_cov, angular_velocity=tuple(imu.angular_velocity[k].tolist()),
-                  angular_velocity_covariance=gyro_cov,
-                  linear_acceleration=tuple(imu.linear_acceleration[k].tolist()),
+    orientations = [tuple(q) for q in imu.orientation.tolist()] if imu_s.orientation else None
+    rates, accels = imu.angular_velocity.tolist(), imu.linear_acceleration.tolist()
+    for k, (stamp, arrival) in enumerate(zip(imu_stamps.tolist(), arrivals.tolist(), strict=True)):
+        msg = Imu(stamp_ns=stamp, frame_id=frame, orientation=orientations[k] if orientations else no_orientation,
+                  orientation_covariance=orient_cov, angular_velocity=tuple(rates[k]),
+                  angular_velocity_covariance=gyro_cov, linear_acceleration=tuple(accels[k]),
                   linear_acceleration_covariance=accel_cov)
-        out.append((topics.imu, msg, int(arrivals[k])))
+        out.append((topics.imu, msg, arrival))
 
     ei = slice(None, None, record.encoder_every)
     enc = encoder_readings(record.motor_angle[ei], enc_s, sc.seed)
     names = sc.vehicle.track_names
     enc_stamps = stamps[ei]
     arrivals = arrival_times_ns(enc_stamps, enc_s.latency_s, enc_s.jitter_s, transport)
-    for k, stamp in enumerate(enc_stamps.tolist()):
-        msg = JointState(stamp_ns=stamp, name=names, position=tuple(enc.position[k].tolist()),
-                         velocity=tuple(enc.velocity[k].tolist()))
-        out.append((topics.joint_states, msg, int(arrivals[k])))
+    for stamp, arrival, position, velocity in zip(enc_stamps.tolist(), arrivals.tolist(), enc.position.tolist(),
+                                                  enc.velocity.tolist(), strict=True):
+        out.append((topics.joint_states, JointState(stamp_ns=stamp, name=names, position=tuple(position),
+                                                    velocity=tuple(velocity)), arrival))
 
     gi = slice(None, None, record.ground_truth_every)
     pos, quat = ground_truth_in_odom(record)
-    for k, stamp in zip(range(0, len(stamps), record.ground_truth_every), stamps[gi].tolist(), strict=True):
-        msg = Odometry(stamp_ns=stamp, frame_id="odom", child_frame_id="base_link",
-                       position=tuple(pos[k].tolist()), orientation=tuple(quat[k].tolist()),
-                       pose_covariance=ZERO36, linear=tuple(record.base_vel[k].tolist()),
-                       angular=tuple(record.base_rate[k].tolist()), twist_covariance=ZERO36)
+    for stamp, p, q, v, w in zip(stamps[gi].tolist(), pos[gi].tolist(), quat[gi].tolist(),
+                                 record.base_vel[gi].tolist(), record.base_rate[gi].tolist(), strict=True):
+        msg = Odometry(stamp_ns=stamp, frame_id="odom", child_frame_id="base_link", position=tuple(p),
+                       orientation=tuple(q), pose_covariance=ZERO36, linear=tuple(v), angular=tuple(w),
+                       twist_covariance=ZERO36)
         out.append((topics.ground_truth, msg, stamp))
     out.sort(key=lambda item: item[2])
     return out

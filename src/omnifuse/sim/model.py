@@ -10,13 +10,15 @@ roller and the floor: ``friction`` along tangent 1 (the capsule axis, for a caps
 
 The moving track is a surface velocity (``geom_surfacevel``, MuJoCo >= 3.11): a track speed s_n moves the
 ground-contacting links at ``-s_n`` along x relative to the body, so each roller's surface moves at
-``R_geom^T (-s_n, 0, 0)`` in its own frame. With no slip along a_n the roller contact then enforces
-``(v + omega x r) . a_n = -(-s_n) a_nx`` ... i.e. per roller at x_r along the track
+``R_geom^T (-s_n, 0, 0)`` in its own frame (the sign comes from the compiled model's geom frames). No slip along
+a_n at a roller x_r along the track means the body point's velocity plus the surface's has no a_n component:
 
+    (v_x - omega * y_n - s_n) cos(delta_n) + (v_y + omega * x_r) sin(delta_n) = 0
     s_n = v_x - omega * y_n + tan(delta_n) * (v_y + omega * x_r)
 
 whose mean over a patch symmetric in x_r is the contract's constraint (CONTRACT.md). Translation is exact;
-yawing forces the rollers at x_r != 0 to scrub along their axes (the physical yaw-rate shortfall).
+yawing asks the rollers at x_r != 0 for different speeds, so they scrub along their axes (the physical
+yaw-rate shortfall).
 """
 
 from __future__ import annotations
