@@ -75,7 +75,7 @@ def test_cli_simulate_writes_a_log_and_reports_json(cli, tmp_path):
     assert result.returncode == 0, result.stderr
     summary = json.loads(result.stdout)
     assert summary["seed"] == 9 and summary["output"] == str(out)
-    assert abs(summary["final_pose"]["x"] - 0.1 * 1.8) < 0.01
+    assert abs(summary["final_pose"]["x"] - 0.1 * (1.8 - 0.25 - 0.02)) < 0.006   # ramp 0.5 s, drive lag 20 ms
     assert "simulated" in result.stderr                      # progress on stderr
     assert read_log(out)["metadata"]["scenario"]["seed"] == "9"
     assert not (tmp_path / "short.mcap.part").exists()
