@@ -19,9 +19,9 @@ from omnifuse.sim.params import PhysicalParams
 from omnifuse.vehicle import Track, Vehicle
 
 
-def _paper_cases() -> list[dict[str, Any]]:
+def _paper_tables() -> dict[str, Any]:
     text = resources.files("omnifuse").joinpath("data/paper-tables.json").read_text(encoding="utf-8")
-    return json.loads(text)["kinematic_cases"]
+    return json.loads(text)
 
 
 def _vehicle(delta1: float, delta2: float) -> Vehicle:
@@ -50,19 +50,29 @@ def run_case(delta1: float, delta2: float, q1_mps: float, q2_mps: float,
     return rep103_to_paper(float(dx), float(dy))
 
 
+PAPER_CONTACT = {"solref": (0.02, 1.0)}
+"""The contact of the beam-model prototype (FACTS.md): stiffer than the datasets' default (0.05, 2.0)."""
+
+
 def continuous_paper_cases(params: PhysicalParams | None = None) -> list[dict[str, Any]]:
     """Table 5's 9 cases on the continuous model: ``{"id", "delta1", "delta2", "qdot1", "qdot2", "RxS", "RyS",
-    "RxK", "RyK", "e_percent"}`` with positions in mm (paper frame) and e = |dx| + |dy| over the kinematic
-    path length (the paper's Table 5 definition)."""
+    "RxK", "RyK", "e_percent", "paper_e_percent"}`` with positions in mm (paper frame) and
+    e = |R_S - R_K| / |R_K| (the paper's Table 5 definition; ``paper_e_percent`` is its ADAMS result). ``params`` defaults to the datasets' parameters with the
+    paper's contact (solref 0.02 1, dt 1 ms, friction 1), the settings the beam model uses."""
+    params = params or replace(PhysicalParams(), **PAPER_CONTACT)
+    tables = _paper_tables()
+    table5 = tables["table5_simulation_vs_kinematics"]
+    paper_e = {row[0]: row[table5["columns"].index("e_percent")] for row in table5["rows"]}
     rows = []
-    for case in _paper_cases():
+    for case in tables["kinematic_cases"]:
         q1, q2 = case["qdot1"] / 1000.0, case["qdot2"] / 1000.0
         xs, ys = run_case(case["delta1"], case["delta2"], q1, q2, params)
         kin = module_position(case["delta1"], case["delta2"], case["qdot1"], case["qdot2"])   # mm after 1 s
-        err = abs(xs * 1000 - kin.x) + abs(ys * 1000 - kin.y)
+        err = math.hypot(xs * 1000 - kin.x, ys * 1000 - kin.y)
         rows.append({"id": case["id"], "delta1": case["delta1"], "delta2": case["delta2"],
                      "qdot1": case["qdot1"], "qdot2": case["qdot2"], "RxS": xs * 1000, "RyS": ys * 1000,
-                     "RxK": kin.x, "RyK": kin.y, "e_percent": 100.0 * err / math.hypot(kin.x, kin.y)})
+                     "RxK": kin.x, "RyK": kin.y, "e_percent": 100.0 * err / math.hypot(kin.x, kin.y),
+                     "paper_e_percent": paper_e[case["id"]]})
     return rows
 
 
