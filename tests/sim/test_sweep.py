@@ -65,3 +65,11 @@ def test_bad_sweep_files_are_errors(tmp_path):
         load_sweep(bad, tmp_path)
     with pytest.raises(OmnifuseError, match="frction"):
         load_sweep(_write_sweep(tmp_path, '"physics.frction" = [1.0]\n'), tmp_path)
+
+
+@pytest.mark.parametrize("name", ["small.toml", "noise-mass.toml"])
+def test_shipped_sweeps_expand(name, tmp_path):
+    from sim_testing import SCENARIOS
+
+    runs = load_sweep(SCENARIOS / "sweeps" / name, tmp_path)
+    assert len(runs) in (16, 18) and len({r.output for r in runs}) == len(runs)

@@ -55,10 +55,13 @@ PAPER_CONTACT = {"solref": (0.02, 1.0)}
 
 
 def continuous_paper_cases(params: PhysicalParams | None = None) -> list[dict[str, Any]]:
-    """Table 5's 9 cases on the continuous model: ``{"id", "delta1", "delta2", "qdot1", "qdot2", "RxS", "RyS",
-    "RxK", "RyK", "e_percent", "paper_e_percent"}`` with positions in mm (paper frame) and
-    e = |R_S - R_K| / |R_K| (the paper's Table 5 definition; ``paper_e_percent`` is its ADAMS result). ``params`` defaults to the datasets' parameters with the
-    paper's contact (solref 0.02 1, dt 1 ms, friction 1), the settings the beam model uses."""
+    """Table 5's 9 cases on the continuous model, one dict per case.
+
+    Keys: ``id, delta1, delta2, qdot1, qdot2, RxS, RyS, RxK, RyK, e_percent, paper_e_percent``; positions in mm
+    (paper frame), e = |R_S - R_K| / |R_K| (the paper's Table 5 definition), ``paper_e_percent`` its ADAMS
+    result. ``params`` defaults to the datasets' parameters with the paper's contact (solref 0.02 1, dt 1 ms,
+    friction 1), the settings the beam model uses.
+    """
     params = params or replace(PhysicalParams(), **PAPER_CONTACT)
     tables = _paper_tables()
     table5 = tables["table5_simulation_vs_kinematics"]
