@@ -16,6 +16,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
+from omnifuse.geometry import yaw_from_quat  # noqa: E402
 from omnifuse.sim.generator import ground_truth_in_odom, simulate  # noqa: E402
 from omnifuse.sim.scenario import load_scenario  # noqa: E402
 
@@ -52,7 +53,7 @@ def main() -> int:
         for p in sc.patches:
             ax.add_patch(plt.Rectangle((p.x_m[0], p.y_m[0]), p.x_m[1] - p.x_m[0], p.y_m[1] - p.y_m[0],
                                        color="C1", alpha=0.2, label=f"friction {p.friction:g}"))
-        yaw = np.unwrap([math.atan2(2 * (q[3] * q[2] + q[0] * q[1]), 1 - 2 * (q[1] ** 2 + q[2] ** 2)) for q in quat])
+        yaw = np.unwrap([yaw_from_quat(q) for q in quat])
         ax.set_title(f"{sc.name}\nyaw {math.degrees(yaw[-1]):.0f} deg (commanded "
                      f"{math.degrees(np.sum(rec.twist_command[:, 2]) * rec.tick_s):.0f})", fontsize=9)
         ax.set_aspect("equal", adjustable="datalim")

@@ -85,14 +85,18 @@ def test_heading_hold_drives_the_commanded_yaw_rate():
     assert np.abs(held.track_speed[-1]).max() > 1.2 * np.abs(asked).max()
 
 
-def test_low_friction_patch_sets_the_rollers_pair_friction():
+def test_low_friction_patch_lets_the_rollers_scrub_more_easily():
+    """Turning on a 0.2 patch reaches a larger fraction of the commanded yaw rate than on concrete (1.0)."""
     body = twist_commands((0.2, (0.0, 0.0, 0.3)))
     on_patch = body + "[[terrain.patches]]\nx_m = [-1.0, 1.0]\ny_m = [-1.0, 1.0]\nfriction = 0.2\n"
-    concrete = simulate(make_scenario(body, duration_s=3.0))
-    slippery = simulate(make_scenario(on_patch, duration_s=3.0))
-    # same Coulomb ratios but a fifth of the traction: the body cannot follow the spin-up as fast
-    late = concrete.times_s > 0.3
-    assert not np.allclose(concrete.base_rate[late, 2], slippery.base_rate[late, 2], atol=1e-3)
+    concrete = simulate(make_scenario(body, duration_s=3.5))
+    slippery = simulate(make_scenario(on_patch, duration_s=3.5))
+    late = concrete.times_s > 1.5
+    assert slippery.base_rate[late, 2].mean() > concrete.base_rate[late, 2].mean() + 0.15 * 0.3
+    # a patch elsewhere changes nothing
+    away = simulate(make_scenario(body + "[[terrain.patches]]\nx_m = [5.0, 6.0]\ny_m = [5.0, 6.0]\nfriction = 0.2\n",
+                                  duration_s=3.5))
+    np.testing.assert_array_equal(away.base_rate, concrete.base_rate)
 
 
 def test_encoders_measure_the_executed_track_speeds():

@@ -91,3 +91,18 @@ def test_cli_simulate_bad_scenario_is_one_line_error(cli, tmp_path):
     assert not (tmp_path / "x.mcap").exists()
     missing = cli("simulate", tmp_path / "nope.toml", "-o", tmp_path / "x.mcap")
     assert missing.returncode == 2 and "no such scenario" in missing.stderr
+
+
+def test_cli_simulate_paper_dispatches_to_the_paper_experiment(cli):
+    pytest.importorskip("omnifuse.sim.paper")   # the paper engineer's module (lands on main separately)
+    result = cli("simulate", "paper", "--json", timeout=300)
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert len(report["table5"]) == 9 and report["table6"]
+
+
+def test_cli_simulate_needs_a_scenario_or_a_sweep(cli, tmp_path):
+    result = cli("simulate")
+    assert result.returncode == 2 and "SCENARIO.toml" in result.stderr
+    no_out = cli("simulate", "--sweep", tmp_path / "s.toml")
+    assert no_out.returncode == 2 and "--out" in no_out.stderr

@@ -208,8 +208,8 @@ def _patch_updater(scenario: Scenario, cv: Any, data: Any) -> Callable[[], None]
     model = cv.model
     base = scenario.physics.friction
     x0, y0 = data.qpos[0], data.qpos[1]
-    q = data.qpos[3:7]
-    yaw0 = math.atan2(2 * (q[0] * q[3] + q[1] * q[2]), 1 - 2 * (q[2] ** 2 + q[3] ** 2))
+    w, x, y, z = data.qpos[3:7]
+    yaw0 = yaw_from_quat((x, y, z, w))
     c, s = math.cos(yaw0), math.sin(yaw0)
     bounds = np.array([[*pt.x_m, *pt.y_m] for pt in scenario.patches])
     mus = np.array([pt.friction for pt in scenario.patches])
