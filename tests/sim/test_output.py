@@ -11,7 +11,7 @@ import pytest
 from sim_testing import SCENARIOS, read_log, scenario_text, stamp_ns, twist_commands
 
 from omnifuse.sim.generator import write_log
-from omnifuse.sim.scenario import load_scenario
+from omnifuse.sim.scenario import load_scenario, load_scenario_text
 from omnifuse.vehicle import parse_vehicle
 
 
@@ -106,3 +106,22 @@ def test_cli_simulate_needs_a_scenario_or_a_sweep(cli, tmp_path):
     assert result.returncode == 2 and "SCENARIO.toml" in result.stderr
     no_out = cli("simulate", "--sweep", tmp_path / "s.toml")
     assert no_out.returncode == 2 and "--out" in no_out.stderr
+
+
+def test_block_wise_writing_gives_exactly_the_whole_runs_messages(tmp_path):
+    """write_log streams blocks (bounded memory); the log is the same as from the whole run at once."""
+    from omnifuse.io.cdr import encode
+    from omnifuse.sim.generator import record_messages, simulate
+
+    body = twist_commands((0.1, (0.1, 0.05, 0.2))) + "[sensors.encoders]\nvelocity_noise_radps = 0.05\n"
+    scenario = load_scenario_text(scenario_text(body, duration_s=3.0), "<blocks>")
+    whole = [(t, encode(m), lt) for t, m, lt in record_messages(simulate(scenario))]
+    path = tmp_path / "blocks.mcap"
+    summary = write_log(scenario, path, block_s=0.7)
+    with open(path, "rb") as f:
+        from mcap.reader import make_reader
+
+        logged = [(c.topic, bytes(m.data), m.log_time)
+                  for _, c, m in make_reader(f).iter_messages(log_time_order=False)]
+    assert summary["messages"] == len(whole)
+    assert logged == whole

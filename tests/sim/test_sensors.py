@@ -58,7 +58,7 @@ def test_encoders_count_whole_increments_and_rate_from_counts():
     s = EncoderSettings(counts_per_rev=1000)
     t = np.arange(500) / s.rate_hz
     angle = np.stack([30.0 * t, -12.3 * t], axis=1)
-    r = encoder_readings(angle, s, seed=1)
+    r = encoder_readings(angle, s, np.random.default_rng(1))
     counts = r.position / (2 * math.pi / 1000)
     np.testing.assert_allclose(counts, np.round(counts), atol=1e-9)
     assert np.abs(r.position - angle).max() <= 2 * math.pi / 1000

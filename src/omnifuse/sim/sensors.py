@@ -58,6 +58,11 @@ class ImuErrors:
     tilt_error: np.ndarray       # (n, 2) rad, small rotations about the world x and y axes
     yaw_error: np.ndarray        # (n,) rad: offset + drift + disturbance + noise
 
+    def rows(self, index: slice) -> ImuErrors:
+        """The errors of a range of samples (one block of a run)."""
+        return ImuErrors(self.gyro_bias[index], self.gyro_noise[index], self.accel_error[index],
+                         self.tilt_error[index], self.yaw_error[index])
+
     def orientation_error(self) -> np.ndarray:
         """(n, 4) world-frame error rotations ``Rz(yaw_error) * Rxy(tilt_error)``."""
         ex, ey = self.tilt_error.T
@@ -118,20 +123,25 @@ def imu_readings(true_quat: np.ndarray, true_gyro: np.ndarray, true_accel: np.nd
 
 @dataclass(frozen=True, slots=True)
 class EncoderReadings:
+    counts: np.ndarray     # (n, N) whole counts
     position: np.ndarray   # (n, N) motor angle [rad], whole counts
     velocity: np.ndarray   # (n, N) motor rate [rad/s]
 
 
-def encoder_readings(motor_angle: np.ndarray, settings: EncoderSettings, seed: int) -> EncoderReadings:
-    """Quantise true motor angles (n, N) [rad] sampled at ``settings.rate_hz`` and derive the rates."""
+def encoder_readings(motor_angle: np.ndarray, settings: EncoderSettings, rng: np.random.Generator,
+                     previous: np.ndarray | None = None) -> EncoderReadings:
+    """Quantise true motor angles (n, N) [rad] sampled at ``settings.rate_hz`` and derive the rates.
+
+    ``previous`` is the count of the sample before the first (a block of a longer run); without it the first
+    rate is 0 (the run starts at rest).
+    """
     per_count = 2.0 * math.pi / settings.counts_per_rev
     counts = np.floor(motor_angle / per_count)
-    position = counts * per_count
-    velocity = np.zeros_like(position)
-    velocity[1:] = np.diff(position, axis=0) * settings.rate_hz
+    before = counts[:1] if previous is None else np.asarray(previous)[None, :]
+    velocity = np.diff(np.vstack([before, counts]), axis=0) * per_count * settings.rate_hz
     if settings.velocity_noise_radps > 0:
-        velocity += rng_for(seed, STREAM_ENCODER).normal(0.0, settings.velocity_noise_radps, velocity.shape)
-    return EncoderReadings(position=position, velocity=velocity)
+        velocity += rng.normal(0.0, settings.velocity_noise_radps, velocity.shape)
+    return EncoderReadings(counts=counts, position=counts * per_count, velocity=velocity)
 
 
 def arrival_times_ns(stamps_ns: np.ndarray, latency_s: float, jitter_s: float,
