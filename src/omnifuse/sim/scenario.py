@@ -156,10 +156,6 @@ class Scenario:
     source: str = "<memory>"
     text: str = ""
 
-    def with_seed(self, seed: int) -> Scenario:
-        """The same scenario with another seed (random commands are drawn again from it)."""
-        return load_scenario_text(self.text, self.source, seed=seed) if self.text else replace(self, seed=seed)
-
 
 _TOP = {"name", "description", "vehicle", "duration_s", "seed", "physics", "control", "commands",
         "random_commands", "terrain", "sensors"}

@@ -82,10 +82,10 @@ def load_sweep(path: str | Path, out_dir: str | Path) -> list[RunSpec]:
     if "duration_s" in doc:
         params = {**params, "duration_s": [doc["duration_s"]]}
     keys = sorted(params)
-    out_dir = Path(out_dir)
+    out_dir = Path(out_dir).resolve()     # absolute: Dask workers may run elsewhere
     runs = []
     for scenario_ref in scenarios:
-        scenario_path = Path(scenario_ref) if Path(scenario_ref).is_absolute() else path.parent / scenario_ref
+        scenario_path = (path.parent / scenario_ref).resolve()   # an absolute scenario_ref stays as it is
         for seed in seeds:
             for values in itertools.product(*(params[k] for k in keys)):
                 overrides = tuple(zip(keys, values, strict=True))
@@ -93,7 +93,7 @@ def load_sweep(path: str | Path, out_dir: str | Path) -> list[RunSpec]:
                     scenario = load_scenario(scenario_path, seed=seed, overrides=dict(overrides))
                 except OmnifuseError as exc:
                     raise OmnifuseError(f"{path}: run {scenario_ref} seed {seed} {dict(overrides)}: {exc}") from None
-                digest = hashlib.sha1(json.dumps([str(scenario_path), seed, overrides]).encode()).hexdigest()[:8]
+                digest = hashlib.sha1(json.dumps([scenario_ref, seed, overrides]).encode()).hexdigest()[:8]
                 name = f"{scenario_path.stem}__seed{scenario.seed}__{digest}"
                 runs.append(RunSpec(name=name, scenario=str(scenario_path), seed=scenario.seed,
                                     overrides=overrides, output=str(out_dir / f"{name}.mcap")))
