@@ -105,3 +105,19 @@ def test_encoders_measure_the_executed_track_speeds():
     rates = np.gradient(rec.motor_angle, rec.tick_s, axis=0)
     speeds = np.array([motor_rates_to_track_speeds(r, sc.vehicle) for r in rates[-50:-2]])
     np.testing.assert_allclose(speeds, rec.track_speed[-51:-3], atol=2e-3)
+
+
+def test_slope_tilts_gravity_the_body_and_the_path():
+    """Up an 8 deg slope along x: the body pitches nose-up, climbs at v sin(8 deg), reads gravity along x."""
+    from omnifuse.geometry import quat_to_rpy
+
+    sc = make_scenario(twist_commands((0.5, (0.15, 0.0, 0.0)), (4.5, (0.0, 0.0, 0.0)))
+                       + "[terrain]\nslope_deg = 8.0\n", duration_s=6.5)
+    rec = simulate(sc)
+    pos, quat = ground_truth_in_odom(rec)
+    s = math.radians(8.0)
+    np.testing.assert_allclose(pos[-1], [0.6 * math.cos(s), 0.0, 0.6 * math.sin(s)], atol=0.006)
+    roll, pitch, yaw = quat_to_rpy(quat[-1])
+    assert abs(pitch + s) < math.radians(0.1) and abs(roll) < 1e-3 and abs(yaw) < 1e-3
+    np.testing.assert_allclose(rec.imu_accel[-1], [9.81 * math.sin(s), 0.0, 9.81 * math.cos(s)], atol=0.02)
+    assert abs(rec.base_vel[-1, 0]) < 1e-3     # held by the stopped tracks (slow creep of the soft contact)

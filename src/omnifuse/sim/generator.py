@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from omnifuse import __version__
-from omnifuse.geometry import quat_conjugate, quat_from_rpy, quat_multiply, wrap_angle, yaw_from_quat
+from omnifuse.geometry import quat_conjugate, quat_from_rpy, quat_multiply, quat_to_matrix, wrap_angle, yaw_from_quat
 from omnifuse.kinematics import constraint_matrix, track_speeds_to_motor_rates
 from omnifuse.messages import NO_ORIENTATION9, ZERO36, Imu, JointState, Message, Odometry
 from omnifuse.sim.commands import twist_profile
@@ -44,6 +44,7 @@ START_TIME_NS = 1_767_225_600_000_000_000   # 2026-01-01T00:00:00Z: a realistic 
 Progress = Callable[[float, float], None]    # (simulated seconds done, total)
 PATCH_UPDATE_S = 0.02      # friction patches are looked up at 50 Hz (rollers move ~4 mm between looks)
 _SPEED_EPS = 1e-9          # m/s: a drive this close to its target is at it
+GRAVITY_MPS2 = 9.81        # MuJoCo's default gravity
 
 
 @dataclass
@@ -99,6 +100,9 @@ def simulate_blocks(scenario: Scenario, progress: Progress | None = None,
     a_matrix = constraint_matrix(vehicle)            # raises a clear error for singular layouts
     cv = compile_vehicle(vehicle, p)
     model, data = cv.model, mujoco.MjData(cv.model)
+    q_slope, r_slope = slope_rotation(scenario)
+    if r_slope is not None:   # a slope: MuJoCo's world is the ground plane, gravity tilts in it
+        model.opt.gravity[:] = r_slope.T @ np.array([0.0, 0.0, -GRAVITY_MPS2])
     dt = p.timestep_s
     s = scenario.sensors
     periods = {"imu": _steps(s.imu.rate_hz, dt), "enc": _steps(s.encoders.rate_hz, dt),
@@ -113,9 +117,9 @@ def simulate_blocks(scenario: Scenario, progress: Progress | None = None,
     mujoco.mj_step(model, data, nstep=max(1, round(p.settle_s / dt)))   # settle on the ground, unrecorded
     sl = cv.sensor_slices
     # odom = the first recorded pose (sensordata after mj_step describes the state the step started from)
-    x0, y0, z0 = data.sensordata[sl["base_pos"]]
-    w, x, y, z = data.sensordata[sl["base_quat"]]
-    origin = (float(x0), float(y0), float(z0), yaw_from_quat((x, y, z, w)))
+    first_pos, first_quat = _to_gravity_frame(data.sensordata[None, sl["base_pos"]],
+                                              _xyzw(data.sensordata[None, sl["base_quat"]]), q_slope, r_slope)
+    origin = (*(float(v) for v in first_pos[0]), yaw_from_quat(first_quat[0]))
 
     motor_per_speed = track_speeds_to_motor_rates(np.ones(len(vehicle.tracks)), vehicle)
     alpha = 1.0 - math.exp(-tick / p.motor_time_constant_s) if p.motor_time_constant_s > 0 else 1.0
@@ -124,10 +128,10 @@ def simulate_blocks(scenario: Scenario, progress: Progress | None = None,
     theta = np.zeros(len(vehicle.tracks))
     ids, tracks, dirs = cv.roller_geoms, cv.roller_track, cv.link_velocity_in_geom
     surfacevel = model.geom_surfacevel
-    patches = _patch_updater(scenario, cv, origin) if scenario.patches else None
+    patches = _patch_updater(scenario, origin, r_slope) if scenario.patches else None
     patch_every = max(1, round(PATCH_UPDATE_S / tick))
-    hold = _HeadingHold(scenario, errors, a_matrix[:, 2], every["imu"] * tick) if scenario.control.heading_hold \
-        else None
+    hold = _HeadingHold(scenario, errors, a_matrix[:, 2], every["imu"] * tick, q_slope) \
+        if scenario.control.heading_hold else None
     report_every = max(1, round(1.0 / tick))
 
     for k0 in range(0, n, per_block):
@@ -168,11 +172,14 @@ def simulate_blocks(scenario: Scenario, progress: Progress | None = None,
         increments = track_speed * motor_per_speed * tick
         motor_angle = theta + np.concatenate([np.zeros((1, len(theta))), np.cumsum(increments[:-1], axis=0)])
         theta = motor_angle[-1] + increments[-1]
+        base_pos, base_quat = _to_gravity_frame(rec[:, sl["base_pos"]], _xyzw(rec[:, sl["base_quat"]]),
+                                                q_slope, r_slope)
+        _, imu_quat = _to_gravity_frame(None, _xyzw(rec[:, sl["imu_quat"]]), q_slope, r_slope)
         yield SimRecord(
             scenario=scenario, tick_s=tick, first_tick=k0, odom_origin=origin, times_s=times,
-            base_pos=rec[:, sl["base_pos"]], base_quat=_xyzw(rec[:, sl["base_quat"]]),
+            base_pos=base_pos, base_quat=base_quat,
             base_vel=rec[:, sl["base_vel"]], base_rate=rec[:, sl["base_gyro"]],
-            imu_quat=_xyzw(rec[:, sl["imu_quat"]]), imu_gyro=rec[:, sl["imu_gyro"]],
+            imu_quat=imu_quat, imu_gyro=rec[:, sl["imu_gyro"]],
             imu_accel=rec[:, sl["imu_accel"]], motor_angle=motor_angle, track_speed=track_speed,
             twist_command=twist_cmd, imu_errors=errors, imu_every=every["imu"], encoder_every=every["enc"],
             ground_truth_every=every["gt"], steps=(k1 - k0 - (k1 == n)) * tick_steps, wall_s=wall,
@@ -184,6 +191,29 @@ def simulate_blocks(scenario: Scenario, progress: Progress | None = None,
 
 def _xyzw(q_wxyz: np.ndarray) -> np.ndarray:
     return q_wxyz[:, [1, 2, 3, 0]]
+
+
+def slope_rotation(scenario: Scenario) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The ground plane's orientation in the gravity-aligned frame (quaternion x y z w, matrix), None if flat.
+
+    The plane rises by ``slope_deg`` along ``slope_heading_deg``: it is turned about the horizontal axis
+    (-sin h, cos h, 0) by -slope, which lifts the uphill direction (cos h, sin h, 0) by the slope.
+    """
+    if scenario.slope_deg == 0.0:
+        return None, None
+    h, angle = math.radians(scenario.slope_heading_deg), -math.radians(scenario.slope_deg)
+    axis = np.array([-math.sin(h), math.cos(h), 0.0])
+    q = (*(axis * math.sin(angle / 2)).tolist(), math.cos(angle / 2))
+    return np.array(q), quat_to_matrix(q)
+
+
+def _to_gravity_frame(pos: np.ndarray | None, quat: np.ndarray, q_slope: np.ndarray | None,
+                      r_slope: np.ndarray | None) -> tuple[np.ndarray | None, np.ndarray]:
+    """Positions (n, 3) and orientations (n, 4) from MuJoCo's world (the ground plane) to the gravity frame."""
+    if q_slope is None or r_slope is None:
+        return pos, quat
+    rotated = quat_multiply_array(np.broadcast_to(q_slope, quat.shape), quat)
+    return (None if pos is None else pos @ r_slope.T), rotated
 
 
 def concatenate(blocks: list[SimRecord]) -> SimRecord:
@@ -210,8 +240,10 @@ class _HeadingHold:
     IMU's unknown yaw offset cancels); the output is added to the commanded omega before inverse kinematics.
     """
 
-    def __init__(self, scenario: Scenario, errors: ImuErrors, omega_column: np.ndarray, dt: float) -> None:
+    def __init__(self, scenario: Scenario, errors: ImuErrors, omega_column: np.ndarray, dt: float,
+                 q_slope: np.ndarray | None = None) -> None:
         c = scenario.control
+        self.q_slope = tuple(q_slope) if q_slope is not None else (0.0, 0.0, 0.0, 1.0)
         self.kp, self.ki, self.kd, self.limit = c.heading_kp, c.heading_ki, c.heading_kd, c.max_correction_radps
         self.errors_q = errors.orientation_error()
         self.mount_inv = quat_conjugate(imu_mount_quat(scenario))
@@ -224,7 +256,8 @@ class _HeadingHold:
 
     def update(self, j: int, imu_quat_wxyz: np.ndarray, omega_cmd: float) -> None:
         w, x, y, z = imu_quat_wxyz
-        measured = quat_multiply(quat_multiply(tuple(self.errors_q[j]), (x, y, z, w)), self.mount_inv)
+        true = quat_multiply(self.q_slope, (x, y, z, w))
+        measured = quat_multiply(quat_multiply(tuple(self.errors_q[j]), true), self.mount_inv)
         yaw = yaw_from_quat(measured)
         if self.reference is None:
             self.reference = yaw
@@ -238,7 +271,8 @@ class _HeadingHold:
                                         -self.limit, self.limit))
 
 
-def _patch_updater(scenario: Scenario, cv: Any, origin: tuple[float, float, float, float]) -> Callable[..., None]:
+def _patch_updater(scenario: Scenario, origin: tuple[float, float, float, float],
+                   r_slope: np.ndarray | None) -> Callable[..., None]:
     """Set each roller's floor-pair friction from the patch it stands on (patches in odom = the start pose)."""
     base = scenario.physics.friction
     x0, y0, _, yaw0 = origin
@@ -247,6 +281,8 @@ def _patch_updater(scenario: Scenario, cv: Any, origin: tuple[float, float, floa
     mus = np.array([pt.friction for pt in scenario.patches])
 
     def update(roller_pos: np.ndarray, pair_friction: np.ndarray, pair_ids: np.ndarray) -> None:
+        if r_slope is not None:
+            roller_pos = roller_pos @ r_slope.T
         dx, dy = roller_pos[:, 0] - x0, roller_pos[:, 1] - y0
         ox, oy = c * dx + s * dy, -s * dx + c * dy
         inside = ((ox[:, None] >= bounds[:, 0]) & (ox[:, None] <= bounds[:, 1])

@@ -32,6 +32,9 @@ The schema (every table optional except the commands; unknown keys are errors na
     max_speed_mps = 0.25
     max_omega_radps = 0.4
 
+    [terrain]
+    slope_deg = 0.0                        # the ground plane's inclination
+    slope_heading_deg = 0.0                # uphill direction in odom (0 = the vehicle's initial +x)
     [[terrain.patches]]                    # rectangles in odom (the start pose) with their own friction
     x_m = [1.0, 2.0]
     y_m = [-1.0, 1.0]
@@ -152,6 +155,8 @@ class Scenario:
     control: ControlSettings
     commands: tuple[Command, ...]
     patches: tuple[FrictionPatch, ...]
+    slope_deg: float
+    slope_heading_deg: float
     sensors: SensorSettings
     source: str = "<memory>"
     text: str = ""
@@ -225,12 +230,17 @@ def scenario_from_dict(doc: dict[str, Any], source: str, text: str = "",
     if not commands:
         raise OmnifuseError(f"{source}: no [[commands]] and no [random_commands]: the vehicle would not move")
     terrain = _table(doc, "terrain", source)
-    _no_unknown(terrain, {"patches"}, source, "terrain")
+    _no_unknown(terrain, {"patches", "slope_deg", "slope_heading_deg"}, source, "terrain")
     patches = tuple(_patch(p, i, source) for i, p in enumerate(_array(terrain, "patches", source, "terrain")))
+    slope = _get(terrain, "slope_deg", float, source, "terrain", 0.0)
+    slope_heading = _get(terrain, "slope_heading_deg", float, source, "terrain", 0.0)
+    if not -45.0 < slope < 45.0:
+        raise OmnifuseError(f"{source}: key 'terrain.slope_deg' must be between -45 and 45 deg, got {slope:g}")
     sensors = _sensors(_table(doc, "sensors", source), source)
     scenario = Scenario(name=name, description=description, vehicle=vehicle, vehicle_path=vehicle_path,
                         duration_s=duration, seed=seed, physics=physics, control=control, commands=commands,
-                        patches=patches, sensors=sensors, source=source, text=text)
+                        patches=patches, slope_deg=slope, slope_heading_deg=slope_heading, sensors=sensors,
+                        source=source, text=text)
     check_sample_rates(scenario)
     return scenario
 
