@@ -73,3 +73,24 @@ def test_shipped_sweeps_expand(name, tmp_path):
 
     runs = load_sweep(SCENARIOS / "sweeps" / name, tmp_path)
     assert len(runs) in (16, 18) and len({r.output for r in runs}) == len(runs)
+
+
+def test_cli_sweep_with_scheduler_runs_on_the_cluster(tmp_path, cli):
+    distributed = pytest.importorskip("distributed")
+    sweep = _write_sweep(tmp_path, '"physics.friction" = [0.8]\n', seeds="[5, 6]")
+    out = tmp_path / "out"
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None,
+                                  protocol="tcp", host="127.0.0.1") as c:   # reachable from the CLI's process
+        result = cli("simulate", "--sweep", sweep, "--out", out, "--scheduler", c.scheduler_address, "--json")
+    assert result.returncode == 0, result.stderr
+    manifest = json.loads(result.stdout)
+    assert manifest["counts"]["ok"] == 2 and manifest["executor"].startswith("dask")
+    assert sorted(int(read_log(r["output"])["metadata"]["scenario"]["seed"]) for r in manifest["runs"]) == [5, 6]
+
+
+def test_cli_sweep_with_an_unreachable_scheduler_is_one_line(tmp_path, cli):
+    pytest.importorskip("distributed")
+    sweep = _write_sweep(tmp_path, '"physics.friction" = [0.8]\n', seeds="[5]")
+    result = cli("simulate", "--sweep", sweep, "--out", tmp_path / "o", "--scheduler", "nosuch://127.0.0.1:9")
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines()[-1].startswith("omnifuse: error: cannot reach the Dask scheduler")

@@ -181,7 +181,7 @@ def _run_dask(runs: list[RunSpec], scheduler: str, collect: Callable[[dict[str, 
         raise OmnifuseError("--scheduler needs Dask distributed: pip install 'omnifuse[cluster]'") from None
     try:
         client = Client(scheduler, timeout="10s")
-    except (OSError, TimeoutError) as exc:
+    except (OSError, TimeoutError, ValueError) as exc:
         raise OmnifuseError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
     try:
         futures = client.map(run_one, runs, pure=False)
