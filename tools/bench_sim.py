@@ -26,8 +26,9 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
 import omnifuse.estimator  # noqa: E402, F401  (config <-> estimator import order)
-from omnifuse.sim.generator import simulate, write_log  # noqa: E402
+from omnifuse.sim.generator import simulate  # noqa: E402
 from omnifuse.sim.model import compile_vehicle  # noqa: E402
+from omnifuse.sim.output import write_log  # noqa: E402
 from omnifuse.sim.scenario import load_scenario  # noqa: E402
 
 SCENARIOS = ["square.toml", "circle.toml", "low-friction.toml"]

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from sim_testing import SCENARIOS, read_log, scenario_text, stamp_ns, twist_commands
 
-from omnifuse.sim.generator import write_log
+from omnifuse.sim.output import write_log
 from omnifuse.sim.scenario import load_scenario, load_scenario_text
 from omnifuse.vehicle import parse_vehicle
 
@@ -111,7 +111,8 @@ def test_cli_simulate_needs_a_scenario_or_a_sweep(cli, tmp_path):
 def test_block_wise_writing_gives_exactly_the_whole_runs_messages(tmp_path):
     """write_log streams blocks (bounded memory); the log is the same as from the whole run at once."""
     from omnifuse.io.cdr import encode
-    from omnifuse.sim.generator import record_messages, simulate
+    from omnifuse.sim.generator import simulate
+    from omnifuse.sim.output import record_messages
 
     body = twist_commands((0.1, (0.1, 0.05, 0.2))) + "[sensors.encoders]\nvelocity_noise_radps = 0.05\n"
     scenario = load_scenario_text(scenario_text(body, duration_s=3.0), "<blocks>")

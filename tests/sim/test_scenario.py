@@ -63,3 +63,8 @@ def test_missing_vehicle_and_commands_are_errors(tmp_path):
         load_scenario_text(scenario_text(""), "c.toml")
     with pytest.raises(OmnifuseError, match="not valid TOML"):
         load_scenario_text("duration_s = = 1", "d.toml")
+
+
+def test_a_vehicle_without_tracks_cannot_be_simulated():
+    with pytest.raises(OmnifuseError, match="no \\[\\[tracks\\]\\]"):
+        load_scenario_text(scenario_text(twist_commands((0.0, (0.1, 0.0, 0.0))), vehicle="twist-robot.toml"), "t.toml")

@@ -12,7 +12,8 @@ from sim_testing import make_scenario, twist_commands
 from omnifuse.geometry import quat_from_rpy, quat_to_matrix, quat_to_rpy
 from omnifuse.kinematics import forward, motor_rates_to_track_speeds
 from omnifuse.messages import Imu, JointState, Odometry
-from omnifuse.sim.generator import record_messages, simulate
+from omnifuse.sim.generator import simulate
+from omnifuse.sim.output import record_messages
 from omnifuse.sim.scenario import EncoderSettings, ImuSettings, MagneticDisturbance
 from omnifuse.sim.sensors import disturbance_yaw, draw_imu_errors, encoder_readings
 

@@ -65,7 +65,7 @@ def _progress(label: str) -> Any:
 
 
 def _run_scenario(args: argparse.Namespace) -> int:
-    from omnifuse.sim.generator import write_log
+    from omnifuse.sim.output import write_log
     from omnifuse.sim.scenario import load_scenario
 
     if not args.output:

@@ -220,6 +220,8 @@ def scenario_from_dict(doc: dict[str, Any], source: str, text: str = "",
     if vehicle_ref is None:
         raise OmnifuseError(f"{source}: key 'vehicle' is required (a vehicle description, relative to this file)")
     vehicle, vehicle_path = _vehicle(vehicle_ref, source, vehicle_overrides or {})
+    if vehicle.is_twist_source:
+        raise OmnifuseError(f"{source}: vehicle {vehicle_path} has no [[tracks]]: the simulator models omni-tracks")
     physics = params_from_dict(_table(doc, "physics", source), f"{source}: [physics]")
     control = _dataclass_from(ControlSettings, _table(doc, "control", source), source, "control")
     commands = _commands(doc, source, control.ramp_s)

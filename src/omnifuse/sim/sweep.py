@@ -109,7 +109,7 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
     partial = output.with_name(output.name + ".part")
     start = time.perf_counter()
     try:
-        from omnifuse.sim.generator import write_log
+        from omnifuse.sim.output import write_log
         from omnifuse.sim.scenario import load_scenario
 
         scenario = load_scenario(spec.scenario, seed=spec.seed, overrides=dict(spec.overrides))
