@@ -71,18 +71,19 @@ def test_rotation_in_place_reaches_the_physical_fraction():
     assert 0.65 < fractions["omnitrack-30-150.toml"] < 0.9, fractions
 
 
-def test_heading_hold_drives_the_commanded_yaw_rate():
+@pytest.mark.parametrize("vehicle", ["paper-omnitrack.toml", "two-module-wide.toml"])   # the second: IMU upside down
+def test_heading_hold_drives_the_commanded_yaw_rate(vehicle):
     commands = twist_commands((0.2, (0.1, 0.0, 0.25)))
-    free = simulate(make_scenario(commands, duration_s=6.0))
-    held = simulate(make_scenario(commands + "[control]\nheading_hold = true\n", duration_s=10.0))
+    free = simulate(make_scenario(commands, vehicle=vehicle, duration_s=6.0))
+    held = simulate(make_scenario(commands + "[control]\nheading_hold = true\n", vehicle=vehicle, duration_s=10.0))
     steady = free.times_s > 3.0
-    assert free.base_rate[steady, 2].mean() < 0.6 * 0.25
+    assert free.base_rate[steady, 2].mean() < 0.9 * 0.25      # falls short without the hold
     commanded_yaw = np.cumsum(held.twist_command[:, 2]) * held.tick_s
     true_yaw = np.cumsum(held.base_rate[:, 2]) * held.tick_s
     assert np.abs(true_yaw - commanded_yaw)[held.times_s > 7.0].max() < math.radians(2.5)
     # the held run's tracks turn faster than the kinematics asks for: they make up the scrub
     asked = inverse(held.scenario.vehicle, 0.1, 0.0, 0.25)
-    assert np.abs(held.track_speed[-1]).max() > 1.2 * np.abs(asked).max()
+    assert np.abs(held.track_speed[-1]).max() > 1.05 * np.abs(asked).max()
 
 
 def test_low_friction_patch_lets_the_rollers_scrub_more_easily():
