@@ -42,7 +42,7 @@ def main() -> int:
     parser.add_argument("--omega", type=float, default=0.3, help="commanded yaw rate [rad/s]")
     args = parser.parse_args()
     layouts = [("paper-omnitrack.toml", "45/135"), ("omnitrack-30-150.toml", "30/150"),
-               ("omnitrack-30-135.toml", "30/135")]
+               ("omnitrack-30-135.toml", "30/135"), ("two-module-wide.toml", "wide")]
     print(f"rotation in place at {args.omega} rad/s: steady yaw rate / commanded (6 rollers per patch)")
     print(f"{'patch [m]':>10} {'friction':>9} " + " ".join(f"{name:>8}" for _, name in layouts))
     for patch in (0.1, 0.2, 0.3, 0.4, 0.5):
