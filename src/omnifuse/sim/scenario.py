@@ -53,6 +53,7 @@ The schema (every table optional except the commands; unknown keys are errors na
 from __future__ import annotations
 
 import math
+import os
 import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -350,9 +351,7 @@ def _dataclass_from(cls: type, raw: dict[str, Any], source: str, table: str, ski
 
 
 def _vehicle(ref: str, source: str, overrides: dict[str, Any]) -> tuple[Vehicle, str]:
-    path = Path(ref)
-    if not path.is_absolute():
-        path = Path(source).parent / path
+    path = Path(os.path.normpath(Path(source).parent / ref))   # an absolute ref stays as it is
     if not overrides:
         try:
             return load_vehicle(path), str(path)
