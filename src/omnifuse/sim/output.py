@@ -10,6 +10,8 @@ from __future__ import annotations
 import bisect
 import math
 import time
+from itertools import repeat
+from operator import itemgetter
 from pathlib import Path
 from typing import Any
 
@@ -88,36 +90,38 @@ class MessageStream:
         j0 = k0 // record.imu_every
         errors = record.imu_errors.rows(slice(j0, j0 + len(stamps[ii])))
         imu = imu_readings(record.imu_quat[ii], record.imu_gyro[ii], record.imu_accel[ii], errors)
-        orientations = [tuple(q) for q in imu.orientation.tolist()] if imu_s.orientation else None
-        rates, accels = imu.angular_velocity.tolist(), imu.linear_acceleration.tolist()
+        no_orientation = (0.0, 0.0, 0.0, 1.0)
+        orientations = map(tuple, imu.orientation.tolist()) if imu_s.orientation else repeat(no_orientation)
         arrivals = self._arrivals("imu", stamps[ii], imu_s.latency_s, imu_s.jitter_s, self._transport_imu)
-        for k, (stamp, arrival) in enumerate(zip(stamps[ii].tolist(), arrivals, strict=True)):
-            msg = Imu(stamp_ns=stamp, frame_id=self._frame,
-                      orientation=orientations[k] if orientations else (0.0, 0.0, 0.0, 1.0),
-                      orientation_covariance=self._orient_cov, angular_velocity=tuple(rates[k]),
-                      angular_velocity_covariance=self._gyro_cov, linear_acceleration=tuple(accels[k]),
-                      linear_acceleration_covariance=self._accel_cov)
-            out.append((topics.imu, msg, arrival))
+        frame, o_cov, g_cov, a_cov = self._frame, self._orient_cov, self._gyro_cov, self._accel_cov
+        out.extend(
+            (topics.imu, Imu(stamp, frame, q, o_cov, w, g_cov, a, a_cov), arrival)
+            for stamp, arrival, q, w, a in zip(stamps[ii].tolist(), arrivals, orientations,
+                                               map(tuple, imu.angular_velocity.tolist()),
+                                               map(tuple, imu.linear_acceleration.tolist()), strict=True)
+        )
 
         ei = slice(None, None, record.encoder_every)
         enc = encoder_readings(record.motor_angle[ei], enc_s, self._encoder_rng, previous=self._last_counts)
         self._last_counts = enc.counts[-1]
         names = sc.vehicle.track_names
         arrivals = self._arrivals("enc", stamps[ei], enc_s.latency_s, enc_s.jitter_s, self._transport_enc)
-        for stamp, arrival, position, velocity in zip(stamps[ei].tolist(), arrivals, enc.position.tolist(),
-                                                      enc.velocity.tolist(), strict=True):
-            out.append((topics.joint_states, JointState(stamp_ns=stamp, name=names, position=tuple(position),
-                                                        velocity=tuple(velocity)), arrival))
+        out.extend(
+            (topics.joint_states, JointState(stamp, names, position, velocity), arrival)
+            for stamp, arrival, position, velocity in zip(stamps[ei].tolist(), arrivals,
+                                                          map(tuple, enc.position.tolist()),
+                                                          map(tuple, enc.velocity.tolist()), strict=True)
+        )
 
         gi = slice(None, None, record.ground_truth_every)
         pos, quat = ground_truth_in_odom(record)
-        for stamp, p, q, v, w in zip(stamps[gi].tolist(), pos[gi].tolist(), quat[gi].tolist(),
-                                     record.base_vel[gi].tolist(), record.base_rate[gi].tolist(), strict=True):
-            msg = Odometry(stamp_ns=stamp, frame_id="odom", child_frame_id="base_link", position=tuple(p),
-                           orientation=tuple(q), pose_covariance=ZERO36, linear=tuple(v), angular=tuple(w),
-                           twist_covariance=ZERO36)
-            out.append((topics.ground_truth, msg, stamp))
-        out.sort(key=lambda item: item[2])
+        out.extend(
+            (topics.ground_truth, Odometry(stamp, "odom", "base_link", p, q, ZERO36, v, w, ZERO36), stamp)
+            for stamp, p, q, v, w in zip(stamps[gi].tolist(), map(tuple, pos[gi].tolist()),
+                                         map(tuple, quat[gi].tolist()), map(tuple, record.base_vel[gi].tolist()),
+                                         map(tuple, record.base_rate[gi].tolist()), strict=True)
+        )
+        out.sort(key=itemgetter(2))
         if final:
             self._pending = []
             return out
