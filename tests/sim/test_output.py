@@ -126,3 +126,23 @@ def test_block_wise_writing_gives_exactly_the_whole_runs_messages(tmp_path):
                   for _, c, m in make_reader(f).iter_messages(log_time_order=False)]
     assert summary["messages"] == len(whole)
     assert logged == whole
+
+
+def test_shipped_sample_matches_its_scenario(tmp_path):
+    """datasets/samples/translate-x.mcap is what tools/make_datasets.py makes today (regenerate if this fails)."""
+    from sim_testing import REPO
+
+    shipped = read_log(REPO / "datasets" / "samples" / "translate-x.mcap")
+    fresh_path = tmp_path / "fresh.mcap"
+    write_log(load_scenario(SCENARIOS / "translate-x.toml"), fresh_path)
+    fresh = read_log(fresh_path)
+    assert {t: len(m) for t, m in fresh["messages"].items()} == {t: len(m) for t, m in shipped["messages"].items()}
+    for topic in ("/ground_truth/odom", "/imu"):
+        a, b = fresh["messages"][topic][-1], shipped["messages"][topic][-1]
+        if topic == "/imu":
+            got, want = (a.linear_acceleration.x, a.orientation.z), (b.linear_acceleration.x, b.orientation.z)
+        else:
+            pa, pb = a.pose.pose.position, b.pose.pose.position
+            got, want = (pa.x, pa.y), (pb.x, pb.y)
+        np.testing.assert_allclose(got, want, atol=1e-6)
+    assert fresh["metadata"]["scenario"]["toml"] == shipped["metadata"]["scenario"]["toml"]
