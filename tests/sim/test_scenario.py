@@ -46,6 +46,9 @@ def test_random_commands_are_seeded():
     ("[sensors.imu]\nrate_hz = 300.0\n", "sensors.imu.rate_hz"),
     ("[[terrain.patches]]\nx_m = [1.0, 0.0]\ny_m = [0.0, 1.0]\nfriction = 0.3\n", "terrain.patches"),
     ("colour = 'red'\n", "colour"),
+    ("[control]\nheading_hold = true\n[sensors.imu]\norientation = false\n", "control.heading_hold"),
+    ("[sensors.encoders]\ncounts_per_rev = 0\n", "sensors.encoders.counts_per_rev"),
+    ("[terrain]\nslope_deg = 60.0\n", "terrain.slope_deg"),
 ])
 def test_bad_keys_and_values_name_the_file_and_key(body, message):
     text = scenario_text(twist_commands((0.0, (0.1, 0.0, 0.0))) + body)

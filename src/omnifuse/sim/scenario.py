@@ -245,6 +245,9 @@ def scenario_from_dict(doc: dict[str, Any], source: str, text: str = "",
                         patches=patches, slope_deg=slope, slope_heading_deg=slope_heading, sensors=sensors,
                         source=source, text=text)
     check_sample_rates(scenario)
+    if control.heading_hold and not sensors.imu.orientation:
+        raise OmnifuseError(f"{source}: key 'control.heading_hold' needs the IMU's orientation, but "
+                            "'sensors.imu.orientation' is false")
     return scenario
 
 
@@ -343,8 +346,8 @@ def _dataclass_from(cls: type, raw: dict[str, Any], source: str, table: str, ski
     values = {}
     for key in names & set(raw):
         value = _convert(raw[key], _kind_of(getattr(default, key)), source, _key(table, key))
-        if isinstance(value, int | float) and not isinstance(value, bool) and value < 0 and "bias" not in key \
-                and "offset" not in key:
+        signed = any(word in key for word in ("bias", "offset", "drift"))
+        if isinstance(value, int | float) and not isinstance(value, bool) and value < 0 and not signed:
             raise OmnifuseError(f"{source}: key '{_key(table, key)}' must not be negative, got {value}")
         values[key] = value
     return replace(default, **values)
