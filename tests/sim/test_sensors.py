@@ -72,6 +72,9 @@ def test_imu_at_rest_reports_gravity_and_bias_in_its_mounted_frame():
     msgs = record_messages(simulate(sc))
     imu = [m for topic, m, _ in msgs if topic == "/imu"]
     assert all(isinstance(m, Imu) and m.frame_id == "imu_link" for m in imu)
+    topic, tf, _ = msgs[0]      # the mounting also goes out as /tf_static for ROS tools
+    assert topic == "/tf_static" and tf.transforms[0].child_frame_id == "imu_link"
+    np.testing.assert_allclose(tf.transforms[0].rotation, quat_from_rpy(math.pi, 0.0, math.pi / 2))
     mount = quat_to_matrix(quat_from_rpy(math.pi, 0.0, math.pi / 2))
     expected = mount.T @ np.array([0.0, 0.0, 9.81]) + np.array(sc.sensors.imu.accel_bias_mps2)
     accel = np.array([m.linear_acceleration for m in imu])

@@ -19,7 +19,17 @@ import numpy as np
 
 from omnifuse import __version__
 from omnifuse.geometry import yaw_from_quat
-from omnifuse.messages import NO_ORIENTATION9, ZERO36, Imu, JointState, Message, Odometry
+from omnifuse.messages import (
+    NO_ORIENTATION9,
+    ZERO36,
+    Imu,
+    JointState,
+    Message,
+    Odometry,
+    TFMessage,
+    TransformStamped,
+)
+from omnifuse.sim.control import imu_mount_quat
 from omnifuse.sim.generator import Progress, SimRecord, ground_truth_in_odom, simulate_blocks
 from omnifuse.sim.params import params_to_dict
 from omnifuse.sim.scenario import Scenario
@@ -65,12 +75,21 @@ class MessageStream:
         self._encoder_rng = rng_for(scenario.seed, STREAM_ENCODER)
         self._last_counts: np.ndarray | None = None
         self._last_arrival = {"imu": 0, "enc": 0}
-        self._pending: list[tuple[str, Message, int]] = []
+        self._pending: list[tuple[str, Message, int]] = self._static_transforms()
         self._frame = scenario.vehicle.imu.frame_id if scenario.vehicle.imu else "base_link"
         rp, yw = math.radians(imu.roll_pitch_noise_deg) ** 2, math.radians(imu.yaw_noise_deg) ** 2
         self._orient_cov = _diag9((rp, rp, yw)) if imu.orientation else NO_ORIENTATION9
         self._gyro_cov = _diag9((imu.gyro_noise_radps ** 2,) * 3)
         self._accel_cov = _diag9((imu.accel_noise_mps2 ** 2,) * 3)
+
+    def _static_transforms(self) -> list[tuple[str, Message, int]]:
+        """/tf_static base_link -> the IMU's frame, when the vehicle declares an [imu] mounting (for ROS tools)."""
+        mount = self.scenario.vehicle.imu
+        if mount is None:
+            return []
+        transform = TransformStamped(START_TIME_NS, "base_link", mount.frame_id,
+                                     tuple(self.scenario.physics.imu_position_m), imu_mount_quat(self.scenario))
+        return [(self.topics.tf_static, TFMessage((transform,)), START_TIME_NS)]
 
     def _arrivals(self, key: str, stamps: np.ndarray, latency_s: float, jitter_s: float,
                   rng: np.random.Generator) -> list[int]:
