@@ -42,7 +42,12 @@ def run(args: argparse.Namespace) -> int:
     if args.sweep:
         if args.scenario:
             raise OmnifuseError("give either a scenario or --sweep, not both")
+        if args.seed is not None or args.output:
+            raise OmnifuseError("--seed and -o belong to a single scenario; a sweep takes its seeds from the sweep "
+                                "file and writes into --out DIR")
         return _run_sweep(args)
+    if args.out or args.workers is not None or args.scheduler:
+        raise OmnifuseError("--out, --workers and --scheduler belong to --sweep SWEEP.toml")
     if args.scenario is None:
         raise OmnifuseError("simulate needs a SCENARIO.toml, 'paper', or --sweep SWEEP.toml (see --help)")
     if args.scenario == "paper" and not Path("paper").exists():
