@@ -20,14 +20,14 @@ from omnifuse.geometry import yaw_from_quat  # noqa: E402
 from omnifuse.sim.generator import ground_truth_in_odom, simulate  # noqa: E402
 from omnifuse.sim.scenario import load_scenario  # noqa: E402
 
-PANELS = ["square-magnetic.toml", "translate-directions.toml", "circle.toml", "circle-heading-hold.toml",
-          "low-friction.toml"]
+PANELS = ["square-magnetic.toml", "translate-directions.toml", "square-spinning.toml", "circle.toml",
+          "circle-heading-hold.toml", "low-friction.toml"]
 
 
-def commanded_path(times: np.ndarray, twist: np.ndarray) -> np.ndarray:
-    """Integrate the commanded body twist (the path if the kinematics held exactly)."""
+def commanded_path(times: np.ndarray, twist: np.ndarray, in_odom: bool = False) -> np.ndarray:
+    """Integrate the commanded twist (the path if the kinematics held exactly)."""
     dt = np.diff(times, prepend=times[0])
-    yaw = np.cumsum(twist[:, 2] * dt)
+    yaw = np.zeros_like(times) if in_odom else np.cumsum(twist[:, 2] * dt)
     vx = np.cos(yaw) * twist[:, 0] - np.sin(yaw) * twist[:, 1]
     vy = np.sin(yaw) * twist[:, 0] + np.cos(yaw) * twist[:, 1]
     return np.stack([np.cumsum(vx * dt), np.cumsum(vy * dt)], axis=1)
@@ -44,12 +44,12 @@ def main() -> int:
     parser.add_argument("--sensors", default=str(REPO / "docs" / "sim-sensors.png"))
     args = parser.parse_args()
     plot_sensors(plt, args.sensors)
-    fig, axes = plt.subplots(1, len(PANELS), figsize=(4.2 * len(PANELS), 4.4))
-    for ax, name in zip(axes, PANELS, strict=True):
+    fig, axes = plt.subplots(2, len(PANELS) // 2, figsize=(4.2 * len(PANELS) // 2, 8.6))
+    for ax, name in zip(axes.ravel(), PANELS, strict=True):
         sc = load_scenario(REPO / "datasets" / "scenarios" / name)
         rec = simulate(sc)
         pos, quat = ground_truth_in_odom(rec)
-        cmd = commanded_path(rec.times_s, rec.twist_command)
+        cmd = commanded_path(rec.times_s, rec.twist_command, sc.control.command_frame == "odom")
         ax.plot(cmd[:, 0], cmd[:, 1], "--", color="0.5", label="commanded (kinematics)")
         ax.plot(pos[:, 0], pos[:, 1], color="C0", label="MuJoCo truth")
         for p in sc.patches:
@@ -61,8 +61,9 @@ def main() -> int:
         ax.set_aspect("equal", adjustable="datalim")
         ax.grid(alpha=0.3)
         ax.set_xlabel("x [m] (odom)")
-    axes[0].set_ylabel("y [m]")
-    axes[0].legend(fontsize=8, loc="best")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("y [m]")
+    axes[0, 0].legend(fontsize=8, loc="best")
     fig.tight_layout()
     fig.savefig(args.output, dpi=90)
     print(f"wrote {args.output}")

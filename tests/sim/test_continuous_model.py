@@ -122,3 +122,16 @@ def test_slope_tilts_gravity_the_body_and_the_path():
     assert abs(pitch + s) < math.radians(0.1) and abs(roll) < 1e-3 and abs(yaw) < 1e-3
     np.testing.assert_allclose(rec.imu_accel[-1], [9.81 * math.sin(s), 0.0, 9.81 * math.cos(s)], atol=0.02)
     assert abs(rec.base_vel[-1, 0]) < 1e-3     # held by the stopped tracks (slow creep of the soft contact)
+
+
+def test_odom_frame_commands_translate_in_odom_while_spinning():
+    """command_frame = odom: the controller turns (v_x, v_y) by the IMU heading, so the path stays straight."""
+    body = twist_commands((0.2, (0.1, 0.0, 0.3)), (6.2, (0.0, 0.0, 0.0))) + '[control]\ncommand_frame = "odom"\n'
+    rec = simulate(make_scenario(body, duration_s=7.0))
+    pos, _ = ground_truth_in_odom(rec)
+    yaw = np.cumsum(rec.base_rate[:, 2]) * rec.tick_s
+    assert yaw[-1] > math.radians(30)                      # it did spin (at the physical fraction)
+    assert abs(pos[-1, 0] - 0.1 * 6.0) < 0.06 and abs(pos[-1, 1]) < 0.06
+    # in body-frame mode the same command curves away
+    curved, _ = ground_truth_in_odom(simulate(make_scenario(body.replace('"odom"', '"base_link"'), duration_s=7.0)))
+    assert abs(curved[-1, 1]) > 0.1

@@ -19,7 +19,7 @@ import numpy as np
 from omnifuse.geometry import yaw_from_quat
 from omnifuse.kinematics import constraint_matrix, track_speeds_to_motor_rates
 from omnifuse.sim.commands import twist_profile
-from omnifuse.sim.control import HeadingHold
+from omnifuse.sim.control import HeadingHold, ImuHeading
 from omnifuse.sim.model import compile_vehicle
 from omnifuse.sim.scenario import Scenario
 from omnifuse.sim.sensors import ImuErrors, draw_imu_errors, quat_multiply_array, yaw_quat_array
@@ -52,7 +52,7 @@ class SimRecord:
     imu_accel: np.ndarray        # (n, 3) IMU frame, specific force
     motor_angle: np.ndarray      # (n, N) true motor angles [rad]
     track_speed: np.ndarray      # (n, N) executed track speeds [m/s]
-    twist_command: np.ndarray    # (n, 3) commanded body twist (before heading hold)
+    twist_command: np.ndarray    # (n, 3) commanded twist (before heading hold; in odom with command_frame odom)
     imu_errors: ImuErrors        # drawn at every IMU sample of the run
     imu_every: int               # ticks per IMU sample
     encoder_every: int
@@ -112,8 +112,9 @@ def simulate_blocks(scenario: Scenario, progress: Progress | None = None,
     surfacevel = model.geom_surfacevel
     patches = patch_updater(scenario, origin, r_slope) if scenario.patches else None
     patch_every = max(1, round(PATCH_UPDATE_S / tick))
-    hold = HeadingHold(scenario, errors, a_matrix[:, 2], every["imu"] * tick, q_slope) \
-        if scenario.control.heading_hold else None
+    odom_frame = scenario.control.command_frame == "odom"
+    heading = ImuHeading(scenario, errors, q_slope) if scenario.control.heading_hold or odom_frame else None
+    hold = HeadingHold(scenario, a_matrix[:, 2], every["imu"] * tick) if scenario.control.heading_hold else None
     report_every = max(1, round(1.0 / tick))
 
     for k0 in range(0, n, per_block):
@@ -127,10 +128,17 @@ def simulate_blocks(scenario: Scenario, progress: Progress | None = None,
         t0 = time.perf_counter()
         for i, k in enumerate(range(k0, k1)):
             rec[i] = data.sensordata
-            target = speed_cmd[i]
+            if heading is not None and k % every["imu"] == 0:
+                heading.update(k // every["imu"], rec[i, sl["imu_quat"]])
+                if hold is not None:
+                    hold.update(heading.yaw, twist_cmd[i, 2])
+            if odom_frame:   # the commanded (v_x, v_y) is in odom: turn it into base_link by the IMU heading
+                c, s_ = math.cos(heading.yaw), math.sin(heading.yaw)
+                vx, vy = twist_cmd[i, 0], twist_cmd[i, 1]
+                target = a_matrix @ np.array([c * vx + s_ * vy, -s_ * vx + c * vy, twist_cmd[i, 2]])
+            else:
+                target = speed_cmd[i]
             if hold is not None:
-                if k % every["imu"] == 0:
-                    hold.update(k // every["imu"], rec[i, sl["imu_quat"]], twist_cmd[i, 2])
                 target = target + hold.correction * hold.omega_column
             error = target - speeds
             if np.abs(error).max() > _SPEED_EPS:   # converged drives keep their surface velocities untouched

@@ -19,8 +19,9 @@ The schema (every table optional except the commands; unknown keys are errors na
     heading_ki = 2.0                       # [1/s^2]
     heading_kd = 0.0                       # [-]
     max_correction_radps = 1.0
+    command_frame = "base_link"            # or "odom": (v_x, v_y) in odom, turned by the IMU's heading
 
-    [[commands]]                           # body twist in base_link, held until the next command
+    [[commands]]                           # twist (base_link, or odom), held until the next command
     at_s = 0.0
     twist = [0.2, 0.0, 0.0]                # v_x [m/s], v_y [m/s], omega [rad/s]
     ramp_s = 0.5                           # optional, this command's ramp
@@ -92,6 +93,7 @@ class ControlSettings:
     heading_ki: float = 2.0
     heading_kd: float = 0.0
     max_correction_radps: float = 1.0
+    command_frame: str = "base_link"       # or "odom": (v_x, v_y) in odom, turned by the IMU heading
 
 
 @dataclass(frozen=True, slots=True)
@@ -225,6 +227,9 @@ def scenario_from_dict(doc: dict[str, Any], source: str, text: str = "",
         raise OmnifuseError(f"{source}: vehicle {vehicle_path} has no [[tracks]]: the simulator models omni-tracks")
     physics = params_from_dict(_table(doc, "physics", source), f"{source}: [physics]")
     control = _dataclass_from(ControlSettings, _table(doc, "control", source), source, "control")
+    if control.command_frame not in ("base_link", "odom"):
+        raise OmnifuseError(f"{source}: key 'control.command_frame' must be \"base_link\" or \"odom\", "
+                            f"got {control.command_frame!r}")
     commands = _commands(doc, source, control.ramp_s)
     if "random_commands" in doc:
         start = commands[-1].at_s + commands[-1].ramp_s if commands else 0.0
@@ -245,9 +250,11 @@ def scenario_from_dict(doc: dict[str, Any], source: str, text: str = "",
                         patches=patches, slope_deg=slope, slope_heading_deg=slope_heading, sensors=sensors,
                         source=source, text=text)
     check_sample_rates(scenario)
-    if control.heading_hold and not sensors.imu.orientation:
-        raise OmnifuseError(f"{source}: key 'control.heading_hold' needs the IMU's orientation, but "
-                            "'sensors.imu.orientation' is false")
+    for key, on in (("control.heading_hold", control.heading_hold),
+                    ("control.command_frame", control.command_frame == "odom")):
+        if on and not sensors.imu.orientation:
+            raise OmnifuseError(f"{source}: key '{key}' needs the IMU's orientation, but "
+                                "'sensors.imu.orientation' is false")
     return scenario
 
 
