@@ -99,3 +99,20 @@ def test_logged_encoders_give_the_true_twist_in_translation():
     assert np.linalg.norm(body.twist[:2] - true_v) < 0.01 * np.linalg.norm(true_v)
     # log time (arrival) never precedes the stamp, and each topic arrives in stamp order of its sensor
     assert all(log_time >= m.stamp_ns for _, m, log_time in msgs)
+
+
+def test_outages_silence_a_sensor_and_leave_the_rest_unchanged():
+    body = twist_commands((0.2, (0.1, 0.0, 0.0)))
+    quiet = body + '[[sensors.outages]]\nsensor = "encoders"\nstart_s = 1.0\nduration_s = 0.5\n' \
+                   '[[sensors.outages]]\nsensor = "imu"\nstart_s = 2.0\nduration_s = 0.25\n'
+    full = record_messages(simulate(make_scenario(body, duration_s=3.0)))
+    cut = record_messages(simulate(make_scenario(quiet, duration_s=3.0)))
+
+    def stamps(msgs, topic):
+        return {m.stamp_ns - msgs[0][1].stamp_ns: m for t, m, _ in msgs if t == topic}
+
+    enc_full, enc_cut = stamps(full, "/joint_states"), stamps(cut, "/joint_states")
+    imu_full, imu_cut = stamps(full, "/imu"), stamps(cut, "/imu")
+    assert sorted(set(enc_full) - set(enc_cut)) == [int(1e9 + k * 1e7) for k in range(50)]
+    assert sorted(set(imu_full) - set(imu_cut)) == [int(2e9 + k * 5e6) for k in range(50)]
+    assert all(enc_cut[t] == enc_full[t] for t in enc_cut) and all(imu_cut[t] == imu_full[t] for t in imu_cut)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import bisect
 import math
 import time
-from itertools import repeat
+from itertools import compress, repeat
 from operator import itemgetter
 from pathlib import Path
 from typing import Any
@@ -98,6 +98,14 @@ class MessageStream:
             self._last_arrival[key] = int(arrivals[-1])
         return arrivals.tolist()
 
+    def _heard(self, sensor: str, times_s: np.ndarray) -> list[bool]:
+        """Which samples of ``sensor`` get through (False in its outages)."""
+        heard = np.ones(times_s.shape, dtype=bool)
+        for o in self.scenario.sensors.outages:
+            if o.sensor == sensor:
+                heard &= (times_s < o.start_s) | (times_s >= o.start_s + o.duration_s)
+        return heard.tolist()
+
     def messages(self, record: SimRecord, final: bool = True) -> list[tuple[str, Message, int]]:
         sc, topics = self.scenario, self.topics
         imu_s, enc_s = sc.sensors.imu, sc.sensors.encoders
@@ -113,11 +121,13 @@ class MessageStream:
         orientations = map(tuple, imu.orientation.tolist()) if imu_s.orientation else repeat(no_orientation)
         arrivals = self._arrivals("imu", stamps[ii], imu_s.latency_s, imu_s.jitter_s, self._transport_imu)
         frame, o_cov, g_cov, a_cov = self._frame, self._orient_cov, self._gyro_cov, self._accel_cov
+        # an outage drops samples after they are drawn, so the other samples do not change
         out.extend(
             (topics.imu, Imu(stamp, frame, q, o_cov, w, g_cov, a, a_cov), arrival)
-            for stamp, arrival, q, w, a in zip(stamps[ii].tolist(), arrivals, orientations,
-                                               map(tuple, imu.angular_velocity.tolist()),
-                                               map(tuple, imu.linear_acceleration.tolist()), strict=True)
+            for stamp, arrival, q, w, a in compress(
+                zip(stamps[ii].tolist(), arrivals, orientations, map(tuple, imu.angular_velocity.tolist()),
+                    map(tuple, imu.linear_acceleration.tolist()), strict=True),
+                self._heard("imu", record.times_s[ii]))
         )
 
         ei = slice(None, None, record.encoder_every)
@@ -127,9 +137,10 @@ class MessageStream:
         arrivals = self._arrivals("enc", stamps[ei], enc_s.latency_s, enc_s.jitter_s, self._transport_enc)
         out.extend(
             (topics.joint_states, JointState(stamp, names, position, velocity), arrival)
-            for stamp, arrival, position, velocity in zip(stamps[ei].tolist(), arrivals,
-                                                          map(tuple, enc.position.tolist()),
-                                                          map(tuple, enc.velocity.tolist()), strict=True)
+            for stamp, arrival, position, velocity in compress(
+                zip(stamps[ei].tolist(), arrivals, map(tuple, enc.position.tolist()),
+                    map(tuple, enc.velocity.tolist()), strict=True),
+                self._heard("encoders", record.times_s[ei]))
         )
 
         gi = slice(None, None, record.ground_truth_every)

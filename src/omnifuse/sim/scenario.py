@@ -49,6 +49,10 @@ The schema (every table optional except the commands; unknown keys are errors na
     [sensors.encoders]                     # see EncoderSettings
     [sensors.ground_truth]
     rate_hz = 100.0
+    [[sensors.outages]]                    # a sensor goes silent (a loose cable, a driver restart)
+    sensor = "encoders"                    # or "imu"
+    start_s = 20.0
+    duration_s = 1.5
 """
 
 from __future__ import annotations
@@ -142,6 +146,16 @@ class SensorSettings:
     imu: ImuSettings = field(default_factory=ImuSettings)
     encoders: EncoderSettings = field(default_factory=EncoderSettings)
     ground_truth_rate_hz: float = 100.0
+    outages: tuple[Outage, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class Outage:
+    """No messages from ``sensor`` ("imu" or "encoders") with stamps in [start_s, start_s + duration_s)."""
+
+    sensor: str
+    start_s: float
+    duration_s: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -440,7 +454,7 @@ def _patch(raw: dict[str, Any], index: int, source: str) -> FrictionPatch:
 
 
 def _sensors(raw: dict[str, Any], source: str) -> SensorSettings:
-    _no_unknown(raw, {"imu", "encoders", "ground_truth"}, source, "sensors")
+    _no_unknown(raw, {"imu", "encoders", "ground_truth", "outages"}, source, "sensors")
     imu_raw = _table(raw, "imu", source, "sensors")
     imu = _dataclass_from(ImuSettings, imu_raw, source, "sensors.imu", skip={"magnetic_disturbances"})
     disturbances = []
@@ -459,5 +473,15 @@ def _sensors(raw: dict[str, Any], source: str) -> SensorSettings:
     gt = _table(raw, "ground_truth", source, "sensors")
     _no_unknown(gt, {"rate_hz"}, source, "sensors.ground_truth")
     gt_rate = _get(gt, "rate_hz", float, source, "sensors.ground_truth", 100.0)
-    return SensorSettings(imu=imu, encoders=encoders, ground_truth_rate_hz=gt_rate)
+    outages = []
+    for i, o in enumerate(_array(raw, "outages", source, "sensors")):
+        table = f"sensors.outages[{i + 1}]"
+        _no_unknown(o, {"sensor", "start_s", "duration_s"}, source, table)
+        sensor = _get(o, "sensor", str, source, table, None)
+        start, duration = (_get(o, k, float, source, table, None) for k in ("start_s", "duration_s"))
+        if sensor not in ("imu", "encoders") or start is None or duration is None or duration <= 0:
+            raise OmnifuseError(f"{source}: [[sensors.outages]] {i + 1} needs sensor = \"imu\" or \"encoders\", "
+                                "start_s and a positive duration_s")
+        outages.append(Outage(sensor=sensor, start_s=start, duration_s=duration))
+    return SensorSettings(imu=imu, encoders=encoders, ground_truth_rate_hz=gt_rate, outages=tuple(outages))
 
