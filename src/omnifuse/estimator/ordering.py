@@ -1,10 +1,11 @@
 """Measurement-time ordering: a bounded reordering window, and what to do with what does not fit.
 
 Measurements are held until the newest stamp seen is ``window_ns`` past them, then released in stamp order
-(ties in arrival order). What arrives older than the last released stamp is *too late* (dropped, counted); the
-same (role, stamp) twice is a *duplicate* (dropped, counted); a stamp more than ``jump_ns`` older than the last
-released one is a *backward time jump* (a restarted clock or a looped log): the queue is flushed and time
-restarts from that stamp (the caller keeps its state but restarts its clock). Nothing here raises.
+(ties by role rank, then arrival, so the order never depends on arrival within the window). What arrives
+older than the last released stamp is *too late* (dropped, counted); the same (role, stamp) twice is a
+*duplicate* (dropped, counted); a stamp more than ``jump_ns`` older than the last released one is a *backward
+time jump* (a restarted clock or a looped log): the queue is flushed and time restarts from that stamp (the
+caller keeps its state but restarts its clock). Nothing here raises.
 """
 
 from __future__ import annotations
@@ -20,10 +21,11 @@ _RECENT = 256  # per role: how many released stamps are remembered to spot dupli
 class ReorderQueue:
     """Holds ``(stamp_ns, role, msg)`` for up to ``window_ns`` of measurement time."""
 
-    def __init__(self, window_ns: int, jump_ns: int) -> None:
+    def __init__(self, window_ns: int, jump_ns: int, role_order: tuple[str, ...] = ()) -> None:
         self.window_ns = max(0, int(window_ns))
         self.jump_ns = max(1, int(jump_ns))
-        self._heap: list[tuple[int, int, str, Any]] = []
+        self._heap: list[tuple[int, int, int, str, Any]] = []
+        self._rank = {r: i for i, r in enumerate(role_order)}
         self._seq = 0
         self._queued_keys: set[tuple[str, int]] = set()
         self._recent: dict[str, tuple[deque[int], set[int]]] = {}
@@ -60,7 +62,7 @@ class ReorderQueue:
             self.newest_ns = stamp_ns
         else:
             self.counts["reordered"] += 1
-        heapq.heappush(self._heap, (stamp_ns, self._seq, role, msg))
+        heapq.heappush(self._heap, (stamp_ns, self._rank.get(role, 99), self._seq, role, msg))
         self._seq += 1
         self._queued_keys.add(key)
         limit = self.newest_ns - self.window_ns
@@ -70,7 +72,7 @@ class ReorderQueue:
         return out
 
     def _pop(self) -> tuple[int, str, Any]:
-        stamp, _, role, msg = heapq.heappop(self._heap)
+        stamp, _, _, role, msg = heapq.heappop(self._heap)
         self._queued_keys.discard((role, stamp))
         recent = self._recent.get(role)
         if recent is None:

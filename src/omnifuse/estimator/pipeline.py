@@ -158,7 +158,7 @@ class Pipeline:
         self._gates = {ROLE_JOINT_STATES: _gate(fs.tracks_gate_mahalanobis), "gyro": _gate(fs.gyro_gate_mahalanobis),
                        "imu_yaw": _gate(fs.imu_yaw_gate_mahalanobis),
                        ROLE_WHEEL_ODOM: _gate(fs.wheel_odom_gate_mahalanobis)}
-        self.queue = ReorderQueue(round(fs.reorder_window_s * 1e9), round(fs.time_jump_s * 1e9))
+        self.queue = ReorderQueue(round(fs.reorder_window_s * 1e9), round(fs.time_jump_s * 1e9), MEASUREMENT_ROLES)
         self._period_ns = round(1e9 / fs.estimate_rate_hz) if fs.estimate_rate_hz > 0 else 0
         self._t: int | None = None
         self._next_emit: int | None = None
@@ -298,21 +298,21 @@ class Pipeline:
                        f"/tf_static base_link -> {frame}): using the '{self._imu_frame}' mounting")
 
     def _apply(self, stamp: int, role: str, msg: Any, out: list[Estimate]) -> None:
+        """Check and convert one measurement; only a usable one moves the filter's time (predict) and updates."""
         if role == TIME_RESET:
             self._t = None
             self._last_gyro = None
             return
-        self._advance(stamp, out)
         if role == ROLE_JOINT_STATES:
-            ok = self._tracks(stamp, msg)
+            ok = self._tracks(stamp, msg, out)
         elif role == ROLE_IMU:
-            ok = self._imu(stamp, msg)
+            ok = self._imu(stamp, msg, out)
         else:
-            ok = self._twist(msg)
+            ok = self._twist(stamp, msg, out)
         if ok:
             self._applied[role] = self._applied.get(role, 0) + 1
-        if not self._period_ns and role == self.primary_role:
-            self._emit(stamp, out)
+            if not self._period_ns and role == self.primary_role:
+                self._emit(stamp, out)
 
     def _advance(self, stamp: int, out: list[Estimate]) -> None:
         """Emit the grid estimates before ``stamp`` and predict the filter to it."""
@@ -372,7 +372,7 @@ class Pipeline:
 
     # --- sensors -----------------------------------------------------------------------------------------
 
-    def _tracks(self, stamp: int, msg: JointState) -> bool:
+    def _tracks(self, stamp: int, msg: JointState, out: list[Estimate]) -> bool:
         if self.A is None:
             self._reject(ROLE_JOINT_STATES, "no_tracks_in_vehicle")
             return False
@@ -381,6 +381,7 @@ class Pipeline:
             if reason != "no_rate_yet":
                 self._reject(ROLE_JOINT_STATES, reason)
             return False
+        self._advance(stamp, out)
         fs = self.settings
         x = self.core.x
         var = fs.track_speed_sigma_mps**2
@@ -411,20 +412,30 @@ class Pipeline:
             diag["gated/tracks"] = float(self._gated["tracks"])
         return ok
 
-    def _imu(self, stamp: int, msg: Imu) -> bool:
+    def _imu(self, stamp: int, msg: Imu, out: list[Estimate]) -> bool:
         fs = self.settings
         self._imu_frame_check(msg.frame_id)
-        rate, var, reason = self.imu.gyro_z(msg)
-        used = False
+        rate, rate_var, reason = self.imu.gyro_z(msg)
         if reason:
             self._reject("imu_gyro", reason)
-        else:
-            if var is None or not fs.use_message_covariance:
-                if var is None:
+        cov = msg.orientation_covariance
+        has_orientation = len(cov) > 0 and cov[0] != -1.0
+        yaw, yaw_var, yaw_reason = 0.0, None, "absent"
+        if has_orientation:
+            yaw, yaw_var, yaw_reason = self.imu.base_yaw(msg)
+            if yaw_reason:
+                self._reject("imu_orientation", yaw_reason)
+        if reason and yaw_reason:
+            return False
+        self._advance(stamp, out)
+        used = False
+        if not reason:
+            if rate_var is None or not fs.use_message_covariance:
+                if rate_var is None:
                     self._covariance_replaced["imu_gyro"] = self._covariance_replaced.get("imu_gyro", 0) + 1
-                var = fs.gyro_sigma_radps**2
+                rate_var = fs.gyro_sigma_radps**2
             self._z1[0] = rate
-            self._R1[0, 0] = var
+            self._R1[0, 0] = rate_var
             nis, ok, _ = self.core.update_linear(self._z1, self._H_gyro, self._R1, self._gates["gyro"])
             self._diag["nis/gyro"] = nis
             if ok:
@@ -439,22 +450,17 @@ class Pipeline:
                     text = self._gravity.add(accel, rate - float(self.core.x[GYRO_BIAS]))
                     if text:
                         self._warn("gravity", text)
-        cov = msg.orientation_covariance
-        if len(cov) == 0 or cov[0] == -1.0:
+        if yaw_reason:
             return used
-        yaw, var, reason = self.imu.base_yaw(msg)
-        if reason:
-            self._reject("imu_orientation", reason)
-            return used
-        if var is None or not fs.use_message_covariance:
-            if var is None:
+        if yaw_var is None or not fs.use_message_covariance:
+            if yaw_var is None:
                 self._covariance_replaced["imu_orientation"] = self._covariance_replaced.get("imu_orientation", 0) + 1
-            var = fs.imu_yaw_sigma_rad**2
+            yaw_var = fs.imu_yaw_sigma_rad**2
         if not self._yaw_aligned:
-            self._align_yaw(yaw, var)
+            self._align_yaw(yaw, yaw_var)
             return True
         self._z1[0] = yaw
-        self._R1[0, 0] = var
+        self._R1[0, 0] = yaw_var
         nis, ok, y = self.core.update_linear(self._z1, self._H_yaw, self._R1, self._gates["imu_yaw"], True)
         self._diag["nis/imu_yaw"] = nis
         self._diag["innovation/imu_yaw"] = float(y[0])
@@ -478,12 +484,13 @@ class Pipeline:
         self.core.changed()
         self._yaw_aligned = True
 
-    def _twist(self, msg: Odometry) -> bool:
+    def _twist(self, stamp: int, msg: Odometry, out: list[Estimate]) -> bool:
         fs = self.settings
         z, variances, reason = decode_twist(msg)
         if z is None:
             self._reject(ROLE_WHEEL_ODOM, reason)
             return False
+        self._advance(stamp, out)
         configured = (fs.wheel_odom_linear_sigma_mps**2, fs.wheel_odom_linear_sigma_mps**2,
                       fs.wheel_odom_angular_sigma_radps**2)
         if any(v is None for v in variances):
