@@ -3,9 +3,10 @@
 Measurements are held until the newest stamp seen is ``window_ns`` past them, then released in stamp order
 (ties by role rank, then arrival, so the order never depends on arrival within the window). What arrives
 older than the last released stamp is *too late* (dropped, counted); the same (role, stamp) twice is a
-*duplicate* (dropped, counted); a stamp more than ``jump_ns`` older than the last released one is a *backward
-time jump* (a restarted clock or a looped log): the queue is flushed and time restarts from that stamp (the
-caller keeps its state but restarts its clock). Nothing here raises.
+*duplicate* (dropped, counted); three messages in a row more than ``jump_ns`` older than the last released
+one are a *backward time jump* (a restarted clock or a looped log): the queue is flushed and time restarts
+from them (the caller keeps its state but restarts its clock); one or two such stray messages are too late.
+Nothing here raises.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from collections import deque
 from typing import Any
 
 TIME_RESET = "__time_reset__"  # the pseudo-role that marks a restarted clock
+JUMP_CONFIRM = 3  # consecutive messages far in the past that make a backward time jump (fewer: too late)
 _RECENT = 256  # per role: how many released stamps are remembered to spot duplicates
 
 
@@ -29,6 +31,7 @@ class ReorderQueue:
         self._seq = 0
         self._queued_keys: set[tuple[str, int]] = set()
         self._recent: dict[str, tuple[deque[int], set[int]]] = {}
+        self._jump_candidates: list[tuple[int, str, Any]] = []
         self.newest_ns: int | None = None
         self.released_ns: int | None = None
         self.counts = {"reordered": 0, "too_late": 0, "duplicates": 0, "backward_jumps": 0}
@@ -52,12 +55,28 @@ class ReorderQueue:
             if self.released_ns - stamp_ns <= self.jump_ns:
                 self.counts["too_late"] += 1
                 return []
+            # far in the past: a restarted clock only if JUMP_CONFIRM messages in a row say so
+            self._jump_candidates.append((stamp_ns, role, msg))
+            if len(self._jump_candidates) < JUMP_CONFIRM:
+                return []
             self.counts["backward_jumps"] += 1
+            candidates, self._jump_candidates = self._jump_candidates, []
             out = self.drain()
-            out.append((stamp_ns, TIME_RESET, None))
+            out.append((candidates[0][0], TIME_RESET, None))
             self._recent.clear()
             self.newest_ns = None
             self.released_ns = None
+            for c_stamp, c_role, c_msg in candidates:
+                out.extend(self._insert(c_stamp, c_role, c_msg))
+            return out
+        if self._jump_candidates:
+            self.counts["too_late"] += len(self._jump_candidates)
+            self._jump_candidates = []
+        return self._insert(stamp_ns, role, msg)
+
+    def _insert(self, stamp_ns: int, role: str, msg: Any) -> list[tuple[int, str, Any]]:
+        key = (role, stamp_ns)
+        out: list[tuple[int, str, Any]] = []
         if self.newest_ns is None or stamp_ns >= self.newest_ns:
             self.newest_ns = stamp_ns
         else:
@@ -87,6 +106,9 @@ class ReorderQueue:
     def drain(self) -> list[tuple[int, str, Any]]:
         """Release everything still held, in stamp order."""
         out = []
+        if self._jump_candidates:
+            self.counts["too_late"] += len(self._jump_candidates)
+            self._jump_candidates = []
         while self._heap:
             out.append(self._pop())
         return out
