@@ -1,0 +1,39 @@
+"""The [filter] table: the documented example equals the defaults; bad keys and values are clear errors."""
+
+from __future__ import annotations
+
+import pytest
+from conftest import REPO
+
+from omnifuse.config import Config, config_from_dict, config_to_toml, load_config
+from omnifuse.errors import OmnifuseError
+from omnifuse.estimator.settings import FilterSettings
+
+
+def test_the_documented_default_config_is_the_defaults():
+    config = load_config(REPO / "datasets" / "config" / "default.toml")
+    assert config.filter == FilterSettings() and config.topics == Config().topics
+
+
+def test_config_round_trips_through_toml():
+    import tomllib
+
+    config = config_from_dict({"filter": {"kind": "ukf", "use_message_covariance": False, "gyro_sigma_radps": 1}})
+    again = config_from_dict(tomllib.loads(config_to_toml(config)))
+    assert again.filter == config.filter and again.filter.gyro_sigma_radps == 1.0
+
+
+@pytest.mark.parametrize(("table", "message"), [
+    ({"gyro_sigma": 0.1}, "unknown key(s) gyro_sigma"),
+    ({"kind": "kalman"}, "key 'kind' must be one of ekf, ukf, filterpy-ekf"),
+    ({"backend": 3}, "key 'backend' must be a string"),
+    ({"use_message_covariance": 1}, "must be true or false"),
+    ({"gyro_sigma_radps": 0.0}, "key 'gyro_sigma_radps' must be positive"),
+    ({"reorder_window_s": -1.0}, "key 'reorder_window_s' must not be negative"),
+    ({"imu_yaw_sigma_deg": "1"}, "must be a finite number"),
+    ({"rotation_slip_min": 2.0}, "rotation_slip_max must be above rotation_slip_min"),
+])
+def test_bad_filter_settings_name_the_file_and_key(table, message):
+    with pytest.raises(OmnifuseError, match=r"my\.toml: ") as info:
+        config_from_dict({"filter": table}, "my.toml")
+    assert message in str(info.value)

@@ -1,0 +1,51 @@
+"""RTS smoothing: filterpy's recursion on a linear model, and better estimates on an offline replay."""
+
+from __future__ import annotations
+
+import numpy as np
+from conftest import trajectory, truth_trajectory
+from filterpy.kalman import KalmanFilter
+
+from omnifuse.estimator.smoother import Node, rts_smooth
+from omnifuse.metrics import trajectory_metrics
+from omnifuse.synthetic import Disturbance, SyntheticSpec, generate, plan_turning
+
+
+def test_rts_matches_filterpy_rts_smoother_on_a_linear_model():
+    rng = np.random.default_rng(3)
+    dt = 0.1
+    F = np.array([[1, dt, 0, 0], [0, 1, 0, 0], [0, 0, 1, dt], [0, 0, 0, 1.0]])
+    Q = np.diag([1e-4, 1e-2, 1e-4, 1e-2])
+    kf = KalmanFilter(dim_x=4, dim_z=2)
+    kf.F, kf.Q = F, Q
+    kf.H = np.array([[1.0, 0, 0, 0], [0, 0, 1.0, 0]])
+    kf.R = np.eye(2) * 0.05
+    kf.x, kf.P = np.zeros(4), np.eye(4)
+    nodes, xs, Ps = [], [], []
+    for k in range(200):
+        kf.predict()
+        nodes.append(Node(k, kf.x.copy(), kf.P.copy(), F.copy()))
+        kf.update(np.array([np.sin(0.05 * k), np.cos(0.03 * k)]) + rng.normal(0, 0.2, 2))
+        nodes[-1].x_post, nodes[-1].P_post = kf.x.copy(), kf.P.copy()
+        xs.append(kf.x.copy())
+        Ps.append(kf.P.copy())
+    ref_x, ref_P, _, _ = kf.rts_smoother(np.array(xs), np.array(Ps), Fs=[F] * 200, Qs=[Q] * 200)
+    got_x, got_P = rts_smooth(nodes, angles=())
+    np.testing.assert_allclose(np.array(got_x), ref_x, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.array(got_P), ref_P, rtol=0, atol=1e-9)
+
+
+def test_smoothed_replay_is_more_accurate_than_the_filter(paper, run):
+    data = generate(SyntheticSpec(paper, plan_turning(), seed=31, rotation_slip_factor=0.4, gyro_bias_radps=0.02,
+                                  imu_yaw_sigma_deg=2.0, disturbances=(Disturbance(10.0, 10.0, 30.0),)))
+    estimates, pipeline = run(paper, data.inputs(), record=True, imu_yaw_sigma_deg=2.0)
+    smoothed = pipeline.smoothed()
+    assert [e.stamp_ns for e in smoothed] == [e.stamp_ns for e in estimates]
+    truth = truth_trajectory(data.messages)
+    filtered = trajectory_metrics(trajectory(estimates), truth)
+    better = trajectory_metrics(trajectory(smoothed), truth)
+    assert better["yaw_rmse_deg"] < 0.8 * filtered["yaw_rmse_deg"]
+    assert better["ate_rmse_m"] < 1.1 * filtered["ate_rmse_m"]  # position: integrated either way
+    for e in smoothed[::200]:
+        assert np.all(np.linalg.eigvalsh(e.pose_covariance) > 0)
+    assert smoothed[100].pose_covariance[2, 2] < estimates[100].pose_covariance[2, 2]
