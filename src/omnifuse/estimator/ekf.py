@@ -131,7 +131,7 @@ class EkfCore:
         self.slip_min, self.slip_max = slip_bounds
         self.k = kernels(backend)
         self.F_last = np.eye(DIM_X)
-        self._y = {n: np.zeros(n) for n in (1, 3)}
+        self._y: dict[int, np.ndarray] = {}
 
     @property
     def backend(self) -> str:
@@ -142,7 +142,7 @@ class EkfCore:
 
     def update_tracks(self, z: np.ndarray, A: np.ndarray, R: np.ndarray, gate_nis: float) -> tuple[float, bool,
                                                                                                    np.ndarray]:
-        y = np.empty(z.shape[0])
+        y = self._buffer(z.shape[0])
         nis, ok = self.k.update_tracks(self.x, self.P, z, A, R, gate_nis, y)
         if ok:
             self._clamp_slip()
@@ -150,18 +150,26 @@ class EkfCore:
 
     def update_linear(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, gate_nis: float,
                       wrap_yaw: bool = False) -> tuple[float, bool, np.ndarray]:
-        y = np.empty(z.shape[0])
+        y = self._buffer(z.shape[0])
         nis, ok = self.k.update_linear(self.x, self.P, z, H, R, gate_nis, wrap_yaw, y)
         if ok:
             self._clamp_slip()
         return nis, ok, y
 
+    def _buffer(self, n: int) -> np.ndarray:
+        """The innovation buffer of size n (reused: the returned y is valid until the next update)."""
+        y = self._y.get(n)
+        if y is None:
+            y = self._y[n] = np.zeros(n)
+        return y
+
     def changed(self) -> None:
         """x or P were edited in place (IMU yaw alignment): nothing to refresh for the EKF."""
 
     def _clamp_slip(self) -> None:
-        k = self.x[SLIP]
+        x = self.x
+        k = x[SLIP]
         if k < self.slip_min:
-            self.x[SLIP] = self.slip_min
+            x[SLIP] = self.slip_min
         elif k > self.slip_max:
-            self.x[SLIP] = self.slip_max
+            x[SLIP] = self.slip_max

@@ -65,7 +65,7 @@ class JointDecoder:
         n = len(names)
         if len(vel) == n:
             rates = [vel[i] for i in idx]
-            if not all(_isfinite(r) for r in rates):
+            if not _isfinite(sum(rates)):  # NaN and inf propagate through the sum
                 return None, "not_finite"
             return np.array(rates) * self.scale, ""
         if len(vel) != 0 or len(msg.position) != n:
@@ -93,6 +93,8 @@ class ImuDecoder:
         self.set_mount(q_bi)
 
     def set_mount(self, q_bi: Sequence[float]) -> None:
+        self._last_rate_cov: Sequence[float] | None = None
+        self._last_rate_var: float | None = None
         self.q_bi = tuple(float(c) for c in q_bi)
         self.q_ib = quat_conjugate(self.q_bi)
         self.r_bi = quat_to_matrix(self.q_bi)
@@ -101,23 +103,27 @@ class ImuDecoder:
     def gyro_z(self, msg: Imu) -> tuple[float, float | None, str]:
         """(omega_z in base_link [rad/s], its variance or None, reason)."""
         w = msg.angular_velocity
-        if len(w) != 3 or not (_isfinite(w[0]) and _isfinite(w[1]) and _isfinite(w[2])):
+        if len(w) != 3 or not _isfinite(w[0] + w[1] + w[2]):
             return 0.0, None, "not_finite"
         r0, r1, r2 = self._row_z
         rate = r0 * w[0] + r1 * w[1] + r2 * w[2]
         cov = msg.angular_velocity_covariance
-        var = None
-        if len(cov) == 9 and all(_isfinite(c) for c in cov) and cov[0] >= 0 and cov[4] >= 0 and cov[8] > 0:
-            r = (r0, r1, r2)
-            var = sum(r[i] * r[j] * cov[3 * i + j] for i in range(3) for j in range(3))
-            if var <= 0.0:
-                var = None
-        return rate, var, ""
+        if cov != self._last_rate_cov:  # drivers repeat the same covariance: convert it once
+            self._last_rate_cov, self._last_rate_var = cov, self._rate_variance(cov)
+        return rate, self._last_rate_var, ""
+
+    def _rate_variance(self, cov: Sequence[float]) -> float | None:
+        """Variance of the base z rate, r^T C r with r = R_bi's z row, or None for an unusable covariance."""
+        if len(cov) != 9 or not all(_isfinite(c) for c in cov) or cov[0] < 0 or cov[4] < 0 or cov[8] <= 0:
+            return None
+        r = self._row_z
+        var = sum(r[i] * r[j] * cov[3 * i + j] for i in range(3) for j in range(3))
+        return var if var > 0.0 else None
 
     def base_yaw(self, msg: Imu) -> tuple[float, float | None, str]:
         """(yaw of base_link in the IMU's world frame [rad], its variance or None, reason)."""
         q = msg.orientation
-        if len(q) != 4 or not all(_isfinite(c) for c in q):
+        if len(q) != 4 or not _isfinite(q[0] + q[1] + q[2] + q[3]):  # NaN and inf propagate through the sum
             return 0.0, None, "not_finite"
         norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
         if norm < 1e-6:

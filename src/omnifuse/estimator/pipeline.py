@@ -131,9 +131,11 @@ class Pipeline:
         if vehicle.tracks:
             self.A = np.ascontiguousarray(constraint_matrix(vehicle))
             pinv = np.linalg.pinv(self.A)
-            self._omega_row = pinv[2].copy()
-            self._residual_proj = np.eye(len(vehicle.tracks)) - self.A @ pinv
-            self._residual_dof = len(vehicle.tracks) - int(np.linalg.matrix_rank(self.A))
+            n_tracks = len(vehicle.tracks)
+            # one product gives the least-squares residual (rows 0..N-1) and the tracks' yaw rate (row N)
+            self._residual_and_omega = np.vstack([np.eye(n_tracks) - self.A @ pinv, pinv[2]])
+            self._residual_dof = n_tracks - int(np.linalg.matrix_rank(self.A))
+            self._eye_tracks = np.eye(n_tracks)
             self.joints = JointDecoder(vehicle)
             self._innovation_names = [f"innovation/{name}" for name in vehicle.track_names]
         self.primary_role = ROLE_WHEEL_ODOM if vehicle.is_twist_source else ROLE_JOINT_STATES
@@ -386,19 +388,20 @@ class Pipeline:
         x = self.core.x
         var = fs.track_speed_sigma_mps**2
         residual_rms = 0.0
+        ro = self._residual_and_omega @ s
+        omega_tracks = float(ro[-1])
         if self._residual_dof > 0:
-            r = self._residual_proj @ s
+            r = ro[:-1]
             rr = float(r @ r) / self._residual_dof
             residual_rms = math.sqrt(rr)
             var += fs.track_residual_gain * max(0.0, rr - fs.track_speed_sigma_mps**2)
-        omega_tracks = float(self._omega_row @ s)
         g = self._last_gyro
         if g is not None and stamp - g[0] <= _GYRO_FRESH_NS:
             disagreement = abs(omega_tracks - (g[1] - x[GYRO_BIAS]))
         else:
             disagreement = abs(omega_tracks) * abs(1.0 - x[SLIP])
         var += (fs.slip_noise_mps_per_radps * disagreement) ** 2
-        R = np.diag(np.full(s.shape[0], var))
+        R = self._eye_tracks * var
         nis, ok, y = self.core.update_tracks(s, self.A, R, self._gates[ROLE_JOINT_STATES])
         diag = self._diag
         for name, value in zip(self._innovation_names, y.tolist(), strict=True):
