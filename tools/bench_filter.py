@@ -6,7 +6,7 @@ ExtendedKalmanFilter of the same model, in one run, on the same measurements, wi
 A "measurement" is one predict to its stamp plus its update (tracks: 4-D, gyro: 1-D, IMU yaw: 1-D), in the
 order a synthetic run of the paper's vehicle delivers them (joint_states 50 Hz, IMU 100 Hz with gyro and
 orientation). Also times the whole ``Pipeline.push`` (input checks, ordering, adaptive noise, estimates at
-50 Hz) per message. Best of ``--repeat`` runs, on one core.
+50 Hz) per message. CPU time (time.process_time), best of ``--repeat`` runs, one thread.
 """
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ def measurements(steps: int, seed: int = 0) -> list[tuple[float, str, np.ndarray
 
 def run_core(core: object, meas: list, A: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     Hg, Hy = gyro_jacobian(), yaw_jacobian()
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for dt, kind, z, R in meas:
         if dt > 0:
             core.predict(dt)
@@ -71,7 +71,7 @@ def run_core(core: object, meas: list, A: np.ndarray) -> tuple[float, np.ndarray
             core.update_linear(z, Hg, R, 0.0)
         else:
             core.update_linear(z, Hy, R, 0.0, True)
-    return time.perf_counter() - t0, core.x.copy(), core.P.copy()
+    return time.process_time() - t0, core.x.copy(), core.P.copy()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -121,11 +121,11 @@ def main(argv: list[str] | None = None) -> int:
         best = math.inf
         for _ in range(args.repeat):
             pipeline = Pipeline(vehicle, Config(filter=FilterSettings(backend=backend)))
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             for role, msg in inputs:
                 pipeline.push(role, msg)
             pipeline.finish()
-            best = min(best, time.perf_counter() - t0)
+            best = min(best, time.process_time() - t0)
         pipeline_us[backend] = best / len(inputs) * 1e6
     out = {"measurements": len(meas), "filters": results,
            "pipeline_push_us_per_message": pipeline_us, "pipeline_messages": len(inputs)}

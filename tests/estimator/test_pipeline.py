@@ -270,3 +270,16 @@ def test_joint_positions_alone_give_rates_by_differencing(paper, turning, run):
     est_vel, _ = run(paper, inputs)
     a, b = estimates_array(est_pos), estimates_array(est_vel)
     assert abs(a[-1, 1] - b[-1, 1]) < 0.05 and abs(a[-1, 2] - b[-1, 2]) < 0.05
+
+
+def test_a_disturbed_first_alignment_is_recovered_by_realignment(paper, run):
+    plan = (Segment(2.0), Segment(60.0, 0.2, 0.0, 0.2))
+    data = generate(SyntheticSpec(paper, plan, seed=18, disturbances=(Disturbance(0.0, 3.0, 20.0),)))
+    estimates, pipeline = run(paper, data.inputs(), imu_yaw_realign_s=20.0)
+    summary = pipeline.summary()
+    assert summary["imu"]["yaw_realigned"] == 1
+    assert summary["imu"]["yaw_offset_deg"] == pytest.approx(37.0, abs=1.0)
+    assert estimates[-1].diagnostics["nis/imu_yaw"] < 16.0  # the IMU is back in use
+    _, p2 = run(paper, data.inputs(), imu_yaw_realign_s=0.0)
+    assert p2.summary()["imu"]["yaw_realigned"] == 0
+    assert p2.summary()["gated"]["imu_yaw"] > summary["gated"]["imu_yaw"] + 3000

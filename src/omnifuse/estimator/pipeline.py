@@ -152,6 +152,9 @@ class Pipeline:
         self._tf_mounts: dict[str, tuple[float, float, float, float]] = {}
         self._gravity = GravityCheck(fs.gravity_warning_deg)
         self._yaw_aligned = False
+        self._yaw_gated_since: int | None = None
+        self._yaw_realigned = 0
+        self._realign_ns = round(fs.imu_yaw_realign_s * 1e9)
         self._H_gyro = gyro_jacobian()
         self._H_yaw = yaw_jacobian()
         self._H_twist = twist_jacobian()
@@ -256,7 +259,7 @@ class Pipeline:
             "estimates": self._estimates,
             "imu": {"mount_source": self._mount_source,
                     "yaw_offset_deg": math.degrees(float(x[IMU_YAW_OFFSET])) if self._yaw_aligned else None,
-                    "gravity_angle_deg": self._gravity.angle_deg},
+                    "gravity_angle_deg": self._gravity.angle_deg, "yaw_realigned": self._yaw_realigned},
             "state": {n: float(v) for n, v in zip(STATE_NAMES, x, strict=True)},
             "warnings": list(self.warnings),
             "warnings_count": len(self.warnings),
@@ -467,10 +470,20 @@ class Pipeline:
         nis, ok, y = self.core.update_linear(self._z1, self._H_yaw, self._R1, self._gates["imu_yaw"], True)
         self._diag["nis/imu_yaw"] = nis
         self._diag["innovation/imu_yaw"] = float(y[0])
-        if not ok:
-            self._gated["imu_yaw"] += 1
-            self._diag["gated/imu_yaw"] = float(self._gated["imu_yaw"])
-        return used or ok
+        if ok:
+            self._yaw_gated_since = None
+            return True
+        self._gated["imu_yaw"] += 1
+        self._diag["gated/imu_yaw"] = float(self._gated["imu_yaw"])
+        if self._yaw_gated_since is None:
+            self._yaw_gated_since = stamp
+        elif self._realign_ns and stamp - self._yaw_gated_since > self._realign_ns:
+            # rejected for so long that the IMU's world frame, not a disturbance, has moved (or the first
+            # alignment was disturbed): re-anchor psi; the pose keeps the gyro's yaw
+            self._align_yaw(yaw, yaw_var)
+            self._yaw_realigned += 1
+            self._yaw_gated_since = None
+        return used
 
     def _align_yaw(self, yaw: float, var: float) -> None:
         """Relative mode: psi = z - yaw at the first valid orientation, with its exact covariance.

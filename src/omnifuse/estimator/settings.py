@@ -57,6 +57,7 @@ class FilterSettings:
     gyro_gate_mahalanobis: float = 8.0
     imu_yaw_gate_mahalanobis: float = 4.0
     wheel_odom_gate_mahalanobis: float = 0.0
+    imu_yaw_realign_s: float = 30.0            # IMU yaw gated this long without a break: re-anchor it; 0 = never
     # time
     reorder_window_s: float = 0.05             # how long to hold measurements for late arrivals [s]
     time_jump_s: float = 1.0                   # older than the last applied stamp by more: a backward time jump [s]
