@@ -6,7 +6,7 @@ import numpy as np
 from conftest import trajectory, truth_trajectory
 from filterpy.kalman import KalmanFilter
 
-from omnifuse.estimator.smoother import Node, rts_smooth
+from omnifuse.estimator.smoother import rts_smooth
 from omnifuse.metrics import trajectory_metrics
 from omnifuse.synthetic import Disturbance, SyntheticSpec, generate, plan_turning
 
@@ -21,16 +21,18 @@ def test_rts_matches_filterpy_rts_smoother_on_a_linear_model():
     kf.H = np.array([[1.0, 0, 0, 0], [0, 0, 1.0, 0]])
     kf.R = np.eye(2) * 0.05
     kf.x, kf.P = np.zeros(4), np.eye(4)
-    nodes, xs, Ps = [], [], []
+    xs, Ps = [], []
     for k in range(200):
         kf.predict()
-        nodes.append(Node(k, kf.x.copy(), kf.P.copy(), F.copy()))
         kf.update(np.array([np.sin(0.05 * k), np.cos(0.03 * k)]) + rng.normal(0, 0.2, 2))
-        nodes[-1].x_post, nodes[-1].P_post = kf.x.copy(), kf.P.copy()
         xs.append(kf.x.copy())
         Ps.append(kf.P.copy())
     ref_x, ref_P, _, _ = kf.rts_smoother(np.array(xs), np.array(Ps), Fs=[F] * 200, Qs=[Q] * 200)
-    got_x, got_P = rts_smooth(nodes, angles=())
+
+    def predict(x, P, k):
+        return F @ x, F @ P @ F.T + Q, F
+
+    got_x, got_P = rts_smooth(lambda k: xs[k], lambda k: Ps[k], 200, predict, angles=())
     np.testing.assert_allclose(np.array(got_x), ref_x, rtol=0, atol=1e-9)
     np.testing.assert_allclose(np.array(got_P), ref_P, rtol=0, atol=1e-9)
 
@@ -49,3 +51,19 @@ def test_smoothed_replay_is_more_accurate_than_the_filter(paper, run):
     for e in smoothed[::200]:
         assert np.all(np.linalg.eigvalsh(e.pose_covariance) > 0)
     assert smoothed[100].pose_covariance[2, 2] < estimates[100].pose_covariance[2, 2]
+    assert [e.x for e in pipeline.smoothed()] == [e.x for e in smoothed]  # repeatable, nothing consumed
+
+
+def test_smoothing_survives_a_restarted_clock(paper, run):
+    import dataclasses
+
+    data = generate(SyntheticSpec(paper, plan_turning()[:6], seed=32, rotation_slip_factor=0.4))
+    inputs = data.inputs()
+    half = len(inputs) // 2
+    shift = inputs[half][1].stamp_ns - inputs[0][1].stamp_ns
+    restarted = [*inputs[:half], *[(r, dataclasses.replace(m, stamp_ns=m.stamp_ns - shift)) for r, m in inputs[half:]]]
+    estimates, pipeline = run(paper, restarted, record=True)
+    assert pipeline.summary()["time"]["backward_jumps"] == 1
+    smoothed = pipeline.smoothed()
+    assert len(smoothed) == len(estimates)
+    assert all(np.isfinite([e.x, e.y, e.yaw]).all() for e in smoothed)

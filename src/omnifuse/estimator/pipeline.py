@@ -19,6 +19,7 @@ after every velocity measurement when that is 0. Diagnostics names: docs/estimat
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -26,11 +27,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from omnifuse.errors import OmnifuseError
-from omnifuse.estimator.ekf import EkfCore
+from omnifuse.estimator.ekf import NUMPY_KERNELS, EkfCore
 from omnifuse.estimator.inputs import GravityCheck, ImuDecoder, JointDecoder, decode_twist
 from omnifuse.estimator.models import gyro_jacobian, twist_jacobian, yaw_jacobian
 from omnifuse.estimator.ordering import TIME_RESET, ReorderQueue
-from omnifuse.estimator.smoother import Node, rts_smooth
+from omnifuse.estimator.smoother import Recording, rts_smooth
 from omnifuse.estimator.state import (
     GYRO_BIAS,
     IMU_YAW_OFFSET,
@@ -179,7 +180,7 @@ class Pipeline:
         self._estimates = 0
         self._warned: set[str] = set()
         self.warnings: list[str] = []
-        self._nodes: list[Node] = []
+        self._recording = Recording(len(self.core.x)) if record else None
         self._emitted: list[tuple[int, Estimate]] = []
 
     # --- public API ------------------------------------------------------------------------------------
@@ -223,10 +224,36 @@ class Pipeline:
         """RTS-smoothed estimates at the stamps of every estimate emitted so far (needs ``record=True``)."""
         if not self.record:
             raise OmnifuseError("smoothing needs the pipeline built with record=True")
-        if not self._nodes:
+        rec = self._recording
+        if rec is None or self._t is None:
             return []
-        self._close_node()
-        xs, Ps = rts_smooth(self._nodes)
+        n = len(rec) + 1  # the recorded steps, and the current one
+        current_x, current_P = self.core.x.copy(), self.core.P.copy()
+        stamps = [*rec.stamps, self._t]
+        kernel = getattr(self.core, "k", NUMPY_KERNELS).predict
+        fs = self.settings
+        q = noise_densities(fs)
+
+        def x_post(k: int) -> np.ndarray:
+            return rec.x(k) if k < n - 1 else current_x
+
+        def P_post(k: int) -> np.ndarray:
+            return rec.P(k) if k < n - 1 else current_P
+
+        def predict(x: np.ndarray, P: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            x_prior, P_prior, F = x.copy(), P.copy(), np.empty_like(P)
+            kernel(x_prior, P_prior, (stamps[k + 1] - stamps[k]) * 1e-9, q, fs.max_predict_step_s, F)
+            return x_prior, P_prior, F
+
+        xs: list[np.ndarray] = []
+        Ps: list[np.ndarray] = []
+        bounds = [*rec.segment_starts, n]
+        for a, b in itertools.pairwise(bounds):
+            if b > a:
+                seg_x, seg_P = rts_smooth(lambda k, a=a: x_post(a + k), lambda k, a=a: P_post(a + k), b - a,
+                                          lambda x, P, k, a=a: predict(x, P, a + k))
+                xs += seg_x
+                Ps += seg_P
         out = []
         for index, est in self._emitted:
             x, P = xs[index], Ps[index]
@@ -305,6 +332,9 @@ class Pipeline:
     def _apply(self, stamp: int, role: str, msg: Any, out: list[Estimate]) -> None:
         """Check and convert one measurement; only a usable one moves the filter's time (predict) and updates."""
         if role == TIME_RESET:
+            if self._recording is not None and self._t is not None:
+                self._recording.append(self._t, self.core.x, self.core.P)
+                self._recording.new_segment()
             self._t = None
             self._last_gyro = None
             return
@@ -325,8 +355,6 @@ class Pipeline:
             self._t = stamp
             if self._next_emit is None or self._period_ns == 0 or self._next_emit < stamp:
                 self._next_emit = stamp
-            if self.record and not self._nodes:
-                self._new_node(stamp, np.eye(len(self.core.x)))
             return
         if stamp - self._t > 10 * self.queue.jump_ns:
             self._forward_jumps += 1
@@ -343,20 +371,10 @@ class Pipeline:
         dt = (stamp - self._t) * 1e-9  # type: ignore[operator]
         if dt <= 0.0:
             return
-        if self.record:
-            self._close_node()
+        if self._recording is not None:
+            self._recording.append(self._t, self.core.x, self.core.P)  # type: ignore[arg-type]
         self.core.predict(dt)
         self._t = stamp
-        if self.record:
-            self._new_node(stamp, self.core.F_last.copy())
-
-    def _new_node(self, stamp: int, F: np.ndarray) -> None:
-        self._nodes.append(Node(stamp, self.core.x.copy(), self.core.P.copy(), F))
-
-    def _close_node(self) -> None:
-        node = self._nodes[-1]
-        node.x_post = self.core.x.copy()
-        node.P_post = self.core.P.copy()
 
     def _emit(self, stamp: int, out: list[Estimate]) -> None:
         x = self.core.x
@@ -371,8 +389,8 @@ class Pipeline:
         est = Estimate(stamp, float(x[0]), float(x[1]), float(x[2]), x[3:6].copy(), P[:3, :3].copy(),
                        P[3:6, 3:6].copy(), dict(diag))
         self._estimates += 1
-        if self.record:
-            self._emitted.append((len(self._nodes) - 1, est))
+        if self._recording is not None:
+            self._emitted.append((len(self._recording), est))
         out.append(est)
 
     # --- sensors -----------------------------------------------------------------------------------------
