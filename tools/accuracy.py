@@ -102,15 +102,18 @@ def evaluate(vehicle: Vehicle, messages: list[tuple[str, Message]], config: Conf
 
 
 def _load_mcap(path: str, config: Config, vehicle_path: str | None) -> tuple[Vehicle, list[tuple[str, Message]]]:
-    try:
-        from omnifuse.io.mcap_reader import read_log
-    except ImportError:
-        raise OmnifuseError("reading MCAP needs omnifuse.io (the logs engineer's reader)") from None
+    """A log's messages by role (omnifuse.io's reader, recovering damaged files) and its vehicle."""
+    from omnifuse.io.mcap_reader import read_log
+
     log = read_log(path, config.topics)
-    vehicle = load_vehicle(vehicle_path) if vehicle_path else getattr(log, "vehicle", None)
-    if vehicle is None:
-        raise OmnifuseError(f"{path}: no vehicle.toml attachment; pass --vehicle")
-    return vehicle, list(log)
+    vehicle = log.vehicle(vehicle_path)
+    messages = list(log.messages())
+    loss = log.loss.warning(log.path)
+    if loss:
+        print(f"accuracy: warning: {loss}", file=sys.stderr)
+    if not any(r == ROLE_GROUND_TRUTH for r, _ in messages):
+        raise OmnifuseError(f"{path}: no ground truth on {config.topics.ground_truth}: nothing to compare with")
+    return vehicle, messages
 
 
 def _fmt(v: float | None, spec: str) -> str:
