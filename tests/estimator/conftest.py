@@ -1,25 +1,21 @@
-"""Fixtures for the estimator tests: vehicles, seeded synthetic runs, and a helper that runs the pipeline."""
+"""Fixtures for the estimator tests: vehicles and the pipeline runner (helpers: estimator_support.py)."""
 
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Iterable
+import sys
+from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
 import pytest
 
-from omnifuse.config import Config
-from omnifuse.estimator import Estimate, Pipeline
-from omnifuse.estimator.settings import FilterSettings
-from omnifuse.geometry import yaw_from_quat
-from omnifuse.messages import Message
-from omnifuse.metrics import Trajectory
-from omnifuse.vehicle import Vehicle, load_vehicle
-
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # estimator_support, under pytest's importlib mode
 os.environ.setdefault("RERUN_ANALYTICS", "0")
-REPO = Path(__file__).resolve().parents[2]
-VEHICLES = REPO / "datasets" / "vehicles"
+
+from estimator_support import VEHICLES, run_pipeline
+
+from omnifuse.estimator import Estimate, Pipeline
+from omnifuse.vehicle import Vehicle, load_vehicle
 
 
 @pytest.fixture(scope="session")
@@ -32,33 +28,6 @@ def paper() -> Vehicle:
     return load_vehicle(VEHICLES / "paper-omnitrack.toml")
 
 
-def run_pipeline(vehicle: Vehicle, messages: Iterable[tuple[str, Message]], record: bool = False,
-                 **settings: object) -> tuple[list[Estimate], Pipeline]:
-    pipeline = Pipeline(vehicle, Config(filter=FilterSettings(**settings)), record=record)  # type: ignore[arg-type]
-    out: list[Estimate] = []
-    for role, msg in messages:
-        out.extend(pipeline.push(role, msg))
-    out.extend(pipeline.finish())
-    return out, pipeline
-
-
 @pytest.fixture(scope="session")
 def run() -> Callable[..., tuple[list[Estimate], Pipeline]]:
     return run_pipeline
-
-
-def estimates_array(estimates: list[Estimate]) -> np.ndarray:
-    """(n, 1 + 3 + 3 + 9 + 9): stamp, pose, twist, both covariances."""
-    return np.array([[e.stamp_ns * 1e-9, e.x, e.y, e.yaw, *e.twist, *e.pose_covariance.ravel(),
-                      *e.twist_covariance.ravel()] for e in estimates])
-
-
-def trajectory(estimates: list[Estimate]) -> Trajectory:
-    return Trajectory.from_lists([e.stamp_ns for e in estimates], [e.x for e in estimates],
-                                 [e.y for e in estimates], [e.yaw for e in estimates])
-
-
-def truth_trajectory(messages: list) -> Trajectory:
-    truth = [m for r, m in messages if r == "ground_truth"]
-    return Trajectory.from_lists([m.stamp_ns for m in truth], [m.position[0] for m in truth],
-                                 [m.position[1] for m in truth], [yaw_from_quat(m.orientation) for m in truth])

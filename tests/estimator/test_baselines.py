@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from conftest import trajectory, truth_trajectory
+from estimator_support import trajectory, truth_trajectory
 
 from omnifuse.estimator.baselines import BASELINES, dead_reckoning
 from omnifuse.metrics import trajectory_metrics

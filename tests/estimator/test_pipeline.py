@@ -8,7 +8,7 @@ import random
 
 import numpy as np
 import pytest
-from conftest import estimates_array, trajectory, truth_trajectory
+from estimator_support import estimates_array, trajectory, truth_trajectory
 
 from omnifuse.geometry import quat_from_rpy
 from omnifuse.messages import (
@@ -60,9 +60,13 @@ def test_outage_grows_the_covariance_and_recovers(paper, run):
     spec = SyntheticSpec(paper, (Segment(2.0), Segment(30.0, 0.2, 0.05, 0.2)), seed=13,
                          outages=(Outage(ROLE_IMU, 10.0, 8.0), Outage(ROLE_JOINT_STATES, 14.0, 2.0)))
     data = generate(spec)
-    estimates, _ = run(paper, data.inputs())
+    by_measurement, _ = run(paper, data.inputs())
+    t = np.array([(e.stamp_ns - spec.start_ns) * 1e-9 for e in by_measurement])
+    gaps = np.diff(t)
+    assert np.max(gaps) == pytest.approx(2.02, abs=1e-6)  # every sensor silent 14-16 s: nothing to estimate on
+    assert np.all(gaps[(t[1:] < 14.0) | (t[:-1] > 16.0)] < 0.021)
+    estimates, _ = run(paper, data.inputs(), estimate_rate_hz=50.0)  # a grid: predictions through the silence
     t = np.array([(e.stamp_ns - spec.start_ns) * 1e-9 for e in estimates])
-    assert np.all(np.diff(t) == pytest.approx(0.02, abs=1e-9))  # estimates keep coming at 50 Hz through it
     pos_sigma = np.array([math.sqrt(e.pose_covariance[0, 0] + e.pose_covariance[1, 1]) for e in estimates])
     yaw_sigma = np.array([e.diagnostics["sigma/yaw_deg"] for e in estimates])
 
@@ -207,6 +211,14 @@ def test_a_twist_robot_fuses_its_wheel_odometry_with_the_imu(vehicle, run):
     assert summary["gated"]["imu_yaw"] >= 490
     metrics = trajectory_metrics(trajectory(estimates), truth_trajectory(data.messages))
     assert metrics["final_error_percent"] < 0.5 and metrics["yaw_rmse_deg"] < 0.3
+
+
+def test_a_fixed_estimate_rate_gives_a_grid_through_outages(paper, run):
+    spec = SyntheticSpec(paper, (Segment(2.0), Segment(10.0, 0.2, 0.05, 0.2)), seed=19,
+                         outages=(Outage(ROLE_JOINT_STATES, 4.0, 2.0), Outage(ROLE_IMU, 5.0, 2.0)))
+    estimates, _ = run(paper, generate(spec).inputs(), estimate_rate_hz=50.0)
+    t = np.array([(e.stamp_ns - spec.start_ns) * 1e-9 for e in estimates])
+    assert np.all(np.abs(np.diff(t) - 0.02) < 1e-9) and t[0] == 0.0
 
 
 def test_estimate_rate_zero_gives_one_estimate_per_velocity_measurement(paper, turning, run):

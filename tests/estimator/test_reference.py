@@ -9,7 +9,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import REPO, estimates_array, trajectory, truth_trajectory
+from estimator_support import REPO, estimates_array, trajectory, truth_trajectory
 
 from omnifuse.estimator.jit import NUMBA_AVAILABLE
 from omnifuse.metrics import trajectory_metrics

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from conftest import REPO
+from estimator_support import REPO
 
 from omnifuse.config import Config, config_from_dict, config_to_toml, load_config
 from omnifuse.errors import OmnifuseError

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from conftest import trajectory, truth_trajectory
+from estimator_support import trajectory, truth_trajectory
 from filterpy.kalman import KalmanFilter
 
 from omnifuse.estimator.smoother import rts_smooth

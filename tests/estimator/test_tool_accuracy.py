@@ -7,7 +7,7 @@ import os
 import subprocess
 import sys
 
-from conftest import REPO
+from estimator_support import REPO
 
 from omnifuse.config import Topics
 from omnifuse.io.mcap_writer import LogWriter

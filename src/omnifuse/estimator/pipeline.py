@@ -13,8 +13,10 @@
 Inside: a :class:`~omnifuse.estimator.ordering.ReorderQueue` puts measurements in stamp order; each one is
 checked and converted (:mod:`omnifuse.estimator.inputs`), the filter (:mod:`omnifuse.estimator.ekf`, or the UKF)
 is predicted to its stamp and updated through its measurement model (:mod:`omnifuse.estimator.models`), with
-Mahalanobis gating per sensor. Estimates come on a fixed grid of measurement time (``estimate_rate_hz``), or
-after every velocity measurement when that is 0. Diagnostics names: docs/estimator.md.
+Mahalanobis gating per sensor. Estimates come after every velocity measurement (joint_states, or wheel_odom for
+a robot without tracks) and, while that source is silent, at least every ``max_estimate_gap_s`` of the other
+sensors' time; or, with ``estimate_rate_hz`` > 0, on a fixed grid of measurement time. Diagnostics names:
+docs/estimator.md.
 """
 
 from __future__ import annotations
@@ -166,6 +168,8 @@ class Pipeline:
                        ROLE_WHEEL_ODOM: _gate(fs.wheel_odom_gate_mahalanobis)}
         self.queue = ReorderQueue(round(fs.reorder_window_s * 1e9), round(fs.time_jump_s * 1e9), MEASUREMENT_ROLES)
         self._period_ns = round(1e9 / fs.estimate_rate_hz) if fs.estimate_rate_hz > 0 else 0
+        self._max_gap_ns = round(fs.max_estimate_gap_s * 1e9)
+        self._last_emit_ns = -(2**62)
         self._t: int | None = None
         self._next_emit: int | None = None
         self._last_gyro: tuple[int, float] | None = None
@@ -332,6 +336,7 @@ class Pipeline:
     def _apply(self, stamp: int, role: str, msg: Any, out: list[Estimate]) -> None:
         """Check and convert one measurement; only a usable one moves the filter's time (predict) and updates."""
         if role == TIME_RESET:
+            self._last_emit_ns = -(2**62)
             if self._recording is not None and self._t is not None:
                 self._recording.append(self._t, self.core.x, self.core.P)
                 self._recording.new_segment()
@@ -346,7 +351,7 @@ class Pipeline:
             ok = self._twist(stamp, msg, out)
         if ok:
             self._applied[role] = self._applied.get(role, 0) + 1
-            if not self._period_ns and role == self.primary_role:
+            if not self._period_ns and (role == self.primary_role or stamp - self._last_emit_ns > self._max_gap_ns):
                 self._emit(stamp, out)
 
     def _advance(self, stamp: int, out: list[Estimate]) -> None:
@@ -388,6 +393,7 @@ class Pipeline:
         diag["imu_yaw_offset_deg"] = math.degrees(float(x[IMU_YAW_OFFSET]))
         est = Estimate(stamp, float(x[0]), float(x[1]), float(x[2]), x[3:6].copy(), P[:3, :3].copy(),
                        P[3:6, 3:6].copy(), dict(diag))
+        self._last_emit_ns = stamp
         self._estimates += 1
         if self._recording is not None:
             self._emitted.append((len(self._recording), est))

@@ -62,8 +62,10 @@ class FilterSettings:
     reorder_window_s: float = 0.05             # how long to hold measurements for late arrivals [s]
     time_jump_s: float = 1.0                   # older than the last applied stamp by more: a backward time jump [s]
     max_predict_step_s: float = 0.05           # longer predictions are split into steps of at most this [s]
-    estimate_rate_hz: float = 50.0             # estimates on a fixed grid of measurement time; 0 = one per
-    #                                            velocity measurement (joint_states, or wheel_odom without tracks)
+    estimate_rate_hz: float = 0.0              # 0: an estimate per velocity measurement (joint_states, or
+    #                                            wheel_odom without tracks); > 0: on a fixed grid of measurement time
+    max_estimate_gap_s: float = 0.1            # (rate 0) while the velocity source is silent, estimates at least
+    #                                            this often, after other sensors' measurements
     # input checks
     quaternion_norm_tolerance: float = 0.01    # |norm - 1| above this: the quaternion is rejected
     gravity_warning_deg: float = 15.0          # warn when gravity at rest is further than this from base_link +z
