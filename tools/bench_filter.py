@@ -5,7 +5,7 @@ ExtendedKalmanFilter of the same model, in one run, on the same measurements, wi
 
 A "measurement" is one predict to its stamp plus its update (tracks: 4-D, gyro: 1-D, IMU yaw: 1-D), in the
 order a synthetic run of the paper's vehicle delivers them (joint_states 50 Hz, IMU 100 Hz with gyro and
-orientation). Also times the whole ``Pipeline.push`` (input checks, ordering, adaptive noise, estimates at
+orientation). Also times the whole ``Pipeline.push`` (input checks, ordering, adaptive noise, an estimate
 per joint_states message) per message. CPU time (time.process_time), best of ``--repeat`` runs, one thread.
 """
 
