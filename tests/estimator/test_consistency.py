@@ -20,7 +20,7 @@ def _wrap(a: float) -> float:
 
 def _monte_carlo_run(rng: np.random.Generator, A: np.ndarray, steps: int, dt: float = 0.01) -> np.ndarray:
     """One run: truth from the process model with its noise, measurements from the models with theirs."""
-    settings = FilterSettings()
+    settings = FilterSettings(initial_imu_yaw_drift_sigma_radps=3e-4, imu_yaw_drift_noise_radps_rthz=1e-5)
     q = noise_densities(settings)
     x0, P0 = initial_state(settings)
     x0[SLIP], P0[SLIP, SLIP] = 0.5, 0.05**2

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from omnifuse.errors import OmnifuseError
-from omnifuse.estimator.jit import NUMBA_AVAILABLE, jitable, njit
+from omnifuse.estimator.jit import NUMBA_AVAILABLE, invalidate_stale_cache, jitable, njit
 from omnifuse.estimator.models import tracks_model
 from omnifuse.estimator.state import DIM_X, IMU_YAW_OFFSET, SLIP, YAW, process_model
 
@@ -113,6 +113,9 @@ def kernels(backend: str = "auto") -> Kernels:
     if not NUMBA_AVAILABLE:
         raise OmnifuseError("[filter] backend = \"numba\" needs numba (pip install 'omnifuse[fast]')")
     if _NUMBA_KERNELS is None:
+        from omnifuse.estimator import models, state
+
+        invalidate_stale_cache(__file__, [__file__, state.__file__, models.__file__])
         _NUMBA_KERNELS = Kernels("numba", njit(predict), njit(update_tracks), njit(update_linear))
     return _NUMBA_KERNELS
 

@@ -35,3 +35,26 @@ def njit(fn: F) -> F:
     if not NUMBA_AVAILABLE:
         raise RuntimeError("numba is not installed")
     return numba.njit(cache=True)(fn)
+
+
+def invalidate_stale_cache(module_file: str, sources: list[str]) -> None:
+    """Drop numba's on-disk cache of ``module_file`` when any of ``sources`` changed since it was written.
+
+    numba keys its cache on the jitted function's own file only, so an edit to a model it calls (in another
+    module) would otherwise run stale machine code. A hash of all the sources sits next to the cache.
+    """
+    import hashlib
+    from pathlib import Path
+
+    digest = hashlib.sha256(b"".join(Path(s).read_bytes() for s in sources)).hexdigest()
+    cache_dir = Path(module_file).parent / "__pycache__"
+    stamp = cache_dir / f"{Path(module_file).stem}.sources.sha256"
+    try:
+        if stamp.exists() and stamp.read_text() == digest:
+            return
+        for old in cache_dir.glob(f"{Path(module_file).stem}.*.nb[ic]"):
+            old.unlink()
+        cache_dir.mkdir(exist_ok=True)
+        stamp.write_text(digest)
+    except OSError:
+        pass  # a read-only install: numba then caches elsewhere (NUMBA_CACHE_DIR) or not at all

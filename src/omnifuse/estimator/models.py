@@ -28,7 +28,7 @@ from omnifuse.estimator.state import DIM_X, GYRO_BIAS, IMU_YAW_OFFSET, OMEGA, SL
 
 @jitable
 def tracks_model(x: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """h(x) = A @ (v_x, v_y, omega / k) and H (N x 9)."""
+    """h(x) = A @ (v_x, v_y, omega / k) and H (N x 10)."""
     n = A.shape[0]
     k = x[SLIP]
     w_cmd = x[OMEGA] / k
@@ -42,7 +42,7 @@ def tracks_model(x: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def gyro_jacobian() -> np.ndarray:
-    """H (1 x 9) of h = omega + b_g."""
+    """H (1 x 10) of h = omega + b_g."""
     H = np.zeros((1, DIM_X))
     H[0, OMEGA] = 1.0
     H[0, GYRO_BIAS] = 1.0
@@ -50,7 +50,7 @@ def gyro_jacobian() -> np.ndarray:
 
 
 def yaw_jacobian() -> np.ndarray:
-    """H (1 x 9) of h = yaw + psi."""
+    """H (1 x 10) of h = yaw + psi."""
     H = np.zeros((1, DIM_X))
     H[0, YAW] = 1.0
     H[0, IMU_YAW_OFFSET] = 1.0
@@ -58,7 +58,7 @@ def yaw_jacobian() -> np.ndarray:
 
 
 def twist_jacobian() -> np.ndarray:
-    """H (3 x 9) of h = (v_x, v_y, omega)."""
+    """H (3 x 10) of h = (v_x, v_y, omega)."""
     H = np.zeros((3, DIM_X))
     H[0, VX] = 1.0
     H[1, VY] = 1.0

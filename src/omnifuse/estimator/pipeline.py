@@ -36,6 +36,7 @@ from omnifuse.estimator.ordering import TIME_RESET, ReorderQueue
 from omnifuse.estimator.smoother import Recording, rts_smooth
 from omnifuse.estimator.state import (
     GYRO_BIAS,
+    IMU_YAW_DRIFT,
     IMU_YAW_OFFSET,
     SLIP,
     STATE_NAMES,
@@ -139,6 +140,12 @@ class Pipeline:
             self._residual_and_omega = np.vstack([np.eye(n_tracks) - self.A @ pinv, pinv[2]])
             self._residual_dof = n_tracks - int(np.linalg.matrix_rank(self.A))
             self._eye_tracks = np.eye(n_tracks)
+            # the part of the rotation column A[:, 2] that translation cannot explain: inflating the noise along it
+            # takes rotation information out of the tracks without weakening what they say about (v_x, v_y)
+            translation = self.A[:, :2]
+            a = self.A[:, 2]
+            a_perp = a - translation @ np.linalg.lstsq(translation, a, rcond=None)[0]
+            self._rotation_outer = np.outer(a_perp, a_perp)
             self.joints = JointDecoder(vehicle)
             self._innovation_names = [f"innovation/{name}" for name in vehicle.track_names]
         self.primary_role = ROLE_WHEEL_ODOM if vehicle.is_twist_source else ROLE_JOINT_STATES
@@ -162,10 +169,16 @@ class Pipeline:
         self._H_yaw = yaw_jacobian()
         self._H_twist = twist_jacobian()
         self._R1 = np.zeros((1, 1))
+        self._R3 = np.zeros((3, 3))
+        self._zero3 = np.zeros(3)
+        self._zero_velocity_updates = 0
+        self._zero_rotation_updates = 0
+        self._H_omega = self._H_twist[2:3].copy()
         self._z1 = np.zeros(1)
         self._gates = {ROLE_JOINT_STATES: _gate(fs.tracks_gate_mahalanobis), "gyro": _gate(fs.gyro_gate_mahalanobis),
                        "imu_yaw": _gate(fs.imu_yaw_gate_mahalanobis),
-                       ROLE_WHEEL_ODOM: _gate(fs.wheel_odom_gate_mahalanobis)}
+                       ROLE_WHEEL_ODOM: _gate(fs.wheel_odom_gate_mahalanobis),
+                       "zero_rotation": _gate(fs.zero_rotation_gate_mahalanobis)}
         self.queue = ReorderQueue(round(fs.reorder_window_s * 1e9), round(fs.time_jump_s * 1e9), MEASUREMENT_ROLES)
         self._period_ns = round(1e9 / fs.estimate_rate_hz) if fs.estimate_rate_hz > 0 else 0
         self._max_gap_ns = round(fs.max_estimate_gap_s * 1e9)
@@ -177,7 +190,7 @@ class Pipeline:
         self._received: dict[str, int] = {}
         self._applied: dict[str, int] = {}
         self._rejected: dict[str, dict[str, int]] = {}
-        self._gated = {"tracks": 0, "gyro": 0, "imu_yaw": 0, "wheel_odom": 0}
+        self._gated = {"tracks": 0, "gyro": 0, "imu_yaw": 0, "wheel_odom": 0, "zero_rotation": 0}
         self._covariance_replaced: dict[str, int] = {}
         self._ignored = 0
         self._forward_jumps = 0
@@ -284,6 +297,8 @@ class Pipeline:
             "rejected": {k: dict(v) for k, v in self._rejected.items()},
             "rejected_total": sum(sum(v.values()) for v in self._rejected.values()),
             "gated": dict(self._gated),
+            "zero_velocity_updates": self._zero_velocity_updates,
+            "zero_rotation_updates": self._zero_rotation_updates,
             "covariance_replaced": dict(self._covariance_replaced),
             "time": dict(self.queue.counts, forward_jumps=self._forward_jumps),
             "ignored": self._ignored,
@@ -391,6 +406,7 @@ class Pipeline:
         diag["gyro_bias_sigma"] = math.sqrt(max(P[GYRO_BIAS, GYRO_BIAS], 0.0))
         diag["sigma/yaw_deg"] = math.degrees(math.sqrt(max(P[YAW, YAW], 0.0)))
         diag["imu_yaw_offset_deg"] = math.degrees(float(x[IMU_YAW_OFFSET]))
+        diag["imu_yaw_drift_deg_per_min"] = math.degrees(float(x[IMU_YAW_DRIFT])) * 60.0
         est = Estimate(stamp, float(x[0]), float(x[1]), float(x[2]), x[3:6].copy(), P[:3, :3].copy(),
                        P[3:6, 3:6].copy(), dict(diag))
         self._last_emit_ns = stamp
@@ -412,6 +428,8 @@ class Pipeline:
             return False
         self._advance(stamp, out)
         fs = self.settings
+        if fs.zero_velocity_threshold_mps > 0.0 and float(np.max(np.abs(s))) < fs.zero_velocity_threshold_mps:
+            return self._zero_velocity()
         x = self.core.x
         var = fs.track_speed_sigma_mps**2
         residual_rms = 0.0
@@ -429,11 +447,19 @@ class Pipeline:
             disagreement = abs(omega_tracks) * abs(1.0 - x[SLIP])
         var += (fs.slip_noise_mps_per_radps * disagreement) ** 2
         R = self._eye_tracks * var
+        if fs.track_rotation_sigma_fraction > 0.0:
+            # the commanded rotation's share of the track speeds is only as good as the slip model: add its
+            # uncertainty (fraction * omega_cmd)^2 along that one direction
+            R = R + (fs.track_rotation_sigma_fraction * omega_tracks) ** 2 * self._rotation_outer
         nis, ok, y = self.core.update_tracks(s, self.A, R, self._gates[ROLE_JOINT_STATES])
+        y = y.copy()
+        if abs(omega_tracks) < fs.zero_rotation_threshold_radps:
+            self._zero_rotation()
         diag = self._diag
         for name, value in zip(self._innovation_names, y.tolist(), strict=True):
             diag[name] = value
         diag["nis/tracks"] = nis
+        diag["zero_velocity"] = 0.0
         diag["slip/track_residual_mps"] = residual_rms
         diag["slip/gyro_disagreement_radps"] = float(disagreement)
         diag["slip/track_noise_scale"] = math.sqrt(var) / fs.track_speed_sigma_mps
@@ -508,6 +534,31 @@ class Pipeline:
             self._yaw_realigned += 1
             self._yaw_gated_since = None
         return used
+
+    def _zero_velocity(self) -> bool:
+        """Every track at rest: the body is at rest (v_x = v_y = omega = 0), which pins the gyro bias."""
+        fs = self.settings
+        self._R3[0, 0] = self._R3[1, 1] = fs.zero_velocity_sigma_mps**2
+        self._R3[2, 2] = fs.zero_velocity_sigma_radps**2
+        nis, ok, _ = self.core.update_linear(self._zero3, self._H_twist, self._R3, 0.0)
+        self._zero_velocity_updates += 1
+        self._diag["nis/zero_velocity"] = nis
+        self._diag["zero_velocity"] = 1.0
+        return ok
+
+    def _zero_rotation(self) -> None:
+        """The tracks command no rotation: without a rotation command the body does not yaw (omega = 0).
+
+        Gated (``zero_rotation_gate_mahalanobis``), so a real rotation that the gyro sees (a push) wins.
+        """
+        self._z1[0] = 0.0
+        self._R1[0, 0] = self.settings.zero_rotation_sigma_radps**2
+        nis, ok, _ = self.core.update_linear(self._z1, self._H_omega, self._R1, self._gates["zero_rotation"])
+        self._diag["nis/zero_rotation"] = nis
+        if ok:
+            self._zero_rotation_updates += 1
+        else:
+            self._gated["zero_rotation"] += 1
 
     def _align_yaw(self, yaw: float, var: float) -> None:
         """Relative mode: psi = z - yaw at the first valid orientation, with its exact covariance.

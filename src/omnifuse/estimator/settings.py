@@ -27,7 +27,7 @@ class FilterSettings:
     #                                            "filterpy-ekf" (the reference: filterpy's EKF, slow)
     backend: str = "auto"                      # EKF kernels: "auto" (numba if installed), "numba", "numpy"
     # measurement noise (used when a message carries no usable covariance, or use_message_covariance = false)
-    track_speed_sigma_mps: float = 0.01        # per-track speed noise [m/s]
+    track_speed_sigma_mps: float = 0.003       # per-track speed noise [m/s]
     gyro_sigma_radps: float = 0.005            # gyro z rate noise [rad/s]
     imu_yaw_sigma_deg: float = 1.0             # IMU absolute yaw noise [deg]
     wheel_odom_linear_sigma_mps: float = 0.02  # twist source v_x, v_y noise [m/s]
@@ -36,6 +36,17 @@ class FilterSettings:
     # adaptive encoder noise (slip)
     track_residual_gain: float = 1.0           # adds gain * (tracks' least-squares residual)^2 / (N - 3) [(m/s)^2]
     slip_noise_mps_per_radps: float = 0.05     # adds (this * |omega_tracks - omega_gyro|)^2 [(m/s)^2] per track
+    track_rotation_sigma_fraction: float = 1.0  # the tracks' commanded yaw rate is uncertain by this fraction of
+    #                                             itself (beyond k): R += (f omega_tracks)^2 a a^T, a = the part
+    #                                             of A[:, 2] orthogonal to the translation columns
+    # zero-velocity update: every track slower than the threshold -> the body is at rest
+    zero_velocity_threshold_mps: float = 0.001  # 0 = off
+    zero_velocity_sigma_mps: float = 0.001     # v_x, v_y noise of the at-rest measurement [m/s]
+    zero_velocity_sigma_radps: float = 0.0005  # omega noise of the at-rest measurement [rad/s]
+    # zero-rotation update: the tracks command no yaw rate -> the body does not yaw
+    zero_rotation_threshold_radps: float = 0.002  # |tracks' yaw rate| below this; 0 = off
+    zero_rotation_sigma_radps: float = 0.001   # omega noise of that measurement [rad/s]
+    zero_rotation_gate_mahalanobis: float = 4.0  # a rotation the gyro sees (a push) rejects it
     # process noise densities
     accel_noise_mps2_rthz: float = 1.0         # v_x, v_y random walk
     yaw_accel_noise_radps2_rthz: float = 2.0   # omega random walk
@@ -43,13 +54,16 @@ class FilterSettings:
     yaw_noise_rad_rthz: float = 0.0005         # yaw
     gyro_bias_noise_radps_rthz: float = 0.0002  # gyro z bias random walk
     rotation_slip_noise_rthz: float = 0.01     # rotation-slip factor k random walk [1/sqrt(s)]
-    imu_yaw_offset_noise_rad_rthz: float = 0.0002  # drift of the IMU world frame's yaw against odom
+    imu_yaw_offset_noise_rad_rthz: float = 0.001   # random walk of the IMU world frame's yaw against odom
+    imu_yaw_drift_noise_radps_rthz: float = 0.0    # random walk of its drift rate
     # initial state
     initial_twist_sigma_mps: float = 0.05      # v_x, v_y [m/s] (the vehicle starts near rest)
     initial_omega_sigma_radps: float = 0.05    # omega [rad/s]
     initial_gyro_bias_sigma_radps: float = 0.02  # gyro z bias [rad/s]
     initial_rotation_slip: float = 1.0         # k: achieved / commanded yaw rate (1 = kinematic model)
     initial_rotation_slip_sigma: float = 0.3   # its standard deviation
+    initial_imu_yaw_drift_sigma_radps: float = 1e-5  # IMU yaw drift rate d_psi (1e-5: practically none; a
+    #                                                  drifting IMU fusion: ~3e-4 = 1 deg/min, see docs)
     rotation_slip_min: float = 0.05            # k is kept inside [min, max]
     rotation_slip_max: float = 1.5
     # Mahalanobis gates [sigmas]; 0 = off
@@ -85,7 +99,7 @@ def _check(settings: FilterSettings, source: str) -> None:
     positive = ("track_speed_sigma_mps", "gyro_sigma_radps", "imu_yaw_sigma_deg", "wheel_odom_linear_sigma_mps",
                 "wheel_odom_angular_sigma_radps", "initial_twist_sigma_mps", "initial_omega_sigma_radps",
                 "initial_gyro_bias_sigma_radps", "initial_rotation_slip", "rotation_slip_min",
-                "max_predict_step_s", "quaternion_norm_tolerance", "time_jump_s")
+                "max_predict_step_s", "quaternion_norm_tolerance", "time_jump_s", "initial_imu_yaw_drift_sigma_radps")
     for key in positive:
         if getattr(settings, key) <= 0:
             raise OmnifuseError(f"{source}: [filter]: key '{key}' must be positive, got {getattr(settings, key)}")
