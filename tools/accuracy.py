@@ -1,6 +1,6 @@
 """Accuracy of the EKF beside three dead-reckoning baselines, computed in the same run, per dataset.
 
-    PYTHONPATH=src python tools/accuracy.py                    # the seeded synthetic datasets
+    PYTHONPATH=src python tools/accuracy.py                    # synthetic datasets + datasets/samples/*.mcap
     PYTHONPATH=src python tools/accuracy.py run.mcap ...       # MCAP logs with /ground_truth/odom (omnifuse.io)
     PYTHONPATH=src python tools/accuracy.py --json             # one JSON object on stdout
 
@@ -41,6 +41,7 @@ from omnifuse.synthetic import (  # noqa: E402
 from omnifuse.vehicle import Vehicle, load_vehicle  # noqa: E402
 
 VEHICLES = REPO / "datasets" / "vehicles"
+SAMPLES = REPO / "datasets" / "samples"  # the shipped MuJoCo sample logs (omnifuse simulate), when present
 
 
 def _vehicle(name: str) -> Vehicle:
@@ -122,7 +123,8 @@ def _fmt(v: float | None, spec: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("logs", nargs="*", help="MCAP logs with ground truth (default: the synthetic datasets)")
+    parser.add_argument("logs", nargs="*", help="MCAP logs with ground truth (default: datasets/samples/*.mcap "
+                        "and the synthetic datasets)")
     parser.add_argument("--datasets", nargs="+", choices=sorted(SYNTHETIC), help="synthetic datasets to run")
     parser.add_argument("--vehicle", help="vehicle description for logs without a vehicle.toml attachment")
     parser.add_argument("--config", help="estimator config (TOML); default: built-in defaults")
@@ -131,7 +133,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = load_config(args.config)
         jobs: list[tuple[str, Callable[[], tuple[Vehicle, list]]]] = []
-        for path in args.logs:
+        logs = list(args.logs) or ([] if args.datasets else sorted(str(p) for p in SAMPLES.glob("*.mcap")))
+        for path in logs:
             jobs.append((Path(path).name, lambda p=path: _load_mcap(p, config, args.vehicle)))
         if not args.logs or args.datasets:
             for name in args.datasets or list(SYNTHETIC):
@@ -155,16 +158,20 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     methods = ["ekf", *BASELINES]
     print(f"{'dataset':22s} {'method':18s} {'final err %':>11s} {'ATE m':>8s} {'yaw RMSE deg':>12s}")
+    verdicts = []
     for name, res in table.items():
         for m in methods:
             r = res[m]
-            print(f"{name:22s} {m:18s} {_fmt(r['final_error_percent'], '11.2f')} {_fmt(r['ate_rmse_m'], '8.3f')} "
-                  f"{_fmt(r['yaw_rmse_deg'], '12.2f')}")
-        wins = all(res["ekf"][k] < res[b][k] for b in BASELINES for k in ("ate_rmse_m", "yaw_rmse_deg"))
-        verdict = "beats" if wins else "does NOT beat"
+            print(f"{name:22s} {m:18s} {_fmt(r['final_error_percent'], '11.3f')} {_fmt(r['ate_rmse_m'], '8.4f')} "
+                  f"{_fmt(r['yaw_rmse_deg'], '12.3f')}")
         ekf = res["ekf"]
-        print(f"{'':22s} (path {ekf['path_length_m']:.1f} m, EKF {verdict} every baseline in ATE and yaw, "
-              f"{ekf['gated_imu_yaw']} IMU yaw gated, k = {ekf['rotation_slip_factor']:.2f})")
+        losses = [f"{k} vs {b}" for b in BASELINES for k in ("final_error_percent", "ate_rmse_m", "yaw_rmse_deg")
+                  if ekf[k] is not None and res[b][k] is not None and not ekf[k] < res[b][k]]
+        verdict = "EKF beats every baseline" if not losses else "EKF does NOT beat: " + ", ".join(losses)
+        verdicts.append(not losses)
+        print(f"{'':22s} (path {ekf['path_length_m']:.1f} m, {ekf['gated_imu_yaw']} IMU yaw gated, "
+              f"k = {ekf['rotation_slip_factor']:.2f}; {verdict})")
+    print(f"EKF best on {sum(verdicts)} of {len(verdicts)} datasets in final error, ATE and yaw RMSE")
     return 0
 
 

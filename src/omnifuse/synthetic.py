@@ -5,7 +5,8 @@ It drives a vehicle through a plan of commanded body twists and produces what it
 ``ROLE_GROUND_TRUTH``. The sensor models carry the effects the estimator has to handle:
 
 - tracks: the encoders measure the *commanded* track speeds ``s = A @ (v_x_cmd, v_y_cmd, omega_cmd)``
-  (CONTRACT.md's constraint, ``omnifuse.kinematics.constraint_matrix``) plus white noise; the body achieves
+  (CONTRACT.md's constraint, ``omnifuse.kinematics.constraint_matrix``) plus white noise (none on a track at
+  standstill: its encoder counts nothing); the body achieves
   only ``k * omega_cmd`` of the commanded yaw rate (rotation slip, ``rotation_slip_factor`` k: about 0.40 at
   45/135 and 0.77 at 30/150 in MuJoCo) and, while turning, loses ``translation_slip_per_radps * |omega_cmd|``
   of its commanded translation (translation slip while turning);
@@ -190,7 +191,9 @@ def generate(spec: SyntheticSpec) -> SyntheticRun:
             last = i
             if _in_any(t[i], outages.get(ROLE_JOINT_STATES, [])):
                 continue
-            noisy = speeds + rng.normal(0.0, spec.track_speed_sigma_mps, speeds.shape)
+            # an encoder on a motor at standstill counts nothing: no noise on a track that does not move
+            moving = np.abs(speeds) > 1e-6
+            noisy = speeds + rng.normal(0.0, spec.track_speed_sigma_mps, speeds.shape) * moving
             rates = track_speeds_to_motor_rates(noisy, veh)
             messages.append((ROLE_JOINT_STATES, JointState(
                 stamp_ns=stamp(i), name=veh.track_names, position=tuple(motor_angle.tolist()),

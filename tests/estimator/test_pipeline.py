@@ -295,3 +295,24 @@ def test_a_disturbed_first_alignment_is_recovered_by_realignment(paper, run):
     _, p2 = run(paper, data.inputs(), imu_yaw_realign_s=0.0)
     assert p2.summary()["imu"]["yaw_realigned"] == 0
     assert p2.summary()["gated"]["imu_yaw"] > summary["gated"]["imu_yaw"] + 3000
+
+
+def test_a_push_that_the_tracks_do_not_command_is_followed_not_suppressed(paper, run):
+    """The zero-rotation update must lose to a rotation the gyro and the IMU see (the body pushed round)."""
+    plan_pushed = (Segment(2.0), Segment(8.0, 0.0, 0.0, 0.3), Segment(2.0))
+    plan_still = (Segment(2.0), Segment(8.0), Segment(2.0))
+    pushed = generate(SyntheticSpec(paper, plan_pushed, seed=20))
+    still = generate(SyntheticSpec(paper, plan_still, seed=20))
+    mixed = sorted([(r, m) for r, m in pushed.inputs() if r == ROLE_IMU]
+                   + [(r, m) for r, m in still.inputs() if r == ROLE_JOINT_STATES], key=lambda rm: rm[1].stamp_ns)
+    estimates, pipeline = run(paper, mixed)
+    assert pipeline.summary()["gated"]["zero_velocity"] > 100  # its tracks stood still the whole time
+    metrics = trajectory_metrics(trajectory(estimates), truth_trajectory(pushed.messages))
+    assert metrics["yaw_max_deg"] < 2.0  # it turned 137 deg: followed
+
+
+def test_at_rest_the_gyro_bias_is_learned_in_seconds(paper, run):
+    data = generate(SyntheticSpec(paper, (Segment(5.0),), seed=21, gyro_bias_radps=0.015))
+    _, pipeline = run(paper, data.inputs())
+    assert pipeline.summary()["zero_velocity_updates"] > 200
+    assert pipeline.summary()["state"]["gyro_bias"] == pytest.approx(0.015, abs=3e-4)

@@ -178,6 +178,7 @@ class Pipeline:
         self._gates = {ROLE_JOINT_STATES: _gate(fs.tracks_gate_mahalanobis), "gyro": _gate(fs.gyro_gate_mahalanobis),
                        "imu_yaw": _gate(fs.imu_yaw_gate_mahalanobis),
                        ROLE_WHEEL_ODOM: _gate(fs.wheel_odom_gate_mahalanobis),
+                       "zero_velocity": _gate(fs.zero_velocity_gate_mahalanobis),
                        "zero_rotation": _gate(fs.zero_rotation_gate_mahalanobis)}
         self.queue = ReorderQueue(round(fs.reorder_window_s * 1e9), round(fs.time_jump_s * 1e9), MEASUREMENT_ROLES)
         self._period_ns = round(1e9 / fs.estimate_rate_hz) if fs.estimate_rate_hz > 0 else 0
@@ -186,11 +187,16 @@ class Pipeline:
         self._t: int | None = None
         self._next_emit: int | None = None
         self._last_gyro: tuple[int, float] | None = None
-        self._diag: dict[str, float] = {}
+        self._diag: dict[str, float] = dict.fromkeys(
+            [*(getattr(self, "_innovation_names", [])), "nis/tracks", "nis/gyro", "nis/imu_yaw", "nis/wheel_odom",
+             "nis/zero_velocity", "nis/zero_rotation", "innovation/imu_yaw", "slip/track_residual_mps",
+             "slip/gyro_disagreement_radps", "zero_velocity"], 0.0)
+        self._diag["slip/track_noise_scale"] = 1.0
         self._received: dict[str, int] = {}
         self._applied: dict[str, int] = {}
         self._rejected: dict[str, dict[str, int]] = {}
-        self._gated = {"tracks": 0, "gyro": 0, "imu_yaw": 0, "wheel_odom": 0, "zero_rotation": 0}
+        self._gated = {"tracks": 0, "gyro": 0, "imu_yaw": 0, "wheel_odom": 0, "zero_velocity": 0,
+                       "zero_rotation": 0}
         self._covariance_replaced: dict[str, int] = {}
         self._ignored = 0
         self._forward_jumps = 0
@@ -429,7 +435,7 @@ class Pipeline:
         self._advance(stamp, out)
         fs = self.settings
         if fs.zero_velocity_threshold_mps > 0.0 and float(np.max(np.abs(s))) < fs.zero_velocity_threshold_mps:
-            return self._zero_velocity()
+            return self._zero_velocity(stamp)
         x = self.core.x
         var = fs.track_speed_sigma_mps**2
         residual_rms = 0.0
@@ -454,7 +460,7 @@ class Pipeline:
         nis, ok, y = self.core.update_tracks(s, self.A, R, self._gates[ROLE_JOINT_STATES])
         y = y.copy()
         if abs(omega_tracks) < fs.zero_rotation_threshold_radps:
-            self._zero_rotation()
+            self._zero_rotation(stamp)
         diag = self._diag
         for name, value in zip(self._innovation_names, y.tolist(), strict=True):
             diag[name] = value
@@ -535,30 +541,58 @@ class Pipeline:
             self._yaw_gated_since = None
         return used
 
-    def _zero_velocity(self) -> bool:
-        """Every track at rest: the body is at rest (v_x = v_y = omega = 0), which pins the gyro bias."""
+    def _gyro_sees_rotation(self, stamp: int, gate: float, sigma_radps: float) -> bool:
+        """True when the latest bias-corrected gyro reading says the body turns (beyond ``gate`` sigmas)."""
+        g = self._last_gyro
+        if g is None or stamp - g[0] > _GYRO_FRESH_NS or gate <= 0.0:
+            return False
+        P = self.core.P
+        rate = g[1] - float(self.core.x[GYRO_BIAS])
+        var = self.settings.gyro_sigma_radps**2 + P[GYRO_BIAS, GYRO_BIAS] + sigma_radps**2
+        return rate * rate > gate * var
+
+    def _zero_velocity(self, stamp: int) -> bool:
+        """Every track at rest: the body is at rest (v_x = v_y = omega = 0), which pins the gyro bias.
+
+        Gated against the gyro and the state (``zero_velocity_gate_mahalanobis``): a body moved with its tracks
+        still (pushed, carried) is not forced to rest.
+        """
         fs = self.settings
+        if self._gyro_sees_rotation(stamp, self._gates["zero_velocity"], fs.zero_velocity_sigma_radps):
+            self._gated["zero_velocity"] += 1
+            self._diag["gated/zero_velocity"] = float(self._gated["zero_velocity"])
+            return False
         self._R3[0, 0] = self._R3[1, 1] = fs.zero_velocity_sigma_mps**2
         self._R3[2, 2] = fs.zero_velocity_sigma_radps**2
-        nis, ok, _ = self.core.update_linear(self._zero3, self._H_twist, self._R3, 0.0)
-        self._zero_velocity_updates += 1
+        nis, ok, _ = self.core.update_linear(self._zero3, self._H_twist, self._R3, self._gates["zero_velocity"])
         self._diag["nis/zero_velocity"] = nis
-        self._diag["zero_velocity"] = 1.0
+        if ok:
+            self._zero_velocity_updates += 1
+            self._diag["zero_velocity"] = 1.0
+        else:  # the tracks stand still but the body moves (pushed, carried): the gyro and the model win
+            self._gated["zero_velocity"] += 1
+            self._diag["gated/zero_velocity"] = float(self._gated["zero_velocity"])
         return ok
 
-    def _zero_rotation(self) -> None:
+    def _zero_rotation(self, stamp: int) -> None:
         """The tracks command no rotation: without a rotation command the body does not yaw (omega = 0).
 
-        Gated (``zero_rotation_gate_mahalanobis``), so a real rotation that the gyro sees (a push) wins.
+        Gated against the gyro (``zero_rotation_gate_mahalanobis``), so a real rotation it sees (a push) wins.
         """
+        fs = self.settings
+        if self._gyro_sees_rotation(stamp, self._gates["zero_rotation"], fs.zero_rotation_sigma_radps):
+            self._gated["zero_rotation"] += 1
+            self._diag["gated/zero_rotation"] = float(self._gated["zero_rotation"])
+            return
         self._z1[0] = 0.0
-        self._R1[0, 0] = self.settings.zero_rotation_sigma_radps**2
+        self._R1[0, 0] = fs.zero_rotation_sigma_radps**2
         nis, ok, _ = self.core.update_linear(self._z1, self._H_omega, self._R1, self._gates["zero_rotation"])
         self._diag["nis/zero_rotation"] = nis
         if ok:
             self._zero_rotation_updates += 1
         else:
             self._gated["zero_rotation"] += 1
+            self._diag["gated/zero_rotation"] = float(self._gated["zero_rotation"])
 
     def _align_yaw(self, yaw: float, var: float) -> None:
         """Relative mode: psi = z - yaw at the first valid orientation, with its exact covariance.

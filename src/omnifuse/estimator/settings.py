@@ -43,6 +43,7 @@ class FilterSettings:
     zero_velocity_threshold_mps: float = 0.001  # 0 = off
     zero_velocity_sigma_mps: float = 0.001     # v_x, v_y noise of the at-rest measurement [m/s]
     zero_velocity_sigma_radps: float = 0.0005  # omega noise of the at-rest measurement [rad/s]
+    zero_velocity_gate_mahalanobis: float = 4.0  # a body moved with its tracks still (pushed) rejects it
     # zero-rotation update: the tracks command no yaw rate -> the body does not yaw
     zero_rotation_threshold_radps: float = 0.002  # |tracks' yaw rate| below this; 0 = off
     zero_rotation_sigma_radps: float = 0.001   # omega noise of that measurement [rad/s]
