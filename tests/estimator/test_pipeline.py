@@ -316,3 +316,34 @@ def test_at_rest_the_gyro_bias_is_learned_in_seconds(paper, run):
     _, pipeline = run(paper, data.inputs())
     assert pipeline.summary()["zero_velocity_updates"] > 200
     assert pipeline.summary()["state"]["gyro_bias"] == pytest.approx(0.015, abs=3e-4)
+
+
+def test_malformed_messages_never_raise(paper, turning, run):
+    inputs = turning.inputs()[:400]
+    joint = next(m for r, m in inputs if r == ROLE_JOINT_STATES)
+    imu = next(m for r, m in inputs if r == ROLE_IMU)
+    odom = turning.truth()[0]
+    bad = [
+        (ROLE_JOINT_STATES, dataclasses.replace(joint, velocity=("a", "b", "c", "d"))),
+        (ROLE_JOINT_STATES, dataclasses.replace(joint, name=None)),
+        (ROLE_IMU, dataclasses.replace(imu, angular_velocity=(0.1,), orientation=(1.0, 0.0))),
+        (ROLE_IMU, dataclasses.replace(imu, orientation_covariance=(), angular_velocity_covariance=(1.0,))),
+        (ROLE_IMU, dataclasses.replace(imu, linear_acceleration=(None, 0.0, 0.0))),
+        (ROLE_WHEEL_ODOM, dataclasses.replace(odom, linear=(0.1,), angular=())),
+        (ROLE_WHEEL_ODOM, dataclasses.replace(odom, twist_covariance=(float("nan"),) * 36)),
+        (ROLE_JOINT_STATES, dataclasses.replace(joint, stamp_ns=-5)),
+        (ROLE_IMU, dataclasses.replace(imu, stamp_ns=1.5)),
+    ]
+    stream = list(inputs)
+    for k, (role, msg) in enumerate(bad):
+        at = 100 + 30 * k
+        if isinstance(msg.stamp_ns, int) and msg.stamp_ns > 0:
+            msg = dataclasses.replace(msg, stamp_ns=stream[at][1].stamp_ns + 7)
+        stream.insert(at, (role, msg))
+    estimates, pipeline = run(paper, stream)
+    summary = pipeline.summary()
+    assert summary["rejected"] == {"joint_states": {"malformed": 2, "bad_stamp": 1}, "imu": {"bad_stamp": 1},
+                                   "imu_gyro": {"not_finite": 1}, "imu_orientation": {"not_finite": 1},
+                                   "wheel_odom": {"malformed": 1}}
+    assert summary["covariance_replaced"]["wheel_odom"] == 1 and summary["time"]["too_late"] == 0 and estimates
+    assert all(math.isfinite(e.x) for e in estimates)

@@ -364,12 +364,17 @@ class Pipeline:
             self._t = None
             self._last_gyro = None
             return
-        if role == ROLE_JOINT_STATES:
-            ok = self._tracks(stamp, msg, out)
-        elif role == ROLE_IMU:
-            ok = self._imu(stamp, msg, out)
-        else:
-            ok = self._twist(stamp, msg, out)
+        try:
+            if role == ROLE_JOINT_STATES:
+                ok = self._tracks(stamp, msg, out)
+            elif role == ROLE_IMU:
+                ok = self._imu(stamp, msg, out)
+            else:
+                ok = self._twist(stamp, msg, out)
+        except (TypeError, ValueError, IndexError, AttributeError, OverflowError):
+            # fields of the wrong kind or size (hand-built messages): checked before any state changes
+            self._reject(role, "malformed")
+            return
         if ok:
             self._applied[role] = self._applied.get(role, 0) + 1
             if not self._period_ns and (role == self.primary_role or stamp - self._last_emit_ns > self._max_gap_ns):
