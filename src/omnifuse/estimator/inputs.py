@@ -137,7 +137,10 @@ class ImuDecoder:
     def accel_base(self, msg: Imu) -> np.ndarray | None:
         """Specific force in base_link [m/s^2] (gravity included), or None when not finite."""
         a = msg.linear_acceleration
-        if len(a) != 3 or not all(_isfinite(c) for c in a):
+        try:
+            if len(a) != 3 or not all(_isfinite(c) for c in a):
+                return None
+        except TypeError:
             return None
         return self.r_bi @ np.asarray(a, dtype=float)
 
