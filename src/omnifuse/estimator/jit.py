@@ -1,39 +1,49 @@
-"""Optional numba: ``jitable`` marks a pure function as callable from numba-compiled code, and is the identity
-when numba is not installed (the robot's core install) or ``OMNIFUSE_NUMBA=0``. Plain Python calls always run
-the plain function, so the numpy fallback and the compiled kernels share one source.
+"""Optional numba: ``jitable`` marks a pure function as callable from numba-compiled code, ``njit`` compiles.
+
+numba is imported only when the numba kernels are first asked for (``njit``), so importing the estimator stays
+cheap and works without numba (the robot's core install) or with ``OMNIFUSE_NUMBA=0``. Plain Python calls
+always run the plain functions, so the numpy fallback and the compiled kernels share one source.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import os
 from collections.abc import Callable
 from typing import Any, TypeVar
 
 F = TypeVar("F", bound=Callable[..., Any])
 
-try:
-    if os.environ.get("OMNIFUSE_NUMBA", "1") == "0":
-        raise ImportError("disabled by OMNIFUSE_NUMBA=0")
-    import numba
-    from numba.extending import register_jitable
 
-    NUMBA_AVAILABLE = True
-except ImportError:
-    numba = None
-    NUMBA_AVAILABLE = False
+
+def _numba_installed() -> bool:
+    if os.environ.get("OMNIFUSE_NUMBA", "1") == "0":
+        return False
+    try:
+        return importlib.util.find_spec("numba") is not None
+    except (ImportError, ValueError, AttributeError):  # e.g. sys.modules["numba"] = None: import blocked
+        return False
+
+
+NUMBA_AVAILABLE = _numba_installed()
+_pending: list[Callable[..., Any]] = []  # jitable functions not yet registered with numba
 
 
 def jitable(fn: F) -> F:
-    """Register ``fn`` for use inside numba-compiled functions; returns ``fn`` itself."""
-    if NUMBA_AVAILABLE:
-        register_jitable(fn)
+    """Mark ``fn`` for use inside numba-compiled functions (registered when numba is first used)."""
+    _pending.append(fn)
     return fn
 
 
 def njit(fn: F) -> F:
-    """numba.njit(cache=True) of ``fn`` (numba must be available)."""
+    """numba.njit(cache=True) of ``fn`` (numba must be available); registers the pending jitable functions."""
     if not NUMBA_AVAILABLE:
         raise RuntimeError("numba is not installed")
+    import numba
+    from numba.extending import register_jitable
+
+    while _pending:
+        register_jitable(_pending.pop())
     return numba.njit(cache=True)(fn)
 
 
