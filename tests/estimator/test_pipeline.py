@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import random
 
@@ -347,3 +348,13 @@ def test_malformed_messages_never_raise(paper, turning, run):
                                    "wheel_odom": {"malformed": 1}}
     assert summary["covariance_replaced"]["wheel_odom"] == 1 and summary["time"]["too_late"] == 0 and estimates
     assert all(math.isfinite(e.x) for e in estimates)
+
+
+def test_a_two_track_module_that_cannot_see_rotation_relies_on_the_gyro(paper, run):
+    module = dataclasses.replace(paper, name="module-L12", tracks=paper.tracks[:2])
+    data = generate(SyntheticSpec(module, plan_turning(), seed=22, rotation_slip_factor=1.0))
+    estimates, pipeline = run(module, data.inputs())
+    assert pipeline.summary()["zero_rotation_updates"] == 0
+    metrics = trajectory_metrics(trajectory(estimates), truth_trajectory(data.messages))
+    assert metrics["yaw_rmse_deg"] < 0.5 and metrics["final_error_percent"] < 3.0
+    json.dumps(pipeline.summary())  # JSON-able as it is

@@ -138,7 +138,11 @@ class Pipeline:
             n_tracks = len(vehicle.tracks)
             # one product gives the least-squares residual (rows 0..N-1) and the tracks' yaw rate (row N)
             self._residual_and_omega = np.vstack([np.eye(n_tracks) - self.A @ pinv, pinv[2]])
-            self._residual_dof = n_tracks - int(np.linalg.matrix_rank(self.A))
+            rank = int(np.linalg.matrix_rank(self.A))
+            self._residual_dof = n_tracks - rank
+            # a layout whose tracks cannot see rotation (e.g. one two-track module, paper Fig. 6): no yaw rate
+            # from the tracks, so no zero-rotation update and no rotation term in their noise
+            self._tracks_see_rotation = rank == 3
             self._eye_tracks = np.eye(n_tracks)
             # the part of the rotation column A[:, 2] that translation cannot explain: inflating the noise along it
             # takes rotation information out of the tracks without weakening what they say about (v_x, v_y)
@@ -445,14 +449,16 @@ class Pipeline:
         var = fs.track_speed_sigma_mps**2
         residual_rms = 0.0
         ro = self._residual_and_omega @ s
-        omega_tracks = float(ro[-1])
+        omega_tracks = float(ro[-1]) if self._tracks_see_rotation else 0.0
         if self._residual_dof > 0:
             r = ro[:-1]
             rr = float(r @ r) / self._residual_dof
             residual_rms = math.sqrt(rr)
             var += fs.track_residual_gain * max(0.0, rr - fs.track_speed_sigma_mps**2)
         g = self._last_gyro
-        if g is not None and stamp - g[0] <= _GYRO_FRESH_NS:
+        if not self._tracks_see_rotation:
+            disagreement = 0.0
+        elif g is not None and stamp - g[0] <= _GYRO_FRESH_NS:
             disagreement = abs(omega_tracks - (g[1] - x[GYRO_BIAS]))
         else:
             disagreement = abs(omega_tracks) * abs(1.0 - x[SLIP])
@@ -464,7 +470,7 @@ class Pipeline:
             R = R + (fs.track_rotation_sigma_fraction * omega_tracks) ** 2 * self._rotation_outer
         nis, ok, y = self.core.update_tracks(s, self.A, R, self._gates[ROLE_JOINT_STATES])
         y = y.copy()
-        if abs(omega_tracks) < fs.zero_rotation_threshold_radps:
+        if self._tracks_see_rotation and abs(omega_tracks) < fs.zero_rotation_threshold_radps:
             self._zero_rotation(stamp)
         diag = self._diag
         for name, value in zip(self._innovation_names, y.tolist(), strict=True):
