@@ -133,7 +133,7 @@ class EkfCore:
         self.max_step_s = float(max_step_s)
         self.slip_min, self.slip_max = slip_bounds
         self.k = kernels(backend)
-        self.F_last = np.eye(DIM_X)
+        self.F_last = np.eye(DIM_X)  # the last prediction's Jacobian (product over its steps)
         self._y: dict[int, np.ndarray] = {}
 
     @property

@@ -50,7 +50,6 @@ class FilterpyEkfCore:
         self.q = np.asarray(q, dtype=float)
         self.max_step_s = max_step_s
         self.slip_min, self.slip_max = slip_bounds
-        self.F_last = np.eye(DIM_X)
         self._x_next = self.ekf.x
         self.ekf.predict_x = self._predict_x  # the nonlinear f(x) instead of filterpy's F @ x
 
@@ -67,14 +66,11 @@ class FilterpyEkfCore:
 
     def predict(self, dt: float) -> None:
         n, h = predict_steps(dt, self.max_step_s)
-        F_total = np.eye(DIM_X)
         for _ in range(n):
             self._x_next, F = process_model(self.ekf.x, h)
             self.ekf.F = F
             self.ekf.Q = np.diag(self.q * h)
             self.ekf.predict()
-            F_total = F @ F_total
-        self.F_last = F_total
 
     def _gate(self, y: np.ndarray, H: np.ndarray, R: np.ndarray, gate_nis: float) -> tuple[float, bool]:
         S = H @ self.ekf.P @ H.T + R

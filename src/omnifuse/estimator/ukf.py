@@ -72,7 +72,6 @@ class UkfCore:
         self.q = np.asarray(q, dtype=float)
         self.max_step_s = max_step_s
         self.slip_min, self.slip_max = slip_bounds
-        self.F_last = np.eye(DIM_X)
         self.changed()
 
     @property
@@ -95,13 +94,6 @@ class UkfCore:
         self.ukf.sigmas_f = self.ukf.points_fn.sigma_points(self.ukf.x, self.ukf.P)
 
     def predict(self, dt: float) -> None:
-        n, h = predict_steps(dt, self.max_step_s)
-        F_total = np.eye(DIM_X)
-        x = self.ukf.x
-        for _ in range(n):
-            x, F = process_model(x, h)
-            F_total = F @ F_total
-        self.F_last = F_total  # the Jacobian at the prior mean, for the RTS smoother
         self.ukf.Q = np.diag(self.q * dt)
         self.ukf.predict(dt=dt)
 
