@@ -456,15 +456,16 @@ class Pipeline:
             residual_rms = math.sqrt(rr)
             var += fs.track_residual_gain * max(0.0, rr - fs.track_speed_sigma_mps**2)
         g = self._last_gyro
+        gyro_fresh = g is not None and stamp - g[0] <= _GYRO_FRESH_NS
         if not self._tracks_see_rotation:
             disagreement = 0.0
-        elif g is not None and stamp - g[0] <= _GYRO_FRESH_NS:
-            disagreement = abs(omega_tracks - (g[1] - x[GYRO_BIAS]))
+        elif gyro_fresh:
+            disagreement = abs(omega_tracks - (g[1] - x[GYRO_BIAS]))  # type: ignore[index]
         else:
             disagreement = abs(omega_tracks) * abs(1.0 - x[SLIP])
         var += (fs.slip_noise_mps_per_radps * disagreement) ** 2
         R = self._eye_tracks * var
-        if fs.track_rotation_sigma_fraction > 0.0:
+        if fs.track_rotation_sigma_fraction > 0.0 and gyro_fresh:  # without a gyro they are the best we have
             # the commanded rotation's share of the track speeds is only as good as the slip model: add its
             # uncertainty (fraction * omega_cmd)^2 along that one direction
             R = R + (fs.track_rotation_sigma_fraction * omega_tracks) ** 2 * self._rotation_outer
