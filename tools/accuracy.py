@@ -3,6 +3,7 @@
     PYTHONPATH=src python tools/accuracy.py                    # synthetic datasets + datasets/samples/*.mcap
     PYTHONPATH=src python tools/accuracy.py run.mcap ...       # MCAP logs with /ground_truth/odom (omnifuse.io)
     PYTHONPATH=src python tools/accuracy.py --json             # one JSON object on stdout
+    PYTHONPATH=src python tools/accuracy.py --plot paths.png   # and a picture of every dataset's paths
 
 Per dataset and method: final error [% of path length], ATE RMSE [m], yaw RMSE [deg]
 (``omnifuse.metrics.trajectory_metrics``, no alignment: every trajectory starts at the odom origin).
@@ -18,6 +19,8 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+
+import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
@@ -81,8 +84,9 @@ def trajectory_of_odometry(msgs: list) -> Trajectory:
                                  [m.position[1] for m in msgs], [yaw_from_quat(m.orientation) for m in msgs])
 
 
-def evaluate(vehicle: Vehicle, messages: list[tuple[str, Message]], config: Config) -> dict[str, dict]:
-    """Metrics of the EKF and of every baseline on one dataset (messages include the ground truth)."""
+def trajectories(vehicle: Vehicle, messages: list[tuple[str, Message]], config: Config
+                 ) -> tuple[Trajectory, dict[str, Trajectory], dict]:
+    """Truth, the EKF's and every baseline's trajectory on one dataset, and the EKF's summary and speed."""
     truth = trajectory_of_odometry([m for r, m in messages if r == ROLE_GROUND_TRUTH])
     inputs = [(r, m) for r, m in messages if r != ROLE_GROUND_TRUTH]
     pipeline = Pipeline(vehicle, config)
@@ -91,15 +95,60 @@ def evaluate(vehicle: Vehicle, messages: list[tuple[str, Message]], config: Conf
     for role, msg in inputs:
         estimates.extend(pipeline.push(role, msg))
     estimates.extend(pipeline.finish())
-    us_per_msg = (time.perf_counter() - t0) / max(1, len(inputs)) * 1e6
-    results = {"ekf": trajectory_metrics(trajectory_of_estimates(estimates), truth)}
-    results["ekf"]["us_per_message"] = us_per_msg
-    summary = pipeline.summary()
-    results["ekf"]["gated_imu_yaw"] = summary["gated"]["imu_yaw"]
-    results["ekf"]["rotation_slip_factor"] = summary["state"]["rotation_slip"]
+    info = {"us_per_message": (time.perf_counter() - t0) / max(1, len(inputs)) * 1e6, **pipeline.summary()}
+    methods = {"ekf": trajectory_of_estimates(estimates)}
     for name in BASELINES:
-        results[name] = trajectory_metrics(dead_reckoning(vehicle, inputs, name), truth)
+        methods[name] = dead_reckoning(vehicle, inputs, name)
+    return truth, methods, info
+
+
+def evaluate(vehicle: Vehicle, messages: list[tuple[str, Message]], config: Config,
+             keep: dict[str, tuple[Trajectory, dict[str, Trajectory]]] | None = None, name: str = ""
+             ) -> dict[str, dict]:
+    """Metrics of the EKF and of every baseline on one dataset (messages include the ground truth)."""
+    truth, methods, info = trajectories(vehicle, messages, config)
+    if keep is not None:
+        keep[name] = (truth, methods)
+    results = {m: trajectory_metrics(traj, truth) for m, traj in methods.items()}
+    results["ekf"]["us_per_message"] = info["us_per_message"]
+    results["ekf"]["gated_imu_yaw"] = info["gated"]["imu_yaw"]
+    results["ekf"]["rotation_slip_factor"] = info["state"]["rotation_slip"]
     return results
+
+
+def plot(kept: dict[str, tuple[Trajectory, dict[str, Trajectory]]], path: str) -> None:
+    """One panel per dataset: the true path, the EKF's and the baselines' (matplotlib, the viz extra)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(kept)
+    cols = min(n, 4)
+    rows = (n + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.0 * rows), squeeze=False)
+    styles = {"ekf": ("tab:red", "-", 1.8), "encoders": ("tab:gray", ":", 1.0),
+              "encoders+imu_yaw": ("tab:blue", "--", 1.0), "encoders+gyro": ("tab:green", "-.", 1.0)}
+    for ax, (name, (truth, methods)) in zip(axes.ravel(), kept.items(), strict=False):
+        ax.plot(truth.x, truth.y, color="black", lw=2.5, alpha=0.35, label="truth")
+        for method, traj in methods.items():
+            color, style, width = styles[method]
+            ax.plot(traj.x, traj.y, color=color, ls=style, lw=width, label=method)
+        span = max(np.ptp(truth.x), np.ptp(truth.y), 0.5) * 0.8
+        cx, cy = (truth.x.max() + truth.x.min()) / 2, (truth.y.max() + truth.y.min()) / 2
+        ax.set_xlim(cx - span, cx + span)
+        ax.set_ylim(cy - span, cy + span)
+        ax.set_aspect("equal")
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("x [m] (odom)", fontsize=8)
+        ax.set_ylabel("y [m]", fontsize=8)
+        ax.tick_params(labelsize=7)
+    for ax in axes.ravel()[n:]:
+        ax.axis("off")
+    axes[0, 0].legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
 
 
 def _load_mcap(path: str, config: Config, vehicle_path: str | None) -> tuple[Vehicle, list[tuple[str, Message]]]:
@@ -129,6 +178,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--vehicle", help="vehicle description for logs without a vehicle.toml attachment")
     parser.add_argument("--config", help="estimator config (TOML); default: built-in defaults")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    parser.add_argument("--plot", metavar="OUT.png", help="also draw every dataset's paths (needs matplotlib)")
     args = parser.parse_args(argv)
     try:
         config = load_config(args.config)
@@ -146,13 +196,17 @@ def main(argv: list[str] | None = None) -> int:
 
                 jobs.append((name, synth))
         table: dict[str, dict] = {}
+        kept: dict[str, tuple[Trajectory, dict[str, Trajectory]]] = {}
         for name, load in jobs:
             print(f"accuracy: {name} ...", file=sys.stderr, flush=True)
             vehicle, messages = load()
-            table[name] = evaluate(vehicle, messages, config)
+            table[name] = evaluate(vehicle, messages, config, kept, name)
     except OmnifuseError as exc:
         print(f"accuracy: error: {exc}", file=sys.stderr)
         return 2
+    if args.plot:
+        plot(kept, args.plot)
+        print(f"accuracy: wrote {args.plot}", file=sys.stderr)
     if args.json:
         print(json.dumps({"datasets": table}, default=float))
         return 0
