@@ -42,8 +42,9 @@ def test_any_order_within_the_window_releases_the_sorted_stream(data):
     assert queue.counts["too_late"] == 0 and queue.counts["backward_jumps"] == 0
 
 
-@settings(max_examples=100, deadline=None)
-@given(st.lists(st.tuples(st.integers(-10**12, 10**12), st.sampled_from(ROLES)), max_size=80))
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.one_of(st.integers(-10**12, 10**12), st.sampled_from([0, 1, 10**9, 2 * 10**9])),
+                          st.sampled_from(ROLES)), max_size=80))
 def test_arbitrary_stamps_never_raise_and_everything_is_accounted_for(sent):
     queue = ReorderQueue(WINDOW, 1_000_000_000, ROLES)
     out = []
@@ -53,11 +54,14 @@ def test_arbitrary_stamps_never_raise_and_everything_is_accounted_for(sent):
     released = [o for o in out if o[1] != TIME_RESET]
     c = queue.counts
     assert len(released) + c["duplicates"] + c["too_late"] == len(sent)
-    # between time resets, what is released is in stamp order
+    # between time resets, what is released is in stamp order, and nothing twice
+    keys = []
     segment: list[int] = []
     for stamp, role, _ in out:
         if role == TIME_RESET:
-            segment = []
+            segment, keys = [], []
             continue
         assert not segment or stamp >= segment[-1]
+        assert (stamp, role) not in keys
         segment.append(stamp)
+        keys.append((stamp, role))

@@ -62,11 +62,15 @@ class ReorderQueue:
             self.counts["backward_jumps"] += 1
             candidates, self._jump_candidates = self._jump_candidates, []
             out = self.drain()
-            out.append((candidates[0][0], TIME_RESET, None))
             self._recent.clear()
             self.newest_ns = None
             self.released_ns = None
+            candidates.sort(key=lambda c: (c[0], self._rank.get(c[1], 99)))  # the new time base, in order
+            out.append((candidates[0][0], TIME_RESET, None))
             for c_stamp, c_role, c_msg in candidates:
+                if (c_role, c_stamp) in self._queued_keys:
+                    self.counts["duplicates"] += 1
+                    continue
                 out.extend(self._insert(c_stamp, c_role, c_msg))
             return out
         if self._jump_candidates:
