@@ -203,3 +203,15 @@ def test_module_entry_bad_option_is_one_line_and_nonzero() -> None:
     )
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr.strip().splitlines() == ["omnifuse: error: paper model: timestep_s must be positive, got -0.001"]
+
+
+def test_continuous_model_is_reported_beside_the_beam_model(result: dict) -> None:
+    c = result["summary"]["continuous"]
+    assert c["available"], c
+    for row in result["table5"]:
+        assert {"RxC", "RyC", "continuous_e_percent"} <= set(row)
+        # The continuous model also reaches the kinematic end position, and moves the same way as the beam model.
+        assert row["continuous_e_percent"] < 3.0, row
+        assert math.hypot(row["RxC"] - row["RxS"], row["RyC"] - row["RyS"]) < 0.03 * math.hypot(row["RxK"], row["RyK"])
+    assert c["mean_e_percent"] == pytest.approx(sum(r["continuous_e_percent"] for r in result["table5"]) / 9, abs=1e-3)
+    assert "cont RxS" in format_paper_report(result)
