@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from estimator_support import estimates_array, trajectory, truth_trajectory
 
-from omnifuse.geometry import quat_from_rpy
+from omnifuse.geometry import quat_from_rpy, quat_multiply, yaw_quat
 from omnifuse.messages import (
     ROLE_GROUND_TRUTH,
     ROLE_IMU,
@@ -358,3 +358,59 @@ def test_a_two_track_module_that_cannot_see_rotation_relies_on_the_gyro(paper, r
     metrics = trajectory_metrics(trajectory(estimates), truth_trajectory(data.messages))
     assert metrics["yaw_rmse_deg"] < 0.5 and metrics["final_error_percent"] < 3.0
     json.dumps(pipeline.summary())  # JSON-able as it is
+
+
+def _drifting_imu(messages: list, deg_per_min: float) -> list:
+    """The IMU's absolute yaw drifting at a constant rate (its own fusion drifting, as in MuJoCo's IMU)."""
+    t0 = messages[0][1].stamp_ns
+    out = []
+    for role, msg in messages:
+        if role == ROLE_IMU:
+            drift = math.radians(deg_per_min / 60.0) * (msg.stamp_ns - t0) * 1e-9
+            msg = dataclasses.replace(msg, orientation=quat_multiply(yaw_quat(drift), msg.orientation))
+        out.append((role, msg))
+    return out
+
+
+def test_exact_tracks_without_rotation_hold_yaw_against_a_drifting_imu(paper, run):
+    # kinematically exact tracks (no encoder noise) in pure translation, the IMU's yaw drifting 3 deg/min
+    data = generate(SyntheticSpec(paper, (Segment(2.0), Segment(8.0, 0.3, 0.0), Segment(4.0), Segment(8.0, 0.0, 0.3),
+                                          Segment(2.0)), seed=31, track_speed_sigma_mps=0.0))
+    messages = _drifting_imu(data.inputs(), 3.0)
+    truth = truth_trajectory(data.messages)
+    held, pipeline = run(paper, messages)
+    free, free_pipeline = run(paper, messages, still_residual_mps=0.0)  # off: the behaviour before
+    assert pipeline.summary()["yaw_held_updates"] > 0.9 * pipeline.summary()["applied"]["joint_states"]
+    assert free_pipeline.summary()["yaw_held_updates"] == 0
+    assert held[-1].diagnostics["yaw_held"] == 1.0
+    m_held = trajectory_metrics(trajectory(held), truth)
+    m_free = trajectory_metrics(trajectory(free), truth)
+    assert m_held["yaw_rmse_deg"] < 0.01 < m_free["yaw_rmse_deg"]
+    assert m_held["ate_rmse_m"] < m_free["ate_rmse_m"]
+    # the IMU's drift (3 deg/min over 24 s: 1.2 deg) went into its offset psi, not into the vehicle's yaw
+    assert math.degrees(pipeline.state[8]) == pytest.approx(37.0 + 1.2, abs=0.3)
+
+
+def test_a_push_the_gyro_sees_ends_the_held_yaw(paper, run):
+    # exact tracks commanding no rotation while the body is turned (pushed): the gyro wins, the yaw follows it
+    data = generate(SyntheticSpec(paper, (Segment(2.0), Segment(6.0, 0.3, 0.0), Segment(2.0)), seed=32,
+                                  track_speed_sigma_mps=0.0))
+    t0 = data.inputs()[0][1].stamp_ns
+    push = math.radians(30.0)  # 30 deg over 1 s, from 4 s on, that the tracks do not see
+
+    def turned(t_ns: int) -> float:
+        t = (t_ns - t0) * 1e-9
+        return push * min(max(t - 4.0, 0.0), 1.0)
+
+    messages = []
+    for role, msg in data.inputs():
+        if role == ROLE_IMU:
+            t = (msg.stamp_ns - t0) * 1e-9
+            rate = push if 4.0 <= t < 5.0 else 0.0
+            msg = dataclasses.replace(msg, orientation=quat_multiply(yaw_quat(turned(msg.stamp_ns)), msg.orientation),
+                                      angular_velocity=(msg.angular_velocity[0], msg.angular_velocity[1],
+                                                        msg.angular_velocity[2] + rate))
+        messages.append((role, msg))
+    estimates, pipeline = run(paper, messages)
+    assert math.degrees(estimates[-1].yaw) == pytest.approx(30.0, abs=1.5)
+    assert pipeline.summary()["gated"]["zero_rotation"] > 0

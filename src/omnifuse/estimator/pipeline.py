@@ -43,6 +43,7 @@ from omnifuse.estimator.state import (
     YAW,
     initial_state,
     noise_densities,
+    still_noise_densities,
 )
 from omnifuse.geometry import quat_from_rpy, wrap_angle
 from omnifuse.kinematics import constraint_matrix
@@ -65,6 +66,7 @@ if TYPE_CHECKING:  # omnifuse.config imports estimator.settings, so import it la
 MEASUREMENT_ROLES = (ROLE_JOINT_STATES, ROLE_IMU, ROLE_WHEEL_ODOM)
 _EXPECTED = {ROLE_JOINT_STATES: JointState, ROLE_IMU: Imu, ROLE_WHEEL_ODOM: Odometry}
 _GYRO_FRESH_NS = 100_000_000  # a gyro reading older than this is not used to judge the tracks' slip
+_RESIDUAL_TAU_S = 0.5  # time constant of the tracks' averaged least-squares residual (are they exact?)
 
 
 @dataclass(slots=True)
@@ -118,6 +120,13 @@ class Pipeline:
         self.record = record
         x0, P0 = initial_state(fs)
         q = noise_densities(fs)
+        self._q = q
+        self._q_still = still_noise_densities(fs)
+        self._still = False  # the tracks are exact and say the body does not yaw: yaw held (see _tracks)
+        self._still_ns = 0  # stamp of the track message that holds it
+        self._residual_avg = 0.0  # the tracks' averaged squared residual [(m/s)^2], from their first reading
+        self._residual_t: int | None = None
+        self._still_steps = bytearray()  # per recorded step: predicted with the held-yaw noise (for smoothing)
         if fs.kind == "ukf":
             from omnifuse.estimator.ukf import UkfCore
 
@@ -177,6 +186,7 @@ class Pipeline:
         self._zero3 = np.zeros(3)
         self._zero_velocity_updates = 0
         self._zero_rotation_updates = 0
+        self._yaw_held_updates = 0
         self._H_omega = self._H_twist[2:3].copy()
         self._z1 = np.zeros(1)
         self._gates = {ROLE_JOINT_STATES: _gate(fs.tracks_gate_mahalanobis), "gyro": _gate(fs.gyro_gate_mahalanobis),
@@ -259,7 +269,7 @@ class Pipeline:
         stamps = [*rec.stamps, self._t]
         kernel = getattr(self.core, "k", NUMPY_KERNELS).predict
         fs = self.settings
-        q = noise_densities(fs)
+        still = self._still_steps
 
         def x_post(k: int) -> np.ndarray:
             return rec.x(k) if k < n - 1 else current_x
@@ -269,6 +279,7 @@ class Pipeline:
 
         def predict(x: np.ndarray, P: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             x_prior, P_prior, F = x.copy(), P.copy(), np.empty_like(P)
+            q = self._q_still if k < len(still) and still[k] else self._q
             kernel(x_prior, P_prior, (stamps[k + 1] - stamps[k]) * 1e-9, q, fs.max_predict_step_s, F)
             return x_prior, P_prior, F
 
@@ -309,6 +320,7 @@ class Pipeline:
             "gated": dict(self._gated),
             "zero_velocity_updates": self._zero_velocity_updates,
             "zero_rotation_updates": self._zero_rotation_updates,
+            "yaw_held_updates": self._yaw_held_updates,
             "covariance_replaced": dict(self._covariance_replaced),
             "time": dict(self.queue.counts, forward_jumps=self._forward_jumps),
             "ignored": self._ignored,
@@ -364,9 +376,12 @@ class Pipeline:
             self._last_emit_ns = -(2**62)
             if self._recording is not None and self._t is not None:
                 self._recording.append(self._t, self.core.x, self.core.P)
+                self._still_steps.append(0)
                 self._recording.new_segment()
             self._t = None
             self._last_gyro = None
+            self._still = False
+            self._residual_t = None
             return
         try:
             if role == ROLE_JOINT_STATES:
@@ -408,6 +423,8 @@ class Pipeline:
             return
         if self._recording is not None:
             self._recording.append(self._t, self.core.x, self.core.P)  # type: ignore[arg-type]
+            self._still_steps.append(1 if self._still else 0)
+        self.core.q = self._q_still if self._still else self._q
         self.core.predict(dt)
         self._t = stamp
 
@@ -422,6 +439,7 @@ class Pipeline:
         diag["sigma/yaw_deg"] = math.degrees(math.sqrt(max(P[YAW, YAW], 0.0)))
         diag["imu_yaw_offset_deg"] = math.degrees(float(x[IMU_YAW_OFFSET]))
         diag["imu_yaw_drift_deg_per_min"] = math.degrees(float(x[IMU_YAW_DRIFT])) * 60.0
+        diag["yaw_held"] = 1.0 if self._still else 0.0
         est = Estimate(stamp, float(x[0]), float(x[1]), float(x[2]), x[3:6].copy(), P[:3, :3].copy(),
                        P[3:6, 3:6].copy(), dict(diag))
         self._last_emit_ns = stamp
@@ -443,16 +461,20 @@ class Pipeline:
             return False
         self._advance(stamp, out)
         fs = self.settings
+        ro = self._residual_and_omega @ s
+        rr = float(ro[:-1] @ ro[:-1]) / self._residual_dof if self._residual_dof > 0 else 0.0
+        exact = self._tracks_exact(stamp, rr)
         if fs.zero_velocity_threshold_mps > 0.0 and float(np.max(np.abs(s))) < fs.zero_velocity_threshold_mps:
-            return self._zero_velocity(stamp)
+            ok = self._zero_velocity(stamp, exact)
+            self._still = ok and exact
+            self._still_ns = stamp
+            self._yaw_held_updates += self._still
+            return ok
         x = self.core.x
         var = fs.track_speed_sigma_mps**2
         residual_rms = 0.0
-        ro = self._residual_and_omega @ s
         omega_tracks = float(ro[-1]) if self._tracks_see_rotation else 0.0
         if self._residual_dof > 0:
-            r = ro[:-1]
-            rr = float(r @ r) / self._residual_dof
             residual_rms = math.sqrt(rr)
             var += fs.track_residual_gain * max(0.0, rr - fs.track_speed_sigma_mps**2)
         g = self._last_gyro
@@ -471,8 +493,12 @@ class Pipeline:
             R = R + (fs.track_rotation_sigma_fraction * omega_tracks) ** 2 * self._rotation_outer
         nis, ok, y = self.core.update_tracks(s, self.A, R, self._gates[ROLE_JOINT_STATES])
         y = y.copy()
+        held = False
         if self._tracks_see_rotation and abs(omega_tracks) < fs.zero_rotation_threshold_radps:
-            self._zero_rotation(stamp)
+            held = self._zero_rotation(stamp, exact) and exact
+        self._still = held
+        self._still_ns = stamp
+        self._yaw_held_updates += held
         diag = self._diag
         for name, value in zip(self._innovation_names, y.tolist(), strict=True):
             diag[name] = value
@@ -501,6 +527,9 @@ class Pipeline:
                 self._reject("imu_orientation", yaw_reason)
         if reason and yaw_reason:
             return False
+        if self._still and (stamp - self._still_ns > _GYRO_FRESH_NS or (
+                not reason and self._rate_sees_rotation(rate, self._gates["zero_rotation"]))):
+            self._still = False  # the tracks went silent, or the gyro sees a rotation (a push): no longer held
         self._advance(stamp, out)
         used = False
         if not reason:
@@ -556,18 +585,38 @@ class Pipeline:
     def _gyro_sees_rotation(self, stamp: int, gate: float, sigma_radps: float) -> bool:
         """True when the latest bias-corrected gyro reading says the body turns (beyond ``gate`` sigmas)."""
         g = self._last_gyro
-        if g is None or stamp - g[0] > _GYRO_FRESH_NS or gate <= 0.0:
+        if g is None or stamp - g[0] > _GYRO_FRESH_NS:
+            return False
+        return self._rate_sees_rotation(g[1], gate, sigma_radps)
+
+    def _rate_sees_rotation(self, rate: float, gate: float, sigma_radps: float = 0.0) -> bool:
+        """True when the gyro ``rate``, bias-corrected, says the body turns (beyond the NIS ``gate``; 0 = never)."""
+        if gate <= 0.0:
             return False
         P = self.core.P
-        rate = g[1] - float(self.core.x[GYRO_BIAS])
+        omega = rate - float(self.core.x[GYRO_BIAS])
         var = self.settings.gyro_sigma_radps**2 + P[GYRO_BIAS, GYRO_BIAS] + sigma_radps**2
-        return rate * rate > gate * var
+        return omega * omega > gate * var
 
-    def _zero_velocity(self, stamp: int) -> bool:
+    def _tracks_exact(self, stamp: int, rr: float) -> bool:
+        """Average the tracks' squared least-squares residual over ~``_RESIDUAL_TAU_S``; True while its RMS is
+        below ``still_residual_mps``: the tracks agree with each other to encoder resolution (no slip evidence)."""
+        fs = self.settings
+        if self._residual_t is None:
+            self._residual_avg = rr
+        elif stamp > self._residual_t:
+            alpha = 1.0 - math.exp(-(stamp - self._residual_t) * 1e-9 / _RESIDUAL_TAU_S)
+            self._residual_avg += alpha * (rr - self._residual_avg)
+        self._residual_t = stamp
+        limit = fs.still_residual_mps
+        return self._residual_dof > 0 and limit > 0.0 and self._residual_avg < limit * limit
+
+    def _zero_velocity(self, stamp: int, exact: bool) -> bool:
         """Every track at rest: the body is at rest (v_x = v_y = omega = 0), which pins the gyro bias.
 
         Gated against the gyro and the state (``zero_velocity_gate_mahalanobis``): a body moved with its tracks
-        still (pushed, carried) is not forced to rest.
+        still (pushed, carried) is not forced to rest. With ``exact`` tracks omega's noise is at most
+        ``still_rotation_sigma_radps``.
         """
         fs = self.settings
         if self._gyro_sees_rotation(stamp, self._gates["zero_velocity"], fs.zero_velocity_sigma_radps):
@@ -575,7 +624,9 @@ class Pipeline:
             self._diag["gated/zero_velocity"] = float(self._gated["zero_velocity"])
             return False
         self._R3[0, 0] = self._R3[1, 1] = fs.zero_velocity_sigma_mps**2
-        self._R3[2, 2] = fs.zero_velocity_sigma_radps**2
+        sigma = min(fs.zero_velocity_sigma_radps, fs.still_rotation_sigma_radps) if exact else \
+            fs.zero_velocity_sigma_radps
+        self._R3[2, 2] = sigma**2
         nis, ok, _ = self.core.update_linear(self._zero3, self._H_twist, self._R3, self._gates["zero_velocity"])
         self._diag["nis/zero_velocity"] = nis
         if ok:
@@ -586,18 +637,21 @@ class Pipeline:
             self._diag["gated/zero_velocity"] = float(self._gated["zero_velocity"])
         return ok
 
-    def _zero_rotation(self, stamp: int) -> None:
+    def _zero_rotation(self, stamp: int, exact: bool) -> bool:
         """The tracks command no rotation: without a rotation command the body does not yaw (omega = 0).
 
         Gated against the gyro (``zero_rotation_gate_mahalanobis``), so a real rotation it sees (a push) wins.
+        With ``exact`` tracks the measurement is ``still_rotation_sigma_radps`` tight. True when it was applied.
         """
         fs = self.settings
+        sigma = min(fs.zero_rotation_sigma_radps, fs.still_rotation_sigma_radps) if exact else \
+            fs.zero_rotation_sigma_radps
         if self._gyro_sees_rotation(stamp, self._gates["zero_rotation"], fs.zero_rotation_sigma_radps):
             self._gated["zero_rotation"] += 1
             self._diag["gated/zero_rotation"] = float(self._gated["zero_rotation"])
-            return
+            return False
         self._z1[0] = 0.0
-        self._R1[0, 0] = fs.zero_rotation_sigma_radps**2
+        self._R1[0, 0] = sigma**2
         nis, ok, _ = self.core.update_linear(self._z1, self._H_omega, self._R1, self._gates["zero_rotation"])
         self._diag["nis/zero_rotation"] = nis
         if ok:
@@ -605,6 +659,7 @@ class Pipeline:
         else:
             self._gated["zero_rotation"] += 1
             self._diag["gated/zero_rotation"] = float(self._gated["zero_rotation"])
+        return ok
 
     def _align_yaw(self, yaw: float, var: float) -> None:
         """Relative mode: psi = z - yaw at the first valid orientation, with its exact covariance.

@@ -48,6 +48,13 @@ class FilterSettings:
     zero_rotation_threshold_radps: float = 0.002  # |tracks' yaw rate| below this; 0 = off
     zero_rotation_sigma_radps: float = 0.001   # omega noise of that measurement [rad/s]
     zero_rotation_gate_mahalanobis: float = 4.0  # a rotation the gyro sees (a push) rejects it
+    # kinematically exact tracks: while they agree with each other (RMS least-squares residual, averaged over
+    # ~0.5 s, below still_residual_mps), command no rotation (or rest) and the gyro agrees, the body's yaw is
+    # held: the zero-rotation/at-rest omega noise drops to still_rotation_sigma_radps and the omega and yaw
+    # process noise are scaled by still_process_noise_scale, so the IMU's absolute yaw informs its offset psi
+    still_residual_mps: float = 1e-4           # 0 = off
+    still_rotation_sigma_radps: float = 1e-4   # omega noise of the zero-rotation / at-rest update while held
+    still_process_noise_scale: float = 1e-3    # omega and yaw process noise densities times this while held
     # process noise densities
     accel_noise_mps2_rthz: float = 1.0         # v_x, v_y random walk
     yaw_accel_noise_radps2_rthz: float = 2.0   # omega random walk

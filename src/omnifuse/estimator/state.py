@@ -78,6 +78,16 @@ def noise_densities(settings: FilterSettings) -> np.ndarray:
     ])
 
 
+def still_noise_densities(settings: FilterSettings) -> np.ndarray:
+    """q while the yaw is held (exact tracks commanding no rotation): omega's and yaw's densities scaled by
+    ``still_process_noise_scale``, the rest as :func:`noise_densities`."""
+    q = noise_densities(settings)
+    scale = settings.still_process_noise_scale**2
+    q[YAW] *= scale
+    q[OMEGA] *= scale
+    return q
+
+
 def initial_state(settings: FilterSettings) -> tuple[np.ndarray, np.ndarray]:
     """x0 (odom origin, at rest, k = initial_rotation_slip) and P0 (diagonal; psi is set at alignment)."""
     x0 = np.zeros(DIM_X)
