@@ -91,6 +91,23 @@ def update_linear(x: np.ndarray, P: np.ndarray, z: np.ndarray, H: np.ndarray, R:
     return joseph_update(x, P, y, H, R, gate_nis)
 
 
+@jitable
+def update_two_linear(x: np.ndarray, P: np.ndarray, z: np.ndarray, H1: np.ndarray, H2: np.ndarray, R: np.ndarray,
+                      gates: np.ndarray, slip_bounds: np.ndarray, y: np.ndarray, result: np.ndarray) -> None:
+    """Two 1-D linear updates in a row in one call (the IMU's gyro rate, then its yaw, which is an angle), each
+    gated and followed by the k clamp exactly as two :func:`update_linear` calls: z, R (2, 1, 1), gates, y (2,);
+    ``result`` receives (NIS 1, applied 1, NIS 2, applied 2)."""
+    for i in range(2):
+        nis, ok = update_linear(x, P, z[i:i + 1], H1 if i == 0 else H2, R[i], gates[i], i == 1, y[i:i + 1])
+        result[2 * i] = nis
+        result[2 * i + 1] = 1.0 if ok else 0.0
+        if ok:
+            if x[SLIP] < slip_bounds[0]:
+                x[SLIP] = slip_bounds[0]
+            elif x[SLIP] > slip_bounds[1]:
+                x[SLIP] = slip_bounds[1]
+
+
 @dataclass(frozen=True, slots=True)
 class Kernels:
     """One set of step functions: ``name`` is "numba" or "numpy"."""
@@ -99,10 +116,11 @@ class Kernels:
     predict: Any
     update_tracks: Any
     update_linear: Any
+    update_two_linear: Any
 
 
 _NUMBA_KERNELS: Kernels | None = None
-NUMPY_KERNELS = Kernels("numpy", predict, update_tracks, update_linear)
+NUMPY_KERNELS = Kernels("numpy", predict, update_tracks, update_linear, update_two_linear)
 
 
 def kernels(backend: str = "auto") -> Kernels:
@@ -116,7 +134,8 @@ def kernels(backend: str = "auto") -> Kernels:
         from omnifuse.estimator import models, state
 
         invalidate_stale_cache(__file__, [__file__, state.__file__, models.__file__])
-        _NUMBA_KERNELS = Kernels("numba", njit(predict), njit(update_tracks), njit(update_linear))
+        _NUMBA_KERNELS = Kernels("numba", njit(predict), njit(update_tracks), njit(update_linear),
+                                 njit(update_two_linear))
     return _NUMBA_KERNELS
 
 
@@ -135,6 +154,9 @@ class EkfCore:
         self.k = kernels(backend)
         self.F_last = np.eye(DIM_X)  # the last prediction's Jacobian (product over its steps)
         self._y: dict[int, np.ndarray] = {}
+        self._y2 = np.zeros(2)
+        self._two = np.zeros(4)
+        self._slip_bounds = np.array([self.slip_min, self.slip_max], dtype=float)
 
     @property
     def backend(self) -> str:
@@ -158,6 +180,14 @@ class EkfCore:
         if ok:
             self._clamp_slip()
         return nis, ok, y
+
+    def update_gyro_and_yaw(self, z: np.ndarray, H_gyro: np.ndarray, H_yaw: np.ndarray, R: np.ndarray,
+                            gates: np.ndarray) -> tuple[float, bool, float, bool, float]:
+        """:meth:`update_linear` for the gyro rate z[0] then the IMU yaw z[1] (an angle), in one kernel call:
+        (gyro NIS, applied, yaw NIS, applied, yaw innovation)."""
+        r = self._two
+        self.k.update_two_linear(self.x, self.P, z, H_gyro, H_yaw, R, gates, self._slip_bounds, self._y2, r)
+        return float(r[0]), bool(r[1]), float(r[2]), bool(r[3]), float(self._y2[1])
 
     def _buffer(self, n: int) -> np.ndarray:
         """The innovation buffer of size n (reused: the returned y is valid until the next update)."""

@@ -153,6 +153,8 @@ class Pipeline:
             # from the tracks, so no zero-rotation update and no rotation term in their noise
             self._tracks_see_rotation = rank == 3
             self._eye_tracks = np.eye(n_tracks)
+            self._R_tracks = np.empty((n_tracks, n_tracks))
+            self._R_rotation = np.empty((n_tracks, n_tracks))
             # the part of the rotation column A[:, 2] that translation cannot explain: inflating the noise along it
             # takes rotation information out of the tracks without weakening what they say about (v_x, v_y)
             translation = self.A[:, :2]
@@ -189,11 +191,15 @@ class Pipeline:
         self._yaw_held_updates = 0
         self._H_omega = self._H_twist[2:3].copy()
         self._z1 = np.zeros(1)
+        self._z2 = np.zeros(2)
+        self._R2 = np.zeros((2, 1, 1))
+        self._fuse_imu = hasattr(self.core, "update_gyro_and_yaw")
         self._gates = {ROLE_JOINT_STATES: _gate(fs.tracks_gate_mahalanobis), "gyro": _gate(fs.gyro_gate_mahalanobis),
                        "imu_yaw": _gate(fs.imu_yaw_gate_mahalanobis),
                        ROLE_WHEEL_ODOM: _gate(fs.wheel_odom_gate_mahalanobis),
                        "zero_velocity": _gate(fs.zero_velocity_gate_mahalanobis),
                        "zero_rotation": _gate(fs.zero_rotation_gate_mahalanobis)}
+        self._gates_imu = np.array([self._gates["gyro"], self._gates["imu_yaw"]])
         self.queue = ReorderQueue(round(fs.reorder_window_s * 1e9), round(fs.time_jump_s * 1e9), MEASUREMENT_ROLES)
         self._period_ns = round(1e9 / fs.estimate_rate_hz) if fs.estimate_rate_hz > 0 else 0
         self._max_gap_ns = round(fs.max_estimate_gap_s * 1e9)
@@ -464,7 +470,7 @@ class Pipeline:
         ro = self._residual_and_omega @ s
         rr = float(ro[:-1] @ ro[:-1]) / self._residual_dof if self._residual_dof > 0 else 0.0
         exact = self._tracks_exact(stamp, rr)
-        if fs.zero_velocity_threshold_mps > 0.0 and float(np.max(np.abs(s))) < fs.zero_velocity_threshold_mps:
+        if fs.zero_velocity_threshold_mps > 0.0 and float(np.abs(s).max()) < fs.zero_velocity_threshold_mps:
             ok = self._zero_velocity(stamp, exact)
             self._still = ok and exact
             self._still_ns = stamp
@@ -486,13 +492,14 @@ class Pipeline:
         else:
             disagreement = abs(omega_tracks) * abs(1.0 - x[SLIP])
         var += (fs.slip_noise_mps_per_radps * disagreement) ** 2
-        R = self._eye_tracks * var
+        R = np.multiply(self._eye_tracks, var, out=self._R_tracks)  # reused buffers: no allocation per message
         if fs.track_rotation_sigma_fraction > 0.0 and gyro_fresh:  # without a gyro they are the best we have
             # the commanded rotation's share of the track speeds is only as good as the slip model: add its
             # uncertainty (fraction * omega_cmd)^2 along that one direction
-            R = R + (fs.track_rotation_sigma_fraction * omega_tracks) ** 2 * self._rotation_outer
+            R += np.multiply(self._rotation_outer, (fs.track_rotation_sigma_fraction * omega_tracks) ** 2,
+                             out=self._R_rotation)
         nis, ok, y = self.core.update_tracks(s, self.A, R, self._gates[ROLE_JOINT_STATES])
-        y = y.copy()
+        innovations = y.tolist()  # y is the core's buffer: read it before the next update
         held = False
         if self._tracks_see_rotation and abs(omega_tracks) < fs.zero_rotation_threshold_radps:
             held = self._zero_rotation(stamp, exact) and exact
@@ -500,7 +507,7 @@ class Pipeline:
         self._still_ns = stamp
         self._yaw_held_updates += held
         diag = self._diag
-        for name, value in zip(self._innovation_names, y.tolist(), strict=True):
+        for name, value in zip(self._innovation_names, innovations, strict=True):
             diag[name] = value
         diag["nis/tracks"] = nis
         diag["zero_velocity"] = 0.0
@@ -537,16 +544,20 @@ class Pipeline:
                 if rate_var is None:
                     self._covariance_replaced["imu_gyro"] = self._covariance_replaced.get("imu_gyro", 0) + 1
                 rate_var = fs.gyro_sigma_radps**2
+            if not yaw_reason and self._yaw_aligned and self._gravity.done and self._fuse_imu:
+                # the common case: gyro then yaw in one kernel call (the same two updates, in the same order)
+                yaw_var = self._yaw_variance(yaw_var)
+                z, R = self._z2, self._R2
+                z[0], z[1] = rate, yaw
+                R[0, 0, 0], R[1, 0, 0] = rate_var, yaw_var
+                nis, ok, nis_yaw, ok_yaw, y_yaw = self.core.update_gyro_and_yaw(z, self._H_gyro, self._H_yaw, R,
+                                                                                self._gates_imu)
+                self._gyro_result(stamp, rate, nis, ok)
+                return self._yaw_result(stamp, yaw, yaw_var, nis_yaw, ok_yaw, y_yaw, ok)
             self._z1[0] = rate
             self._R1[0, 0] = rate_var
             nis, ok, _ = self.core.update_linear(self._z1, self._H_gyro, self._R1, self._gates["gyro"])
-            self._diag["nis/gyro"] = nis
-            if ok:
-                used = True
-                self._last_gyro = (stamp, rate)
-            else:
-                self._gated["gyro"] += 1
-                self._diag["gated/gyro"] = float(self._gated["gyro"])
+            used = self._gyro_result(stamp, rate, nis, ok)
             if not self._gravity.done:
                 accel = self.imu.accel_base(msg)
                 if accel is not None:
@@ -555,18 +566,39 @@ class Pipeline:
                         self._warn("gravity", text)
         if yaw_reason:
             return used
-        if yaw_var is None or not fs.use_message_covariance:
-            if yaw_var is None:
-                self._covariance_replaced["imu_orientation"] = self._covariance_replaced.get("imu_orientation", 0) + 1
-            yaw_var = fs.imu_yaw_sigma_rad**2
+        yaw_var = self._yaw_variance(yaw_var)
         if not self._yaw_aligned:
             self._align_yaw(yaw, yaw_var)
             return True
         self._z1[0] = yaw
         self._R1[0, 0] = yaw_var
         nis, ok, y = self.core.update_linear(self._z1, self._H_yaw, self._R1, self._gates["imu_yaw"], True)
+        return self._yaw_result(stamp, yaw, yaw_var, nis, ok, float(y[0]), used)
+
+    def _gyro_result(self, stamp: int, rate: float, nis: float, ok: bool) -> bool:
+        """Book-keeping after the gyro update: the last used rate, the gating count."""
+        self._diag["nis/gyro"] = nis
+        if ok:
+            self._last_gyro = (stamp, rate)
+        else:
+            self._gated["gyro"] += 1
+            self._diag["gated/gyro"] = float(self._gated["gyro"])
+        return ok
+
+    def _yaw_variance(self, yaw_var: float | None) -> float:
+        """The IMU yaw's variance: the message's, or the configured one when absent or not to be used."""
+        fs = self.settings
+        if yaw_var is None or not fs.use_message_covariance:
+            if yaw_var is None:
+                self._covariance_replaced["imu_orientation"] = self._covariance_replaced.get("imu_orientation", 0) + 1
+            yaw_var = fs.imu_yaw_sigma_rad**2
+        return yaw_var
+
+    def _yaw_result(self, stamp: int, yaw: float, yaw_var: float, nis: float, ok: bool, innovation: float,
+                    used: bool) -> bool:
+        """Book-keeping after the IMU yaw update: gating count, and re-anchoring psi after a long rejection."""
         self._diag["nis/imu_yaw"] = nis
-        self._diag["innovation/imu_yaw"] = float(y[0])
+        self._diag["innovation/imu_yaw"] = innovation
         if ok:
             self._yaw_gated_since = None
             return True
