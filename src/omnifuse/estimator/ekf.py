@@ -82,6 +82,29 @@ def update_tracks(x: np.ndarray, P: np.ndarray, z: np.ndarray, A: np.ndarray, R:
 
 
 @jitable
+def track_statistics(s: np.ndarray, RO: np.ndarray, out: np.ndarray) -> None:
+    """What the pipeline needs from the track speeds before choosing their noise: ``RO`` stacks the
+    least-squares residual projector (rows 0..N-1) over the yaw-rate row of pinv(A) (row N); ``out`` receives
+    (sum of the squared residuals, the tracks' yaw rate, max |s|)."""
+    ro = RO @ s
+    n = ro.shape[0] - 1
+    r = ro[:n]
+    out[0] = r @ r
+    out[1] = ro[n]
+    out[2] = np.max(np.abs(s))
+
+
+@jitable
+def update_tracks_noise(x: np.ndarray, P: np.ndarray, z: np.ndarray, A: np.ndarray, var: float, c: float,
+                        outer: np.ndarray, gate_nis: float, y: np.ndarray) -> tuple[float, bool]:
+    """:func:`update_tracks` with R = var I + c ``outer`` built here (the c term only when c != 0)."""
+    R = np.eye(z.shape[0]) * var
+    if c != 0.0:
+        R = R + c * outer
+    return update_tracks(x, P, z, A, R, gate_nis, y)
+
+
+@jitable
 def update_linear(x: np.ndarray, P: np.ndarray, z: np.ndarray, H: np.ndarray, R: np.ndarray, gate_nis: float,
                   wrap_yaw: bool, y: np.ndarray) -> tuple[float, bool]:
     """Update with a linear model h = H x (gyro, IMU yaw, body twist); ``wrap_yaw``: y is an angle."""
@@ -117,10 +140,13 @@ class Kernels:
     update_tracks: Any
     update_linear: Any
     update_two_linear: Any
+    track_statistics: Any
+    update_tracks_noise: Any
 
 
 _NUMBA_KERNELS: Kernels | None = None
-NUMPY_KERNELS = Kernels("numpy", predict, update_tracks, update_linear, update_two_linear)
+NUMPY_KERNELS = Kernels("numpy", predict, update_tracks, update_linear, update_two_linear, track_statistics,
+                        update_tracks_noise)
 
 
 def kernels(backend: str = "auto") -> Kernels:
@@ -135,7 +161,7 @@ def kernels(backend: str = "auto") -> Kernels:
 
         invalidate_stale_cache(__file__, [__file__, state.__file__, models.__file__])
         _NUMBA_KERNELS = Kernels("numba", njit(predict), njit(update_tracks), njit(update_linear),
-                                 njit(update_two_linear))
+                                 njit(update_two_linear), njit(track_statistics), njit(update_tracks_noise))
     return _NUMBA_KERNELS
 
 
@@ -155,6 +181,7 @@ class EkfCore:
         self.F_last = np.eye(DIM_X)  # the last prediction's Jacobian (product over its steps)
         self._y: dict[int, np.ndarray] = {}
         self._y2 = np.zeros(2)
+        self._stats = np.zeros(3)
         self._two = np.zeros(4)
         self._slip_bounds = np.array([self.slip_min, self.slip_max], dtype=float)
 
@@ -177,6 +204,21 @@ class EkfCore:
                       wrap_yaw: bool = False) -> tuple[float, bool, np.ndarray]:
         y = self._buffer(z.shape[0])
         nis, ok = self.k.update_linear(self.x, self.P, z, H, R, gate_nis, wrap_yaw, y)
+        if ok:
+            self._clamp_slip()
+        return nis, ok, y
+
+    def track_statistics(self, s: np.ndarray, RO: np.ndarray) -> tuple[float, float, float]:
+        """:func:`track_statistics` as (squared residual sum, tracks' yaw rate, max |s|)."""
+        out = self._stats
+        self.k.track_statistics(s, RO, out)
+        return float(out[0]), float(out[1]), float(out[2])
+
+    def update_tracks_noise(self, z: np.ndarray, A: np.ndarray, var: float, c: float, outer: np.ndarray,
+                            gate_nis: float) -> tuple[float, bool, np.ndarray]:
+        """:meth:`update_tracks` with R = var I + c ``outer`` (built inside the kernel)."""
+        y = self._buffer(z.shape[0])
+        nis, ok = self.k.update_tracks_noise(self.x, self.P, z, A, var, c, outer, gate_nis, y)
         if ok:
             self._clamp_slip()
         return nis, ok, y

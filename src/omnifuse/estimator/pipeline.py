@@ -153,8 +153,6 @@ class Pipeline:
             # from the tracks, so no zero-rotation update and no rotation term in their noise
             self._tracks_see_rotation = rank == 3
             self._eye_tracks = np.eye(n_tracks)
-            self._R_tracks = np.empty((n_tracks, n_tracks))
-            self._R_rotation = np.empty((n_tracks, n_tracks))
             # the part of the rotation column A[:, 2] that translation cannot explain: inflating the noise along it
             # takes rotation information out of the tracks without weakening what they say about (v_x, v_y)
             translation = self.A[:, :2]
@@ -193,7 +191,7 @@ class Pipeline:
         self._z1 = np.zeros(1)
         self._z2 = np.zeros(2)
         self._R2 = np.zeros((2, 1, 1))
-        self._fuse_imu = hasattr(self.core, "update_gyro_and_yaw")
+        self._fused = isinstance(self.core, EkfCore)  # its kernels fuse steps; the UKF / filterpy cores do not
         self._gates = {ROLE_JOINT_STATES: _gate(fs.tracks_gate_mahalanobis), "gyro": _gate(fs.gyro_gate_mahalanobis),
                        "imu_yaw": _gate(fs.imu_yaw_gate_mahalanobis),
                        ROLE_WHEEL_ODOM: _gate(fs.wheel_odom_gate_mahalanobis),
@@ -467,10 +465,14 @@ class Pipeline:
             return False
         self._advance(stamp, out)
         fs = self.settings
-        ro = self._residual_and_omega @ s
-        rr = float(ro[:-1] @ ro[:-1]) / self._residual_dof if self._residual_dof > 0 else 0.0
+        if self._fused:
+            rr, omega, s_max = self.core.track_statistics(s, self._residual_and_omega)
+        else:
+            ro = self._residual_and_omega @ s
+            rr, omega, s_max = float(ro[:-1] @ ro[:-1]), float(ro[-1]), float(np.abs(s).max())
+        rr = rr / self._residual_dof if self._residual_dof > 0 else 0.0
         exact = self._tracks_exact(stamp, rr)
-        if fs.zero_velocity_threshold_mps > 0.0 and float(np.abs(s).max()) < fs.zero_velocity_threshold_mps:
+        if fs.zero_velocity_threshold_mps > 0.0 and s_max < fs.zero_velocity_threshold_mps:
             ok = self._zero_velocity(stamp, exact)
             self._still = ok and exact
             self._still_ns = stamp
@@ -479,7 +481,7 @@ class Pipeline:
         x = self.core.x
         var = fs.track_speed_sigma_mps**2
         residual_rms = 0.0
-        omega_tracks = float(ro[-1]) if self._tracks_see_rotation else 0.0
+        omega_tracks = omega if self._tracks_see_rotation else 0.0
         if self._residual_dof > 0:
             residual_rms = math.sqrt(rr)
             var += fs.track_residual_gain * max(0.0, rr - fs.track_speed_sigma_mps**2)
@@ -488,17 +490,23 @@ class Pipeline:
         if not self._tracks_see_rotation:
             disagreement = 0.0
         elif gyro_fresh:
-            disagreement = abs(omega_tracks - (g[1] - x[GYRO_BIAS]))  # type: ignore[index]
+            disagreement = abs(omega_tracks - (g[1] - float(x[GYRO_BIAS])))  # type: ignore[index]
         else:
-            disagreement = abs(omega_tracks) * abs(1.0 - x[SLIP])
+            disagreement = abs(omega_tracks) * abs(1.0 - float(x[SLIP]))
         var += (fs.slip_noise_mps_per_radps * disagreement) ** 2
-        R = np.multiply(self._eye_tracks, var, out=self._R_tracks)  # reused buffers: no allocation per message
-        if fs.track_rotation_sigma_fraction > 0.0 and gyro_fresh:  # without a gyro they are the best we have
-            # the commanded rotation's share of the track speeds is only as good as the slip model: add its
-            # uncertainty (fraction * omega_cmd)^2 along that one direction
-            R += np.multiply(self._rotation_outer, (fs.track_rotation_sigma_fraction * omega_tracks) ** 2,
-                             out=self._R_rotation)
-        nis, ok, y = self.core.update_tracks(s, self.A, R, self._gates[ROLE_JOINT_STATES])
+        # R = var I + c a_perp a_perp^T: the commanded rotation's share of the track speeds is only as good as the
+        # slip model, so add its uncertainty (fraction * omega_cmd)^2 along that one direction (only with a fresh
+        # gyro: without one the tracks are the best we have)
+        c = (fs.track_rotation_sigma_fraction * omega_tracks) ** 2 if (
+            fs.track_rotation_sigma_fraction > 0.0 and gyro_fresh) else 0.0
+        gate = self._gates[ROLE_JOINT_STATES]
+        if self._fused:
+            nis, ok, y = self.core.update_tracks_noise(s, self.A, var, c, self._rotation_outer, gate)
+        else:
+            R = self._eye_tracks * var
+            if c != 0.0:
+                R = R + c * self._rotation_outer
+            nis, ok, y = self.core.update_tracks(s, self.A, R, gate)
         innovations = y.tolist()  # y is the core's buffer: read it before the next update
         held = False
         if self._tracks_see_rotation and abs(omega_tracks) < fs.zero_rotation_threshold_radps:
@@ -544,7 +552,7 @@ class Pipeline:
                 if rate_var is None:
                     self._covariance_replaced["imu_gyro"] = self._covariance_replaced.get("imu_gyro", 0) + 1
                 rate_var = fs.gyro_sigma_radps**2
-            if not yaw_reason and self._yaw_aligned and self._gravity.done and self._fuse_imu:
+            if not yaw_reason and self._yaw_aligned and self._gravity.done and self._fused:
                 # the common case: gyro then yaw in one kernel call (the same two updates, in the same order)
                 yaw_var = self._yaw_variance(yaw_var)
                 z, R = self._z2, self._R2
