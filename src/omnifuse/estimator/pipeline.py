@@ -88,18 +88,27 @@ class Estimate:
 
     def to_odometry(self, frame_id: str = "odom", child_frame_id: str = "base_link") -> Odometry:
         """The estimate as nav_msgs/Odometry (/omnifuse/odom), 6x6 covariances over (x, y, z, roll, pitch, yaw)."""
-        pose6 = np.zeros((6, 6))
-        idx = [0, 1, 5]
-        pose6[np.ix_(idx, idx)] = self.pose_covariance
-        twist6 = np.zeros((6, 6))
-        twist6[np.ix_(idx, idx)] = self.twist_covariance
+        vx, vy, omega = self.twist.tolist()
         return Odometry(
             stamp_ns=self.stamp_ns, frame_id=frame_id, child_frame_id=child_frame_id,
             position=(self.x, self.y, 0.0), orientation=quat_from_rpy(0.0, 0.0, self.yaw),
-            pose_covariance=tuple(pose6.ravel().tolist()),
-            linear=(float(self.twist[0]), float(self.twist[1]), 0.0), angular=(0.0, 0.0, float(self.twist[2])),
-            twist_covariance=tuple(twist6.ravel().tolist()),
+            pose_covariance=_planar_to_6x6(self.pose_covariance),
+            linear=(vx, vy, 0.0), angular=(0.0, 0.0, omega),
+            twist_covariance=_planar_to_6x6(self.twist_covariance),
         )
+
+
+def _planar_to_6x6(cov3: np.ndarray) -> tuple[float, ...]:
+    """A 3x3 covariance over (x, y, yaw) as the row-major 6x6 over (x, y, z, roll, pitch, yaw) of a ROS message,
+    zeros elsewhere."""
+    a, b, c, d, e, f, g, h, i = cov3.ravel().tolist()
+    z = 0.0
+    return (a, b, z, z, z, c,
+            d, e, z, z, z, f,
+            z, z, z, z, z, z,
+            z, z, z, z, z, z,
+            z, z, z, z, z, z,
+            g, h, z, z, z, i)
 
 
 def _gate(mahalanobis: float) -> float:
@@ -435,17 +444,18 @@ class Pipeline:
     def _emit(self, stamp: int, out: list[Estimate]) -> None:
         x = self.core.x
         P = self.core.P
+        xs = x.tolist()  # Python floats: one conversion instead of one per element
+        var = P.diagonal().tolist()
         diag = self._diag
-        diag["slip/rotation_factor"] = float(x[SLIP])
-        diag["slip/rotation_factor_sigma"] = math.sqrt(max(P[SLIP, SLIP], 0.0))
-        diag["gyro_bias"] = float(x[GYRO_BIAS])
-        diag["gyro_bias_sigma"] = math.sqrt(max(P[GYRO_BIAS, GYRO_BIAS], 0.0))
-        diag["sigma/yaw_deg"] = math.degrees(math.sqrt(max(P[YAW, YAW], 0.0)))
-        diag["imu_yaw_offset_deg"] = math.degrees(float(x[IMU_YAW_OFFSET]))
-        diag["imu_yaw_drift_deg_per_min"] = math.degrees(float(x[IMU_YAW_DRIFT])) * 60.0
+        diag["slip/rotation_factor"] = xs[SLIP]
+        diag["slip/rotation_factor_sigma"] = math.sqrt(max(var[SLIP], 0.0))
+        diag["gyro_bias"] = xs[GYRO_BIAS]
+        diag["gyro_bias_sigma"] = math.sqrt(max(var[GYRO_BIAS], 0.0))
+        diag["sigma/yaw_deg"] = math.degrees(math.sqrt(max(var[YAW], 0.0)))
+        diag["imu_yaw_offset_deg"] = math.degrees(xs[IMU_YAW_OFFSET])
+        diag["imu_yaw_drift_deg_per_min"] = math.degrees(xs[IMU_YAW_DRIFT]) * 60.0
         diag["yaw_held"] = 1.0 if self._still else 0.0
-        est = Estimate(stamp, float(x[0]), float(x[1]), float(x[2]), x[3:6].copy(), P[:3, :3].copy(),
-                       P[3:6, 3:6].copy(), dict(diag))
+        est = Estimate(stamp, xs[0], xs[1], xs[2], x[3:6].copy(), P[:3, :3].copy(), P[3:6, 3:6].copy(), dict(diag))
         self._last_emit_ns = stamp
         self._estimates += 1
         if self._recording is not None:
