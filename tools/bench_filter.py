@@ -6,7 +6,10 @@ ExtendedKalmanFilter of the same model, in one run, on the same measurements, wi
 A "measurement" is one predict to its stamp plus its update (tracks: 4-D, gyro: 1-D, IMU yaw: 1-D), in the
 order a synthetic run of the paper's vehicle delivers them (joint_states 50 Hz, IMU 100 Hz with gyro and
 orientation). Also times the whole ``Pipeline.push`` (input checks, ordering, adaptive noise, an estimate
-per joint_states message) per message. CPU time (time.process_time), best of ``--repeat`` runs, one thread.
+per joint_states message) per message: on a synthetic run, and on the MuJoCo sample ``--sample`` (default
+datasets/samples/circle.mcap: IMU 200 Hz, joint_states 100 Hz), read into memory first, only its IMU and
+joint_states messages pushed (the 300 messages/s of issue 4's budget). CPU time (time.process_time), best of
+``--repeat`` runs, one thread.
 """
 
 from __future__ import annotations
@@ -30,9 +33,11 @@ from omnifuse.estimator.models import gyro_jacobian, yaw_jacobian  # noqa: E402
 from omnifuse.estimator.reference import FilterpyEkfCore  # noqa: E402
 from omnifuse.estimator.settings import FilterSettings  # noqa: E402
 from omnifuse.estimator.state import IMU_YAW_OFFSET, initial_state, noise_densities  # noqa: E402
+from omnifuse.io.mcap_reader import read_log  # noqa: E402
 from omnifuse.kinematics import constraint_matrix  # noqa: E402
+from omnifuse.messages import ROLE_IMU, ROLE_JOINT_STATES, Message  # noqa: E402
 from omnifuse.synthetic import SyntheticSpec, generate, plan_long  # noqa: E402
-from omnifuse.vehicle import load_vehicle  # noqa: E402
+from omnifuse.vehicle import Vehicle, load_vehicle  # noqa: E402
 
 
 def measurements(steps: int, seed: int = 0) -> list[tuple[float, str, np.ndarray, np.ndarray]]:
@@ -74,10 +79,25 @@ def run_core(core: object, meas: list, A: np.ndarray) -> tuple[float, np.ndarray
     return time.process_time() - t0, core.x.copy(), core.P.copy()
 
 
+def time_pipeline(vehicle: Vehicle, inputs: list[tuple[str, Message]], backend: str, repeat: int) -> float:
+    """CPU microseconds per message of ``Pipeline.push`` (and ``finish``) over ``inputs``, best of ``repeat``."""
+    best = math.inf
+    for _ in range(repeat):
+        pipeline = Pipeline(vehicle, Config(filter=FilterSettings(backend=backend)))
+        t0 = time.process_time()
+        for role, msg in inputs:
+            pipeline.push(role, msg)
+        pipeline.finish()
+        best = min(best, time.process_time() - t0)
+    return best / len(inputs) * 1e6
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=20000, help="measurements per run (default 20000)")
     parser.add_argument("--repeat", type=int, default=3, help="runs per implementation, best taken (default 3)")
+    parser.add_argument("--sample", type=Path, default=REPO / "datasets" / "samples" / "circle.mcap",
+                        help="MuJoCo log whose IMU and joint_states are pushed (default: circle.mcap)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     args = parser.parse_args(argv)
     vehicle = load_vehicle(REPO / "datasets" / "vehicles" / "paper-omnitrack.toml")
@@ -116,19 +136,14 @@ def main(argv: list[str] | None = None) -> int:
     # the whole pipeline: input checks, ordering window, adaptive noise, estimates
     run = generate(SyntheticSpec(vehicle, plan_long(2.0, seed=3), seed=3, rotation_slip_factor=0.4))
     inputs = run.inputs()
-    pipeline_us = {}
-    for backend in ("numba", "numpy"):
-        best = math.inf
-        for _ in range(args.repeat):
-            pipeline = Pipeline(vehicle, Config(filter=FilterSettings(backend=backend)))
-            t0 = time.process_time()
-            for role, msg in inputs:
-                pipeline.push(role, msg)
-            pipeline.finish()
-            best = min(best, time.process_time() - t0)
-        pipeline_us[backend] = best / len(inputs) * 1e6
+    pipeline_us = {backend: time_pipeline(vehicle, inputs, backend, args.repeat) for backend in ("numba", "numpy")}
+    with read_log(args.sample) as log:
+        sample_vehicle = log.vehicle()
+        sample = [(role, msg) for role, msg in log.messages() if role in (ROLE_IMU, ROLE_JOINT_STATES)]
+    sample_us = {backend: time_pipeline(sample_vehicle, sample, backend, args.repeat) for backend in ("numba", "numpy")}
     out = {"measurements": len(meas), "filters": results,
-           "pipeline_push_us_per_message": pipeline_us, "pipeline_messages": len(inputs)}
+           "pipeline_push_us_per_message": pipeline_us, "pipeline_messages": len(inputs),
+           "sample": str(args.sample), "sample_push_us_per_message": sample_us, "sample_messages": len(sample)}
     if args.json:
         print(json.dumps(out))
         return 0
@@ -138,8 +153,11 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['max_abs_diff_x']:10.1e} {r['max_abs_diff_P']:10.1e}")
     print(f"({len(meas)} measurements: predict + tracks 4-D / gyro 1-D / IMU yaw 1-D update; best of {args.repeat})")
     for backend, us in pipeline_us.items():
-        print(f"Pipeline.push, {backend:5s}: {us:.1f} us/message over {len(inputs)} messages "
+        print(f"Pipeline.push, {backend:5s}: {us:.1f} us/message over {len(inputs)} messages of a synthetic run "
               f"({1e6 / us / 300:.0f}x real time at 300 messages/s)")
+    for backend, us in sample_us.items():
+        print(f"Pipeline.push, {backend:5s}: {us:.1f} us/message over {len(sample)} IMU + joint_states messages of "
+              f"{args.sample.name} (MuJoCo; {1e6 / us / 300:.0f}x real time at 300 messages/s)")
     return 0
 
 
