@@ -1,0 +1,191 @@
+"""Replay benchmark: decoding and end-to-end replay of a long log, side by side with mcap-ros2-support.
+
+Builds a log of ``--minutes`` (default 60) of a 4-track vehicle driving a circle: IMU at 200 Hz and joint states at
+100 Hz (1.08 million messages for an hour), then measures, each in a fresh process on one core:
+
+- ``mcap-ros2 decode``: mcap's reader with mcap-ros2-support's decoder (the baseline),
+- ``omnifuse decode``: ``omnifuse.io.mcap_reader.read_log(...).messages()`` (messages as omnifuse dataclasses),
+- ``omnifuse replay``: ``omnifuse replay IN -o OUT`` in-process (read, Pipeline, write /omnifuse/odom and /tf),
+
+as messages/s, multiples of real time and peak resident memory; and the same for a ``--memory-minutes`` log
+(default 10), to show that peak memory does not grow with the log's length.
+
+    PYTHONPATH=src python tools/bench_replay.py                  # the full hour (about 2-3 minutes)
+    PYTHONPATH=src python tools/bench_replay.py --minutes 2 --memory-minutes 1   # quick
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+VEHICLE = REPO / "datasets" / "vehicles" / "paper-omnitrack.toml"
+IMU_HZ, JOINT_HZ = 200, 100
+
+
+def build_log(path: Path, minutes: float) -> int:
+    """A circle at 0.3 m/s with a slow turn; exact kinematics (the benchmark is about I/O, not accuracy)."""
+    from omnifuse.geometry import quat_from_rpy
+    from omnifuse.io.mcap_writer import LogWriter
+    from omnifuse.kinematics import inverse, track_speeds_to_motor_rates
+    from omnifuse.messages import ZERO9, Imu, JointState
+    from omnifuse.vehicle import load_vehicle
+
+    vehicle = load_vehicle(VEHICLE)
+    vx, vy, omega = 0.3, 0.05, 0.1
+    rates = tuple(float(r) for r in track_speeds_to_motor_rates(inverse(vehicle, vx, vy, omega), vehicle))
+    names = vehicle.track_names
+    t0 = 1_700_000_000_000_000_000
+    step = 1_000_000_000 // IMU_HZ
+    steps = int(minutes * 60 * IMU_HZ)
+    n = 0
+    with LogWriter(path, vehicle=vehicle, metadata={"benchmark": {"minutes": str(minutes)}}) as log:
+        for k in range(steps):
+            stamp = t0 + k * step
+            t = k / IMU_HZ
+            yaw = omega * t
+            log.write("/imu", Imu(stamp, "base_link", quat_from_rpy(0.0, 0.0, math.remainder(yaw + 0.3, math.tau)),
+                                  (1e-4,) + (0.0,) * 8, (0.0, 0.0, omega), ZERO9, (0.0, 0.0, 9.81), ZERO9))
+            n += 1
+            if k % (IMU_HZ // JOINT_HZ) == 0:
+                log.write("/joint_states", JointState(stamp, names, tuple(r * t for r in rates), rates))
+                n += 1
+    return n
+
+
+# ----------------------------------------------------------------------------------- measurements (child process)
+def measure_mcap_ros2(path: str) -> int:
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    n = 0
+    with open(path, "rb") as f:
+        for _ in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            n += 1
+    return n
+
+
+def measure_omnifuse_decode(path: str) -> int:
+    from omnifuse.io.mcap_reader import read_log
+
+    return sum(1 for _ in read_log(path).messages())
+
+
+def measure_replay(path: str) -> int:
+    from omnifuse.cli import main
+
+    out = path + ".replayed.mcap"
+    try:
+        code = main(["replay", path, "-o", out, "--quiet", "--json"])
+        if code != 0:
+            raise SystemExit(code)
+    finally:
+        if os.path.exists(out):
+            os.unlink(out)
+    return -1
+
+
+MEASURES = {"mcap-ros2 decode": measure_mcap_ros2, "omnifuse decode": measure_omnifuse_decode,
+            "omnifuse replay": measure_replay}
+
+
+def child(name: str, path: str) -> None:
+    import resource
+
+    import omnifuse.estimator  # noqa: F401  (imports outside the timing, for every measure alike)
+
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})   # one core
+    rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    start = time.perf_counter()
+    stdout = sys.stdout
+    sys.stdout = open(os.devnull, "w")  # noqa: SIM115 (replay prints its JSON summary)
+    try:
+        count = MEASURES[name](path)
+    finally:
+        sys.stdout.close()
+        sys.stdout = stdout
+    wall = time.perf_counter() - start
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    print(json.dumps({"count": count, "wall_s": wall, "peak_rss_kb": peak, "rss_after_imports_kb": rss_before}))
+
+
+def run_child(name: str, path: Path) -> dict:
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO / "src"), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.run([sys.executable, __file__, "--child", name, str(path)], capture_output=True, text=True,
+                          env=env, check=False)
+    if proc.returncode != 0:
+        raise SystemExit(f"{name} failed: {proc.stderr.strip().splitlines()[-1] if proc.stderr else proc.returncode}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--minutes", type=float, default=60.0, help="length of the main log (default 60)")
+    parser.add_argument("--memory-minutes", type=float, default=10.0,
+                        help="length of the shorter log for the memory comparison (default 10; 0 skips it)")
+    parser.add_argument("--keep", metavar="DIR", help="keep the generated logs in DIR (reused when present)")
+    parser.add_argument("--child", nargs=2, metavar=("MEASURE", "LOG"), help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        child(*args.child)
+        return
+    directory = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="omnifuse-bench-"))
+    directory.mkdir(parents=True, exist_ok=True)
+    lengths = [args.minutes] + ([args.memory_minutes] if args.memory_minutes > 0 else [])
+    results: dict[float, dict[str, dict]] = {}
+    for minutes in lengths:
+        path = directory / f"bench-{minutes:g}min.mcap"
+        if not path.exists():
+            print(f"building a {minutes:g}-minute log ({int(minutes * 60 * (IMU_HZ + JOINT_HZ)):,} messages) ...",
+                  file=sys.stderr, flush=True)
+            start = time.perf_counter()
+            messages = build_log(path, minutes)
+            print(f"  {messages:,} messages, {path.stat().st_size / 1e6:.1f} MB in {time.perf_counter() - start:.1f} s",
+                  file=sys.stderr, flush=True)
+        results[minutes] = {}
+        for name in MEASURES:
+            print(f"{minutes:g} min: {name} ...", file=sys.stderr, flush=True)
+            results[minutes][name] = run_child(name, path)
+    if not args.keep:
+        for p in directory.glob("*.mcap"):
+            p.unlink()
+        directory.rmdir()
+    report(results, lengths)
+
+
+def report(results: dict[float, dict[str, dict]], lengths: list[float]) -> None:
+    main_len = lengths[0]
+    messages = int(main_len * 60 * (IMU_HZ + JOINT_HZ))
+    rows = results[main_len]
+    base = rows["mcap-ros2 decode"]["wall_s"]
+    decode = rows["omnifuse decode"]["wall_s"]
+    print(f"\nreplay benchmark: {main_len:g}-minute log, {messages:,} messages (IMU {IMU_HZ} Hz, joint states "
+          f"{JOINT_HZ} Hz), one core\n")
+    header = f"| {'measure':<18} | {'wall s':>7} | {'messages/s':>11} | {'x real time':>11} | {'vs mcap-ros2':>12} | " \
+             f"{'vs omnifuse decode':>18} | {'peak RSS MB':>11} |"
+    for minutes in lengths[1:]:
+        header += f" {'peak RSS MB (' + format(minutes, 'g') + ' min)':>22} |"
+    print(header)
+    print("|" + "|".join("-" * (len(c)) for c in header.split("|")[1:-1]) + "|")
+    for name, row in rows.items():
+        wall = row["wall_s"]
+        line = (f"| {name:<18} | {wall:7.2f} | {messages / wall:11,.0f} | {main_len * 60 / wall:11,.0f} | "
+                f"{base / wall:11.2f}x | {wall / decode:17.2f}x | {row['peak_rss_kb'] / 1024:11.1f} |")
+        for minutes in lengths[1:]:
+            line += f" {results[minutes][name]['peak_rss_kb'] / 1024:22.1f} |"
+        print(line)
+    print("\n'vs mcap-ros2': speed-up over mcap-ros2-support's decoding; 'vs omnifuse decode': time relative to "
+          "omnifuse's own decoding (target <= 2x for replay); real time = log duration / wall time (target >= 100x).")
+
+
+if __name__ == "__main__":
+    main()
