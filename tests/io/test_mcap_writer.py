@@ -185,3 +185,27 @@ def test_omnifuse_decodes_a_log_rosbags_wrote(tmp_path):
     with open(path, "rb") as f:
         got = [(c.topic, cdr.decode(s.name, m.data)) for s, c, m in make_reader(f).iter_messages()]
     assert sorted(got, key=lambda tm: (tm[1].stamp_ns, tm[0])) == expected
+
+
+def test_fast_message_path_writes_the_same_bytes_as_mcap(tmp_path):
+    from mcap.writer import CompressionType, Writer
+
+    from omnifuse.io.mcap_writer import _FastWriter
+
+    records = [(topic, cdr.encode(msg), msg.stamp_ns) for topic, msg in motion_messages(paper_vehicle(), 3.0)]
+    outputs = []
+    for cls in (Writer, _FastWriter):
+        path = tmp_path / f"{cls.__name__}.mcap"
+        with open(path, "wb") as f:
+            writer = cls(f, chunk_size=4096, compression=CompressionType.ZSTD)
+            assert cls is Writer or writer._fast
+            writer.start(profile="ros2", library="test")
+            channels = {}
+            for seq, (topic, data, stamp) in enumerate(records):
+                if topic not in channels:
+                    schema = writer.register_schema(topic, "ros2msg", b"")
+                    channels[topic] = writer.register_channel(topic, "cdr", schema)
+                writer.add_message(channels[topic], stamp, data, stamp + 1, seq)
+            writer.finish()
+        outputs.append(path.read_bytes())
+    assert outputs[0] == outputs[1]

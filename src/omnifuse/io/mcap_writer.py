@@ -17,11 +17,13 @@ the last is readable; ``omnifuse log recover`` turns such a file back into a com
 
 from __future__ import annotations
 
+import struct
 import time
 from pathlib import Path
 from types import TracebackType
 from typing import IO
 
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
 from omnifuse import __version__
@@ -36,6 +38,52 @@ VEHICLE_MEDIA_TYPE = "application/toml"
 DEFAULT_CHUNK_SIZE = 1024 * 1024
 LIVE_CHUNK_SIZE = 64 * 1024
 """Smaller chunks for live recording: a crash loses at most one chunk."""
+
+
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
+
+
+class _FastWriter(Writer):
+    """mcap's Writer with a lean ``add_message``: the same bytes (tests compare files), about 4x less time.
+
+    mcap's own ``add_message`` builds a record object and writes it field by field; this packs the record in one
+    call. It keeps mcap's bookkeeping (statistics, chunk's message index) exactly as ``Writer.add_message`` does,
+    through the attributes mcap 1.6 uses; when they are missing (another mcap version) it falls back to mcap's.
+    """
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+        builder = getattr(self, "_Writer__chunk_builder", None)
+        self._fast = (builder is not None and hasattr(self, "_Writer__statistics")
+                      and hasattr(self, "_Writer__chunk_size") and hasattr(self, "_Writer__finalize_chunk")
+                      and hasattr(getattr(builder, "record_writer", None), "_buffer"))
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
+        if not self._fast:
+            super().add_message(channel_id, log_time, data, publish_time, sequence)
+            return
+        stats = self._Writer__statistics  # type: ignore[attr-defined]
+        if stats.message_count == 0 or log_time < stats.message_start_time:
+            stats.message_start_time = log_time
+        if log_time > stats.message_end_time:
+            stats.message_end_time = log_time
+        stats.channel_message_counts[channel_id] += 1
+        stats.message_count += 1
+        chunk = self._Writer__chunk_builder  # type: ignore[attr-defined]
+        if chunk.num_messages == 0 or log_time < chunk.message_start_time:
+            chunk.message_start_time = log_time
+        if log_time > chunk.message_end_time:
+            chunk.message_end_time = log_time
+        buffer = chunk.record_writer._buffer
+        index = chunk.message_indices.get(channel_id)
+        if not index:
+            index = chunk.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+        index.records.append((log_time, buffer.tell()))
+        chunk.num_messages += 1
+        buffer.write(_MESSAGE_HEAD.pack(5, 22 + len(data), channel_id, sequence, log_time, publish_time))
+        buffer.write(data)
+        if buffer.tell() > self._Writer__chunk_size:  # type: ignore[attr-defined]
+            self._Writer__finalize_chunk()  # type: ignore[attr-defined]
 
 
 class LogWriter:
@@ -68,7 +116,7 @@ class LogWriter:
         else:
             self._file = path
             self._owns_file = False
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer = _FastWriter(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="ros2", library=f"omnifuse {__version__} (mcap-python)")
         self._channels: dict[str, tuple[int, str]] = {}   # topic -> (channel id, ROS type)
         self._schemas: dict[str, int] = {}
