@@ -90,6 +90,17 @@ def open_log_for_estimation(args: argparse.Namespace):
     return config, log, vehicle
 
 
+def make_pipeline(pipeline_class: Any, vehicle: Any, config: Any, smooth: bool) -> Any:
+    """The pipeline; with ``smooth`` one that records what the RTS smoother needs (a clear error if it cannot)."""
+    from omnifuse.errors import OmnifuseError
+
+    if not smooth:
+        return pipeline_class(vehicle, config)
+    if not callable(getattr(pipeline_class, "smoothed", None)):
+        raise OmnifuseError("--smooth: this build's estimator has no RTS smoother (Pipeline.smoothed)")
+    return pipeline_class(vehicle, config, record=True)
+
+
 def run_replay(args: argparse.Namespace) -> int:
     from omnifuse import __version__, runner  # noqa: F401  (runner first: the estimator before omnifuse.config)
     from omnifuse.cli.cmd_evaluate import metrics_text
@@ -106,37 +117,45 @@ def run_replay(args: argparse.Namespace) -> int:
     early = log.loss.warning(log.path)
     if early:
         print(f"omnifuse: warning: {early}", file=sys.stderr)
-    pipeline = Pipeline(vehicle, config)
-    if args.smooth and not callable(getattr(pipeline, "smooth", None)):
-        raise OmnifuseError("--smooth: this build's estimator has no RTS smoother yet (Pipeline.smooth)")
+    pipeline = make_pipeline(Pipeline, vehicle, config, smooth=args.smooth)
     if args.output and Path(args.output).resolve() == Path(args.input).resolve():
         raise OmnifuseError(f"{args.output}: the output would overwrite the input log")
 
+    topics = config.topics
     trajectory = TrajectorySink()
     sinks: list[Any] = [trajectory]
     writer = None
     if args.output:
-        topics = config.topics
         copy = {ROLE_GROUND_TRUTH: topics.ground_truth} if ROLE_GROUND_TRUTH in log.roles_present else {}
         if args.with_input:
             copy.update({r: getattr(topics, r) for r in (ROLE_JOINT_STATES, ROLE_IMU, ROLE_WHEEL_ODOM,
                                                          ROLE_TF_STATIC) if r in log.roles_present})
-        metadata = {"omnifuse": {"version": __version__, "command": "replay", "input": str(args.input),
-                                 "vehicle": vehicle.name, "config": config_to_toml(config)}}
+        metadata = {"omnifuse": {"version": __version__, "command": "replay" + (" --smooth" if args.smooth else ""),
+                                 "input": str(args.input), "vehicle": vehicle.name, "config": config_to_toml(config)}}
         writer = LogWriter(args.output, vehicle=vehicle, metadata=metadata)
-        sinks.append(McapSink(writer, topics.estimate, topics.tf, copy))
+        # With --smooth the filter's estimates go to <estimate>_filtered and the smoothed ones to the estimate topic.
+        sinks.append(McapSink(writer, topics.estimate + ("_filtered" if args.smooth else ""),
+                              None if args.smooth else topics.tf, copy))
 
     stats = log.index.statistics
     progress = ReplayProgress(stats.message_start_time if stats else None, stats.message_end_time if stats else None,
                               enabled=not args.quiet)
+    smoothed = None
     try:
         summary = run(log.messages(), pipeline, sinks, progress)
-        smoothed = pipeline.smooth() if args.smooth else None
+        if args.smooth:
+            smoothed = TrajectorySink()
+            smoothed_sinks: list[Any] = [smoothed]
+            if writer is not None:
+                smoothed_sinks.append(McapSink(writer, topics.estimate, topics.tf))
+            for estimate in pipeline.smoothed():
+                for sink in smoothed_sinks:
+                    sink.on_estimate(estimate)
+            summary["final_pose"] = smoothed.estimate.final_pose()
     finally:
         progress.done()
         if writer is not None:
             writer.close()
-    del smoothed  # (the smoother's output replaces the trajectory once the estimator provides it)
 
     loss_line = log.loss.warning(log.path)
     if loss_line and loss_line != early:
@@ -163,8 +182,13 @@ def run_replay(args: argparse.Namespace) -> int:
     pose = summary["final_pose"]
     text.append(f"final pose: x = {pose['x']:.3f} m, y = {pose['y']:.3f} m, yaw = {math.degrees(pose['yaw']):.2f} deg")
     if len(trajectory.truth) >= 2:
-        result["metrics"] = trajectory_metrics(trajectory.estimate.trajectory(), trajectory.truth.trajectory())
-        text.append(metrics_text(result["metrics"]))
+        truth = trajectory.truth.trajectory()
+        best = smoothed if smoothed is not None else trajectory
+        result["metrics"] = trajectory_metrics(best.estimate.trajectory(), truth)
+        text.append(("smoothed: " if smoothed is not None else "") + metrics_text(result["metrics"]))
+        if smoothed is not None:
+            result["metrics_filtered"] = trajectory_metrics(trajectory.estimate.trajectory(), truth)
+            text.append("filtered: " + metrics_text(result["metrics_filtered"]))
     if log.skipped:
         text.append("skipped topics: " + ", ".join(f"{t} ({ty})" for t, ty in log.skipped.items()))
     if args.output:

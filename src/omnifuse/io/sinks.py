@@ -18,13 +18,15 @@ def odometry_to_tf(odom: Odometry) -> TFMessage:
 
 
 class McapSink:
-    """Writes each estimate as ``nav_msgs/Odometry`` on ``estimate_topic`` and ``odom -> base_link`` on ``tf_topic``.
+    """Writes each estimate as ``nav_msgs/Odometry`` on ``estimate_topic`` and ``odom -> base_link`` on ``tf_topic``
+    (None: no /tf).
 
     ``copy_roles`` maps input roles to the topics they are copied to (``--with-input``, and the ground truth so
-    that ``omnifuse evaluate`` works on the output). The writer is closed with the sink.
+    that ``omnifuse evaluate`` works on the output). The caller owns the writer and closes it (``close`` flushes),
+    so more can be written after a run (e.g. the smoothed trajectory).
     """
 
-    def __init__(self, writer: LogWriter, estimate_topic: str = "/omnifuse/odom", tf_topic: str = "/tf",
+    def __init__(self, writer: LogWriter, estimate_topic: str = "/omnifuse/odom", tf_topic: str | None = "/tf",
                  copy_roles: dict[str, str] | None = None) -> None:
         self.writer = writer
         self.estimate_topic = estimate_topic
@@ -39,10 +41,11 @@ class McapSink:
     def on_estimate(self, estimate: Estimate) -> None:
         odom = estimate.to_odometry()
         self.writer.write(self.estimate_topic, odom)
-        self.writer.write(self.tf_topic, odometry_to_tf(odom))
+        if self.tf_topic is not None:
+            self.writer.write(self.tf_topic, odometry_to_tf(odom))
 
     def close(self) -> None:
-        self.writer.close()
+        self.writer.flush()
 
 
 class PoseRecorder:
@@ -65,6 +68,11 @@ class PoseRecorder:
 
     def __len__(self) -> int:
         return len(self.stamps)
+
+    def final_pose(self) -> dict[str, float] | None:
+        if not self.stamps:
+            return None
+        return {"x": self.x[-1], "y": self.y[-1], "yaw": self.yaw[-1]}
 
     def trajectory(self) -> Trajectory:
         return Trajectory.from_lists(self.stamps, self.x, self.y, self.yaw)
