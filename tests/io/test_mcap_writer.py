@@ -18,6 +18,7 @@ from rosbags.rosbag2 import Reader
 
 from omnifuse.errors import OmnifuseError
 from omnifuse.io import cdr
+from omnifuse.io.mcap_reader import read_log
 from omnifuse.io.mcap_writer import LogWriter
 from omnifuse.messages import TFMessage, TransformStamped
 from omnifuse.vehicle import parse_vehicle
@@ -124,6 +125,7 @@ RECORDER = """
 import sys, time
 sys.path.insert(0, {tests!r})
 from logs_testdata import motion_messages, paper_vehicle
+from omnifuse.io.mcap_reader import read_log
 from omnifuse.io.mcap_writer import LogWriter
 log = LogWriter({path!r}, vehicle=paper_vehicle(), chunk_size=4096, flush_interval_s=0.05)
 n = 0
@@ -160,6 +162,12 @@ def test_live_recording_survives_kill_9(tmp_path):
     assert written >= 3000
     # Everything but the last flush interval's chunk is there (at most a few hundred messages at this rate).
     assert count >= written - 600, (count, written)
+    # omnifuse's own reader gets at least as much, in time order, and says the file was not finished
+    reader = read_log(path)
+    stamps = [m.stamp_ns for _, m in reader.messages()]
+    assert len(stamps) >= count and stamps == sorted(stamps)
+    assert reader.loss.summary_missing and reader.loss.warning(str(path))
+    assert reader.vehicle() == paper_vehicle()
 
 
 def write_with_rosbags(directory: Path, duration_s: float = 1.0) -> Path:

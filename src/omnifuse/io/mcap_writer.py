@@ -91,8 +91,9 @@ class LogWriter:
 
     ``metadata`` maps a metadata record's name to its string key-values; an ``omnifuse`` record with the version
     is always written (keys given under ``"omnifuse"`` are added to it). ``chunk_size`` is the uncompressed size
-    [bytes] at which a chunk is closed. ``flush_interval_s`` (live recording) also closes the chunk in progress
-    and flushes the file at least that often.
+    [bytes] at which a chunk is closed (default 1 MiB, or 64 KiB with ``flush_interval_s``).
+    ``flush_interval_s`` (live recording) also closes the chunk in progress and flushes the file at least that
+    often.
     """
 
     def __init__(
@@ -101,7 +102,7 @@ class LogWriter:
         *,
         vehicle: Vehicle | None = None,
         metadata: dict[str, dict[str, str]] | None = None,
-        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        chunk_size: int | None = None,
         flush_interval_s: float | None = None,
     ) -> None:
         if flush_interval_s is not None and not flush_interval_s > 0:
@@ -116,6 +117,8 @@ class LogWriter:
         else:
             self._file = path
             self._owns_file = False
+        if chunk_size is None:
+            chunk_size = DEFAULT_CHUNK_SIZE if flush_interval_s is None else LIVE_CHUNK_SIZE
         self._writer = _FastWriter(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="ros2", library=f"omnifuse {__version__} (mcap-python)")
         self._channels: dict[str, tuple[int, str]] = {}   # topic -> (channel id, ROS type)
