@@ -81,6 +81,10 @@ def test_reads_a_bag_rosbags_wrote(tmp_path):
     got = list(read_log(path).messages())
     expected = sorted(motion_messages(paper_vehicle(), 1.0), key=lambda tm: tm[1].stamp_ns)
     assert [m for _, m in got] == [m for _, m in expected]
+    # the bag directory itself works too (ros2 bag record -s mcap writes one)
+    assert sum(1 for _ in read_log(tmp_path / "bag").messages()) == len(expected)
+    with pytest.raises(OmnifuseError, match=r"no \.mcap file"):
+        read_log(tmp_path)
 
 
 def test_not_an_mcap_file(tmp_path):

@@ -98,14 +98,12 @@ class McapWalker:
     """One MCAP file opened for walking. ``index`` holds what is known so far."""
 
     def __init__(self, path: str | Path) -> None:
+        path = resolve_log_path(path)
         self.path = str(path)
         try:
             self._file = open(path, "rb")  # noqa: SIM115 (closed in close())
         except FileNotFoundError:
             raise OmnifuseError(f"{path}: no such file") from None
-        except IsADirectoryError:
-            raise OmnifuseError(f"{path}: is a directory, not an MCAP file (a ROS 2 bag? pass the .mcap inside)")\
-                from None
         except OSError as exc:
             raise OmnifuseError(f"{path}: cannot read: {exc.strerror or exc}") from None
         self._file.seek(0, 2)
@@ -441,6 +439,20 @@ class McapWalker:
         f.seek(pos + 9 + 32 + clen)
         (rlen,) = _U64.unpack(f.read(8))
         return rlen == length - 40 - clen
+
+
+def resolve_log_path(path: str | Path) -> Path:
+    """``path``, or for a ROS 2 bag directory (``ros2 bag record -s mcap``) the one ``.mcap`` file inside it."""
+    path = Path(path)
+    if not path.is_dir():
+        return path
+    files = sorted(path.glob("*.mcap"))
+    if len(files) == 1:
+        return files[0]
+    if not files:
+        raise OmnifuseError(f"{path}: a directory with no .mcap file in it")
+    names = ", ".join(f.name for f in files[:5]) + (" ..." if len(files) > 5 else "")
+    raise OmnifuseError(f"{path}: a bag split into {len(files)} files ({names}); give one file, or merge them first")
 
 
 def _decompress(compression: str, body: memoryview, usize: int, complete: bool) -> tuple[bytes, str | None]:
