@@ -135,7 +135,7 @@ def run_replay(args: argparse.Namespace) -> int:
         writer = LogWriter(args.output, vehicle=vehicle, metadata=metadata)
         # With --smooth the filter's estimates go to <estimate>_filtered and the smoothed ones to the estimate topic.
         sinks.append(McapSink(writer, topics.estimate + ("_filtered" if args.smooth else ""),
-                              None if args.smooth else topics.tf, copy))
+                              None if args.smooth else topics.tf, copy, close_writer=False))
 
     stats = log.index.statistics
     progress = ReplayProgress(stats.message_start_time if stats else None, stats.message_end_time if stats else None,
@@ -147,7 +147,7 @@ def run_replay(args: argparse.Namespace) -> int:
             smoothed = TrajectorySink()
             smoothed_sinks: list[Any] = [smoothed]
             if writer is not None:
-                smoothed_sinks.append(McapSink(writer, topics.estimate, topics.tf))
+                smoothed_sinks.append(McapSink(writer, topics.estimate, topics.tf, close_writer=False))
             for estimate in pipeline.smoothed():
                 for sink in smoothed_sinks:
                     sink.on_estimate(estimate)

@@ -22,13 +22,14 @@ class McapSink:
     (None: no /tf).
 
     ``copy_roles`` maps input roles to the topics they are copied to (``--with-input``, and the ground truth so
-    that ``omnifuse evaluate`` works on the output). The caller owns the writer and closes it (``close`` flushes),
-    so more can be written after a run (e.g. the smoothed trajectory).
+    that ``omnifuse evaluate`` works on the output). ``close`` finishes the file, unless ``close_writer`` is
+    False (then it only flushes, and the caller can write more after a run, e.g. the smoothed trajectory).
     """
 
     def __init__(self, writer: LogWriter, estimate_topic: str = "/omnifuse/odom", tf_topic: str | None = "/tf",
-                 copy_roles: dict[str, str] | None = None) -> None:
+                 copy_roles: dict[str, str] | None = None, close_writer: bool = True) -> None:
         self.writer = writer
+        self.close_writer = close_writer
         self.estimate_topic = estimate_topic
         self.tf_topic = tf_topic
         self.copy_roles = copy_roles or {}
@@ -45,7 +46,10 @@ class McapSink:
             self.writer.write(self.tf_topic, odometry_to_tf(odom))
 
     def close(self) -> None:
-        self.writer.flush()
+        if self.close_writer:
+            self.writer.close()
+        else:
+            self.writer.flush()
 
 
 class PoseRecorder:
