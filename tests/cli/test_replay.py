@@ -147,3 +147,18 @@ def test_bad_inputs_are_one_clear_line(tmp_path, motion_log):
     assert "ROLE=TOPIC" in fails("replay", str(motion_log), "--topic", "nonsense")
     assert "overwrite the input" in fails("replay", str(motion_log), "-o", str(motion_log))
     assert "/omnifuse/odom" in fails("evaluate", str(motion_log))
+
+
+def test_smooth_writes_the_smoothed_trajectory_and_keeps_the_filtered_one(tmp_path):
+    from logs_testdata import write_synthetic_log
+
+    log = write_synthetic_log(tmp_path / "noisy.mcap", 20.0)
+    out = tmp_path / "smoothed.mcap"
+    summary = ok("replay", str(log), "--smooth", "-o", str(out), "--quiet")
+    smoothed, filtered = summary["metrics"], summary["metrics_filtered"]
+    assert smoothed["ate_rmse_m"] <= filtered["ate_rmse_m"] * 1.05
+    with Reader(out) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    assert counts["/omnifuse/odom"] == counts["/omnifuse/odom_filtered"] == counts["/tf"] == summary["estimates"]
+    evaluated = ok("evaluate", str(out))
+    assert evaluated["metrics"]["ate_rmse_m"] == pytest.approx(smoothed["ate_rmse_m"])

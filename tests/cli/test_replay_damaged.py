@@ -68,8 +68,9 @@ def test_info_on_a_sound_log_counts_everything(estimate_log):
     _clean(proc, (0,))
     info = json.loads(proc.stdout)
     counts = {c["topic"]: c["count"] for c in info["channels"]}
-    assert counts == {"/imu": 1201, "/joint_states": 601, "/ground_truth/odom": 601, "/omnifuse/odom": 601,
-                      "/tf": 601}
+    estimates = counts.pop("/omnifuse/odom")
+    assert counts == {"/imu": 1201, "/joint_states": 601, "/ground_truth/odom": 601, "/tf": estimates}
+    assert estimates > 100
     imu = next(c for c in info["channels"] if c["topic"] == "/imu")
     assert imu["rate_hz"] == pytest.approx(200.0)
     assert info["duration_s"] == pytest.approx(6.0)

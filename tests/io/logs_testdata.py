@@ -66,3 +66,19 @@ def write_motion_log(path: Path, duration_s: float = 8.0, vehicle: Vehicle | Non
         for topic, msg in motion_messages(vehicle, duration_s):
             log.write(rename.get(topic, topic), msg)
     return path
+
+
+def write_synthetic_log(path: Path, seconds: float = 20.0, seed: int = 3, **spec_kwargs) -> Path:
+    """A noisy log from ``omnifuse.synthetic`` (gyro bias, IMU yaw offset, noise) on the default topics."""
+    from omnifuse.config import Topics
+    from omnifuse.synthetic import Segment, SyntheticSpec, generate
+
+    vehicle = paper_vehicle()
+    plan = (Segment(seconds / 4, v_x=0.3), Segment(seconds / 4, v_y=0.2, omega=0.3),
+            Segment(seconds / 4, v_x=-0.2, omega=-0.2), Segment(seconds / 4, v_x=0.1, v_y=-0.1))
+    run = generate(SyntheticSpec(vehicle=vehicle, plan=plan, seed=seed, **spec_kwargs))
+    topics = Topics()
+    with LogWriter(path, vehicle=vehicle, metadata={"test": {"generator": "omnifuse.synthetic"}}) as log:
+        for role, msg in run.messages:
+            log.write(getattr(topics, role), msg)
+    return path
