@@ -24,6 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("input", metavar="IN.mcap", help="the recorded log")
     parser.add_argument("-o", "--output", metavar="OUT.mcap", help="write the estimate to this MCAP file")
     add_log_options(parser)
+    parser.add_argument("--rrd", metavar="OUT.rrd", help="also write a Rerun recording (needs the viz extra)")
     parser.add_argument("--with-input", action="store_true",
                         help="copy the input channels into the output too (one file shows both in Foxglove)")
     parser.add_argument("--smooth", action="store_true", help="offline RTS smoothing of the whole trajectory")
@@ -90,6 +91,17 @@ def open_log_for_estimation(args: argparse.Namespace):
     return config, log, vehicle
 
 
+def rerun_sink(vehicle: Any, rrd_path: str) -> Any:
+    """The live engineer's Rerun sink writing ``rrd_path`` (a clear error without the viz extra)."""
+    from omnifuse.errors import OmnifuseError
+
+    try:
+        from omnifuse.viz.rerun_sink import RerunSink
+    except ImportError as exc:
+        raise OmnifuseError(f"--rrd needs Rerun (pip install 'omnifuse[viz]'): {exc}") from None
+    return RerunSink(vehicle, rrd_path=rrd_path, recording_name="replay")
+
+
 def make_pipeline(pipeline_class: Any, vehicle: Any, config: Any, smooth: bool) -> Any:
     """The pipeline; with ``smooth`` one that records what the RTS smoother needs (a clear error if it cannot)."""
     from omnifuse.errors import OmnifuseError
@@ -122,8 +134,9 @@ def run_replay(args: argparse.Namespace) -> int:
         raise OmnifuseError(f"{args.output}: the output would overwrite the input log")
 
     topics = config.topics
-    trajectory = TrajectorySink()
-    sinks: list[Any] = [trajectory]
+    # Trajectories are kept only for the metrics (32 bytes a pose); without truth memory stays flat.
+    trajectory = TrajectorySink() if ROLE_GROUND_TRUTH in log.roles_present else None
+    sinks: list[Any] = [trajectory] if trajectory is not None else []
     writer = None
     if args.output:
         copy = {ROLE_GROUND_TRUTH: topics.ground_truth} if ROLE_GROUND_TRUTH in log.roles_present else {}
@@ -136,6 +149,9 @@ def run_replay(args: argparse.Namespace) -> int:
         # With --smooth the filter's estimates go to <estimate>_filtered and the smoothed ones to the estimate topic.
         sinks.append(McapSink(writer, topics.estimate + ("_filtered" if args.smooth else ""),
                               None if args.smooth else topics.tf, copy, close_writer=False))
+
+    if args.rrd:
+        sinks.append(rerun_sink(vehicle, args.rrd))
 
     stats = log.index.statistics
     progress = ReplayProgress(stats.message_start_time if stats else None, stats.message_end_time if stats else None,
@@ -168,7 +184,7 @@ def run_replay(args: argparse.Namespace) -> int:
 
     span = ((summary["last_stamp_ns"] or 0) - (summary["first_stamp_ns"] or 0)) * 1e-9
     result: dict[str, Any] = {
-        "input": str(args.input), "output": args.output, "vehicle": vehicle.name,
+        "input": str(args.input), "output": args.output, "rrd": args.rrd, "vehicle": vehicle.name,
         "vehicle_from": args.vehicle or "log attachment vehicle.toml",
         "messages": summary["inputs"], "estimates": summary["estimates"], "duration_s": span,
         "wall_time_s": summary["wall_time_s"],
@@ -181,7 +197,7 @@ def run_replay(args: argparse.Namespace) -> int:
             f"vehicle {vehicle.name}"]
     pose = summary["final_pose"]
     text.append(f"final pose: x = {pose['x']:.3f} m, y = {pose['y']:.3f} m, yaw = {math.degrees(pose['yaw']):.2f} deg")
-    if len(trajectory.truth) >= 2:
+    if trajectory is not None and len(trajectory.truth) >= 2:
         truth = trajectory.truth.trajectory()
         best = smoothed if smoothed is not None else trajectory
         result["metrics"] = trajectory_metrics(best.estimate.trajectory(), truth)
@@ -191,7 +207,8 @@ def run_replay(args: argparse.Namespace) -> int:
             text.append("filtered: " + metrics_text(result["metrics_filtered"]))
     if log.skipped:
         text.append("skipped topics: " + ", ".join(f"{t} ({ty})" for t, ty in log.skipped.items()))
-    if args.output:
-        text.append(f"wrote {args.output}")
+    for written in (args.output, args.rrd):
+        if written:
+            text.append(f"wrote {written}")
     emit(result, args.json, "\n".join(text))
     return 0
