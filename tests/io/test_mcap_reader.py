@@ -161,3 +161,23 @@ def test_out_of_order_chunks_are_merged_into_log_time_order(tmp_path):
             w.write(topic, msg)
     stamps = [m.stamp_ns for _, m in read_log(path).messages()]
     assert stamps == sorted(stamps) and len(stamps) == len(order)
+
+
+def test_random_damage_never_raises_anything_but_a_clear_error(log, tmp_path):
+    """Flip bytes and splice garbage anywhere (headers, chunk bodies, indexes, summary, footer)."""
+    data = log.read_bytes()
+    rng = random.Random(7)
+    path = tmp_path / "fuzz.mcap"
+    for trial in range(60):
+        damaged = bytearray(data)
+        for _ in range(1 + trial % 4):
+            at = rng.randrange(len(damaged))
+            width = rng.choice((1, 2, 8, 64))
+            damaged[at:at + width] = bytes(rng.randrange(256) for _ in range(width))
+        path.write_bytes(bytes(damaged))
+        try:
+            reader = read_log(path)
+            n = sum(1 for _ in reader.messages())
+        except OmnifuseError:
+            continue
+        assert 0 <= n <= EXPECTED + 5

@@ -292,12 +292,12 @@ class McapWalker:
                 batches = list(self._chunk(memoryview(f.read(length)), pos, accept, wanted_ids, thresholds))
                 last_bad_chunk = index.damage[-1] if index.damage and index.damage[-1].offset == pos else None
                 yield from batches
-            elif op == OP_MESSAGE_INDEX:
+            elif op == OP_MESSAGE_INDEX and length >= 6:
                 if last_bad_chunk is not None and last_bad_chunk.messages_lost is not None:
                     # channel id u16, then a u32 byte length of (u64 time, u64 offset) pairs
                     entries = struct.unpack_from("<HI", f.read(6))[1] // 16
                     last_bad_chunk.messages_lost += entries
-            elif op == OP_MESSAGE:
+            elif op == OP_MESSAGE and length >= 22:
                 content = f.read(length)
                 channel_id, _seq, log_time, _pub = _MSG.unpack_from(content)
                 counts[channel_id] = counts.get(channel_id, 0) + 1
@@ -326,12 +326,15 @@ class McapWalker:
 
     def _definition(self, op: int, content: bytes | memoryview) -> None:
         index = self.index
-        if op == OP_SCHEMA:
-            schema = _parse(mr.Schema, content)
-            index.schemas.setdefault(schema.id, schema)
-        else:
-            channel = _parse(mr.Channel, content)
-            index.channels.setdefault(channel.id, channel)
+        try:
+            if op == OP_SCHEMA:
+                schema = _parse(mr.Schema, content)
+                index.schemas.setdefault(schema.id, schema)
+            else:
+                channel = _parse(mr.Channel, content)
+                index.channels.setdefault(channel.id, channel)
+        except Exception:  # a garbled definition (a chunk without CRC): its channel's messages are skipped
+            index.damage.append(Damage(0, 0, "unreadable schema or channel record"))
 
     def _lost_tail(self, pos: int, what: str) -> None:
         self.index.damage.append(Damage(pos, self.index.file_size - pos, f"{what} at offset {pos}"))
@@ -387,7 +390,7 @@ class McapWalker:
             end = start + length
             if end > size:
                 break
-            if op == OP_MESSAGE:
+            if op == OP_MESSAGE and length >= 22:
                 channel_id, _seq, log_time, _pub = msg_unpack(data, start)
                 counts[channel_id] = counts.get(channel_id, 0) + 1
                 total += 1
