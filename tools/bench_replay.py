@@ -5,6 +5,7 @@ Builds a log of ``--minutes`` (default 60) of a 4-track vehicle driving a circle
 
 - ``mcap-ros2 decode``: mcap's reader with mcap-ros2-support's decoder (the baseline),
 - ``omnifuse decode``: ``omnifuse.io.mcap_reader.read_log(...).messages()`` (messages as omnifuse dataclasses),
+- ``replay, no output``: ``omnifuse replay IN`` in-process (read and estimate: the pipeline's share),
 - ``omnifuse replay``: ``omnifuse replay IN -o OUT`` in-process (read, Pipeline, write /omnifuse/odom and /tf),
 
 as messages/s, multiples of real time and peak resident memory; and the same for a ``--memory-minutes`` log
@@ -79,6 +80,15 @@ def measure_omnifuse_decode(path: str) -> int:
     return sum(1 for _ in read_log(path).messages())
 
 
+def measure_replay_no_output(path: str) -> int:
+    from omnifuse.cli import main
+
+    code = main(["replay", path, "--quiet", "--json"])
+    if code != 0:
+        raise SystemExit(code)
+    return -1
+
+
 def measure_replay(path: str) -> int:
     from omnifuse.cli import main
 
@@ -94,7 +104,7 @@ def measure_replay(path: str) -> int:
 
 
 MEASURES = {"mcap-ros2 decode": measure_mcap_ros2, "omnifuse decode": measure_omnifuse_decode,
-            "omnifuse replay": measure_replay}
+            "replay, no output": measure_replay_no_output, "omnifuse replay": measure_replay}
 
 
 def child(name: str, path: str) -> None:
