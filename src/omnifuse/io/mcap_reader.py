@@ -248,18 +248,6 @@ class LogReader:
         self.messages_read = read
         self.loss = LossReport.from_index(self.index, sum(self.index.message_counts.values()), undecodable)
 
-    def raw_messages(self, wanted: Iterable[str] | None = None) -> Iterator[tuple[ChannelInfo, int, memoryview]]:
-        """(channel, log time, CDR bytes) of the given topics (all when None), in log-time order (for copying)."""
-        topics = None if wanted is None else set(wanted)
-        infos = {c.id: c for c in self.channels()}
-        for log_time, channel_id, data in self._walker.messages(lambda c: topics is None or c.topic in topics):
-            info = infos.get(channel_id)
-            if info is None:  # a channel first seen in this walk
-                infos = {c.id: c for c in self.channels()}
-                info = infos[channel_id]
-            yield info, log_time, data
-        self.loss = LossReport.from_index(self.index, sum(self.index.message_counts.values()))
-
     def close(self) -> None:
         self._walker.close()
 
