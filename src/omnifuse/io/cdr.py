@@ -133,6 +133,15 @@ class _Formats:
         self.odom = struct.Struct(order + "85d")
         self.tf = struct.Struct(order + "7d")
         self.order = order
+        self.doubles: dict[int, struct.Struct] = {}
+
+    def double_array(self, n: int) -> struct.Struct:
+        known = self.doubles.get(n)
+        if known is None:
+            known = struct.Struct(f"{self.order}{n}d")
+            if len(self.doubles) < 64:
+                self.doubles[n] = known
+        return known
 
 
 _LE = _Formats("<")
@@ -174,16 +183,19 @@ def _header_at(f: _Formats, data: bytes | memoryview, pos: int) -> tuple[int, st
 
 
 def _double_seq_at(f: _Formats, data: bytes | memoryview, pos: int) -> tuple[tuple[float, ...], int]:
-    pos = _align(pos, 4)
+    rem = (pos - 4) & 3
+    if rem:
+        pos += 4 - rem
     (n,) = f.u32.unpack_from(data, pos)
     pos += 4
     if n == 0:
         return (), pos
-    pos = _align(pos, 8)
+    if (pos - 4) & 7:
+        pos += 4
     end = pos + 8 * n
     if end > len(data):
         raise CdrError("float64 sequence runs past the end of the message")
-    return struct.unpack_from(f"{f.order}{n}d", data, pos), end
+    return f.double_array(n).unpack_from(data, pos), end
 
 
 def decode_imu(data: bytes | memoryview) -> Imu:
@@ -193,22 +205,32 @@ def decode_imu(data: bytes | memoryview) -> Imu:
     return Imu(stamp_ns, frame_id, v[0:4], v[4:13], v[13:16], v[16:25], v[25:28], v[28:37])
 
 
+_last_names: list = [None, b"", ()]  # byte order, the name block's bytes, the names: joint names rarely change
+
+
 def decode_joint_state(data: bytes | memoryview) -> JointState:
     f = _formats(data)
     stamp_ns, frame_id, pos = _header_at(f, data, 4)
     pos = _align(pos, 4)
-    (count,) = f.u32.unpack_from(data, pos)
-    pos += 4
-    if count > len(data):
-        raise CdrError("joint name count larger than the message")
-    names = []
-    for _ in range(count):
-        name, pos = _string_at(f, data, pos)
-        names.append(name)
+    order, block, cached = _last_names
+    if order is f and data[pos:pos + len(block)] == block:
+        names, pos = cached, pos + len(block)
+    else:
+        start = pos
+        (count,) = f.u32.unpack_from(data, pos)
+        pos += 4
+        if count > len(data):
+            raise CdrError("joint name count larger than the message")
+        parsed = []
+        for _ in range(count):
+            name, pos = _string_at(f, data, pos)
+            parsed.append(name)
+        names = tuple(parsed)
+        _last_names[:] = [f, bytes(data[start:pos]), names]
     position, pos = _double_seq_at(f, data, pos)
     velocity, pos = _double_seq_at(f, data, pos)
     effort, pos = _double_seq_at(f, data, pos)
-    return JointState(stamp_ns, tuple(names), position, velocity, effort, frame_id)
+    return JointState(stamp_ns, names, position, velocity, effort, frame_id)
 
 
 def decode_odometry(data: bytes | memoryview) -> Odometry:
