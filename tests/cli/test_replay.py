@@ -90,7 +90,6 @@ def test_replay_output_opens_in_rosbags_with_every_contract_topic(replayed):
 def test_replay_output_carries_vehicle_and_config(replayed):
     from mcap.reader import make_reader
 
-    from omnifuse import runner  # noqa: F401  (the estimator before omnifuse.config)
     from omnifuse.config import config_from_dict
 
     _, out = replayed

@@ -4,6 +4,3 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-# omnifuse.config and omnifuse.estimator import each other; loading the estimator first avoids the cycle.
-import omnifuse.estimator  # noqa: F401

@@ -41,7 +41,6 @@ def metrics_text(metrics: dict[str, Any]) -> str:
 
 
 def run_evaluate(args: argparse.Namespace) -> int:
-    from omnifuse import runner  # noqa: F401  (loads the estimator before omnifuse.config: they import each other)
     from omnifuse.config import Topics
     from omnifuse.io.mcap_reader import read_log
     from omnifuse.io.sinks import PoseRecorder

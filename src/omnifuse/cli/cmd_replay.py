@@ -77,7 +77,6 @@ class ReplayProgress:
 
 def open_log_for_estimation(args: argparse.Namespace):
     """Config with the --topic remaps, the opened log (inputs checked) and the vehicle: shared with live tools."""
-    from omnifuse import runner  # noqa: F401  (loads the estimator before omnifuse.config: they import each other)
     from omnifuse.config import load_config
     from omnifuse.io.mcap_reader import read_log
     from omnifuse.io.topics import apply_topic_overrides
@@ -114,7 +113,7 @@ def make_pipeline(pipeline_class: Any, vehicle: Any, config: Any, smooth: bool) 
 
 
 def run_replay(args: argparse.Namespace) -> int:
-    from omnifuse import __version__, runner  # noqa: F401  (runner first: the estimator before omnifuse.config)
+    from omnifuse import __version__
     from omnifuse.cli.cmd_evaluate import metrics_text
     from omnifuse.config import config_to_toml
     from omnifuse.errors import OmnifuseError

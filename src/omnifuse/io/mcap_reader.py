@@ -16,15 +16,15 @@ that lists the topics it has.
 
 from __future__ import annotations
 
-import importlib
 import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from mcap import records as mr
 
+from omnifuse.config import Topics
 from omnifuse.errors import OmnifuseError
 from omnifuse.io.cdr import DECODERS, CdrError
 from omnifuse.io.mcap_scan import Damage, LogIndex, McapWalker
@@ -42,9 +42,6 @@ from omnifuse.messages import (
     Message,
 )
 from omnifuse.vehicle import Vehicle, load_vehicle, parse_vehicle
-
-if TYPE_CHECKING:
-    from omnifuse.config import Topics
 
 TYPE_OF_ROLE: dict[str, str] = {
     ROLE_JOINT_STATES: JOINT_STATE, ROLE_IMU: IMU, ROLE_WHEEL_ODOM: ODOMETRY, ROLE_GROUND_TRUTH: ODOMETRY,
@@ -134,7 +131,7 @@ class LogReader:
 
     def __init__(self, path: str | Path, topics: Topics | None = None, roles: Iterable[str] = INPUT_ROLES) -> None:
         self.path = str(path)
-        self.topics = topics if topics is not None else _default_topics()
+        self.topics = topics if topics is not None else Topics()
         self.roles = tuple(roles)
         self._walker = McapWalker(path)
         self.index = self._walker.index
@@ -256,13 +253,6 @@ class LogReader:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def _default_topics() -> Topics:
-    # omnifuse.config and omnifuse.estimator import each other: the estimator package must load first.
-    import omnifuse.estimator  # noqa: F401
-
-    return importlib.import_module("omnifuse.config").Topics()
 
 
 def read_log(path: str | Path, topics: Topics | None = None, roles: Iterable[str] = INPUT_ROLES) -> LogReader:

@@ -4,12 +4,9 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import fields, replace
-from typing import TYPE_CHECKING
 
+from omnifuse.config import Topics
 from omnifuse.errors import OmnifuseError
-
-if TYPE_CHECKING:
-    from omnifuse.config import Topics
 
 
 def apply_topic_overrides(topics: Topics, overrides: Iterable[str] | None) -> Topics:
