@@ -181,3 +181,20 @@ def test_random_damage_never_raises_anything_but_a_clear_error(log, tmp_path):
         except OmnifuseError:
             continue
         assert 0 <= n <= EXPECTED + 5
+
+
+def test_pending_messages_are_bounded_when_a_late_chunk_starts_early(tmp_path, monkeypatch):
+    from omnifuse.io import mcap_scan
+
+    monkeypatch.setattr(mcap_scan, "MAX_PENDING", 500)
+    msgs = list(motion_messages(paper_vehicle(), 4.0))
+    path = tmp_path / "late.mcap"
+    with LogWriter(path, chunk_size=4096) as w:
+        for topic, msg in msgs[1:]:
+            w.write(topic, msg)
+        w.write(*msgs[0])   # the earliest message, last in the file: every chunk 'could' hold earlier ones
+    got = [m for _, m in read_log(path).messages()]
+    assert len(got) == len(msgs)
+    got.remove(msgs[0][1])   # the straggler comes out late (after what the bound released); the rest in order
+    stamps = [m.stamp_ns for m in got]
+    assert stamps == sorted(stamps)

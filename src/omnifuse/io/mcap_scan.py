@@ -15,7 +15,8 @@ records (schemas, channels, attachments, metadata, summary) are parsed with mcap
 
 Messages come out in log-time order: each chunk is sorted by log time and merged with what is pending from earlier
 chunks, releasing only messages older than every chunk not yet read (known from the summary's chunk indexes; for
-a file without summary, the next chunk's start time, which is exact for files written in time order).
+a file without summary, the next chunk's start time, which is exact for files written in time order). At most
+``MAX_PENDING`` messages are held back, so memory stays bounded on any file.
 """
 
 from __future__ import annotations
@@ -49,6 +50,9 @@ _U64 = struct.Struct("<Q")
 _FOOTER_LEN = 9 + 20
 _MAX_ATTACHMENT_KEPT = 16 * 1024 * 1024
 _SCAN_BLOCK = 1 << 20
+MAX_PENDING = 250_000
+"""Messages held back for log-time ordering at most; beyond it the oldest go out anyway (bounded memory even when
+a file's chunks overlap in time across its whole length)."""
 
 RawMessage = tuple[int, int, memoryview]
 """(log time [ns], channel id, CDR bytes)."""
@@ -247,6 +251,10 @@ class McapWalker:
             else:
                 pending = sorted(rest + batch, key=itemgetter(0))
                 pending_times = [m[0] for m in pending]
+            if len(pending) > MAX_PENDING:
+                excess = len(pending) - MAX_PENDING
+                yield from pending[:excess]
+                pending, pending_times = pending[excess:], pending_times[excess:]
         yield from pending
         index.walked = True
 
