@@ -112,32 +112,21 @@ def make_pipeline(pipeline_class: Any, vehicle: Any, config: Any, smooth: bool) 
     return pipeline_class(vehicle, config, record=True)
 
 
-def run_replay(args: argparse.Namespace) -> int:
+def output_sinks(args: argparse.Namespace, config: Any, log: Any, vehicle: Any) -> tuple[Any, list[Any]]:
+    """The -o writer (or None) and its sink, the Rerun sink for --rrd."""
     from omnifuse import __version__
-    from omnifuse.cli.cmd_evaluate import metrics_text
     from omnifuse.config import config_to_toml
     from omnifuse.errors import OmnifuseError
-    from omnifuse.estimator import Pipeline
     from omnifuse.io.mcap_writer import LogWriter
-    from omnifuse.io.sinks import McapSink, TrajectorySink
+    from omnifuse.io.sinks import McapSink
     from omnifuse.messages import ROLE_GROUND_TRUTH, ROLE_IMU, ROLE_JOINT_STATES, ROLE_TF_STATIC, ROLE_WHEEL_ODOM
-    from omnifuse.metrics import trajectory_metrics
-    from omnifuse.runner import run
 
-    config, log, vehicle = open_log_for_estimation(args)
-    early = log.loss.warning(log.path)
-    if early:
-        print(f"omnifuse: warning: {early}", file=sys.stderr)
-    pipeline = make_pipeline(Pipeline, vehicle, config, smooth=args.smooth)
-    if args.output and Path(args.output).resolve() == Path(args.input).resolve():
-        raise OmnifuseError(f"{args.output}: the output would overwrite the input log")
-
-    topics = config.topics
-    # Trajectories are kept only for the metrics (32 bytes a pose); without truth memory stays flat.
-    trajectory = TrajectorySink() if ROLE_GROUND_TRUTH in log.roles_present else None
-    sinks: list[Any] = [trajectory] if trajectory is not None else []
+    sinks: list[Any] = []
     writer = None
     if args.output:
+        if Path(args.output).resolve() == Path(log.path).resolve():
+            raise OmnifuseError(f"{args.output}: the output would overwrite the input log")
+        topics = config.topics
         copy = {ROLE_GROUND_TRUTH: topics.ground_truth} if ROLE_GROUND_TRUTH in log.roles_present else {}
         if args.with_input:
             copy.update({r: getattr(topics, r) for r in (ROLE_JOINT_STATES, ROLE_IMU, ROLE_WHEEL_ODOM,
@@ -148,9 +137,28 @@ def run_replay(args: argparse.Namespace) -> int:
         # With --smooth the filter's estimates go to <estimate>_filtered and the smoothed ones to the estimate topic.
         sinks.append(McapSink(writer, topics.estimate + ("_filtered" if args.smooth else ""),
                               None if args.smooth else topics.tf, copy, close_writer=False))
-
     if args.rrd:
         sinks.append(rerun_sink(vehicle, args.rrd))
+    return writer, sinks
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    from omnifuse.errors import OmnifuseError
+    from omnifuse.estimator import Pipeline
+    from omnifuse.io.sinks import McapSink, TrajectorySink
+    from omnifuse.messages import ROLE_GROUND_TRUTH
+    from omnifuse.runner import run
+
+    config, log, vehicle = open_log_for_estimation(args)
+    early = log.loss.warning(log.path)
+    if early:
+        print(f"omnifuse: warning: {early}", file=sys.stderr)
+    pipeline = make_pipeline(Pipeline, vehicle, config, smooth=args.smooth)
+    # Trajectories are kept only for the metrics (32 bytes a pose); without truth memory stays flat.
+    trajectory = TrajectorySink() if ROLE_GROUND_TRUTH in log.roles_present else None
+    writer, sinks = output_sinks(args, config, log, vehicle)
+    if trajectory is not None:
+        sinks.insert(0, trajectory)
 
     stats = log.index.statistics
     progress = ReplayProgress(stats.message_start_time if stats else None, stats.message_end_time if stats else None,
@@ -162,7 +170,7 @@ def run_replay(args: argparse.Namespace) -> int:
             smoothed = TrajectorySink()
             smoothed_sinks: list[Any] = [smoothed]
             if writer is not None:
-                smoothed_sinks.append(McapSink(writer, topics.estimate, topics.tf, close_writer=False))
+                smoothed_sinks.append(McapSink(writer, config.topics.estimate, config.topics.tf, close_writer=False))
             for estimate in pipeline.smoothed():
                 for sink in smoothed_sinks:
                     sink.on_estimate(estimate)
@@ -171,6 +179,7 @@ def run_replay(args: argparse.Namespace) -> int:
         progress.done()
         if writer is not None:
             writer.close()
+        log.close()
 
     loss_line = log.loss.warning(log.path)
     if loss_line and loss_line != early:
@@ -180,6 +189,16 @@ def run_replay(args: argparse.Namespace) -> int:
             f"{args.input}: no estimate produced from {summary['inputs'] or 'no input messages'}; check that the "
             f"joint names in {config.topics.joint_states} match the vehicle's tracks "
             f"({', '.join(vehicle.track_names)})")
+    result, text = replay_report(args, vehicle, log, summary, trajectory, smoothed)
+    emit(result, args.json, text)
+    return 0
+
+
+def replay_report(args: argparse.Namespace, vehicle: Any, log: Any, summary: dict[str, Any], trajectory: Any,
+                  smoothed: Any) -> tuple[dict[str, Any], str]:
+    """The --json object and the text of a replay."""
+    from omnifuse.cli.cmd_evaluate import metrics_text
+    from omnifuse.metrics import trajectory_metrics
 
     span = ((summary["last_stamp_ns"] or 0) - (summary["first_stamp_ns"] or 0)) * 1e-9
     result: dict[str, Any] = {
@@ -209,5 +228,4 @@ def run_replay(args: argparse.Namespace) -> int:
     for written in (args.output, args.rrd):
         if written:
             text.append(f"wrote {written}")
-    emit(result, args.json, "\n".join(text))
-    return 0
+    return result, "\n".join(text)
