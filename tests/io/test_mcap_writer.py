@@ -198,11 +198,11 @@ def test_omnifuse_decodes_a_log_rosbags_wrote(tmp_path):
 def test_fast_message_path_writes_the_same_bytes_as_mcap(tmp_path):
     from mcap.writer import CompressionType, Writer
 
-    from omnifuse.io.mcap_writer import _FastWriter
+    from omnifuse.io.mcap_writer import LeanMcapWriter
 
     records = [(topic, cdr.encode(msg), msg.stamp_ns) for topic, msg in motion_messages(paper_vehicle(), 3.0)]
     outputs = []
-    for cls in (Writer, _FastWriter):
+    for cls in (Writer, LeanMcapWriter):
         path = tmp_path / f"{cls.__name__}.mcap"
         with open(path, "wb") as f:
             writer = cls(f, chunk_size=4096, compression=CompressionType.ZSTD)

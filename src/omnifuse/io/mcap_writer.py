@@ -43,7 +43,7 @@ LIVE_CHUNK_SIZE = 64 * 1024
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
 
 
-class _FastWriter(Writer):
+class LeanMcapWriter(Writer):
     """mcap's Writer with a lean ``add_message``: the same bytes (tests compare files), about 4x less time.
 
     mcap's own ``add_message`` builds a record object and writes it field by field; this packs the record in one
@@ -119,7 +119,7 @@ class LogWriter:
             self._owns_file = False
         if chunk_size is None:
             chunk_size = DEFAULT_CHUNK_SIZE if flush_interval_s is None else LIVE_CHUNK_SIZE
-        self._writer = _FastWriter(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer = LeanMcapWriter(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="ros2", library=f"omnifuse {__version__} (mcap-python)")
         self._channels: dict[str, tuple[int, str]] = {}   # topic -> (channel id, ROS type)
         self._schemas: dict[str, int] = {}

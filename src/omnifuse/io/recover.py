@@ -12,7 +12,7 @@ from omnifuse import __version__
 from omnifuse.errors import OmnifuseError
 from omnifuse.io.mcap_reader import LossReport
 from omnifuse.io.mcap_scan import McapWalker
-from omnifuse.io.mcap_writer import _FastWriter
+from omnifuse.io.mcap_writer import LeanMcapWriter
 
 _MSG_HEADER = struct.Struct("<HIQQ")
 
@@ -30,7 +30,7 @@ def recover(source: str | Path, target: str | Path) -> dict[str, Any]:
         except OSError as exc:
             raise OmnifuseError(f"{target}: cannot write: {exc.strerror or exc}") from None
         with out:
-            writer = _FastWriter(out, compression=CompressionType.ZSTD)
+            writer = LeanMcapWriter(out, compression=CompressionType.ZSTD)
             writer.start(profile=walker.profile, library=f"omnifuse {__version__} log recover")
             schema_ids: dict[int, int] = {}
             channel_ids: dict[int, int] = {}
