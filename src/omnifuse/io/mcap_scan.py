@@ -45,6 +45,7 @@ OP_DATA_END = 15
 _KNOWN_OPS = frozenset(range(1, 16))
 _REC = struct.Struct("<BQ")
 _MSG = struct.Struct("<HIQQ")             # channel id, sequence, log time, publish time
+_MSG_RECORD_HEAD = struct.Struct("<BQH4xQ8x")  # opcode, length, channel id, (sequence), log time, (publish time)
 _CHUNK_HEAD = struct.Struct("<QQQII")     # start, end, uncompressed size, uncompressed crc, compression length
 _U64 = struct.Struct("<Q")
 _FOOTER_LEN = 9 + 20
@@ -387,25 +388,37 @@ class McapWalker:
                        wanted_ids: set[int]) -> tuple[list[RawMessage], int, int]:
         """The wanted messages of a chunk's records, how many bytes of complete records it held, how many messages."""
         counts = self.index.message_counts
-        rec_unpack, msg_unpack = _REC.unpack_from, _MSG.unpack_from
+        rec_unpack, head_unpack = _REC.unpack_from, _MSG_RECORD_HEAD.unpack_from
+        keep: dict[int, bool] = {}
         out: list[RawMessage] = []
+        append = out.append
         size = len(data)
         pos = total = 0
         skip = self._skip
-        while pos + 9 <= size:
-            op, length = rec_unpack(data, pos)
-            start = pos + 9
-            end = start + length
+        while pos + 31 <= size:
+            # one unpack for the record header and the message header (most records are messages)
+            op, length, channel_id, log_time = head_unpack(data, pos)
+            end = pos + 9 + length
             if end > size:
                 break
             if op == OP_MESSAGE and length >= 22:
-                channel_id, _seq, log_time, _pub = msg_unpack(data, start)
                 counts[channel_id] = counts.get(channel_id, 0) + 1
                 total += 1
-                if channel_id in wanted_ids or accept(channel_id):
-                    out.append((log_time, channel_id, data[start + skip:end]))
+                wanted = keep.get(channel_id)
+                if wanted is None:
+                    wanted = keep[channel_id] = channel_id in wanted_ids or accept(channel_id)
+                if wanted:
+                    append((log_time, channel_id, data[pos + 9 + skip:end]))
             elif op in (OP_SCHEMA, OP_CHANNEL):
-                self._definition(op, data[start:end])
+                self._definition(op, data[pos + 9:end])
+            pos = end
+        while pos + 9 <= size:   # the last few bytes: records shorter than a message header
+            op, length = rec_unpack(data, pos)
+            end = pos + 9 + length
+            if end > size:
+                break
+            if op in (OP_SCHEMA, OP_CHANNEL):
+                self._definition(op, data[pos + 9:end])
             pos = end
         return out, pos, total
 
