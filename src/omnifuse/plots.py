@@ -55,7 +55,7 @@ def plot_evaluation(estimate: Trajectory, truth: Trajectory, metrics: dict, path
     ax_yaw.axhline(0.0, color="black", lw=0.6)
     if yaw_rmse is not None:
         ax_yaw.plot([], [], " ", label=f"yaw RMSE {yaw_rmse:.2f} deg")
-        ax_yaw.legend(loc="upper left", fontsize=9)
+        ax_yaw.legend(loc="upper left", fontsize=9, handlelength=0, handletextpad=0)
     ax_yaw.set_ylabel("yaw error [deg]")
     ax_yaw.set_xlabel("time since start of truth [s]")
     ax_yaw.grid(True, alpha=0.3)

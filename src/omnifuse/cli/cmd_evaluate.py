@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Any
 
 from omnifuse.cli.output import add_json_flag, emit
@@ -65,7 +66,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     if args.plot:
         from omnifuse.plots import plot_evaluation
 
-        plot_evaluation(estimate, truth, metrics, args.plot, title=str(args.input), align=args.align)
+        plot_evaluation(estimate, truth, metrics, args.plot, title=Path(args.input).name, align=args.align)
         result["plot"] = args.plot
         text.append(f"wrote {args.plot}")
     emit(result, args.json, "\n".join(text))
