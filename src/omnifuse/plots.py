@@ -13,8 +13,10 @@ from omnifuse.metrics import Trajectory, align_se2, associate
 def plot_evaluation(estimate: Trajectory, truth: Trajectory, metrics: dict, path: str | Path,
                     title: str = "", align: bool = False) -> Path:
     """Write a three-panel PNG: x-y paths (truth, estimate), position error [m] and yaw error [deg] over time."""
-    import matplotlib
-
+    try:
+        import matplotlib
+    except ImportError:
+        raise OmnifuseError("plots need matplotlib (pip install 'omnifuse[viz]')") from None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
