@@ -198,6 +198,7 @@ def replay_report(args: argparse.Namespace, vehicle: Any, log: Any, summary: dic
                   smoothed: Any) -> tuple[dict[str, Any], str]:
     """The --json object and the text of a replay."""
     from omnifuse.cli.cmd_evaluate import metrics_text
+    from omnifuse.errors import OmnifuseError
     from omnifuse.metrics import trajectory_metrics
 
     span = ((summary["last_stamp_ns"] or 0) - (summary["first_stamp_ns"] or 0)) * 1e-9
@@ -218,11 +219,14 @@ def replay_report(args: argparse.Namespace, vehicle: Any, log: Any, summary: dic
     if trajectory is not None and len(trajectory.truth) >= 2:
         truth = trajectory.truth.trajectory()
         best = smoothed if smoothed is not None else trajectory
-        result["metrics"] = trajectory_metrics(best.estimate.trajectory(), truth)
-        text.append(("smoothed: " if smoothed is not None else "") + metrics_text(result["metrics"]))
-        if smoothed is not None:
-            result["metrics_filtered"] = trajectory_metrics(trajectory.estimate.trajectory(), truth)
-            text.append("filtered: " + metrics_text(result["metrics_filtered"]))
+        try:
+            result["metrics"] = trajectory_metrics(best.estimate.trajectory(), truth)
+            text.append(("smoothed: " if smoothed is not None else "") + metrics_text(result["metrics"]))
+            if smoothed is not None:
+                result["metrics_filtered"] = trajectory_metrics(trajectory.estimate.trajectory(), truth)
+                text.append("filtered: " + metrics_text(result["metrics_filtered"]))
+        except OmnifuseError as exc:  # the replay itself worked: say why there are no metrics
+            print(f"omnifuse: warning: no metrics: {exc}", file=sys.stderr)
     if log.skipped:
         text.append("skipped topics: " + ", ".join(f"{t} ({ty})" for t, ty in log.skipped.items()))
     for written in (args.output, args.rrd):
