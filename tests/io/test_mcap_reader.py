@@ -198,3 +198,17 @@ def test_pending_messages_are_bounded_when_a_late_chunk_starts_early(tmp_path, m
     got.remove(msgs[0][1])   # the straggler comes out late (after what the bound released); the rest in order
     stamps = [m.stamp_ns for m in got]
     assert stamps == sorted(stamps)
+
+
+def test_other_channels_are_skipped_and_listed(tmp_path):
+    path = tmp_path / "mixed.mcap"
+    with LogWriter(path) as w:
+        for topic, msg in motion_messages(paper_vehicle(), 0.5):
+            w.write(topic, msg)
+        w.write_raw("/diagnostics_text", "std_msgs/msg/String", b"\x00\x01\x00\x00\x03\x00\x00\x00hi\x00", 5)
+    reader = read_log(path)
+    assert reader.skipped == {"/diagnostics_text": "std_msgs/msg/String"}
+    roles = {r for r, _ in reader.messages()}
+    assert roles == {ROLE_IMU, ROLE_JOINT_STATES, ROLE_GROUND_TRUTH}
+    counts = {c.topic: c.count for c in reader.channels()}
+    assert counts["/diagnostics_text"] == 1 and counts["/imu"] == 101
