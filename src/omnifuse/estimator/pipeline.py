@@ -13,12 +13,15 @@
 Inside: a :class:`~omnifuse.estimator.ordering.ReorderQueue` puts measurements in stamp order; each one is
 checked and converted (:mod:`omnifuse.estimator.inputs`), the filter (:mod:`omnifuse.estimator.ekf`, or the UKF)
 is predicted to its stamp and updated through its measurement model (:mod:`omnifuse.estimator.models`), with
-Mahalanobis gating per sensor. Estimates come on a fixed grid of measurement time (``estimate_rate_hz``), or
-after every velocity measurement when that is 0. Diagnostics names: docs/estimator.md.
+Mahalanobis gating per sensor. Estimates come after every velocity measurement (joint_states, or wheel_odom for
+a robot without tracks) and, while that source is silent, at least every ``max_estimate_gap_s`` of the other
+sensors' time; or, with ``estimate_rate_hz`` > 0, on a fixed grid of measurement time. Diagnostics names:
+docs/estimator.md.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -26,13 +29,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from omnifuse.errors import OmnifuseError
-from omnifuse.estimator.ekf import EkfCore
+from omnifuse.estimator.ekf import NUMPY_KERNELS, EkfCore
 from omnifuse.estimator.inputs import GravityCheck, ImuDecoder, JointDecoder, decode_twist
 from omnifuse.estimator.models import gyro_jacobian, twist_jacobian, yaw_jacobian
 from omnifuse.estimator.ordering import TIME_RESET, ReorderQueue
-from omnifuse.estimator.smoother import Node, rts_smooth
+from omnifuse.estimator.smoother import Recording, rts_smooth
 from omnifuse.estimator.state import (
     GYRO_BIAS,
+    IMU_YAW_DRIFT,
     IMU_YAW_OFFSET,
     SLIP,
     STATE_NAMES,
@@ -131,9 +135,21 @@ class Pipeline:
         if vehicle.tracks:
             self.A = np.ascontiguousarray(constraint_matrix(vehicle))
             pinv = np.linalg.pinv(self.A)
-            self._omega_row = pinv[2].copy()
-            self._residual_proj = np.eye(len(vehicle.tracks)) - self.A @ pinv
-            self._residual_dof = len(vehicle.tracks) - int(np.linalg.matrix_rank(self.A))
+            n_tracks = len(vehicle.tracks)
+            # one product gives the least-squares residual (rows 0..N-1) and the tracks' yaw rate (row N)
+            self._residual_and_omega = np.vstack([np.eye(n_tracks) - self.A @ pinv, pinv[2]])
+            rank = int(np.linalg.matrix_rank(self.A))
+            self._residual_dof = n_tracks - rank
+            # a layout whose tracks cannot see rotation (e.g. one two-track module, paper Fig. 6): no yaw rate
+            # from the tracks, so no zero-rotation update and no rotation term in their noise
+            self._tracks_see_rotation = rank == 3
+            self._eye_tracks = np.eye(n_tracks)
+            # the part of the rotation column A[:, 2] that translation cannot explain: inflating the noise along it
+            # takes rotation information out of the tracks without weakening what they say about (v_x, v_y)
+            translation = self.A[:, :2]
+            a = self.A[:, 2]
+            a_perp = a - translation @ np.linalg.lstsq(translation, a, rcond=None)[0]
+            self._rotation_outer = np.outer(a_perp, a_perp)
             self.joints = JointDecoder(vehicle)
             self._innovation_names = [f"innovation/{name}" for name in vehicle.track_names]
         self.primary_role = ROLE_WHEEL_ODOM if vehicle.is_twist_source else ROLE_JOINT_STATES
@@ -150,31 +166,48 @@ class Pipeline:
         self._tf_mounts: dict[str, tuple[float, float, float, float]] = {}
         self._gravity = GravityCheck(fs.gravity_warning_deg)
         self._yaw_aligned = False
+        self._yaw_gated_since: int | None = None
+        self._yaw_realigned = 0
+        self._realign_ns = round(fs.imu_yaw_realign_s * 1e9)
         self._H_gyro = gyro_jacobian()
         self._H_yaw = yaw_jacobian()
         self._H_twist = twist_jacobian()
         self._R1 = np.zeros((1, 1))
+        self._R3 = np.zeros((3, 3))
+        self._zero3 = np.zeros(3)
+        self._zero_velocity_updates = 0
+        self._zero_rotation_updates = 0
+        self._H_omega = self._H_twist[2:3].copy()
         self._z1 = np.zeros(1)
         self._gates = {ROLE_JOINT_STATES: _gate(fs.tracks_gate_mahalanobis), "gyro": _gate(fs.gyro_gate_mahalanobis),
                        "imu_yaw": _gate(fs.imu_yaw_gate_mahalanobis),
-                       ROLE_WHEEL_ODOM: _gate(fs.wheel_odom_gate_mahalanobis)}
-        self.queue = ReorderQueue(round(fs.reorder_window_s * 1e9), round(fs.time_jump_s * 1e9))
+                       ROLE_WHEEL_ODOM: _gate(fs.wheel_odom_gate_mahalanobis),
+                       "zero_velocity": _gate(fs.zero_velocity_gate_mahalanobis),
+                       "zero_rotation": _gate(fs.zero_rotation_gate_mahalanobis)}
+        self.queue = ReorderQueue(round(fs.reorder_window_s * 1e9), round(fs.time_jump_s * 1e9), MEASUREMENT_ROLES)
         self._period_ns = round(1e9 / fs.estimate_rate_hz) if fs.estimate_rate_hz > 0 else 0
+        self._max_gap_ns = round(fs.max_estimate_gap_s * 1e9)
+        self._last_emit_ns = -(2**62)
         self._t: int | None = None
         self._next_emit: int | None = None
         self._last_gyro: tuple[int, float] | None = None
-        self._diag: dict[str, float] = {}
+        self._diag: dict[str, float] = dict.fromkeys(
+            [*(getattr(self, "_innovation_names", [])), "nis/tracks", "nis/gyro", "nis/imu_yaw", "nis/wheel_odom",
+             "nis/zero_velocity", "nis/zero_rotation", "innovation/imu_yaw", "slip/track_residual_mps",
+             "slip/gyro_disagreement_radps", "zero_velocity"], 0.0)
+        self._diag["slip/track_noise_scale"] = 1.0
         self._received: dict[str, int] = {}
         self._applied: dict[str, int] = {}
         self._rejected: dict[str, dict[str, int]] = {}
-        self._gated = {"tracks": 0, "gyro": 0, "imu_yaw": 0, "wheel_odom": 0}
+        self._gated = {"tracks": 0, "gyro": 0, "imu_yaw": 0, "wheel_odom": 0, "zero_velocity": 0,
+                       "zero_rotation": 0}
         self._covariance_replaced: dict[str, int] = {}
         self._ignored = 0
         self._forward_jumps = 0
         self._estimates = 0
         self._warned: set[str] = set()
         self.warnings: list[str] = []
-        self._nodes: list[Node] = []
+        self._recording = Recording(len(self.core.x)) if record else None
         self._emitted: list[tuple[int, Estimate]] = []
 
     # --- public API ------------------------------------------------------------------------------------
@@ -218,10 +251,36 @@ class Pipeline:
         """RTS-smoothed estimates at the stamps of every estimate emitted so far (needs ``record=True``)."""
         if not self.record:
             raise OmnifuseError("smoothing needs the pipeline built with record=True")
-        if not self._nodes:
+        rec = self._recording
+        if rec is None or self._t is None:
             return []
-        self._close_node()
-        xs, Ps = rts_smooth(self._nodes)
+        n = len(rec) + 1  # the recorded steps, and the current one
+        current_x, current_P = self.core.x.copy(), self.core.P.copy()
+        stamps = [*rec.stamps, self._t]
+        kernel = getattr(self.core, "k", NUMPY_KERNELS).predict
+        fs = self.settings
+        q = noise_densities(fs)
+
+        def x_post(k: int) -> np.ndarray:
+            return rec.x(k) if k < n - 1 else current_x
+
+        def P_post(k: int) -> np.ndarray:
+            return rec.P(k) if k < n - 1 else current_P
+
+        def predict(x: np.ndarray, P: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            x_prior, P_prior, F = x.copy(), P.copy(), np.empty_like(P)
+            kernel(x_prior, P_prior, (stamps[k + 1] - stamps[k]) * 1e-9, q, fs.max_predict_step_s, F)
+            return x_prior, P_prior, F
+
+        xs: list[np.ndarray] = []
+        Ps: list[np.ndarray] = []
+        bounds = [*rec.segment_starts, n]
+        for a, b in itertools.pairwise(bounds):
+            if b > a:
+                seg_x, seg_P = rts_smooth(lambda k, a=a: x_post(a + k), lambda k, a=a: P_post(a + k), b - a,
+                                          lambda x, P, k, a=a: predict(x, P, a + k))
+                xs += seg_x
+                Ps += seg_P
         out = []
         for index, est in self._emitted:
             x, P = xs[index], Ps[index]
@@ -248,13 +307,15 @@ class Pipeline:
             "rejected": {k: dict(v) for k, v in self._rejected.items()},
             "rejected_total": sum(sum(v.values()) for v in self._rejected.values()),
             "gated": dict(self._gated),
+            "zero_velocity_updates": self._zero_velocity_updates,
+            "zero_rotation_updates": self._zero_rotation_updates,
             "covariance_replaced": dict(self._covariance_replaced),
             "time": dict(self.queue.counts, forward_jumps=self._forward_jumps),
             "ignored": self._ignored,
             "estimates": self._estimates,
             "imu": {"mount_source": self._mount_source,
                     "yaw_offset_deg": math.degrees(float(x[IMU_YAW_OFFSET])) if self._yaw_aligned else None,
-                    "gravity_angle_deg": self._gravity.angle_deg},
+                    "gravity_angle_deg": self._gravity.angle_deg, "yaw_realigned": self._yaw_realigned},
             "state": {n: float(v) for n, v in zip(STATE_NAMES, x, strict=True)},
             "warnings": list(self.warnings),
             "warnings_count": len(self.warnings),
@@ -298,21 +359,30 @@ class Pipeline:
                        f"/tf_static base_link -> {frame}): using the '{self._imu_frame}' mounting")
 
     def _apply(self, stamp: int, role: str, msg: Any, out: list[Estimate]) -> None:
+        """Check and convert one measurement; only a usable one moves the filter's time (predict) and updates."""
         if role == TIME_RESET:
+            self._last_emit_ns = -(2**62)
+            if self._recording is not None and self._t is not None:
+                self._recording.append(self._t, self.core.x, self.core.P)
+                self._recording.new_segment()
             self._t = None
             self._last_gyro = None
             return
-        self._advance(stamp, out)
-        if role == ROLE_JOINT_STATES:
-            ok = self._tracks(stamp, msg)
-        elif role == ROLE_IMU:
-            ok = self._imu(stamp, msg)
-        else:
-            ok = self._twist(msg)
+        try:
+            if role == ROLE_JOINT_STATES:
+                ok = self._tracks(stamp, msg, out)
+            elif role == ROLE_IMU:
+                ok = self._imu(stamp, msg, out)
+            else:
+                ok = self._twist(stamp, msg, out)
+        except (TypeError, ValueError, IndexError, AttributeError, OverflowError):
+            # fields of the wrong kind or size (hand-built messages): checked before any state changes
+            self._reject(role, "malformed")
+            return
         if ok:
             self._applied[role] = self._applied.get(role, 0) + 1
-        if not self._period_ns and role == self.primary_role:
-            self._emit(stamp, out)
+            if not self._period_ns and (role == self.primary_role or stamp - self._last_emit_ns > self._max_gap_ns):
+                self._emit(stamp, out)
 
     def _advance(self, stamp: int, out: list[Estimate]) -> None:
         """Emit the grid estimates before ``stamp`` and predict the filter to it."""
@@ -320,8 +390,6 @@ class Pipeline:
             self._t = stamp
             if self._next_emit is None or self._period_ns == 0 or self._next_emit < stamp:
                 self._next_emit = stamp
-            if self.record and not self._nodes:
-                self._new_node(stamp, np.eye(len(self.core.x)))
             return
         if stamp - self._t > 10 * self.queue.jump_ns:
             self._forward_jumps += 1
@@ -338,20 +406,10 @@ class Pipeline:
         dt = (stamp - self._t) * 1e-9  # type: ignore[operator]
         if dt <= 0.0:
             return
-        if self.record:
-            self._close_node()
+        if self._recording is not None:
+            self._recording.append(self._t, self.core.x, self.core.P)  # type: ignore[arg-type]
         self.core.predict(dt)
         self._t = stamp
-        if self.record:
-            self._new_node(stamp, self.core.F_last.copy())
-
-    def _new_node(self, stamp: int, F: np.ndarray) -> None:
-        self._nodes.append(Node(stamp, self.core.x.copy(), self.core.P.copy(), F))
-
-    def _close_node(self) -> None:
-        node = self._nodes[-1]
-        node.x_post = self.core.x.copy()
-        node.P_post = self.core.P.copy()
 
     def _emit(self, stamp: int, out: list[Estimate]) -> None:
         x = self.core.x
@@ -363,16 +421,18 @@ class Pipeline:
         diag["gyro_bias_sigma"] = math.sqrt(max(P[GYRO_BIAS, GYRO_BIAS], 0.0))
         diag["sigma/yaw_deg"] = math.degrees(math.sqrt(max(P[YAW, YAW], 0.0)))
         diag["imu_yaw_offset_deg"] = math.degrees(float(x[IMU_YAW_OFFSET]))
+        diag["imu_yaw_drift_deg_per_min"] = math.degrees(float(x[IMU_YAW_DRIFT])) * 60.0
         est = Estimate(stamp, float(x[0]), float(x[1]), float(x[2]), x[3:6].copy(), P[:3, :3].copy(),
                        P[3:6, 3:6].copy(), dict(diag))
+        self._last_emit_ns = stamp
         self._estimates += 1
-        if self.record:
-            self._emitted.append((len(self._nodes) - 1, est))
+        if self._recording is not None:
+            self._emitted.append((len(self._recording), est))
         out.append(est)
 
     # --- sensors -----------------------------------------------------------------------------------------
 
-    def _tracks(self, stamp: int, msg: JointState) -> bool:
+    def _tracks(self, stamp: int, msg: JointState, out: list[Estimate]) -> bool:
         if self.A is None:
             self._reject(ROLE_JOINT_STATES, "no_tracks_in_vehicle")
             return False
@@ -381,28 +441,43 @@ class Pipeline:
             if reason != "no_rate_yet":
                 self._reject(ROLE_JOINT_STATES, reason)
             return False
+        self._advance(stamp, out)
         fs = self.settings
+        if fs.zero_velocity_threshold_mps > 0.0 and float(np.max(np.abs(s))) < fs.zero_velocity_threshold_mps:
+            return self._zero_velocity(stamp)
         x = self.core.x
         var = fs.track_speed_sigma_mps**2
         residual_rms = 0.0
+        ro = self._residual_and_omega @ s
+        omega_tracks = float(ro[-1]) if self._tracks_see_rotation else 0.0
         if self._residual_dof > 0:
-            r = self._residual_proj @ s
+            r = ro[:-1]
             rr = float(r @ r) / self._residual_dof
             residual_rms = math.sqrt(rr)
             var += fs.track_residual_gain * max(0.0, rr - fs.track_speed_sigma_mps**2)
-        omega_tracks = float(self._omega_row @ s)
         g = self._last_gyro
-        if g is not None and stamp - g[0] <= _GYRO_FRESH_NS:
-            disagreement = abs(omega_tracks - (g[1] - x[GYRO_BIAS]))
+        gyro_fresh = g is not None and stamp - g[0] <= _GYRO_FRESH_NS
+        if not self._tracks_see_rotation:
+            disagreement = 0.0
+        elif gyro_fresh:
+            disagreement = abs(omega_tracks - (g[1] - x[GYRO_BIAS]))  # type: ignore[index]
         else:
             disagreement = abs(omega_tracks) * abs(1.0 - x[SLIP])
         var += (fs.slip_noise_mps_per_radps * disagreement) ** 2
-        R = np.diag(np.full(s.shape[0], var))
+        R = self._eye_tracks * var
+        if fs.track_rotation_sigma_fraction > 0.0 and gyro_fresh:  # without a gyro they are the best we have
+            # the commanded rotation's share of the track speeds is only as good as the slip model: add its
+            # uncertainty (fraction * omega_cmd)^2 along that one direction
+            R = R + (fs.track_rotation_sigma_fraction * omega_tracks) ** 2 * self._rotation_outer
         nis, ok, y = self.core.update_tracks(s, self.A, R, self._gates[ROLE_JOINT_STATES])
+        y = y.copy()
+        if self._tracks_see_rotation and abs(omega_tracks) < fs.zero_rotation_threshold_radps:
+            self._zero_rotation(stamp)
         diag = self._diag
         for name, value in zip(self._innovation_names, y.tolist(), strict=True):
             diag[name] = value
         diag["nis/tracks"] = nis
+        diag["zero_velocity"] = 0.0
         diag["slip/track_residual_mps"] = residual_rms
         diag["slip/gyro_disagreement_radps"] = float(disagreement)
         diag["slip/track_noise_scale"] = math.sqrt(var) / fs.track_speed_sigma_mps
@@ -411,20 +486,30 @@ class Pipeline:
             diag["gated/tracks"] = float(self._gated["tracks"])
         return ok
 
-    def _imu(self, stamp: int, msg: Imu) -> bool:
+    def _imu(self, stamp: int, msg: Imu, out: list[Estimate]) -> bool:
         fs = self.settings
         self._imu_frame_check(msg.frame_id)
-        rate, var, reason = self.imu.gyro_z(msg)
-        used = False
+        rate, rate_var, reason = self.imu.gyro_z(msg)
         if reason:
             self._reject("imu_gyro", reason)
-        else:
-            if var is None or not fs.use_message_covariance:
-                if var is None:
+        cov = msg.orientation_covariance
+        has_orientation = len(cov) > 0 and cov[0] != -1.0
+        yaw, yaw_var, yaw_reason = 0.0, None, "absent"
+        if has_orientation:
+            yaw, yaw_var, yaw_reason = self.imu.base_yaw(msg)
+            if yaw_reason:
+                self._reject("imu_orientation", yaw_reason)
+        if reason and yaw_reason:
+            return False
+        self._advance(stamp, out)
+        used = False
+        if not reason:
+            if rate_var is None or not fs.use_message_covariance:
+                if rate_var is None:
                     self._covariance_replaced["imu_gyro"] = self._covariance_replaced.get("imu_gyro", 0) + 1
-                var = fs.gyro_sigma_radps**2
+                rate_var = fs.gyro_sigma_radps**2
             self._z1[0] = rate
-            self._R1[0, 0] = var
+            self._R1[0, 0] = rate_var
             nis, ok, _ = self.core.update_linear(self._z1, self._H_gyro, self._R1, self._gates["gyro"])
             self._diag["nis/gyro"] = nis
             if ok:
@@ -439,29 +524,87 @@ class Pipeline:
                     text = self._gravity.add(accel, rate - float(self.core.x[GYRO_BIAS]))
                     if text:
                         self._warn("gravity", text)
-        cov = msg.orientation_covariance
-        if len(cov) == 0 or cov[0] == -1.0:
+        if yaw_reason:
             return used
-        yaw, var, reason = self.imu.base_yaw(msg)
-        if reason:
-            self._reject("imu_orientation", reason)
-            return used
-        if var is None or not fs.use_message_covariance:
-            if var is None:
+        if yaw_var is None or not fs.use_message_covariance:
+            if yaw_var is None:
                 self._covariance_replaced["imu_orientation"] = self._covariance_replaced.get("imu_orientation", 0) + 1
-            var = fs.imu_yaw_sigma_rad**2
+            yaw_var = fs.imu_yaw_sigma_rad**2
         if not self._yaw_aligned:
-            self._align_yaw(yaw, var)
+            self._align_yaw(yaw, yaw_var)
             return True
         self._z1[0] = yaw
-        self._R1[0, 0] = var
+        self._R1[0, 0] = yaw_var
         nis, ok, y = self.core.update_linear(self._z1, self._H_yaw, self._R1, self._gates["imu_yaw"], True)
         self._diag["nis/imu_yaw"] = nis
         self._diag["innovation/imu_yaw"] = float(y[0])
-        if not ok:
-            self._gated["imu_yaw"] += 1
-            self._diag["gated/imu_yaw"] = float(self._gated["imu_yaw"])
-        return used or ok
+        if ok:
+            self._yaw_gated_since = None
+            return True
+        self._gated["imu_yaw"] += 1
+        self._diag["gated/imu_yaw"] = float(self._gated["imu_yaw"])
+        if self._yaw_gated_since is None:
+            self._yaw_gated_since = stamp
+        elif self._realign_ns and stamp - self._yaw_gated_since > self._realign_ns:
+            # rejected for so long that the IMU's world frame, not a disturbance, has moved (or the first
+            # alignment was disturbed): re-anchor psi; the pose keeps the gyro's yaw
+            self._align_yaw(yaw, yaw_var)
+            self._yaw_realigned += 1
+            self._yaw_gated_since = None
+        return used
+
+    def _gyro_sees_rotation(self, stamp: int, gate: float, sigma_radps: float) -> bool:
+        """True when the latest bias-corrected gyro reading says the body turns (beyond ``gate`` sigmas)."""
+        g = self._last_gyro
+        if g is None or stamp - g[0] > _GYRO_FRESH_NS or gate <= 0.0:
+            return False
+        P = self.core.P
+        rate = g[1] - float(self.core.x[GYRO_BIAS])
+        var = self.settings.gyro_sigma_radps**2 + P[GYRO_BIAS, GYRO_BIAS] + sigma_radps**2
+        return rate * rate > gate * var
+
+    def _zero_velocity(self, stamp: int) -> bool:
+        """Every track at rest: the body is at rest (v_x = v_y = omega = 0), which pins the gyro bias.
+
+        Gated against the gyro and the state (``zero_velocity_gate_mahalanobis``): a body moved with its tracks
+        still (pushed, carried) is not forced to rest.
+        """
+        fs = self.settings
+        if self._gyro_sees_rotation(stamp, self._gates["zero_velocity"], fs.zero_velocity_sigma_radps):
+            self._gated["zero_velocity"] += 1
+            self._diag["gated/zero_velocity"] = float(self._gated["zero_velocity"])
+            return False
+        self._R3[0, 0] = self._R3[1, 1] = fs.zero_velocity_sigma_mps**2
+        self._R3[2, 2] = fs.zero_velocity_sigma_radps**2
+        nis, ok, _ = self.core.update_linear(self._zero3, self._H_twist, self._R3, self._gates["zero_velocity"])
+        self._diag["nis/zero_velocity"] = nis
+        if ok:
+            self._zero_velocity_updates += 1
+            self._diag["zero_velocity"] = 1.0
+        else:  # the tracks stand still but the body moves (pushed, carried): the gyro and the model win
+            self._gated["zero_velocity"] += 1
+            self._diag["gated/zero_velocity"] = float(self._gated["zero_velocity"])
+        return ok
+
+    def _zero_rotation(self, stamp: int) -> None:
+        """The tracks command no rotation: without a rotation command the body does not yaw (omega = 0).
+
+        Gated against the gyro (``zero_rotation_gate_mahalanobis``), so a real rotation it sees (a push) wins.
+        """
+        fs = self.settings
+        if self._gyro_sees_rotation(stamp, self._gates["zero_rotation"], fs.zero_rotation_sigma_radps):
+            self._gated["zero_rotation"] += 1
+            self._diag["gated/zero_rotation"] = float(self._gated["zero_rotation"])
+            return
+        self._z1[0] = 0.0
+        self._R1[0, 0] = fs.zero_rotation_sigma_radps**2
+        nis, ok, _ = self.core.update_linear(self._z1, self._H_omega, self._R1, self._gates["zero_rotation"])
+        self._diag["nis/zero_rotation"] = nis
+        if ok:
+            self._zero_rotation_updates += 1
+        else:
+            self._gated["zero_rotation"] += 1
+            self._diag["gated/zero_rotation"] = float(self._gated["zero_rotation"])
 
     def _align_yaw(self, yaw: float, var: float) -> None:
         """Relative mode: psi = z - yaw at the first valid orientation, with its exact covariance.
@@ -478,12 +621,13 @@ class Pipeline:
         self.core.changed()
         self._yaw_aligned = True
 
-    def _twist(self, msg: Odometry) -> bool:
+    def _twist(self, stamp: int, msg: Odometry, out: list[Estimate]) -> bool:
         fs = self.settings
         z, variances, reason = decode_twist(msg)
         if z is None:
             self._reject(ROLE_WHEEL_ODOM, reason)
             return False
+        self._advance(stamp, out)
         configured = (fs.wheel_odom_linear_sigma_mps**2, fs.wheel_odom_linear_sigma_mps**2,
                       fs.wheel_odom_angular_sigma_radps**2)
         if any(v is None for v in variances):
