@@ -161,3 +161,20 @@ def test_smooth_writes_the_smoothed_trajectory_and_keeps_the_filtered_one(tmp_pa
     assert counts["/omnifuse/odom"] == counts["/omnifuse/odom_filtered"] == counts["/tf"] == summary["estimates"]
     evaluated = ok("evaluate", str(out))
     assert evaluated["metrics"]["ate_rmse_m"] == pytest.approx(smoothed["ate_rmse_m"])
+
+
+def test_the_shipped_sample_replays_with_metrics_and_opens_in_rosbags(tmp_path):
+    from support import REPO
+
+    sample = REPO / "datasets" / "samples" / "circle.mcap"
+    out = tmp_path / "circle-estimate.mcap"
+    summary = ok("replay", str(sample), "-o", str(out), "--quiet")
+    assert summary["metrics"]["path_length_m"] > 1.0
+    assert summary["metrics"]["final_error_percent"] < 5.0
+    with Reader(out) as reader:
+        topics = {c.topic: c.msgtype for c in reader.connections}
+    assert topics == {"/omnifuse/odom": "nav_msgs/msg/Odometry", "/tf": "tf2_msgs/msg/TFMessage",
+                      "/ground_truth/odom": "nav_msgs/msg/Odometry"}
+    png = tmp_path / "circle.png"
+    ok("evaluate", str(out), "--plot", str(png))
+    assert png.stat().st_size > 20_000
