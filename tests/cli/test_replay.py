@@ -178,3 +178,18 @@ def test_the_shipped_sample_replays_with_metrics_and_opens_in_rosbags(tmp_path):
     png = tmp_path / "circle.png"
     ok("evaluate", str(out), "--plot", str(png))
     assert png.stat().st_size > 20_000
+
+
+def test_rrd_writes_a_rerun_recording_or_says_what_is_missing(motion_log, tmp_path):
+    import importlib.util
+
+    rrd = tmp_path / "replay.rrd"
+    if importlib.util.find_spec("omnifuse.viz") is None:   # before the viz layer is part of this build
+        assert "--rrd needs Rerun" in fails("replay", str(motion_log), "--rrd", str(rrd))
+        return
+    summary = ok("replay", str(motion_log), "--rrd", str(rrd), "--quiet")
+    assert summary["rrd"] == str(rrd)
+    from rerun.chunk import RrdReader
+
+    entities = {chunk.entity_path for chunk in RrdReader(str(rrd)).stream()}
+    assert len(entities) > 3
