@@ -116,6 +116,7 @@ def child(name: str, path: str) -> None:
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})   # one core
     rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     start = time.perf_counter()
+    cpu_start = time.process_time()
     stdout = sys.stdout
     sys.stdout = open(os.devnull, "w")  # noqa: SIM115 (replay prints its JSON summary)
     try:
@@ -124,8 +125,10 @@ def child(name: str, path: str) -> None:
         sys.stdout.close()
         sys.stdout = stdout
     wall = time.perf_counter() - start
+    cpu = time.process_time() - cpu_start
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    print(json.dumps({"count": count, "wall_s": wall, "peak_rss_kb": peak, "rss_after_imports_kb": rss_before}))
+    print(json.dumps({"count": count, "wall_s": wall, "cpu_s": cpu, "peak_rss_kb": peak,
+                      "rss_after_imports_kb": rss_before}))
 
 
 def run_child(name: str, path: Path) -> dict:
@@ -176,25 +179,26 @@ def report(results: dict[float, dict[str, dict]], lengths: list[float]) -> None:
     main_len = lengths[0]
     messages = int(main_len * 60 * (IMU_HZ + JOINT_HZ))
     rows = results[main_len]
-    base = rows["mcap-ros2 decode"]["wall_s"]
-    decode = rows["omnifuse decode"]["wall_s"]
+    base = rows["mcap-ros2 decode"]["cpu_s"]
+    decode = rows["omnifuse decode"]["cpu_s"]
     print(f"\nreplay benchmark: {main_len:g}-minute log, {messages:,} messages (IMU {IMU_HZ} Hz, joint states "
-          f"{JOINT_HZ} Hz), one core\n")
-    header = f"| {'measure':<18} | {'wall s':>7} | {'messages/s':>11} | {'x real time':>11} | {'vs mcap-ros2':>12} | " \
-             f"{'vs omnifuse decode':>18} | {'peak RSS MB':>11} |"
+          f"{JOINT_HZ} Hz), one core; rates from CPU time (the machine is shared: wall time shown too)\n")
+    header = (f"| {'measure':<18} | {'CPU s':>6} | {'wall s':>6} | {'messages/s':>10} | {'x real time':>11} | "
+              f"{'vs mcap-ros2':>12} | {'vs omnifuse decode':>18} | {'peak RSS MB':>11} |")
     for minutes in lengths[1:]:
         header += f" {'peak RSS MB (' + format(minutes, 'g') + ' min)':>22} |"
     print(header)
     print("|" + "|".join("-" * (len(c)) for c in header.split("|")[1:-1]) + "|")
     for name, row in rows.items():
-        wall = row["wall_s"]
-        line = (f"| {name:<18} | {wall:7.2f} | {messages / wall:11,.0f} | {main_len * 60 / wall:11,.0f} | "
-                f"{base / wall:11.2f}x | {wall / decode:17.2f}x | {row['peak_rss_kb'] / 1024:11.1f} |")
+        cpu = row["cpu_s"]
+        line = (f"| {name:<18} | {cpu:6.2f} | {row['wall_s']:6.2f} | {messages / cpu:10,.0f} | "
+                f"{main_len * 60 / cpu:11,.0f} | {base / cpu:11.2f}x | {cpu / decode:17.2f}x | "
+                f"{row['peak_rss_kb'] / 1024:11.1f} |")
         for minutes in lengths[1:]:
             line += f" {results[minutes][name]['peak_rss_kb'] / 1024:22.1f} |"
         print(line)
     print("\n'vs mcap-ros2': speed-up over mcap-ros2-support's decoding; 'vs omnifuse decode': time relative to "
-          "omnifuse's own decoding (target <= 2x for replay); real time = log duration / wall time (target >= 100x).")
+          "omnifuse's own decoding (target <= 2x for replay); real time = log duration / CPU time (target >= 100x).")
 
 
 if __name__ == "__main__":
