@@ -118,6 +118,9 @@ class Context:
     base_frame_id: str = "base_link"
 
 
+DEFAULT_CONTEXT = Context()
+
+
 @dataclass(frozen=True, slots=True)
 class Datagram:
     """A decoded datagram: its header fields, the role and the message (an :class:`Estimate` for type 4)."""
@@ -163,7 +166,7 @@ def _diag(cov: tuple[float, ...], n: int) -> list[float]:
     return [cov[i * n + i] for i in range(n)]
 
 
-def encode_joint_state(msg: JointState, seq: int, ctx: Context = Context()) -> bytes:
+def encode_joint_state(msg: JointState, seq: int, ctx: Context = DEFAULT_CONTEXT) -> bytes:
     """Type 1. Uses the compact index form when ``msg.name`` is exactly ``ctx.joint_names``."""
     n = len(msg.name)
     if not 0 < n <= MAX_JOINTS:
@@ -182,7 +185,7 @@ def encode_joint_state(msg: JointState, seq: int, ctx: Context = Context()) -> b
     return _header(TYPE_JOINT_STATE, seq, msg.stamp_ns, flags, frames + body)
 
 
-def encode_imu(msg: Imu, seq: int, ctx: Context = Context()) -> bytes:
+def encode_imu(msg: Imu, seq: int, ctx: Context = DEFAULT_CONTEXT) -> bytes:
     """Type 2. Diagonal covariances unless one of the three has off-diagonal terms."""
     flags, frames = _frames((msg.frame_id,), (ctx.imu_frame_id,))
     covs = (msg.orientation_covariance, msg.angular_velocity_covariance, msg.linear_acceleration_covariance)
@@ -200,7 +203,7 @@ def encode_imu(msg: Imu, seq: int, ctx: Context = Context()) -> bytes:
     return _header(TYPE_IMU, seq, msg.stamp_ns, flags, frames + body)
 
 
-def encode_wheel_twist(msg: Odometry, seq: int, ctx: Context = Context()) -> bytes:
+def encode_wheel_twist(msg: Odometry, seq: int, ctx: Context = DEFAULT_CONTEXT) -> bytes:
     """Type 3: the twist of an Odometry and its covariance (the pose is not sent: the pipeline uses the twist)."""
     flags, frames = _frames((msg.frame_id, msg.child_frame_id), (ctx.odom_frame_id, ctx.base_frame_id))
     if _is_diagonal(msg.twist_covariance, 6):
@@ -219,7 +222,7 @@ def encode_estimate(estimate: Estimate, seq: int) -> bytes:
     return _header(TYPE_ESTIMATE, seq, estimate.stamp_ns, 0, _ESTIMATE.pack(*values))
 
 
-def encode(role: str, msg: JointState | Imu | Odometry | Estimate, seq: int, ctx: Context = Context()) -> bytes:
+def encode(role: str, msg: JointState | Imu | Odometry | Estimate, seq: int, ctx: Context = DEFAULT_CONTEXT) -> bytes:
     """Encode a message of one of the roles in :data:`TYPE_OF_ROLE`."""
     if role == ROLE_JOINT_STATES and isinstance(msg, JointState):
         return encode_joint_state(msg, seq, ctx)
@@ -290,7 +293,7 @@ def _full(diag: tuple[float, ...] | list[float], n: int) -> tuple[float, ...]:
     return tuple(out)
 
 
-def decode(data: bytes, ctx: Context = Context()) -> Datagram:
+def decode(data: bytes, ctx: Context = DEFAULT_CONTEXT) -> Datagram:
     """Decode one datagram; raises :class:`DatagramError` (and nothing else) for anything invalid."""
     if len(data) > MAX_DATAGRAM:
         raise DatagramError("oversized", f"{len(data)} bytes > {MAX_DATAGRAM}")

@@ -1,0 +1,238 @@
+"""A runner sink that draws a run in Rerun: trajectories, the posed vehicle, its covariance, and time series.
+
+Used by ``omnifuse replay --rrd/--connect``, ``omnifuse view`` and ``omnifuse live --connect``. Everything sits
+on one timeline, ``stamp``, the sensors' measurement time. Data is buffered and sent in columns
+(``send_columns``: about 0.5 us per row against about 78 us per ``log`` call, FACTS.md), in batches of
+``batch_rows`` rows, and at least every ``flush_interval_s`` of wall time when one is set (live).
+
+Entities (all SI; the 3D view in ``odom``)::
+
+    /world/estimate                 Transform3D per estimate (base_link in odom)
+    /world/estimate/body, /tracks   the drawn vehicle (static boxes, omnifuse.viz.shapes)
+    /world/truth                    Transform3D per ground-truth message, with /world/truth/body
+    /world/covariance               2-sigma ellipse of the position covariance (at most covariance_rate_hz)
+    /world/paths/estimate, /truth   the trajectories so far (static line strips, thinned to path_step_m)
+    /plots/track_speed/<track>/measured, /implied   s_n from the encoders vs A @ (v_x, v_y, omega)
+    /plots/gyro/x|y|z               IMU angular velocity [rad/s]
+    /plots/yaw/estimate, /imu       yaw [rad]; the IMU's yaw aligned to the estimate at its first reading
+    /plots/twist/v_x|v_y|omega      the estimated body twist
+    /plots/diagnostics/<name>       every scalar in Estimate.diagnostics (innovations, gating, slip)
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from omnifuse.errors import OmnifuseError
+from omnifuse.estimator import Estimate
+from omnifuse.geometry import quat_conjugate, quat_from_rpy, quat_multiply, wrap_angle, yaw_from_quat, yaw_quat
+from omnifuse.kinematics import constraint_matrix, motor_rates_to_track_speeds
+from omnifuse.messages import ROLE_GROUND_TRUTH, ROLE_IMU, ROLE_JOINT_STATES, Imu, JointState, Message, Odometry
+from omnifuse.vehicle import Vehicle
+from omnifuse.viz.shapes import covariance_ellipse, vehicle_boxes
+
+TIMELINE = "stamp"
+ESTIMATE_COLOR = (40, 140, 255)
+TRUTH_COLOR = (60, 200, 90)
+
+
+def blueprint(vehicle: Vehicle) -> rrb.Blueprint:
+    """3D view on the left; track speeds, yaw, gyro, twist and diagnostics stacked on the right."""
+    plots = [rrb.TimeSeriesView(origin="/plots/yaw", name="yaw"),
+             rrb.TimeSeriesView(origin="/plots/twist", name="body twist"),
+             rrb.TimeSeriesView(origin="/plots/gyro", name="gyro"),
+             rrb.TimeSeriesView(origin="/plots/diagnostics", name="diagnostics")]
+    if vehicle.tracks:
+        plots.insert(0, rrb.TimeSeriesView(origin="/plots/track_speed", name="track speeds: measured vs implied"))
+    return rrb.Blueprint(
+        rrb.Horizontal(rrb.Spatial3DView(origin="/world", name="odom"), rrb.Vertical(*plots), column_shares=[3, 2]),
+        collapse_panels=True,
+    )
+
+
+class RerunSink:
+    """Sink for :func:`omnifuse.runner.run`: ``on_input``, ``on_estimate``, ``flush``, ``close``.
+
+    ``rrd_path`` writes a recording file, ``connect_url`` streams to a viewer (``rerun+http://HOST:PORT/proxy``);
+    either or both.
+    """
+
+    def __init__(self, vehicle: Vehicle, *, rrd_path: str | Path | None = None, connect_url: str | None = None,
+                 recording_name: str = "omnifuse", batch_rows: int = 20000, flush_interval_s: float | None = None,
+                 covariance_rate_hz: float = 10.0, path_step_m: float = 0.01) -> None:
+        if rrd_path is None and connect_url is None:
+            raise OmnifuseError("Rerun output needs --rrd PATH or --connect URL")
+        os.environ.setdefault("RERUN_ANALYTICS", "0")
+        self.vehicle = vehicle
+        self.batch_rows = batch_rows
+        self.flush_interval_s = flush_interval_s
+        self.covariance_period_ns = int(1e9 / covariance_rate_hz) if covariance_rate_hz > 0 else 0
+        self.path_step_m = path_step_m
+        self.rec = rr.RecordingStream("omnifuse", recording_id=f"{recording_name}-{time.time_ns()}")
+        sinks: list[Any] = []
+        if rrd_path is not None:
+            Path(rrd_path).parent.mkdir(parents=True, exist_ok=True)
+            sinks.append(rr.FileSink(str(rrd_path)))
+        if connect_url is not None:
+            if not connect_url.startswith(("rerun://", "rerun+http://", "rerun+https://")):
+                raise OmnifuseError(f"--connect {connect_url!r}: expected rerun+http://HOST:PORT/proxy")
+            sinks.append(rr.GrpcSink(connect_url))
+        rr.set_sinks(*sinks, recording=self.rec)
+        self.rec.send_blueprint(blueprint(vehicle))
+        self._log_static()
+        self._track_index = {name: i for i, name in enumerate(vehicle.track_names)}
+        self._a = constraint_matrix(vehicle) if vehicle.tracks else None
+        mount = vehicle.imu.rotation_rpy_deg if vehicle.imu else (0.0, 0.0, 0.0)
+        self._mount_conj = quat_conjugate(quat_from_rpy(*(math.radians(a) for a in mount)))
+        self._imu_yaw_offset: float | None = None
+        self._last_yaw = 0.0
+        self._scalars: dict[str, tuple[list[int], list[float]]] = defaultdict(lambda: ([], []))
+        self._poses: dict[str, tuple[list[int], list[tuple[float, float, float]], list[tuple[float, ...]]]] = \
+            defaultdict(lambda: ([], [], []))
+        self._ellipses: tuple[list[int], list[np.ndarray]] = ([], [])
+        self._last_ellipse_ns: int | None = None
+        self._paths: dict[str, list[tuple[float, float, float]]] = {"estimate": [], "truth": []}
+        self._paths_dirty = False
+        self._rows = 0
+        self._last_flush = time.monotonic()
+        self.rows_sent = 0
+        self.estimates = 0
+
+    # ----------------------------------------------------------------------------------------------------------
+    def _log_static(self) -> None:
+        body, tracks = vehicle_boxes(self.vehicle)
+        log = self.rec.log
+        log("/world/estimate/body", rr.Boxes3D(centers=body.centers, half_sizes=body.half_sizes,
+                                               labels=list(body.labels), colors=[ESTIMATE_COLOR]), static=True)
+        if len(tracks.labels):
+            log("/world/estimate/tracks", rr.Boxes3D(centers=tracks.centers, half_sizes=tracks.half_sizes,
+                                                     labels=list(tracks.labels), colors=[(70, 70, 70)],
+                                                     fill_mode="solid"), static=True)
+        log("/world/truth/body", rr.Boxes3D(centers=body.centers, half_sizes=body.half_sizes,
+                                            colors=[TRUTH_COLOR]), static=True)
+        for name in self.vehicle.track_names:
+            log(f"/plots/track_speed/{name}/measured", rr.SeriesLines(names=f"{name} measured"), static=True)
+            log(f"/plots/track_speed/{name}/implied", rr.SeriesLines(names=f"{name} implied"), static=True)
+        log("/plots/yaw/estimate", rr.SeriesLines(names="estimate", colors=[ESTIMATE_COLOR]), static=True)
+        log("/plots/yaw/imu", rr.SeriesLines(names="IMU (aligned)", colors=[(230, 120, 30)]), static=True)
+
+    def _scalar(self, path: str, stamp_ns: int, value: float) -> None:
+        stamps, values = self._scalars[path]
+        stamps.append(stamp_ns)
+        values.append(float(value))
+        self._rows += 1
+
+    def _pose(self, entity: str, stamp_ns: int, position: tuple[float, float, float],
+              quat: tuple[float, ...]) -> None:
+        stamps, positions, quats = self._poses[entity]
+        stamps.append(stamp_ns)
+        positions.append(position)
+        quats.append(quat)
+        path = self._paths[entity.rsplit("/", 1)[-1]]
+        if not path or math.dist(path[-1], position) >= self.path_step_m:
+            path.append(position)
+            self._paths_dirty = True
+        self._rows += 1
+
+    # ----------------------------------------------------------------------------------------------------------
+    def on_input(self, role: str, msg: Message) -> None:
+        if role == ROLE_JOINT_STATES and isinstance(msg, JointState) and msg.velocity:
+            rates = dict(zip(msg.name, msg.velocity, strict=False))
+            if all(name in rates for name in self._track_index):
+                speeds = motor_rates_to_track_speeds([rates[n] for n in self._track_index], self.vehicle)
+                for name, speed in zip(self._track_index, speeds, strict=True):
+                    self._scalar(f"/plots/track_speed/{name}/measured", msg.stamp_ns, speed)
+        elif role == ROLE_IMU and isinstance(msg, Imu):
+            for axis, value in zip("xyz", msg.angular_velocity, strict=True):
+                self._scalar(f"/plots/gyro/{axis}", msg.stamp_ns, value)
+            if msg.has_orientation:
+                yaw = yaw_from_quat(quat_multiply(msg.orientation, self._mount_conj))
+                if self._imu_yaw_offset is None:
+                    self._imu_yaw_offset = self._last_yaw - yaw
+                self._scalar("/plots/yaw/imu", msg.stamp_ns, wrap_angle(yaw + self._imu_yaw_offset))
+        elif role == ROLE_GROUND_TRUTH and isinstance(msg, Odometry):
+            self._pose("/world/truth", msg.stamp_ns, msg.position, msg.orientation)
+        self._maybe_flush()
+
+    def on_estimate(self, estimate: Estimate) -> None:
+        t = estimate.stamp_ns
+        self.estimates += 1
+        self._last_yaw = estimate.yaw
+        self._pose("/world/estimate", t, (estimate.x, estimate.y, 0.0), yaw_quat(estimate.yaw))
+        twist = np.asarray(estimate.twist, float)
+        for name, value in zip(("v_x", "v_y", "omega"), twist, strict=True):
+            self._scalar(f"/plots/twist/{name}", t, value)
+        self._scalar("/plots/yaw/estimate", t, estimate.yaw)
+        if self._a is not None:
+            for name, speed in zip(self.vehicle.track_names, self._a @ twist, strict=True):
+                self._scalar(f"/plots/track_speed/{name}/implied", t, speed)
+        for name, value in estimate.diagnostics.items():
+            if isinstance(value, int | float) and math.isfinite(value):
+                self._scalar(f"/plots/diagnostics/{name}", t, value)
+        if self._last_ellipse_ns is None or t - self._last_ellipse_ns >= self.covariance_period_ns:
+            self._last_ellipse_ns = t
+            self._ellipses[0].append(t)
+            self._ellipses[1].append(covariance_ellipse(estimate.x, estimate.y,
+                                                        np.asarray(estimate.pose_covariance)[:2, :2]))
+            self._rows += 1
+        self._maybe_flush()
+
+    # ----------------------------------------------------------------------------------------------------------
+    def _maybe_flush(self) -> None:
+        if self._rows >= self.batch_rows or (
+                self.flush_interval_s is not None and self._rows
+                and time.monotonic() - self._last_flush >= self.flush_interval_s):
+            self.flush()
+
+    @staticmethod
+    def _times(stamps: list[int]) -> list[rr.TimeColumn]:
+        return [rr.TimeColumn(TIMELINE, timestamp=np.asarray(stamps, dtype=np.int64).astype("datetime64[ns]"))]
+
+    def flush(self) -> None:
+        """Send everything buffered, in columns (one ``send_columns`` per entity)."""
+        send = self.rec.send_columns
+        for path, (stamps, values) in self._scalars.items():
+            if stamps:
+                send(path, indexes=self._times(stamps), columns=rr.Scalars.columns(scalars=np.asarray(values)))
+                self.rows_sent += len(stamps)
+                stamps.clear()
+                values.clear()
+        for entity, (stamps, positions, quats) in self._poses.items():
+            if stamps:
+                send(entity, indexes=self._times(stamps),
+                     columns=rr.Transform3D.columns(translation=np.asarray(positions), quaternion=np.asarray(quats)))
+                self.rows_sent += len(stamps)
+                for buf in (stamps, positions, quats):
+                    buf.clear()
+        stamps, strips = self._ellipses
+        if stamps:
+            send("/world/covariance", indexes=self._times(stamps),
+                 columns=rr.LineStrips3D.columns(strips=strips, colors=[ESTIMATE_COLOR] * len(strips)))
+            self.rows_sent += len(stamps)
+            stamps.clear()
+            strips.clear()
+        if self._paths_dirty:
+            for name, color in (("estimate", ESTIMATE_COLOR), ("truth", TRUTH_COLOR)):
+                if len(self._paths[name]) > 1:
+                    self.rec.log(f"/world/paths/{name}", rr.LineStrips3D([self._paths[name]], colors=[color],
+                                                                         radii=[0.004]), static=True)
+            self._paths_dirty = False
+        self._rows = 0
+        self._last_flush = time.monotonic()
+
+    def close(self) -> None:
+        self.flush()
+        self.rec.flush()
+        self.rec.disconnect()
+
+    def counts(self) -> dict[str, Any]:
+        return {"estimates": self.estimates, "rows_sent": self.rows_sent}

@@ -1,0 +1,128 @@
+"""The UDP receiver and the bounded live source, over real sockets on 127.0.0.1."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from omnifuse.errors import OmnifuseError
+from omnifuse.estimator import Estimate
+from omnifuse.live import datagram as dg
+from omnifuse.live.receiver import UdpReceiver, parse_udp_url
+from omnifuse.live.sender import DatagramSender, UdpEstimateSink, stream
+from omnifuse.live.source import LiveSource
+from omnifuse.messages import ROLE_GROUND_TRUTH, ROLE_JOINT_STATES, JointState
+
+NAMES = ("track_1", "track_2", "track_3", "track_4")
+CTX = dg.Context(joint_names=NAMES)
+
+
+def _joint(i: int) -> JointState:
+    return JointState(1_000_000 + i * 5_000_000, NAMES, (), (float(i), 2.0, -3.0, 4.0))
+
+
+def _wait(predicate, timeout: float = 5.0) -> None:
+    end = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > end:
+            raise AssertionError("timed out")
+        time.sleep(0.01)
+
+
+def test_messages_arrive_in_order_and_bad_datagrams_are_counted() -> None:
+    source = LiveSource(64, max_idle_s=0.5)
+    receiver = UdpReceiver("127.0.0.1", 0, source, CTX).start()
+    sender = DatagramSender(*receiver.address, CTX)
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for i in range(20):
+            sender.send(ROLE_JOINT_STATES, _joint(i))
+        raw.sendto(b"garbage", receiver.address)
+        raw.sendto(b"OF\x01\x01" + bytes(40), receiver.address)
+        raw.sendto(b"\x00" * 3000, receiver.address)
+        _wait(lambda: receiver.datagrams == 23)
+        got = list(source)
+    finally:
+        receiver.stop()
+        sender.close()
+        raw.close()
+    assert [m for _, m in got] == [_joint(i) for i in range(20)]
+    counts = receiver.counts()
+    assert counts["decoded"] == {ROLE_JOINT_STATES: 20}
+    assert counts["invalid"] == {"malformed": 2, "oversized": 1}
+    assert counts["seq_gaps"] == 0
+    assert source.stop_reason == "idle"
+
+
+def test_a_full_queue_drops_and_counts_instead_of_growing() -> None:
+    source = LiveSource(8, max_idle_s=0.3)
+    receiver = UdpReceiver("127.0.0.1", 0, source, CTX).start()
+    sender = DatagramSender(*receiver.address, CTX)
+    try:
+        summary = stream(((ROLE_JOINT_STATES, _joint(i)) for i in range(200)), sender, rate=None, max_rate_hz=20000)
+        _wait(lambda: receiver.datagrams + receiver.seq_gaps >= 200)
+        delivered = list(source)  # nobody consumed while sending: only the first 8 fit
+    finally:
+        receiver.stop()
+        sender.close()
+    assert summary["sent_total"] == 200
+    assert len(delivered) == 8
+    assert source.max_queue_depth == 8
+    assert source.dropped_queue_full == receiver.datagrams - 8 > 0
+
+
+def test_seq_gaps_are_counted() -> None:
+    source = LiveSource(64)
+    receiver = UdpReceiver("127.0.0.1", 0, source, CTX)
+    for seq in (0, 1, 5, 3, 6):
+        receiver.handle(dg.encode_joint_state(_joint(seq), seq, CTX), ("peer", 1), 0.0)
+    assert (receiver.seq_gaps, receiver.seq_out_of_order) == (3, 1)
+    receiver.stop()
+
+
+def test_python_api_push_and_close_from_another_thread() -> None:
+    source = LiveSource(16)
+    received: list[str] = []
+
+    def consume() -> None:
+        received.extend(role for role, _ in source)
+
+    thread = threading.Thread(target=consume)
+    thread.start()
+    for i in range(10):
+        assert source.push(ROLE_JOINT_STATES, _joint(i))
+    source.close()
+    thread.join(5)
+    assert received == [ROLE_JOINT_STATES] * 10
+    assert not source.push(ROLE_JOINT_STATES, _joint(11))
+
+
+def test_non_loopback_bind_needs_explicit_permission() -> None:
+    with pytest.raises(OmnifuseError, match="--bind-any"):
+        UdpReceiver("0.0.0.0", 0, LiveSource(), CTX)
+
+
+@pytest.mark.parametrize("url", ["127.0.0.1:5", "tcp://h:5", "udp://h", "udp://h:99999", "udp://:5"])
+def test_bad_urls_are_one_line_errors(url: str) -> None:
+    with pytest.raises(OmnifuseError, match="udp://HOST:PORT"):
+        parse_udp_url(url, "--listen")
+
+
+def test_estimate_sink_sends_decodable_estimates_and_stream_skips_truth() -> None:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(2)
+    sink = UdpEstimateSink(*sock.getsockname())
+    est = Estimate(42, 1.0, 2.0, 0.5, np.array([0.1, 0.2, 0.3]), np.eye(3), np.eye(3) * 2)
+    sink.on_estimate(est)
+    out = dg.decode(sock.recv(2048)).message
+    sink.close()
+    sock.close()
+    assert isinstance(out, Estimate)
+    assert (out.stamp_ns, out.x, out.yaw) == (42, 1.0, 0.5)
+    summary = stream([(ROLE_GROUND_TRUTH, _joint(0))], DatagramSender("127.0.0.1", 9, CTX))
+    assert summary["skipped"] == {ROLE_GROUND_TRUTH: 1}

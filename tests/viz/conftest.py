@@ -1,0 +1,55 @@
+"""Fixtures for the Rerun tests: analytics off, and a short drive of the paper's vehicle built from kinematics."""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import pytest
+
+from omnifuse.geometry import quat_from_rpy
+from omnifuse.kinematics import inverse, track_speeds_to_motor_rates
+from omnifuse.messages import (
+    ROLE_GROUND_TRUTH,
+    ROLE_IMU,
+    ROLE_JOINT_STATES,
+    ZERO9,
+    ZERO36,
+    Imu,
+    JointState,
+    Message,
+    Odometry,
+)
+from omnifuse.vehicle import Vehicle, load_vehicle
+
+REPO = Path(__file__).resolve().parents[2]
+os.environ["RERUN_ANALYTICS"] = "0"
+os.environ["CI"] = os.environ.get("CI", "1")  # rerun-sdk 0.41 turns analytics off when CI is set
+
+
+@pytest.fixture(scope="session")
+def vehicle() -> Vehicle:
+    return load_vehicle(REPO / "datasets/vehicles/paper-omnitrack.toml")
+
+
+def drive(vehicle: Vehicle, seconds: float = 2.0, rate_hz: int = 100) -> list[tuple[str, Message]]:
+    """Joint states and IMU at ``rate_hz`` and truth at half that, for a constant (0.2, 0.1, 0.3) twist."""
+    twist = (0.2, 0.1, 0.3)
+    rates = track_speeds_to_motor_rates(inverse(vehicle, *twist), vehicle).tolist()
+    out: list[tuple[str, Message]] = []
+    x = y = yaw = 0.0
+    dt = 1.0 / rate_hz
+    for i in range(int(seconds * rate_hz)):
+        t = 1_000_000_000 + i * int(1e9 * dt)
+        out.append((ROLE_JOINT_STATES, JointState(t, vehicle.track_names, (), tuple(rates))))
+        out.append((ROLE_IMU, Imu(t, "base_link", quat_from_rpy(0, 0, yaw + 1.0), ZERO9, (0.0, 0.0, twist[2]),
+                                  ZERO9, (0.0, 0.0, 9.81), ZERO9)))
+        if i % 2 == 0:
+            out.append((ROLE_GROUND_TRUTH, Odometry(t, "odom", "base_link", (x, y, 0.0), quat_from_rpy(0, 0, yaw),
+                                                    ZERO36, (twist[0], twist[1], 0.0), (0, 0, twist[2]), ZERO36)))
+        c, s = math.cos(yaw), math.sin(yaw)
+        x += dt * (c * twist[0] - s * twist[1])
+        y += dt * (s * twist[0] + c * twist[1])
+        yaw += dt * twist[2]
+    return out

@@ -1,0 +1,147 @@
+"""The Rerun sink: a recording read back has the expected entities, the stamp timeline and the row counts."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import drive
+from rerun.chunk import RrdReader
+
+from omnifuse.estimator import Pipeline
+from omnifuse.messages import ROLE_GROUND_TRUTH, ROLE_IMU, ROLE_JOINT_STATES
+from omnifuse.vehicle import Vehicle
+from omnifuse.viz.rerun_sink import TIMELINE, RerunSink
+from omnifuse.viz.shapes import covariance_ellipse, vehicle_boxes
+
+
+def _run(sink: RerunSink, vehicle: Vehicle, messages) -> int:
+    pipeline = Pipeline(vehicle)
+    n = 0
+    for role, msg in messages:
+        sink.on_input(role, msg)
+        for est in pipeline.push(role, msg):
+            est.diagnostics["innovation_gyro"] = 0.01 * n
+            sink.on_estimate(est)
+            n += 1
+    sink.close()
+    return n
+
+
+def _read(path: Path) -> tuple[Counter, dict[str, set[str]], set[str]]:
+    """Temporal rows per entity, the timelines per entity, and the entities with static data."""
+    rows: Counter = Counter()
+    timelines: dict[str, set[str]] = {}
+    static: set[str] = set()
+    for chunk in RrdReader(str(path)).stream():
+        if chunk.is_static:
+            static.add(chunk.entity_path)
+            continue
+        rows[chunk.entity_path] += chunk.num_rows
+        timelines.setdefault(chunk.entity_path, set()).update(chunk.timeline_names)
+    return rows, timelines, static
+
+
+def test_recording_holds_trajectories_vehicle_and_series(tmp_path: Path, vehicle: Vehicle) -> None:
+    messages = drive(vehicle, seconds=3.0)
+    out = tmp_path / "run.rrd"
+    n_est = _run(RerunSink(vehicle, rrd_path=out, batch_rows=1000), vehicle, messages)
+    roles = Counter(role for role, _ in messages)
+    rows, timelines, static = _read(out)
+    assert n_est == roles[ROLE_JOINT_STATES] == 300
+    for entity, expected in {
+        "/world/estimate": n_est, "/world/truth": roles[ROLE_GROUND_TRUTH],
+        "/plots/track_speed/track_1/implied": n_est, "/plots/track_speed/track_4/measured": n_est,
+        "/plots/gyro/z": roles[ROLE_IMU], "/plots/yaw/imu": roles[ROLE_IMU], "/plots/yaw/estimate": n_est,
+        "/plots/twist/omega": n_est, "/plots/diagnostics/innovation_gyro": n_est,
+        "/world/covariance": 30,  # 10 Hz of 3 s
+    }.items():
+        assert rows[entity] == expected, entity
+        assert timelines[entity] == {TIMELINE}, entity  # sensor stamps only, no wall-clock timeline
+    assert {"/world/estimate/body", "/world/estimate/tracks", "/world/paths/estimate", "/world/paths/truth",
+            "/plots/yaw/imu"} <= static
+
+
+def test_implied_track_speeds_match_the_measured_ones_for_a_clean_drive(tmp_path: Path, vehicle: Vehicle) -> None:
+    out = tmp_path / "run.rrd"
+    _run(RerunSink(vehicle, rrd_path=out), vehicle, drive(vehicle, seconds=1.0))
+    series: dict[str, list[float]] = {}
+    for chunk in RrdReader(str(out)).stream():
+        if chunk.entity_path.startswith("/plots/track_speed/track_2/") and not chunk.is_static:
+            batch = chunk.to_record_batch()
+            col = next(name for name in batch.schema.names if name.endswith("scalars"))
+            series.setdefault(chunk.entity_path, []).extend(v[0] for v in batch.column(col).to_pylist())
+    measured = series["/plots/track_speed/track_2/measured"]
+    implied = series["/plots/track_speed/track_2/implied"]
+    assert len(measured) == len(implied) == 100
+    np.testing.assert_allclose(implied, measured, atol=1e-9)
+
+
+def test_vehicle_drawing_and_ellipse(vehicle: Vehicle) -> None:
+    body, tracks = vehicle_boxes(vehicle)
+    assert tracks.labels == vehicle.track_names
+    np.testing.assert_allclose(tracks.centers[:, 1], [0.225, 0.075, -0.075, -0.225])
+    assert body.half_sizes[0, 1] > 0.225
+    ring = covariance_ellipse(1.0, 2.0, np.diag([4.0, 1.0]))
+    np.testing.assert_allclose(np.ptp(ring[:, 0]), 8.0, atol=1e-9)  # 2 sigma each side of sigma_x = 2
+    np.testing.assert_allclose(np.ptp(ring[:, 1]), 4.0, atol=1e-2)
+    np.testing.assert_allclose(ring[0], ring[-1])
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _viewer_binary() -> Path:
+    import rerun_cli
+
+    return Path(rerun_cli.__file__).parent / "rerun"
+
+
+def test_streaming_to_the_bundled_viewer_binary(tmp_path: Path, vehicle: Vehicle) -> None:
+    binary = _viewer_binary()
+    assert binary.exists(), binary
+    port = _free_port()
+    saved = tmp_path / "received.rrd"
+    env = dict(os.environ, RERUN_ANALYTICS="0", CI="1", XDG_CONFIG_HOME=str(tmp_path / "config"))
+    viewer = subprocess.Popen([str(binary), "--port", str(port), "--bind", "127.0.0.1", "--save", str(saved)],
+                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 20
+        while True:  # wait until the viewer's gRPC port accepts connections
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            assert viewer.poll() is None, viewer.stderr.read().decode() if viewer.stderr else ""
+            assert time.monotonic() < deadline, "viewer did not start"
+            time.sleep(0.1)
+        n_est = _run(RerunSink(vehicle, connect_url=f"rerun+http://127.0.0.1:{port}/proxy", flush_interval_s=0.1),
+                     vehicle, drive(vehicle, seconds=1.0))
+        time.sleep(0.5)
+    finally:
+        viewer.send_signal(2)  # SIGINT: the viewer finishes the .rrd it saves
+        try:
+            viewer.wait(15)
+        except subprocess.TimeoutExpired:
+            viewer.kill()
+            viewer.wait(5)
+    rows, timelines, _ = _read(saved)
+    assert rows["/world/estimate"] == n_est == 100
+    assert rows["/plots/gyro/z"] == 100
+    assert TIMELINE in timelines["/world/estimate"]
+
+
+def test_rerun_sink_needs_a_destination(vehicle: Vehicle) -> None:
+    from omnifuse.errors import OmnifuseError
+
+    with pytest.raises(OmnifuseError, match="--rrd"):
+        RerunSink(vehicle)
+
