@@ -187,3 +187,13 @@ def test_corrupted_valid_datagrams_never_crash(msg: JointState, data: st.DataObj
     except dg.DatagramError:
         return
     assert isinstance(out.message, JointState)
+
+
+def test_sizes_match_the_c_structs_in_docs_live_md() -> None:
+    imu = Imu(1, "imu_link", (0.0, 0.0, 0.0, 1.0), (0.0,) * 9, (0.0,) * 3, (0.0,) * 9, (0.0, 0.0, 9.81), (0.0,) * 9)
+    twist = Odometry(1, "odom", "base_link", (0.0,) * 3, (0.0, 0.0, 0.0, 1.0), (0.0,) * 36, (0.1, 0.0, 0.0),
+                     (0.0, 0.0, 0.2), (0.0,) * 36)
+    est = Estimate(1, 0.0, 0.0, 0.0, np.zeros(3), np.eye(3), np.eye(3))
+    assert len(dg.encode_imu(imu, 0, CTX)) == 172
+    assert len(dg.encode_wheel_twist(twist, 0, CTX)) == 116
+    assert len(dg.encode_estimate(est, 0)) == 212

@@ -236,3 +236,12 @@ class RerunSink:
 
     def counts(self) -> dict[str, Any]:
         return {"estimates": self.estimates, "rows_sent": self.rows_sent}
+
+
+def estimate_from_odometry(odom: Odometry) -> Estimate:
+    """An /omnifuse/odom message back as an Estimate (planar part; diagnostics are not in the message)."""
+    idx = [0, 1, 5]
+    pose = np.asarray(odom.pose_covariance, float).reshape(6, 6)[np.ix_(idx, idx)]
+    twist = np.asarray(odom.twist_covariance, float).reshape(6, 6)[np.ix_(idx, idx)]
+    return Estimate(odom.stamp_ns, odom.position[0], odom.position[1], yaw_from_quat(odom.orientation),
+                    np.array([odom.linear[0], odom.linear[1], odom.angular[2]]), pose, twist)

@@ -1,0 +1,118 @@
+"""``omnifuse live``: estimate from UDP datagrams as they arrive; record, send the estimate back, stream to Rerun."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+from typing import Any
+
+from omnifuse.cli.output import add_json_flag, emit
+from omnifuse.errors import OmnifuseError
+
+LIVE_FLUSH_INTERVAL_S = 0.5  # the recording's open chunk reaches the OS at least this often
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "live", help="live estimation from UDP datagrams (record, send the estimate back, stream to Rerun)",
+        description="Receive measurements as omnifuse datagrams (docs/live.md), run the same pipeline as replay, "
+        "record inputs and estimates to a crash-safe MCAP, send each estimate back over UDP, stream to Rerun. "
+        "Stops on Ctrl-C/SIGTERM (the recording is finished properly), --duration or --max-idle.",
+    )
+    parser.add_argument("--listen", required=True, metavar="udp://HOST:PORT",
+                        help="where to receive datagrams (loopback unless --bind-any)")
+    parser.add_argument("-o", "--output", required=True, metavar="REC.mcap", help="the recording (MCAP)")
+    parser.add_argument("--vehicle", required=True, metavar="V.toml",
+                        help="vehicle description: track names and order, IMU mounting")
+    parser.add_argument("--config", metavar="C.toml", help="estimator config (topics, filter settings)")
+    parser.add_argument("--connect", metavar="URL", help="stream to a Rerun viewer (rerun+http://HOST:PORT/proxy)")
+    parser.add_argument("--estimate-to", metavar="udp://HOST:PORT", help="send each estimate as a type-4 datagram")
+    parser.add_argument("--bind-any", action="store_true",
+                        help="allow --listen on a non-loopback address (e.g. udp://0.0.0.0:7400)")
+    parser.add_argument("--queue", type=int, default=4096, metavar="N",
+                        help="bound on messages waiting for the pipeline; beyond it they are dropped and counted")
+    parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    parser.add_argument("--max-idle", type=float, metavar="S", help="stop after S seconds without a datagram")
+    add_json_flag(parser)
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from omnifuse.config import load_config
+    from omnifuse.estimator import Pipeline
+    from omnifuse.live import datagram as dg
+    from omnifuse.live.latency import LatencySink
+    from omnifuse.live.receiver import UdpReceiver, parse_udp_url
+    from omnifuse.live.recording import open_recording
+    from omnifuse.live.sender import UdpEstimateSink
+    from omnifuse.live.source import LiveSource
+    from omnifuse.runner import run as run_pipeline
+    from omnifuse.vehicle import load_vehicle
+
+    host, port = parse_udp_url(args.listen, "--listen")
+    estimate_to = parse_udp_url(args.estimate_to, "--estimate-to") if args.estimate_to else None
+    if args.queue < 1:
+        raise OmnifuseError(f"--queue must be >= 1, got {args.queue}")
+    vehicle = load_vehicle(args.vehicle)
+    config = load_config(args.config)
+    ctx = dg.Context(joint_names=vehicle.track_names,
+                     imu_frame_id=vehicle.imu.frame_id if vehicle.imu else "base_link")
+
+    sinks: list[Any] = []
+    recording = open_recording(args.output, vehicle, config, flush_interval_s=LIVE_FLUSH_INTERVAL_S,
+                               listen=args.listen)
+    rerun_sink = None
+
+    def on_idle() -> None:  # nothing arrives: still push what is buffered to disk and the viewer
+        recording.flush()
+        if rerun_sink is not None:
+            rerun_sink.flush()
+
+    source = LiveSource(args.queue, duration_s=args.duration, max_idle_s=args.max_idle, on_idle=on_idle)
+    latency = LatencySink(source)
+    sinks.append(latency)  # first: measures before any other sink's work
+    estimate_sink = UdpEstimateSink(*estimate_to) if estimate_to else None
+    if estimate_sink is not None:
+        sinks.append(estimate_sink)  # the controller gets the estimate before it is recorded or drawn
+    sinks.append(recording)
+    if args.connect:
+        from omnifuse.viz.rerun_sink import RerunSink
+
+        rerun_sink = RerunSink(vehicle, connect_url=args.connect, recording_name="live", flush_interval_s=0.2)
+        sinks.append(rerun_sink)
+    try:
+        receiver = UdpReceiver(host, port, source, ctx, allow_remote=args.bind_any).start()
+    except OmnifuseError:
+        recording.close()
+        raise
+
+    def stop(signum: int, _frame: Any) -> None:
+        source.close(f"signal {signal.Signals(signum).name}")
+
+    previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    print(f"omnifuse live: listening on udp://{receiver.address[0]}:{receiver.address[1]}, recording to "
+          f"{args.output}", file=sys.stderr)
+    wall0 = time.monotonic()
+    try:
+        summary = run_pipeline(source, Pipeline(vehicle, config), sinks)
+    finally:
+        receiver.stop()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    result: dict[str, Any] = {
+        "recording": args.output, "wall_s": time.monotonic() - wall0, "stop_reason": source.stop_reason,
+        "receiver": receiver.counts(), "queue": source.counts(), "latency": latency.counts(),
+        "run": summary,
+    }
+    if estimate_sink is not None:
+        result["estimate_to"] = estimate_sink.counts()
+    if rerun_sink is not None:
+        result["rerun"] = rerun_sink.counts()
+    rc = receiver.counts()
+    text = (f"omnifuse live: {rc['datagrams']} datagrams ({rc['invalid_total']} invalid, {rc['seq_gaps']} lost), "
+            f"{source.dropped_queue_full} dropped (queue full), stopped: {source.stop_reason}; "
+            f"recording {args.output}")
+    emit(result, args.json, text)
+    return 0

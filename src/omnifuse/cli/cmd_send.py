@@ -1,0 +1,72 @@
+"""``omnifuse send``: stream a log's measurements as omnifuse datagrams (to test a set-up, or drive ``live``)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from omnifuse.cli.output import add_json_flag, emit
+from omnifuse.errors import OmnifuseError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "send", help="stream a log's measurements as UDP datagrams (docs/live.md)",
+        description="Send the joint states, IMU and wheel-twist messages of an MCAP log, in log order, as "
+        "omnifuse datagrams. --rate X paces them at X times real time by their stamps; --rate 0 sends as fast as "
+        "--max-rate allows (pacing keeps a loopback receiver from dropping).",
+    )
+    parser.add_argument("log", metavar="LOG.mcap")
+    parser.add_argument("--to", required=True, metavar="udp://HOST:PORT", help="where omnifuse live listens")
+    parser.add_argument("--rate", type=float, default=1.0, metavar="X",
+                        help="multiple of real time (default 1); 0 = as fast as --max-rate allows")
+    parser.add_argument("--max-rate", type=float, default=4000.0, metavar="HZ",
+                        help="at most this many datagrams per second (default 4000)")
+    parser.add_argument("--topic", action="append", metavar="ROLE=TOPIC", help="remap a role's topic (repeatable)")
+    parser.add_argument("--config", metavar="C.toml", help="config whose [topics] name the log's topics")
+    parser.add_argument("--vehicle", metavar="V.toml",
+                        help="vehicle description (default: the log's attachment); its track order lets joint "
+                        "states go in the compact index form")
+    add_json_flag(parser)
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from omnifuse.config import load_config
+    from omnifuse.io.mcap_reader import read_log
+    from omnifuse.io.topics import apply_topic_overrides
+    from omnifuse.live import datagram as dg
+    from omnifuse.live.receiver import parse_udp_url
+    from omnifuse.live.sender import SENDABLE_ROLES, DatagramSender, stream
+
+    host, port = parse_udp_url(args.to, "--to")
+    if not args.rate >= 0 or not args.max_rate > 0:
+        raise OmnifuseError(f"--rate must be >= 0 and --max-rate > 0, got {args.rate} and {args.max_rate}")
+    config = load_config(args.config)
+    config = replace(config, topics=apply_topic_overrides(config.topics, args.topic))
+    with read_log(args.log, config.topics, roles=SENDABLE_ROLES) as log:
+        log.require(any_of=SENDABLE_ROLES)
+        try:
+            vehicle = log.vehicle(args.vehicle)
+            ctx = dg.Context(joint_names=vehicle.track_names,
+                             imu_frame_id=vehicle.imu.frame_id if vehicle.imu else "base_link")
+        except OmnifuseError:
+            if args.vehicle:
+                raise
+            ctx = dg.DEFAULT_CONTEXT  # no description: names go inline
+        sender = DatagramSender(host, port, ctx)
+        try:
+            result = stream(log.messages(), sender, rate=args.rate or None, max_rate_hz=args.max_rate,
+                            progress=True)
+        finally:
+            sender.close()
+        warning = log.loss.warning(args.log)
+        if warning:
+            print(f"omnifuse send: warning: {warning}", file=sys.stderr)
+        result["loss"] = log.loss.to_dict()
+    result["to"] = args.to
+    emit(result, args.json, f"omnifuse send: {result['sent_total']} datagrams to {args.to} in "
+                            f"{result['wall_s']:.2f} s ({', '.join(f'{k} {v}' for k, v in result['sent'].items())})")
+    return 0
