@@ -1,9 +1,10 @@
-"""Fixtures for the Rerun tests: analytics off, and a short drive of the paper's vehicle built from kinematics."""
+"""Rerun test fixtures: analytics off, the paper's vehicle, and a short drive built from its kinematics."""
 
 from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -33,7 +34,13 @@ def vehicle() -> Vehicle:
     return load_vehicle(REPO / "datasets/vehicles/paper-omnitrack.toml")
 
 
-def drive(vehicle: Vehicle, seconds: float = 2.0, rate_hz: int = 100) -> list[tuple[str, Message]]:
+@pytest.fixture(scope="session")
+def drive() -> Callable[..., list[tuple[str, Message]]]:
+    """``drive(vehicle, seconds, rate_hz)``: see :func:`_drive`."""
+    return _drive
+
+
+def _drive(vehicle: Vehicle, seconds: float = 2.0, rate_hz: int = 100) -> list[tuple[str, Message]]:
     """Joint states and IMU at ``rate_hz`` and truth at half that, for a constant (0.2, 0.1, 0.3) twist."""
     twist = (0.2, 0.1, 0.3)
     rates = track_speeds_to_motor_rates(inverse(vehicle, *twist), vehicle).tolist()

@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import drive
 from rerun.chunk import RrdReader
 
 from omnifuse.estimator import Pipeline
@@ -48,7 +47,7 @@ def _read(path: Path) -> tuple[Counter, dict[str, set[str]], set[str]]:
     return rows, timelines, static
 
 
-def test_recording_holds_trajectories_vehicle_and_series(tmp_path: Path, vehicle: Vehicle) -> None:
+def test_recording_holds_trajectories_vehicle_and_series(tmp_path: Path, vehicle: Vehicle, drive) -> None:
     messages = drive(vehicle, seconds=3.0)
     out = tmp_path / "run.rrd"
     n_est = _run(RerunSink(vehicle, rrd_path=out, batch_rows=1000), vehicle, messages)
@@ -68,7 +67,7 @@ def test_recording_holds_trajectories_vehicle_and_series(tmp_path: Path, vehicle
             "/plots/yaw/imu"} <= static
 
 
-def test_implied_track_speeds_match_the_measured_ones_for_a_clean_drive(tmp_path: Path, vehicle: Vehicle) -> None:
+def test_implied_track_speeds_match_measured_on_a_clean_drive(tmp_path: Path, vehicle: Vehicle, drive) -> None:
     out = tmp_path / "run.rrd"
     _run(RerunSink(vehicle, rrd_path=out), vehicle, drive(vehicle, seconds=1.0))
     series: dict[str, list[float]] = {}
@@ -106,7 +105,7 @@ def _viewer_binary() -> Path:
     return Path(rerun_cli.__file__).parent / "rerun"
 
 
-def test_streaming_to_the_bundled_viewer_binary(tmp_path: Path, vehicle: Vehicle) -> None:
+def test_streaming_to_the_bundled_viewer_binary(tmp_path: Path, vehicle: Vehicle, drive) -> None:
     binary = _viewer_binary()
     assert binary.exists(), binary
     port = _free_port()
