@@ -60,33 +60,35 @@ def run(args: argparse.Namespace) -> int:
     ctx = dg.Context(joint_names=vehicle.track_names,
                      imu_frame_id=vehicle.imu.frame_id if vehicle.imu else "base_link")
 
-    sinks: list[Any] = []
-    recording = open_recording(args.output, vehicle, config, flush_interval_s=LIVE_FLUSH_INTERVAL_S,
-                               listen=args.listen)
-    rerun_sink = None
+    parts: dict[str, Any] = {}
 
-    def on_idle() -> None:  # nothing arrives: still push what is buffered to disk and the viewer
-        recording.flush()
-        if rerun_sink is not None:
-            rerun_sink.flush()
+    def on_idle() -> None:  # nothing arrives: still hand what is buffered to the disk and the viewer
+        for name in ("recording", "rerun"):
+            if name in parts:
+                parts[name].flush()
 
     source = LiveSource(args.queue, duration_s=args.duration, max_idle_s=args.max_idle, on_idle=on_idle)
-    latency = LatencySink(source)
-    sinks.append(latency)  # first: measures before any other sink's work
-    estimate_sink = UdpEstimateSink(*estimate_to) if estimate_to else None
-    if estimate_sink is not None:
-        sinks.append(estimate_sink)  # the controller gets the estimate before it is recorded or drawn
-    sinks.append(recording)
-    if args.connect:
-        from omnifuse.viz.rerun_sink import RerunSink
-
-        rerun_sink = RerunSink(vehicle, connect_url=args.connect, recording_name="live", flush_interval_s=0.2)
-        sinks.append(rerun_sink)
+    receiver = UdpReceiver(host, port, source, ctx, allow_remote=args.bind_any)  # binds: fails before recording
     try:
-        receiver = UdpReceiver(host, port, source, ctx, allow_remote=args.bind_any).start()
-    except OmnifuseError:
-        recording.close()
+        parts["recording"] = open_recording(args.output, vehicle, config, flush_interval_s=LIVE_FLUSH_INTERVAL_S,
+                                            listen=args.listen)
+        latency = LatencySink(source)
+        sinks: list[Any] = [latency]  # first: measures before any other sink's work
+        estimate_sink = UdpEstimateSink(*estimate_to) if estimate_to else None
+        if estimate_sink is not None:
+            sinks.append(estimate_sink)  # the controller gets the estimate before it is recorded or drawn
+        sinks.append(parts["recording"])
+        if args.connect:
+            from omnifuse.viz.rerun_sink import RerunSink
+
+            parts["rerun"] = RerunSink(vehicle, connect_url=args.connect, recording_name="live", flush_interval_s=0.2)
+            sinks.append(parts["rerun"])
+    except BaseException:
+        receiver.stop()
+        if "recording" in parts:
+            parts["recording"].close()
         raise
+    receiver.start()
 
     def stop(signum: int, _frame: Any) -> None:
         source.close(f"signal {signal.Signals(signum).name}")
@@ -108,8 +110,8 @@ def run(args: argparse.Namespace) -> int:
     }
     if estimate_sink is not None:
         result["estimate_to"] = estimate_sink.counts()
-    if rerun_sink is not None:
-        result["rerun"] = rerun_sink.counts()
+    if "rerun" in parts:
+        result["rerun"] = parts["rerun"].counts()
     rc = receiver.counts()
     text = (f"omnifuse live: {rc['datagrams']} datagrams ({rc['invalid_total']} invalid, {rc['seq_gaps']} lost), "
             f"{source.dropped_queue_full} dropped (queue full), stopped: {source.stop_reason}; "

@@ -1,51 +1,38 @@
-"""The live recording: every input and every estimate into a crash-safe MCAP (the logs engineer's LogWriter).
+"""The live recording: every input and every estimate into a crash-safe MCAP (the logs engineer's writer and sink).
 
-Small chunks, and the open chunk is closed and handed to the OS at least every ``flush_interval_s`` (on each
-write, and from the live loop when idle), so after ``kill -9`` ``omnifuse log recover`` gets all but the last
-chunk. SIGINT/SIGTERM end the run normally and :meth:`RecordingSink.close` writes the summary and footer.
+Small chunks (``LIVE_CHUNK_SIZE``), and the open chunk is closed and handed to the OS at least every
+``flush_interval_s``: by the writer on each write, and by the live loop through :meth:`RecordingSink.flush` when
+no data comes. So after ``kill -9`` ``omnifuse log recover`` gets all but the last chunk. SIGINT/SIGTERM end the
+run normally and ``close()`` writes the summary and footer.
 """
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
-from typing import Any
 
 from omnifuse import __version__
 from omnifuse.config import Config, config_to_toml
 from omnifuse.estimator import Estimate
 from omnifuse.io.mcap_writer import LIVE_CHUNK_SIZE, LogWriter
-from omnifuse.messages import Message, TFMessage, TransformStamped
+from omnifuse.io.sinks import McapSink
+from omnifuse.messages import INPUT_ROLES, Message
 from omnifuse.vehicle import Vehicle
 
 
-class RecordingSink:
-    """Writes inputs under their role's topic (``config.topics``) and estimates as /omnifuse/odom and /tf."""
+class RecordingSink(McapSink):
+    """:class:`~omnifuse.io.sinks.McapSink` copying every input role, with an idle-time :meth:`flush`."""
 
     def __init__(self, writer: LogWriter, config: Config) -> None:
-        self.writer = writer
-        self.topics = config.topics
-        self.inputs = 0
-        self.estimates = 0
-        self.skipped: dict[str, int] = {}
+        topics = config.topics
+        super().__init__(writer, topics.estimate, topics.tf, {role: getattr(topics, role) for role in INPUT_ROLES})
         self._dirty = False
 
     def on_input(self, role: str, msg: Message) -> None:
-        topic = getattr(self.topics, role, None)
-        if topic is None:
-            self.skipped[role] = self.skipped.get(role, 0) + 1
-            return
-        self.writer.write(topic, msg, log_time_ns=time.time_ns())
-        self.inputs += 1
+        super().on_input(role, msg)
         self._dirty = True
 
     def on_estimate(self, estimate: Estimate) -> None:
-        odom = estimate.to_odometry()
-        now = time.time_ns()
-        self.writer.write(self.topics.estimate, odom, log_time_ns=now)
-        tf = TransformStamped(odom.stamp_ns, odom.frame_id, odom.child_frame_id, odom.position, odom.orientation)
-        self.writer.write(self.topics.tf, TFMessage((tf,)), log_time_ns=now)
-        self.estimates += 1
+        super().on_estimate(estimate)
         self._dirty = True
 
     def flush(self) -> None:
@@ -54,17 +41,11 @@ class RecordingSink:
             self.writer.flush()
             self._dirty = False
 
-    def close(self) -> None:
-        self.writer.close()
-
-    def counts(self) -> dict[str, Any]:
-        return {"inputs": self.inputs, "estimates": self.estimates, "skipped": dict(self.skipped)}
-
 
 def open_recording(path: str | Path, vehicle: Vehicle, config: Config, *, flush_interval_s: float,
                    listen: str) -> RecordingSink:
-    metadata = {"omnifuse": {"command": "live", "version": __version__, "listen": listen},
-                "config": {"toml": config_to_toml(config)}}
+    metadata = {"omnifuse": {"command": "live", "version": __version__, "listen": listen,
+                             "vehicle": vehicle.name, "config": config_to_toml(config)}}
     writer = LogWriter(path, vehicle=vehicle, metadata=metadata, chunk_size=LIVE_CHUNK_SIZE,
                        flush_interval_s=flush_interval_s)
     return RecordingSink(writer, config)
