@@ -83,7 +83,7 @@ def test_bad_datagrams_are_counted_and_dropped(start_live) -> None:
 
     good = [dg.encode_joint_state(JointState(1_000_000 * (i + 1), names, (), (1.0, 1.0, -1.0, -1.0)), i,
                                   dg.Context(joint_names=names)) for i in range(10)]
-    bad = [b"hello", good[0][:-3], good[0] + b"x" * 1500, b"OF\x07" + good[0][3:],
+    bad = [b"hello, world" * 3, good[0][:-3], good[0] + b"x" * 1500, b"OF\x07" + good[0][3:],
            good[0][:40] + b"\xff" * 8 + good[0][48:]]  # a motor rate of NaN
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         for data in good[:5] + bad + good[5:]:
@@ -120,7 +120,7 @@ def test_kill_9_loses_at_most_the_last_chunk(dataset, start_live, tmp_path: Path
     live.proc.send_signal(signal.SIGKILL)
     live.proc.wait(10)
     recovered = tmp_path / "recovered.mcap"
-    result = run_omnifuse("log", "recover", str(live.output), "-o", str(recovered), "--json")
+    result = run_omnifuse("log", "recover", str(live.output), str(recovered), "--json")
     assert result.returncode == 0, result.stderr
     topics = topic_counts(recovered)
     assert topics["/joint_states"] + topics["/imu"] == sent["sent_total"]

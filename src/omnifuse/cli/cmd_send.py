@@ -40,13 +40,14 @@ def run(args: argparse.Namespace) -> int:
     from omnifuse.live import datagram as dg
     from omnifuse.live.receiver import parse_udp_url
     from omnifuse.live.sender import SENDABLE_ROLES, DatagramSender, stream
+    from omnifuse.messages import INPUT_ROLES
 
     host, port = parse_udp_url(args.to, "--to")
     if not args.rate >= 0 or not args.max_rate > 0:
         raise OmnifuseError(f"--rate must be >= 0 and --max-rate > 0, got {args.rate} and {args.max_rate}")
     config = load_config(args.config)
     config = replace(config, topics=apply_topic_overrides(config.topics, args.topic))
-    with read_log(args.log, config.topics, roles=SENDABLE_ROLES) as log:
+    with read_log(args.log, config.topics, roles=INPUT_ROLES) as log:  # the rest is counted as skipped
         log.require(any_of=SENDABLE_ROLES)
         try:
             vehicle = log.vehicle(args.vehicle)
