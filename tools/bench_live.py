@@ -35,6 +35,7 @@ from omnifuse.messages import ZERO9, Imu, JointState
 from omnifuse.vehicle import Vehicle, load_vehicle
 
 REPO = Path(__file__).resolve().parents[1]
+LOW_LATENCY_CONFIG = "[filter]\nreorder_window_s = 0.0\nestimate_rate_hz = 0.0\n"
 ECHO = """
 import socket, sys
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.bind(("127.0.0.1", 0))
@@ -139,11 +140,27 @@ def start_live(vehicle_path: Path, reply_port: int, config: str | None, out: Pat
            "--vehicle", str(vehicle_path), "--estimate-to", f"udp://127.0.0.1:{reply_port}", "--json"]
     if config:
         cmd += ["--config", config]
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    line = proc.stderr.readline()  # type: ignore[union-attr]
-    if "listening" not in line:
-        raise SystemExit(f"omnifuse live did not start: {line}{proc.stderr.read()}")  # type: ignore[union-attr]
+    log = out.with_suffix(".stderr")
+    with log.open("w") as err:  # a file, not a pipe: a full pipe would stall the process under test
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=err, text=True)
+    deadline = time.monotonic() + 60
+    while "listening" not in log.read_text():
+        if proc.poll() is not None or time.monotonic() > deadline:
+            raise SystemExit(f"omnifuse live did not start: {log.read_text()}")
+        time.sleep(0.05)
     return proc, port
+
+
+def warm_up(client: Client, target: tuple[str, int], name: str, max_rounds: int = 30) -> None:
+    """Send at 1 kHz in 1 s rounds until every datagram of a round gets its reply within 20 ms (JIT, caches)."""
+    for i in range(max_rounds):
+        sent = client.run(target, 1000, 1.0)
+        lat = client.take()
+        print(f"{name}: warm-up round {i + 1}: {len(lat)}/{sent} replies, max {lat.max() if len(lat) else 0:.0f} us",
+              file=sys.stderr)
+        if len(lat) == sent and lat.max() < 20_000:
+            return
+    raise SystemExit(f"{name}: did not settle after {max_rounds} s of warm-up")
 
 
 def pct(values: np.ndarray, q: float) -> float:
@@ -154,22 +171,24 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=5.0, help="length of each phase [s]")
     parser.add_argument("--vehicle", default=str(REPO / "datasets/vehicles/paper-omnitrack.toml"))
-    parser.add_argument("--config", help="estimator config for omnifuse live")
+    parser.add_argument("--config", help="estimator config for omnifuse live (default: reorder_window_s = 0 and "
+                        "estimate_rate_hz = 0, one estimate per joint state, released at once)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     vehicle = load_vehicle(args.vehicle)
     client = Client(vehicle)
     results: dict[str, dict[str, float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
+        if args.config is None:
+            args.config = str(Path(tmp) / "low-latency.toml")
+            Path(args.config).write_text(LOW_LATENCY_CONFIG)
         for name in ("echo", "live"):
             if name == "echo":
                 proc, port = start_echo(client.port)
             else:
                 proc, port = start_live(Path(args.vehicle), client.port, args.config, Path(tmp) / "bench.mcap")
             target = ("127.0.0.1", port)
-            print(f"{name}: warm-up", file=sys.stderr)
-            client.run(target, 1000, 1.0, timed=False)
-            client.take()
+            warm_up(client, target, name)
             print(f"{name}: latency at 1 kHz for {args.seconds:g} s", file=sys.stderr)
             sent = client.run(target, 1000, args.seconds)
             lat = client.take()
@@ -185,6 +204,7 @@ def main() -> None:
             if name == "live":
                 summary = json.loads(stdout)
                 results[name]["dropped_queue_full"] = summary["queue"]["dropped_queue_full"]
+                results[name]["internal_p50_us"] = summary["latency"].get("p50_us", math.nan)
                 results[name]["internal_p99_us"] = summary["latency"].get("p99_us", math.nan)
     client.close()
     echo, live = results["echo"], results["live"]
@@ -196,7 +216,8 @@ def main() -> None:
                        ("cpu_share_300hz", "CPU share at 300 Hz")):
         print(f"{label:28}{echo[key]:12.3f}{live[key]:15.3f}{live[key] / echo[key]:8.1f}")
     print(f"replies {live['replies']}/{live['sent']} (echo {echo['replies']}/{echo['sent']}), "
-          f"queue drops {live['dropped_queue_full']}, live internal p99 {live['internal_p99_us']:.0f} us; "
+          f"queue drops {live['dropped_queue_full']}; inside live (arrival to estimate, whole run incl. warm-up) "
+          f"p50 {live['internal_p50_us']:.0f} us, p99 {live['internal_p99_us']:.0f} us\n"
           f"targets: p99 < 2000 us, CPU < 0.25")
 
 

@@ -7,6 +7,7 @@ import re
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +26,7 @@ class LiveProcess:
     proc: subprocess.Popen
     port: int
     output: Path
+    stderr_path: Path
 
     @property
     def url(self) -> str:
@@ -34,9 +36,9 @@ class LiveProcess:
         """Optionally signal it, wait, and return (exit code, the --json summary, stderr)."""
         if sig is not None:
             self.proc.send_signal(sig)
-        stdout, stderr = self.proc.communicate(timeout=timeout)
+        stdout, _ = self.proc.communicate(timeout=timeout)
         summary = json.loads(stdout) if stdout.strip() else {}
-        return self.proc.returncode, summary, stderr
+        return self.proc.returncode, summary, self.stderr_path.read_text()
 
 
 @pytest.fixture
@@ -48,13 +50,16 @@ def start_live(tmp_path: Path) -> Iterator[Callable[..., LiveProcess]]:
         output = output or tmp_path / f"live-{len(started)}.mcap"
         cmd = [sys.executable, "-m", "omnifuse", "live", "--listen", "udp://127.0.0.1:0", "-o", str(output),
                "--vehicle", str(vehicle), "--json", *extra]
-        proc = subprocess.Popen(cmd, env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        line = proc.stderr.readline()  # type: ignore[union-attr]
-        match = re.search(r"listening on udp://127\.0\.0\.1:(\d+)", line)
-        if not match:
-            proc.kill()
-            raise AssertionError(f"omnifuse live did not start: {line}{proc.communicate()[1]}")
-        live = LiveProcess(proc, int(match.group(1)), output)
+        stderr_path = output.with_suffix(".stderr")
+        with stderr_path.open("w") as err:  # a file, not a pipe that could fill up and stall the process
+            proc = subprocess.Popen(cmd, env=cli_env(), stdout=subprocess.PIPE, stderr=err, text=True)
+        deadline = time.monotonic() + 60
+        while not (match := re.search(r"listening on udp://127\.0\.0\.1:(\d+)", stderr_path.read_text())):
+            if proc.poll() is not None or time.monotonic() > deadline:
+                proc.kill()
+                raise AssertionError(f"omnifuse live did not start: {stderr_path.read_text()}")
+            time.sleep(0.05)
+        live = LiveProcess(proc, int(match.group(1)), output, stderr_path)
         started.append(live)
         return live
 

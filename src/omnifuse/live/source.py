@@ -30,7 +30,10 @@ class LiveSource:
                  on_idle: Callable[[], None] | None = None) -> None:
         if maxsize < 1:
             raise ValueError("maxsize must be >= 1")
-        self._queue: queue.Queue[tuple[str, Any, float]] = queue.Queue(maxsize)
+        # SimpleQueue (C) hands a message between threads several times faster than queue.Queue; the bound is
+        # kept here, under a lock shared by the producers.
+        self._queue: queue.SimpleQueue[tuple[str, Any, float]] = queue.SimpleQueue()
+        self.maxsize = maxsize
         self._closed = threading.Event()
         self._lock = threading.Lock()
         self.duration_s = duration_s
@@ -47,17 +50,16 @@ class LiveSource:
         """Queue one message without blocking; returns False (and counts a drop) if the queue is full or closed."""
         if self._closed.is_set():
             return False
-        try:
-            self._queue.put_nowait((role, msg, time.perf_counter() if arrival_s is None else arrival_s))
-        except queue.Full:
-            with self._lock:
-                self.dropped_queue_full += 1
-            return False
+        item = (role, msg, time.perf_counter() if arrival_s is None else arrival_s)
         with self._lock:
-            self.pushed += 1
             depth = self._queue.qsize()
-            if depth > self.max_queue_depth:
-                self.max_queue_depth = depth
+            if depth >= self.maxsize:
+                self.dropped_queue_full += 1
+                return False
+            self._queue.put(item)
+            self.pushed += 1
+            if depth + 1 > self.max_queue_depth:
+                self.max_queue_depth = depth + 1
         return True
 
     def close(self, reason: str = "closed") -> None:
@@ -97,5 +99,5 @@ class LiveSource:
 
     def counts(self) -> dict[str, Any]:
         return {"pushed": self.pushed, "delivered": self.delivered, "dropped_queue_full": self.dropped_queue_full,
-                "queue_size": self._queue.maxsize, "max_queue_depth": self.max_queue_depth,
+                "queue_size": self.maxsize, "max_queue_depth": self.max_queue_depth,
                 "stop_reason": self.stop_reason}
