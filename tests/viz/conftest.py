@@ -49,14 +49,29 @@ def _drive(vehicle: Vehicle, seconds: float = 2.0, rate_hz: int = 100) -> list[t
     dt = 1.0 / rate_hz
     for i in range(int(seconds * rate_hz)):
         t = 1_000_000_000 + i * int(1e9 * dt)
-        out.append((ROLE_JOINT_STATES, JointState(t, vehicle.track_names, (), tuple(rates))))
-        out.append((ROLE_IMU, Imu(t, "base_link", quat_from_rpy(0, 0, yaw + 1.0), ZERO9, (0.0, 0.0, twist[2]),
-                                  ZERO9, (0.0, 0.0, 9.81), ZERO9)))
         if i % 2 == 0:
             out.append((ROLE_GROUND_TRUTH, Odometry(t, "odom", "base_link", (x, y, 0.0), quat_from_rpy(0, 0, yaw),
                                                     ZERO36, (twist[0], twist[1], 0.0), (0, 0, twist[2]), ZERO36)))
+        out.append((ROLE_JOINT_STATES, JointState(t, vehicle.track_names, (), tuple(rates))))
+        out.append((ROLE_IMU, Imu(t, "base_link", quat_from_rpy(0, 0, yaw + 1.0), ZERO9, (0.0, 0.0, twist[2]),
+                                  ZERO9, (0.0, 0.0, 9.81), ZERO9)))
         c, s = math.cos(yaw), math.sin(yaw)
         x += dt * (c * twist[0] - s * twist[1])
         y += dt * (s * twist[0] + c * twist[1])
         yaw += dt * twist[2]
     return out
+
+
+@pytest.fixture(scope="session")
+def synthetic_log(tmp_path_factory: pytest.TempPathFactory, vehicle: Vehicle) -> Path:
+    """A seeded synthetic dataset (joint states, IMU, truth) written as an MCAP with its vehicle attachment."""
+    from omnifuse.io.mcap_writer import LogWriter
+    from omnifuse.synthetic import SyntheticSpec, generate, plan_turning
+
+    run = generate(SyntheticSpec(vehicle=vehicle, plan=plan_turning()[:4], seed=3))
+    path = tmp_path_factory.mktemp("viz") / "turning.mcap"
+    topics = {ROLE_JOINT_STATES: "/joint_states", ROLE_IMU: "/imu", ROLE_GROUND_TRUTH: "/ground_truth/odom"}
+    with LogWriter(path, vehicle=vehicle) as writer:
+        for role, msg in run.messages:
+            writer.write(topics[role], msg)
+    return path

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from omnifuse.estimator import Pipeline
+from omnifuse.estimator import Estimate
+from omnifuse.geometry import yaw_from_quat
 from omnifuse.messages import ROLE_GROUND_TRUTH, ROLE_IMU, ROLE_JOINT_STATES
 from omnifuse.vehicle import Vehicle
 from omnifuse.viz.rerun_sink import TIMELINE, RerunSink
@@ -21,13 +22,20 @@ from omnifuse.viz.shapes import covariance_ellipse, vehicle_boxes
 
 
 def _run(sink: RerunSink, vehicle: Vehicle, messages) -> int:
-    pipeline = Pipeline(vehicle)
+    """Feed the sink the drive and, per joint state, the estimate of a perfect estimator (the truth's pose and
+    twist), so the counts and values below depend on the sink alone."""
     n = 0
+    truth = None
     for role, msg in messages:
         sink.on_input(role, msg)
-        for est in pipeline.push(role, msg):
-            est.diagnostics["innovation_gyro"] = 0.01 * n
-            sink.on_estimate(est)
+        if role == ROLE_GROUND_TRUTH:
+            truth = msg
+        if role == ROLE_JOINT_STATES and truth is not None:
+            sink.on_estimate(Estimate(msg.stamp_ns, truth.position[0], truth.position[1],
+                                      yaw_from_quat(truth.orientation),
+                                      np.array([truth.linear[0], truth.linear[1], truth.angular[2]]),
+                                      np.diag([1e-4, 4e-4, 1e-3]), np.eye(3) * 1e-4,
+                                      {"innovation_gyro": 0.01 * n, "gated_imu_yaw": float(n % 2)}))
             n += 1
     sink.close()
     return n

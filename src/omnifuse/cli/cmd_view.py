@@ -14,13 +14,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "view", help="draw a log in Rerun (.rrd file or a running viewer)",
         description="Trajectories (estimate, truth), the vehicle posed by the estimate with its covariance "
         "ellipse, and time series (track speeds measured vs implied, gyro, yaw vs the IMU's, diagnostics) on the "
-        "sensor-stamp timeline. Uses the log's /omnifuse/odom when it has one (--run to re-estimate instead).",
+        "sensor-stamp timeline. Uses the log's /omnifuse/odom when it has one (--re-estimate runs the pipeline).",
     )
     parser.add_argument("log", metavar="LOG.mcap")
     out = parser.add_mutually_exclusive_group(required=True)
     out.add_argument("--rrd", metavar="OUT.rrd", help="write a Rerun recording")
     out.add_argument("--connect", metavar="URL", help="stream to a viewer (rerun+http://HOST:PORT/proxy)")
-    parser.add_argument("--run", action="store_true", help="run the pipeline even if the log holds estimates")
+    parser.add_argument("--re-estimate", action="store_true",
+                        help="run the pipeline even if the log holds estimates")
     parser.add_argument("--vehicle", metavar="V.toml", help="vehicle description (default: the log's attachment)")
     parser.add_argument("--config", metavar="C.toml", help="estimator config (topics, filter settings)")
     parser.add_argument("--topic", action="append", metavar="ROLE=TOPIC", help="remap a role's topic (repeatable)")
@@ -43,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     config = replace(config, topics=apply_topic_overrides(config.topics, args.topic))
     with read_log(args.log, config.topics, roles=(*INPUT_ROLES, ROLE_ESTIMATE)) as log:
         vehicle = log.vehicle(args.vehicle)
-        use_log_estimates = ROLE_ESTIMATE in log.roles_present and not args.run
+        use_log_estimates = ROLE_ESTIMATE in log.roles_present and not args.re_estimate
         if not use_log_estimates and not log.roles_present.intersection(INPUT_ROLES):
             raise OmnifuseError(f"{args.log}: nothing to draw (no estimate and no measurement topics)")
         sink = RerunSink(vehicle, rrd_path=args.rrd, connect_url=args.connect, recording_name="view")
