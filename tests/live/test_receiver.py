@@ -126,3 +126,20 @@ def test_estimate_sink_sends_decodable_estimates_and_stream_skips_truth() -> Non
     assert (out.stamp_ns, out.x, out.yaw) == (42, 1.0, 0.5)
     summary = stream([(ROLE_GROUND_TRUTH, _joint(0))], DatagramSender("127.0.0.1", 9, CTX))
     assert summary["skipped"] == {ROLE_GROUND_TRUTH: 1}
+
+
+def test_stream_paces_by_stamps_at_the_rate_given() -> None:
+    source = LiveSource(256, max_idle_s=0.3)
+    receiver = UdpReceiver("127.0.0.1", 0, source, CTX).start()
+    sender = DatagramSender(*receiver.address, CTX)
+    try:
+        # 41 joint states 5 ms apart: 0.2 s of log, sent at 2x real time -> at least 0.1 s of wall time
+        summary = stream(((ROLE_JOINT_STATES, _joint(i)) for i in range(41)), sender, rate=2.0)
+        _wait(lambda: receiver.datagrams == 41)
+    finally:
+        receiver.stop()
+        sender.close()
+    assert summary["wall_s"] >= 0.1
+    fast = stream(((ROLE_JOINT_STATES, _joint(i)) for i in range(41)), DatagramSender("127.0.0.1", 9, CTX),
+                  rate=None, max_rate_hz=400.0)
+    assert fast["wall_s"] >= 40 / 400.0 * 0.9  # the datagram-rate cap holds without a rate
