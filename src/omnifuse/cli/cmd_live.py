@@ -12,6 +12,9 @@ from omnifuse.cli.output import add_json_flag, emit
 from omnifuse.errors import OmnifuseError
 
 LIVE_FLUSH_INTERVAL_S = 0.5  # the recording's open chunk reaches the OS at least this often
+GIL_SWITCH_INTERVAL_S = 0.0005
+"""While the pipeline thread computes, the receiver thread waits for the GIL up to the switch interval (5 ms by
+default) for every datagram; 0.5 ms keeps the receiver draining the socket when the pipeline has a backlog."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -48,6 +51,7 @@ def run(args: argparse.Namespace) -> int:
     from omnifuse.live.recording import open_recording
     from omnifuse.live.sender import UdpEstimateSink
     from omnifuse.live.source import LiveSource
+    from omnifuse.live.warmup import warm_up
     from omnifuse.runner import run as run_pipeline
     from omnifuse.vehicle import load_vehicle
 
@@ -88,6 +92,8 @@ def run(args: argparse.Namespace) -> int:
         if "recording" in parts:
             parts["recording"].close()
         raise
+    warm_up(vehicle, config)
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     receiver.start()
 
     def stop(signum: int, _frame: Any) -> None:
