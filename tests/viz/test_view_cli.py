@@ -51,3 +51,25 @@ def test_view_errors_are_one_line(tmp_path: Path) -> None:
     assert result.returncode == 2 and result.stderr.count("\n") == 1, result.stderr
     result = run_omnifuse("view", str(tmp_path / "missing.mcap"))
     assert result.returncode == 2 and "--rrd" in result.stderr
+
+
+def test_replay_writes_a_rerun_recording(synthetic_log: Path, tmp_path: Path) -> None:
+    out = tmp_path / "replay.rrd"
+    result = run_omnifuse("replay", str(synthetic_log), "--rrd", str(out), "--json")
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    timelines: dict[str, set[str]] = {}
+    static: set[str] = set()
+    for chunk in RrdReader(str(out)).stream():
+        (static.add(chunk.entity_path) if chunk.is_static
+         else timelines.setdefault(chunk.entity_path, set()).update(chunk.timeline_names))
+    rows = _rows(out)
+    n = summary["estimates"]
+    assert n > 100
+    for entity in ("/world/estimate", "/plots/yaw/estimate", "/plots/twist/v_y", "/plots/track_speed/track_1/implied"):
+        assert rows[entity] == n, entity
+    assert rows["/plots/track_speed/track_1/measured"] == summary["messages"]["joint_states"]
+    assert rows["/world/truth"] == summary["messages"]["ground_truth"]
+    assert any(entity.startswith("/plots/diagnostics/") and rows[entity] == n for entity in rows)
+    assert all(names == {"stamp"} for names in timelines.values())
+    assert {"/world/estimate/body", "/world/estimate/tracks", "/world/paths/estimate"} <= static

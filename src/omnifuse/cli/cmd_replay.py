@@ -23,6 +23,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("input", metavar="IN.mcap", help="the recorded log")
     parser.add_argument("-o", "--output", metavar="OUT.mcap", help="write the estimate to this MCAP file")
+    parser.add_argument("--rrd", metavar="OUT.rrd", help="write a Rerun recording of the replay (docs/live.md)")
+    parser.add_argument("--connect", metavar="URL", help="stream the replay to a Rerun viewer (rerun+http://HOST:PORT/proxy)")
     add_log_options(parser)
     parser.add_argument("--with-input", action="store_true",
                         help="copy the input channels into the output too (one file shows both in Foxglove)")
@@ -125,6 +127,10 @@ def run_replay(args: argparse.Namespace) -> int:
                                  "vehicle": vehicle.name, "config": config_to_toml(config)}}
         writer = LogWriter(args.output, vehicle=vehicle, metadata=metadata)
         sinks.append(McapSink(writer, topics.estimate, topics.tf, copy))
+    if args.rrd or args.connect:
+        from omnifuse.viz.rerun_sink import RerunSink
+
+        sinks.append(RerunSink(vehicle, rrd_path=args.rrd, connect_url=args.connect, recording_name="replay"))
 
     stats = log.index.statistics
     progress = ReplayProgress(stats.message_start_time if stats else None, stats.message_end_time if stats else None,
