@@ -152,3 +152,13 @@ def test_rerun_sink_needs_a_destination(vehicle: Vehicle) -> None:
     with pytest.raises(OmnifuseError, match="--rrd"):
         RerunSink(vehicle)
 
+
+
+def test_recording_carries_the_blueprint(tmp_path: Path, vehicle: Vehicle, drive) -> None:
+    out = tmp_path / "run.rrd"
+    _run(RerunSink(vehicle, rrd_path=out), vehicle, drive(vehicle, seconds=0.5))
+    reader = RrdReader(str(out))
+    (blueprint,) = reader.blueprints()
+    entities = {chunk.entity_path for chunk in reader.stream(store=blueprint)}
+    views = {e for e in entities if e.startswith("/view/") and e.count("/") == 2}
+    assert len(views) == 9  # 3D, track speeds, yaw, twist, gyro, four diagnostics tabs

@@ -46,11 +46,18 @@ TRUTH_COLOR = (60, 200, 90)
 
 
 def blueprint(vehicle: Vehicle) -> rrb.Blueprint:
-    """3D view on the left; track speeds, yaw, gyro, twist and diagnostics stacked on the right."""
-    plots = [rrb.TimeSeriesView(origin="/plots/yaw", name="yaw"),
-             rrb.TimeSeriesView(origin="/plots/twist", name="body twist"),
-             rrb.TimeSeriesView(origin="/plots/gyro", name="gyro"),
-             rrb.TimeSeriesView(origin="/plots/diagnostics", name="diagnostics")]
+    """3D view on the left; on the right track speeds, yaw, twist/gyro and the estimator's diagnostics in tabs
+    (innovations, NIS against the gates, slip indicators, everything)."""
+    diagnostics = rrb.Tabs(
+        rrb.TimeSeriesView(origin="/plots/diagnostics/innovation", name="innovations"),
+        rrb.TimeSeriesView(origin="/plots/diagnostics/nis", name="NIS (gating)"),
+        rrb.TimeSeriesView(origin="/plots/diagnostics/slip", name="slip"),
+        rrb.TimeSeriesView(origin="/plots/diagnostics", name="all diagnostics"),
+    )
+    plots: list[Any] = [rrb.TimeSeriesView(origin="/plots/yaw", name="yaw: estimate vs IMU"),
+                        rrb.Tabs(rrb.TimeSeriesView(origin="/plots/twist", name="body twist"),
+                                 rrb.TimeSeriesView(origin="/plots/gyro", name="gyro")),
+                        diagnostics]
     if vehicle.tracks:
         plots.insert(0, rrb.TimeSeriesView(origin="/plots/track_speed", name="track speeds: measured vs implied"))
     return rrb.Blueprint(
