@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from omnifuse.cli.cmd_replay import add_log_options
 from omnifuse.cli.output import add_json_flag, emit
 from omnifuse.errors import OmnifuseError
 
@@ -22,11 +23,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="multiple of real time (default 1); 0 = as fast as --max-rate allows")
     parser.add_argument("--max-rate", type=float, default=4000.0, metavar="HZ",
                         help="at most this many datagrams per second (default 4000)")
-    parser.add_argument("--topic", action="append", metavar="ROLE=TOPIC", help="remap a role's topic (repeatable)")
-    parser.add_argument("--config", metavar="C.toml", help="config whose [topics] name the log's topics")
-    parser.add_argument("--vehicle", metavar="V.toml",
-                        help="vehicle description (default: the log's attachment); its track order lets joint "
-                        "states go in the compact index form")
+    add_log_options(parser)  # --vehicle (its track order lets joint states go in the compact index form)
     add_json_flag(parser)
     parser.set_defaults(run=run)
 

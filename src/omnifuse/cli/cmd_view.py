@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from omnifuse.cli.cmd_replay import add_log_options
 from omnifuse.cli.output import add_json_flag, emit
 from omnifuse.errors import OmnifuseError
 
@@ -22,9 +23,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     out.add_argument("--connect", metavar="URL", help="stream to a viewer (rerun+http://HOST:PORT/proxy)")
     parser.add_argument("--re-estimate", action="store_true",
                         help="run the pipeline even if the log holds estimates")
-    parser.add_argument("--vehicle", metavar="V.toml", help="vehicle description (default: the log's attachment)")
-    parser.add_argument("--config", metavar="C.toml", help="estimator config (topics, filter settings)")
-    parser.add_argument("--topic", action="append", metavar="ROLE=TOPIC", help="remap a role's topic (repeatable)")
+    add_log_options(parser)
     add_json_flag(parser)
     parser.set_defaults(run=run)
 
