@@ -12,11 +12,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from omnifuse.io.mcap_writer import LogWriter
-from omnifuse.synthetic import SyntheticSpec, generate, plan_turning
 
+from omnifuse.io.mcap_writer import LogWriter
 from omnifuse.live import datagram as dg
 from omnifuse.messages import ROLE_GROUND_TRUTH, ROLE_IMU, ROLE_JOINT_STATES
+from omnifuse.synthetic import SyntheticSpec, generate, plan_turning
 from omnifuse.vehicle import load_vehicle, vehicle_to_toml
 
 from support import VEHICLES, cli_env, run_omnifuse
@@ -184,3 +184,30 @@ def test_live_cli_is_bounded_by_duration(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["stop_reason"] == "duration"
     assert time.monotonic() - start < 20
+
+
+def test_kill_9_while_streaming_loses_at_most_the_open_chunk(dataset, start_live, tmp_path: Path) -> None:
+    from mcap_ros2.reader import read_ros2_messages
+
+    from omnifuse.io.mcap_reader import read_log
+    from omnifuse.live.sender import DatagramSender, stream
+
+    log, vehicle_file, _ = dataset
+    vehicle = load_vehicle(vehicle_file)
+    with read_log(log) as reader:
+        inputs = [(r, m) for r, m in reader.messages() if r in (ROLE_JOINT_STATES, ROLE_IMU)]
+    first = inputs[0][1].stamp_ns
+    inputs = [(r, m) for r, m in inputs if m.stamp_ns < first + 2_500_000_000]  # 2.5 s of log, in real time
+    live = start_live(vehicle=vehicle_file)
+    sender = DatagramSender("127.0.0.1", live.port, dg.Context(joint_names=vehicle.track_names))
+    stream(inputs, sender, rate=1.0)
+    sender.close()
+    live.proc.send_signal(signal.SIGKILL)  # no idle time: whatever is in the open chunk is lost
+    live.proc.wait(10)
+    recovered = tmp_path / "recovered.mcap"
+    assert run_omnifuse("log", "recover", str(live.output), str(recovered)).returncode == 0
+    stamps = [m.log_time_ns for m in read_ros2_messages(str(recovered), topics=["/joint_states", "/imu"])]
+    # the writer hands a chunk to the OS at least every 0.5 s of wall time: at real time, at most ~0.5 s of
+    # log (plus the pipeline's lag) is lost
+    assert max(stamps) >= inputs[-1][1].stamp_ns - 1_000_000_000
+    assert len(stamps) >= len(inputs) * 0.5
