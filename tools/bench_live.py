@@ -167,6 +167,31 @@ def pct(values: np.ndarray, q: float) -> float:
     return float(np.percentile(values, q)) if len(values) else math.nan
 
 
+def plot(samples: dict[str, np.ndarray], path: str) -> None:
+    """Histograms of the round-trip latency [us], log-spaced bins, p50/p99 marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    bins = np.geomspace(10, 1e5, 80)
+    for (name, values), color in zip(samples.items(), ("tab:gray", "tab:blue"), strict=False):
+        label = "bare UDP echo" if name == "echo" else "omnifuse live"
+        ax.hist(values, bins=bins, alpha=0.6, color=color,
+                label=f"{label}: p50 {pct(values, 50):.0f} us, p99 {pct(values, 99):.0f} us")
+        for q, style in ((50, "-"), (99, "--")):
+            ax.axvline(pct(values, q), color=color, linestyle=style, linewidth=1)
+    ax.axvline(2000, color="tab:red", linewidth=1, label="target p99 2 ms")
+    ax.set_xscale("log")
+    ax.set_xlabel("measurement in -> estimate out over loopback [us], 1 kHz input")
+    ax.set_ylabel("datagrams")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    print(f"wrote {path}", file=sys.stderr)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=5.0, help="length of each phase [s]")
@@ -174,10 +199,12 @@ def main() -> None:
     parser.add_argument("--config", help="estimator config for omnifuse live (default: reorder_window_s = 0 and "
                         "estimate_rate_hz = 0, one estimate per joint state, released at once)")
     parser.add_argument("--json", action="store_true")
+    parser.add_argument("--plot", metavar="PNG", help="also draw the two latency distributions")
     args = parser.parse_args()
     vehicle = load_vehicle(args.vehicle)
     client = Client(vehicle)
     results: dict[str, dict[str, float]] = {}
+    samples: dict[str, np.ndarray] = {}
     with tempfile.TemporaryDirectory() as tmp:
         if args.config is None:
             args.config = str(Path(tmp) / "low-latency.toml")
@@ -192,6 +219,7 @@ def main() -> None:
             print(f"{name}: latency at 1 kHz for {args.seconds:g} s", file=sys.stderr)
             sent = client.run(target, 1000, args.seconds)
             lat = client.take()
+            samples[name] = lat
             print(f"{name}: CPU at 300 Hz (joint states + IMU) for {args.seconds:g} s", file=sys.stderr)
             cpu0, wall0 = cpu_seconds(proc.pid), time.perf_counter()
             client.run(target, 300, args.seconds, with_imu=True, timed=False)
@@ -208,6 +236,8 @@ def main() -> None:
                 results[name]["internal_p99_us"] = summary["latency"].get("p99_us", math.nan)
     client.close()
     echo, live = results["echo"], results["live"]
+    if args.plot:
+        plot(samples, args.plot)
     if args.json:
         print(json.dumps(results, indent=2))
         return
