@@ -15,7 +15,7 @@ import pytest
 
 from omnifuse.io.mcap_writer import LogWriter
 from omnifuse.live import datagram as dg
-from omnifuse.messages import ROLE_GROUND_TRUTH, ROLE_IMU, ROLE_JOINT_STATES
+from omnifuse.messages import ROLE_GROUND_TRUTH, ROLE_IMU, ROLE_JOINT_STATES, ROLE_WHEEL_ODOM
 from omnifuse.synthetic import SyntheticSpec, generate, plan_turning
 from omnifuse.vehicle import load_vehicle, vehicle_to_toml
 
@@ -24,22 +24,27 @@ from support import VEHICLES, cli_env, run_omnifuse
 PAPER_VEHICLE = VEHICLES / "paper-omnitrack.toml"
 
 
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, dict[str, int]]:
-    """A generated (seeded) dataset log of the paper's vehicle turning: (log, vehicle.toml, count per role)."""
-    vehicle = load_vehicle(PAPER_VEHICLE)
-    run = generate(SyntheticSpec(vehicle=vehicle, plan=plan_turning()[:6], seed=6, rotation_slip_factor=0.6))
-    folder = tmp_path_factory.mktemp("dataset")
-    path = folder / "turning.mcap"
-    topics = {ROLE_JOINT_STATES: "/joint_states", ROLE_IMU: "/imu", ROLE_GROUND_TRUTH: "/ground_truth/odom"}
+def _write_dataset(folder: Path, vehicle_name: str, plan_segments: int = 6) -> tuple[Path, Path, dict[str, int]]:
+    """A generated (seeded) dataset log of a shipped vehicle turning: (log, vehicle.toml, count per role)."""
+    vehicle = load_vehicle(VEHICLES / f"{vehicle_name}.toml")
+    run = generate(SyntheticSpec(vehicle=vehicle, plan=plan_turning()[:plan_segments], seed=6,
+                                 rotation_slip_factor=0.6))
+    path = folder / f"{vehicle_name}.mcap"
+    topics = {ROLE_JOINT_STATES: "/joint_states", ROLE_IMU: "/imu", ROLE_GROUND_TRUTH: "/ground_truth/odom",
+              ROLE_WHEEL_ODOM: "/wheel/odom"}
     counts: dict[str, int] = {}
     with LogWriter(path, vehicle=vehicle, metadata={"dataset": {"generator": "omnifuse.synthetic", "seed": "6"}}) as w:
         for role, msg in run.messages:
             w.write(topics[role], msg)
             counts[role] = counts.get(role, 0) + 1
-    vehicle_file = folder / "vehicle.toml"
+    vehicle_file = folder / f"{vehicle_name}.toml"
     vehicle_file.write_text(vehicle_to_toml(vehicle))
     return path, vehicle_file, counts
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, dict[str, int]]:
+    return _write_dataset(tmp_path_factory.mktemp("dataset"), "paper-omnitrack")
 
 
 def _send(log: Path, url: str, *extra: str) -> dict:
@@ -48,17 +53,23 @@ def _send(log: Path, url: str, *extra: str) -> dict:
     return json.loads(result.stdout)
 
 
-def test_live_gives_the_same_estimates_as_replay(dataset, start_live, tmp_path: Path, odometry_rows,
-                                                  topic_counts) -> None:
-    log, vehicle_file, counts = dataset
+@pytest.mark.parametrize("vehicle_name", ["paper-omnitrack", "two-module-wide", "twist-robot"])
+def test_live_gives_the_same_estimates_as_replay(vehicle_name: str, dataset, start_live, tmp_path: Path,
+                                                  odometry_rows, topic_counts) -> None:
+    """Tracks + IMU (paper), an IMU mounted upside down and turned (two-module), a twist source (twist-robot)."""
+    if vehicle_name == "paper-omnitrack":
+        log, vehicle_file, counts = dataset
+    else:
+        log, vehicle_file, counts = _write_dataset(tmp_path, vehicle_name, plan_segments=4)
     live = start_live("--max-idle", "1.5", vehicle=vehicle_file)
     sent = _send(log, live.url)
     code, summary, stderr = live.finish()
     assert code == 0, stderr
-    assert sent["sent"] == {ROLE_JOINT_STATES: counts[ROLE_JOINT_STATES], ROLE_IMU: counts[ROLE_IMU]}
+    sendable = {role: n for role, n in counts.items() if role != ROLE_GROUND_TRUTH}
+    assert sent["sent"] == sendable
     assert sent["skipped"] == {ROLE_GROUND_TRUTH: counts[ROLE_GROUND_TRUTH]}
     receiver = summary["receiver"]
-    assert receiver["datagrams"] == sent["sent_total"]
+    assert receiver["decoded"] == sendable
     assert (receiver["invalid_total"], receiver["seq_gaps"], summary["queue"]["dropped_queue_full"]) == (0, 0, 0)
 
     replayed = tmp_path / "replay.mcap"
@@ -73,7 +84,8 @@ def test_live_gives_the_same_estimates_as_replay(dataset, start_live, tmp_path: 
     assert json.loads(result.stdout)["final_pose"] == pytest.approx(summary["run"]["final_pose"], abs=1e-9)
     # the recording also holds every input the pipeline saw
     topics = topic_counts(live.output)
-    assert topics["/joint_states"] == counts[ROLE_JOINT_STATES] and topics["/imu"] == counts[ROLE_IMU]
+    for role, n in sendable.items():
+        assert topics[{"joint_states": "/joint_states", "imu": "/imu", "wheel_odom": "/wheel/odom"}[role]] == n
 
 
 def test_bad_datagrams_are_counted_and_dropped(start_live) -> None:
