@@ -143,3 +143,42 @@ def test_stream_paces_by_stamps_at_the_rate_given() -> None:
     fast = stream(((ROLE_JOINT_STATES, _joint(i)) for i in range(41)), DatagramSender("127.0.0.1", 9, CTX),
                   rate=None, max_rate_hz=400.0)
     assert fast["wall_s"] >= 40 / 400.0 * 0.9  # the datagram-rate cap holds without a rate
+
+
+def test_python_api_through_the_runner_equals_pushing_directly() -> None:
+    from omnifuse.config import Config
+    from omnifuse.estimator import Pipeline
+    from omnifuse.runner import run
+    from omnifuse.synthetic import SyntheticSpec, generate, plan_turning
+    from omnifuse.vehicle import load_vehicle
+
+    from support import VEHICLES
+
+    vehicle = load_vehicle(VEHICLES / "paper-omnitrack.toml")
+    inputs = generate(SyntheticSpec(vehicle=vehicle, plan=plan_turning()[:3], seed=1)).inputs()
+    direct = Pipeline(vehicle, Config())
+    expected = [e for role, msg in inputs for e in direct.push(role, msg)] + direct.finish()
+
+    class Collect:
+        def __init__(self) -> None:
+            self.estimates: list[Estimate] = []
+
+        def on_input(self, role, msg) -> None:
+            pass
+
+        def on_estimate(self, estimate: Estimate) -> None:
+            self.estimates.append(estimate)
+
+        def close(self) -> None:
+            pass
+
+    source, sink = LiveSource(len(inputs)), Collect()
+    worker = threading.Thread(target=run, args=(source, Pipeline(vehicle, Config()), [sink]))
+    worker.start()
+    for role, msg in inputs:  # user code pushing from its own thread
+        assert source.push(role, msg)
+    source.close()
+    worker.join(30)
+    assert len(sink.estimates) == len(expected) > 50
+    for got, want in zip(sink.estimates, expected, strict=True):
+        assert (got.stamp_ns, got.x, got.y, got.yaw) == (want.stamp_ns, want.x, want.y, want.yaw)

@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Callable
+import signal
+import socket
+import subprocess
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -75,3 +79,44 @@ def synthetic_log(tmp_path_factory: pytest.TempPathFactory, vehicle: Vehicle) ->
         for role, msg in run.messages:
             writer.write(topics[role], msg)
     return path
+
+
+@pytest.fixture
+def rerun_viewer(tmp_path: Path) -> Iterator[Callable[[], tuple[str, Callable[[], Path]]]]:
+    """``url, stop = rerun_viewer()``: the wheel's bundled viewer binary (started directly, not through the Python
+    wrapper, which would leave the binary running) serving gRPC on a free loopback port and saving what it
+    receives; ``stop()`` SIGINTs it and returns the saved .rrd."""
+    import rerun_cli
+
+    binary = Path(rerun_cli.__file__).parent / "rerun"
+    procs: list[subprocess.Popen] = []
+
+    def start() -> tuple[str, Callable[[], Path]]:
+        with socket.socket() as probe:
+            probe.bind(("127.0.0.1", 0))
+            port = probe.getsockname()[1]
+        saved = tmp_path / f"viewer-{port}.rrd"
+        env = dict(os.environ, RERUN_ANALYTICS="0", CI="1", XDG_CONFIG_HOME=str(tmp_path / "rerun-config"))
+        proc = subprocess.Popen([str(binary), "--port", str(port), "--bind", "127.0.0.1", "--save", str(saved)],
+                                env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        procs.append(proc)
+        deadline = time.monotonic() + 20
+        while True:  # until its gRPC port accepts connections
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            assert proc.poll() is None and time.monotonic() < deadline, "the Rerun viewer did not start"
+            time.sleep(0.1)
+
+        def stop() -> Path:
+            proc.send_signal(signal.SIGINT)  # the viewer finishes the .rrd it saves
+            proc.wait(15)
+            return saved
+
+        return f"rerun+http://127.0.0.1:{port}/proxy", stop
+
+    yield start
+    for proc in procs:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)

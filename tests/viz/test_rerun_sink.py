@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import socket
-import subprocess
 import time
 from collections import Counter
 from pathlib import Path
@@ -101,46 +98,11 @@ def test_vehicle_drawing_and_ellipse(vehicle: Vehicle) -> None:
     np.testing.assert_allclose(ring[0], ring[-1])
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _viewer_binary() -> Path:
-    import rerun_cli
-
-    return Path(rerun_cli.__file__).parent / "rerun"
-
-
-def test_streaming_to_the_bundled_viewer_binary(tmp_path: Path, vehicle: Vehicle, drive) -> None:
-    binary = _viewer_binary()
-    assert binary.exists(), binary
-    port = _free_port()
-    saved = tmp_path / "received.rrd"
-    env = dict(os.environ, RERUN_ANALYTICS="0", CI="1", XDG_CONFIG_HOME=str(tmp_path / "config"))
-    viewer = subprocess.Popen([str(binary), "--port", str(port), "--bind", "127.0.0.1", "--save", str(saved)],
-                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    try:
-        deadline = time.monotonic() + 20
-        while True:  # wait until the viewer's gRPC port accepts connections
-            with socket.socket() as s:
-                if s.connect_ex(("127.0.0.1", port)) == 0:
-                    break
-            assert viewer.poll() is None, viewer.stderr.read().decode() if viewer.stderr else ""
-            assert time.monotonic() < deadline, "viewer did not start"
-            time.sleep(0.1)
-        n_est = _run(RerunSink(vehicle, connect_url=f"rerun+http://127.0.0.1:{port}/proxy", flush_interval_s=0.1),
-                     vehicle, drive(vehicle, seconds=1.0))
-        time.sleep(0.5)
-    finally:
-        viewer.send_signal(2)  # SIGINT: the viewer finishes the .rrd it saves
-        try:
-            viewer.wait(15)
-        except subprocess.TimeoutExpired:
-            viewer.kill()
-            viewer.wait(5)
-    rows, timelines, _ = _read(saved)
+def test_streaming_to_the_bundled_viewer_binary(rerun_viewer, vehicle: Vehicle, drive) -> None:
+    url, stop = rerun_viewer()
+    n_est = _run(RerunSink(vehicle, connect_url=url, flush_interval_s=0.1), vehicle, drive(vehicle, seconds=1.0))
+    time.sleep(0.5)
+    rows, timelines, _ = _read(stop())
     assert rows["/world/estimate"] == n_est == 100
     assert rows["/plots/gyro/z"] == 100
     assert TIMELINE in timelines["/world/estimate"]
