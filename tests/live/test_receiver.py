@@ -182,3 +182,31 @@ def test_python_api_through_the_runner_equals_pushing_directly() -> None:
     assert len(sink.estimates) == len(expected) > 50
     for got, want in zip(sink.estimates, expected, strict=True):
         assert (got.stamp_ns, got.x, got.y, got.yaw) == (want.stamp_ns, want.x, want.y, want.yaw)
+
+
+def test_signals_while_idle_do_not_hang_the_source() -> None:
+    """Signals interrupt the waiting get() many times; the idle limit must still end the iteration."""
+    code = """
+import os, signal, threading, time
+from omnifuse.live.source import LiveSource
+signal.signal(signal.SIGUSR1, lambda *a: None)
+stop = threading.Event()
+def pester():
+    while not stop.is_set():
+        os.kill(os.getpid(), signal.SIGUSR1)
+        time.sleep(0.003)
+threading.Thread(target=pester, daemon=True).start()
+for _ in range(5):
+    source = LiveSource(8, max_idle_s=0.25)
+    source.push("imu", None)
+    assert len(list(source)) == 1 and source.stop_reason == "idle"
+stop.set()
+print("ok")
+"""
+    import subprocess
+    import sys
+
+    from support import cli_env
+
+    result = subprocess.run([sys.executable, "-c", code], env=cli_env(), capture_output=True, text=True, timeout=30)
+    assert result.stdout.strip() == "ok", result.stderr

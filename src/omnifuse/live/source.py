@@ -30,9 +30,9 @@ class LiveSource:
                  on_idle: Callable[[], None] | None = None) -> None:
         if maxsize < 1:
             raise ValueError("maxsize must be >= 1")
-        # SimpleQueue (C) hands a message between threads several times faster than queue.Queue; the bound is
-        # kept here, under a lock shared by the producers.
-        self._queue: queue.SimpleQueue[tuple[str, Any, float]] = queue.SimpleQueue()
+        # Not queue.SimpleQueue: in CPython 3.11 its get(timeout=...) can pass a negative remaining time to the
+        # lock (meaning "forever") after a signal or a spurious wake-up, and then hangs until the next message.
+        self._queue: queue.Queue[tuple[str, Any, float]] = queue.Queue(maxsize)
         self.maxsize = maxsize
         self._closed = threading.Event()
         self._lock = threading.Lock()
@@ -51,15 +51,16 @@ class LiveSource:
         if self._closed.is_set():
             return False
         item = (role, msg, time.perf_counter() if arrival_s is None else arrival_s)
-        with self._lock:
-            depth = self._queue.qsize()
-            if depth >= self.maxsize:
+        with self._lock:  # producers: the receiver thread and any user threads
+            try:
+                self._queue.put_nowait(item)
+            except queue.Full:
                 self.dropped_queue_full += 1
                 return False
-            self._queue.put(item)
             self.pushed += 1
-            if depth + 1 > self.max_queue_depth:
-                self.max_queue_depth = depth + 1
+            depth = self._queue.qsize()
+            if depth > self.max_queue_depth:
+                self.max_queue_depth = depth
         return True
 
     def close(self, reason: str = "closed") -> None:
