@@ -38,8 +38,34 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="bound on messages waiting for the pipeline; beyond it they are dropped and counted")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     parser.add_argument("--max-idle", type=float, metavar="S", help="stop after S seconds without a datagram")
+    parser.add_argument("--quiet", action="store_true", help="no status line on stderr (otherwise every 5 s)")
     add_json_flag(parser)
     parser.set_defaults(run=run)
+
+
+class StatusLine:
+    """A sink that prints one status line to stderr every ``every_s`` seconds (also called while idle)."""
+
+    def __init__(self, receiver: Any, source: Any, latency: Any, every_s: float = 5.0) -> None:
+        self.receiver, self.source, self.latency = receiver, source, latency
+        self.every_s = every_s
+        self.next_s = time.monotonic() + every_s
+        self.estimates = 0
+
+    def on_input(self, role: str, msg: Any) -> None:
+        now = time.monotonic()
+        if now < self.next_s:
+            return
+        self.next_s = now + self.every_s
+        r = self.receiver
+        print(f"omnifuse live: {r.datagrams} datagrams ({sum(r.errors.values())} invalid, {r.seq_gaps} lost), "
+              f"{self.source.dropped_queue_full} dropped, {self.estimates} estimates", file=sys.stderr, flush=True)
+
+    def on_estimate(self, estimate: Any) -> None:
+        self.estimates += 1
+
+    def close(self) -> None:
+        pass
 
 
 def run(args: argparse.Namespace) -> int:
@@ -70,6 +96,8 @@ def run(args: argparse.Namespace) -> int:
         for name in ("recording", "rerun"):
             if name in parts:
                 parts[name].flush()
+        if "status" in parts:
+            parts["status"].on_input("", None)
 
     source = LiveSource(args.queue, duration_s=args.duration, max_idle_s=args.max_idle, on_idle=on_idle)
     receiver = UdpReceiver(host, port, source, ctx, allow_remote=args.bind_any)  # binds: fails before recording
@@ -82,6 +110,9 @@ def run(args: argparse.Namespace) -> int:
         if estimate_sink is not None:
             sinks.append(estimate_sink)  # the controller gets the estimate before it is recorded or drawn
         sinks.append(parts["recording"])
+        if not args.quiet:
+            parts["status"] = StatusLine(receiver, source, latency)
+            sinks.append(parts["status"])
         if args.connect:
             from omnifuse.viz.rerun_sink import RerunSink
 
