@@ -124,3 +124,19 @@ def test_recording_carries_the_blueprint(tmp_path: Path, vehicle: Vehicle, drive
     entities = {chunk.entity_path for chunk in reader.stream(store=blueprint)}
     views = {e for e in entities if e.startswith("/view/") and e.count("/") == 2}
     assert len(views) == 9  # 3D, track speeds, yaw, twist, gyro, four diagnostics tabs
+
+
+def test_long_paths_are_thinned_not_unbounded(tmp_path: Path, vehicle: Vehicle) -> None:
+    from omnifuse.viz.rerun_sink import MAX_PATH_POINTS
+
+    sink = RerunSink(vehicle, rrd_path=tmp_path / "long.rrd", covariance_rate_hz=0.0)
+    n = 3 * MAX_PATH_POINTS
+    for i in range(n):
+        sink.on_estimate(Estimate(i * 10_000_000 + 1, 0.02 * i, 0.0, 0.0, np.zeros(3), np.eye(3) * 1e-4,
+                                  np.eye(3) * 1e-4))
+    path = sink._paths["estimate"]
+    assert len(path) <= MAX_PATH_POINTS
+    assert path[0][0] == 0.0 and path[-1][0] == pytest.approx(0.02 * (n - 1))
+    sink.close()
+    rows, _, static = _read(tmp_path / "long.rrd")
+    assert rows["/world/estimate"] == n and "/world/paths/estimate" in static

@@ -41,6 +41,8 @@ from omnifuse.vehicle import Vehicle
 from omnifuse.viz.shapes import covariance_ellipse, vehicle_boxes
 
 TIMELINE = "stamp"
+MAX_PATH_POINTS = 20000  # a longer path keeps every other point: bounded memory and re-send cost in live runs
+PATH_RESEND_S = 1.0  # the (static) paths are re-sent at most this often while running, and at the end
 ESTIMATE_COLOR = (40, 140, 255)
 TRUTH_COLOR = (60, 200, 90)
 
@@ -82,7 +84,8 @@ class RerunSink:
         self.vehicle = vehicle
         self.batch_rows = batch_rows
         self.flush_interval_s = flush_interval_s
-        self.covariance_period_ns = int(1e9 / covariance_rate_hz) if covariance_rate_hz > 0 else 0
+        # ellipses at most covariance_rate_hz per second of log; 0 draws none
+        self.covariance_period_ns = int(1e9 / covariance_rate_hz) if covariance_rate_hz > 0 else None
         self.path_step_m = path_step_m
         self.rec = rr.RecordingStream("omnifuse", recording_id=f"{recording_name}-{time.time_ns()}")
         sinks: list[Any] = []
@@ -109,6 +112,7 @@ class RerunSink:
         self._last_ellipse_ns: int | None = None
         self._paths: dict[str, list[tuple[float, float, float]]] = {"estimate": [], "truth": []}
         self._paths_dirty = False
+        self._last_path_send = 0.0
         self._rows = 0
         self._last_flush = time.monotonic()
         self.rows_sent = 0
@@ -148,6 +152,8 @@ class RerunSink:
         if not path or math.dist(path[-1], position) >= self.path_step_m:
             path.append(position)
             self._paths_dirty = True
+            if len(path) > MAX_PATH_POINTS:
+                del path[1:-1:2]
         self._rows += 1
 
     # ----------------------------------------------------------------------------------------------------------
@@ -185,7 +191,8 @@ class RerunSink:
         for name, value in estimate.diagnostics.items():
             if isinstance(value, int | float) and math.isfinite(value):
                 self._scalar(f"/plots/diagnostics/{name}", t, value)
-        if self._last_ellipse_ns is None or t - self._last_ellipse_ns >= self.covariance_period_ns:
+        if self.covariance_period_ns is not None and (
+                self._last_ellipse_ns is None or t - self._last_ellipse_ns >= self.covariance_period_ns):
             self._last_ellipse_ns = t
             self._ellipses[0].append(t)
             self._ellipses[1].append(covariance_ellipse(estimate.x, estimate.y,
@@ -204,7 +211,7 @@ class RerunSink:
     def _times(stamps: list[int]) -> list[rr.TimeColumn]:
         return [rr.TimeColumn(TIMELINE, timestamp=np.asarray(stamps, dtype=np.int64).astype("datetime64[ns]"))]
 
-    def flush(self) -> None:
+    def flush(self, final: bool = False) -> None:
         """Send everything buffered, in columns (one ``send_columns`` per entity)."""
         send = self.rec.send_columns
         for path, (stamps, values) in self._scalars.items():
@@ -227,7 +234,8 @@ class RerunSink:
             self.rows_sent += len(stamps)
             stamps.clear()
             strips.clear()
-        if self._paths_dirty:
+        if self._paths_dirty and (final or time.monotonic() - self._last_path_send >= PATH_RESEND_S):
+            self._last_path_send = time.monotonic()
             for name, color in (("estimate", ESTIMATE_COLOR), ("truth", TRUTH_COLOR)):
                 if len(self._paths[name]) > 1:
                     self.rec.log(f"/world/paths/{name}", rr.LineStrips3D([self._paths[name]], colors=[color],
@@ -237,7 +245,7 @@ class RerunSink:
         self._last_flush = time.monotonic()
 
     def close(self) -> None:
-        self.flush()
+        self.flush(final=True)
         self.rec.flush()
         self.rec.disconnect()
 

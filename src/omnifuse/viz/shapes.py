@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -43,13 +44,19 @@ def vehicle_boxes(vehicle: Vehicle) -> tuple[Boxes, Boxes]:
     return body, tracks
 
 
+@lru_cache(maxsize=8)
+def _unit_circle(segments: int) -> np.ndarray:
+    angle = np.linspace(0.0, 2 * math.pi, segments + 1)
+    return np.stack([np.cos(angle), np.sin(angle)])
+
+
 def covariance_ellipse(x: float, y: float, cov_xy: np.ndarray, n_sigma: float = 2.0,
                        segments: int = 32) -> np.ndarray:
     """Closed line (segments + 1, 3) at z = 0 around (x, y): the n-sigma contour of the 2x2 position covariance."""
     cov = 0.5 * (np.asarray(cov_xy, float) + np.asarray(cov_xy, float).T)
     values, vectors = np.linalg.eigh(cov)
     radii = n_sigma * np.sqrt(np.clip(values, 0.0, None))
-    angle = np.linspace(0.0, 2 * math.pi, segments + 1)
-    unit = np.stack([np.cos(angle) * radii[0], np.sin(angle) * radii[1]])
+    circle = _unit_circle(segments)
+    unit = circle * radii[:, None]
     xy = vectors @ unit
     return np.column_stack([xy[0] + x, xy[1] + y, np.zeros(segments + 1)])
