@@ -43,36 +43,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(run=run)
 
 
-class StatusLine:
-    """A sink that prints one status line to stderr every ``every_s`` seconds (also called while idle)."""
-
-    def __init__(self, receiver: Any, source: Any, latency: Any, every_s: float = 5.0) -> None:
-        self.receiver, self.source, self.latency = receiver, source, latency
-        self.every_s = every_s
-        self.next_s = time.monotonic() + every_s
-        self.estimates = 0
-
-    def on_input(self, role: str, msg: Any) -> None:
-        now = time.monotonic()
-        if now < self.next_s:
-            return
-        self.next_s = now + self.every_s
-        r = self.receiver
-        print(f"omnifuse live: {r.datagrams} datagrams ({sum(r.errors.values())} invalid, {r.seq_gaps} lost), "
-              f"{self.source.dropped_queue_full} dropped, {self.estimates} estimates", file=sys.stderr, flush=True)
-
-    def on_estimate(self, estimate: Any) -> None:
-        self.estimates += 1
-
-    def close(self) -> None:
-        pass
-
-
 def run(args: argparse.Namespace) -> int:
     from omnifuse.config import load_config
     from omnifuse.estimator import Pipeline
     from omnifuse.live import datagram as dg
-    from omnifuse.live.latency import LatencySink
+    from omnifuse.live.monitor import LatencySink, StatusLine
     from omnifuse.live.receiver import UdpReceiver, parse_udp_url
     from omnifuse.live.recording import open_recording
     from omnifuse.live.sender import UdpEstimateSink
@@ -85,6 +60,10 @@ def run(args: argparse.Namespace) -> int:
     estimate_to = parse_udp_url(args.estimate_to, "--estimate-to") if args.estimate_to else None
     if args.queue < 1:
         raise OmnifuseError(f"--queue must be >= 1, got {args.queue}")
+    for name in ("duration", "max_idle"):
+        value = getattr(args, name)
+        if value is not None and not value > 0:
+            raise OmnifuseError(f"--{name.replace('_', '-')} must be a positive number of seconds, got {value}")
     vehicle = load_vehicle(args.vehicle)
     config = load_config(args.config)
     ctx = dg.Context(joint_names=vehicle.track_names,

@@ -1,7 +1,8 @@
-"""Processing latency on the host: from a datagram's arrival to its estimate leaving the pipeline (a sink)."""
+"""Watching a live run: processing latency (arrival to estimate) and a periodic status line, both sinks."""
 
 from __future__ import annotations
 
+import sys
 import time
 from collections import deque
 from typing import Any
@@ -36,3 +37,28 @@ class LatencySink:
         us = np.asarray(self.samples_s) * 1e6
         return {"samples": len(us), "p50_us": float(np.percentile(us, 50)), "p99_us": float(np.percentile(us, 99)),
                 "max_us": float(us.max())}
+
+
+class StatusLine:
+    """A sink that prints one status line to stderr every ``every_s`` seconds (also called while idle)."""
+
+    def __init__(self, receiver: Any, source: Any, latency: Any, every_s: float = 5.0) -> None:
+        self.receiver, self.source, self.latency = receiver, source, latency
+        self.every_s = every_s
+        self.next_s = time.monotonic() + every_s
+        self.estimates = 0
+
+    def on_input(self, role: str, msg: Any) -> None:
+        now = time.monotonic()
+        if now < self.next_s:
+            return
+        self.next_s = now + self.every_s
+        r = self.receiver
+        print(f"omnifuse live: {r.datagrams} datagrams ({sum(r.errors.values())} invalid, {r.seq_gaps} lost), "
+              f"{self.source.dropped_queue_full} dropped, {self.estimates} estimates", file=sys.stderr, flush=True)
+
+    def on_estimate(self, estimate: Any) -> None:
+        self.estimates += 1
+
+    def close(self) -> None:
+        pass
