@@ -73,3 +73,18 @@ def test_replay_writes_a_rerun_recording(synthetic_log: Path, tmp_path: Path) ->
     assert any(entity.startswith("/plots/diagnostics/") and rows[entity] == n for entity in rows)
     assert all(names == {"stamp"} for names in timelines.values())
     assert {"/world/estimate/body", "/world/estimate/tracks", "/world/paths/estimate"} <= static
+
+
+def test_connect_without_a_viewer_is_a_one_line_error(synthetic_log: Path, tmp_path: Path) -> None:
+    import socket
+
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    for command in (("view", str(synthetic_log)), ("replay", str(synthetic_log), "-o", str(tmp_path / "o.mcap"))):
+        result = run_omnifuse(*command, "--connect", f"rerun+http://127.0.0.1:{port}/proxy")
+        assert result.returncode == 2 and result.stderr.count("\n") == 1, result.stderr
+        assert "no Rerun viewer listening" in result.stderr
+    assert not (tmp_path / "o.mcap").exists()  # refused before any output was opened
+    bad = run_omnifuse("view", str(synthetic_log), "--connect", "http://127.0.0.1:9876")
+    assert bad.returncode == 2 and "rerun+http://HOST:PORT/proxy" in bad.stderr

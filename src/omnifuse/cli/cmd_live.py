@@ -55,9 +55,15 @@ def run(args: argparse.Namespace) -> int:
     from omnifuse.live.warmup import warm_up
     from omnifuse.runner import run as run_pipeline
     from omnifuse.vehicle import load_vehicle
+    from omnifuse.viz.urls import check_connect_url, viewer_reachable
 
     host, port = parse_udp_url(args.listen, "--listen")
     estimate_to = parse_udp_url(args.estimate_to, "--estimate-to") if args.estimate_to else None
+    if args.connect:
+        check_connect_url(args.connect)
+        if not viewer_reachable(args.connect):
+            print(f"omnifuse live: warning: no Rerun viewer at {args.connect} yet; estimates are streamed once one "
+                  "listens there", file=sys.stderr)
     if args.queue < 1:
         raise OmnifuseError(f"--queue must be >= 1, got {args.queue}")
     for name in ("duration", "max_idle"):
@@ -95,7 +101,8 @@ def run(args: argparse.Namespace) -> int:
         if args.connect:
             from omnifuse.viz.rerun_sink import RerunSink
 
-            parts["rerun"] = RerunSink(vehicle, connect_url=args.connect, recording_name="live", flush_interval_s=0.2)
+            parts["rerun"] = RerunSink(vehicle, connect_url=args.connect, recording_name="live", flush_interval_s=0.2,
+                                       check_viewer=False)
             sinks.append(parts["rerun"])
     except BaseException:
         receiver.stop()

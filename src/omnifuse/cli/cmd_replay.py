@@ -116,6 +116,10 @@ def run_replay(args: argparse.Namespace) -> int:
 
     trajectory = TrajectorySink()
     sinks: list[Any] = [trajectory]
+    if args.rrd or args.connect:
+        from omnifuse.viz.rerun_sink import RerunSink
+
+        sinks.append(RerunSink(vehicle, rrd_path=args.rrd, connect_url=args.connect, recording_name="replay"))
     writer = None
     if args.output:
         topics = config.topics
@@ -127,10 +131,6 @@ def run_replay(args: argparse.Namespace) -> int:
                                  "vehicle": vehicle.name, "config": config_to_toml(config)}}
         writer = LogWriter(args.output, vehicle=vehicle, metadata=metadata)
         sinks.append(McapSink(writer, topics.estimate, topics.tf, copy))
-    if args.rrd or args.connect:
-        from omnifuse.viz.rerun_sink import RerunSink
-
-        sinks.append(RerunSink(vehicle, rrd_path=args.rrd, connect_url=args.connect, recording_name="replay"))
 
     stats = log.index.statistics
     progress = ReplayProgress(stats.message_start_time if stats else None, stats.message_end_time if stats else None,

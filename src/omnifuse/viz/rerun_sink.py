@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -39,9 +40,11 @@ from omnifuse.kinematics import constraint_matrix, motor_rates_to_track_speeds
 from omnifuse.messages import ROLE_GROUND_TRUTH, ROLE_IMU, ROLE_JOINT_STATES, Imu, JointState, Message, Odometry
 from omnifuse.vehicle import Vehicle
 from omnifuse.viz.shapes import covariance_ellipse, vehicle_boxes
+from omnifuse.viz.urls import check_connect_url, require_viewer
 
 TIMELINE = "stamp"
 MAX_PATH_POINTS = 20000  # a longer path keeps every other point: bounded memory and re-send cost in live runs
+CLOSE_TIMEOUT_S = 30.0  # longest wait for buffered Rerun data to leave at the end
 PATH_RESEND_S = 1.0  # the (static) paths are re-sent at most this often while running, and at the end
 ESTIMATE_COLOR = (40, 140, 255)
 TRUTH_COLOR = (60, 200, 90)
@@ -72,12 +75,13 @@ class RerunSink:
     """Sink for :func:`omnifuse.runner.run`: ``on_input``, ``on_estimate``, ``flush``, ``close``.
 
     ``rrd_path`` writes a recording file, ``connect_url`` streams to a viewer (``rerun+http://HOST:PORT/proxy``);
-    either or both.
+    either or both. With ``check_viewer`` a viewer must already listen at ``connect_url`` (else a one-line error);
+    live runs pass False, since the SDK connects once the viewer comes up.
     """
 
     def __init__(self, vehicle: Vehicle, *, rrd_path: str | Path | None = None, connect_url: str | None = None,
                  recording_name: str = "omnifuse", batch_rows: int = 20000, flush_interval_s: float | None = None,
-                 covariance_rate_hz: float = 10.0, path_step_m: float = 0.01) -> None:
+                 covariance_rate_hz: float = 10.0, path_step_m: float = 0.01, check_viewer: bool = True) -> None:
         if rrd_path is None and connect_url is None:
             raise OmnifuseError("Rerun output needs --rrd PATH or --connect URL")
         os.environ.setdefault("RERUN_ANALYTICS", "0")
@@ -93,9 +97,7 @@ class RerunSink:
             Path(rrd_path).parent.mkdir(parents=True, exist_ok=True)
             sinks.append(rr.FileSink(str(rrd_path)))
         if connect_url is not None:
-            if not connect_url.startswith(("rerun://", "rerun+http://", "rerun+https://")):
-                raise OmnifuseError(f"--connect {connect_url!r}: expected rerun+http://HOST:PORT/proxy")
-            sinks.append(rr.GrpcSink(connect_url))
+            sinks.append(rr.GrpcSink(require_viewer(connect_url) if check_viewer else check_connect_url(connect_url)))
         rr.set_sinks(*sinks, recording=self.rec)
         self.rec.send_blueprint(blueprint(vehicle))
         self._log_static()
@@ -245,8 +247,13 @@ class RerunSink:
         self._last_flush = time.monotonic()
 
     def close(self) -> None:
+        """Send the rest and wait (at most ``CLOSE_TIMEOUT_S``) until it left; a viewer that never answered is a
+        warning, not an exception, so the sinks closed after this one (recordings) still finish."""
         self.flush(final=True)
-        self.rec.flush()
+        try:
+            self.rec.flush(timeout_sec=CLOSE_TIMEOUT_S)
+        except RuntimeError as exc:  # rerun-sdk 0.41 raises RuntimeError when a gRPC sink could not connect
+            print(f"omnifuse: warning: Rerun: {exc}; the viewer did not get this run", file=sys.stderr)
         self.rec.disconnect()
 
     def counts(self) -> dict[str, Any]:
