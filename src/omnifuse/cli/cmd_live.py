@@ -114,6 +114,8 @@ def run(args: argparse.Namespace) -> int:
     receiver.start()
 
     def stop(signum: int, _frame: Any) -> None:
+        if source.closed:  # a second Ctrl-C: stop waiting (the sinks are still closed on the way out)
+            raise KeyboardInterrupt
         source.close(f"signal {signal.Signals(signum).name}")
 
     previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
