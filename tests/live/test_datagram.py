@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from omnifuse.estimator import Estimate
 from omnifuse.live import datagram as dg
-from omnifuse.messages import NO_ORIENTATION9, ROLE_IMU, ROLE_JOINT_STATES, Imu, JointState, Odometry
+from omnifuse.messages import NO_ORIENTATION9, ROLE_IMU, ROLE_JOINT_STATES, ROLE_WHEEL_ODOM, Imu, JointState, Odometry
 
 NAMES = ("track_1", "track_2", "track_3", "track_4")
 CTX = dg.Context(joint_names=NAMES, imu_frame_id="imu_link")
@@ -176,17 +176,25 @@ def test_random_bytes_never_crash(data: bytes) -> None:
         assert exc.kind in dg.ERROR_KINDS
 
 
+messages = st.one_of(st.tuples(st.just(ROLE_JOINT_STATES), joint_states()), st.tuples(st.just(ROLE_IMU), imus()),
+                     st.tuples(st.just(ROLE_WHEEL_ODOM), twists()))
+
+
 @settings(max_examples=1500)
-@given(joint_states(), st.data())
-def test_corrupted_valid_datagrams_never_crash(msg: JointState, data: st.DataObject) -> None:
-    raw = bytearray(dg.encode_joint_state(msg, 3, CTX))
+@given(messages, st.data())
+def test_corrupted_valid_datagrams_never_crash(role_msg: tuple, data: st.DataObject) -> None:
+    role, msg = role_msg
+    raw = bytearray(dg.encode(role, msg, 3, CTX))
     for _ in range(data.draw(st.integers(1, 4))):
         raw[data.draw(st.integers(0, len(raw) - 1))] = data.draw(st.integers(0, 255))
+    if data.draw(st.booleans()):
+        raw = raw[: data.draw(st.integers(0, len(raw)))]
     try:
         out = dg.decode(bytes(raw), CTX)
-    except dg.DatagramError:
+    except dg.DatagramError as exc:
+        assert exc.kind in dg.ERROR_KINDS
         return
-    assert isinstance(out.message, JointState)
+    assert out.role in (ROLE_JOINT_STATES, ROLE_IMU, ROLE_WHEEL_ODOM)
 
 
 def test_sizes_match_the_c_structs_in_docs_live_md() -> None:

@@ -223,3 +223,28 @@ def test_kill_9_while_streaming_loses_at_most_the_open_chunk(dataset, start_live
     # log (plus the pipeline's lag) is lost
     assert max(stamps) >= inputs[-1][1].stamp_ns - 1_000_000_000
     assert len(stamps) >= len(inputs) * 0.5
+
+
+def test_send_remaps_topics_and_sends_what_the_log_holds(tmp_path: Path) -> None:
+    from omnifuse.messages import JointState
+
+    vehicle = load_vehicle(PAPER_VEHICLE)
+    log = tmp_path / "remapped.mcap"
+    stamps = [1_000_000_000 + 10_000_000 * i for i in range(30)]
+    with LogWriter(log, vehicle=vehicle) as writer:
+        for i, stamp in enumerate(stamps):
+            msg = JointState(stamp, vehicle.track_names, (0.1 * i,) * 4, (3.0, 3.0, -3.0, -3.0))
+            writer.write("/robot/joints", msg)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sink:
+        sink.bind(("127.0.0.1", 0))
+        sink.settimeout(5)
+        url = f"udp://127.0.0.1:{sink.getsockname()[1]}"
+        missing = run_omnifuse("send", str(log), "--to", url)  # /joint_states is not in this log
+        assert missing.returncode == 2 and "/robot/joints" in missing.stderr, missing.stderr
+        sent = _send(log, url, "--topic", "joint_states=/robot/joints")
+        grams = [dg.decode(sink.recv(2048), dg.Context(joint_names=vehicle.track_names)) for _ in stamps]
+    assert sent["sent"] == {ROLE_JOINT_STATES: 30}
+    assert [g.seq for g in grams] == list(range(30))
+    assert [g.message.stamp_ns for g in grams] == stamps
+    assert grams[7].message.position == (0.1 * 7,) * 4
+    assert len(dg.encode_joint_state(grams[0].message, 0, dg.Context(joint_names=vehicle.track_names))) == 88
