@@ -210,3 +210,12 @@ print("ok")
 
     result = subprocess.run([sys.executable, "-c", code], env=cli_env(), capture_output=True, text=True, timeout=30)
     assert result.stdout.strip() == "ok", result.stderr
+
+
+def test_the_idle_clock_starts_with_the_first_message() -> None:
+    source = LiveSource(8, max_idle_s=0.2)
+    late = threading.Timer(0.6, lambda: source.push(ROLE_JOINT_STATES, _joint(0)))
+    late.start()
+    start = time.monotonic()
+    assert len(list(source)) == 1  # did not give up before its sender started
+    assert time.monotonic() - start >= 0.75 and source.stop_reason == "idle"

@@ -37,7 +37,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--queue", type=int, default=4096, metavar="N",
                         help="bound on messages waiting for the pipeline; beyond it they are dropped and counted")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
-    parser.add_argument("--max-idle", type=float, metavar="S", help="stop after S seconds without a datagram")
+    parser.add_argument("--max-idle", type=float, metavar="S",
+                        help="stop S seconds after the last datagram (the clock starts with the first one)")
     parser.add_argument("--quiet", action="store_true", help="no status line on stderr (otherwise every 5 s)")
     add_json_flag(parser)
     parser.set_defaults(run=run)
@@ -130,6 +131,7 @@ def run(args: argparse.Namespace) -> int:
             signal.signal(s, handler)
     result: dict[str, Any] = {
         "recording": args.output, "wall_s": time.monotonic() - wall0, "stop_reason": source.stop_reason,
+        "estimates": summary["estimates"], "final_pose": summary["final_pose"],
         "receiver": receiver.counts(), "queue": source.counts(), "latency": latency.counts(),
         "run": summary,
     }

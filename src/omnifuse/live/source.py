@@ -7,7 +7,8 @@ dropped and counted (``dropped_queue_full``), so input faster than the pipeline 
 growing it.
 
 Iteration ends when :meth:`LiveSource.close` is called (e.g. by a SIGINT/SIGTERM handler), after ``duration_s``
-of wall time, or after ``max_idle_s`` without a message; messages already queued are still delivered.
+of wall time, or ``max_idle_s`` after the last message (the idle clock starts with the first one, so a source
+waiting for its sender does not give up); messages already queued are still delivered.
 """
 
 from __future__ import annotations
@@ -74,7 +75,8 @@ class LiveSource:
         return self._closed.is_set()
 
     def __iter__(self) -> Iterator[tuple[str, Message]]:
-        start = last = time.monotonic()
+        start = time.monotonic()
+        last: float | None = None  # the idle clock starts with the first message
         while True:
             try:
                 role, msg, arrival = self._queue.get(timeout=_POLL_S)
@@ -85,7 +87,7 @@ class LiveSource:
                 if self.duration_s is not None and now - start >= self.duration_s:
                     self.close("duration")
                     return
-                if self.max_idle_s is not None and now - last >= self.max_idle_s:
+                if self.max_idle_s is not None and last is not None and now - last >= self.max_idle_s:
                     self.close("idle")
                     return
                 if self.on_idle is not None:
