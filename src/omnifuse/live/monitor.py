@@ -25,7 +25,7 @@ class LatencySink:
         pass
 
     def on_estimate(self, estimate: Estimate) -> None:
-        if self.source.last_arrival_s:
+        if self.source.last_arrival_s and not self.source.closed:  # not the estimates finish() drains at the end
             self.samples_s.append(time.perf_counter() - self.source.last_arrival_s)
 
     def close(self) -> None:
