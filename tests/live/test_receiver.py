@@ -145,10 +145,10 @@ def test_stream_paces_by_stamps_at_the_rate_given() -> None:
     assert fast["wall_s"] >= 40 / 400.0 * 0.9  # the datagram-rate cap holds without a rate
 
 
-def test_python_api_through_the_runner_equals_pushing_directly() -> None:
+def test_python_api_equals_pushing_into_the_pipeline_directly() -> None:
     from omnifuse.config import Config
     from omnifuse.estimator import Pipeline
-    from omnifuse.runner import run
+    from omnifuse.live.api import LiveEstimator
     from omnifuse.synthetic import SyntheticSpec, generate, plan_turning
     from omnifuse.vehicle import load_vehicle
 
@@ -159,29 +159,14 @@ def test_python_api_through_the_runner_equals_pushing_directly() -> None:
     direct = Pipeline(vehicle, Config())
     expected = [e for role, msg in inputs for e in direct.push(role, msg)] + direct.finish()
 
-    class Collect:
-        def __init__(self) -> None:
-            self.estimates: list[Estimate] = []
-
-        def on_input(self, role, msg) -> None:
-            pass
-
-        def on_estimate(self, estimate: Estimate) -> None:
-            self.estimates.append(estimate)
-
-        def close(self) -> None:
-            pass
-
-    source, sink = LiveSource(len(inputs)), Collect()
-    worker = threading.Thread(target=run, args=(source, Pipeline(vehicle, Config()), [sink]))
-    worker.start()
-    for role, msg in inputs:  # user code pushing from its own thread
-        assert source.push(role, msg)
-    source.close()
-    worker.join(30)
-    assert len(sink.estimates) == len(expected) > 50
-    for got, want in zip(sink.estimates, expected, strict=True):
-        assert (got.stamp_ns, got.x, got.y, got.yaw) == (want.stamp_ns, want.x, want.y, want.yaw)
+    got: list[Estimate] = []
+    with LiveEstimator(vehicle, Config(), on_estimate=got.append, maxsize=len(inputs)) as estimator:
+        for role, msg in inputs:  # user code pushing from its own thread
+            assert estimator.push(role, msg)
+    assert estimator.summary["estimates"] == len(got) == len(expected) > 50
+    assert estimator.summary["queue"]["dropped_queue_full"] == 0
+    for a, b in zip(got, expected, strict=True):
+        assert (a.stamp_ns, a.x, a.y, a.yaw) == (b.stamp_ns, b.x, b.y, b.yaw)
 
 
 def test_signals_while_idle_do_not_hang_the_source() -> None:
