@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from omnifuse.errors import OmnifuseError
-from omnifuse.estimator.jit import NUMBA_AVAILABLE, jitable, njit
+from omnifuse.estimator.jit import NUMBA_AVAILABLE, invalidate_stale_cache, jitable, njit
 from omnifuse.estimator.models import tracks_model
 from omnifuse.estimator.state import DIM_X, IMU_YAW_OFFSET, SLIP, YAW, process_model
 
@@ -113,6 +113,9 @@ def kernels(backend: str = "auto") -> Kernels:
     if not NUMBA_AVAILABLE:
         raise OmnifuseError("[filter] backend = \"numba\" needs numba (pip install 'omnifuse[fast]')")
     if _NUMBA_KERNELS is None:
+        from omnifuse.estimator import models, state
+
+        invalidate_stale_cache(__file__, [__file__, state.__file__, models.__file__])
         _NUMBA_KERNELS = Kernels("numba", njit(predict), njit(update_tracks), njit(update_linear))
     return _NUMBA_KERNELS
 
@@ -130,8 +133,8 @@ class EkfCore:
         self.max_step_s = float(max_step_s)
         self.slip_min, self.slip_max = slip_bounds
         self.k = kernels(backend)
-        self.F_last = np.eye(DIM_X)
-        self._y = {n: np.zeros(n) for n in (1, 3)}
+        self.F_last = np.eye(DIM_X)  # the last prediction's Jacobian (product over its steps)
+        self._y: dict[int, np.ndarray] = {}
 
     @property
     def backend(self) -> str:
@@ -142,7 +145,7 @@ class EkfCore:
 
     def update_tracks(self, z: np.ndarray, A: np.ndarray, R: np.ndarray, gate_nis: float) -> tuple[float, bool,
                                                                                                    np.ndarray]:
-        y = np.empty(z.shape[0])
+        y = self._buffer(z.shape[0])
         nis, ok = self.k.update_tracks(self.x, self.P, z, A, R, gate_nis, y)
         if ok:
             self._clamp_slip()
@@ -150,18 +153,26 @@ class EkfCore:
 
     def update_linear(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, gate_nis: float,
                       wrap_yaw: bool = False) -> tuple[float, bool, np.ndarray]:
-        y = np.empty(z.shape[0])
+        y = self._buffer(z.shape[0])
         nis, ok = self.k.update_linear(self.x, self.P, z, H, R, gate_nis, wrap_yaw, y)
         if ok:
             self._clamp_slip()
         return nis, ok, y
 
+    def _buffer(self, n: int) -> np.ndarray:
+        """The innovation buffer of size n (reused: the returned y is valid until the next update)."""
+        y = self._y.get(n)
+        if y is None:
+            y = self._y[n] = np.zeros(n)
+        return y
+
     def changed(self) -> None:
         """x or P were edited in place (IMU yaw alignment): nothing to refresh for the EKF."""
 
     def _clamp_slip(self) -> None:
-        k = self.x[SLIP]
+        x = self.x
+        k = x[SLIP]
         if k < self.slip_min:
-            self.x[SLIP] = self.slip_min
+            x[SLIP] = self.slip_min
         elif k > self.slip_max:
-            self.x[SLIP] = self.slip_max
+            x[SLIP] = self.slip_max
