@@ -19,7 +19,7 @@ from omnifuse.messages import ROLE_GROUND_TRUTH, ROLE_IMU, ROLE_JOINT_STATES, RO
 from omnifuse.synthetic import SyntheticSpec, generate, plan_turning
 from omnifuse.vehicle import load_vehicle, vehicle_to_toml
 
-from support import VEHICLES, cli_env, run_omnifuse
+from support import REPO, VEHICLES, cli_env, run_omnifuse
 
 PAPER_VEHICLE = VEHICLES / "paper-omnitrack.toml"
 
@@ -53,14 +53,31 @@ def _send(log: Path, url: str, *extra: str) -> dict:
     return json.loads(result.stdout)
 
 
-@pytest.mark.parametrize("vehicle_name", ["paper-omnitrack", "two-module-wide", "twist-robot"])
-def test_live_gives_the_same_estimates_as_replay(vehicle_name: str, dataset, start_live, tmp_path: Path,
+def _shipped_sample(name: str, folder: Path) -> tuple[Path, Path, dict[str, int]]:
+    """A MuJoCo dataset shipped in datasets/samples: (log, its vehicle.toml written out, count per role)."""
+    from omnifuse.io.mcap_reader import read_log
+
+    log = REPO / "datasets" / "samples" / f"{name}.mcap"
+    with read_log(log) as reader:
+        vehicle_file = folder / "vehicle.toml"
+        vehicle_file.write_text(vehicle_to_toml(reader.vehicle()))
+        counts: dict[str, int] = {}
+        for role, _ in reader.messages():
+            counts[role] = counts.get(role, 0) + 1
+    return log, vehicle_file, counts
+
+
+@pytest.mark.parametrize("source", ["sample:translate-x", "paper-omnitrack", "two-module-wide", "twist-robot"])
+def test_live_gives_the_same_estimates_as_replay(source: str, dataset, start_live, tmp_path: Path,
                                                   odometry_rows, topic_counts) -> None:
-    """Tracks + IMU (paper), an IMU mounted upside down and turned (two-module), a twist source (twist-robot)."""
-    if vehicle_name == "paper-omnitrack":
+    """A shipped MuJoCo dataset, and generated ones: tracks + IMU (paper), an IMU mounted upside down and turned
+    (two-module), a twist source (twist-robot)."""
+    if source.startswith("sample:"):
+        log, vehicle_file, counts = _shipped_sample(source.split(":", 1)[1], tmp_path)
+    elif source == "paper-omnitrack":
         log, vehicle_file, counts = dataset
     else:
-        log, vehicle_file, counts = _write_dataset(tmp_path, vehicle_name, plan_segments=4)
+        log, vehicle_file, counts = _write_dataset(tmp_path, source, plan_segments=4)
     live = start_live("--max-idle", "1.5", vehicle=vehicle_file)
     sent = _send(log, live.url)
     code, summary, stderr = live.finish()

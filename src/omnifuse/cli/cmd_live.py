@@ -110,6 +110,8 @@ def run(args: argparse.Namespace) -> int:
         if "recording" in parts:
             parts["recording"].close()
         raise
+    if not args.quiet:
+        print("omnifuse live: warming up the estimator (compiles its kernels on a fresh install)", file=sys.stderr)
     warm_up(vehicle, config)
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     receiver.start()
