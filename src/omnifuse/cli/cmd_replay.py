@@ -25,6 +25,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("-o", "--output", metavar="OUT.mcap", help="write the estimate to this MCAP file")
     add_log_options(parser)
     parser.add_argument("--rrd", metavar="OUT.rrd", help="also write a Rerun recording (needs the viz extra)")
+    parser.add_argument("--connect", metavar="URL",
+                        help="stream the replay to a Rerun viewer (rerun+http://HOST:PORT/proxy; needs the viz extra)")
     parser.add_argument("--with-input", action="store_true",
                         help="copy the input channels into the output too (one file shows both in Foxglove)")
     parser.add_argument("--smooth", action="store_true", help="offline RTS smoothing of the whole trajectory")
@@ -90,15 +92,15 @@ def open_log_for_estimation(args: argparse.Namespace):
     return config, log, vehicle
 
 
-def rerun_sink(vehicle: Any, rrd_path: str) -> Any:
-    """The live engineer's Rerun sink writing ``rrd_path`` (a clear error without the viz extra)."""
+def rerun_sink(vehicle: Any, rrd_path: str | None, connect_url: str | None) -> Any:
+    """The Rerun sink writing ``rrd_path`` and/or streaming to ``connect_url`` (a clear error without viz)."""
     from omnifuse.errors import OmnifuseError
 
     try:
         from omnifuse.viz.rerun_sink import RerunSink
     except ImportError as exc:
-        raise OmnifuseError(f"--rrd needs Rerun (pip install 'omnifuse[viz]'): {exc}") from None
-    return RerunSink(vehicle, rrd_path=rrd_path, recording_name="replay")
+        raise OmnifuseError(f"--rrd/--connect need Rerun (pip install 'omnifuse[viz]'): {exc}") from None
+    return RerunSink(vehicle, rrd_path=rrd_path, connect_url=connect_url, recording_name="replay")
 
 
 def make_pipeline(pipeline_class: Any, vehicle: Any, config: Any, smooth: bool) -> Any:
@@ -113,7 +115,9 @@ def make_pipeline(pipeline_class: Any, vehicle: Any, config: Any, smooth: bool) 
 
 
 def output_sinks(args: argparse.Namespace, config: Any, log: Any, vehicle: Any) -> tuple[Any, list[Any]]:
-    """The -o writer (or None) and its sink, the Rerun sink for --rrd."""
+    """The -o writer (or None) and its sink, the Rerun sink for --rrd / --connect.
+
+    The Rerun sink comes first: with no viewer listening, replay stops with one line before opening any file."""
     from omnifuse import __version__
     from omnifuse.config import config_to_toml
     from omnifuse.errors import OmnifuseError
@@ -122,6 +126,8 @@ def output_sinks(args: argparse.Namespace, config: Any, log: Any, vehicle: Any) 
     from omnifuse.messages import ROLE_GROUND_TRUTH, ROLE_IMU, ROLE_JOINT_STATES, ROLE_TF_STATIC, ROLE_WHEEL_ODOM
 
     sinks: list[Any] = []
+    if args.rrd or args.connect:
+        sinks.append(rerun_sink(vehicle, args.rrd, args.connect))
     writer = None
     if args.output:
         if Path(args.output).resolve() == Path(log.path).resolve():
@@ -137,8 +143,6 @@ def output_sinks(args: argparse.Namespace, config: Any, log: Any, vehicle: Any) 
         # With --smooth the filter's estimates go to <estimate>_filtered and the smoothed ones to the estimate topic.
         sinks.append(McapSink(writer, topics.estimate + ("_filtered" if args.smooth else ""),
                               None if args.smooth else topics.tf, copy, close_writer=False))
-    if args.rrd:
-        sinks.append(rerun_sink(vehicle, args.rrd))
     return writer, sinks
 
 
