@@ -13,8 +13,10 @@ from omnifuse.metrics import Trajectory, align_se2, associate
 def plot_evaluation(estimate: Trajectory, truth: Trajectory, metrics: dict, path: str | Path,
                     title: str = "", align: bool = False) -> Path:
     """Write a three-panel PNG: x-y paths (truth, estimate), position error [m] and yaw error [deg] over time."""
-    import matplotlib
-
+    try:
+        import matplotlib
+    except ImportError:
+        raise OmnifuseError("plots need matplotlib (pip install 'omnifuse[viz]')") from None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -55,7 +57,7 @@ def plot_evaluation(estimate: Trajectory, truth: Trajectory, metrics: dict, path
     ax_yaw.axhline(0.0, color="black", lw=0.6)
     if yaw_rmse is not None:
         ax_yaw.plot([], [], " ", label=f"yaw RMSE {yaw_rmse:.2f} deg")
-        ax_yaw.legend(loc="upper left", fontsize=9)
+        ax_yaw.legend(loc="upper left", fontsize=9, handlelength=0, handletextpad=0)
     ax_yaw.set_ylabel("yaw error [deg]")
     ax_yaw.set_xlabel("time since start of truth [s]")
     ax_yaw.grid(True, alpha=0.3)

@@ -90,7 +90,6 @@ def test_replay_output_opens_in_rosbags_with_every_contract_topic(replayed):
 def test_replay_output_carries_vehicle_and_config(replayed):
     from mcap.reader import make_reader
 
-    from omnifuse import runner  # noqa: F401  (the estimator before omnifuse.config)
     from omnifuse.config import config_from_dict
 
     _, out = replayed
@@ -147,3 +146,50 @@ def test_bad_inputs_are_one_clear_line(tmp_path, motion_log):
     assert "ROLE=TOPIC" in fails("replay", str(motion_log), "--topic", "nonsense")
     assert "overwrite the input" in fails("replay", str(motion_log), "-o", str(motion_log))
     assert "/omnifuse/odom" in fails("evaluate", str(motion_log))
+
+
+def test_smooth_writes_the_smoothed_trajectory_and_keeps_the_filtered_one(tmp_path):
+    from logs_testdata import write_synthetic_log
+
+    log = write_synthetic_log(tmp_path / "noisy.mcap", 20.0)
+    out = tmp_path / "smoothed.mcap"
+    summary = ok("replay", str(log), "--smooth", "-o", str(out), "--quiet")
+    smoothed, filtered = summary["metrics"], summary["metrics_filtered"]
+    assert smoothed["ate_rmse_m"] <= filtered["ate_rmse_m"] * 1.05
+    with Reader(out) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    assert counts["/omnifuse/odom"] == counts["/omnifuse/odom_filtered"] == counts["/tf"] == summary["estimates"]
+    evaluated = ok("evaluate", str(out))
+    assert evaluated["metrics"]["ate_rmse_m"] == pytest.approx(smoothed["ate_rmse_m"])
+
+
+def test_the_shipped_sample_replays_with_metrics_and_opens_in_rosbags(tmp_path):
+    from support import REPO
+
+    sample = REPO / "datasets" / "samples" / "circle.mcap"
+    out = tmp_path / "circle-estimate.mcap"
+    summary = ok("replay", str(sample), "-o", str(out), "--quiet")
+    assert summary["metrics"]["path_length_m"] > 1.0
+    assert summary["metrics"]["final_error_percent"] < 5.0
+    with Reader(out) as reader:
+        topics = {c.topic: c.msgtype for c in reader.connections}
+    assert topics == {"/omnifuse/odom": "nav_msgs/msg/Odometry", "/tf": "tf2_msgs/msg/TFMessage",
+                      "/ground_truth/odom": "nav_msgs/msg/Odometry"}
+    png = tmp_path / "circle.png"
+    ok("evaluate", str(out), "--plot", str(png))
+    assert png.stat().st_size > 20_000
+
+
+def test_rrd_writes_a_rerun_recording_or_says_what_is_missing(motion_log, tmp_path):
+    import importlib.util
+
+    rrd = tmp_path / "replay.rrd"
+    if importlib.util.find_spec("omnifuse.viz") is None:   # before the viz layer is part of this build
+        assert "--rrd needs Rerun" in fails("replay", str(motion_log), "--rrd", str(rrd))
+        return
+    summary = ok("replay", str(motion_log), "--rrd", str(rrd), "--quiet")
+    assert summary["rrd"] == str(rrd)
+    from rerun.chunk import RrdReader
+
+    entities = {chunk.entity_path for chunk in RrdReader(str(rrd)).stream()}
+    assert len(entities) > 3

@@ -81,6 +81,10 @@ def test_reads_a_bag_rosbags_wrote(tmp_path):
     got = list(read_log(path).messages())
     expected = sorted(motion_messages(paper_vehicle(), 1.0), key=lambda tm: tm[1].stamp_ns)
     assert [m for _, m in got] == [m for _, m in expected]
+    # the bag directory itself works too (ros2 bag record -s mcap writes one)
+    assert sum(1 for _ in read_log(tmp_path / "bag").messages()) == len(expected)
+    with pytest.raises(OmnifuseError, match=r"no \.mcap file"):
+        read_log(tmp_path)
 
 
 def test_not_an_mcap_file(tmp_path):
@@ -157,3 +161,54 @@ def test_out_of_order_chunks_are_merged_into_log_time_order(tmp_path):
             w.write(topic, msg)
     stamps = [m.stamp_ns for _, m in read_log(path).messages()]
     assert stamps == sorted(stamps) and len(stamps) == len(order)
+
+
+def test_random_damage_never_raises_anything_but_a_clear_error(log, tmp_path):
+    """Flip bytes and splice garbage anywhere (headers, chunk bodies, indexes, summary, footer)."""
+    data = log.read_bytes()
+    rng = random.Random(7)
+    path = tmp_path / "fuzz.mcap"
+    for trial in range(60):
+        damaged = bytearray(data)
+        for _ in range(1 + trial % 4):
+            at = rng.randrange(len(damaged))
+            width = rng.choice((1, 2, 8, 64))
+            damaged[at:at + width] = bytes(rng.randrange(256) for _ in range(width))
+        path.write_bytes(bytes(damaged))
+        try:
+            reader = read_log(path)
+            n = sum(1 for _ in reader.messages())
+        except OmnifuseError:
+            continue
+        assert 0 <= n <= EXPECTED + 5
+
+
+def test_pending_messages_are_bounded_when_a_late_chunk_starts_early(tmp_path, monkeypatch):
+    from omnifuse.io import mcap_scan
+
+    monkeypatch.setattr(mcap_scan, "MAX_PENDING", 500)
+    msgs = list(motion_messages(paper_vehicle(), 4.0))
+    path = tmp_path / "late.mcap"
+    with LogWriter(path, chunk_size=4096) as w:
+        for topic, msg in msgs[1:]:
+            w.write(topic, msg)
+        w.write(*msgs[0])   # the earliest message, last in the file: every chunk 'could' hold earlier ones
+    got = [m for _, m in read_log(path).messages()]
+    assert len(got) == len(msgs)
+    got.remove(msgs[0][1])   # the straggler comes out late (after what the bound released); the rest in order
+    stamps = [m.stamp_ns for m in got]
+    assert stamps == sorted(stamps)
+
+
+def test_other_channels_are_skipped_and_listed(tmp_path):
+    path = tmp_path / "mixed.mcap"
+    with LogWriter(path) as w:
+        for topic, msg in motion_messages(paper_vehicle(), 0.5):
+            w.write(topic, msg)
+        w.write_raw("/diagnostics_text", "std_msgs/msg/String", b"\x00\x01\x00\x00\x03\x00\x00\x00hi\x00", 5)
+    reader = read_log(path)
+    assert reader.skipped == {"/diagnostics_text": "std_msgs/msg/String"}
+    roles = {r for r, _ in reader.messages()}
+    assert roles == {ROLE_IMU, ROLE_JOINT_STATES, ROLE_GROUND_TRUTH}
+    counts = {c.topic: c.count for c in reader.channels()}
+    assert counts["/diagnostics_text"] == 1 and counts["/imu"] == 101

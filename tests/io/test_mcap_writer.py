@@ -18,6 +18,7 @@ from rosbags.rosbag2 import Reader
 
 from omnifuse.errors import OmnifuseError
 from omnifuse.io import cdr
+from omnifuse.io.mcap_reader import read_log
 from omnifuse.io.mcap_writer import LogWriter
 from omnifuse.messages import TFMessage, TransformStamped
 from omnifuse.vehicle import parse_vehicle
@@ -124,6 +125,7 @@ RECORDER = """
 import sys, time
 sys.path.insert(0, {tests!r})
 from logs_testdata import motion_messages, paper_vehicle
+from omnifuse.io.mcap_reader import read_log
 from omnifuse.io.mcap_writer import LogWriter
 log = LogWriter({path!r}, vehicle=paper_vehicle(), chunk_size=4096, flush_interval_s=0.05)
 n = 0
@@ -160,6 +162,12 @@ def test_live_recording_survives_kill_9(tmp_path):
     assert written >= 3000
     # Everything but the last flush interval's chunk is there (at most a few hundred messages at this rate).
     assert count >= written - 600, (count, written)
+    # omnifuse's own reader gets at least as much, in time order, and says the file was not finished
+    reader = read_log(path)
+    stamps = [m.stamp_ns for _, m in reader.messages()]
+    assert len(stamps) >= count and stamps == sorted(stamps)
+    assert reader.loss.summary_missing and reader.loss.warning(str(path))
+    assert reader.vehicle() == paper_vehicle()
 
 
 def write_with_rosbags(directory: Path, duration_s: float = 1.0) -> Path:
@@ -185,3 +193,27 @@ def test_omnifuse_decodes_a_log_rosbags_wrote(tmp_path):
     with open(path, "rb") as f:
         got = [(c.topic, cdr.decode(s.name, m.data)) for s, c, m in make_reader(f).iter_messages()]
     assert sorted(got, key=lambda tm: (tm[1].stamp_ns, tm[0])) == expected
+
+
+def test_fast_message_path_writes_the_same_bytes_as_mcap(tmp_path):
+    from mcap.writer import CompressionType, Writer
+
+    from omnifuse.io.mcap_writer import LeanMcapWriter
+
+    records = [(topic, cdr.encode(msg), msg.stamp_ns) for topic, msg in motion_messages(paper_vehicle(), 3.0)]
+    outputs = []
+    for cls in (Writer, LeanMcapWriter):
+        path = tmp_path / f"{cls.__name__}.mcap"
+        with open(path, "wb") as f:
+            writer = cls(f, chunk_size=4096, compression=CompressionType.ZSTD)
+            assert cls is Writer or writer._fast
+            writer.start(profile="ros2", library="test")
+            channels = {}
+            for seq, (topic, data, stamp) in enumerate(records):
+                if topic not in channels:
+                    schema = writer.register_schema(topic, "ros2msg", b"")
+                    channels[topic] = writer.register_channel(topic, "cdr", schema)
+                writer.add_message(channels[topic], stamp, data, stamp + 1, seq)
+            writer.finish()
+        outputs.append(path.read_bytes())
+    assert outputs[0] == outputs[1]

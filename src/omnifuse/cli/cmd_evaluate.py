@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Any
 
 from omnifuse.cli.output import add_json_flag, emit
@@ -41,7 +42,6 @@ def metrics_text(metrics: dict[str, Any]) -> str:
 
 
 def run_evaluate(args: argparse.Namespace) -> int:
-    from omnifuse import runner  # noqa: F401  (loads the estimator before omnifuse.config: they import each other)
     from omnifuse.config import Topics
     from omnifuse.io.mcap_reader import read_log
     from omnifuse.io.sinks import PoseRecorder
@@ -66,7 +66,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     if args.plot:
         from omnifuse.plots import plot_evaluation
 
-        plot_evaluation(estimate, truth, metrics, args.plot, title=str(args.input), align=args.align)
+        plot_evaluation(estimate, truth, metrics, args.plot, title=Path(args.input).name, align=args.align)
         result["plot"] = args.plot
         text.append(f"wrote {args.plot}")
     emit(result, args.json, "\n".join(text))

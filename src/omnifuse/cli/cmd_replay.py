@@ -24,6 +24,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("input", metavar="IN.mcap", help="the recorded log")
     parser.add_argument("-o", "--output", metavar="OUT.mcap", help="write the estimate to this MCAP file")
     add_log_options(parser)
+    parser.add_argument("--rrd", metavar="OUT.rrd", help="also write a Rerun recording (needs the viz extra)")
+    parser.add_argument("--connect", metavar="URL",
+                        help="stream the replay to a Rerun viewer (rerun+http://HOST:PORT/proxy; needs the viz extra)")
     parser.add_argument("--with-input", action="store_true",
                         help="copy the input channels into the output too (one file shows both in Foxglove)")
     parser.add_argument("--smooth", action="store_true", help="offline RTS smoothing of the whole trajectory")
@@ -76,7 +79,6 @@ class ReplayProgress:
 
 def open_log_for_estimation(args: argparse.Namespace):
     """Config with the --topic remaps, the opened log (inputs checked) and the vehicle: shared with live tools."""
-    from omnifuse import runner  # noqa: F401  (loads the estimator before omnifuse.config: they import each other)
     from omnifuse.config import load_config
     from omnifuse.io.mcap_reader import read_log
     from omnifuse.io.topics import apply_topic_overrides
@@ -90,53 +92,98 @@ def open_log_for_estimation(args: argparse.Namespace):
     return config, log, vehicle
 
 
-def run_replay(args: argparse.Namespace) -> int:
-    from omnifuse import __version__, runner  # noqa: F401  (runner first: the estimator before omnifuse.config)
-    from omnifuse.cli.cmd_evaluate import metrics_text
+def rerun_sink(vehicle: Any, rrd_path: str | None, connect_url: str | None) -> Any:
+    """The Rerun sink writing ``rrd_path`` and/or streaming to ``connect_url`` (a clear error without viz)."""
+    from omnifuse.errors import OmnifuseError
+
+    try:
+        from omnifuse.viz.rerun_sink import RerunSink
+    except ImportError as exc:
+        raise OmnifuseError(f"--rrd/--connect need Rerun (pip install 'omnifuse[viz]'): {exc}") from None
+    return RerunSink(vehicle, rrd_path=rrd_path, connect_url=connect_url, recording_name="replay")
+
+
+def make_pipeline(pipeline_class: Any, vehicle: Any, config: Any, smooth: bool) -> Any:
+    """The pipeline; with ``smooth`` one that records what the RTS smoother needs (a clear error if it cannot)."""
+    from omnifuse.errors import OmnifuseError
+
+    if not smooth:
+        return pipeline_class(vehicle, config)
+    if not callable(getattr(pipeline_class, "smoothed", None)):
+        raise OmnifuseError("--smooth: this build's estimator has no RTS smoother (Pipeline.smoothed)")
+    return pipeline_class(vehicle, config, record=True)
+
+
+def output_sinks(args: argparse.Namespace, config: Any, log: Any, vehicle: Any) -> tuple[Any, list[Any]]:
+    """The -o writer (or None) and its sink, the Rerun sink for --rrd / --connect.
+
+    The Rerun sink comes first: with no viewer listening, replay stops with one line before opening any file."""
+    from omnifuse import __version__
     from omnifuse.config import config_to_toml
     from omnifuse.errors import OmnifuseError
-    from omnifuse.estimator import Pipeline
     from omnifuse.io.mcap_writer import LogWriter
-    from omnifuse.io.sinks import McapSink, TrajectorySink
+    from omnifuse.io.sinks import McapSink
     from omnifuse.messages import ROLE_GROUND_TRUTH, ROLE_IMU, ROLE_JOINT_STATES, ROLE_TF_STATIC, ROLE_WHEEL_ODOM
-    from omnifuse.metrics import trajectory_metrics
+
+    sinks: list[Any] = []
+    if args.rrd or args.connect:
+        sinks.append(rerun_sink(vehicle, args.rrd, args.connect))
+    writer = None
+    if args.output:
+        if Path(args.output).resolve() == Path(log.path).resolve():
+            raise OmnifuseError(f"{args.output}: the output would overwrite the input log")
+        topics = config.topics
+        copy = {ROLE_GROUND_TRUTH: topics.ground_truth} if ROLE_GROUND_TRUTH in log.roles_present else {}
+        if args.with_input:
+            copy.update({r: getattr(topics, r) for r in (ROLE_JOINT_STATES, ROLE_IMU, ROLE_WHEEL_ODOM,
+                                                         ROLE_TF_STATIC) if r in log.roles_present})
+        metadata = {"omnifuse": {"version": __version__, "command": "replay" + (" --smooth" if args.smooth else ""),
+                                 "input": str(args.input), "vehicle": vehicle.name, "config": config_to_toml(config)}}
+        writer = LogWriter(args.output, vehicle=vehicle, metadata=metadata)
+        # With --smooth the filter's estimates go to <estimate>_filtered and the smoothed ones to the estimate topic.
+        sinks.append(McapSink(writer, topics.estimate + ("_filtered" if args.smooth else ""),
+                              None if args.smooth else topics.tf, copy, close_writer=False))
+    return writer, sinks
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    from omnifuse.errors import OmnifuseError
+    from omnifuse.estimator import Pipeline
+    from omnifuse.io.sinks import McapSink, TrajectorySink
+    from omnifuse.messages import ROLE_GROUND_TRUTH
     from omnifuse.runner import run
 
     config, log, vehicle = open_log_for_estimation(args)
     early = log.loss.warning(log.path)
     if early:
         print(f"omnifuse: warning: {early}", file=sys.stderr)
-    pipeline = Pipeline(vehicle, config)
-    if args.smooth and not callable(getattr(pipeline, "smooth", None)):
-        raise OmnifuseError("--smooth: this build's estimator has no RTS smoother yet (Pipeline.smooth)")
-    if args.output and Path(args.output).resolve() == Path(args.input).resolve():
-        raise OmnifuseError(f"{args.output}: the output would overwrite the input log")
-
-    trajectory = TrajectorySink()
-    sinks: list[Any] = [trajectory]
-    writer = None
-    if args.output:
-        topics = config.topics
-        copy = {ROLE_GROUND_TRUTH: topics.ground_truth} if ROLE_GROUND_TRUTH in log.roles_present else {}
-        if args.with_input:
-            copy.update({r: getattr(topics, r) for r in (ROLE_JOINT_STATES, ROLE_IMU, ROLE_WHEEL_ODOM,
-                                                         ROLE_TF_STATIC) if r in log.roles_present})
-        metadata = {"omnifuse": {"version": __version__, "command": "replay", "input": str(args.input),
-                                 "vehicle": vehicle.name, "config": config_to_toml(config)}}
-        writer = LogWriter(args.output, vehicle=vehicle, metadata=metadata)
-        sinks.append(McapSink(writer, topics.estimate, topics.tf, copy))
+    pipeline = make_pipeline(Pipeline, vehicle, config, smooth=args.smooth)
+    # Trajectories are kept only for the metrics (32 bytes a pose); without truth memory stays flat.
+    trajectory = TrajectorySink() if ROLE_GROUND_TRUTH in log.roles_present else None
+    writer, sinks = output_sinks(args, config, log, vehicle)
+    if trajectory is not None:
+        sinks.insert(0, trajectory)
 
     stats = log.index.statistics
     progress = ReplayProgress(stats.message_start_time if stats else None, stats.message_end_time if stats else None,
                               enabled=not args.quiet)
+    smoothed = None
     try:
         summary = run(log.messages(), pipeline, sinks, progress)
-        smoothed = pipeline.smooth() if args.smooth else None
+        if args.smooth:
+            smoothed = TrajectorySink()
+            smoothed_sinks: list[Any] = [smoothed]
+            if writer is not None:
+                smoothed_sinks.append(McapSink(writer, config.topics.estimate, config.topics.tf, close_writer=False))
+            for estimate in pipeline.smoothed():
+                for sink in smoothed_sinks:
+                    sink.on_estimate(estimate)
+            summary["final_pose"] = smoothed.estimate.final_pose()
     finally:
         progress.done()
         if writer is not None:
             writer.close()
-    del smoothed  # (the smoother's output replaces the trajectory once the estimator provides it)
+        log.close()
 
     loss_line = log.loss.warning(log.path)
     if loss_line and loss_line != early:
@@ -146,10 +193,21 @@ def run_replay(args: argparse.Namespace) -> int:
             f"{args.input}: no estimate produced from {summary['inputs'] or 'no input messages'}; check that the "
             f"joint names in {config.topics.joint_states} match the vehicle's tracks "
             f"({', '.join(vehicle.track_names)})")
+    result, text = replay_report(args, vehicle, log, summary, trajectory, smoothed)
+    emit(result, args.json, text)
+    return 0
+
+
+def replay_report(args: argparse.Namespace, vehicle: Any, log: Any, summary: dict[str, Any], trajectory: Any,
+                  smoothed: Any) -> tuple[dict[str, Any], str]:
+    """The --json object and the text of a replay."""
+    from omnifuse.cli.cmd_evaluate import metrics_text
+    from omnifuse.errors import OmnifuseError
+    from omnifuse.metrics import trajectory_metrics
 
     span = ((summary["last_stamp_ns"] or 0) - (summary["first_stamp_ns"] or 0)) * 1e-9
     result: dict[str, Any] = {
-        "input": str(args.input), "output": args.output, "vehicle": vehicle.name,
+        "input": str(args.input), "output": args.output, "rrd": args.rrd, "vehicle": vehicle.name,
         "vehicle_from": args.vehicle or "log attachment vehicle.toml",
         "messages": summary["inputs"], "estimates": summary["estimates"], "duration_s": span,
         "wall_time_s": summary["wall_time_s"],
@@ -162,12 +220,20 @@ def run_replay(args: argparse.Namespace) -> int:
             f"vehicle {vehicle.name}"]
     pose = summary["final_pose"]
     text.append(f"final pose: x = {pose['x']:.3f} m, y = {pose['y']:.3f} m, yaw = {math.degrees(pose['yaw']):.2f} deg")
-    if len(trajectory.truth) >= 2:
-        result["metrics"] = trajectory_metrics(trajectory.estimate.trajectory(), trajectory.truth.trajectory())
-        text.append(metrics_text(result["metrics"]))
+    if trajectory is not None and len(trajectory.truth) >= 2:
+        truth = trajectory.truth.trajectory()
+        best = smoothed if smoothed is not None else trajectory
+        try:
+            result["metrics"] = trajectory_metrics(best.estimate.trajectory(), truth)
+            text.append(("smoothed: " if smoothed is not None else "") + metrics_text(result["metrics"]))
+            if smoothed is not None:
+                result["metrics_filtered"] = trajectory_metrics(trajectory.estimate.trajectory(), truth)
+                text.append("filtered: " + metrics_text(result["metrics_filtered"]))
+        except OmnifuseError as exc:  # the replay itself worked: say why there are no metrics
+            print(f"omnifuse: warning: no metrics: {exc}", file=sys.stderr)
     if log.skipped:
         text.append("skipped topics: " + ", ".join(f"{t} ({ty})" for t, ty in log.skipped.items()))
-    if args.output:
-        text.append(f"wrote {args.output}")
-    emit(result, args.json, "\n".join(text))
-    return 0
+    for written in (args.output, args.rrd):
+        if written:
+            text.append(f"wrote {written}")
+    return result, "\n".join(text)

@@ -15,7 +15,8 @@ records (schemas, channels, attachments, metadata, summary) are parsed with mcap
 
 Messages come out in log-time order: each chunk is sorted by log time and merged with what is pending from earlier
 chunks, releasing only messages older than every chunk not yet read (known from the summary's chunk indexes; for
-a file without summary, the next chunk's start time, which is exact for files written in time order).
+a file without summary, the next chunk's start time, which is exact for files written in time order). At most
+``MAX_PENDING`` messages are held back, so memory stays bounded on any file.
 """
 
 from __future__ import annotations
@@ -44,11 +45,15 @@ OP_DATA_END = 15
 _KNOWN_OPS = frozenset(range(1, 16))
 _REC = struct.Struct("<BQ")
 _MSG = struct.Struct("<HIQQ")             # channel id, sequence, log time, publish time
+_MSG_RECORD_HEAD = struct.Struct("<BQH4xQ8x")  # opcode, length, channel id, (sequence), log time, (publish time)
 _CHUNK_HEAD = struct.Struct("<QQQII")     # start, end, uncompressed size, uncompressed crc, compression length
 _U64 = struct.Struct("<Q")
 _FOOTER_LEN = 9 + 20
 _MAX_ATTACHMENT_KEPT = 16 * 1024 * 1024
 _SCAN_BLOCK = 1 << 20
+MAX_PENDING = 250_000
+"""Messages held back for log-time ordering at most; beyond it the oldest go out anyway (bounded memory even when
+a file's chunks overlap in time across its whole length)."""
 
 RawMessage = tuple[int, int, memoryview]
 """(log time [ns], channel id, CDR bytes)."""
@@ -98,14 +103,12 @@ class McapWalker:
     """One MCAP file opened for walking. ``index`` holds what is known so far."""
 
     def __init__(self, path: str | Path) -> None:
+        path = resolve_log_path(path)
         self.path = str(path)
         try:
             self._file = open(path, "rb")  # noqa: SIM115 (closed in close())
         except FileNotFoundError:
             raise OmnifuseError(f"{path}: no such file") from None
-        except IsADirectoryError:
-            raise OmnifuseError(f"{path}: is a directory, not an MCAP file (a ROS 2 bag? pass the .mcap inside)")\
-                from None
         except OSError as exc:
             raise OmnifuseError(f"{path}: cannot read: {exc.strerror or exc}") from None
         self._file.seek(0, 2)
@@ -249,6 +252,10 @@ class McapWalker:
             else:
                 pending = sorted(rest + batch, key=itemgetter(0))
                 pending_times = [m[0] for m in pending]
+            if len(pending) > MAX_PENDING:
+                excess = len(pending) - MAX_PENDING
+                yield from pending[:excess]
+                pending, pending_times = pending[excess:], pending_times[excess:]
         yield from pending
         index.walked = True
 
@@ -294,12 +301,12 @@ class McapWalker:
                 batches = list(self._chunk(memoryview(f.read(length)), pos, accept, wanted_ids, thresholds))
                 last_bad_chunk = index.damage[-1] if index.damage and index.damage[-1].offset == pos else None
                 yield from batches
-            elif op == OP_MESSAGE_INDEX:
+            elif op == OP_MESSAGE_INDEX and length >= 6:
                 if last_bad_chunk is not None and last_bad_chunk.messages_lost is not None:
                     # channel id u16, then a u32 byte length of (u64 time, u64 offset) pairs
                     entries = struct.unpack_from("<HI", f.read(6))[1] // 16
                     last_bad_chunk.messages_lost += entries
-            elif op == OP_MESSAGE:
+            elif op == OP_MESSAGE and length >= 22:
                 content = f.read(length)
                 channel_id, _seq, log_time, _pub = _MSG.unpack_from(content)
                 counts[channel_id] = counts.get(channel_id, 0) + 1
@@ -328,12 +335,15 @@ class McapWalker:
 
     def _definition(self, op: int, content: bytes | memoryview) -> None:
         index = self.index
-        if op == OP_SCHEMA:
-            schema = _parse(mr.Schema, content)
-            index.schemas.setdefault(schema.id, schema)
-        else:
-            channel = _parse(mr.Channel, content)
-            index.channels.setdefault(channel.id, channel)
+        try:
+            if op == OP_SCHEMA:
+                schema = _parse(mr.Schema, content)
+                index.schemas.setdefault(schema.id, schema)
+            else:
+                channel = _parse(mr.Channel, content)
+                index.channels.setdefault(channel.id, channel)
+        except Exception:  # a garbled definition (a chunk without CRC): its channel's messages are skipped
+            index.damage.append(Damage(0, 0, "unreadable schema or channel record"))
 
     def _lost_tail(self, pos: int, what: str) -> None:
         self.index.damage.append(Damage(pos, self.index.file_size - pos, f"{what} at offset {pos}"))
@@ -378,25 +388,37 @@ class McapWalker:
                        wanted_ids: set[int]) -> tuple[list[RawMessage], int, int]:
         """The wanted messages of a chunk's records, how many bytes of complete records it held, how many messages."""
         counts = self.index.message_counts
-        rec_unpack, msg_unpack = _REC.unpack_from, _MSG.unpack_from
+        rec_unpack, head_unpack = _REC.unpack_from, _MSG_RECORD_HEAD.unpack_from
+        keep: dict[int, bool] = {}
         out: list[RawMessage] = []
+        append = out.append
         size = len(data)
         pos = total = 0
         skip = self._skip
-        while pos + 9 <= size:
-            op, length = rec_unpack(data, pos)
-            start = pos + 9
-            end = start + length
+        while pos + 31 <= size:
+            # one unpack for the record header and the message header (most records are messages)
+            op, length, channel_id, log_time = head_unpack(data, pos)
+            end = pos + 9 + length
             if end > size:
                 break
-            if op == OP_MESSAGE:
-                channel_id, _seq, log_time, _pub = msg_unpack(data, start)
+            if op == OP_MESSAGE and length >= 22:
                 counts[channel_id] = counts.get(channel_id, 0) + 1
                 total += 1
-                if channel_id in wanted_ids or accept(channel_id):
-                    out.append((log_time, channel_id, data[start + skip:end]))
+                wanted = keep.get(channel_id)
+                if wanted is None:
+                    wanted = keep[channel_id] = channel_id in wanted_ids or accept(channel_id)
+                if wanted:
+                    append((log_time, channel_id, data[pos + 9 + skip:end]))
             elif op in (OP_SCHEMA, OP_CHANNEL):
-                self._definition(op, data[start:end])
+                self._definition(op, data[pos + 9:end])
+            pos = end
+        while pos + 9 <= size:   # the last few bytes: records shorter than a message header
+            op, length = rec_unpack(data, pos)
+            end = pos + 9 + length
+            if end > size:
+                break
+            if op in (OP_SCHEMA, OP_CHANNEL):
+                self._definition(op, data[pos + 9:end])
             pos = end
         return out, pos, total
 
@@ -441,6 +463,20 @@ class McapWalker:
         f.seek(pos + 9 + 32 + clen)
         (rlen,) = _U64.unpack(f.read(8))
         return rlen == length - 40 - clen
+
+
+def resolve_log_path(path: str | Path) -> Path:
+    """``path``, or for a ROS 2 bag directory (``ros2 bag record -s mcap``) the one ``.mcap`` file inside it."""
+    path = Path(path)
+    if not path.is_dir():
+        return path
+    files = sorted(path.glob("*.mcap"))
+    if len(files) == 1:
+        return files[0]
+    if not files:
+        raise OmnifuseError(f"{path}: a directory with no .mcap file in it")
+    names = ", ".join(f.name for f in files[:5]) + (" ..." if len(files) > 5 else "")
+    raise OmnifuseError(f"{path}: a bag split into {len(files)} files ({names}); give one file, or merge them first")
 
 
 def _decompress(compression: str, body: memoryview, usize: int, complete: bool) -> tuple[bytes, str | None]:
