@@ -14,13 +14,13 @@ The config used is recorded in every output (``config_to_toml``), so a result ca
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 from omnifuse.errors import OmnifuseError
 from omnifuse.estimator.settings import FilterSettings, settings_from_dict
+from omnifuse.tomlfile import read_toml_file
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,16 +57,7 @@ def load_config(path: str | Path | None) -> Config:
     """Read a config file; ``None`` gives the defaults."""
     if path is None:
         return Config()
-    path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise OmnifuseError(f"{path}: no such config file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise OmnifuseError(f"{path}: not valid TOML: {exc}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise OmnifuseError(f"{path}: cannot read config: {exc}") from None
-    return config_from_dict(doc, str(path))
+    return config_from_dict(read_toml_file(path, "config file"), str(path))
 
 
 def config_from_dict(doc: dict[str, Any], source: str = "<dict>") -> Config:

@@ -68,11 +68,18 @@ def plot_evaluation(estimate: Trajectory, truth: Trajectory, metrics: dict, path
     if pct is not None:
         summary += f" ({pct:.2f} % of {metrics.get('path_length_m', 0):.1f} m)"
     fig.suptitle(f"{title}   {summary}".strip(), fontsize=11)
+    return save_figure(fig, path)
+
+
+def save_figure(fig: object, path: str | Path) -> Path:
+    """Write a matplotlib figure as PNG and close it; an unwritable path is one clear error."""
+    import matplotlib.pyplot as plt
+
     out = Path(path)
     try:
-        fig.savefig(out, dpi=110)
+        fig.savefig(out, dpi=110)  # type: ignore[attr-defined]
     except OSError as exc:
         raise OmnifuseError(f"{out}: cannot write the plot: {exc.strerror or exc}") from None
     finally:
-        plt.close(fig)
+        plt.close(fig)  # type: ignore[arg-type]
     return out

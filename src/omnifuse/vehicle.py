@@ -20,12 +20,12 @@ Every error names the file, the track (by index and name) and the key.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from omnifuse.errors import OmnifuseError
+from omnifuse.tomlfile import parse_toml, read_text_file
 
 _TOP_KEYS = {"name", "tracks", "imu"}
 _TRACK_KEYS = {
@@ -85,23 +85,12 @@ class Vehicle:
 
 def load_vehicle(path: str | Path) -> Vehicle:
     """Read and validate a vehicle description file."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise OmnifuseError(f"{path}: no such vehicle description") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise OmnifuseError(f"{path}: cannot read vehicle description: {exc}") from None
-    return parse_vehicle(text, source=str(path))
+    return parse_vehicle(read_text_file(path, "vehicle description"), source=str(path))
 
 
 def parse_vehicle(text: str, source: str = "<string>") -> Vehicle:
     """Parse and validate the TOML text of a vehicle description; ``source`` names it in errors."""
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise OmnifuseError(f"{source}: not valid TOML: {exc}") from None
-    return vehicle_from_dict(doc, source)
+    return vehicle_from_dict(parse_toml(text, source), source)
 
 
 def vehicle_from_dict(doc: dict[str, Any], source: str = "<dict>") -> Vehicle:

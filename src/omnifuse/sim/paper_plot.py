@@ -6,6 +6,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from omnifuse.errors import OmnifuseError
+from omnifuse.plots import save_figure
 from omnifuse.sim.paper import paper_cases
 from omnifuse.sim.paper_model import PaperModelParams
 from omnifuse.sim.paper_studies import error_trace
@@ -43,11 +44,4 @@ def plot_error_traces(
         ax.legend()
     fig.suptitle("MuJoCo beam model: point R's position error against the kinematics (cf. paper Figure 16)")
     fig.tight_layout()
-    out = Path(path)
-    try:
-        fig.savefig(out, dpi=110)
-    except OSError as exc:
-        raise OmnifuseError(f"{out}: cannot write the plot: {exc}") from None
-    finally:
-        plt.close(fig)
-    return out
+    return save_figure(fig, path)

@@ -59,7 +59,6 @@ from __future__ import annotations
 
 import math
 import os
-import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -68,6 +67,7 @@ import numpy as np
 
 from omnifuse.errors import OmnifuseError
 from omnifuse.sim.params import PhysicalParams, params_from_dict
+from omnifuse.tomlfile import parse_toml, read_text_file, read_toml_file
 from omnifuse.vehicle import Vehicle, load_vehicle, vehicle_from_dict
 
 
@@ -186,22 +186,13 @@ _TOP = {"name", "description", "vehicle", "duration_s", "seed", "physics", "cont
 def load_scenario(path: str | Path, *, seed: int | None = None,
                   overrides: dict[str, Any] | None = None) -> Scenario:
     """Read and validate a scenario file; ``seed`` replaces its seed, ``overrides`` dotted keys (sweeps)."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise OmnifuseError(f"{path}: no such scenario file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise OmnifuseError(f"{path}: cannot read scenario: {exc}") from None
+    text = read_text_file(path, "scenario file")
     return load_scenario_text(text, str(path), seed=seed, overrides=overrides)
 
 
 def load_scenario_text(text: str, source: str, *, seed: int | None = None,
                        overrides: dict[str, Any] | None = None) -> Scenario:
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise OmnifuseError(f"{source}: not valid TOML: {exc}") from None
+    doc = parse_toml(text, source)
     vehicle_overrides = {}
     for key, value in (overrides or {}).items():
         if key.startswith("vehicle."):
@@ -383,9 +374,9 @@ def _vehicle(ref: str, source: str, overrides: dict[str, Any]) -> tuple[Vehicle,
             raise OmnifuseError(f"{source}: vehicle: {exc}") from None
     # Sweeps vary the vehicle: 'vehicle.roller_delta_deg' = one value per track (or one for all).
     try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise OmnifuseError(f"{source}: vehicle {path}: {exc}") from None
+        doc = read_toml_file(path, "vehicle description")
+    except OmnifuseError as exc:
+        raise OmnifuseError(f"{source}: vehicle: {exc}") from None
     tracks = doc.get("tracks", [])
     for key, value in overrides.items():
         per_track = value if isinstance(value, list) else [value] * len(tracks)

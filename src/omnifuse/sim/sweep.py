@@ -25,7 +25,6 @@ import json
 import os
 import sys
 import time
-import tomllib
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -33,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from omnifuse.errors import OmnifuseError
+from omnifuse.tomlfile import read_toml_file
 
 MANIFEST = "manifest.json"
 
@@ -57,14 +57,7 @@ def load_sweep(path: str | Path, out_dir: str | Path) -> list[RunSpec]:
     from omnifuse.sim.scenario import load_scenario
 
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise OmnifuseError(f"{path}: no such sweep file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise OmnifuseError(f"{path}: not valid TOML: {exc}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise OmnifuseError(f"{path}: cannot read sweep: {exc}") from None
+    doc = read_toml_file(path, "sweep file")
     unknown = sorted(set(doc) - {"scenarios", "seeds", "duration_s", "parameters"})
     if unknown:
         raise OmnifuseError(f"{path}: unknown key(s) {', '.join(unknown)} (allowed: scenarios, seeds, duration_s, "
