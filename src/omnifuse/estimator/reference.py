@@ -15,15 +15,12 @@ from filterpy.kalman import ExtendedKalmanFilter
 
 from omnifuse.estimator.models import tracks_model
 from omnifuse.estimator.state import DIM_X, IMU_YAW_OFFSET, SLIP, YAW, process_model
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+from omnifuse.geometry import wrap_angle
 
 
 def _angle_residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
     y = np.subtract(z, hx)
-    y[0] = _wrap(y[0])
+    y[0] = wrap_angle(y[0])
     return y
 
 
@@ -79,8 +76,8 @@ class FilterpyEkfCore:
 
     def _after(self) -> None:
         x = self.ekf.x
-        x[YAW] = _wrap(x[YAW])
-        x[IMU_YAW_OFFSET] = _wrap(x[IMU_YAW_OFFSET])
+        x[YAW] = wrap_angle(x[YAW])
+        x[IMU_YAW_OFFSET] = wrap_angle(x[IMU_YAW_OFFSET])
         x[SLIP] = min(max(x[SLIP], self.slip_min), self.slip_max)
 
     def update_tracks(self, z: np.ndarray, A: np.ndarray, R: np.ndarray,

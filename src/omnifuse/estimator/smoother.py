@@ -17,12 +17,12 @@ to 1e-9. A restarted clock (backward time jump) starts a new segment; segments a
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 import numpy as np
 
 from omnifuse.estimator.state import IMU_YAW_OFFSET, YAW
+from omnifuse.geometry import wrap_angle
 
 Predict = Callable[[np.ndarray, np.ndarray, int], tuple[np.ndarray, np.ndarray, np.ndarray]]
 _BLOCK = 4096
@@ -64,10 +64,6 @@ class Recording:
         return self._P[i // _BLOCK][i % _BLOCK]
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def rts_smooth(x_post: Callable[[int], np.ndarray], P_post: Callable[[int], np.ndarray], n: int, predict: Predict,
                angles: tuple[int, ...] = (YAW, IMU_YAW_OFFSET)) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Smoothed states and covariances of steps 0..n-1.
@@ -85,10 +81,10 @@ def rts_smooth(x_post: Callable[[int], np.ndarray], P_post: Callable[[int], np.n
         C = np.linalg.solve(P_prior.T, (P @ F.T).T).T  # P F^T (P^-)^-1 without an explicit inverse
         dx = xs[k + 1] - x_prior
         for i in angles:
-            dx[i] = _wrap(dx[i])
+            dx[i] = wrap_angle(dx[i])
         xk = x + C @ dx
         for i in angles:
-            xk[i] = _wrap(xk[i])
+            xk[i] = wrap_angle(xk[i])
         Pk = P + C @ (Ps[k + 1] - P_prior) @ C.T
         xs[k] = xk
         Ps[k] = 0.5 * (Pk + Pk.T)

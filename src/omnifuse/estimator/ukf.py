@@ -16,19 +16,16 @@ from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from omnifuse.estimator.models import tracks_model
 from omnifuse.estimator.reference import predict_steps
 from omnifuse.estimator.state import DIM_X, IMU_YAW_OFFSET, SLIP, YAW, process_model
+from omnifuse.geometry import wrap_angle
 
 ALPHA, BETA, KAPPA = 0.5, 2.0, 0.0
 _ANGLES = (YAW, IMU_YAW_OFFSET)
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def residual_x(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     d = np.subtract(a, b)
     for i in _ANGLES:
-        d[i] = _wrap(d[i])
+        d[i] = wrap_angle(d[i])
     return d
 
 
@@ -42,13 +39,13 @@ def state_mean(sigmas: np.ndarray, Wm: np.ndarray) -> np.ndarray:
 def state_add(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
     out = np.add(x, dx)
     for i in _ANGLES:
-        out[i] = _wrap(out[i])
+        out[i] = wrap_angle(out[i])
     return out
 
 
 def _angle_residual(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     d = np.subtract(a, b)
-    d[0] = _wrap(d[0])
+    d[0] = wrap_angle(d[0])
     return d
 
 
@@ -112,7 +109,7 @@ class UkfCore:
             return nis, False, y
         f.x[SLIP] = min(max(f.x[SLIP], self.slip_min), self.slip_max)
         for i in _ANGLES:
-            f.x[i] = _wrap(f.x[i])
+            f.x[i] = wrap_angle(f.x[i])
         self.changed()
         return nis, True, y
 
