@@ -20,7 +20,7 @@ from typing import Any
 
 from omnifuse.errors import OmnifuseError
 from omnifuse.estimator.settings import FilterSettings, settings_from_dict
-from omnifuse.tomlfile import read_toml_file
+from omnifuse.tomlfile import check_unknown, read_toml_file
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,17 +61,11 @@ def load_config(path: str | Path | None) -> Config:
 
 
 def config_from_dict(doc: dict[str, Any], source: str = "<dict>") -> Config:
-    unknown = sorted(set(doc) - {"topics", "filter"})
-    if unknown:
-        raise OmnifuseError(f"{source}: unknown table(s) {', '.join(unknown)} (allowed: topics, filter)")
+    check_unknown(doc, ("topics", "filter"), source, noun="table(s)", suffix=" (allowed: topics, filter)")
     raw_topics = doc.get("topics", {})
     if not isinstance(raw_topics, dict):
         raise OmnifuseError(f"{source}: [topics] must be a table")
-    allowed = {f.name for f in fields(Topics)}
-    bad = sorted(set(raw_topics) - allowed)
-    if bad:
-        allowed_text = ", ".join(sorted(allowed))
-        raise OmnifuseError(f"{source}: [topics]: unknown key(s) {', '.join(bad)} (allowed: {allowed_text})")
+    check_unknown(raw_topics, (f.name for f in fields(Topics)), f"{source}: [topics]", show_allowed=True)
     for key, value in raw_topics.items():
         if not isinstance(value, str) or not value.startswith("/"):
             raise OmnifuseError(f"{source}: [topics]: key '{key}' must be a topic starting with '/', not {value!r}")

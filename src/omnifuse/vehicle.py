@@ -1,6 +1,6 @@
 """Vehicle descriptions (TOML): loading, validation and writing.
 
-The schema is fixed by ``CONTRACT.md``::
+The schema is fixed by ``docs/contract.md``::
 
     name = "paper-omnitrack"
     [[tracks]]                  # any number >= 2; none = a robot whose twist comes from /wheel/odom
@@ -25,18 +25,22 @@ from pathlib import Path
 from typing import Any
 
 from omnifuse.errors import OmnifuseError
-from omnifuse.tomlfile import parse_toml, read_text_file
+from omnifuse.tomlfile import VEC, Field, check_table, check_unknown, check_value, parse_toml, read_text_file
 
-_TOP_KEYS = {"name", "tracks", "imu"}
-_TRACK_KEYS = {
-    "name": str,
-    "lateral_offset_m": float,
-    "roller_delta_deg": float,
-    "gear_ratio": float,
-    "drive_wheel_radius_m": float,
-    "direction": int,
+_TOP_KEYS = ("imu", "name", "tracks")
+# Lengths within 100 m and gear ratios within 1e4: beyond them a description is a typo, and the kinematics'
+# products would lose their precision.
+_TRACK_FIELDS = {
+    "name": Field(str, nonempty=True),
+    "lateral_offset_m": Field(float, minimum=-100.0, maximum=100.0),
+    "roller_delta_deg": Field(float, minimum=-360.0, maximum=360.0),
+    "gear_ratio": Field(float, maximum=1e4, positive=True),
+    "drive_wheel_radius_m": Field(float, maximum=100.0, positive=True),
+    "direction": Field(int),
 }
-_IMU_KEYS = {"frame_id": str, "rotation_rpy_deg": list}
+_IMU_KEYS = ("frame_id", "rotation_rpy_deg")
+_FRAME_ID = Field(str, nonempty=True)
+_RPY = Field((VEC, 3), minimum=-360.0, maximum=360.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,9 +99,7 @@ def parse_vehicle(text: str, source: str = "<string>") -> Vehicle:
 
 def vehicle_from_dict(doc: dict[str, Any], source: str = "<dict>") -> Vehicle:
     """Validate a parsed description (a dict as tomllib returns it)."""
-    unknown = sorted(set(doc) - _TOP_KEYS)
-    if unknown:
-        raise OmnifuseError(f"{source}: unknown key(s) {', '.join(unknown)} (allowed: name, tracks, imu)")
+    check_unknown(doc, _TOP_KEYS, source, suffix=f" (allowed: {', '.join(('name', 'tracks', 'imu'))})")
     name = doc.get("name", Path(source).stem)
     if not isinstance(name, str):
         raise OmnifuseError(f"{source}: key 'name' must be a string, got {type(name).__name__}")
@@ -123,40 +125,15 @@ def _where(source: str, index: int, raw: dict[str, Any]) -> str:
     return f"{source}: track {index + 1}" + (f" ('{label}')" if label else "")
 
 
-def _number(value: Any, kind: type, where: str, key: str) -> float | int:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise OmnifuseError(f"{where}: key '{key}' must be a number, got {type(value).__name__} {value!r}")
-    if kind is int:
-        if isinstance(value, float) and not value.is_integer():
-            raise OmnifuseError(f"{where}: key '{key}' must be a whole number, got {value!r}")
-        return int(value)
-    if not math.isfinite(value):
-        raise OmnifuseError(f"{where}: key '{key}' must be finite, got {value!r}")
-    return float(value)
-
-
 def _parse_track(index: int, raw: dict[str, Any], source: str) -> Track:
     where = _where(source, index, raw)
-    unknown = sorted(set(raw) - set(_TRACK_KEYS))
-    if unknown:
-        raise OmnifuseError(f"{where}: unknown key(s) {', '.join(unknown)}")
-    missing = [k for k in _TRACK_KEYS if k not in raw]
+    check_unknown(raw, _TRACK_FIELDS, where)
+    missing = [k for k in _TRACK_FIELDS if k not in raw]
     if missing:
         raise OmnifuseError(f"{where}: missing key(s) {', '.join(missing)}")
-    values: dict[str, Any] = {}
-    for key, kind in _TRACK_KEYS.items():
-        value = raw[key]
-        if kind is str:
-            if not isinstance(value, str) or not value:
-                raise OmnifuseError(f"{where}: key '{key}' must be a non-empty string, got {value!r}")
-            values[key] = value
-        else:
-            values[key] = _number(value, kind, where, key)
+    values = check_table(raw, _TRACK_FIELDS, where, split_words=True)
     if values["direction"] not in (1, -1):
         raise OmnifuseError(f"{where}: key 'direction' must be +1 or -1, got {values['direction']}")
-    for key in ("gear_ratio", "drive_wheel_radius_m"):
-        if values[key] <= 0:
-            raise OmnifuseError(f"{where}: key '{key}' must be positive, got {values[key]}")
     return Track(**values)
 
 
@@ -164,17 +141,11 @@ def _parse_imu(raw: Any, source: str) -> ImuMount:
     where = f"{source}: [imu]"
     if not isinstance(raw, dict):
         raise OmnifuseError(f"{where} must be a table")
-    unknown = sorted(set(raw) - set(_IMU_KEYS))
-    if unknown:
-        raise OmnifuseError(f"{where}: unknown key(s) {', '.join(unknown)} (allowed: frame_id, rotation_rpy_deg)")
-    frame_id = raw.get("frame_id", "imu_link")
-    if not isinstance(frame_id, str) or not frame_id:
-        raise OmnifuseError(f"{where}: key 'frame_id' must be a non-empty string, got {frame_id!r}")
-    rpy = raw.get("rotation_rpy_deg", [0.0, 0.0, 0.0])
-    if not isinstance(rpy, list) or len(rpy) != 3:
-        raise OmnifuseError(f"{where}: key 'rotation_rpy_deg' must be a list of 3 numbers, got {rpy!r}")
-    angles = tuple(_number(v, float, where, "rotation_rpy_deg") for v in rpy)
-    return ImuMount(frame_id=frame_id, rotation_rpy_deg=angles)  # type: ignore[arg-type]
+    check_unknown(raw, _IMU_KEYS, where, show_allowed=True)
+    frame_id = check_value(raw.get("frame_id", "imu_link"), _FRAME_ID, where, "frame_id")
+    angles = check_value(raw.get("rotation_rpy_deg", [0.0, 0.0, 0.0]), _RPY, where, "rotation_rpy_deg",
+                         split_words=True)
+    return ImuMount(frame_id=frame_id, rotation_rpy_deg=angles)
 
 
 def vehicle_to_toml(vehicle: Vehicle) -> str:

@@ -32,8 +32,26 @@ def test_config_round_trips_through_toml():
     ({"reorder_window_s": -1.0}, "key 'reorder_window_s' must not be negative"),
     ({"imu_yaw_sigma_deg": "1"}, "must be a finite number"),
     ({"rotation_slip_min": 2.0}, "rotation_slip_max must be above rotation_slip_min"),
+    # bounds: values that would hang a replay or overflow its time arithmetic
+    ({"estimate_rate_hz": 1e7}, "key 'estimate_rate_hz' must be between 0 and 1000, got 1e+07"),
+    ({"time_jump_s": 1e300}, "key 'time_jump_s' must be between 0 and 3600, got 1e+300"),
+    ({"max_predict_step_s": 1e-9}, "key 'max_predict_step_s' must be between 0.0001 and 1"),
+    ({"reorder_window_s": 1e5}, "key 'reorder_window_s' must be between 0 and 10"),
+    ({"accel_noise_mps2_rthz": 1e200}, "key 'accel_noise_mps2_rthz' must be between 0 and 1e+06"),
 ])
 def test_bad_filter_settings_name_the_file_and_key(table, message):
     with pytest.raises(OmnifuseError, match=r"my\.toml: ") as info:
         config_from_dict({"filter": table}, "my.toml")
     assert message in str(info.value)
+
+
+def test_every_bound_admits_its_default():
+    """The schema's bounds are stated once (settings.FIELDS) and the defaults sit inside them."""
+    from omnifuse.estimator.settings import FIELDS
+
+    defaults = FilterSettings()
+    assert set(FIELDS) == set(defaults.__dataclass_fields__)
+    for key, spec in FIELDS.items():
+        value = getattr(defaults, key)
+        if spec.maximum is not None:
+            assert spec.minimum <= value <= spec.maximum, key

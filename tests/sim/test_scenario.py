@@ -49,6 +49,10 @@ def test_random_commands_are_seeded():
     ("[control]\nheading_hold = true\n[sensors.imu]\norientation = false\n", "control.heading_hold"),
     ("[sensors.encoders]\ncounts_per_rev = 0\n", "sensors.encoders.counts_per_rev"),
     ("[terrain]\nslope_deg = 60.0\n", "terrain.slope_deg"),
+    # bounds on numbers that would make a run hang or fill memory
+    ("[physics]\ntimestep_s = 1e-9\n", "key 'timestep_s' must be between 1e-05 and 0.01"),
+    ("[sensors.imu]\nrate_hz = 1e12\n", "key 'sensors.imu.rate_hz' must be between 0 and 100000"),
+    ("[random_commands]\nsegment_s = [1e-9, 1.0]\n", "key 'random_commands.segment_s' must be at least 0.01"),
 ])
 def test_bad_keys_and_values_name_the_file_and_key(body, message):
     text = scenario_text(twist_commands((0.0, (0.1, 0.0, 0.0))) + body)
@@ -71,3 +75,4 @@ def test_missing_vehicle_and_commands_are_errors(tmp_path):
 def test_a_vehicle_without_tracks_cannot_be_simulated():
     with pytest.raises(OmnifuseError, match="no \\[\\[tracks\\]\\]"):
         load_scenario_text(scenario_text(twist_commands((0.0, (0.1, 0.0, 0.0))), vehicle="twist-robot.toml"), "t.toml")
+

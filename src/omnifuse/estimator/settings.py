@@ -10,10 +10,11 @@ square root of the normalised innovation squared, in "sigmas"); 0 turns a gate o
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 from omnifuse.errors import OmnifuseError
+from omnifuse.tomlfile import Field, check_table, check_unknown, dataclass_fields
 
 FILTER_KINDS = ("ekf", "ukf", "filterpy-ekf")
 BACKENDS = ("auto", "numba", "numpy")
@@ -97,48 +98,39 @@ class FilterSettings:
         return math.radians(self.imu_yaw_sigma_deg)
 
 
-def _check(settings: FilterSettings, source: str) -> None:
-    if settings.kind not in FILTER_KINDS:
-        raise OmnifuseError(f"{source}: [filter]: key 'kind' must be one of {', '.join(FILTER_KINDS)}, "
-                            f"got {settings.kind!r}")
-    if settings.backend not in BACKENDS:
-        raise OmnifuseError(f"{source}: [filter]: key 'backend' must be one of {', '.join(BACKENDS)}, "
-                            f"got {settings.backend!r}")
-    positive = ("track_speed_sigma_mps", "gyro_sigma_radps", "imu_yaw_sigma_deg", "wheel_odom_linear_sigma_mps",
-                "wheel_odom_angular_sigma_radps", "initial_twist_sigma_mps", "initial_omega_sigma_radps",
-                "initial_gyro_bias_sigma_radps", "initial_rotation_slip", "rotation_slip_min",
-                "max_predict_step_s", "quaternion_norm_tolerance", "time_jump_s", "initial_imu_yaw_drift_sigma_radps")
-    for key in positive:
-        if getattr(settings, key) <= 0:
-            raise OmnifuseError(f"{source}: [filter]: key '{key}' must be positive, got {getattr(settings, key)}")
-    for f in fields(settings):
-        value = getattr(settings, f.name)
-        if isinstance(value, float) and value < 0:
-            raise OmnifuseError(f"{source}: [filter]: key '{f.name}' must not be negative, got {value}")
-    if settings.rotation_slip_max <= settings.rotation_slip_min:
-        raise OmnifuseError(f"{source}: [filter]: rotation_slip_max must be above rotation_slip_min")
+# Bounds beyond the types: every number is finite and at least 0; these are positive, or bounded because a
+# larger (or smaller) value would hang a replay or exhaust memory (a grid of 1e7 estimates per second, a
+# reorder window holding hours of messages, a prediction split into millions of steps) or overflow the
+# nanosecond arithmetic of time stamps. The generic ceiling keeps squared noise values finite.
+MAX_NUMBER = 1e6
+_POSITIVE = ("track_speed_sigma_mps", "gyro_sigma_radps", "imu_yaw_sigma_deg", "wheel_odom_linear_sigma_mps",
+             "wheel_odom_angular_sigma_radps", "initial_twist_sigma_mps", "initial_omega_sigma_radps",
+             "initial_gyro_bias_sigma_radps", "initial_rotation_slip", "rotation_slip_min",
+             "initial_imu_yaw_drift_sigma_radps")
+_BOUNDS: dict[str, Field] = {
+    "kind": Field(str, choices=FILTER_KINDS),
+    "backend": Field(str, choices=BACKENDS),
+    **{key: Field(float, minimum=0.0, maximum=MAX_NUMBER, positive=True) for key in _POSITIVE},
+    "initial_rotation_slip": Field(float, minimum=0.0, maximum=10.0, positive=True),
+    "rotation_slip_min": Field(float, minimum=0.0, maximum=10.0, positive=True),
+    "rotation_slip_max": Field(float, minimum=0.0, maximum=10.0),
+    "estimate_rate_hz": Field(float, minimum=0.0, maximum=1000.0),
+    "reorder_window_s": Field(float, minimum=0.0, maximum=10.0),
+    "time_jump_s": Field(float, minimum=0.0, maximum=3600.0, positive=True),
+    "max_predict_step_s": Field(float, minimum=1e-4, maximum=1.0, positive=True),
+    "max_estimate_gap_s": Field(float, minimum=0.0, maximum=3600.0),
+    "imu_yaw_realign_s": Field(float, minimum=0.0, maximum=86400.0),
+    "quaternion_norm_tolerance": Field(float, minimum=0.0, maximum=1.0, positive=True),
+    "gravity_warning_deg": Field(float, minimum=0.0, maximum=180.0),
+}
+FIELDS: dict[str, Field] = dataclass_fields(FilterSettings, _BOUNDS, minimum=0.0, maximum=MAX_NUMBER)
 
 
 def settings_from_dict(raw: dict[str, Any], source: str) -> FilterSettings:
-    """Validate a parsed ``[filter]`` table; errors name the file and the key."""
-    known = {f.name: f for f in fields(FilterSettings)}
-    bad = sorted(set(raw) - set(known))
-    if bad:
-        raise OmnifuseError(f"{source}: [filter]: unknown key(s) {', '.join(bad)}")
-    values: dict[str, Any] = {}
-    defaults = FilterSettings()
-    for key, value in raw.items():
-        default = getattr(defaults, key)
-        if isinstance(default, bool):
-            if not isinstance(value, bool):
-                raise OmnifuseError(f"{source}: [filter]: key '{key}' must be true or false, got {value!r}")
-        elif isinstance(default, float):
-            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-                raise OmnifuseError(f"{source}: [filter]: key '{key}' must be a finite number, got {value!r}")
-            value = float(value)
-        elif isinstance(default, str) and not isinstance(value, str):
-            raise OmnifuseError(f"{source}: [filter]: key '{key}' must be a string, got {value!r}")
-        values[key] = value
-    settings = FilterSettings(**values)
-    _check(settings, source)
+    """Validate a parsed ``[filter]`` table against :data:`FIELDS`; errors name the file and the key."""
+    where = f"{source}: [filter]"
+    check_unknown(raw, FIELDS, where)
+    settings = FilterSettings(**check_table(raw, FIELDS, where))
+    if settings.rotation_slip_max <= settings.rotation_slip_min:
+        raise OmnifuseError(f"{where}: rotation_slip_max must be above rotation_slip_min")
     return settings

@@ -7,11 +7,10 @@ overrides any field by name; unknown names are errors.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
-from omnifuse.errors import OmnifuseError
+from omnifuse.tomlfile import VEC, Field, check_table, check_unknown, dataclass_fields
 
 
 @dataclass(frozen=True, slots=True)
@@ -45,11 +44,19 @@ class PhysicalParams:
         return self.body_mass_kg + 4 * self.track_mass_kg
 
 
-_TUPLE_LENGTHS = {"solref": 2, "solimp": 3, "imu_position_m": 3}
-_POSITIVE = {
-    "body_mass_kg", "body_length_m", "body_width_m", "body_height_m", "track_width_m", "roller_radius_m",
-    "roller_length_m", "contact_patch_length_m", "friction", "timestep_s", "impratio",
-}
+# Every number is finite and at least 0 (the tuples: only finite); these are positive, or bounded because a
+# smaller step or a longer settling would make a run hang.
+_POSITIVE = ("body_mass_kg", "body_length_m", "body_width_m", "body_height_m", "track_width_m", "roller_radius_m",
+             "roller_length_m", "contact_patch_length_m", "friction", "impratio")
+MAX_NUMBER = 1e4
+FIELDS: dict[str, Field] = dataclass_fields(PhysicalParams, {
+    **{key: Field(float, minimum=0.0, maximum=MAX_NUMBER, positive=True) for key in _POSITIVE},
+    "timestep_s": Field(float, minimum=1e-5, maximum=0.01, positive=True),
+    "settle_s": Field(float, minimum=0.0, maximum=60.0),
+    "rollers_per_patch": Field(int, minimum=2, maximum=50),
+    "cone": Field(str, choices=("pyramidal", "elliptic")),
+    "solref": Field((VEC, 2)), "solimp": Field((VEC, 3)), "imu_position_m": Field((VEC, 3)),
+}, minimum=0.0, maximum=MAX_NUMBER)
 
 
 def params_from_dict(raw: dict[str, Any], where: str, base: PhysicalParams | None = None) -> PhysicalParams:
@@ -57,41 +64,8 @@ def params_from_dict(raw: dict[str, Any], where: str, base: PhysicalParams | Non
 
     ``where`` names the file and table in errors (e.g. ``"circle.toml: [physics]"``).
     """
-    base = base or PhysicalParams()
-    known = {f.name for f in fields(PhysicalParams)}
-    unknown = sorted(set(raw) - known)
-    if unknown:
-        raise OmnifuseError(f"{where}: unknown key(s) {', '.join(unknown)} (allowed: {', '.join(sorted(known))})")
-    values: dict[str, Any] = {}
-    for key, value in raw.items():
-        default = getattr(base, key)
-        if isinstance(default, tuple):
-            n = _TUPLE_LENGTHS[key]
-            if not isinstance(value, list) or len(value) != n:
-                raise OmnifuseError(f"{where}: key '{key}' must be a list of {n} numbers, got {value!r}")
-            values[key] = tuple(_number(v, where, key) for v in value)
-        elif isinstance(default, str):
-            if value not in ("pyramidal", "elliptic"):
-                raise OmnifuseError(f"{where}: key '{key}' must be \"pyramidal\" or \"elliptic\", got {value!r}")
-            values[key] = value
-        elif isinstance(default, int):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 2:
-                raise OmnifuseError(f"{where}: key '{key}' must be a whole number >= 2, got {value!r}")
-            values[key] = value
-        else:
-            number = _number(value, where, key)
-            if key in _POSITIVE and number <= 0:
-                raise OmnifuseError(f"{where}: key '{key}' must be positive, got {number}")
-            if number < 0:
-                raise OmnifuseError(f"{where}: key '{key}' must not be negative, got {number}")
-            values[key] = number
-    return replace(base, **values)
-
-
-def _number(value: Any, where: str, key: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise OmnifuseError(f"{where}: key '{key}' must be a finite number, got {value!r}")
-    return float(value)
+    check_unknown(raw, FIELDS, where, show_allowed=True)
+    return replace(base or PhysicalParams(), **check_table(raw, FIELDS, where))
 
 
 def params_to_dict(params: PhysicalParams) -> dict[str, Any]:

@@ -59,7 +59,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -67,7 +67,17 @@ import numpy as np
 
 from omnifuse.errors import OmnifuseError
 from omnifuse.sim.params import PhysicalParams, params_from_dict
-from omnifuse.tomlfile import parse_toml, read_text_file, read_toml_file
+from omnifuse.tomlfile import (
+    Field,
+    check_bounds,
+    check_table,
+    check_unknown,
+    check_value,
+    dataclass_fields,
+    parse_toml,
+    read_text_file,
+    read_toml_file,
+)
 from omnifuse.vehicle import Vehicle, load_vehicle, vehicle_from_dict
 
 
@@ -179,6 +189,9 @@ class Scenario:
     text: str = ""
 
 
+# A day of simulated time at most: longer runs would fill memory with samples.
+_DURATION = Field(float, maximum=86_400.0)
+_SEGMENT = Field(float, minimum=0.01)      # shorter random segments: millions of commands
 _TOP = {"name", "description", "vehicle", "duration_s", "seed", "physics", "control", "commands",
         "random_commands", "terrain", "sensors"}
 
@@ -223,6 +236,7 @@ def scenario_from_dict(doc: dict[str, Any], source: str, text: str = "",
     duration = _get(doc, "duration_s", float, source, "", None)
     if duration is None or duration <= 0:
         raise OmnifuseError(f"{source}: key 'duration_s' is required and must be positive")
+    check_bounds(duration, _DURATION, source, "duration_s")
     seed = _get(doc, "seed", int, source, "", 0)
     vehicle_ref = _get(doc, "vehicle", str, source, "", None)
     if vehicle_ref is None:
@@ -284,11 +298,8 @@ def _key(table: str, key: str) -> str:
 
 
 def _no_unknown(raw: dict[str, Any], allowed: set[str], source: str, table: str) -> None:
-    unknown = sorted(set(raw) - allowed)
-    if unknown:
-        where = f"[{table}]" if table else "top level"
-        raise OmnifuseError(f"{source}: unknown key(s) {', '.join(_key(table, k) for k in unknown)} in {where} "
-                            f"(allowed: {', '.join(sorted(allowed))})")
+    where = f"[{table}]" if table else "top level"
+    check_unknown(raw, allowed, source, label=lambda k: _key(table, k), suffix=f" in {where}", show_allowed=True)
 
 
 def _table(raw: dict[str, Any], key: str, source: str, table: str = "") -> dict[str, Any]:
@@ -305,64 +316,32 @@ def _array(raw: dict[str, Any], key: str, source: str, table: str) -> list[dict[
     return value
 
 
-def _convert(value: Any, kind: Any, source: str, name: str) -> Any:
-    if kind is bool:
-        if not isinstance(value, bool):
-            raise OmnifuseError(f"{source}: key '{name}' must be true or false, got {value!r}")
-        return value
-    if kind is str:
-        if not isinstance(value, str):
-            raise OmnifuseError(f"{source}: key '{name}' must be a string, got {value!r}")
-        return value
-    if kind is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise OmnifuseError(f"{source}: key '{name}' must be a whole number, got {value!r}")
-        return value
-    if kind is float:
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-            raise OmnifuseError(f"{source}: key '{name}' must be a finite number, got {value!r}")
-        return float(value)
-    if isinstance(kind, tuple):  # ("vec", n)
-        n = kind[1]
-        if not isinstance(value, list) or len(value) != n:
-            raise OmnifuseError(f"{source}: key '{name}' must be a list of {n} numbers, got {value!r}")
-        return tuple(_convert(v, float, source, name) for v in value)
-    raise TypeError(kind)
-
-
 def _get(raw: dict[str, Any], key: str, kind: Any, source: str, table: str, default: Any) -> Any:
     if key not in raw:
         return default
-    return _convert(raw[key], kind, source, _key(table, key))
+    return check_value(raw[key], Field(kind), source, _key(table, key))
 
 
-def _kind_of(default: Any) -> Any:
-    if isinstance(default, bool):
-        return bool
-    if isinstance(default, int):
-        return int
-    if isinstance(default, float):
-        return float
-    if isinstance(default, str):
-        return str
-    if isinstance(default, tuple):
-        return ("vec", len(default))
-    raise TypeError(type(default))
+# Sensor rates are bounded: a sample per simulation step at most (the step is at least 10 us, see params).
+_MAX_RATE = Field(float, minimum=0.0, maximum=100_000.0, positive=True)
+_SETTINGS_BOUNDS: dict[type, dict[str, Field]] = {
+    ImuSettings: {"rate_hz": _MAX_RATE},
+    EncoderSettings: {"rate_hz": _MAX_RATE, "counts_per_rev": Field(int, minimum=1, maximum=2**31)},
+}
+
+
+def _specs(cls: type) -> dict[str, Field]:
+    """A settings table's keys: typed like the defaults, numbers >= 0 except signed ones (bias, offset, drift)."""
+    specs = dataclass_fields(cls, _SETTINGS_BOUNDS.get(cls), minimum=0.0)
+    return {key: (replace(spec, minimum=None) if any(w in key for w in ("bias", "offset", "drift")) else spec)
+            for key, spec in specs.items()}
 
 
 def _dataclass_from(cls: type, raw: dict[str, Any], source: str, table: str, skip: set[str] = frozenset()) -> Any:
-    """Fill a settings dataclass from a table: known keys only, typed like the defaults, numbers >= 0."""
-    default = cls()
-    names = {f.name for f in fields(cls)} - set(skip)
-    _no_unknown(raw, names | set(skip), source, table)
-    values = {}
-    for key in names & set(raw):
-        value = _convert(raw[key], _kind_of(getattr(default, key)), source, _key(table, key))
-        signed = any(word in key for word in ("bias", "offset", "drift"))
-        if isinstance(value, int | float) and not isinstance(value, bool) and value < 0 and not signed:
-            raise OmnifuseError(f"{source}: key '{_key(table, key)}' must not be negative, got {value}")
-        values[key] = value
-    return replace(default, **values)
+    """Fill a settings dataclass from a table: known keys only, checked by :func:`_specs`."""
+    specs = {k: v for k, v in _specs(cls).items() if k not in skip}
+    _no_unknown(raw, set(specs) | set(skip), source, table)
+    return replace(cls(), **check_table(raw, specs, source, label=lambda k: _key(table, k)))
 
 
 def _vehicle(ref: str, source: str, overrides: dict[str, Any]) -> tuple[Vehicle, str]:
@@ -418,6 +397,7 @@ def _random_commands(raw: dict[str, Any], source: str, seed: int, start: float, 
     ramp = _get(raw, "ramp_s", float, source, table, ramp)
     if not 0 < seg[0] <= seg[1]:
         raise OmnifuseError(f"{source}: key 'random_commands.segment_s' must be [min, max] with 0 < min <= max")
+    check_bounds(seg[0], _SEGMENT, source, "random_commands.segment_s")
     rng = np.random.default_rng([seed, 0x5CE7])
     out = []
     t = start
@@ -459,11 +439,10 @@ def _sensors(raw: dict[str, Any], source: str) -> SensorSettings:
     imu = replace(imu, magnetic_disturbances=tuple(disturbances))
     encoders = _dataclass_from(EncoderSettings, _table(raw, "encoders", source, "sensors"), source,
                                "sensors.encoders")
-    if encoders.counts_per_rev < 1:
-        raise OmnifuseError(f"{source}: key 'sensors.encoders.counts_per_rev' must be at least 1")
     gt = _table(raw, "ground_truth", source, "sensors")
     _no_unknown(gt, {"rate_hz"}, source, "sensors.ground_truth")
-    gt_rate = _get(gt, "rate_hz", float, source, "sensors.ground_truth", 100.0)
+    gt_rate = check_table(gt, {"rate_hz": _MAX_RATE}, source, label=lambda k: "sensors.ground_truth." + k).get(
+        "rate_hz", 100.0)
     outages = []
     for i, o in enumerate(_array(raw, "outages", source, "sensors")):
         table = f"sensors.outages[{i + 1}]"

@@ -32,9 +32,10 @@ from pathlib import Path
 from typing import Any
 
 from omnifuse.errors import OmnifuseError
-from omnifuse.tomlfile import read_toml_file
+from omnifuse.tomlfile import check_unknown, read_toml_file
 
 MANIFEST = "manifest.json"
+_KEYS = ("scenarios", "seeds", "duration_s", "parameters")
 
 
 @dataclass(frozen=True, slots=True)
@@ -58,10 +59,7 @@ def load_sweep(path: str | Path, out_dir: str | Path) -> list[RunSpec]:
 
     path = Path(path)
     doc = read_toml_file(path, "sweep file")
-    unknown = sorted(set(doc) - {"scenarios", "seeds", "duration_s", "parameters"})
-    if unknown:
-        raise OmnifuseError(f"{path}: unknown key(s) {', '.join(unknown)} (allowed: scenarios, seeds, duration_s, "
-                            "parameters)")
+    check_unknown(doc, _KEYS, str(path), suffix=f" (allowed: {', '.join(_KEYS)})")
     scenarios = doc.get("scenarios")
     if not isinstance(scenarios, list) or not scenarios or not all(isinstance(s, str) for s in scenarios):
         raise OmnifuseError(f"{path}: key 'scenarios' must be a non-empty list of scenario files")
