@@ -94,7 +94,7 @@ def test_cli_simulate_bad_scenario_is_one_line_error(cli, tmp_path):
 
 
 def test_cli_simulate_paper_dispatches_to_the_paper_experiment(cli):
-    pytest.importorskip("omnifuse.sim.paper")   # the paper engineer's module (lands on main separately)
+    pytest.importorskip("mujoco")
     result = cli("simulate", "paper", "--json", timeout=300)
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)

@@ -20,13 +20,13 @@ mujoco = pytest.importorskip("mujoco")
 
 from omnifuse.errors import OmnifuseError  # noqa: E402
 from omnifuse.sim.paper import (  # noqa: E402
-    format_paper_report,
     kinematic_end_position,
     load_paper_tables,
     paper_cases,
     run_paper_experiment,
 )
 from omnifuse.sim.paper_model import PaperModelParams, paper_model_xml, roller_axis  # noqa: E402
+from omnifuse.sim.paper_report import format_paper_report  # noqa: E402
 from omnifuse.sim.paper_studies import error_trace, transient_study  # noqa: E402
 
 SRC = Path(__file__).resolve().parents[2] / "src"
@@ -144,10 +144,11 @@ def test_kinematic_end_position_case_1() -> None:
     assert kinematic_end_position(paper_cases()[0]) == pytest.approx((-100.0, 0.0), abs=1e-9)
 
 
-def test_module_entry_prints_one_json_object() -> None:
+def test_simulate_paper_prints_one_json_object() -> None:
     env = {**os.environ, "PYTHONPATH": f"{SRC}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
     proc = subprocess.run(
-        [sys.executable, "-m", "omnifuse.sim.paper", "--json"], capture_output=True, text=True, env=env, timeout=120
+        [sys.executable, "-m", "omnifuse", "simulate", "paper", "--json"], capture_output=True, text=True, env=env,
+        timeout=120,
     )
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout)
@@ -192,10 +193,10 @@ def test_a_speed_ramp_removes_most_of_the_error(result: dict) -> None:
     assert ramped["summary"]["mean_e_percent"] < result["summary"]["mean_e_percent"] / 3
 
 
-def test_module_entry_bad_option_is_one_line_and_nonzero() -> None:
+def test_simulate_paper_bad_option_is_one_line_and_nonzero() -> None:
     env = {**os.environ, "PYTHONPATH": f"{SRC}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
     proc = subprocess.run(
-        [sys.executable, "-m", "omnifuse.sim.paper", "--timestep", "-0.001"],
+        [sys.executable, "-m", "omnifuse", "simulate", "paper", "--timestep", "-0.001"],
         capture_output=True,
         text=True,
         env=env,

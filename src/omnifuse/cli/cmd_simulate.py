@@ -2,7 +2,8 @@
 
     omnifuse simulate SCENARIO.toml -o OUT.mcap [--seed N] [--json]
     omnifuse simulate --sweep SWEEP.toml --out DIR [--workers N] [--scheduler ADDRESS] [--json]
-    omnifuse simulate paper [--json]
+    omnifuse simulate paper [--json] [--transient | --timestep-study | --sensitivity] [--plot OUT.png]
+                            [--timestep S] [--drive actuator|equality] [--kp N/m] [--kv Ns/m] [--ramp S]
 """
 
 from __future__ import annotations
@@ -34,8 +35,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--workers", type=int, help="local worker processes of a sweep (default: CPU count)")
     parser.add_argument("--scheduler", metavar="ADDRESS",
                         help="run the sweep on the Dask distributed cluster at ADDRESS (tcp://host:8786)")
+    paper = parser.add_argument_group("the paper experiment ('simulate paper')")
+    paper.add_argument("--transient", action="store_true", help="where the error arises (per case, over time)")
+    paper.add_argument("--timestep-study", action="store_true", help="rerun Table 5 at 0.5, 1, 2, 3, 5 ms")
+    paper.add_argument("--sensitivity", action="store_true", help="Tables 5-6 under variants of the settings")
+    paper.add_argument("--plot", metavar="OUT.png", help="also write Figure 16's error curves for cases 2 and 4")
+    paper.add_argument("--timestep", type=float, help="MuJoCo step [s] (default 0.001)")
+    paper.add_argument("--drive", choices=("actuator", "equality"), help="how q_n is driven (default actuator)")
+    paper.add_argument("--kp", type=float, help="drive position gain [N/m]")
+    paper.add_argument("--kv", type=float, help="drive velocity gain [N s/m]")
+    paper.add_argument("--ramp", type=float, help="track speed ramp at the start [s] (paper: 0)")
     add_json_flag(parser)
     parser.set_defaults(run=run)
+
+
+_PAPER_OPTIONS = ("transient", "timestep_study", "sensitivity", "plot", "timestep", "drive", "kp", "kv", "ramp")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -52,6 +66,9 @@ def run(args: argparse.Namespace) -> int:
         raise OmnifuseError("simulate needs a SCENARIO.toml, 'paper', or --sweep SWEEP.toml (see --help)")
     if args.scenario == "paper" and not Path("paper").exists():
         return _run_paper(args)
+    used = [name for name in _PAPER_OPTIONS if getattr(args, name) not in (None, False)]
+    if used:
+        raise OmnifuseError(f"--{used[0].replace('_', '-')} belongs to 'simulate paper'")
     return _run_scenario(args)
 
 
@@ -114,14 +131,37 @@ def _run_sweep(args: argparse.Namespace) -> int:
 
 
 def _run_paper(args: argparse.Namespace) -> int:
+    """The paper's experiment (Tables 5-6) or one of its studies, with the model options applied."""
+    import dataclasses
+
     try:
-        from omnifuse.sim.paper import format_paper_report, run_paper_experiment
+        from omnifuse.sim import paper_studies as studies
+        from omnifuse.sim.paper import run_paper_experiment
+        from omnifuse.sim.paper_model import PaperModelParams
+        from omnifuse.sim.paper_report import format_paper_report
     except ImportError as exc:
         raise OmnifuseError(f"the paper experiment is not available in this build ({exc})") from None
 
     def progress(*values: Any) -> None:
         print("simulate paper: " + " ".join(str(v) for v in values), file=sys.stderr, flush=True)
 
-    result = run_paper_experiment(progress=progress)
-    emit(result, args.json, format_paper_report(result))
+    changes = {"timestep_s": args.timestep, "drive": args.drive, "slide_kp": args.kp, "slide_kv": args.kv,
+               "speed_ramp_s": args.ramp}
+    params = dataclasses.replace(PaperModelParams(), **{k: v for k, v in changes.items() if v is not None})
+    if args.plot:
+        from omnifuse.sim.paper_plot import plot_error_traces
+
+        progress(f"wrote {plot_error_traces(args.plot, params=params)}")
+    if args.sensitivity:
+        study = studies.run_sensitivity_study(progress=progress, params=params)
+        emit(study, args.json, studies.format_sensitivity_study(study))
+    elif args.transient:
+        rows = studies.transient_study(params)
+        emit({"transient": rows}, args.json, studies.format_transient_study(rows))
+    elif args.timestep_study:
+        study = studies.run_timestep_study(progress=progress, params=params)
+        emit(study, args.json, studies.format_timestep_study(study))
+    else:
+        result = run_paper_experiment(progress=progress, params=params)
+        emit(result, args.json, format_paper_report(result))
     return 0

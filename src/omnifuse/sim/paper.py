@@ -10,9 +10,9 @@ and the exact RK, since the paper's printed Table 5 has misprints: see ``data/pa
   q_dot_1/q_dot_2 = 100/-100, 100/0, 100/50 mm/s), 100 kg.
 - Table 6: case 1 at a total mass of 60, 80, 100 and 120 kg (body k takes the difference).
 
-``python -m omnifuse.sim.paper [--json]`` prints the tables (``omnifuse simulate paper`` calls
-:func:`run_paper_experiment` and :func:`format_paper_report`); ``--transient``, ``--timestep-study``,
-``--sensitivity`` and ``--plot`` run the studies of :mod:`omnifuse.sim.paper_studies`.
+This module runs the experiment and computes its statistics; :mod:`omnifuse.sim.paper_report` formats them and
+``omnifuse simulate paper [--json]`` prints them (its ``--transient``, ``--timestep-study``, ``--sensitivity``
+and ``--plot`` run the studies of :mod:`omnifuse.sim.paper_studies`).
 """
 
 from __future__ import annotations
@@ -27,7 +27,6 @@ from dataclasses import dataclass
 from importlib import resources
 from typing import Any
 
-from omnifuse.errors import OmnifuseError
 from omnifuse.geometry import yaw_from_quat
 from omnifuse.paper import module_position
 from omnifuse.sim.paper_model import PaperModelParams, paper_model_xml
@@ -368,144 +367,3 @@ def _settings(p: PaperModelParams) -> dict[str, Any]:
         },
         "track_x_m": list(p.track_x_m),
     }
-
-
-def cell(value: Any, width: int, digits: int = 2) -> str:
-    """A table cell: a float with ``digits`` decimals ("diverged" for NaN), anything else as text."""
-    if isinstance(value, float):
-        return f"{value:{width}.{digits}f}" if math.isfinite(value) else f"{'diverged':>{width}}"
-    return f"{value!s:>{width}}"
-
-
-def _compared(r: dict[str, Any]) -> str:
-    """One row's RS (ours, the paper's), RK and e (ours, the paper's)."""
-    return (
-        f"{cell(r['RxS'], 8)} {cell(r['RyS'], 7)} | {cell(r['paper_RxS'], 9)} {cell(r['paper_RyS'], 6)} | "
-        f"{cell(r['RxK'], 8)} {cell(r['RyK'], 6)} | {cell(r['e_percent'], 5)} {cell(r['paper_e_percent'], 9)}"
-    )
-
-
-def format_paper_report(result: dict[str, Any]) -> str:
-    """Tables 5 and 6 side by side with the paper's values (RS ours and paper, RK, e ours and paper)."""
-    head = f"{'RxS':>8} {'RyS':>7} | {'paper RxS':>9} {'RyS':>6} | {'RxK':>8} {'RyK':>6} | {'e %':>5} {'paper e %':>9}"
-    cont = all("RxC" in r for r in result["table5"])
-    lines = [
-        "Table 5: end position of point R after 1 s of motion (mm, paper frame); MuJoCo beam model vs ADAMS"
-        + ("; last columns: the continuous-track model" if cont else ""),
-        f"{'id':>2} {'delta':>6} " + head + (f" | {'cont RxS':>8} {'RyS':>6} {'e %':>5}" if cont else ""),
-    ]
-    lines += [
-        f"{r['id']:>2} {r.get('roller_set', ''):>6} "
-        + _compared(r)
-        + (f" | {cell(r['RxC'], 8)} {cell(r['RyC'], 6)} {cell(r['continuous_e_percent'], 5)}" if cont else "")
-        for r in result["table5"]
-    ]
-    lines += ["", "Table 6: case 1 (delta 45/135, q_dot 100/-100 mm/s) at different total mass", f"{'kg':>9} " + head]
-    lines += [f"{r['mass_kg']:>9g} " + _compared(r) for r in result["table6"]]
-    s = result["summary"]
-    st = s["settings"]
-    sets = s["set_mean_e_percent"]
-    if st["drive"] == "equality":
-        drive = f"equality drive (solref {st['drive_timeconst_s']:g} 1)"
-    else:
-        drive = f"drive kp {st['slide_kp_N_per_m']:g} N/m + kv {st['slide_kv_Ns_per_m']:g} N s/m"
-    lines += [
-        "",
-        f"mean e {cell(s['mean_e_percent'], 0)} % (paper {s['paper_mean_e_percent']:.2f} %), worst "
-        f"{cell(s['worst_e_percent'], 0)} % in case {s['worst_id']} (paper {s['paper_worst_e_percent']:.2f} % in case "
-        f"{s['paper_worst_id']})",
-        "mean e per roller set: "
-        + ", ".join(f"{k} {cell(v, 0)} % (paper {s['paper_set_mean_e_percent'][k]:.2f} %)" for k, v in sets.items())
-        + f"; worst set {s['worst_roller_set']} (paper {s['paper_worst_roller_set']})",
-        f"mass 60-120 kg changes e by {cell(s['mass_spread_percent_points'], 0)} points "
-        f"(paper {s['paper_mass_spread_percent_points']:.2f})",
-        f"MuJoCo {s.get('mujoco_version', '?')}: dt {st['timestep_s'] * 1000:g} ms, {st['cone']} cone, impratio "
-        f"{st['impratio']:g}, solref {' '.join(f'{v:g}' for v in st['solref'])}, solimp "
-        f"{' '.join(f'{v:g}' for v in st['solimp'])}, friction {st['friction']:g}, {drive}; "
-        f"{s.get('wall_time_s', 0):.1f} s wall",
-        "paper e % is recomputed from the paper's printed RS and the exact RK (its Table 5 has misprints).",
-    ]
-    c = s.get("continuous")
-    if c and c.get("available"):
-        lines.insert(
-            -2,
-            f"continuous-track model (docs/sim.md): mean e {c['mean_e_percent']:.2f} %, worst "
-            f"{c['worst_e_percent']:.2f} % in case {c['worst_id']}, worst set {c['worst_roller_set']}",
-        )
-    elif c:
-        lines.append(f"NOTE: {c['note']}")
-    if st.get("speed_ramp_s"):
-        lines.append(
-            f"NOTE: the track speed ramps up over {st['speed_ramp_s']:g} s (the paper steps it), so RK is shorter "
-            "than the paper's and only our e compares with it"
-        )
-    if s.get("diverged"):
-        lines.append("WARNING: at least one run diverged (MuJoCo reported an unstable step)")
-    return "\n".join(lines)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m omnifuse.sim.paper [--json] [--timestep-study | --transient] [--plot OUT.png] [model options]``."""
-    import argparse
-    import sys
-
-    from omnifuse.cli.output import emit
-    from omnifuse.sim.paper_studies import (
-        format_sensitivity_study,
-        format_timestep_study,
-        format_transient_study,
-        run_sensitivity_study,
-        run_timestep_study,
-        transient_study,
-    )
-
-    defaults = PaperModelParams()
-    parser = argparse.ArgumentParser(prog="python -m omnifuse.sim.paper", description=__doc__.split("\n")[0])
-    parser.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
-    parser.add_argument("--timestep-study", action="store_true", help="rerun Table 5 at 0.5, 1, 2, 3, 5 ms")
-    parser.add_argument("--transient", action="store_true", help="where the error arises (per case, over time)")
-    parser.add_argument("--sensitivity", action="store_true", help="Tables 5-6 under variants of the settings")
-    parser.add_argument("--plot", metavar="OUT.png", help="also write Figure 16's error curves for cases 2 and 4")
-    parser.add_argument("--timestep", type=float, default=defaults.timestep_s, help="MuJoCo step [s]")
-    parser.add_argument("--drive", choices=("actuator", "equality"), default=defaults.drive, help="how q_n is driven")
-    parser.add_argument("--kp", type=float, default=defaults.slide_kp, help="drive position gain [N/m]")
-    parser.add_argument("--kv", type=float, default=defaults.slide_kv, help="drive velocity gain [N s/m]")
-    parser.add_argument("--ramp", type=float, default=0.0, help="track speed ramp at the start [s] (paper: 0)")
-    args = parser.parse_args(argv)
-
-    def progress(msg: str) -> None:
-        print(msg, file=sys.stderr, flush=True)
-
-    try:
-        params = dataclasses.replace(
-            defaults,
-            timestep_s=args.timestep,
-            slide_kp=args.kp,
-            slide_kv=args.kv,
-            drive=args.drive,
-            speed_ramp_s=args.ramp,
-        )
-        if args.plot:
-            from omnifuse.sim.paper_plot import plot_error_traces
-
-            progress(f"paper: wrote {plot_error_traces(args.plot, params=params)}")
-        if args.sensitivity:
-            study = run_sensitivity_study(progress=progress, params=params)
-            emit(study, args.json, format_sensitivity_study(study))
-        elif args.transient:
-            rows = transient_study(params)
-            emit({"transient": rows}, args.json, format_transient_study(rows))
-        elif args.timestep_study:
-            study = run_timestep_study(progress=progress, params=params)
-            emit(study, args.json, format_timestep_study(study))
-        else:
-            result = run_paper_experiment(progress=progress, params=params)
-            emit(result, args.json, format_paper_report(result))
-    except OmnifuseError as exc:
-        print(f"omnifuse: error: {exc}", file=sys.stderr)
-        return 2
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

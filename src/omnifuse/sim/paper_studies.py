@@ -12,7 +12,6 @@ from typing import Any
 from omnifuse.sim.paper import (
     PaperCase,
     Progress,
-    cell,
     kinematic_end_position,
     paper_cases,
     round_floats,
@@ -20,6 +19,7 @@ from omnifuse.sim.paper import (
     simulate_case,
 )
 from omnifuse.sim.paper_model import PaperModelParams
+from omnifuse.sim.paper_report import cell
 
 TIMESTEP_STUDY_S = (0.0005, 0.001, 0.002, 0.003, 0.005)
 
