@@ -8,7 +8,8 @@
 ``on_input`` (so a sink can copy inputs or collect the ground truth), and every role but the ground truth goes to
 the pipeline (truth must never reach the estimate). Each estimate the pipeline returns goes to every sink's
 ``on_estimate``; at the end the pipeline is drained with ``finish()`` and the sinks are closed, also when the
-source fails or the user interrupts, so nothing recorded is lost.
+source fails or the user interrupts, so nothing recorded is lost. :func:`emit_estimates` does the same for
+estimates made after the run (the RTS smoother's).
 """
 
 from __future__ import annotations
@@ -92,3 +93,22 @@ def run(source: Iterable[tuple[str, Message]], pipeline: Pipeline, sinks: list[S
         "final_pose": None if last is None else {"x": last.x, "y": last.y, "yaw": last.yaw},
         "pipeline": pipeline.summary(),
     }
+
+
+def emit_estimates(estimates: Iterable[Estimate], sinks: list[Sink]) -> dict[str, Any]:
+    """Feed already-made estimates (e.g. ``Pipeline.smoothed()``) to ``sinks`` and close them, also on failure.
+
+    Returns ``estimates`` (how many) and ``final_pose`` (of the last, or None), as :func:`run` does.
+    """
+    count = 0
+    last: Estimate | None = None
+    try:
+        for estimate in estimates:
+            for sink in sinks:
+                sink.on_estimate(estimate)
+            count += 1
+            last = estimate
+    finally:
+        for sink in sinks:
+            sink.close()
+    return {"estimates": count, "final_pose": None if last is None else {"x": last.x, "y": last.y, "yaw": last.yaw}}

@@ -6,8 +6,6 @@ import argparse
 import math
 import sys
 import time
-from dataclasses import replace
-from pathlib import Path
 from typing import Any
 
 from omnifuse.cli.output import add_json_flag, emit
@@ -48,20 +46,26 @@ def add_log_options(parser: argparse.ArgumentParser) -> None:
 class ReplayProgress:
     """Progress on stderr about once a second: share of the log's time span done, and speed."""
 
-    def __init__(self, first_ns: int | None, last_ns: int | None, enabled: bool = True) -> None:
+    def __init__(self, first_ns: int | None = None, last_ns: int | None = None, enabled: bool = True) -> None:
         self.first_ns, self.last_ns = first_ns, last_ns
         self.enabled = enabled
-        self.start = time.perf_counter()
-        self.next_report = self.start + 1.0
+        self.started = time.perf_counter()
+        self.next_report = self.started + 1.0
         self.tty = sys.stderr.isatty()
         self.printed = False
+
+    def start(self, first_ns: int | None, last_ns: int | None) -> None:
+        """The log's time span (called by :func:`omnifuse.replay.replay_log` before the first message)."""
+        self.first_ns, self.last_ns = first_ns, last_ns
+        self.started = time.perf_counter()
+        self.next_report = self.started + 1.0
 
     def __call__(self, messages: int, stamp_ns: int) -> None:
         now = time.perf_counter()
         if not self.enabled or now < self.next_report:
             return
         self.next_report = now + 1.0
-        rate = messages / (now - self.start)
+        rate = messages / (now - self.started)
         done = ""
         if self.first_ns is not None and self.last_ns and self.last_ns > self.first_ns:
             share = min(1.0, max(0.0, (stamp_ns - self.first_ns) / (self.last_ns - self.first_ns)))
@@ -77,21 +81,6 @@ class ReplayProgress:
             sys.stderr.write("\n")
 
 
-def open_log_for_estimation(args: argparse.Namespace):
-    """Config with the --topic remaps, the opened log (inputs checked) and the vehicle: shared with live tools."""
-    from omnifuse.config import load_config
-    from omnifuse.io.mcap_reader import read_log
-    from omnifuse.io.topics import apply_topic_overrides
-    from omnifuse.messages import ROLE_JOINT_STATES, ROLE_WHEEL_ODOM
-
-    config = load_config(args.config)
-    config = replace(config, topics=apply_topic_overrides(config.topics, args.topic))
-    log = read_log(args.input, config.topics)
-    vehicle = log.vehicle(args.vehicle)
-    log.require(ROLE_WHEEL_ODOM if vehicle.is_twist_source else ROLE_JOINT_STATES)
-    return config, log, vehicle
-
-
 def rerun_sink(vehicle: Any, rrd_path: str | None, connect_url: str | None) -> Any:
     """The Rerun sink writing ``rrd_path`` and/or streaming to ``connect_url`` (a clear error without viz)."""
     from omnifuse.errors import OmnifuseError
@@ -103,137 +92,50 @@ def rerun_sink(vehicle: Any, rrd_path: str | None, connect_url: str | None) -> A
     return RerunSink(vehicle, rrd_path=rrd_path, connect_url=connect_url, recording_name="replay")
 
 
-def make_pipeline(pipeline_class: Any, vehicle: Any, config: Any, smooth: bool) -> Any:
-    """The pipeline; with ``smooth`` one that records what the RTS smoother needs (a clear error if it cannot)."""
-    from omnifuse.errors import OmnifuseError
-
-    if not smooth:
-        return pipeline_class(vehicle, config)
-    if not callable(getattr(pipeline_class, "smoothed", None)):
-        raise OmnifuseError("--smooth: this build's estimator has no RTS smoother (Pipeline.smoothed)")
-    return pipeline_class(vehicle, config, record=True)
-
-
-def output_sinks(args: argparse.Namespace, config: Any, log: Any, vehicle: Any) -> tuple[Any, list[Any]]:
-    """The -o writer (or None) and its sink, the Rerun sink for --rrd / --connect.
-
-    The Rerun sink comes first: with no viewer listening, replay stops with one line before opening any file."""
-    from omnifuse import __version__
-    from omnifuse.config import config_to_toml
-    from omnifuse.errors import OmnifuseError
-    from omnifuse.io.mcap_writer import LogWriter
-    from omnifuse.io.sinks import McapSink
-    from omnifuse.messages import ROLE_GROUND_TRUTH, ROLE_IMU, ROLE_JOINT_STATES, ROLE_TF_STATIC, ROLE_WHEEL_ODOM
-
-    sinks: list[Any] = []
-    if args.rrd or args.connect:
-        sinks.append(rerun_sink(vehicle, args.rrd, args.connect))
-    writer = None
-    if args.output:
-        if Path(args.output).resolve() == Path(log.path).resolve():
-            raise OmnifuseError(f"{args.output}: the output would overwrite the input log")
-        topics = config.topics
-        copy = {ROLE_GROUND_TRUTH: topics.ground_truth} if ROLE_GROUND_TRUTH in log.roles_present else {}
-        if args.with_input:
-            copy.update({r: getattr(topics, r) for r in (ROLE_JOINT_STATES, ROLE_IMU, ROLE_WHEEL_ODOM,
-                                                         ROLE_TF_STATIC) if r in log.roles_present})
-        metadata = {"omnifuse": {"version": __version__, "command": "replay" + (" --smooth" if args.smooth else ""),
-                                 "input": str(args.input), "vehicle": vehicle.name, "config": config_to_toml(config)}}
-        writer = LogWriter(args.output, vehicle=vehicle, metadata=metadata)
-        # With --smooth the filter's estimates go to <estimate>_filtered and the smoothed ones to the estimate topic.
-        sinks.append(McapSink(writer, topics.estimate + ("_filtered" if args.smooth else ""),
-                              None if args.smooth else topics.tf, copy, close_writer=False))
-    return writer, sinks
-
-
 def run_replay(args: argparse.Namespace) -> int:
-    from omnifuse.errors import OmnifuseError
-    from omnifuse.estimator import Pipeline
-    from omnifuse.io.sinks import McapSink, TrajectorySink
-    from omnifuse.messages import ROLE_GROUND_TRUTH
-    from omnifuse.runner import run
+    from omnifuse.replay import print_warning, replay_log
 
-    config, log, vehicle = open_log_for_estimation(args)
-    early = log.loss.warning(log.path)
-    if early:
-        print(f"omnifuse: warning: {early}", file=sys.stderr)
-    pipeline = make_pipeline(Pipeline, vehicle, config, smooth=args.smooth)
-    # Trajectories are kept only for the metrics (32 bytes a pose); without truth memory stays flat.
-    trajectory = TrajectorySink() if ROLE_GROUND_TRUTH in log.roles_present else None
-    writer, sinks = output_sinks(args, config, log, vehicle)
-    if trajectory is not None:
-        sinks.insert(0, trajectory)
-
-    stats = log.index.statistics
-    progress = ReplayProgress(stats.message_start_time if stats else None, stats.message_end_time if stats else None,
-                              enabled=not args.quiet)
-    smoothed = None
+    sinks = [lambda vehicle: rerun_sink(vehicle, args.rrd, args.connect)] if args.rrd or args.connect else []
+    progress = ReplayProgress(enabled=not args.quiet)
     try:
-        summary = run(log.messages(), pipeline, sinks, progress)
-        if args.smooth:
-            smoothed = TrajectorySink()
-            smoothed_sinks: list[Any] = [smoothed]
-            if writer is not None:
-                smoothed_sinks.append(McapSink(writer, config.topics.estimate, config.topics.tf, close_writer=False))
-            for estimate in pipeline.smoothed():
-                for sink in smoothed_sinks:
-                    sink.on_estimate(estimate)
-            summary["final_pose"] = smoothed.estimate.final_pose()
+        result = replay_log(args.input, vehicle=args.vehicle, config=args.config, sinks=sinks, topics=args.topic,
+                            smooth=args.smooth, progress=progress, output=args.output,
+                            with_input=args.with_input, warn=print_warning)
     finally:
         progress.done()
-        if writer is not None:
-            writer.close()
-        log.close()
-
-    loss_line = log.loss.warning(log.path)
-    if loss_line and loss_line != early:
-        print(f"omnifuse: warning: {loss_line}", file=sys.stderr)
-    if summary["estimates"] == 0:
-        raise OmnifuseError(
-            f"{args.input}: no estimate produced from {summary['inputs'] or 'no input messages'}; check that the "
-            f"joint names in {config.topics.joint_states} match the vehicle's tracks "
-            f"({', '.join(vehicle.track_names)})")
-    result, text = replay_report(args, vehicle, log, summary, trajectory, smoothed)
-    emit(result, args.json, text)
+    summary = with_rrd(result.summary, args.rrd)
+    emit(summary, args.json, replay_text(summary, smoothed=args.smooth))
     return 0
 
 
-def replay_report(args: argparse.Namespace, vehicle: Any, log: Any, summary: dict[str, Any], trajectory: Any,
-                  smoothed: Any) -> tuple[dict[str, Any], str]:
-    """The --json object and the text of a replay."""
-    from omnifuse.cli.cmd_evaluate import metrics_text
-    from omnifuse.errors import OmnifuseError
-    from omnifuse.metrics import trajectory_metrics
+def with_rrd(summary: dict[str, Any], rrd: str | None) -> dict[str, Any]:
+    """The summary with the ``rrd`` key after ``output`` (the JSON keys' order of docs/contract.md)."""
+    out: dict[str, Any] = {}
+    for key, value in summary.items():
+        out[key] = value
+        if key == "output":
+            out["rrd"] = rrd
+    return out
 
-    span = ((summary["last_stamp_ns"] or 0) - (summary["first_stamp_ns"] or 0)) * 1e-9
-    result: dict[str, Any] = {
-        "input": str(args.input), "output": args.output, "rrd": args.rrd, "vehicle": vehicle.name,
-        "vehicle_from": args.vehicle or "log attachment vehicle.toml",
-        "messages": summary["inputs"], "estimates": summary["estimates"], "duration_s": span,
-        "wall_time_s": summary["wall_time_s"],
-        "real_time_factor": span / summary["wall_time_s"] if summary["wall_time_s"] > 0 else None,
-        "final_pose": summary["final_pose"],
-        "skipped_topics": log.skipped, "loss": log.loss.to_dict(), "pipeline": summary["pipeline"],
-    }
-    text = [f"replayed {args.input}: {sum(summary['inputs'].values())} messages, {span:.1f} s of log in "
-            f"{summary['wall_time_s']:.2f} s ({result['real_time_factor'] or 0:.0f}x real time), "
-            f"vehicle {vehicle.name}"]
+
+def replay_text(summary: dict[str, Any], smoothed: bool = False) -> str:
+    """The text of a replay for a person (from its --json object)."""
+    from omnifuse.cli.cmd_evaluate import metrics_text
+
+    span = summary["duration_s"]
+    text = [f"replayed {summary['input']}: {sum(summary['messages'].values())} messages, {span:.1f} s of log in "
+            f"{summary['wall_time_s']:.2f} s ({summary['real_time_factor'] or 0:.0f}x real time), "
+            f"vehicle {summary['vehicle']}"]
     pose = summary["final_pose"]
     text.append(f"final pose: x = {pose['x']:.3f} m, y = {pose['y']:.3f} m, yaw = {math.degrees(pose['yaw']):.2f} deg")
-    if trajectory is not None and len(trajectory.truth) >= 2:
-        truth = trajectory.truth.trajectory()
-        best = smoothed if smoothed is not None else trajectory
-        try:
-            result["metrics"] = trajectory_metrics(best.estimate.trajectory(), truth)
-            text.append(("smoothed: " if smoothed is not None else "") + metrics_text(result["metrics"]))
-            if smoothed is not None:
-                result["metrics_filtered"] = trajectory_metrics(trajectory.estimate.trajectory(), truth)
-                text.append("filtered: " + metrics_text(result["metrics_filtered"]))
-        except OmnifuseError as exc:  # the replay itself worked: say why there are no metrics
-            print(f"omnifuse: warning: no metrics: {exc}", file=sys.stderr)
-    if log.skipped:
-        text.append("skipped topics: " + ", ".join(f"{t} ({ty})" for t, ty in log.skipped.items()))
-    for written in (args.output, args.rrd):
+    if "metrics" in summary:
+        text.append(("smoothed: " if smoothed else "") + metrics_text(summary["metrics"]))
+    if "metrics_filtered" in summary:
+        text.append("filtered: " + metrics_text(summary["metrics_filtered"]))
+    skipped = summary["skipped_topics"]
+    if skipped:
+        text.append("skipped topics: " + ", ".join(f"{t} ({ty})" for t, ty in skipped.items()))
+    for written in (summary["output"], summary.get("rrd")):
         if written:
             text.append(f"wrote {written}")
-    return result, "\n".join(text)
+    return "\n".join(text)
