@@ -1,4 +1,8 @@
-"""``omnifuse replay IN.mcap [-o OUT.mcap]``: run the estimator over a recorded log; metrics where it has truth."""
+"""``omnifuse replay IN.mcap [-o OUT.mcap]``: run the estimator over a recorded log; metrics where it has truth.
+
+``omnifuse replay LOG... --out-dir DIR [--workers N | --scheduler ADDRESS]`` replays many logs at once
+(:mod:`omnifuse.replay_batch`); both are thin command lines over :func:`omnifuse.replay.replay_log`.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +10,7 @@ import argparse
 import math
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 from omnifuse.cli.output import add_json_flag, emit
@@ -17,9 +22,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Read a log's /joint_states (or /wheel/odom) and /imu, run the estimator, and print the final "
         "pose; with -o write /omnifuse/odom (both covariances) and /tf (odom -> base_link) to a new MCAP that "
         "ROS 2 and Foxglove open. Where the log holds /ground_truth/odom, prints the accuracy metrics. A damaged "
-        "log is read as far as it goes, with a warning that counts what was lost.",
+        "log is read as far as it goes, with a warning that counts what was lost. Given several logs and "
+        "--out-dir, replays each into DIR/<stem>-est.mcap in parallel and prints one table of per-log metrics.",
     )
-    parser.add_argument("input", metavar="IN.mcap", help="the recorded log")
+    parser.add_argument("input", metavar="IN.mcap", nargs="+", help="the recorded log (several with --out-dir)")
     parser.add_argument("-o", "--output", metavar="OUT.mcap", help="write the estimate to this MCAP file")
     add_log_options(parser)
     parser.add_argument("--rrd", metavar="OUT.rrd", help="also write a Rerun recording (needs the viz extra)")
@@ -29,6 +35,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="copy the input channels into the output too (one file shows both in Foxglove)")
     parser.add_argument("--smooth", action="store_true", help="offline RTS smoothing of the whole trajectory")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    many = parser.add_argument_group("many logs at once")
+    many.add_argument("--out-dir", metavar="DIR", help="replay every log into DIR/<stem>-est.mcap; summary.json "
+                      "and summary.csv beside them; logs whose output is complete are skipped")
+    many.add_argument("--workers", type=int, help="local worker processes (default: CPU count)")
+    many.add_argument("--scheduler", metavar="ADDRESS",
+                      help="replay on the Dask distributed cluster at ADDRESS (tcp://host:8786)")
     add_json_flag(parser)
     parser.set_defaults(run=run_replay)
 
@@ -93,8 +105,16 @@ def rerun_sink(vehicle: Any, rrd_path: str | None, connect_url: str | None) -> A
 
 
 def run_replay(args: argparse.Namespace) -> int:
+    from omnifuse.errors import OmnifuseError
     from omnifuse.replay import print_warning, replay_log
 
+    if args.out_dir is not None:
+        return run_replay_many(args)
+    if args.workers is not None or args.scheduler:
+        raise OmnifuseError("--workers and --scheduler belong to --out-dir DIR (replaying many logs)")
+    if len(args.input) > 1:
+        raise OmnifuseError(f"{len(args.input)} logs given: replaying several needs --out-dir DIR")
+    args.input = args.input[0]
     sinks = [lambda vehicle: rerun_sink(vehicle, args.rrd, args.connect)] if args.rrd or args.connect else []
     progress = ReplayProgress(enabled=not args.quiet)
     try:
@@ -139,3 +159,34 @@ def replay_text(summary: dict[str, Any], smoothed: bool = False) -> str:
         if written:
             text.append(f"wrote {written}")
     return "\n".join(text)
+
+
+def run_replay_many(args: argparse.Namespace) -> int:
+    """``replay LOG... --out-dir DIR``: every log into its own output, one table (or one JSON object)."""
+    from omnifuse.errors import OmnifuseError
+    from omnifuse.replay_batch import plan_jobs, replay_many, stderr_report, table_text
+
+    if args.output or args.rrd or args.connect:
+        raise OmnifuseError("-o, --rrd and --connect replay one log; with --out-dir each log's output is "
+                            "DIR/<stem>-est.mcap")
+    if args.workers is not None and args.workers < 1:
+        raise OmnifuseError(f"--workers must be at least 1, got {args.workers}")
+    if args.workers is not None and args.scheduler:
+        raise OmnifuseError("give either --workers or --scheduler, not both")
+    for option in (args.vehicle, args.config):   # shared by every log: a bad one fails once, up front
+        if option is not None and not Path(option).is_file():
+            raise OmnifuseError(f"{option}: no such file")
+    if args.config is not None:
+        from omnifuse.config import load_config
+
+        load_config(args.config)
+    jobs = plan_jobs(args.input, args.out_dir, vehicle=_absolute(args.vehicle), config=_absolute(args.config),
+                     topics=tuple(args.topic), smooth=args.smooth, with_input=args.with_input)
+    summary = replay_many(jobs, args.out_dir, workers=args.workers, scheduler=args.scheduler,
+                          report=None if args.quiet else stderr_report)
+    emit(summary, args.json, table_text(summary))
+    return 1 if summary["counts"]["failed"] else 0
+
+
+def _absolute(path: str | None) -> str | None:
+    return None if path is None else str(Path(path).resolve())

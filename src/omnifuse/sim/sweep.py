@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from omnifuse.errors import OmnifuseError
+from omnifuse.parallel import run_jobs
 from omnifuse.tomlfile import check_unknown, read_toml_file
 
 MANIFEST = "manifest.json"
@@ -116,6 +117,10 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
         return {**result, "status": "failed", "error": detail, "wall_s": time.perf_counter() - start}
 
 
+def _failed(spec: RunSpec, detail: str) -> dict[str, Any]:
+    return {**spec.to_dict(), "status": "failed", "error": detail}
+
+
 Report = Callable[[int, int, dict[str, Any]], None]
 
 
@@ -142,41 +147,14 @@ def run_sweep(runs: list[RunSpec], out_dir: str | Path, *, workers: int | None =
             report(len(results), len(runs), result)
 
     start = time.perf_counter()
-    if scheduler:
-        _run_dask(runs, scheduler, collect)
-    elif workers == 1 or len(runs) <= 1:
-        for spec in runs:
-            collect(run_one(spec))
-    else:
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
-            futures = [pool.submit(run_one, spec) for spec in runs]
-            for fut in as_completed(futures):
-                collect(fut.result())
+    executor = run_jobs(run_one, runs, collect, _failed, workers=workers, scheduler=scheduler,
+                        in_process=workers == 1 or len(runs) <= 1)
     order = {spec.name: i for i, spec in enumerate(runs)}
     results.sort(key=lambda r: order[r["name"]])
     counts = {s: sum(r["status"] == s for r in results) for s in ("ok", "skipped", "failed")}
     manifest = {"runs": results, "counts": counts, "total": len(runs), "wall_s": time.perf_counter() - start,
-                "executor": f"dask {scheduler}" if scheduler else f"processes ({workers or os.cpu_count()})"}
+                "executor": executor}
     tmp = out_dir / (MANIFEST + ".part")
     tmp.write_text(json.dumps(manifest, indent=2, default=str) + "\n", encoding="utf-8")
     os.replace(tmp, out_dir / MANIFEST)
     return manifest
-
-
-def _run_dask(runs: list[RunSpec], scheduler: str, collect: Callable[[dict[str, Any]], None]) -> None:
-    try:
-        from distributed import Client, as_completed
-    except ImportError:
-        raise OmnifuseError("--scheduler needs Dask distributed: pip install 'omnifuse[cluster]'") from None
-    try:
-        client = Client(scheduler, timeout="10s")
-    except (OSError, TimeoutError, ValueError) as exc:
-        raise OmnifuseError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
-    try:
-        futures = client.map(run_one, runs, pure=False)
-        for fut in as_completed(futures):
-            collect(fut.result())
-    finally:
-        client.close()
