@@ -135,6 +135,8 @@ def replay_many(jobs: Sequence[ReplayJob], out_dir: str | Path, *, workers: int 
             report(len(results), len(jobs), result)
 
     start = time.perf_counter()
+    if not scheduler:
+        warm_up_before_fork(jobs)
     executor = run_jobs(job, jobs, collect, _failed, workers=workers, scheduler=scheduler)
     order = {j.input: i for i, j in enumerate(jobs)}
     results.sort(key=lambda r: order[r["input"]])
@@ -144,6 +146,24 @@ def replay_many(jobs: Sequence[ReplayJob], out_dir: str | Path, *, workers: int 
     _write_atomically(out_dir / SUMMARY_JSON, json.dumps(summary, indent=2, default=str) + "\n")
     _write_atomically(out_dir / SUMMARY_CSV, table_csv(results))
     return summary
+
+
+def warm_up_before_fork(jobs: Sequence[ReplayJob]) -> None:
+    """Import the replay's modules and load the estimator's kernels here, once: the local worker processes are
+    forked from this one and inherit them, instead of each paying about a second of start-up."""
+    from omnifuse import metrics, replay  # noqa: F401  (imported for the forked workers)
+    from omnifuse.config import load_config
+    from omnifuse.io import mcap_writer  # noqa: F401
+    from omnifuse.io.mcap_reader import read_log
+    from omnifuse.live.warmup import warm_up
+
+    for job in jobs[:1]:
+        try:
+            with read_log(job.input) as log:
+                vehicle = log.vehicle(job.vehicle)
+            warm_up(vehicle, load_config(job.config))
+        except Exception:
+            pass
 
 
 def _previous_summaries(out_dir: Path) -> dict[str, dict[str, Any]]:
