@@ -5,7 +5,7 @@ equations say, per track, that the body moves relative to track n's ground-conta
 rollers' free-rolling line. Written per track in REP-103 and extended to a yawing body (contact patch
 symmetric along the track, so the mean lateral slip of the patch is the body's), the no-slip constraint is
 
-    s_n = v_x - omega * y_n + tan(delta_n) * v_y                                     (CONTRACT.md)
+    s_n = v_x - omega * y_n + tan(delta_n) * v_y                                     (docs/contract.md)
 
 with s_n the track speed (paper q_dot_n, from the encoder by Eqs. 1-2), y_n the track's lateral offset and
 delta_n the paper's roller angle. Stacked over the tracks this is ``s = A @ twist`` with rows

@@ -1,6 +1,6 @@
 """The measurement and estimate vocabulary that every source, the pipeline and every sink share.
 
-These mirror the ROS 2 messages of CONTRACT.md field for field (with flat tuples for arrays and covariances,
+These mirror the ROS 2 messages of docs/contract.md field for field (with flat tuples for arrays and covariances,
 row-major as ROS stores them), so an MCAP reader, the UDP datagram decoder, the simulator and user code on
 the robot all produce the same objects, and the pipeline never sees a file format. Time is integer
 nanoseconds of measurement time (``header.stamp``).

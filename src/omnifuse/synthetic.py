@@ -5,7 +5,7 @@ It drives a vehicle through a plan of commanded body twists and produces what it
 ``ROLE_GROUND_TRUTH``. The sensor models carry the effects the estimator has to handle:
 
 - tracks: the encoders measure the *commanded* track speeds ``s = A @ (v_x_cmd, v_y_cmd, omega_cmd)``
-  (CONTRACT.md's constraint, ``omnifuse.kinematics.constraint_matrix``) plus white noise (none on a track at
+  (docs/contract.md's constraint, ``omnifuse.kinematics.constraint_matrix``) plus white noise (none on a track at
   standstill: its encoder counts nothing); the body achieves
   only ``k * omega_cmd`` of the commanded yaw rate (rotation slip, ``rotation_slip_factor`` k: about 0.40 at
   45/135 and 0.77 at 30/150 in MuJoCo) and, while turning, loses ``translation_slip_per_radps * |omega_cmd|``

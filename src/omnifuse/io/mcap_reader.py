@@ -256,5 +256,5 @@ class LogReader:
 
 
 def read_log(path: str | Path, topics: Topics | None = None, roles: Iterable[str] = INPUT_ROLES) -> LogReader:
-    """Open ``path`` for reading by role (the interface the brief names); see :class:`LogReader`."""
+    """Open ``path`` for reading by role (the interface of docs/contract.md); see :class:`LogReader`."""
     return LogReader(path, topics, roles)

@@ -1,4 +1,4 @@
-"""The live recording: every input and every estimate into a crash-safe MCAP (the logs engineer's writer and sink).
+"""The live recording: every input and every estimate into a crash-safe MCAP (omnifuse.io's LogWriter and McapSink).
 
 Small chunks (``LIVE_CHUNK_SIZE``), and the open chunk is closed and handed to the OS at least every
 ``flush_interval_s``: by the writer on each write, and by the live loop through :meth:`RecordingSink.flush` when

@@ -16,7 +16,7 @@ a_n at a roller x_r along the track means the body point's velocity plus the sur
     (v_x - omega * y_n - s_n) cos(delta_n) + (v_y + omega * x_r) sin(delta_n) = 0
     s_n = v_x - omega * y_n + tan(delta_n) * (v_y + omega * x_r)
 
-whose mean over a patch symmetric in x_r is the contract's constraint (CONTRACT.md). Translation is exact;
+whose mean over a patch symmetric in x_r is the contract's constraint (docs/contract.md). Translation is exact;
 yawing asks the rollers at x_r != 0 for different speeds, so they scrub along their axes (the physical
 yaw-rate shortfall).
 """

@@ -1,4 +1,4 @@
-"""The simulator's log: messages per CONTRACT.md (with sensor errors and transport), metadata, MCAP writing.
+"""The simulator's log: messages per docs/contract.md (with sensor errors and transport), metadata, MCAP writing.
 
 :class:`MessageStream` turns a run's records (whole or in blocks) into ``(topic, message, log_time_ns)``;
 :func:`write_log` steps a scenario block by block and writes its MCAP through

@@ -273,7 +273,8 @@ def run_paper_experiment(
 
 
 def _add_continuous_model(table5: list[dict[str, Any]], cases: list[PaperCase]) -> dict[str, Any]:
-    """Run the sim engineer's continuous-track model on Table 5's cases; add its columns to ``table5``."""
+    """Run the continuous-track model (:mod:`omnifuse.sim.continuous_cases`) on Table 5's cases; add its columns
+    to ``table5``."""
     try:
         from omnifuse.sim.continuous_cases import continuous_paper_cases
     except ImportError as exc:

@@ -8,7 +8,7 @@ reads directly as the paper's (R_x, R_y). The model:
   q_n(t) through a stiff position actuator plus a velocity feed-forward actuator (the paper's "translational
   motion kinematic forcing", a linear function of time);
 - two free rollers per beam on hinges (capsules), their axes perpendicular to the free-rolling line
-  u(delta_n) = (cos delta_n, sin delta_n) (CONTRACT.md's delta convention: delta is the free-rolling line measured
+  u(delta_n) = (cos delta_n, sin delta_n) (docs/contract.md's delta convention: delta is the free-rolling line measured
   in the paper frame from the lateral axis);
 - only the rollers touch the ground: 6 (body) + 4 (slides) + 8 (hinges) = 18 degrees of freedom, the paper's
   "mobility of 18, of which 4 displacements q1..q4 are controlled".
