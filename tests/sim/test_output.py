@@ -146,3 +146,19 @@ def test_shipped_sample_matches_its_scenario(tmp_path):
             got, want = (pa.x, pa.y), (pb.x, pb.y)
         np.testing.assert_allclose(got, want, atol=1e-6)
     assert fresh["metadata"]["scenario"]["toml"] == shipped["metadata"]["scenario"]["toml"]
+
+
+def test_the_simulator_does_not_import_the_command_line():
+    """``omnifuse.sim`` is a library: the command line imports it, never the other way round."""
+    import subprocess
+    import sys
+
+    from support import cli_env
+
+    code = ("import sys, omnifuse.sim.paper, omnifuse.sim.paper_report, omnifuse.sim.paper_studies, "
+            "omnifuse.sim.sweep, omnifuse.sim.scenario; "
+            "print(sorted(m for m in sys.modules if m.startswith('omnifuse.cli')))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          env=cli_env())
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]"
