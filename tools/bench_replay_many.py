@@ -8,6 +8,7 @@ machine and on what else runs on it (on a shared 2-core machine, expect less tha
 
     PYTHONPATH=src python tools/bench_replay_many.py
     PYTHONPATH=src python tools/bench_replay_many.py --logs 8 --seconds 5    # quick
+    PYTHONPATH=src python tools/bench_replay_many.py --dask                  # also on a Dask LocalCluster
 """
 
 from __future__ import annotations
@@ -26,18 +27,30 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_replay import REPO, build_log
 
 
-def replay(logs: list[Path], out_dir: Path, workers: int) -> tuple[float, float, dict]:
+def replay(logs: list[Path], out_dir: Path, workers: int, scheduler: str | None = None) -> tuple[float, float, dict]:
     """Wall time and CPU time (the command and its worker processes) of one ``replay --out-dir`` run."""
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO / "src"), os.environ.get("PYTHONPATH", "")])}
     cpu0 = _children_cpu()
     start = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "omnifuse", "replay", *map(str, logs), "--out-dir", str(out_dir),
-                           "--workers", str(workers), "--json", "--quiet"], capture_output=True, text=True, env=env,
-                          check=False)
+    where = ["--scheduler", scheduler] if scheduler else ["--workers", str(workers)]
+    command = [sys.executable, "-m", "omnifuse", "replay", *map(str, logs), "--out-dir", str(out_dir), *where,
+               "--json", "--quiet"]
+    proc = subprocess.run(command, capture_output=True, text=True, env=env, check=False)
     wall = time.perf_counter() - start
     if proc.returncode != 0:
-        raise SystemExit(f"replay with {workers} worker(s) failed: {proc.stderr.strip()}")
+        raise SystemExit(f"replay {' '.join(where)} failed: {proc.stderr.strip()}")
     return wall, _children_cpu() - cpu0, json.loads(proc.stdout)
+
+
+def _dask(logs: list[Path], out_dir: Path) -> float:
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                      protocol="tcp", host="127.0.0.1") as cluster:
+        replay(logs[:2], out_dir / "warm", 0, cluster.scheduler_address)
+        wall, _cpu, summary = replay(logs, out_dir / "run", 0, cluster.scheduler_address)
+    assert summary["counts"]["ok"] == len(logs)
+    return wall
 
 
 def _children_cpu() -> float:
@@ -49,6 +62,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--logs", type=int, default=20, help="how many logs (default 20)")
     parser.add_argument("--seconds", type=float, default=10.0, help="length of each log [s] (default 10)")
+    parser.add_argument("--dask", action="store_true",
+                        help="also on a Dask LocalCluster of 2 worker processes (CPU time: the command's only)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="omnifuse-bench-many-") as tmp:
         tmp_path = Path(tmp)
@@ -62,6 +77,7 @@ def main() -> int:
         load = os.getloadavg()[0]
         w1, c1, s1 = replay(logs, tmp_path / "one", 1)
         w2, c2, s2 = replay(logs, tmp_path / "two", 2)
+        dask = _dask(logs, tmp_path / "dask") if args.dask else None
     assert s1["counts"]["ok"] == s2["counts"]["ok"] == args.logs
     print(f"{args.logs} logs of {args.seconds:g} s ({messages} messages each), {os.cpu_count()} CPUs")
     print(f"{'':<26} {'1 worker':>10} {'2 workers':>10}")
@@ -70,6 +86,9 @@ def main() -> int:
     print(f"{'logs per second (wall)':<26} {args.logs / w1:10.2f} {args.logs / w2:10.2f}")
     print(f"load average before the runs: {load:.1f} (a loaded machine cannot give 2 workers 2 cores)")
     print(f"speed-up with 2 workers: {w1 / w2:.2f}x")
+    if dask is not None:
+        print(f"Dask LocalCluster, 2 worker processes: {dask:.2f} s wall ({w1 / dask:.2f}x one local worker; "
+              "the cluster was started and warmed by one log before)")
     return 0
 
 
