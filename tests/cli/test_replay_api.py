@@ -68,3 +68,14 @@ def test_a_log_without_estimates_is_one_error():
         truth_only = [(r, m) for r, m in log.messages() if r == "ground_truth"][:50]
     with pytest.raises(OmnifuseError, match="truth-only: no estimate produced"):
         replay_messages(truth_only, vehicle, source="truth-only")
+
+
+@pytest.mark.parametrize("line", ["estimate_rate_hz = 1e7", "time_jump_s = 1e300", "max_predict_step_s = 1e-12"])
+def test_a_config_number_that_would_hang_the_replay_is_one_line(tmp_path, line):
+    config = tmp_path / "c.toml"
+    config.write_text(f"[filter]\n{line}\n")
+    proc = run_omnifuse("replay", SAMPLE, "--config", config, timeout=60)
+    key = line.split(" = ")[0]
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and proc.stdout == "" and len(lines) == 1, proc.stderr
+    assert lines[0].startswith("omnifuse: error: ") and f"c.toml: [filter]: key '{key}' must be between" in lines[0]
