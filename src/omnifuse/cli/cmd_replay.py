@@ -7,7 +7,6 @@ import math
 import sys
 import time
 from dataclasses import replace
-from pathlib import Path
 from typing import Any
 
 from omnifuse.cli.output import add_json_flag, emit
@@ -30,6 +29,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--with-input", action="store_true",
                         help="copy the input channels into the output too (one file shows both in Foxglove)")
     parser.add_argument("--smooth", action="store_true", help="offline RTS smoothing of the whole trajectory")
+    parser.add_argument("--force", action="store_true", help="overwrite existing -o / --rrd files")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
     add_json_flag(parser)
     parser.set_defaults(run=run_replay)
@@ -114,24 +114,23 @@ def make_pipeline(pipeline_class: Any, vehicle: Any, config: Any, smooth: bool) 
     return pipeline_class(vehicle, config, record=True)
 
 
-def output_sinks(args: argparse.Namespace, config: Any, log: Any, vehicle: Any) -> tuple[Any, list[Any]]:
-    """The -o writer (or None) and its sink, the Rerun sink for --rrd / --connect.
+def output_sinks(args: argparse.Namespace, config: Any, log: Any, vehicle: Any,
+                 paths: dict[str, Any]) -> tuple[Any, list[Any]]:
+    """The -o writer (or None) and its sink, the Rerun sink for --rrd / --connect; ``paths`` maps "output" and
+    "rrd" to where to write them (omnifuse.io.outputs: temporary files, renamed when complete).
 
     The Rerun sink comes first: with no viewer listening, replay stops with one line before opening any file."""
     from omnifuse import __version__
     from omnifuse.config import config_to_toml
-    from omnifuse.errors import OmnifuseError
     from omnifuse.io.mcap_writer import LogWriter
     from omnifuse.io.sinks import McapSink
     from omnifuse.messages import ROLE_GROUND_TRUTH, ROLE_IMU, ROLE_JOINT_STATES, ROLE_TF_STATIC, ROLE_WHEEL_ODOM
 
     sinks: list[Any] = []
-    if args.rrd or args.connect:
-        sinks.append(rerun_sink(vehicle, args.rrd, args.connect))
+    if paths["rrd"] is not None or args.connect:
+        sinks.append(rerun_sink(vehicle, paths["rrd"], args.connect))
     writer = None
-    if args.output:
-        if Path(args.output).resolve() == Path(log.path).resolve():
-            raise OmnifuseError(f"{args.output}: the output would overwrite the input log")
+    if paths["output"] is not None:
         topics = config.topics
         copy = {ROLE_GROUND_TRUTH: topics.ground_truth} if ROLE_GROUND_TRUTH in log.roles_present else {}
         if args.with_input:
@@ -139,7 +138,7 @@ def output_sinks(args: argparse.Namespace, config: Any, log: Any, vehicle: Any) 
                                                          ROLE_TF_STATIC) if r in log.roles_present})
         metadata = {"omnifuse": {"version": __version__, "command": "replay" + (" --smooth" if args.smooth else ""),
                                  "input": str(args.input), "vehicle": vehicle.name, "config": config_to_toml(config)}}
-        writer = LogWriter(args.output, vehicle=vehicle, metadata=metadata)
+        writer = LogWriter(paths["output"], vehicle=vehicle, metadata=metadata)
         # With --smooth the filter's estimates go to <estimate>_filtered and the smoothed ones to the estimate topic.
         sinks.append(McapSink(writer, topics.estimate + ("_filtered" if args.smooth else ""),
                               None if args.smooth else topics.tf, copy, close_writer=False))
@@ -147,10 +146,21 @@ def output_sinks(args: argparse.Namespace, config: Any, log: Any, vehicle: Any) 
 
 
 def run_replay(args: argparse.Namespace) -> int:
+    from omnifuse.io.outputs import Outputs
+
+    outputs = Outputs()  # checked before the log is read: a refused output costs nothing
+    paths = {name: outputs.add(getattr(args, name), option=option, inputs=[args.input], force=args.force)
+             for name, option in (("output", "-o"), ("rrd", "--rrd"))}
+    with outputs:  # renamed into place only when the replay succeeded
+        return _replay(args, paths)
+
+
+def _replay(args: argparse.Namespace, paths: dict[str, Any]) -> int:
     from omnifuse.errors import OmnifuseError
     from omnifuse.estimator import Pipeline
     from omnifuse.io.sinks import McapSink, TrajectorySink
     from omnifuse.messages import ROLE_GROUND_TRUTH
+    from omnifuse.plausibility import report_problems
     from omnifuse.runner import run
 
     config, log, vehicle = open_log_for_estimation(args)
@@ -160,7 +170,7 @@ def run_replay(args: argparse.Namespace) -> int:
     pipeline = make_pipeline(Pipeline, vehicle, config, smooth=args.smooth)
     # Trajectories are kept only for the metrics (32 bytes a pose); without truth memory stays flat.
     trajectory = TrajectorySink() if ROLE_GROUND_TRUTH in log.roles_present else None
-    writer, sinks = output_sinks(args, config, log, vehicle)
+    writer, sinks = output_sinks(args, config, log, vehicle, paths)
     if trajectory is not None:
         sinks.insert(0, trajectory)
 
@@ -194,8 +204,21 @@ def run_replay(args: argparse.Namespace) -> int:
             f"joint names in {config.topics.joint_states} match the vehicle's tracks "
             f"({', '.join(vehicle.track_names)})")
     result, text = replay_report(args, vehicle, log, summary, trajectory, smoothed)
+    problems = run_problems(summary["pipeline"], vehicle, config, log.skipped)
+    result["problems"] = [p.to_dict() for p in problems]
+    code = report_problems(problems)
     emit(result, args.json, text)
-    return 0
+    return code
+
+
+def run_problems(pipeline_summary: dict[str, Any], vehicle: Any, config: Any, skipped: dict[str, str]) -> list[Any]:
+    """The plausibility problems of a run (omnifuse.plausibility), for replay and live."""
+    from omnifuse.messages import ROLE_JOINT_STATES, ROLE_WHEEL_ODOM
+    from omnifuse.plausibility import check_run
+
+    topics = {role: getattr(config.topics, role) for role in ("joint_states", "imu", "wheel_odom")}
+    return check_run(pipeline_summary, velocity_role=ROLE_WHEEL_ODOM if vehicle.is_twist_source else ROLE_JOINT_STATES,
+                     topics=topics, track_names=tuple(vehicle.track_names), has_imu=True, skipped=skipped)
 
 
 def replay_report(args: argparse.Namespace, vehicle: Any, log: Any, summary: dict[str, Any], trajectory: Any,
