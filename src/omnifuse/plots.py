@@ -10,8 +10,23 @@ from omnifuse.errors import OmnifuseError
 from omnifuse.metrics import Trajectory, align_se2, associate
 
 
+def check_plot_format(path: str | Path) -> str:
+    """The image format of a plot path from its extension (png, pdf, svg, ...); a clear error for any other."""
+    try:
+        from matplotlib.backend_bases import FigureCanvasBase
+    except ImportError:
+        raise OmnifuseError("plots need matplotlib (pip install 'omnifuse[viz]')") from None
+    formats = FigureCanvasBase.get_supported_filetypes()
+    ext = Path(path).suffix.lower().lstrip(".")
+    if ext not in formats:
+        shown = f"extension .{ext}" if ext else "no extension"
+        raise OmnifuseError(f"{path}: {shown}; a plot is written as one of .{', .'.join(sorted(formats))}")
+    return ext
+
+
 def plot_evaluation(estimate: Trajectory, truth: Trajectory, metrics: dict, path: str | Path,
-                    title: str = "", align: bool = False) -> Path:
+                    title: str = "", align: bool = False, fmt: str | None = None,
+                    shown_as: str | Path | None = None) -> Path:
     """Write a three-panel PNG: x-y paths (truth, estimate), position error [m] and yaw error [deg] over time."""
     try:
         import matplotlib
@@ -68,18 +83,19 @@ def plot_evaluation(estimate: Trajectory, truth: Trajectory, metrics: dict, path
     if pct is not None:
         summary += f" ({pct:.2f} % of {metrics.get('path_length_m', 0):.1f} m)"
     fig.suptitle(f"{title}   {summary}".strip(), fontsize=11)
-    return save_figure(fig, path)
+    return save_figure(fig, path, fmt, shown_as)
 
 
-def save_figure(fig: object, path: str | Path) -> Path:
-    """Write a matplotlib figure as PNG and close it; an unwritable path is one clear error."""
+def save_figure(fig: object, path: str | Path, fmt: str | None = None, shown_as: str | Path | None = None) -> Path:
+    """Write a matplotlib figure (PNG, or ``fmt``) and close it; an unwritable path is one clear error naming
+    ``shown_as`` (the user's name for a temporary ``path``)."""
     import matplotlib.pyplot as plt
 
     out = Path(path)
     try:
-        fig.savefig(out, dpi=110)  # type: ignore[attr-defined]
+        fig.savefig(out, dpi=110, format=fmt)  # type: ignore[attr-defined]
     except OSError as exc:
-        raise OmnifuseError(f"{out}: cannot write the plot: {exc.strerror or exc}") from None
+        raise OmnifuseError(f"{shown_as or out}: cannot write the plot: {exc.strerror or exc}") from None
     finally:
         plt.close(fig)  # type: ignore[arg-type]
     return out

@@ -49,3 +49,8 @@ def printable(text: object) -> str:
         else:
             out.append(_escape(ch))
     return "".join(out)
+
+
+def printable_lines(text: str) -> str:
+    """:func:`printable` line by line: the text's own line breaks stay, nothing else can move the cursor."""
+    return "\n".join(printable(line) for line in str(text).split("\n"))

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from omnifuse.errors import OmnifuseError
+from omnifuse.text import is_printable, printable
 from omnifuse.tomlfile import parse_toml, read_text_file
 
 _TOP_KEYS = {"name", "tracks", "imu"}
@@ -101,6 +102,7 @@ def vehicle_from_dict(doc: dict[str, Any], source: str = "<dict>") -> Vehicle:
     name = doc.get("name", Path(source).stem)
     if not isinstance(name, str):
         raise OmnifuseError(f"{source}: key 'name' must be a string, got {type(name).__name__}")
+    check_name(name, source, "name")
     raw_tracks = doc.get("tracks", [])
     if not isinstance(raw_tracks, list) or not all(isinstance(t, dict) for t in raw_tracks):
         raise OmnifuseError(f"{source}: 'tracks' must be an array of tables ([[tracks]])")
@@ -118,9 +120,23 @@ def vehicle_from_dict(doc: dict[str, Any], source: str = "<dict>") -> Vehicle:
     return Vehicle(name=name, tracks=tracks, imu=imu, source=source)
 
 
+MAX_NAME_LENGTH = 256
+
+
+def check_name(value: str, where: str, key: str) -> str:
+    """``value`` when it is a usable name (vehicle, track/joint, frame): at most MAX_NAME_LENGTH characters, no
+    control, format or line-separator characters (they would break the TOML attachment, ROS tools and terminals);
+    else one error naming the key and showing the value escaped."""
+    if len(value) > MAX_NAME_LENGTH or not is_printable(value):
+        why = f"longer than {MAX_NAME_LENGTH} characters" if len(value) > MAX_NAME_LENGTH else \
+            "contains control characters"
+        raise OmnifuseError(f"{where}: key '{key}' {why}: '{printable(value[:80])}'")
+    return value
+
+
 def _where(source: str, index: int, raw: dict[str, Any]) -> str:
     label = raw.get("name") if isinstance(raw.get("name"), str) else None
-    return f"{source}: track {index + 1}" + (f" ('{label}')" if label else "")
+    return f"{source}: track {index + 1}" + (f" ('{printable(label)}')" if label else "")
 
 
 def _number(value: Any, kind: type, where: str, key: str) -> float | int:
@@ -149,7 +165,7 @@ def _parse_track(index: int, raw: dict[str, Any], source: str) -> Track:
         if kind is str:
             if not isinstance(value, str) or not value:
                 raise OmnifuseError(f"{where}: key '{key}' must be a non-empty string, got {value!r}")
-            values[key] = value
+            values[key] = check_name(value, where, key)
         else:
             values[key] = _number(value, kind, where, key)
     if values["direction"] not in (1, -1):
@@ -170,6 +186,7 @@ def _parse_imu(raw: Any, source: str) -> ImuMount:
     frame_id = raw.get("frame_id", "imu_link")
     if not isinstance(frame_id, str) or not frame_id:
         raise OmnifuseError(f"{where}: key 'frame_id' must be a non-empty string, got {frame_id!r}")
+    check_name(frame_id, where, "frame_id")
     rpy = raw.get("rotation_rpy_deg", [0.0, 0.0, 0.0])
     if not isinstance(rpy, list) or len(rpy) != 3:
         raise OmnifuseError(f"{where}: key 'rotation_rpy_deg' must be a list of 3 numbers, got {rpy!r}")
@@ -178,7 +195,15 @@ def _parse_imu(raw: Any, source: str) -> ImuMount:
 
 
 def vehicle_to_toml(vehicle: Vehicle) -> str:
-    """Write a description back as TOML (e.g. for a log's ``vehicle.toml`` attachment); parse_vehicle inverts it."""
+    """Write a description back as TOML (e.g. for a log's ``vehicle.toml`` attachment); parse_vehicle inverts it.
+
+    The names are checked again here (a Vehicle can be built in code): what is written always parses back."""
+    where = f"vehicle '{printable(vehicle.name)}'"
+    check_name(vehicle.name, where, "name")
+    for t in vehicle.tracks:
+        check_name(t.name, where, "tracks.name")
+    if vehicle.imu is not None:
+        check_name(vehicle.imu.frame_id, where, "imu.frame_id")
     lines = [f"name = {_toml_str(vehicle.name)}", ""]
     for t in vehicle.tracks:
         lines += [

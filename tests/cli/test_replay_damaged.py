@@ -103,4 +103,4 @@ def test_info_reports_gaps(tmp_path):
 
 def test_recover_refuses_to_overwrite_its_input(estimate_log):
     proc = run_omnifuse("log", "recover", str(estimate_log), str(estimate_log))
-    assert proc.returncode == 2 and "would lose it" in proc.stderr
+    assert proc.returncode == 2 and "would overwrite the input" in proc.stderr

@@ -22,7 +22,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--truth", metavar="TOPIC", default="/ground_truth/odom", help="ground-truth topic")
     parser.add_argument("--estimate-topic", metavar="TOPIC", default="/omnifuse/odom", help="estimate topic")
     parser.add_argument("--align", action="store_true", help="SE(2)-align the estimate to the truth first (Umeyama)")
-    parser.add_argument("--plot", metavar="OUT.png", help="write a PNG: paths overlaid, position and yaw error")
+    parser.add_argument("--plot", metavar="OUT.png", help="write a PNG: paths overlaid, position and yaw error "
+                        "(.pdf, .svg also work: the format follows the extension)")
+    parser.add_argument("--force", action="store_true", help="overwrite an existing --plot file")
     add_json_flag(parser)
     parser.set_defaults(run=run_evaluate)
 
@@ -42,6 +44,17 @@ def metrics_text(metrics: dict[str, Any]) -> str:
 
 
 def run_evaluate(args: argparse.Namespace) -> int:
+    from omnifuse.io.outputs import Outputs
+    from omnifuse.plots import check_plot_format
+
+    plot_format = check_plot_format(args.plot) if args.plot else None
+    outputs = Outputs()  # checked before the log is read; renamed into place only when complete
+    plot_path = outputs.add(args.plot, option="--plot", inputs=[args.input], force=args.force)
+    with outputs:
+        return _evaluate(args, plot_path, plot_format)
+
+
+def _evaluate(args: argparse.Namespace, plot_path: Path | None, plot_format: str | None) -> int:
     from omnifuse.config import Topics
     from omnifuse.io.mcap_reader import read_log
     from omnifuse.io.sinks import PoseRecorder
@@ -63,10 +76,11 @@ def run_evaluate(args: argparse.Namespace) -> int:
     result: dict[str, Any] = {"input": str(args.input), "estimate_topic": args.estimate_topic,
                               "truth_topic": args.truth, "metrics": metrics, "loss": log.loss.to_dict()}
     text = [f"{args.input}: {len(estimate)} estimates vs {len(truth)} truth poses", metrics_text(metrics)]
-    if args.plot:
+    if plot_path is not None:
         from omnifuse.plots import plot_evaluation
 
-        plot_evaluation(estimate, truth, metrics, args.plot, title=Path(args.input).name, align=args.align)
+        plot_evaluation(estimate, truth, metrics, plot_path, title=Path(args.input).name, align=args.align,
+                        fmt=plot_format, shown_as=args.plot)
         result["plot"] = args.plot
         text.append(f"wrote {args.plot}")
     emit(result, args.json, "\n".join(text))

@@ -27,6 +27,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--listen", required=True, metavar="udp://HOST:PORT",
                         help="where to receive datagrams (loopback unless --bind-any)")
     parser.add_argument("-o", "--output", required=True, metavar="REC.mcap", help="the recording (MCAP)")
+    parser.add_argument("--force", action="store_true", help="overwrite an existing recording")
     parser.add_argument("--vehicle", required=True, metavar="V.toml",
                         help="vehicle description: track names and order, IMU mounting")
     parser.add_argument("--config", metavar="C.toml", help="estimator config (topics, filter settings)")
@@ -50,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     from omnifuse.live import datagram as dg
     from omnifuse.live.monitor import LatencySink, StatusLine
     from omnifuse.live.receiver import UdpReceiver, parse_udp_url
-    from omnifuse.live.recording import open_recording
+    from omnifuse.live.recording import EXIT_RECORDING_FAILED, check_recording, open_recording
     from omnifuse.live.sender import UdpEstimateSink
     from omnifuse.live.source import LiveSource
     from omnifuse.live.warmup import warm_up
@@ -59,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
     from omnifuse.viz.urls import check_connect_url, viewer_reachable
 
     host, port = parse_udp_url(args.listen, "--listen")
+    check_recording(args.output, force=args.force)  # an existing recording is refused before anything starts
     estimate_to = parse_udp_url(args.estimate_to, "--estimate-to") if args.estimate_to else None
     if args.connect:
         check_connect_url(args.connect)
@@ -89,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     receiver = UdpReceiver(host, port, source, ctx, allow_remote=args.bind_any)  # binds: fails before recording
     try:
         parts["recording"] = open_recording(args.output, vehicle, config, flush_interval_s=LIVE_FLUSH_INTERVAL_S,
-                                            listen=args.listen)
+                                            listen=args.listen, force=args.force)
         latency = LatencySink(source)
         sinks: list[Any] = [latency]  # first: measures before any other sink's work
         estimate_sink = UdpEstimateSink(*estimate_to) if estimate_to else None
@@ -145,5 +147,15 @@ def run(args: argparse.Namespace) -> int:
     text = (f"omnifuse live: {rc['datagrams']} datagrams ({rc['invalid_total']} invalid, {rc['seq_gaps']} lost), "
             f"{source.dropped_queue_full} dropped (queue full), stopped: {source.stop_reason}; "
             f"recording {args.output}")
+    from omnifuse.cli.cmd_replay import run_problems
+    from omnifuse.plausibility import report_problems
+
+    problems = run_problems(summary["pipeline"], vehicle, config, {}) if summary["inputs"] else []
+    result["problems"] = [p.to_dict() for p in problems]
+    result["recording_status"] = parts["recording"].counts()
+    code = report_problems(problems, "omnifuse live")
+    if parts["recording"].error is not None:
+        text += f"\nrecording FAILED: {parts['recording'].error} ({parts['recording'].not_recorded} not recorded)"
+        code = EXIT_RECORDING_FAILED
     emit(result, args.json, text)
-    return 0
+    return code

@@ -227,6 +227,7 @@ def replay_report(args: argparse.Namespace, vehicle: Any, log: Any, summary: dic
     from omnifuse.cli.cmd_evaluate import metrics_text
     from omnifuse.errors import OmnifuseError
     from omnifuse.metrics import trajectory_metrics
+    from omnifuse.text import printable
 
     span = ((summary["last_stamp_ns"] or 0) - (summary["first_stamp_ns"] or 0)) * 1e-9
     result: dict[str, Any] = {
@@ -255,7 +256,8 @@ def replay_report(args: argparse.Namespace, vehicle: Any, log: Any, summary: dic
         except OmnifuseError as exc:  # the replay itself worked: say why there are no metrics
             print(f"omnifuse: warning: no metrics: {exc}", file=sys.stderr)
     if log.skipped:
-        text.append("skipped topics: " + ", ".join(f"{t} ({ty})" for t, ty in log.skipped.items()))
+        text.append("skipped topics: " + ", ".join(f"{printable(t)} ({printable(ty)})"
+                                                   for t, ty in log.skipped.items()))
     for written in (args.output, args.rrd):
         if written:
             text.append(f"wrote {written}")

@@ -28,6 +28,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("scenario", nargs="?", metavar="SCENARIO.toml|paper",
                         help="scenario file, or 'paper' for the paper's Tables 5-6 experiment")
     parser.add_argument("-o", "--output", metavar="OUT.mcap", help="the log to write (single scenario)")
+    parser.add_argument("--force", action="store_true", help="overwrite an existing -o file")
     parser.add_argument("--seed", type=int, help="replace the scenario's seed")
     parser.add_argument("--sweep", metavar="SWEEP.toml", help="run a sweep file instead of one scenario")
     parser.add_argument("--out", metavar="DIR", help="output directory of a sweep")
@@ -70,20 +71,17 @@ def _progress(label: str) -> Any:
 
 
 def _run_scenario(args: argparse.Namespace) -> int:
+    from omnifuse.io.outputs import OutputFile, check_output
     from omnifuse.sim.output import write_log
     from omnifuse.sim.scenario import load_scenario
 
-    if not args.output:
+    if args.output is None:
         raise OmnifuseError("simulate SCENARIO.toml needs -o OUT.mcap")
+    check_output(args.output, option="-o", inputs=[args.scenario], force=args.force)  # before the scenario loads
     scenario = load_scenario(args.scenario, seed=args.seed)
     output = Path(args.output)
-    partial = output.with_name(output.name + ".part")
-    try:
-        summary = write_log(scenario, partial, progress=_progress(scenario.name))
-        partial.replace(output)
-    except BaseException:
-        partial.unlink(missing_ok=True)
-        raise
+    with OutputFile(output, option="-o", inputs=[args.scenario], force=args.force) as out:
+        summary = write_log(scenario, out.path, progress=_progress(scenario.name))
     summary["output"] = str(output)
     pose = summary["final_pose"]
     text = (f"wrote {output}: {summary['messages']} messages, {summary['duration_s']:.1f} s simulated at "

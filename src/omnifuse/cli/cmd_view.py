@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any
 
 from omnifuse.cli.cmd_replay import add_log_options
 from omnifuse.cli.output import add_json_flag, emit
@@ -23,12 +24,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     out.add_argument("--connect", metavar="URL", help="stream to a viewer (rerun+http://HOST:PORT/proxy)")
     parser.add_argument("--re-estimate", action="store_true",
                         help="run the pipeline even if the log holds estimates")
+    parser.add_argument("--force", action="store_true", help="overwrite an existing --rrd file")
     add_log_options(parser)
     add_json_flag(parser)
     parser.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from omnifuse.io.outputs import Outputs
+
+    outputs = Outputs()  # checked before anything is read; renamed into place only when complete
+    rrd = outputs.add(args.rrd, option="--rrd", inputs=[args.log], force=args.force)
+    with outputs:
+        return _view(args, rrd)
+
+
+def _view(args: argparse.Namespace, rrd: Any) -> int:
     from dataclasses import replace
 
     from omnifuse.config import load_config
@@ -46,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
         use_log_estimates = ROLE_ESTIMATE in log.roles_present and not args.re_estimate
         if not use_log_estimates and not log.roles_present.intersection(INPUT_ROLES):
             raise OmnifuseError(f"{args.log}: nothing to draw (no estimate and no measurement topics)")
-        sink = RerunSink(vehicle, rrd_path=args.rrd, connect_url=args.connect, recording_name="view")
+        sink = RerunSink(vehicle, rrd_path=rrd, connect_url=args.connect, recording_name="view")
         if use_log_estimates:
             counts: dict[str, int] = {}
             try:

@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from omnifuse.text import printable_lines
+
 
 def _plain(value: Any) -> Any:
     if isinstance(value, dict):
@@ -30,7 +32,8 @@ def to_json(result: dict[str, Any]) -> str:
 
 def emit(result: dict[str, Any], as_json: bool, text: str) -> None:
     """Print ``result`` as one JSON object, or ``text`` for a person."""
-    sys.stdout.write((to_json(result) if as_json else text.rstrip("\n")) + "\n")
+    # Text can hold names from untrusted files: escaped, so that no name can drive the terminal (JSON escapes its own).
+    sys.stdout.write((to_json(result) if as_json else printable_lines(text.rstrip("\n"))) + "\n")
     sys.stdout.flush()
 
 

@@ -41,6 +41,7 @@ from omnifuse.messages import (
     ROLE_WHEEL_ODOM,
     Message,
 )
+from omnifuse.text import printable
 from omnifuse.vehicle import Vehicle, load_vehicle, parse_vehicle
 
 TYPE_OF_ROLE: dict[str, str] = {
@@ -100,7 +101,7 @@ class LossReport:
         if not self.lost_anything:
             return f"{path}: damaged but no messages lost ({'; '.join(self.problems[:2])})"
         lost = (f"{self.messages_lost} messages lost" if self.messages_lost is not None
-                else f"about {self.messages_lost_estimate} messages lost")
+                else f"at least {self.messages_lost_estimate} messages lost (estimated from sizes)")
         parts = [lost, f"{self.chunks_damaged} chunk(s) damaged", f"{self.bytes_lost} bytes unreadable"]
         if self.undecodable:
             parts.append(f"{self.undecodable} messages did not decode")
@@ -111,6 +112,7 @@ class LossReport:
             "damaged": self.damaged, "chunks_damaged": self.chunks_damaged, "bytes_lost": self.bytes_lost,
             "messages_lost": self.messages_lost, "messages_lost_estimate": self.messages_lost_estimate,
             "undecodable": self.undecodable, "summary_missing": self.summary_missing, "problems": self.problems,
+            "messages_lost_exact": self.messages_lost is not None,
         }
 
 
@@ -155,8 +157,9 @@ class LogReader:
             ros_type = normalise_type_name(self.index.schema_name(channel.id))
             if ros_type != TYPE_OF_ROLE[role] or channel.message_encoding != MESSAGE_ENCODING:
                 raise OmnifuseError(
-                    f"{self.path}: topic {channel.topic} ({role}) carries {ros_type or 'no schema'} "
-                    f"({channel.message_encoding}); omnifuse expects {TYPE_OF_ROLE[role]} (cdr). "
+                    f"{self.path}: topic {printable(channel.topic)} ({role}) carries "
+                    f"{printable(ros_type) or 'no schema'} ({printable(channel.message_encoding)}); "
+                    f"omnifuse expects {TYPE_OF_ROLE[role]} (cdr). "
                     f"Remap with --topic {role}=/other/topic")
             out[channel.id] = role
         return out
@@ -195,7 +198,7 @@ class LogReader:
         wanted = ", ".join(
             " or ".join(f"{getattr(self.topics, r)} ({TYPE_OF_ROLE[r].rsplit('/', 1)[-1]})" for r in m.split(" or "))
             for m in missing)
-        have = ", ".join(f"{c.topic} ({c.type})" for c in self.channels()) or "no channels at all"
+        have = ", ".join(f"{printable(c.topic)} ({printable(c.type)})" for c in self.channels()) or "no channels at all"
         roles_hint = " ".join(f"--topic {m.split(' or ')[0]}=/your/topic" for m in missing)
         raise OmnifuseError(f"{self.path}: no {wanted} in this log; it has: {have}. Remap with {roles_hint}")
 

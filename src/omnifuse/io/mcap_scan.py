@@ -69,6 +69,8 @@ class Damage:
     chunk: bool = False               # a chunk (message data) was affected, not only an index or the summary
     messages_lost: int | None = None  # exact, where the file's own indexes say
     messages_lost_estimate: int = 0   # best estimate (from sizes) where they cannot
+    data_bytes: int = 0               # file bytes of message data lost, for the size-based estimate at the end
+    records_bytes: int = 0            # uncompressed bytes of message records lost, likewise
 
 
 @dataclass
@@ -120,6 +122,8 @@ class McapWalker:
             what = "empty file" if size == 0 else "no MCAP magic at the start"
             raise OmnifuseError(f"{path}: not an MCAP file ({what})")
         self.index = LogIndex(self.path, size, data_end=size)
+        self._summary_damage: list[Damage] = []   # records the summary points to that are unreadable
+        self._chunk_at: dict[int, mr.ChunkIndex] = {}
         self._skip = 22
         self.profile = self._read_profile()
         self._read_summary()
@@ -169,9 +173,11 @@ class McapWalker:
             index.schemas.clear(), index.channels.clear(), index.attachments.clear(), index.metadata.clear()
             index.chunk_indexes.clear()
             index.statistics = None
+            self._summary_damage.clear()
             return
         index.has_summary = True
         index.data_end = summary_start
+        self._chunk_at = {c.chunk_start_offset: c for c in index.chunk_indexes}
 
     def _parse_summary(self, data: bytes) -> None:
         index = self.index
@@ -200,17 +206,30 @@ class McapWalker:
         index.chunk_indexes.sort(key=lambda c: c.chunk_start_offset)
         for ref in attachment_refs:
             if ref.data_size <= _MAX_ATTACHMENT_KEPT:
-                index.attachments.append(self._record_at(ref.offset, OP_ATTACHMENT, mr.Attachment))
+                self._indexed_record(ref.offset, OP_ATTACHMENT, mr.Attachment, index.attachments)
         for ref in metadata_refs:
-            index.metadata.append(self._record_at(ref.offset, OP_METADATA, mr.Metadata))
+            self._indexed_record(ref.offset, OP_METADATA, mr.Metadata, index.metadata)
+
+    def _indexed_record(self, offset: int, opcode: int, cls: Any, into: list[Any]) -> None:
+        """Append the record the summary points to; a damaged one is lost alone (the summary stays in use)."""
+        try:
+            into.append(self._record_at(offset, opcode, cls))
+        except Exception:
+            self._summary_damage.append(Damage(offset, 0, f"unreadable {cls.__name__.lower()} record at offset "
+                                                          f"{offset}"))
 
     def _record_at(self, offset: int, opcode: int, cls: Any) -> Any:
         self._file.seek(offset)
         head = self._file.read(9)
         op, length = _REC.unpack(head)
-        if op != opcode:
+        if op != opcode or offset + 9 + length > self.index.file_size:
             raise ValueError(f"expected record {opcode} at {offset}, found {op}")
-        return _parse(cls, self._file.read(length))
+        content = self._file.read(length)
+        if opcode == OP_ATTACHMENT and len(content) >= 4:
+            (crc,) = struct.unpack_from("<I", content, len(content) - 4)
+            if crc and zlib.crc32(content[:-4]) != crc:
+                raise ValueError(f"attachment at {offset}: CRC mismatch")
+        return _parse(cls, content)
 
     # ------------------------------------------------------------------------------------------------- walking
     def messages(self, wanted: Callable[[mr.Channel], bool] | None = None,
@@ -224,8 +243,9 @@ class McapWalker:
         and fills the schemas, channels, attachments and metadata a file without summary carries.
         """
         index = self.index
-        index.damage = []
+        index.damage = list(self._summary_damage)
         index.message_counts = {}
+        self._chunk_bytes = self._chunk_records_bytes = self._chunk_messages = 0   # to estimate from lost bytes
         wanted_ids: set[int] = set()
         decided: set[int] = set()
 
@@ -257,7 +277,19 @@ class McapWalker:
                 yield from pending[:excess]
                 pending, pending_times = pending[excess:], pending_times[excess:]
         yield from pending
+        self._estimate_from_sizes()
         index.walked = True
+
+    def _estimate_from_sizes(self) -> None:
+        """Messages lost where no index counts them: lost bytes times the messages per byte of the chunks read."""
+        if not self._chunk_bytes or not self._chunk_records_bytes:
+            return
+        per_file_byte = self._chunk_messages / self._chunk_bytes
+        per_record_byte = self._chunk_messages / self._chunk_records_bytes
+        for d in self.index.damage:
+            if d.chunk and d.messages_lost is None:
+                guess = round(d.data_bytes * per_file_byte + d.records_bytes * per_record_byte)
+                d.messages_lost_estimate = max(d.messages_lost_estimate, guess)
 
     def _release_thresholds(self) -> dict[int, int]:
         """Chunk offset -> the earliest start time of it and every later chunk (from the summary)."""
@@ -284,9 +316,13 @@ class McapWalker:
                 self._lost_tail(pos, "file ends inside a record header")
                 return
             op, length = _REC.unpack(head)
+            if op == OP_CHUNK:
+                length = self._chunk_length(pos, length)
+                f.seek(pos + 9)
             if op not in _KNOWN_OPS or (op == OP_FOOTER and pos + 9 + length + 8 != index.file_size):
-                resume = self._resync(pos + 1)
-                index.damage.append(Damage(pos, resume - pos, f"unreadable bytes at offset {pos}", chunk=True))
+                resume = self._resume_after(pos)
+                index.damage.append(Damage(pos, resume - pos, f"unreadable bytes at offset {pos}", chunk=True,
+                                           messages_lost=None, data_bytes=resume - pos))
                 last_bad_chunk = index.damage[-1]
                 pos = resume
                 continue
@@ -327,6 +363,63 @@ class McapWalker:
         if not index.has_summary:
             index.damage.append(Damage(end, 0, "file ends without a data-end record, summary or footer"))
 
+    def _chunk_length(self, pos: int, length: int) -> int:
+        """The length of the chunk record at ``pos``: its length field, unless that is damaged.
+
+        The summary's chunk index knows every chunk's length (as mcap's own reader uses it); without one the
+        chunk's header tells it (compression and records lengths), when that header is consistent and fits."""
+        indexed = self._chunk_at.get(pos)
+        if indexed is not None:
+            known = indexed.chunk_length - 9   # the index counts the whole record, opcode and length included
+            if known != length:
+                self.index.damage.append(Damage(pos, 0, f"chunk at offset {pos}: damaged length field {length}; "
+                                                        "used the summary's chunk index"))
+            return known
+        derived = self._header_length(pos)
+        if derived is None or derived == length:
+            return length
+        if pos + 9 + length <= self.index.data_end and self._next_record_plausible(pos + 9 + length):
+            return length  # the field leads to a sound record: trust it (the header is what is broken)
+        self.index.damage.append(Damage(pos, 0, f"chunk at offset {pos}: damaged length field {length}; used the "
+                                                "length its header gives"))
+        return derived
+
+    def _header_length(self, pos: int) -> int | None:
+        """40 + compression length + records length from the chunk header at ``pos``, if it is plausible and fits."""
+        f = self._file
+        f.seek(pos + 9)
+        head = f.read(32 + 4 + 8)
+        if len(head) < 40:
+            return None
+        start, end, usize, _crc, clen = _CHUNK_HEAD.unpack_from(head)
+        if clen not in (0, 3, 4) or start > end or usize > 1 << 34:
+            return None
+        f.seek(pos + 9 + 32)
+        rest = f.read(clen + 8)
+        if len(rest) < clen + 8 or rest[:clen] not in (b"", b"lz4", b"zstd"):
+            return None
+        (rlen,) = _U64.unpack_from(rest, clen)
+        derived = 40 + clen + rlen
+        return derived if pos + 9 + derived <= self.index.data_end else None
+
+    def _next_record_plausible(self, pos: int) -> bool:
+        if pos == self.index.data_end:
+            return True
+        self._file.seek(pos)
+        head = self._file.read(9)
+        if len(head) < 9:
+            return False
+        op, length = _REC.unpack(head)
+        return op in _KNOWN_OPS and pos + 9 + length <= self.index.file_size
+
+    def _resume_after(self, pos: int) -> int:
+        """Where to go on after unreadable bytes at ``pos``: the next chunk the summary's index lists, or the next
+        plausible record found by scanning."""
+        later = [offset for offset in self._chunk_at if offset > pos]
+        if later:
+            return min(later)
+        return self._resync(pos + 1)
+
     def _safely(self, parse: Callable[[bytes], None], content: bytes, pos: int) -> None:
         try:
             parse(content)
@@ -359,6 +452,7 @@ class McapWalker:
             body = content[40 + clen:40 + clen + rlen]
         except (struct.error, UnicodeDecodeError):
             damage.what = f"chunk at offset {pos}: " + ("header cut off" if truncated else "bad header")
+            damage.messages_lost, damage.data_bytes = None, len(content)
             index.damage.append(damage)
             return
         data, problem = _decompress(compression, body, usize, complete=not truncated)
@@ -378,8 +472,15 @@ class McapWalker:
                            (f" ({problem})" if problem else ""))
             used = round(len(body) * parsed_bytes / len(data)) if data else 0
             damage.length = max(0, len(content) + 9 - used)
+            damage.messages_lost = None
             damage.messages_lost_estimate = round(max(0, usize - parsed_bytes) / per_message) if per_message else 0
+            if not per_message:  # nothing of it was readable: estimate from its size at the end
+                damage.records_bytes = max(0, usize - parsed_bytes)
             index.damage.append(damage)
+        else:
+            self._chunk_bytes += len(content) + 9
+            self._chunk_records_bytes += len(data)
+            self._chunk_messages += total
         release_before = thresholds.get(pos, start)
         if batch:
             yield release_before, batch

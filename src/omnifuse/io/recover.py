@@ -9,27 +9,29 @@ from typing import Any
 from mcap.writer import CompressionType
 
 from omnifuse import __version__
-from omnifuse.errors import OmnifuseError
 from omnifuse.io.mcap_reader import LossReport
 from omnifuse.io.mcap_scan import McapWalker
 from omnifuse.io.mcap_writer import LeanMcapWriter
+from omnifuse.io.outputs import OutputFile
 
 _MSG_HEADER = struct.Struct("<HIQQ")
 
 
-def recover(source: str | Path, target: str | Path) -> dict[str, Any]:
+def recover(source: str | Path, target: str | Path, force: bool = False) -> dict[str, Any]:
     """Write every readable message (exact bytes, times and sequence numbers), schema, channel, attachment and
     metadata record of ``source`` to ``target``, plus a metadata record ``omnifuse.recovery`` saying what was
-    lost. Returns the counts (``messages``, ``channels``, ``loss``)."""
-    if Path(target).resolve() == Path(source).resolve():
-        raise OmnifuseError(f"{target}: recovering into the damaged file itself would lose it; choose another name")
+    lost. Returns the counts (``messages``, ``channels``, ``loss``).
+
+    ``target`` follows :mod:`omnifuse.io.outputs`: never the source (same device and inode), an existing file
+    only with ``force``, written beside and renamed into place when complete; a write error is one clear line."""
+    with OutputFile(target, option="log recover OUT", inputs=[source], force=force) as output:
+        return _recover(source, target, output.path)
+
+
+def _recover(source: str | Path, target: str | Path, temp: Path) -> dict[str, Any]:
     with McapWalker(source) as walker:
         index = walker.index
-        try:
-            out = open(target, "wb")  # noqa: SIM115 (closed below)
-        except OSError as exc:
-            raise OmnifuseError(f"{target}: cannot write: {exc.strerror or exc}") from None
-        with out:
+        with open(temp, "wb") as out:
             writer = LeanMcapWriter(out, compression=CompressionType.ZSTD)
             writer.start(profile=walker.profile, library=f"omnifuse {__version__} log recover")
             schema_ids: dict[int, int] = {}
