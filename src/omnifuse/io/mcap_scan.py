@@ -51,9 +51,15 @@ _U64 = struct.Struct("<Q")
 _FOOTER_LEN = 9 + 20
 _MAX_ATTACHMENT_KEPT = 16 * 1024 * 1024
 _SCAN_BLOCK = 1 << 20
+_RESYNC_OPS = (bytes([OP_CHUNK]), bytes([OP_DATA_END]), bytes([OP_ATTACHMENT]), bytes([OP_METADATA]))
+_MAX_RESYNC_METADATA = 1 << 20
 MAX_PENDING = 250_000
 """Messages held back for log-time ordering at most; beyond it the oldest go out anyway (bounded memory even when
 a file's chunks overlap in time across its whole length)."""
+
+SIZE_ESTIMATE_DISCOUNT = 0.75
+"""Losses no index counts are estimated from the lost bytes and the file's bytes per message, and reported as
+"at least": the estimate is discounted by a quarter so that the spread of message sizes keeps it below the truth."""
 
 RawMessage = tuple[int, int, memoryview]
 """(log time [ns], channel id, CDR bytes)."""
@@ -288,7 +294,7 @@ class McapWalker:
         per_record_byte = self._chunk_messages / self._chunk_records_bytes
         for d in self.index.damage:
             if d.chunk and d.messages_lost is None:
-                guess = round(d.data_bytes * per_file_byte + d.records_bytes * per_record_byte)
+                guess = int(SIZE_ESTIMATE_DISCOUNT * (d.data_bytes * per_file_byte + d.records_bytes * per_record_byte))
                 d.messages_lost_estimate = max(d.messages_lost_estimate, guess)
 
     def _release_thresholds(self) -> dict[int, int]:
@@ -338,6 +344,7 @@ class McapWalker:
                 last_bad_chunk = index.damage[-1] if index.damage and index.damage[-1].offset == pos else None
                 yield from batches
             elif op == OP_MESSAGE_INDEX and length >= 6:
+                self._chunk_bytes += 9 + length  # a lost region holds these too: part of the bytes per message
                 if last_bad_chunk is not None and last_bad_chunk.messages_lost is not None:
                     # channel id u16, then a u32 byte length of (u64 time, u64 offset) pairs
                     entries = struct.unpack_from("<HI", f.read(6))[1] // 16
@@ -524,7 +531,9 @@ class McapWalker:
         return out, pos, total
 
     def _resync(self, start: int) -> int:
-        """The offset of the next plausible chunk (or data-end record) at or after ``start``, else the file end."""
+        """The offset of the next plausible record at or after ``start``, else the data end: a chunk (consistent
+        header), a data-end record, or (so that damage near the start keeps them) an attachment (sound CRC) or a
+        metadata record that parses and is followed by a plausible record."""
         f, size = self._file, self.index.data_end
         pos = start
         while pos < size:
@@ -534,7 +543,7 @@ class McapWalker:
                 break
             i = 0
             while True:
-                hits = [j for j in (block.find(b"\x06", i), block.find(b"\x0f", i)) if 0 <= j < _SCAN_BLOCK]
+                hits = [j for j in (block.find(op, i) for op in _RESYNC_OPS) if 0 <= j < _SCAN_BLOCK]
                 if not hits:
                     break
                 j = min(hits)
@@ -553,6 +562,8 @@ class McapWalker:
         op, length = _REC.unpack_from(head)
         if op == OP_DATA_END:
             return length == 4
+        if op in (OP_ATTACHMENT, OP_METADATA):
+            return self._plausible_record(pos, op, length)
         if pos + 9 + length > size or len(head) < 9 + 40:
             return False
         start, end, usize, _crc, clen = _CHUNK_HEAD.unpack_from(head, 9)
@@ -564,6 +575,23 @@ class McapWalker:
         f.seek(pos + 9 + 32 + clen)
         (rlen,) = _U64.unpack(f.read(8))
         return rlen == length - 40 - clen
+
+
+    def _plausible_record(self, pos: int, op: int, length: int) -> bool:
+        limit = _MAX_ATTACHMENT_KEPT + 1024 if op == OP_ATTACHMENT else _MAX_RESYNC_METADATA
+        if length < 8 or length > limit or pos + 9 + length > self.index.data_end:
+            return False
+        self._file.seek(pos + 9)
+        content = self._file.read(length)
+        if op == OP_ATTACHMENT:
+            (crc,) = struct.unpack_from("<I", content, length - 4)
+            if crc and zlib.crc32(content[:-4]) != crc:
+                return False
+        try:
+            _parse(mr.Attachment if op == OP_ATTACHMENT else mr.Metadata, content)
+        except Exception:
+            return False
+        return self._next_record_plausible(pos + 9 + length)
 
 
 def resolve_log_path(path: str | Path) -> Path:

@@ -1,0 +1,6 @@
+"""Make tests/io's log builders (logs_testdata) importable here too."""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "io"))
