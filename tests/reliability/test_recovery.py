@@ -13,6 +13,7 @@ from mcap.reader import make_reader
 from omnifuse.io.mcap_reader import LossReport, read_log
 from omnifuse.io.mcap_scan import McapWalker
 from omnifuse.io.recover import recover
+
 from support import run_omnifuse
 
 
@@ -45,7 +46,7 @@ def _damaged(tmp_path, data: bytes, offset: int, new: bytes, name: str):
 @pytest.mark.parametrize("length_bytes", [struct.pack("<Q", 2**62), bytes.fromhex("deadbeefcafef00d"),
                                           struct.pack("<Q", 17)])
 def test_a_damaged_chunk_length_resumes_from_the_summary_index(sound, tmp_path, length_bytes):
-    path, data, chunks, total = sound
+    _path, data, chunks, total = sound
     victim = chunks[len(chunks) // 3]
     bad = _damaged(tmp_path, data, victim.chunk_start_offset + 1, length_bytes, "len.mcap")
     assert _mcap_count(bad) == total          # mcap's own reader gets everything from the chunk indexes
@@ -57,7 +58,7 @@ def test_a_damaged_chunk_length_resumes_from_the_summary_index(sound, tmp_path, 
 
 
 def test_recover_info_and_replay_read_everything_after_a_damaged_length(sound, tmp_path):
-    path, data, chunks, total = sound
+    _path, data, chunks, total = sound
     victim = chunks[len(chunks) // 2]
     bad = _damaged(tmp_path, data, victim.chunk_start_offset + 1, struct.pack("<Q", 2**62), "len.mcap")
     before = bad.read_bytes()
@@ -81,11 +82,11 @@ def _without_summary(data: bytes, chunks) -> bytes:
 
 
 def test_without_summary_the_chunk_header_gives_the_length(sound, tmp_path):
-    path, data, chunks, total = sound
+    _path, data, chunks, total = sound
     cut = _without_summary(data, chunks)
     victim = chunks[len(chunks) // 3]
     bad = _damaged(tmp_path, cut, victim.chunk_start_offset + 1, struct.pack("<Q", 2**62), "nosummary.mcap")
-    n, loss, _ = _walk(bad)
+    n, _loss, _ = _walk(bad)
     assert n == total
 
 
@@ -105,17 +106,17 @@ def test_without_summary_a_destroyed_chunk_is_skipped_and_counted_as_a_lower_bou
 
 
 def test_damage_near_the_start_keeps_the_metadata_and_attachments(sound, tmp_path):
-    path, data, chunks, total = sound
+    _path, data, chunks, total = sound
     cut = _without_summary(data, chunks)
     bad = _damaged(tmp_path, cut, 8, b"\xee" * 20, "head.mcap")   # the header record
-    n, loss, walker = _walk(bad)
+    n, _loss, walker = _walk(bad)
     assert n == total
     assert [a.name for a in walker.index.attachments] == ["vehicle.toml"]
     assert "test" in {m.name for m in walker.index.metadata}
 
 
 def test_a_cut_that_leaves_nothing_of_a_chunk_is_still_counted(sound, tmp_path):
-    path, data, chunks, total = sound
+    _path, data, chunks, total = sound
     victim = chunks[int(len(chunks) * 0.8)]
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[:victim.chunk_start_offset + 9 + 60])   # its header, none of its messages
