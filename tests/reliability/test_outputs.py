@@ -137,7 +137,9 @@ def test_a_full_disk_is_one_clear_line_and_the_device_stays(logs, tmp_path, scen
              ("live", "--listen", "udp://127.0.0.1:0", "-o", str(FULL), "--vehicle",
               str(VEHICLES / "paper-omnitrack.toml"), "--duration", "0.1")]
     for case in cases:
-        _one_clear_error(run_omnifuse(*case), "cannot write", "No space left on device")
+        proc = run_omnifuse(*case)
+        _one_clear_error(proc, "cannot write", "No space left on device")
+        assert "wrote" not in proc.stdout and "drawn" not in proc.stdout, (case, proc.stdout)
         assert stat.S_ISCHR(os.stat(FULL).st_mode)    # on main: simulate -o replaced the device with a file
     assert full_png.is_symlink()
 

@@ -51,10 +51,13 @@ def run_evaluate(args: argparse.Namespace) -> int:
     outputs = Outputs()  # checked before the log is read; renamed into place only when complete
     plot_path = outputs.add(args.plot, option="--plot", inputs=[args.input], force=args.force)
     with outputs:
-        return _evaluate(args, plot_path, plot_format)
+        report = _evaluate(args, plot_path, plot_format)
+    report()  # "wrote PLOT" only once it is written
+    return 0
 
 
-def _evaluate(args: argparse.Namespace, plot_path: Path | None, plot_format: str | None) -> int:
+def _evaluate(args: argparse.Namespace, plot_path: Path | None, plot_format: str | None) -> Any:
+    """The metrics (and plot); returns the report to print once the plot is in place."""
     from omnifuse.config import Topics
     from omnifuse.io.mcap_reader import read_log
     from omnifuse.io.sinks import PoseRecorder
@@ -83,5 +86,4 @@ def _evaluate(args: argparse.Namespace, plot_path: Path | None, plot_format: str
                         fmt=plot_format, shown_as=args.plot)
         result["plot"] = args.plot
         text.append(f"wrote {args.plot}")
-    emit(result, args.json, "\n".join(text))
-    return 0
+    return lambda: emit(result, args.json, "\n".join(text))

@@ -152,10 +152,13 @@ def run_replay(args: argparse.Namespace) -> int:
     paths = {name: outputs.add(getattr(args, name), option=option, inputs=[args.input], force=args.force)
              for name, option in (("output", "-o"), ("rrd", "--rrd"))}
     with outputs:  # renamed into place only when the replay succeeded
-        return _replay(args, paths)
+        code, report = _replay(args, paths)
+    report()  # "wrote OUT" only once it is written
+    return code
 
 
-def _replay(args: argparse.Namespace, paths: dict[str, Any]) -> int:
+def _replay(args: argparse.Namespace, paths: dict[str, Any]) -> tuple[int, Any]:
+    """The replay; returns the exit code and the report to print once the outputs are in place."""
     from omnifuse.errors import OmnifuseError
     from omnifuse.estimator import Pipeline
     from omnifuse.io.sinks import McapSink, TrajectorySink
@@ -207,8 +210,7 @@ def _replay(args: argparse.Namespace, paths: dict[str, Any]) -> int:
     problems = run_problems(summary["pipeline"], vehicle, config, log.skipped)
     result["problems"] = [p.to_dict() for p in problems]
     code = report_problems(problems)
-    emit(result, args.json, text)
-    return code
+    return code, lambda: emit(result, args.json, text)
 
 
 def run_problems(pipeline_summary: dict[str, Any], vehicle: Any, config: Any, skipped: dict[str, str]) -> list[Any]:

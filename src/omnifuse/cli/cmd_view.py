@@ -36,10 +36,13 @@ def run(args: argparse.Namespace) -> int:
     outputs = Outputs()  # checked before anything is read; renamed into place only when complete
     rrd = outputs.add(args.rrd, option="--rrd", inputs=[args.log], force=args.force)
     with outputs:
-        return _view(args, rrd)
+        report = _view(args, rrd)
+    report()  # "drawn to OUT" only once it is written
+    return 0
 
 
-def _view(args: argparse.Namespace, rrd: Any) -> int:
+def _view(args: argparse.Namespace, rrd: Any) -> Any:
+    """Draw the log; returns the report to print once the output is in place."""
     from dataclasses import replace
 
     from omnifuse.config import load_config
@@ -78,6 +81,6 @@ def _view(args: argparse.Namespace, rrd: Any) -> int:
             print(f"omnifuse view: warning: {warning}", file=sys.stderr)
     result = {"log": args.log, "estimates_from": "log" if use_log_estimates else "pipeline",
               "rerun": sink.counts(), "rrd": args.rrd, "connect": args.connect, "run": summary}
-    emit(result, args.json, f"omnifuse view: {sink.estimates} estimates drawn ({result['estimates_from']}) "
-                            f"to {args.rrd or args.connect}")
-    return 0
+    text = (f"omnifuse view: {sink.estimates} estimates drawn ({result['estimates_from']}) to "
+            f"{args.rrd or args.connect}")
+    return lambda: emit(result, args.json, text)

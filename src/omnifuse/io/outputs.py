@@ -190,8 +190,8 @@ class Outputs:
         """The temporary path to write for ``path`` (None when the option was not given)."""
         if path is None:
             return None
-        for other in self.files:
-            if check_output(path, option=option, force=True) == other.target:
+        for other in self.files:  # two outputs into one device (-o /dev/null --rrd /dev/null) are fine
+            if not other.special and check_output(path, option=option, force=True) == other.target:
                 raise OmnifuseError(f"{path}: given for two outputs; choose different names")
         out = OutputFile(path, option=option, inputs=inputs, force=force, suffix=suffix)
         self.files.append(out)
