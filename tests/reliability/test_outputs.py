@@ -165,3 +165,28 @@ def test_empty_paths_and_bad_plot_extensions_are_errors(logs, tmp_path):
     assert (tmp_path / "plot.svg").read_bytes().lstrip().startswith(b"<?xml")
     assert json.loads(proc.stdout)["plot"] == str(tmp_path / "plot.svg")
     _no_temporaries(tmp_path)
+
+
+def _limit_file_size() -> None:  # a quota: the write that crosses 20 kB fails with EFBIG (SIGXFSZ ignored)
+    import resource
+    import signal
+
+    resource.setrlimit(resource.RLIMIT_FSIZE, (20_000, 20_000))
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+
+
+def test_a_rerun_file_that_cannot_be_written_is_an_error_not_half_a_file(logs, tmp_path):
+    import subprocess
+    import sys
+
+    from support import cli_env
+
+    rrd = tmp_path / "limited.rrd"
+    for command in (["replay", str(logs["log"]), "--rrd", str(rrd), "--quiet"], ["view", str(logs["log"]), "--rrd",
+                                                                                 str(rrd)]):
+        proc = subprocess.run([sys.executable, "-m", "omnifuse", *command], capture_output=True, text=True,
+                              env=cli_env(), timeout=120, preexec_fn=_limit_file_size)
+        assert proc.returncode == 2, proc.stderr          # before: exit 0, "wrote limited.rrd", 20 kB of it
+        assert proc.stderr.strip().splitlines()[-1].startswith(f"omnifuse: error: {rrd}: cannot write"), proc.stderr
+        assert not rrd.exists()
+        _no_temporaries(tmp_path)

@@ -198,6 +198,7 @@ def _replay(args: argparse.Namespace, paths: dict[str, Any]) -> tuple[int, Any]:
             writer.close()
         log.close()
 
+    check_rerun_file(sinks, args.rrd)
     loss_line = log.loss.warning(log.path)
     if loss_line and loss_line != early:
         print(f"omnifuse: warning: {loss_line}", file=sys.stderr)
@@ -211,6 +212,17 @@ def _replay(args: argparse.Namespace, paths: dict[str, Any]) -> tuple[int, Any]:
     result["problems"] = [p.to_dict() for p in problems]
     code = report_problems(problems)
     return code, lambda: emit(result, args.json, text)
+
+
+def check_rerun_file(sinks: list[Any], rrd: str | None) -> None:
+    """One clear error when the Rerun sink's file writer failed (a full disk): the .rrd is not kept."""
+    from omnifuse.errors import OmnifuseError
+
+    for sink in sinks:
+        failed = getattr(sink, "file_error", None)
+        if failed:
+            raise OmnifuseError(f"{rrd}: cannot write the Rerun recording ({failed}; Rerun's message above says "
+                                "why)")
 
 
 def run_problems(pipeline_summary: dict[str, Any], vehicle: Any, config: Any, skipped: dict[str, str]) -> list[Any]:

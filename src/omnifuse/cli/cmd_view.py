@@ -6,7 +6,7 @@ import argparse
 import sys
 from typing import Any
 
-from omnifuse.cli.cmd_replay import add_log_options
+from omnifuse.cli.cmd_replay import add_log_options, check_rerun_file
 from omnifuse.cli.output import add_json_flag, emit
 from omnifuse.errors import OmnifuseError
 
@@ -76,6 +76,7 @@ def _view(args: argparse.Namespace, rrd: Any) -> Any:
         else:
             messages = ((role, msg) for role, msg in log.messages() if role != ROLE_ESTIMATE)
             summary = run_pipeline(messages, Pipeline(vehicle, config), [sink])
+        check_rerun_file([sink], args.rrd)
         warning = log.loss.warning(args.log)
         if warning:
             print(f"omnifuse view: warning: {warning}", file=sys.stderr)

@@ -92,6 +92,9 @@ class RerunSink:
         self.covariance_period_ns = int(1e9 / covariance_rate_hz) if covariance_rate_hz > 0 else None
         self.path_step_m = path_step_m
         self.rec = rr.RecordingStream("omnifuse", recording_id=f"{recording_name}-{time.time_ns()}")
+        self.has_file = rrd_path is not None
+        self.has_viewer = connect_url is not None
+        self.file_error: str | None = None   # set by close() when the .rrd file could not be written
         sinks: list[Any] = []
         if rrd_path is not None:
             Path(rrd_path).parent.mkdir(parents=True, exist_ok=True)
@@ -253,7 +256,11 @@ class RerunSink:
         try:
             self.rec.flush(timeout_sec=CLOSE_TIMEOUT_S)
         except RuntimeError as exc:  # rerun-sdk 0.41 raises RuntimeError when a gRPC sink could not connect
-            print(f"omnifuse: warning: Rerun: {exc}; the viewer did not get this run", file=sys.stderr)
+            # ... or when its file writer failed (full disk): then the command must fail, not keep half a file
+            if self.has_file and (not self.has_viewer or "file" in str(exc).lower()):
+                self.file_error = str(exc)
+            else:
+                print(f"omnifuse: warning: Rerun: {exc}; the viewer did not get this run", file=sys.stderr)
         self.rec.disconnect()
 
     def counts(self) -> dict[str, Any]:
