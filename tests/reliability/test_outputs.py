@@ -69,6 +69,7 @@ def test_a_hard_link_to_the_input_is_the_input(logs, tmp_path):
         ("log", "recover", str(log), str(link)),            # on main: exit 0, a.mcap left at 2996 bytes
         ("replay", str(log), "-o", str(link)),
         ("replay", str(log), "--rrd", str(log)),
+        ("replay", str(log), "-o", str(tmp_path / "new.mcap"), "--rrd", str(log)),   # the -o temporary goes too
         ("view", str(log), "--rrd", str(log)),               # on main: overwrote the input, exit 0
         ("view", str(log), "--rrd", str(link)),
         ("evaluate", str(est), "--plot", str(plot_link)),

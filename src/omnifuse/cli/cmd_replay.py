@@ -148,10 +148,10 @@ def output_sinks(args: argparse.Namespace, config: Any, log: Any, vehicle: Any,
 def run_replay(args: argparse.Namespace) -> int:
     from omnifuse.io.outputs import Outputs
 
-    outputs = Outputs()  # checked before the log is read: a refused output costs nothing
-    paths = {name: outputs.add(getattr(args, name), option=option, inputs=[args.input], force=args.force)
-             for name, option in (("output", "-o"), ("rrd", "--rrd"))}
-    with outputs:  # renamed into place only when the replay succeeded
+    with Outputs() as outputs:  # renamed into place only when the replay succeeded, removed on any error
+        # checked before the log is read: a refused output costs nothing
+        paths = {name: outputs.add(getattr(args, name), option=option, inputs=[args.input], force=args.force)
+                 for name, option in (("output", "-o"), ("rrd", "--rrd"))}
         code, report = _replay(args, paths)
     report()  # "wrote OUT" only once it is written
     return code
