@@ -112,6 +112,15 @@ def check_run(pipeline: Mapping[str, Any], *, velocity_role: str, topics: Mappin
     return problems
 
 
+def run_problems(pipeline: Mapping[str, Any], vehicle: Any, topics: Any,
+                 skipped: Mapping[str, str] | None = None) -> list[Problem]:
+    """:func:`check_run` for a run of ``vehicle`` (an omnifuse Vehicle) reading ``topics`` (config.Topics)."""
+    velocity_role = "wheel_odom" if vehicle.is_twist_source else "joint_states"
+    roles = {role: getattr(topics, role) for role in ("joint_states", "imu", "wheel_odom")}
+    return check_run(pipeline, velocity_role=velocity_role, topics=roles, track_names=tuple(vehicle.track_names),
+                     skipped=skipped)
+
+
 def report_problems(problems: list[Problem], prefix: str = "omnifuse") -> int:
     """One warning line per problem on stderr; returns the exit code they call for (0 or EXIT_IMPLAUSIBLE)."""
     for problem in problems:

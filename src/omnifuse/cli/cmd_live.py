@@ -147,10 +147,9 @@ def run(args: argparse.Namespace) -> int:
     text = (f"omnifuse live: {rc['datagrams']} datagrams ({rc['invalid_total']} invalid, {rc['seq_gaps']} lost), "
             f"{source.dropped_queue_full} dropped (queue full), stopped: {source.stop_reason}; "
             f"recording {args.output}")
-    from omnifuse.cli.cmd_replay import run_problems
-    from omnifuse.plausibility import report_problems
+    from omnifuse.plausibility import report_problems, run_problems
 
-    problems = run_problems(summary["pipeline"], vehicle, config, {}) if summary["inputs"] else []
+    problems = run_problems(summary["pipeline"], vehicle, config.topics) if summary["inputs"] else []
     result["problems"] = [p.to_dict() for p in problems]
     result["recording_status"] = parts["recording"].counts()
     code = report_problems(problems, "omnifuse live")

@@ -163,7 +163,7 @@ def _replay(args: argparse.Namespace, paths: dict[str, Any]) -> tuple[int, Any]:
     from omnifuse.estimator import Pipeline
     from omnifuse.io.sinks import McapSink, TrajectorySink
     from omnifuse.messages import ROLE_GROUND_TRUTH
-    from omnifuse.plausibility import report_problems
+    from omnifuse.plausibility import report_problems, run_problems
     from omnifuse.runner import run
 
     config, log, vehicle = open_log_for_estimation(args)
@@ -208,7 +208,7 @@ def _replay(args: argparse.Namespace, paths: dict[str, Any]) -> tuple[int, Any]:
             f"joint names in {config.topics.joint_states} match the vehicle's tracks "
             f"({', '.join(vehicle.track_names)})")
     result, text = replay_report(args, vehicle, log, summary, trajectory, smoothed)
-    problems = run_problems(summary["pipeline"], vehicle, config, log.skipped)
+    problems = run_problems(summary["pipeline"], vehicle, config.topics, log.skipped)
     result["problems"] = [p.to_dict() for p in problems]
     code = report_problems(problems)
     return code, lambda: emit(result, args.json, text)
@@ -223,16 +223,6 @@ def check_rerun_file(sinks: list[Any], rrd: str | None) -> None:
         if failed:
             raise OmnifuseError(f"{rrd}: cannot write the Rerun recording ({failed}; Rerun's message above says "
                                 "why)")
-
-
-def run_problems(pipeline_summary: dict[str, Any], vehicle: Any, config: Any, skipped: dict[str, str]) -> list[Any]:
-    """The plausibility problems of a run (omnifuse.plausibility), for replay and live."""
-    from omnifuse.messages import ROLE_JOINT_STATES, ROLE_WHEEL_ODOM
-    from omnifuse.plausibility import check_run
-
-    topics = {role: getattr(config.topics, role) for role in ("joint_states", "imu", "wheel_odom")}
-    return check_run(pipeline_summary, velocity_role=ROLE_WHEEL_ODOM if vehicle.is_twist_source else ROLE_JOINT_STATES,
-                     topics=topics, track_names=tuple(vehicle.track_names), has_imu=True, skipped=skipped)
 
 
 def replay_report(args: argparse.Namespace, vehicle: Any, log: Any, summary: dict[str, Any], trajectory: Any,
