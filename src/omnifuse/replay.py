@@ -48,6 +48,7 @@ class ReplayResult:
     loss: dict[str, Any] | None = None
     metrics_filtered: dict[str, Any] | None = None
     warnings: list[str] = field(default_factory=list)
+    problems: list[Any] = field(default_factory=list)
     trajectory: Any = None
     smoothed: Any = None
 
@@ -119,6 +120,7 @@ def replay_log(path: str | Path, vehicle: Vehicle | str | Path | None = None, co
     from omnifuse.io.mcap_reader import read_log
     from omnifuse.io.topics import apply_topic_overrides
     from omnifuse.messages import ROLE_JOINT_STATES, ROLE_WHEEL_ODOM
+    from omnifuse.plausibility import run_problems
 
     if not isinstance(config, Config):
         config = load_config(config)
@@ -174,6 +176,9 @@ def replay_log(path: str | Path, vehicle: Vehicle | str | Path | None = None, co
     for key in ("metrics", "metrics_filtered"):     # last, as before
         if key in s:
             result.summary[key] = result.summary.pop(key)
+    # a run that is clearly wrong (no joint matches the vehicle, a topic without messages): omnifuse.plausibility
+    result.problems = run_problems(result.summary["pipeline"], vehicle, config.topics, log.skipped)
+    result.summary["problems"] = [p.to_dict() for p in result.problems]
     return result
 
 
@@ -197,8 +202,9 @@ def _output_sinks(output: str | Path | None, log: Any, config: Config, vehicle: 
     from omnifuse.io.sinks import McapSink
     from omnifuse.messages import ROLE_IMU, ROLE_JOINT_STATES, ROLE_TF_STATIC, ROLE_WHEEL_ODOM
 
-    if Path(output).resolve() == Path(log.path).resolve():
-        raise OmnifuseError(f"{output}: the output would overwrite the input log")
+    from omnifuse.io.outputs import check_output
+
+    check_output(output, option="output", inputs=[log.path], force=True)  # never the input (device and inode)
     topics = config.topics
     copy = {ROLE_GROUND_TRUTH: topics.ground_truth} if ROLE_GROUND_TRUTH in log.roles_present else {}
     if with_input:

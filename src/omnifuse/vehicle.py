@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from omnifuse.errors import OmnifuseError
+from omnifuse.text import is_printable, printable
 from omnifuse.tomlfile import VEC, Field, check_table, check_unknown, check_value, parse_toml, read_text_file
 
 _TOP_KEYS = ("imu", "name", "tracks")
@@ -103,6 +104,7 @@ def vehicle_from_dict(doc: dict[str, Any], source: str = "<dict>") -> Vehicle:
     name = doc.get("name", Path(source).stem)
     if not isinstance(name, str):
         raise OmnifuseError(f"{source}: key 'name' must be a string, got {type(name).__name__}")
+    check_name(name, source, "name")
     raw_tracks = doc.get("tracks", [])
     if not isinstance(raw_tracks, list) or not all(isinstance(t, dict) for t in raw_tracks):
         raise OmnifuseError(f"{source}: 'tracks' must be an array of tables ([[tracks]])")
@@ -120,9 +122,23 @@ def vehicle_from_dict(doc: dict[str, Any], source: str = "<dict>") -> Vehicle:
     return Vehicle(name=name, tracks=tracks, imu=imu, source=source)
 
 
+MAX_NAME_LENGTH = 256
+
+
+def check_name(value: str, where: str, key: str) -> str:
+    """``value`` when it is a usable name (vehicle, track/joint, frame): at most MAX_NAME_LENGTH characters, no
+    control, format or line-separator characters (they would break the TOML attachment, ROS tools and terminals);
+    else one error naming the key and showing the value escaped."""
+    if len(value) > MAX_NAME_LENGTH or not is_printable(value):
+        why = f"longer than {MAX_NAME_LENGTH} characters" if len(value) > MAX_NAME_LENGTH else \
+            "contains control characters"
+        raise OmnifuseError(f"{where}: key '{key}' {why}: '{printable(value[:80])}'")
+    return value
+
+
 def _where(source: str, index: int, raw: dict[str, Any]) -> str:
     label = raw.get("name") if isinstance(raw.get("name"), str) else None
-    return f"{source}: track {index + 1}" + (f" ('{label}')" if label else "")
+    return f"{source}: track {index + 1}" + (f" ('{printable(label)}')" if label else "")
 
 
 def _parse_track(index: int, raw: dict[str, Any], source: str) -> Track:
@@ -132,6 +148,7 @@ def _parse_track(index: int, raw: dict[str, Any], source: str) -> Track:
     if missing:
         raise OmnifuseError(f"{where}: missing key(s) {', '.join(missing)}")
     values = check_table(raw, _TRACK_FIELDS, where, split_words=True)
+    values["name"] = check_name(values["name"], where, "name")
     if values["direction"] not in (1, -1):
         raise OmnifuseError(f"{where}: key 'direction' must be +1 or -1, got {values['direction']}")
     return Track(**values)
@@ -142,14 +159,22 @@ def _parse_imu(raw: Any, source: str) -> ImuMount:
     if not isinstance(raw, dict):
         raise OmnifuseError(f"{where} must be a table")
     check_unknown(raw, _IMU_KEYS, where, show_allowed=True)
-    frame_id = check_value(raw.get("frame_id", "imu_link"), _FRAME_ID, where, "frame_id")
+    frame_id = check_name(check_value(raw.get("frame_id", "imu_link"), _FRAME_ID, where, "frame_id"), where, "frame_id")
     angles = check_value(raw.get("rotation_rpy_deg", [0.0, 0.0, 0.0]), _RPY, where, "rotation_rpy_deg",
                          split_words=True)
     return ImuMount(frame_id=frame_id, rotation_rpy_deg=angles)
 
 
 def vehicle_to_toml(vehicle: Vehicle) -> str:
-    """Write a description back as TOML (e.g. for a log's ``vehicle.toml`` attachment); parse_vehicle inverts it."""
+    """Write a description back as TOML (e.g. for a log's ``vehicle.toml`` attachment); parse_vehicle inverts it.
+
+    The names are checked again here (a Vehicle can be built in code): what is written always parses back."""
+    where = f"vehicle '{printable(vehicle.name)}'"
+    check_name(vehicle.name, where, "name")
+    for t in vehicle.tracks:
+        check_name(t.name, where, "tracks.name")
+    if vehicle.imu is not None:
+        check_name(vehicle.imu.frame_id, where, "imu.frame_id")
     lines = [f"name = {_toml_str(vehicle.name)}", ""]
     for t in vehicle.tracks:
         lines += [

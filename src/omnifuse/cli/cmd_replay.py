@@ -34,6 +34,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--with-input", action="store_true",
                         help="copy the input channels into the output too (one file shows both in Foxglove)")
     parser.add_argument("--smooth", action="store_true", help="offline RTS smoothing of the whole trajectory")
+    parser.add_argument("--force", action="store_true", help="overwrite existing -o / --rrd files")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
     many = parser.add_argument_group("many logs at once")
     many.add_argument("--out-dir", metavar="DIR", help="replay every log into DIR/<stem>-est.mcap; summary.json "
@@ -106,7 +107,7 @@ def rerun_sink(vehicle: Any, rrd_path: str | None, connect_url: str | None) -> A
 
 def run_replay(args: argparse.Namespace) -> int:
     from omnifuse.errors import OmnifuseError
-    from omnifuse.replay import print_warning, replay_log
+    from omnifuse.io.outputs import Outputs
 
     if args.out_dir is not None:
         return run_replay_many(args)
@@ -115,17 +116,51 @@ def run_replay(args: argparse.Namespace) -> int:
     if len(args.input) > 1:
         raise OmnifuseError(f"{len(args.input)} logs given: replaying several needs --out-dir DIR")
     args.input = args.input[0]
-    sinks = [lambda vehicle: rerun_sink(vehicle, args.rrd, args.connect)] if args.rrd or args.connect else []
+    with Outputs() as outputs:  # renamed into place only when the replay succeeded, removed on any error
+        # checked before the log is read: a refused output costs nothing
+        paths = {name: outputs.add(getattr(args, name), option=option, inputs=[args.input], force=args.force)
+                 for name, option in (("output", "-o"), ("rrd", "--rrd"))}
+        code, report = _replay(args, paths)
+    report()  # "wrote OUT" only once it is written
+    return code
+
+
+def _replay(args: argparse.Namespace, paths: dict[str, Any]) -> tuple[int, Any]:
+    """The replay into ``paths`` (temporary outputs); returns the exit code and the report to print once the
+    outputs are in place."""
+    from omnifuse.plausibility import report_problems
+    from omnifuse.replay import print_warning, replay_log
+
+    rerun: list[Any] = []
+
+    def rerun_factory(vehicle: Any) -> Any:
+        rerun.append(rerun_sink(vehicle, paths["rrd"], args.connect))
+        return rerun[-1]
+
+    sinks = [rerun_factory] if paths["rrd"] is not None or args.connect else []
     progress = ReplayProgress(enabled=not args.quiet)
     try:
         result = replay_log(args.input, vehicle=args.vehicle, config=args.config, sinks=sinks, topics=args.topic,
-                            smooth=args.smooth, progress=progress, output=args.output,
+                            smooth=args.smooth, progress=progress, output=paths["output"],
                             with_input=args.with_input, warn=print_warning)
     finally:
         progress.done()
+    check_rerun_file(rerun, args.rrd)
     summary = with_rrd(result.summary, args.rrd)
-    emit(summary, args.json, replay_text(summary, smoothed=args.smooth))
-    return 0
+    summary["output"] = args.output  # the user's path, not the temporary file written first
+    code = report_problems(result.problems)
+    return code, lambda: emit(summary, args.json, replay_text(summary, smoothed=args.smooth))
+
+
+def check_rerun_file(sinks: list[Any], rrd: str | None) -> None:
+    """One clear error when the Rerun sink's file writer failed (a full disk): the .rrd is not kept."""
+    from omnifuse.errors import OmnifuseError
+
+    for sink in sinks:
+        failed = getattr(sink, "file_error", None)
+        if failed:
+            raise OmnifuseError(f"{rrd}: cannot write the Rerun recording ({failed}; Rerun's message above says "
+                                "why)")
 
 
 def with_rrd(summary: dict[str, Any], rrd: str | None) -> dict[str, Any]:
@@ -141,6 +176,7 @@ def with_rrd(summary: dict[str, Any], rrd: str | None) -> dict[str, Any]:
 def replay_text(summary: dict[str, Any], smoothed: bool = False) -> str:
     """The text of a replay for a person (from its --json object)."""
     from omnifuse.cli.cmd_evaluate import metrics_text
+    from omnifuse.text import printable
 
     span = summary["duration_s"]
     text = [f"replayed {summary['input']}: {sum(summary['messages'].values())} messages, {span:.1f} s of log in "
@@ -154,7 +190,7 @@ def replay_text(summary: dict[str, Any], smoothed: bool = False) -> str:
         text.append("filtered: " + metrics_text(summary["metrics_filtered"]))
     skipped = summary["skipped_topics"]
     if skipped:
-        text.append("skipped topics: " + ", ".join(f"{t} ({ty})" for t, ty in skipped.items()))
+        text.append("skipped topics: " + ", ".join(f"{printable(t)} ({printable(ty)})" for t, ty in skipped.items()))
     for written in (summary["output"], summary.get("rrd")):
         if written:
             text.append(f"wrote {written}")

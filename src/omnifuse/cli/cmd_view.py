@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any
 
-from omnifuse.cli.cmd_replay import add_log_options
+from omnifuse.cli.cmd_replay import add_log_options, check_rerun_file
 from omnifuse.cli.output import add_json_flag, emit
 from omnifuse.errors import OmnifuseError
 
@@ -23,12 +24,25 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     out.add_argument("--connect", metavar="URL", help="stream to a viewer (rerun+http://HOST:PORT/proxy)")
     parser.add_argument("--re-estimate", action="store_true",
                         help="run the pipeline even if the log holds estimates")
+    parser.add_argument("--force", action="store_true", help="overwrite an existing --rrd file")
     add_log_options(parser)
     add_json_flag(parser)
     parser.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from omnifuse.io.outputs import Outputs
+
+    outputs = Outputs()  # checked before anything is read; renamed into place only when complete
+    rrd = outputs.add(args.rrd, option="--rrd", inputs=[args.log], force=args.force)
+    with outputs:
+        report = _view(args, rrd)
+    report()  # "drawn to OUT" only once it is written
+    return 0
+
+
+def _view(args: argparse.Namespace, rrd: Any) -> Any:
+    """Draw the log; returns the report to print once the output is in place."""
     from dataclasses import replace
 
     from omnifuse.config import load_config
@@ -46,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
         use_log_estimates = ROLE_ESTIMATE in log.roles_present and not args.re_estimate
         if not use_log_estimates and not log.roles_present.intersection(INPUT_ROLES):
             raise OmnifuseError(f"{args.log}: nothing to draw (no estimate and no measurement topics)")
-        sink = RerunSink(vehicle, rrd_path=args.rrd, connect_url=args.connect, recording_name="view")
+        sink = RerunSink(vehicle, rrd_path=rrd, connect_url=args.connect, recording_name="view")
         if use_log_estimates:
             counts: dict[str, int] = {}
             try:
@@ -62,11 +76,12 @@ def run(args: argparse.Namespace) -> int:
         else:
             messages = ((role, msg) for role, msg in log.messages() if role != ROLE_ESTIMATE)
             summary = run_pipeline(messages, Pipeline(vehicle, config), [sink])
+        check_rerun_file([sink], args.rrd)
         warning = log.loss.warning(args.log)
         if warning:
             print(f"omnifuse view: warning: {warning}", file=sys.stderr)
     result = {"log": args.log, "estimates_from": "log" if use_log_estimates else "pipeline",
               "rerun": sink.counts(), "rrd": args.rrd, "connect": args.connect, "run": summary}
-    emit(result, args.json, f"omnifuse view: {sink.estimates} estimates drawn ({result['estimates_from']}) "
-                            f"to {args.rrd or args.connect}")
-    return 0
+    text = (f"omnifuse view: {sink.estimates} estimates drawn ({result['estimates_from']}) to "
+            f"{args.rrd or args.connect}")
+    return lambda: emit(result, args.json, text)
