@@ -199,10 +199,9 @@ def _output_sinks(output: str | Path | None, log: Any, config: Config, vehicle: 
     from omnifuse import __version__
     from omnifuse.config import config_to_toml
     from omnifuse.io.mcap_writer import LogWriter
+    from omnifuse.io.outputs import check_output
     from omnifuse.io.sinks import McapSink
     from omnifuse.messages import ROLE_IMU, ROLE_JOINT_STATES, ROLE_TF_STATIC, ROLE_WHEEL_ODOM
-
-    from omnifuse.io.outputs import check_output
 
     check_output(output, option="output", inputs=[log.path], force=True)  # never the input (device and inode)
     topics = config.topics
