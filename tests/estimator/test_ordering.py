@@ -2,20 +2,25 @@
 
 from __future__ import annotations
 
+import itertools
+
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from omnifuse.estimator.ordering import TIME_RESET, ReorderQueue
+from omnifuse.estimator.ordering import MISMATCH_CONFIRM, TIME_RESET, ReorderQueue
 
 ROLES = ("joint_states", "wheel_odom", "imu")
 WINDOW = 50_000_000
+JUMP = 1_000_000_000
 
 
 @st.composite
 def streams(draw: st.DrawFn) -> tuple[list[tuple[int, str]], list[tuple[int, str]]]:
     """(sorted unique stream, the same with delays below the window and some messages sent twice)."""
     n = draw(st.integers(1, 60))
-    stamps = sorted(draw(st.lists(st.integers(0, 2_000_000_000), min_size=n, max_size=n, unique=True)))
+    # gaps up to the jump threshold: a larger gap in every stream at once is a time jump, tested below
+    steps = draw(st.lists(st.integers(1, JUMP), min_size=n, max_size=n))
+    stamps = list(itertools.accumulate(steps))
     items = [(s, draw(st.sampled_from(ROLES))) for s in stamps]
     delays = draw(st.lists(st.integers(0, WINDOW - 1), min_size=n, max_size=n))
     arrivals = sorted(range(n), key=lambda i: (items[i][0] + delays[i], i))
@@ -53,7 +58,7 @@ def test_arbitrary_stamps_never_raise_and_everything_is_accounted_for(sent):
     out += queue.drain()
     released = [o for o in out if o[1] != TIME_RESET]
     c = queue.counts
-    assert len(released) + c["duplicates"] + c["too_late"] == len(sent)
+    assert len(released) + c["duplicates"] + c["too_late"] + c["future_stamps"] + c["other_clock"] == len(sent)
     # between time resets, what is released is in stamp order, and nothing twice
     keys = []
     segment: list[int] = []
@@ -65,3 +70,68 @@ def test_arbitrary_stamps_never_raise_and_everything_is_accounted_for(sent):
         assert (stamp, role) not in keys
         segment.append(stamp)
         keys.append((stamp, role))
+
+
+def _stream(seconds: float, start_ns: int = 10**18) -> list[tuple[int, str]]:
+    """Joint states at 100 Hz and the IMU at 200 Hz, in stamp order."""
+    out = [(start_ns + k * 5_000_000, "imu") for k in range(int(seconds * 200))]
+    out += [(start_ns + k * 10_000_000 + 1, "joint_states") for k in range(int(seconds * 100))]
+    return sorted(out)
+
+
+def _run(sent: list[tuple[int, str]]) -> tuple[list[tuple[int, str]], ReorderQueue]:
+    queue = ReorderQueue(WINDOW, JUMP, ROLES)
+    out = []
+    for stamp, role in sent:
+        out += queue.push(stamp, role, None)
+    out += queue.drain()
+    return [(s, r) for s, r, _ in out], queue
+
+
+def test_stamps_far_ahead_or_behind_are_dropped_and_never_move_the_clock():
+    clean = _stream(5.0)
+    bad = list(clean)
+    year = 365 * 86400 * 10**9
+    for i in (100, 101, 700, 1200):  # two in a row a year ahead, one 5 s ahead, one 5 s behind
+        stamp, role = bad[i]
+        bad[i] = (stamp + (year if i < 200 else 5 * 10**9 if i == 700 else -5 * 10**9), role)
+    out, queue = _run(bad)
+    assert out == [c for i, c in enumerate(clean) if i not in (100, 101, 700, 1200)]
+    assert queue.counts["future_stamps"] == 3 and queue.counts["too_late"] == 1
+    assert queue.counts["backward_jumps"] == 0 and queue.counts["clock_set_forward"] == 0
+    assert queue.clock_mismatch == {} and queue.clock_error() is None
+
+
+def test_a_first_message_stamped_far_off_does_not_set_the_clock():
+    clean = _stream(1.0)
+    out, queue = _run([(clean[0][0] + 10**15, "imu"), *clean])
+    assert out == clean and queue.counts["future_stamps"] == 1
+
+
+def test_every_stream_jumping_forward_together_is_a_clock_set_and_is_admitted():
+    first, second = _stream(2.0), _stream(2.0, start_ns=10**18 + 3600 * 10**9)
+    out, queue = _run([*first, *second])
+    assert out == [*first, *second]
+    assert queue.counts["clock_set_forward"] == 1 and queue.counts["future_stamps"] == 0
+
+
+def test_every_stream_jumping_back_together_restarts_time():
+    first, second = _stream(2.0), _stream(2.0, start_ns=10**18 - 3600 * 10**9)
+    out, queue = _run([*first, *second])
+    assert out == [*first, (second[0][0], TIME_RESET), *second]
+    assert queue.counts["backward_jumps"] == 1 and queue.counts["too_late"] == 0
+
+
+def test_one_stream_on_another_clock_is_found_and_dropped_with_one_clear_line():
+    hours = 7 * 3600 * 10**9
+    sent = [(s + (hours if r == "imu" else 0), r) for s, r in _stream(3.0)]
+    out, queue = _run(sent)
+    # the first stream to give a consistent clock keeps it (here the IMU, at twice the rate); the other is dropped
+    assert [s for s, _ in out] == [s for s, r in sent if r == "imu"]
+    assert set(queue.clock_mismatch) == {"joint_states"} and abs(queue.clock_mismatch["joint_states"] + 25200) < 1
+    assert queue.counts["streams_on_other_clocks"] == 1 and queue.counts["backward_jumps"] == 0
+    dropped = queue.counts["other_clock"] + queue.counts["too_late"]
+    assert dropped == sum(1 for _, r in sent if r == "joint_states") and queue.counts["too_late"] <= MISMATCH_CONFIRM
+    line = queue.clock_error()
+    assert line is not None and "\n" not in line and "joint_states stamps are 25200 s behind imu" in line
+    assert len(queue.warnings) == 1

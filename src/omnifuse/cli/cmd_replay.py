@@ -188,6 +188,9 @@ def run_replay(args: argparse.Namespace) -> int:
     loss_line = log.loss.warning(log.path)
     if loss_line and loss_line != early:
         print(f"omnifuse: warning: {loss_line}", file=sys.stderr)
+    clock_error = getattr(getattr(pipeline, "queue", None), "clock_error", lambda: None)()
+    if clock_error:  # one stream was dropped: an estimate from the rest would look right and be wrong
+        raise OmnifuseError(f"{args.input}: {clock_error}")
     if summary["estimates"] == 0:
         raise OmnifuseError(
             f"{args.input}: no estimate produced from {summary['inputs'] or 'no input messages'}; check that the "

@@ -1,12 +1,29 @@
-"""Measurement-time ordering: a bounded reordering window, and what to do with what does not fit.
+"""Measurement-time ordering: where time is admitted. A bounded reordering window, plausibility of stamps, and
+what to do with what does not fit.
 
 Measurements are held until the newest stamp seen is ``window_ns`` past them, then released in stamp order
 (ties by role rank, then arrival, so the order never depends on arrival within the window). What arrives
-older than the last released stamp is *too late* (dropped, counted); the same (role, stamp) twice is a
-*duplicate* (dropped, counted); three messages in a row more than ``jump_ns`` older than the last released
-one are a *backward time jump* (a restarted clock or a looped log): the queue is flushed and time restarts
-from them (the caller keeps its state but restarts its clock); one or two such stray messages are too late.
-Nothing here raises.
+older than the last released stamp (by up to ``jump_ns``) is *too late* (dropped, counted); the same
+(role, stamp) twice is a *duplicate* (dropped, counted).
+
+The clock. A stamp more than ``jump_ns`` ahead of the newest accepted stamp, or behind the last released one,
+is implausible: it is never integrated, so one bad stamp cannot drag the filter's clock. It is held as a
+*candidate* (:mod:`omnifuse.estimator.clock`). :data:`JUMP_CONFIRM` mutually consistent candidates (linked by
+gaps of at most ``jump_ns``) from at least two streams (one, if only one stream is sending) confirm that time
+itself jumped, as when a log restarts or a clock is set:
+
+- backward: the queue is flushed and time restarts from them (``TIME_RESET``; the caller keeps its state but
+  restarts its clock);
+- forward: they are admitted, and the caller predicts across the gap as it would across any silence;
+- at the start, nothing is admitted before the first consistent candidates (of any one stream) confirm a
+  clock, so a first message stamped far off does not set it.
+
+Candidates never confirmed are dropped: far in the past they count as ``too_late``, ahead as
+``future_stamps``. A stream whose stamps stay off the clock by a steady offset while the other streams are
+accepted runs on a different clock (joint states in boot time, the IMU in wall time): from then on its
+messages are dropped as ``other_clock`` (until its stamps fit the clock again), and :attr:`clock_mismatch`
+and :attr:`warnings` say so; replay turns that into an error (:meth:`ReorderQueue.clock_error`). Nothing here
+raises.
 """
 
 from __future__ import annotations
@@ -15,9 +32,12 @@ import heapq
 from collections import deque
 from typing import Any
 
+from omnifuse.estimator.clock import JUMP_CONFIRM, MISMATCH_CONFIRM, Candidate, CandidatePool, StreamClocks
+
 TIME_RESET = "__time_reset__"  # the pseudo-role that marks a restarted clock
-JUMP_CONFIRM = 3  # consecutive messages far in the past that make a backward time jump (fewer: too late)
 _RECENT = 256  # per role: how many released stamps are remembered to spot duplicates
+
+__all__ = ["JUMP_CONFIRM", "MISMATCH_CONFIRM", "TIME_RESET", "ReorderQueue"]
 
 
 class ReorderQueue:
@@ -31,13 +51,25 @@ class ReorderQueue:
         self._seq = 0
         self._queued_keys: set[tuple[str, int]] = set()
         self._recent: dict[str, tuple[deque[int], set[int]]] = {}
-        self._jump_candidates: list[tuple[int, str, Any]] = []
+        self._pool = CandidatePool(self.jump_ns)
+        self._streams = StreamClocks(self.jump_ns)
         self.newest_ns: int | None = None
         self.released_ns: int | None = None
-        self.counts = {"reordered": 0, "too_late": 0, "duplicates": 0, "backward_jumps": 0}
+        self.counts = {"reordered": 0, "too_late": 0, "duplicates": 0, "backward_jumps": 0, "clock_set_forward": 0,
+                       "future_stamps": 0, "other_clock": 0, "streams_on_other_clocks": 0}
+        self.warnings: list[str] = []
 
     def __len__(self) -> int:
         return len(self._heap)
+
+    @property
+    def clock_mismatch(self) -> dict[str, float]:
+        """Streams found on a different clock: role -> its offset from the filter's clock [s]."""
+        return self._streams.mismatch_s
+
+    def clock_error(self) -> str | None:
+        """One line naming the streams on a different clock (None if there is none)."""
+        return self._streams.error_line()
 
     def push(self, stamp_ns: int, role: str, msg: Any) -> list[tuple[int, str, Any]]:
         """Add one measurement; returns what the window releases, in stamp order.
@@ -45,38 +77,74 @@ class ReorderQueue:
         When a backward jump restarts time, the list holds the flushed old measurements, then
         ``(stamp, TIME_RESET, None)``, then anything from the new time base.
         """
-        key = (role, stamp_ns)
+        self._streams.seen(role)
         recent = self._recent.get(role)
-        if key in self._queued_keys or (recent is not None and stamp_ns in recent[1]):
+        if (role, stamp_ns) in self._queued_keys or (recent is not None and stamp_ns in recent[1]):
             self.counts["duplicates"] += 1
             return []
-        out: list[tuple[int, str, Any]] = []
+        newest = self.newest_ns
+        if newest is None:
+            return self._candidate(stamp_ns, role, msg)
+        floor = (self.released_ns if self.released_ns is not None else newest - self.window_ns) - self.jump_ns
+        # ahead: by more than the jump, plus the window by which the newest stamp can lag behind the stream
+        if stamp_ns > newest + self.jump_ns + self.window_ns or stamp_ns < floor:
+            if role in self._streams.mismatch_s:
+                self.counts["other_clock"] += 1
+                self._streams.off_clock(role, stamp_ns - newest)
+                return []
+            return self._candidate(stamp_ns, role, msg)
         if self.released_ns is not None and stamp_ns < self.released_ns:
-            if self.released_ns - stamp_ns <= self.jump_ns:
+            self.counts["too_late"] += 1
+            return []
+        if role in self._streams.mismatch_s:
+            self._streams.readmit(role)
+        return self._insert(stamp_ns, role, msg)
+
+    # --- the clock ---------------------------------------------------------------------------------------
+
+    def _count_dropped(self, dropped: list[Candidate]) -> None:
+        for stamp, _, _, ahead in dropped:
+            if ahead if ahead is not None else self.newest_ns is None or stamp > self.newest_ns:
+                self.counts["future_stamps"] += 1
+            else:
                 self.counts["too_late"] += 1
-                return []
-            # far in the past: a restarted clock only if JUMP_CONFIRM messages in a row say so
-            self._jump_candidates.append((stamp_ns, role, msg))
-            if len(self._jump_candidates) < JUMP_CONFIRM:
-                return []
+
+    def _candidate(self, stamp_ns: int, role: str, msg: Any) -> list[tuple[int, str, Any]]:
+        newest = self.newest_ns
+        self._count_dropped(self._pool.add(stamp_ns, role, msg, None if newest is None else stamp_ns > newest))
+        if newest is not None and self._streams.off_clock(role, stamp_ns - newest):
+            removed = self._pool.remove_role(role)
+            self.counts["other_clock"] += len(removed)
+            self.counts["streams_on_other_clocks"] = len(self._streams.mismatch_s)
+            self.warnings.append(self._streams.warning(role))
+            return []
+        # a jump needs two streams when two are running (one alone is a bad stamp or another clock); the start
+        # takes the first consistent group
+        needed = min(2, self._streams.recent_roles()) if newest is not None else 1
+        cluster, rest = self._pool.confirmed(stamp_ns, needed)
+        if not cluster:
+            return []
+        cluster.sort(key=lambda c: (c[0], self._rank.get(c[1], 99)))
+        out: list[tuple[int, str, Any]] = []
+        if newest is not None and stamp_ns < newest:
             self.counts["backward_jumps"] += 1
-            candidates, self._jump_candidates = self._jump_candidates, []
-            out = self.drain()
+            out = self._flush()
             self._recent.clear()
             self.newest_ns = None
             self.released_ns = None
-            candidates.sort(key=lambda c: (c[0], self._rank.get(c[1], 99)))  # the new time base, in order
-            out.append((candidates[0][0], TIME_RESET, None))
-            for c_stamp, c_role, c_msg in candidates:
-                if (c_role, c_stamp) in self._queued_keys:
-                    self.counts["duplicates"] += 1
-                    continue
-                out.extend(self._insert(c_stamp, c_role, c_msg))
-            return out
-        if self._jump_candidates:
-            self.counts["too_late"] += len(self._jump_candidates)
-            self._jump_candidates = []
-        return self._insert(stamp_ns, role, msg)
+            self._streams.restart()
+            out.append((cluster[0][0], TIME_RESET, None))
+        elif newest is not None:
+            self.counts["clock_set_forward"] += 1
+        for c_stamp, c_role, c_msg, _ in cluster:
+            if (c_role, c_stamp) in self._queued_keys:
+                self.counts["duplicates"] += 1
+                continue
+            out.extend(self._insert(c_stamp, c_role, c_msg))
+        self._count_dropped(rest)  # against the clock just confirmed
+        return out
+
+    # --- the window --------------------------------------------------------------------------------------
 
     def _insert(self, stamp_ns: int, role: str, msg: Any) -> list[tuple[int, str, Any]]:
         key = (role, stamp_ns)
@@ -85,6 +153,7 @@ class ReorderQueue:
             self.newest_ns = stamp_ns
         else:
             self.counts["reordered"] += 1
+        self._streams.accepted(role, stamp_ns)
         heapq.heappush(self._heap, (stamp_ns, self._rank.get(role, 99), self._seq, role, msg))
         self._seq += 1
         self._queued_keys.add(key)
@@ -107,12 +176,27 @@ class ReorderQueue:
         self.released_ns = stamp
         return stamp, role, msg
 
-    def drain(self) -> list[tuple[int, str, Any]]:
-        """Release everything still held, in stamp order."""
+    def _flush(self) -> list[tuple[int, str, Any]]:
         out = []
-        if self._jump_candidates:
-            self.counts["too_late"] += len(self._jump_candidates)
-            self._jump_candidates = []
         while self._heap:
             out.append(self._pop())
+        return out
+
+    def drain(self) -> list[tuple[int, str, Any]]:
+        """Release everything still held, in stamp order (unconfirmed candidates are dropped, counted).
+
+        A stream too short to confirm a clock at all (fewer than :data:`JUMP_CONFIRM` messages) releases its
+        largest consistent group."""
+        out: list[tuple[int, str, Any]] = []
+        if self.newest_ns is None:
+            cluster, rest = self._pool.largest()
+            self._count_dropped(rest)
+            for c_stamp, c_role, c_msg, _ in sorted(cluster, key=lambda c: (c[0], self._rank.get(c[1], 99))):
+                if (c_role, c_stamp) in self._queued_keys:
+                    self.counts["duplicates"] += 1
+                    continue
+                out.extend(self._insert(c_stamp, c_role, c_msg))
+        else:
+            self._count_dropped(self._pool.take_all())
+        out.extend(self._flush())
         return out
