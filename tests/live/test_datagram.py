@@ -17,7 +17,7 @@ from omnifuse.messages import NO_ORIENTATION9, ROLE_IMU, ROLE_JOINT_STATES, ROLE
 NAMES = ("track_1", "track_2", "track_3", "track_4")
 CTX = dg.Context(joint_names=NAMES, imu_frame_id="imu_link")
 
-stamps = st.integers(min_value=1, max_value=(1 << 63) - 1)
+stamps = st.integers(min_value=1, max_value=dg.MAX_STAMP_NS)
 seqs = st.integers(min_value=0, max_value=(1 << 32) - 1)
 
 
@@ -26,7 +26,8 @@ def finite(limit: float) -> st.SearchStrategy[float]:
 
 
 variances = st.floats(min_value=0.0, max_value=1e6, allow_nan=False)
-names = st.text(alphabet=st.characters(min_codepoint=33, max_codepoint=0x2FF), min_size=1, max_size=20)
+names = st.text(alphabet=st.characters(min_codepoint=33, max_codepoint=0x2FF, exclude_categories=("Cc", "Cf", "Zs")),
+                min_size=1, max_size=20)
 
 
 @st.composite
@@ -138,6 +139,9 @@ def _valid() -> bytes:
     (lambda d: d + b"\x00" * 2000, "oversized"),
     (lambda d: d[:18] + struct.pack("<H", 0x8000 | dg.FLAG_VELOCITY) + d[20:], "malformed"),
     (lambda d: d[:8] + struct.pack("<q", 0) + d[16:], "out_of_range"),
+    (lambda d: d[:8] + struct.pack("<q", -5) + d[16:], "out_of_range"),
+    (lambda d: d[:8] + struct.pack("<q", 2**62) + d[16:], "out_of_range"),  # issue 13: stopped the recorder
+    (lambda d: d[:8] + struct.pack("<q", dg.MAX_STAMP_NS + 1) + d[16:], "out_of_range"),
     (lambda d: d[:-8] + struct.pack("<d", math.nan), "out_of_range"),
     (lambda d: d[:-8] + struct.pack("<d", 1e6), "out_of_range"),
 ])

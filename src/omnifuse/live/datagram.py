@@ -79,6 +79,7 @@ MAX_DATAGRAM = 1472  # one Ethernet frame's UDP payload: never fragmented
 MAX_JOINTS = 32
 MAX_NAME_BYTES = 63
 SEQ_MODULO = 1 << 32
+MAX_STAMP_NS = (1 << 31) * 1_000_000_000 - 1  # a ROS 2 stamp: int32 seconds (builtin_interfaces/Time), ~2038
 
 # Ranges (SI): beyond these a value is a corrupt datagram, not a measurement.
 MAX_MOTOR_ANGLE_RAD = 1e9
@@ -137,8 +138,9 @@ class Datagram:
 
 
 def _header(msg_type: int, seq: int, stamp_ns: int, flags: int, payload: bytes) -> bytes:
-    if not 0 < stamp_ns < 1 << 63:
-        raise DatagramError("out_of_range", f"stamp_ns {stamp_ns} must be positive and fit in int64")
+    if not 0 < stamp_ns <= MAX_STAMP_NS:
+        raise DatagramError("out_of_range", f"stamp_ns {stamp_ns} must be positive and fit a ROS stamp "
+                                            f"(int32 seconds, at most {MAX_STAMP_NS})")
     data = HEADER.pack(MAGIC, VERSION, msg_type, seq % SEQ_MODULO, stamp_ns, len(payload), flags) + payload
     if len(data) > MAX_DATAGRAM:
         raise DatagramError("oversized", f"{len(data)} bytes > {MAX_DATAGRAM}")
@@ -146,6 +148,8 @@ def _header(msg_type: int, seq: int, stamp_ns: int, flags: int, payload: bytes) 
 
 
 def _name_bytes(name: str) -> bytes:
+    if not name.isprintable():
+        raise DatagramError("malformed", f"name {name!r} has control characters")
     raw = name.encode("utf-8")
     if len(raw) > MAX_NAME_BYTES:
         raise DatagramError("out_of_range", f"name {name!r} is longer than {MAX_NAME_BYTES} bytes")
@@ -267,9 +271,12 @@ class _Cursor:
         if length > MAX_NAME_BYTES:
             raise DatagramError("out_of_range", f"name of {length} bytes > {MAX_NAME_BYTES}")
         try:
-            return self.take(length).decode("utf-8")
+            name = self.take(length).decode("utf-8")
         except UnicodeDecodeError:
             raise DatagramError("malformed", "name is not UTF-8") from None
+        if not name.isprintable():  # control characters (NUL, escapes, newlines) go into recordings and terminals
+            raise DatagramError("malformed", f"name {name!r} has control characters")
+        return name
 
 
 def _check(values: tuple[float, ...] | list[float], limit: float, what: str) -> None:
@@ -310,8 +317,8 @@ def decode(data: bytes, ctx: Context = DEFAULT_CONTEXT) -> Datagram:
         raise DatagramError("malformed", f"payload_len {payload_len} but {len(data) - HEADER_SIZE} bytes follow")
     if flags & ~_ALLOWED_FLAGS[msg_type]:
         raise DatagramError("malformed", f"flags 0x{flags:04x} not defined for type {msg_type}")
-    if stamp_ns <= 0:
-        raise DatagramError("out_of_range", f"stamp_ns {stamp_ns} must be positive")
+    if not 0 < stamp_ns <= MAX_STAMP_NS:  # beyond: the recording (ROS int32 seconds) could not store it
+        raise DatagramError("out_of_range", f"stamp_ns {stamp_ns} must be positive and at most {MAX_STAMP_NS}")
     cur = _Cursor(data, HEADER_SIZE)
     frames: tuple[str, ...] | None = None
     if flags & FLAG_FRAMES:
