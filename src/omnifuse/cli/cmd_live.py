@@ -8,10 +8,12 @@ import sys
 import time
 from typing import Any
 
+from omnifuse.cli.bounds import number
 from omnifuse.cli.output import add_json_flag, emit
-from omnifuse.errors import OmnifuseError
 
 LIVE_FLUSH_INTERVAL_S = 0.5  # the recording's open chunk reaches the OS at least this often
+MAX_QUEUE = 1_000_000  # messages (~1 KB each): beyond, a backlog is memory, not a buffer
+MAX_SECONDS = 1e9  # --duration / --max-idle: 31 years is "until stopped" enough
 GIL_SWITCH_INTERVAL_S = 0.0005
 """While the pipeline thread computes, the receiver thread waits for the GIL up to the switch interval (5 ms by
 default) for every datagram; 0.5 ms keeps the receiver draining the socket when the pipeline has a backlog."""
@@ -34,10 +36,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--estimate-to", metavar="udp://HOST:PORT", help="send each estimate as a type-4 datagram")
     parser.add_argument("--bind-any", action="store_true",
                         help="allow --listen on a non-loopback address (e.g. udp://0.0.0.0:7400)")
-    parser.add_argument("--queue", type=int, default=4096, metavar="N",
+    parser.add_argument("--allow", metavar="ADDR[,CIDR...]",
+                        help="accept datagrams only from these senders (e.g. 10.0.0.5,10.0.0.0/24); others are "
+                        "dropped and counted")
+    parser.add_argument("--queue", type=number("--queue", 1, MAX_QUEUE, integer=True), default=4096, metavar="N",
                         help="bound on messages waiting for the pipeline; beyond it they are dropped and counted")
-    parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
-    parser.add_argument("--max-idle", type=float, metavar="S",
+    parser.add_argument("--duration", type=number("--duration", 1e-3, MAX_SECONDS), metavar="S",
+                        help="stop after S seconds")
+    parser.add_argument("--max-idle", type=number("--max-idle", 1e-3, MAX_SECONDS), metavar="S",
                         help="stop S seconds after the last datagram (the clock starts with the first one)")
     parser.add_argument("--quiet", action="store_true", help="no status line on stderr (otherwise every 5 s)")
     add_json_flag(parser)
@@ -48,8 +54,9 @@ def run(args: argparse.Namespace) -> int:
     from omnifuse.config import load_config
     from omnifuse.estimator import Pipeline
     from omnifuse.live import datagram as dg
-    from omnifuse.live.monitor import LatencySink, StatusLine
-    from omnifuse.live.receiver import UdpReceiver, parse_udp_url
+    from omnifuse.live.guard import GuardedPipeline, drops_by_reason
+    from omnifuse.live.monitor import ClockWatch, LatencySink, StatusLine
+    from omnifuse.live.receiver import UdpReceiver, parse_allow, parse_udp_url
     from omnifuse.live.recording import open_recording
     from omnifuse.live.sender import UdpEstimateSink
     from omnifuse.live.source import LiveSource
@@ -60,17 +67,12 @@ def run(args: argparse.Namespace) -> int:
 
     host, port = parse_udp_url(args.listen, "--listen")
     estimate_to = parse_udp_url(args.estimate_to, "--estimate-to") if args.estimate_to else None
+    allow = parse_allow(args.allow) if args.allow else None
     if args.connect:
         check_connect_url(args.connect)
         if not viewer_reachable(args.connect):
             print(f"omnifuse live: warning: no Rerun viewer at {args.connect} yet; estimates are streamed once one "
                   "listens there", file=sys.stderr)
-    if args.queue < 1:
-        raise OmnifuseError(f"--queue must be >= 1, got {args.queue}")
-    for name in ("duration", "max_idle"):
-        value = getattr(args, name)
-        if value is not None and not value > 0:
-            raise OmnifuseError(f"--{name.replace('_', '-')} must be a positive number of seconds, got {value}")
     vehicle = load_vehicle(args.vehicle)
     config = load_config(args.config)
     ctx = dg.Context(joint_names=vehicle.track_names,
@@ -86,16 +88,19 @@ def run(args: argparse.Namespace) -> int:
             parts["status"].on_input("", None)
 
     source = LiveSource(args.queue, duration_s=args.duration, max_idle_s=args.max_idle, on_idle=on_idle)
-    receiver = UdpReceiver(host, port, source, ctx, allow_remote=args.bind_any)  # binds: fails before recording
+    # resolved once, before anything binds or is written: a name that does not resolve is one error line
+    estimate_sink = UdpEstimateSink(*estimate_to) if estimate_to else None
+    receiver = UdpReceiver(host, port, source, ctx, allow_remote=args.bind_any, allow=allow)  # before recording
+    pipeline = GuardedPipeline(Pipeline(vehicle, config))  # one bad measurement never stops a live run
     try:
         parts["recording"] = open_recording(args.output, vehicle, config, flush_interval_s=LIVE_FLUSH_INTERVAL_S,
                                             listen=args.listen)
         latency = LatencySink(source)
         sinks: list[Any] = [latency]  # first: measures before any other sink's work
-        estimate_sink = UdpEstimateSink(*estimate_to) if estimate_to else None
         if estimate_sink is not None:
             sinks.append(estimate_sink)  # the controller gets the estimate before it is recorded or drawn
         sinks.append(parts["recording"])
+        sinks.append(ClockWatch(pipeline))
         if not args.quiet:
             parts["status"] = StatusLine(receiver, source, latency)
             sinks.append(parts["status"])
@@ -107,6 +112,8 @@ def run(args: argparse.Namespace) -> int:
             sinks.append(parts["rerun"])
     except BaseException:
         receiver.stop()
+        if estimate_sink is not None:
+            estimate_sink.close()
         if "recording" in parts:
             parts["recording"].close()
         raise
@@ -126,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
           f"{args.output}", file=sys.stderr)
     wall0 = time.monotonic()
     try:
-        summary = run_pipeline(source, Pipeline(vehicle, config), sinks)
+        summary = run_pipeline(source, pipeline, sinks)
     finally:
         receiver.stop()
         for s, handler in previous.items():
@@ -137,13 +144,18 @@ def run(args: argparse.Namespace) -> int:
         "receiver": receiver.counts(), "queue": source.counts(), "latency": latency.counts(),
         "run": summary,
     }
+    result["dropped"] = drops_by_reason(result["receiver"], result["queue"], summary["pipeline"])
+    result["warnings"] = list(summary["pipeline"].get("warnings", [])) + list(pipeline.queue.warnings)
     if estimate_sink is not None:
         result["estimate_to"] = estimate_sink.counts()
     if "rerun" in parts:
         result["rerun"] = parts["rerun"].counts()
     rc = receiver.counts()
-    text = (f"omnifuse live: {rc['datagrams']} datagrams ({rc['invalid_total']} invalid, {rc['seq_gaps']} lost), "
-            f"{source.dropped_queue_full} dropped (queue full), stopped: {source.stop_reason}; "
-            f"recording {args.output}")
+    dropped = result["dropped"]
+    text = (f"omnifuse live: {rc['datagrams']} datagrams ({rc['invalid_total']} invalid, {rc['seq_gaps']} lost"
+            + (f", {rc['refused']} refused" if rc["refused"] else "")
+            + f"), {summary['estimates']} estimates, {sum(dropped.values())} dropped"
+            + (f" ({', '.join(f'{k} {v}' for k, v in dropped.items())})" if dropped else "")
+            + f", stopped: {source.stop_reason}; recording {args.output}")
     emit(result, args.json, text)
     return 0

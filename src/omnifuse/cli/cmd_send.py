@@ -5,9 +5,14 @@ from __future__ import annotations
 import argparse
 import sys
 
+from omnifuse.cli.bounds import number
 from omnifuse.cli.cmd_replay import add_log_options
 from omnifuse.cli.output import add_json_flag, emit
 from omnifuse.errors import OmnifuseError
+
+MIN_RATE = 1e-3   # --rate below: a second of log would take over a quarter of an hour
+MAX_RATE = 1e6
+MAX_RATE_HZ = 1e6  # --max-rate above: no pacing left to speak of
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -19,10 +24,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("log", metavar="LOG.mcap")
     parser.add_argument("--to", required=True, metavar="udp://HOST:PORT", help="where omnifuse live listens")
-    parser.add_argument("--rate", type=float, default=1.0, metavar="X",
-                        help="multiple of real time (default 1); 0 = as fast as --max-rate allows")
-    parser.add_argument("--max-rate", type=float, default=4000.0, metavar="HZ",
-                        help="at most this many datagrams per second (default 4000)")
+    parser.add_argument("--rate", type=number("--rate", MIN_RATE, MAX_RATE, zero=True), default=1.0, metavar="X",
+                        help=f"multiple of real time (default 1, {MIN_RATE:g} to {MAX_RATE:g}); 0 = as fast as "
+                        "--max-rate allows")
+    parser.add_argument("--max-rate", type=number("--max-rate", 1.0, MAX_RATE_HZ), default=4000.0, metavar="HZ",
+                        help=f"at most this many datagrams per second (default 4000, at most {MAX_RATE_HZ:g})")
     add_log_options(parser)  # --vehicle (its track order lets joint states go in the compact index form)
     add_json_flag(parser)
     parser.set_defaults(run=run)
@@ -40,8 +46,6 @@ def run(args: argparse.Namespace) -> int:
     from omnifuse.messages import INPUT_ROLES
 
     host, port = parse_udp_url(args.to, "--to")
-    if not args.rate >= 0 or not args.max_rate > 0:
-        raise OmnifuseError(f"--rate must be >= 0 and --max-rate > 0, got {args.rate} and {args.max_rate}")
     config = load_config(args.config)
     config = replace(config, topics=apply_topic_overrides(config.topics, args.topic))
     with read_log(args.log, config.topics, roles=INPUT_ROLES) as log:  # the rest is counted as skipped
@@ -54,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
             if args.vehicle:
                 raise
             ctx = dg.DEFAULT_CONTEXT  # no description: names go inline
-        sender = DatagramSender(host, port, ctx)
+        sender = DatagramSender(host, port, ctx, what="--to")  # resolved once: a bad name fails here
         try:
             result = stream(log.messages(), sender, rate=args.rate or None, max_rate_hz=args.max_rate,
                             progress=True)
@@ -65,6 +69,16 @@ def run(args: argparse.Namespace) -> int:
             print(f"omnifuse send: warning: {warning}", file=sys.stderr)
         result["loss"] = log.loss.to_dict()
     result["to"] = args.to
+    failed = result["send_errors"]
     emit(result, args.json, f"omnifuse send: {result['sent_total']} datagrams to {args.to} in "
-                            f"{result['wall_s']:.2f} s ({', '.join(f'{k} {v}' for k, v in result['sent'].items())})")
+                            f"{result['wall_s']:.2f} s ({', '.join(f'{k} {v}' for k, v in result['sent'].items())})"
+                            + (f", {failed} failed" if failed else ""))
+    if failed and not result["sent_total"]:
+        print(f"omnifuse: error: --to {args.to}: none of the {failed} datagrams could be sent "
+              f"({result['last_error']})", file=sys.stderr)
+        return 2
+    if failed:
+        print(f"omnifuse send: warning: {failed} datagrams could not be sent "
+              f"({', '.join(f'{k} {v}' for k, v in result['failed'].items())}; last: {result['last_error']})",
+              file=sys.stderr)
     return 0

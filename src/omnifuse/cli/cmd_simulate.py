@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from omnifuse.cli.bounds import number
 from omnifuse.cli.output import add_json_flag, emit
 from omnifuse.errors import OmnifuseError
 
@@ -28,7 +29,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("scenario", nargs="?", metavar="SCENARIO.toml|paper",
                         help="scenario file, or 'paper' for the paper's Tables 5-6 experiment")
     parser.add_argument("-o", "--output", metavar="OUT.mcap", help="the log to write (single scenario)")
-    parser.add_argument("--seed", type=int, help="replace the scenario's seed")
+    parser.add_argument("--seed", type=number("--seed", 0, 2**32 - 1, integer=True),
+                        help="replace the scenario's seed (0 to 2^32-1)")
     parser.add_argument("--sweep", metavar="SWEEP.toml", help="run a sweep file instead of one scenario")
     parser.add_argument("--out", metavar="DIR", help="output directory of a sweep")
     parser.add_argument("--workers", type=int, help="local worker processes of a sweep (default: CPU count)")

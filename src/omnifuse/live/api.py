@@ -20,6 +20,7 @@ from typing import Any
 
 from omnifuse.config import Config
 from omnifuse.estimator import Estimate, Pipeline
+from omnifuse.live.guard import GuardedPipeline
 from omnifuse.live.source import LiveSource
 from omnifuse.messages import Message
 from omnifuse.runner import Sink, run
@@ -46,11 +47,12 @@ class LiveEstimator:
         all_sinks: list[Any] = list(sinks) + ([_Callback(on_estimate)] if on_estimate is not None else [])
         self.summary: dict[str, Any] = {}
         self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, args=(Pipeline(vehicle, config), all_sinks),
+        self.pipeline = GuardedPipeline(Pipeline(vehicle, config))  # one bad measurement never stops it
+        self._thread = threading.Thread(target=self._run, args=(self.pipeline, all_sinks),
                                         name="omnifuse-live-estimator", daemon=True)
         self._thread.start()
 
-    def _run(self, pipeline: Pipeline, sinks: list[Any]) -> None:
+    def _run(self, pipeline: GuardedPipeline, sinks: list[Any]) -> None:
         try:
             self.summary = run(self.source, pipeline, sinks)
         except BaseException as exc:  # handed to the caller by close()

@@ -62,3 +62,28 @@ class StatusLine:
 
     def close(self) -> None:
         pass
+
+
+class ClockWatch:
+    """A sink that prints each new time warning of the pipeline (a stream found on another clock) once, when it
+    happens: the run goes on without that stream, the user should know now rather than at the end."""
+
+    def __init__(self, pipeline: Any, prefix: str = "omnifuse live") -> None:
+        self.queue = getattr(pipeline, "queue", None)
+        self.prefix = prefix
+        self.shown = 0
+
+    def _check(self) -> None:
+        warnings = getattr(self.queue, "warnings", ())
+        while self.shown < len(warnings):
+            print(f"{self.prefix}: warning: {warnings[self.shown]}", file=sys.stderr, flush=True)
+            self.shown += 1
+
+    def on_input(self, role: str, msg: Any) -> None:
+        self._check()
+
+    def on_estimate(self, estimate: Any) -> None:
+        self._check()
+
+    def close(self) -> None:
+        self._check()
