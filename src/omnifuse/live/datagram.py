@@ -318,7 +318,8 @@ def decode(data: bytes, ctx: Context = DEFAULT_CONTEXT) -> Datagram:
     if flags & ~_ALLOWED_FLAGS[msg_type]:
         raise DatagramError("malformed", f"flags 0x{flags:04x} not defined for type {msg_type}")
     if not 0 < stamp_ns <= MAX_STAMP_NS:  # beyond: the recording (ROS int32 seconds) could not store it
-        raise DatagramError("out_of_range", f"stamp_ns {stamp_ns} must be positive and at most {MAX_STAMP_NS}")
+        raise DatagramError("out_of_range", f"stamp_ns {stamp_ns} must be positive and at most {MAX_STAMP_NS} "
+                                            "(a ROS stamp: int32 seconds)")
     cur = _Cursor(data, HEADER_SIZE)
     frames: tuple[str, ...] | None = None
     if flags & FLAG_FRAMES:
