@@ -4,6 +4,7 @@ back; a re-run skips complete outputs; a failed run is reported and the others s
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 from sim_testing import read_log, scenario_text, twist_commands
@@ -94,3 +95,35 @@ def test_cli_sweep_with_an_unreachable_scheduler_is_one_line(tmp_path, cli):
     result = cli("simulate", "--sweep", sweep, "--out", tmp_path / "o", "--scheduler", "nosuch://127.0.0.1:9")
     assert result.returncode == 2
     assert result.stderr.strip().splitlines()[-1].startswith("omnifuse: error: cannot reach the Dask scheduler")
+
+
+def test_a_worker_that_dies_is_recorded_and_the_other_runs_complete(tmp_path, monkeypatch):
+    """Issue 13: ``os._exit`` in one run broke the process pool, lost the sweep and wrote no manifest."""
+    import multiprocessing
+    import os
+
+    from omnifuse.sim import sweep as sweep_module
+
+    if multiprocessing.get_start_method() != "fork":
+        pytest.skip("the dying run is injected into forked workers")
+    sweep = _write_sweep(tmp_path, '"sensors.imu.gyro_noise_radps" = [0.001, 0.002, 0.003]\n', seeds="[1, 2]")
+    out = tmp_path / "out"
+    runs = load_sweep(sweep, out)
+    doomed = runs[2].name
+    real = sweep_module.run_one
+
+    def dies_once_for_the_doomed(spec):
+        if spec.name == doomed:
+            os._exit(7)  # what a segfault in native code or the OOM killer looks like to the pool
+        return real(spec)
+
+    monkeypatch.setattr(sweep_module, "run_one", dies_once_for_the_doomed)
+    manifest = run_sweep(runs, out, workers=2, report=None)
+    assert manifest["counts"] == {"ok": 5, "skipped": 0, "failed": 1}
+    by_name = {r["name"]: r for r in manifest["runs"]}
+    assert by_name[doomed]["status"] == "failed" and "worker process" in by_name[doomed]["error"]
+    assert [r["name"] for r in manifest["runs"]] == [r.name for r in runs]
+    for spec in runs:
+        assert Path(spec.output).exists() == (spec.name != doomed)
+    assert json.loads((out / MANIFEST).read_text())["counts"] == manifest["counts"]
+    assert not list(out.glob("*.part"))

@@ -150,12 +150,7 @@ def run_sweep(runs: list[RunSpec], out_dir: str | Path, *, workers: int | None =
         for spec in runs:
             collect(run_one(spec))
     else:
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
-            futures = [pool.submit(run_one, spec) for spec in runs]
-            for fut in as_completed(futures):
-                collect(fut.result())
+        _run_local(runs, workers or os.cpu_count() or 1, collect)
     order = {spec.name: i for i, spec in enumerate(runs)}
     results.sort(key=lambda r: order[r["name"]])
     counts = {s: sum(r["status"] == s for r in results) for s in ("ok", "skipped", "failed")}
@@ -165,6 +160,62 @@ def run_sweep(runs: list[RunSpec], out_dir: str | Path, *, workers: int | None =
     tmp.write_text(json.dumps(manifest, indent=2, default=str) + "\n", encoding="utf-8")
     os.replace(tmp, out_dir / MANIFEST)
     return manifest
+
+
+WORKER_DIED = "the worker process running it died (killed, out of memory, or a crash in native code)"
+
+
+def _run_marked(spec: RunSpec, marks: str) -> dict[str, Any]:
+    """:func:`run_one`, leaving a mark that it started (so a pool broken by a dying worker knows who was running)."""
+    Path(marks, spec.name).touch()
+    return run_one(spec)
+
+
+def _pool_round(runs: list[RunSpec], workers: int, marks: str,
+                collect: Callable[[dict[str, Any]], None]) -> list[RunSpec]:
+    """Run ``runs`` in one process pool; returns those a broken pool (a worker that died) left unfinished."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    broken: list[RunSpec] = []
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = {pool.submit(_run_marked, spec, marks): spec for spec in runs}
+        for fut in as_completed(futures):
+            try:
+                collect(fut.result())
+            except BrokenProcessPool:
+                broken.append(futures[fut])
+    return broken
+
+
+def _run_local(runs: list[RunSpec], workers: int, collect: Callable[[dict[str, Any]], None]) -> None:
+    """Local processes. A worker that dies (``os._exit``, a signal, the OOM killer) breaks the whole pool: the runs
+    it had not started go to a fresh pool, the runs that were running are repeated one per pool, and the one whose
+    worker dies again alone is recorded as failed; the others are not lost."""
+    import shutil
+    import tempfile
+
+    marks = tempfile.mkdtemp(prefix="omnifuse-sweep-")
+    try:
+        pending = runs
+        while pending:
+            for name in os.listdir(marks):
+                os.unlink(os.path.join(marks, name))
+            broken = _pool_round(pending, workers, marks, collect)
+            started = set(os.listdir(marks))
+            running = [spec for spec in broken if spec.name in started]
+            for spec in running:
+                if _pool_round([spec], 1, marks, collect):
+                    collect({**spec.to_dict(), "status": "failed", "error": WORKER_DIED})
+            # a pool that broke before starting anything of these would loop forever: run them alone instead
+            pending = [spec for spec in broken if spec.name not in started]
+            if pending and not running:
+                for spec in pending:
+                    if _pool_round([spec], 1, marks, collect):
+                        collect({**spec.to_dict(), "status": "failed", "error": WORKER_DIED})
+                pending = []
+    finally:
+        shutil.rmtree(marks, ignore_errors=True)
 
 
 def _run_dask(runs: list[RunSpec], scheduler: str, collect: Callable[[dict[str, Any]], None]) -> None:
