@@ -16,8 +16,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from mcap.reader import make_reader
 
 from omnifuse.config import Topics
+from omnifuse.io import cdr
 from omnifuse.io.mcap_reader import read_log
 from omnifuse.io.mcap_writer import LogWriter
 from omnifuse.messages import INPUT_ROLES, ROLE_IMU, ROLE_JOINT_STATES, Message
@@ -29,14 +31,22 @@ YEAR_NS = 365 * 86400 * 10**9
 
 
 def rewrite(dst: Path, change: Callable[[str, int, Message], Message]) -> Path:
-    """Copy the sample to ``dst`` with ``change(role, index within the role, msg)`` applied to every message."""
+    """Copy the sample to ``dst`` with ``change(role, index within the role, msg)`` applied to every message.
+
+    Read with mcap's own reader, in log-time order; each message keeps its log time, so replay reads the copy in
+    the order it reads the sample (the arrival order), whatever its new stamp."""
     topics = Topics()
+    role_of = {getattr(topics, role): role for role in INPUT_ROLES}
     seen: dict[str, int] = {}
-    with read_log(CIRCLE, roles=INPUT_ROLES) as log, LogWriter(dst, vehicle=log.vehicle()) as writer:
-        for role, msg in log.messages():
+    with read_log(CIRCLE) as log:
+        vehicle = log.vehicle()
+    with CIRCLE.open("rb") as f, LogWriter(dst, vehicle=vehicle) as writer:
+        for schema, channel, message in make_reader(f).iter_messages(log_time_order=True):
+            role = role_of[channel.topic]
             index = seen.get(role, 0)
             seen[role] = index + 1
-            writer.write(getattr(topics, role), change(role, index, msg), log_time_ns=msg.stamp_ns)
+            msg = change(role, index, cdr.decode(schema.name, message.data))
+            writer.write(channel.topic, msg, log_time_ns=message.log_time)
     return dst
 
 

@@ -293,3 +293,27 @@ def test_signal_still_stops_live_cleanly(start_live):
     code, summary, err = live.finish(sig=signal.SIGINT, timeout=30)
     assert code == 0, err
     assert summary["stop_reason"] == "signal SIGINT" and summary["dropped"] == {}
+
+
+def test_a_sensor_on_another_clock_is_one_warning_and_live_goes_on(start_live, circle):
+    """Reproduction 3, live: joint states 7 h ahead of the IMU (each stream self-consistent)."""
+    messages, ctx, _ = circle
+    live = start_live("--max-idle", "1", "--quiet")
+    offset = 7 * 3600 * 10**9
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for seq, (role, msg) in enumerate(messages[:3000]):
+            if role == ROLE_JOINT_STATES:
+                msg = dataclasses.replace(msg, stamp_ns=msg.stamp_ns + offset)
+            s.sendto(dg.encode(role, msg, seq, ctx), ("127.0.0.1", live.port))
+            if seq % 20 == 19:
+                time.sleep(0.004)
+    code, summary, err = live.finish(timeout=60)
+    assert code == 0, err
+    warnings = [line for line in err.splitlines() if "different clocks" in line]
+    assert len(warnings) == 1 and warnings[0].startswith("omnifuse live: warning: ")
+    assert "stamps are 25200 s" in warnings[0]
+    joints = sum(1 for r, _ in messages[:3000] if r == ROLE_JOINT_STATES)
+    dropped = summary["dropped"]
+    assert dropped["other_clock"] + dropped.get("too_late", 0) + dropped.get("future_stamps", 0) >= joints - 3
+    assert summary["run"]["pipeline"]["time"]["streams_on_other_clocks"] == 1 and len(summary["warnings"]) == 1
+    assert all(math.isfinite(summary["final_pose"][k]) for k in ("x", "y", "yaw"))
