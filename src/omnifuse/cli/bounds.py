@@ -24,7 +24,8 @@ def number(flag: str, lo: float, hi: float, *, integer: bool = False,
             return value
         if not (math.isfinite(value) and lo <= value <= hi):
             also = " (or 0)" if zero else ""
-            raise argparse.ArgumentTypeError(f"{flag} must be {kind} from {lo:g} to {hi:g}{also}, got {text}")
+            span = f"{int(lo)} to {int(hi)}" if integer else f"{lo:g} to {hi:g}"
+            raise argparse.ArgumentTypeError(f"{flag} must be {kind} from {span}{also}, got {text}")
         return value
 
     return parse

@@ -58,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
             if args.vehicle:
                 raise
             ctx = dg.DEFAULT_CONTEXT  # no description: names go inline
-        sender = DatagramSender(host, port, ctx, what="--to")  # resolved once: a bad name fails here
+        sender = DatagramSender(host, port, ctx, what=f"--to {args.to}")  # resolved once: a bad name fails here
         try:
             result = stream(log.messages(), sender, rate=args.rate or None, max_rate_hz=args.max_rate,
                             progress=True)

@@ -138,7 +138,7 @@ class UdpEstimateSink:
     values within the datagram's ranges); the others are counted in ``withheld`` by reason."""
 
     def __init__(self, host: str, port: int) -> None:
-        self.sender = DatagramSender(host, port, what="--estimate-to")
+        self.sender = DatagramSender(host, port, what=f"--estimate-to udp://{host}:{port}")
         self.withheld: dict[str, int] = {}
 
     def on_input(self, role: str, msg: Message) -> None:
