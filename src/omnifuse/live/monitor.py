@@ -54,7 +54,8 @@ class StatusLine:
             return
         self.next_s = now + self.every_s
         r = self.receiver
-        print(f"omnifuse live: {r.datagrams} datagrams ({sum(r.errors.values())} invalid, {r.seq_gaps} lost), "
+        refused = f", {r.refused} refused" if getattr(r, "refused", 0) else ""
+        print(f"omnifuse live: {r.datagrams} datagrams ({sum(r.errors.values())} invalid, {r.seq_gaps} lost{refused}), "
               f"{self.source.dropped_queue_full} dropped, {self.estimates} estimates", file=sys.stderr, flush=True)
 
     def on_estimate(self, estimate: Any) -> None:
