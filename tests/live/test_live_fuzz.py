@@ -191,6 +191,10 @@ def test_hostile_datagrams_mixed_into_a_real_stream(start_live, circle):
     invalid = receiver["invalid_total"] + receiver["ignored_estimates"]
     decoded = sum(receiver["decoded"].values())
     assert invalid + decoded == receiver["datagrams"]
+    # nothing vanishes uncounted: each junk datagram is dropped by the receiver or by the clock checks
+    time_drops = sum(dropped.get(k, 0) for k in ("future_stamps", "too_late", "duplicates", "other_clock"))
+    datagram_drops = sum(v for k, v in dropped.items() if k.startswith("datagram_"))
+    assert datagram_drops + time_drops >= len(junk) - (len(stream) - receiver["datagrams"])
 
 
 def test_the_stamp_that_stopped_live_is_dropped_and_counted(start_live, circle):

@@ -53,6 +53,8 @@ def drops_by_reason(receiver: dict[str, Any] | None, queue: dict[str, Any], pipe
     if receiver is not None:
         for kind, n in receiver.get("invalid", {}).items():
             drops[f"datagram_{kind}"] = n
+        if receiver.get("ignored_estimates"):  # type 4 flows out, not in
+            drops["datagram_estimate"] = receiver["ignored_estimates"]
         if receiver.get("refused"):
             drops["refused_sender"] = receiver["refused"]
     if queue.get("dropped_queue_full"):
