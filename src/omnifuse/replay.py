@@ -83,6 +83,9 @@ def replay_messages(messages: Iterable[tuple[str, Message]], vehicle: Vehicle, c
     if smooth:
         smoothed = TrajectorySink()
         summary["final_pose"] = emit_estimates(pipeline.smoothed(), [smoothed, *smoothed_sinks])["final_pose"]
+    clock_error = pipeline.queue.clock_error()
+    if clock_error:  # one stream was dropped: an estimate from the rest would look right and be wrong
+        raise OmnifuseError(f"{source}: {clock_error}")
     if summary["estimates"] == 0:
         raise OmnifuseError(
             f"{source}: no estimate produced from {summary['inputs'] or 'no input messages'}; check that the "
