@@ -312,7 +312,8 @@ def test_a_sensor_on_another_clock_is_one_warning_and_live_goes_on(start_live, c
             if seq % 20 == 19:
                 time.sleep(0.004)
     code, summary, err = live.finish(timeout=60)
-    assert code == 0, err
+    # it ran to the end (no stop); with every joint state dropped, the run's estimate is meaningless: exit 3
+    assert code == 3 and "no velocity measurement was applied" in err, err
     warnings = [line for line in err.splitlines() if "different clocks" in line]
     assert len(warnings) == 1 and warnings[0].startswith("omnifuse live: warning: ")
     assert "stamps are 25200 s" in warnings[0]

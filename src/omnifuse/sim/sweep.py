@@ -131,6 +131,11 @@ def _stderr_report(done: int, total: int, result: dict[str, Any]) -> None:
           flush=True)
 
 
+def _run_one(spec: RunSpec) -> dict[str, Any]:
+    """:func:`run_one`, looked up when the worker runs it (a job function must pickle by its module name)."""
+    return run_one(spec)
+
+
 def run_sweep(runs: list[RunSpec], out_dir: str | Path, *, workers: int | None = None,
               scheduler: str | None = None, report: Report | None = _stderr_report) -> dict[str, Any]:
     """Run every spec (local processes, or the Dask cluster at ``scheduler``); write and return the manifest."""
@@ -147,7 +152,7 @@ def run_sweep(runs: list[RunSpec], out_dir: str | Path, *, workers: int | None =
             report(len(results), len(runs), result)
 
     start = time.perf_counter()
-    executor = run_jobs(run_one, runs, collect, _failed, workers=workers, scheduler=scheduler,
+    executor = run_jobs(_run_one, runs, collect, _failed, workers=workers, scheduler=scheduler,
                         in_process=workers == 1 or len(runs) <= 1)
     order = {spec.name: i for i, spec in enumerate(runs)}
     results.sort(key=lambda r: order[r["name"]])
