@@ -13,7 +13,7 @@ role                      type                                 default topic
 ``ROLE_JOINT_STATES``     :class:`JointState`                  ``/joint_states``
 ``ROLE_IMU``              :class:`Imu`                         ``/imu``
 ``ROLE_WHEEL_ODOM``       :class:`Odometry` (twist used)       ``/wheel/odom``
-``ROLE_GROUND_TRUTH``     :class:`Odometry`                    ``/ground_truth/odom``
+``ROLE_GROUND_TRUTH``     :class:`Odometry` or :class:`NavSatFix` ``/ground_truth/odom`` (``--truth /fix``)
 ``ROLE_ESTIMATE``         :class:`Odometry` (both covariances) ``/omnifuse/odom``
 ``ROLE_TF`` / static      :class:`TransformStamped` lists      ``/tf``, ``/tf_static``
 ========================  ===================================  =============================
@@ -106,4 +106,36 @@ class TFMessage:
         return self.transforms[0].stamp_ns if self.transforms else 0
 
 
-Message = JointState | Imu | Odometry | TFMessage
+@dataclass(slots=True)
+class NavSatStatus:
+    """sensor_msgs/msg/NavSatStatus: ``status`` (-1 no fix, 0 fix, 1 SBAS, 2 GBAS) and the ``service`` bit mask."""
+
+    status: int = 0
+    service: int = 1
+
+
+STATUS_NO_FIX = -1
+"""NavSatStatus.status of a receiver without a fix."""
+# sensor_msgs/NavSatFix position_covariance_type values.
+COVARIANCE_TYPE_UNKNOWN = 0
+COVARIANCE_TYPE_APPROXIMATED = 1
+COVARIANCE_TYPE_DIAGONAL_KNOWN = 2
+COVARIANCE_TYPE_KNOWN = 3
+
+
+@dataclass(slots=True)
+class NavSatFix:
+    """sensor_msgs/msg/NavSatFix: WGS-84 latitude, longitude [deg], altitude [m]; ``position_covariance`` [m^2]
+    in the ENU tangent plane at the fix (row-major 3x3), with its ``position_covariance_type``."""
+
+    stamp_ns: int
+    frame_id: str
+    status: NavSatStatus
+    latitude: float
+    longitude: float
+    altitude: float
+    position_covariance: tuple[float, ...]
+    position_covariance_type: int
+
+
+Message = JointState | Imu | Odometry | TFMessage | NavSatFix

@@ -112,7 +112,7 @@ def test_evaluate_prints_the_same_metrics_and_plots(replayed, tmp_path):
     assert result["metrics"]["ate_rmse_m"] == pytest.approx(summary["metrics"]["ate_rmse_m"])
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
     aligned = ok("evaluate", str(out), "--align")
-    assert aligned["metrics"]["aligned"] == 1.0
+    assert aligned["metrics"]["alignment"] == "se2"
     assert aligned["metrics"]["ate_rmse_m"] <= summary["metrics"]["ate_rmse_m"] + 1e-9
 
 

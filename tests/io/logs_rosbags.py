@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
 
-from omnifuse.messages import Imu, JointState, Message, Odometry, TFMessage
+from omnifuse.messages import Imu, JointState, Message, NavSatFix, NavSatStatus, Odometry, TFMessage
 
 TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
 T = TYPESTORE.types
@@ -56,6 +56,13 @@ def to_rosbags(msg: Message):
                                       transform=T[g + "Transform"](translation=_vec(tf.translation),
                                                                    rotation=_quat(tf.rotation)))
             for tf in msg.transforms])
+    if isinstance(msg, NavSatFix):
+        return T["sensor_msgs/msg/NavSatFix"](
+            header=_header(msg.stamp_ns, msg.frame_id),
+            status=T["sensor_msgs/msg/NavSatStatus"](status=msg.status.status, service=msg.status.service),
+            latitude=msg.latitude, longitude=msg.longitude, altitude=msg.altitude,
+            position_covariance=np.array(msg.position_covariance),
+            position_covariance_type=msg.position_covariance_type)
     raise TypeError(type(msg))
 
 
@@ -92,4 +99,9 @@ def from_rosbags(obj) -> Message:
         return TFMessage(tuple(TransformStamped(stamp(tf.header), tf.header.frame_id, tf.child_frame_id,
                                                 v3(tf.transform.translation), q4(tf.transform.rotation))
                                for tf in obj.transforms))
+    if kind == "sensor_msgs/msg/NavSatFix":
+        return NavSatFix(stamp(obj.header), obj.header.frame_id, NavSatStatus(int(obj.status.status),
+                                                                              int(obj.status.service)),
+                         obj.latitude, obj.longitude, obj.altitude, tup(obj.position_covariance),
+                         int(obj.position_covariance_type))
     raise TypeError(kind)

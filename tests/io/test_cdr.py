@@ -14,6 +14,8 @@ from omnifuse.messages import (
     ZERO9,
     Imu,
     JointState,
+    NavSatFix,
+    NavSatStatus,
     Odometry,
     TFMessage,
     TransformStamped,
@@ -33,7 +35,16 @@ CASES = [
     TFMessage((TransformStamped(7, "odom", "base_link", (1.0, 2.0, 0.0), (0.0, 0.0, 0.0, 1.0)),
                TransformStamped(8, "base_link", "imu_link_x", (0.1, 0.0, 0.2), (0.0, 0.7, 0.0, 0.7)))),
     TFMessage(()),
+    NavSatFix(1_700_000_000_5, "gps", NavSatStatus(0, 1), 49.0069, 8.4037, 115.25,
+              (2.25, 0.0, 0.0, 0.0, 2.25, 0.0, 0.0, 0.0, 9.0), 2),
+    NavSatFix(3, "gps_link", NavSatStatus(-1, 15), float("nan"), -122.5, -3.0, (0.0,) * 9, 0),
+    NavSatFix(4, "", NavSatStatus(2, 0), -33.9, 151.2, 0.0, tuple(float(i) for i in range(9)), 3),
 ]
+
+
+def _same(a, b) -> bool:
+    """Equal field for field, NaN equal to NaN (a fix without a position has NaN latitude)."""
+    return repr(a) == repr(b)
 
 
 @pytest.mark.parametrize("msg", CASES, ids=lambda m: type(m).__name__)
@@ -41,8 +52,8 @@ def test_encode_gives_rosbags_bytes_and_decodes_back(msg):
     ros_type = TYPE_OF_CLASS[type(msg)]
     expected = bytes(TYPESTORE.serialize_cdr(to_rosbags(msg), ros_type))
     assert cdr.encode(msg) == expected
-    assert cdr.decode(ros_type, expected) == msg
-    assert from_rosbags(TYPESTORE.deserialize_cdr(cdr.encode(msg), ros_type)) == msg
+    assert _same(cdr.decode(ros_type, expected), msg)
+    assert _same(from_rosbags(TYPESTORE.deserialize_cdr(cdr.encode(msg), ros_type)), msg)
 
 
 names = st.lists(st.text(max_size=9), max_size=5).map(tuple)

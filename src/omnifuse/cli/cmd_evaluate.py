@@ -13,18 +13,28 @@ from omnifuse.cli.output import add_json_flag, emit
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "evaluate", help="metrics of an estimate against ground truth (ATE, drift, yaw, final error)",
-        description="Compare the estimate (/omnifuse/odom) with the ground truth (/ground_truth/odom) in one MCAP "
-        "file, e.g. the output of 'omnifuse replay -o': ATE RMSE (no alignment by default: both start at the "
-        "origin of odom), relative drift per metre travelled (evo's point_distance_error_ratio), yaw error, "
-        "final error as a share of the path length.",
+        description="Compare the estimate (/omnifuse/odom) with a reference in one MCAP file, e.g. the output of "
+        "'omnifuse replay -o': the ground truth (/ground_truth/odom, nav_msgs/Odometry) or a GPS track (--truth "
+        "/fix, sensor_msgs/NavSatFix, in the WGS-84 tangent plane at its first valid fix). ATE RMSE, final error "
+        "as a share of the path length, yaw error (not for a position-only reference), and evo's "
+        "point_distance_error_ratio for 1 m (mean, all pairs).",
     )
     parser.add_argument("input", metavar="EST.mcap", help="a log holding the estimate and the ground truth")
-    parser.add_argument("--truth", metavar="TOPIC", default="/ground_truth/odom", help="ground-truth topic")
+    parser.add_argument("--truth", metavar="TOPIC", default="/ground_truth/odom",
+                        help="reference topic: nav_msgs/Odometry or sensor_msgs/NavSatFix (default: %(default)s)")
     parser.add_argument("--estimate-topic", metavar="TOPIC", default="/omnifuse/odom", help="estimate topic")
-    parser.add_argument("--align", action="store_true", help="SE(2)-align the estimate to the truth first (Umeyama)")
+    add_align_option(parser)
     parser.add_argument("--plot", metavar="OUT.png", help="write a PNG: paths overlaid, position and yaw error")
     add_json_flag(parser)
     parser.set_defaults(run=run_evaluate)
+
+
+def add_align_option(parser: argparse.ArgumentParser) -> None:
+    """--align none|start|se2 (shared with replay); a bare --align means se2."""
+    parser.add_argument("--align", nargs="?", const="se2", choices=("none", "start", "se2"), default=None,
+                        help="align the estimate to the reference first: none, start (put its start on the "
+                        "reference's and rotate about it), se2 (rotation + translation, Umeyama); a bare --align "
+                        "is se2. Default: none for an Odometry truth, start for a GPS track")
 
 
 def metrics_text(metrics: dict[str, Any]) -> str:
@@ -34,11 +44,18 @@ def metrics_text(metrics: dict[str, Any]) -> str:
         value = metrics.get(key)
         return "n/a" if value is None else f"{value:{fmt}} {unit}".rstrip()
 
+    yaw = ("no yaw reference" if metrics.get("yaw_rmse_deg") is None
+           else f"yaw RMSE {num('yaw_rmse_deg', '.2f', 'deg')}")
+    alignment = metrics.get("alignment", "none")
+    notes = [] if alignment == "none" else [{"start": "rotated about the start", "se2": "SE(2)-aligned"}.get(
+        alignment, str(alignment))]
+    if metrics.get("reference_sigma_m") is not None:
+        notes.append(f"reference sigma {metrics['reference_sigma_m']:.3f} m")
     return (f"ATE RMSE {num('ate_rmse_m', '.3f', 'm')} (max {num('ate_max_m', '.3f', 'm')}), "
             f"final error {num('final_error_m', '.3f', 'm')} = {num('final_error_percent', '.2f', '%')} of "
-            f"{num('path_length_m', '.2f', 'm')} path, yaw RMSE {num('yaw_rmse_deg', '.2f', 'deg')}, "
-            f"drift {num('drift_percent_per_m', '.2f', '% per m')}"
-            + (" (SE(2)-aligned)" if metrics.get("aligned") else ""))
+            f"{num('path_length_m', '.2f', 'm')} path, {yaw}, "
+            f"distance error {num('drift_percent_per_m', '.2f', '% at 1 m')}"
+            + (f" ({', '.join(notes)})" if notes else ""))
 
 
 def run_evaluate(args: argparse.Namespace) -> int:
@@ -46,28 +63,46 @@ def run_evaluate(args: argparse.Namespace) -> int:
     from omnifuse.io.mcap_reader import read_log
     from omnifuse.io.sinks import PoseRecorder
     from omnifuse.messages import ROLE_ESTIMATE, ROLE_GROUND_TRUTH
-    from omnifuse.metrics import trajectory_metrics
+    from omnifuse.truth import TruthRecorder, evaluate_against
 
     topics = Topics(ground_truth=args.truth, estimate=args.estimate_topic)
     log = read_log(args.input, topics, roles=(ROLE_ESTIMATE, ROLE_GROUND_TRUTH))
     log.require(ROLE_ESTIMATE, ROLE_GROUND_TRUTH)
-    recorders = {ROLE_ESTIMATE: PoseRecorder(), ROLE_GROUND_TRUTH: PoseRecorder()}
+    estimates = PoseRecorder()
+    truth = TruthRecorder()
     for role, msg in log.messages():
-        recorders[role].add_odometry(msg)
+        if role == ROLE_ESTIMATE:
+            estimates.add_odometry(msg)  # type: ignore[arg-type]
+        else:
+            truth.add(msg)  # type: ignore[arg-type]
     warning = log.loss.warning(log.path)
     if warning:
         print(f"omnifuse: warning: {warning}", file=sys.stderr)
-    estimate = recorders[ROLE_ESTIMATE].trajectory()
-    truth = recorders[ROLE_GROUND_TRUTH].trajectory()
-    metrics = trajectory_metrics(estimate, truth, align=args.align)
+    estimate = estimates.trajectory()
+    reference = truth.reference()
+    metrics = evaluate_against(estimate, reference, args.align)
     result: dict[str, Any] = {"input": str(args.input), "estimate_topic": args.estimate_topic,
-                              "truth_topic": args.truth, "metrics": metrics, "loss": log.loss.to_dict()}
-    text = [f"{args.input}: {len(estimate)} estimates vs {len(truth)} truth poses", metrics_text(metrics)]
+                              "truth_topic": args.truth, "metrics": metrics, "reference": reference.to_dict(),
+                              "loss": log.loss.to_dict()}
+    text = [f"{args.input}: {len(estimate)} estimates vs {len(reference.trajectory)} {reference_words(reference)}",
+            metrics_text(metrics)]
     if args.plot:
         from omnifuse.plots import plot_evaluation
 
-        plot_evaluation(estimate, truth, metrics, args.plot, title=Path(args.input).name, align=args.align)
+        plot_evaluation(estimate, reference.trajectory, metrics, args.plot, title=Path(args.input).name,
+                        align=metrics["alignment"], truth_label=f"reference {args.truth}")
         result["plot"] = args.plot
         text.append(f"wrote {args.plot}")
     emit(result, args.json, "\n".join(text))
     return 0
+
+
+def reference_words(reference: Any) -> str:
+    """``truth poses`` / ``GPS fixes (3 skipped: no_fix 3)``: what the reference is, for a person."""
+    if reference.kind == "navsatfix":
+        skipped = {k: v for k, v in reference.skipped.items() if k != "covariance_unknown"}
+        words = "GPS fixes"
+        if skipped:
+            words += f" ({sum(skipped.values())} skipped: " + ", ".join(f"{k} {v}" for k, v in skipped.items()) + ")"
+        return words
+    return "truth positions (no orientation)" if reference.position_only else "truth poses"

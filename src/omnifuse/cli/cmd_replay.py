@@ -10,6 +10,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from omnifuse.cli.cmd_evaluate import add_align_option
 from omnifuse.cli.output import add_json_flag, emit
 
 
@@ -30,6 +31,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--with-input", action="store_true",
                         help="copy the input channels into the output too (one file shows both in Foxglove)")
     parser.add_argument("--smooth", action="store_true", help="offline RTS smoothing of the whole trajectory")
+    parser.add_argument("--truth", metavar="TOPIC", help="reference for the metrics: nav_msgs/Odometry or "
+                        "sensor_msgs/NavSatFix (GPS) topic (the same as --topic ground_truth=TOPIC)")
+    add_align_option(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
     add_json_flag(parser)
     parser.set_defaults(run=run_replay)
@@ -86,10 +90,30 @@ def open_log_for_estimation(args: argparse.Namespace):
 
     config = load_config(args.config)
     config = replace(config, topics=apply_topic_overrides(config.topics, args.topic))
+    if getattr(args, "truth", None):
+        config = replace(config, topics=apply_topic_overrides(config.topics, [f"ground_truth={args.truth}"]))
     log = read_log(args.input, config.topics)
+    gps = gps_reference_topic(log) if hasattr(args, "truth") and not args.truth else None
+    if gps is not None:  # no Odometry truth but one GPS track: evaluate against it, and say so
+        log.close()
+        print(f"omnifuse: no {config.topics.ground_truth} in the log; using the GPS fixes on {gps} as the reference",
+              file=sys.stderr)
+        config = replace(config, topics=replace(config.topics, ground_truth=gps))
+        log = read_log(args.input, config.topics)
     vehicle = log.vehicle(args.vehicle)
     log.require(ROLE_WHEEL_ODOM if vehicle.is_twist_source else ROLE_JOINT_STATES)
     return config, log, vehicle
+
+
+def gps_reference_topic(log: Any) -> str | None:
+    """The one NavSatFix topic of a log that has no ground truth (None when it has truth, or 0 or 2+ GPS)."""
+    from omnifuse.io.ros2_types import NAV_SAT_FIX
+    from omnifuse.messages import ROLE_GROUND_TRUTH
+
+    if ROLE_GROUND_TRUTH in log.roles_present:
+        return None
+    fixes = [c.topic for c in log.channels() if c.type == NAV_SAT_FIX and c.role is None]
+    return fixes[0] if len(fixes) == 1 else None
 
 
 def rerun_sink(vehicle: Any, rrd_path: str | None, connect_url: str | None) -> Any:
@@ -203,7 +227,7 @@ def replay_report(args: argparse.Namespace, vehicle: Any, log: Any, summary: dic
     """The --json object and the text of a replay."""
     from omnifuse.cli.cmd_evaluate import metrics_text
     from omnifuse.errors import OmnifuseError
-    from omnifuse.metrics import trajectory_metrics
+    from omnifuse.truth import evaluate_against
 
     span = ((summary["last_stamp_ns"] or 0) - (summary["first_stamp_ns"] or 0)) * 1e-9
     result: dict[str, Any] = {
@@ -221,13 +245,15 @@ def replay_report(args: argparse.Namespace, vehicle: Any, log: Any, summary: dic
     pose = summary["final_pose"]
     text.append(f"final pose: x = {pose['x']:.3f} m, y = {pose['y']:.3f} m, yaw = {math.degrees(pose['yaw']):.2f} deg")
     if trajectory is not None and len(trajectory.truth) >= 2:
-        truth = trajectory.truth.trajectory()
         best = smoothed if smoothed is not None else trajectory
+        align = getattr(args, "align", None)
         try:
-            result["metrics"] = trajectory_metrics(best.estimate.trajectory(), truth)
+            reference = trajectory.truth.reference()
+            result["metrics"] = evaluate_against(best.estimate.trajectory(), reference, align)
+            result["reference"] = reference.to_dict()
             text.append(("smoothed: " if smoothed is not None else "") + metrics_text(result["metrics"]))
             if smoothed is not None:
-                result["metrics_filtered"] = trajectory_metrics(trajectory.estimate.trajectory(), truth)
+                result["metrics_filtered"] = evaluate_against(trajectory.estimate.trajectory(), reference, align)
                 text.append("filtered: " + metrics_text(result["metrics_filtered"]))
         except OmnifuseError as exc:  # the replay itself worked: say why there are no metrics
             print(f"omnifuse: warning: no metrics: {exc}", file=sys.stderr)

@@ -1,7 +1,9 @@
-"""ROS 2 CDR (XCDR1, as ``ros2 bag`` writes it) for the four message types, to and from :mod:`omnifuse.messages`.
+"""ROS 2 CDR (XCDR1, as ``ros2 bag`` writes it) for the types of :mod:`omnifuse.io.ros2_types`, to and from
+:mod:`omnifuse.messages`.
 
-Hand-written with precompiled ``struct`` formats for the fixed layouts: these four types are all omnifuse reads
-on its hot path, and a direct decoder is several times faster than a generic one (see tools/bench_replay.py).
+Hand-written with precompiled ``struct`` formats for the fixed layouts: four of these types are all omnifuse reads
+on its hot path (NavSatFix only as a reference), and a direct decoder is several times faster than a generic one
+(see tools/bench_replay.py).
 The bytes are identical to rosbags' and rclcpp's serialisation (tests/io/test_cdr.py checks against rosbags
 and mcap-ros2-support).
 
@@ -17,8 +19,17 @@ import struct
 from collections.abc import Callable
 
 from omnifuse.errors import OmnifuseError
-from omnifuse.io.ros2_types import IMU, JOINT_STATE, ODOMETRY, TF_MESSAGE
-from omnifuse.messages import Imu, JointState, Message, Odometry, TFMessage, TransformStamped
+from omnifuse.io.ros2_types import IMU, JOINT_STATE, NAV_SAT_FIX, ODOMETRY, TF_MESSAGE
+from omnifuse.messages import (
+    Imu,
+    JointState,
+    Message,
+    NavSatFix,
+    NavSatStatus,
+    Odometry,
+    TFMessage,
+    TransformStamped,
+)
 
 _HEADER_LE = b"\x00\x01\x00\x00"
 _NS = 1_000_000_000
@@ -109,8 +120,20 @@ def encode_tf_message(msg: TFMessage) -> bytes:
     return bytes(out)
 
 
+def encode_nav_sat_fix(msg: NavSatFix) -> bytes:
+    out = bytearray(_HEADER_LE)
+    _put_header(out, msg.stamp_ns, msg.frame_id)
+    out += struct.pack("<b", msg.status.status)
+    _pad(out, 2)
+    out += struct.pack("<H", msg.status.service)
+    _put_doubles(out, (msg.latitude, msg.longitude, msg.altitude, *msg.position_covariance), "<12d")
+    out += struct.pack("<B", msg.position_covariance_type)
+    return bytes(out)
+
+
 _ENCODERS: dict[type, Callable] = {
     Imu: encode_imu, JointState: encode_joint_state, Odometry: encode_odometry, TFMessage: encode_tf_message,
+    NavSatFix: encode_nav_sat_fix,
 }
 
 
@@ -132,6 +155,9 @@ class _Formats:
         self.imu = struct.Struct(order + "37d")
         self.odom = struct.Struct(order + "85d")
         self.tf = struct.Struct(order + "7d")
+        self.i8 = struct.Struct(order + "b")
+        self.u16 = struct.Struct(order + "H")
+        self.nav_fix = struct.Struct(order + "12dB")
         self.order = order
         self.doubles: dict[int, struct.Struct] = {}
 
@@ -258,8 +284,19 @@ def decode_tf_message(data: bytes | memoryview) -> TFMessage:
     return TFMessage(tuple(transforms))
 
 
+def decode_nav_sat_fix(data: bytes | memoryview) -> NavSatFix:
+    f = _formats(data)
+    stamp_ns, frame_id, pos = _header_at(f, data, 4)
+    (status,) = f.i8.unpack_from(data, pos)
+    pos = _align(pos + 1, 2)
+    (service,) = f.u16.unpack_from(data, pos)
+    v = f.nav_fix.unpack_from(data, _align(pos + 2, 8))
+    return NavSatFix(stamp_ns, frame_id, NavSatStatus(status, service), v[0], v[1], v[2], v[3:12], v[12])
+
+
 DECODERS: dict[str, Callable[[bytes | memoryview], Message]] = {
     IMU: decode_imu, JOINT_STATE: decode_joint_state, ODOMETRY: decode_odometry, TF_MESSAGE: decode_tf_message,
+    NAV_SAT_FIX: decode_nav_sat_fix,
 }
 """Decoder per ROS 2 type name (``sensor_msgs/msg/Imu`` spelling)."""
 

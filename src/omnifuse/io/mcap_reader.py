@@ -29,7 +29,15 @@ from omnifuse.errors import OmnifuseError
 from omnifuse.io.cdr import DECODERS, CdrError
 from omnifuse.io.mcap_scan import Damage, LogIndex, McapWalker
 from omnifuse.io.mcap_writer import VEHICLE_ATTACHMENT
-from omnifuse.io.ros2_types import IMU, JOINT_STATE, MESSAGE_ENCODING, ODOMETRY, TF_MESSAGE, normalise_type_name
+from omnifuse.io.ros2_types import (
+    IMU,
+    JOINT_STATE,
+    MESSAGE_ENCODING,
+    NAV_SAT_FIX,
+    ODOMETRY,
+    TF_MESSAGE,
+    normalise_type_name,
+)
 from omnifuse.messages import (
     INPUT_ROLES,
     ROLE_ESTIMATE,
@@ -47,7 +55,15 @@ TYPE_OF_ROLE: dict[str, str] = {
     ROLE_JOINT_STATES: JOINT_STATE, ROLE_IMU: IMU, ROLE_WHEEL_ODOM: ODOMETRY, ROLE_GROUND_TRUTH: ODOMETRY,
     ROLE_ESTIMATE: ODOMETRY, ROLE_TF: TF_MESSAGE, ROLE_TF_STATIC: TF_MESSAGE,
 }
-"""The ROS 2 type a role's topic must carry."""
+"""The ROS 2 type a role's topic must carry (its usual one, named in errors)."""
+
+OTHER_TYPES_OF_ROLE: dict[str, tuple[str, ...]] = {ROLE_GROUND_TRUTH: (NAV_SAT_FIX,)}
+"""Further types a role accepts: a position-only reference (GPS) as the ground truth."""
+
+
+def accepts(role: str, ros_type: str) -> bool:
+    """Whether a channel of ``ros_type`` can play ``role``."""
+    return ros_type == TYPE_OF_ROLE[role] or ros_type in OTHER_TYPES_OF_ROLE.get(role, ())
 
 
 @dataclass
@@ -142,6 +158,7 @@ class LogReader:
             for _ in self._walker.messages(lambda _channel: False):
                 pass
             self.loss = LossReport.from_index(self.index, sum(self.index.message_counts.values()))
+        self._type_of_channel: dict[int, str] = {}
         self._role_of_channel = self._map_roles()
 
     # ------------------------------------------------------------------------------------------------ channels
@@ -153,12 +170,14 @@ class LogReader:
             if role is None:
                 continue
             ros_type = normalise_type_name(self.index.schema_name(channel.id))
-            if ros_type != TYPE_OF_ROLE[role] or channel.message_encoding != MESSAGE_ENCODING:
+            if not accepts(role, ros_type) or channel.message_encoding != MESSAGE_ENCODING:
+                expected = " or ".join((TYPE_OF_ROLE[role], *OTHER_TYPES_OF_ROLE.get(role, ())))
                 raise OmnifuseError(
                     f"{self.path}: topic {channel.topic} ({role}) carries {ros_type or 'no schema'} "
-                    f"({channel.message_encoding}); omnifuse expects {TYPE_OF_ROLE[role]} (cdr). "
+                    f"({channel.message_encoding}); omnifuse expects {expected} (cdr). "
                     f"Remap with --topic {role}=/other/topic")
             out[channel.id] = role
+            self._type_of_channel[channel.id] = ros_type
         return out
 
     def channels(self) -> list[ChannelInfo]:
@@ -231,7 +250,7 @@ class LogReader:
         Memory stays bounded (one chunk or two at a time). Afterwards :attr:`loss` says what was lost.
         """
         role_of = self._role_of_channel
-        decoders = {cid: DECODERS[TYPE_OF_ROLE[role]] for cid, role in role_of.items()}
+        decoders = {cid: DECODERS[self._type_of_channel[cid]] for cid in role_of}
         undecodable = 0
         read = 0
         for _log_time, channel_id, data in self._walker.messages(lambda c: c.id in role_of):

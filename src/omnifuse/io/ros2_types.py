@@ -1,4 +1,4 @@
-"""The four ROS 2 message types omnifuse reads and writes, and their ``ros2msg`` schema text.
+"""The ROS 2 message types omnifuse reads and writes, and their ``ros2msg`` schema text.
 
 The schema text is what ``ros2 bag`` writes into an MCAP schema record (the message definition followed by
 its dependencies, separated by ``====`` lines); rosbags generates it without a ROS install. Any MCAP reader
@@ -9,17 +9,19 @@ from __future__ import annotations
 
 from functools import cache
 
-from omnifuse.messages import Imu, JointState, Message, Odometry, TFMessage
+from omnifuse.messages import Imu, JointState, Message, NavSatFix, Odometry, TFMessage
 
 IMU = "sensor_msgs/msg/Imu"
 JOINT_STATE = "sensor_msgs/msg/JointState"
 ODOMETRY = "nav_msgs/msg/Odometry"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+NAV_SAT_FIX = "sensor_msgs/msg/NavSatFix"
 
 SCHEMA_ENCODING = "ros2msg"
 MESSAGE_ENCODING = "cdr"
 
-TYPE_OF_CLASS: dict[type, str] = {Imu: IMU, JointState: JOINT_STATE, Odometry: ODOMETRY, TFMessage: TF_MESSAGE}
+TYPE_OF_CLASS: dict[type, str] = {Imu: IMU, JointState: JOINT_STATE, Odometry: ODOMETRY, TFMessage: TF_MESSAGE,
+                                  NavSatFix: NAV_SAT_FIX}
 """The ROS 2 type each :mod:`omnifuse.messages` dataclass is written as."""
 
 SUPPORTED_TYPES = tuple(TYPE_OF_CLASS.values())
@@ -30,7 +32,8 @@ def ros_type_of(msg: Message) -> str:
     try:
         return TYPE_OF_CLASS[type(msg)]
     except KeyError:
-        raise TypeError(f"omnifuse writes JointState, Imu, Odometry or TFMessage, not {type(msg).__name__}") from None
+        raise TypeError(f"omnifuse writes JointState, Imu, Odometry, TFMessage or NavSatFix, "
+                        f"not {type(msg).__name__}") from None
 
 
 def normalise_type_name(name: str) -> str:

@@ -7,8 +7,9 @@ from array import array
 from omnifuse.estimator import Estimate
 from omnifuse.geometry import yaw_from_quat
 from omnifuse.io.mcap_writer import LogWriter
-from omnifuse.messages import ROLE_GROUND_TRUTH, Message, Odometry, TFMessage, TransformStamped
+from omnifuse.messages import ROLE_GROUND_TRUTH, Message, NavSatFix, Odometry, TFMessage, TransformStamped
 from omnifuse.metrics import Trajectory
+from omnifuse.truth import TruthRecorder
 
 
 def odometry_to_tf(odom: Odometry) -> TFMessage:
@@ -83,15 +84,15 @@ class PoseRecorder:
 
 
 class TrajectorySink:
-    """Keeps the estimated trajectory and the ground truth (where the log has it) for metrics and plots."""
+    """Keeps the estimated trajectory and the reference (where the log has one: Odometry or NavSatFix)."""
 
     def __init__(self) -> None:
         self.estimate = PoseRecorder()
-        self.truth = PoseRecorder()
+        self.truth = TruthRecorder()
 
     def on_input(self, role: str, msg: Message) -> None:
-        if role == ROLE_GROUND_TRUTH and isinstance(msg, Odometry):
-            self.truth.add_odometry(msg)
+        if role == ROLE_GROUND_TRUTH and isinstance(msg, (Odometry, NavSatFix)):
+            self.truth.add(msg)
 
     def on_estimate(self, estimate: Estimate) -> None:
         self.estimate.add(estimate.stamp_ns, estimate.x, estimate.y, estimate.yaw)
