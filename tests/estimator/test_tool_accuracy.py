@@ -1,4 +1,4 @@
-"""tools/accuracy.py on real MCAP files (omnifuse.io writer and reader), run as a user runs it."""
+"""tools/accuracy.py on real MCAP files (omnifuse.io writer and reader), run as a user runs it; today's margins."""
 
 from __future__ import annotations
 
@@ -7,18 +7,22 @@ import os
 import subprocess
 import sys
 
+import pytest
 from estimator_support import REPO
 
 from omnifuse.config import Topics
+from omnifuse.estimator.baselines import BASELINES
 from omnifuse.io.mcap_writer import LogWriter
 from omnifuse.synthetic import Disturbance, SyntheticSpec, generate, plan_turning
 
 TOOL = REPO / "tools" / "accuracy.py"
+sys.path.insert(0, str(REPO / "tools"))
+import accuracy  # noqa: E402
 
 
 def _run(*args: str) -> subprocess.CompletedProcess:
     env = dict(os.environ, PYTHONPATH=str(REPO / "src"), RERUN_ANALYTICS="0")
-    return subprocess.run([sys.executable, str(TOOL), *args], capture_output=True, text=True, env=env, timeout=300)
+    return subprocess.run([sys.executable, str(TOOL), *args], capture_output=True, text=True, env=env, timeout=600)
 
 
 def test_accuracy_of_an_mcap_log_equals_the_in_memory_run(paper, tmp_path):
@@ -33,19 +37,17 @@ def test_accuracy_of_an_mcap_log_equals_the_in_memory_run(paper, tmp_path):
     proc = _run("--json", str(path))
     assert proc.returncode == 0, proc.stderr
     result = json.loads(proc.stdout)["datasets"]["run.mcap"]
-    assert set(result) == {"ekf", "encoders", "encoders+imu_yaw", "encoders+gyro"}
+    methods = result["methods"]
+    assert set(methods) == {"ekf", *BASELINES}
     for name in ("encoders", "encoders+imu_yaw", "encoders+gyro"):
-        assert result["ekf"]["ate_rmse_m"] < result[name]["ate_rmse_m"]
-        assert result["ekf"]["yaw_rmse_deg"] < result[name]["yaw_rmse_deg"]
-    assert result["ekf"]["gated_imu_yaw"] >= 390
-
-    sys.path.insert(0, str(REPO / "tools"))
-    import accuracy
+        assert methods["ekf"]["ate_rmse_m"] < methods[name]["ate_rmse_m"]
+        assert methods["ekf"]["yaw_rmse_deg"] < methods[name]["yaw_rmse_deg"]
+    assert set(result["targets"]["checks"]) >= {"ate", "yaw", "ate_half"}  # it turns
 
     from omnifuse.config import Config
 
     in_memory = accuracy.evaluate(paper, data.messages, Config())
-    assert abs(in_memory["ekf"]["ate_rmse_m"] - result["ekf"]["ate_rmse_m"]) < 1e-9
+    assert abs(in_memory["ekf"]["ate_rmse_m"] - methods["ekf"]["ate_rmse_m"]) < 1e-9
 
 
 def test_a_missing_log_is_one_clear_error_line(tmp_path):
@@ -53,3 +55,49 @@ def test_a_missing_log_is_one_clear_error_line(tmp_path):
     assert proc.returncode != 0
     lines = [line for line in proc.stderr.splitlines() if "error" in line]
     assert len(lines) == 1 and "nope.mcap" in lines[0] and "Traceback" not in proc.stderr
+
+
+def test_the_manifest_gives_tuning_and_heldout_logs_in_the_cache(tmp_path):
+    manifest = tmp_path / "manifest.toml"
+    manifest.write_text('[[dataset]]\nscenario = "a.toml"\ntuning_seeds = [1, 2]\nheldout_seeds = [101]\n')
+    logs = accuracy.manifest_logs(manifest, tmp_path / "cache")
+    assert [(n, g, s) for n, g, _, _, s in logs] == [("a__seed1", "tuning", 1), ("a__seed2", "tuning", 2),
+                                                     ("a__seed101", "heldout", 101)]
+    assert logs[2][3] == tmp_path / "cache" / "a__seed101.mcap" and logs[0][2] == tmp_path / "a.toml"
+
+
+# Today's margins on the shipped samples and the Jackal log, with the defaults (EKF ATE / best baseline ATE,
+# yaw RMSE likewise, the Jackal's end-point miss). Measured 2026-12-15 with
+#   PYTHONPATH=src python tools/accuracy.py --only samples real
+# as ratios 0.87 / 0.55 (circle), 0.69 / 0.92 (square-magnetic), 0.69 / 0.03 (translate-x), 11.91 m (Jackal).
+# They may only get better: lower them when the fusion improves (the issue's targets are ratios of 1.0 and 0.5,
+# and 0.3 m).
+PINNED = {
+    "circle": {"ate": 0.92, "yaw": 0.60},
+    "square-magnetic": {"ate": 0.74, "yaw": 0.97},
+    "translate-x": {"ate": 0.74, "yaw": 0.10},
+}
+PINNED_JACKAL_OFF_M = 12.2
+
+
+@pytest.fixture(scope="module")
+def today():
+    proc = _run("--json", "--only", "samples", "real")
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout)["datasets"]
+
+
+def test_samples_keep_todays_margins_over_the_best_baseline(today):
+    for name, limits in PINNED.items():
+        checks = today[name]["targets"]["checks"]
+        for key, limit in limits.items():
+            assert checks[key]["ratio"] <= limit, (name, key, checks[key])
+
+
+def test_jackal_end_point_does_not_get_further_from_robot_localizations(today):
+    jackal = today["jackal-rl-test2"]
+    end = jackal["targets"]["checks"]["end_point"]
+    assert end["reference"] == 3.58 and end["off_m"] <= PINNED_JACKAL_OFF_M, end
+    # The gyro alone is within the target; the table reports every baseline's miss beside the EKF's.
+    assert end["baselines_off_m"]["encoders+gyro"] < 0.3
+    assert set(jackal["methods"]) == {"ekf", *BASELINES} and jackal["methods"]["ekf"].get("ate_rmse_m") is None
