@@ -434,6 +434,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("logs", nargs="*", help="MCAP logs with ground truth (instead of the dataset groups)")
     parser.add_argument("--only", nargs="+", choices=GROUPS, help="dataset groups to run (default: all)")
     parser.add_argument("--datasets", nargs="+", choices=sorted(SYNTHETIC), help="synthetic datasets to run")
+    parser.add_argument("--match", metavar="TEXT", help="only the datasets whose name contains TEXT")
     parser.add_argument("--cache", default=str(CACHE), help="where generated scenario logs go (default: "
                         ".cache/accuracy)")
     parser.add_argument("--manifest", default=str(MANIFEST), help="the accuracy scenarios (default: "
@@ -445,27 +446,37 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     table: dict[str, dict[str, Any]] = {}
     kept: dict[str, tuple[Trajectory | None, dict[str, Trajectory]]] = {}
+    failed: dict[str, str] = {}
     try:
         config = load_config(args.config)
-        selected = datasets(args, config)
-        for k, ds in enumerate(selected, 1):
-            print(f"accuracy: [{k}/{len(selected)}] {ds.group}: {ds.name} ...", file=sys.stderr, flush=True)
-            vehicle, messages = ds.load()
-            results = evaluate(vehicle, messages, config, kept, ds.name)
-            disturbed = ds.disturbed if ds.disturbed is not None else bool(ds.notes.get("disturbed"))
-            table[ds.name] = {"group": ds.group, "disturbed": disturbed, "methods": results,
-                              "targets": targets(results, disturbed, ds.end_distance_m),
-                              **{k: v for k, v in ds.notes.items() if k != "disturbed"}}
+        selected = [d for d in datasets(args, config) if not args.match or args.match in d.name]
     except OmnifuseError as exc:
         print(f"accuracy: error: {exc}", file=sys.stderr)
         return 2
+    for k, ds in enumerate(selected, 1):
+        print(f"accuracy: [{k}/{len(selected)}] {ds.group}: {ds.name} ...", file=sys.stderr, flush=True)
+        try:  # one dataset that cannot be read or generated does not lose the others
+            vehicle, messages = ds.load()
+            results = evaluate(vehicle, messages, config, kept, ds.name)
+        except OmnifuseError as exc:
+            print(f"accuracy: error: {exc}", file=sys.stderr)
+            failed[ds.name] = str(exc)
+            continue
+        disturbed = ds.disturbed if ds.disturbed is not None else bool(ds.notes.get("disturbed"))
+        table[ds.name] = {"group": ds.group, "disturbed": disturbed, "methods": results,
+                          "targets": targets(results, disturbed, ds.end_distance_m),
+                          **{k: v for k, v in ds.notes.items() if k != "disturbed"}}
     if args.plot:
         plot(kept, args.plot)
         print(f"accuracy: wrote {args.plot}", file=sys.stderr)
     if args.json:
-        print(json.dumps({"config": config.source, "datasets": table}, default=float))
-        return 0
-    print_table(table)
+        print(json.dumps({"config": config.source, "datasets": table, "failed": failed}, default=float))
+    elif table:
+        print_table(table)
+    if failed:
+        print(f"accuracy: {len(failed)} of {len(selected)} dataset(s) could not be evaluated: "
+              f"{', '.join(failed)}", file=sys.stderr)
+        return 2
     return 0
 
 
