@@ -85,3 +85,27 @@ def test_a_topic_that_is_neither_odometry_nor_a_fix_is_a_clear_error(replayed_gp
     _, est = replayed_gps
     line = fails("evaluate", str(est), "--truth", "/imu")
     assert "sensor_msgs/msg/Imu" in line and "NavSatFix" in line
+
+
+def test_an_odometry_truth_without_orientation_gives_no_yaw_metric(tmp_path):
+    from dataclasses import replace
+
+    from omnifuse.config import Topics
+    from omnifuse.io.mcap_reader import read_log
+    from omnifuse.io.mcap_writer import LogWriter
+    from omnifuse.messages import ROLE_GROUND_TRUTH
+
+    topics = Topics()
+    log = read_log(SAMPLE, topics)
+    vehicle = log.vehicle()
+    blind = tmp_path / "blind.mcap"
+    with LogWriter(blind, vehicle=vehicle) as writer:
+        for role, msg in log.messages():
+            if role == ROLE_GROUND_TRUTH:  # a position-only truth (a total station, say): orientation not given
+                cov = list(msg.pose_covariance)
+                cov[21] = -1.0
+                msg = replace(msg, orientation=(0.0, 0.0, 0.0, 1.0), pose_covariance=tuple(cov))
+            writer.write(getattr(topics, role), msg)
+    metrics = ok("replay", str(blind), "--quiet")["metrics"]
+    assert metrics["yaw_rmse_deg"] is None and metrics["alignment"] == "none"
+    assert 0.005 < metrics["ate_rmse_m"] < 0.06

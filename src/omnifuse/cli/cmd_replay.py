@@ -19,8 +19,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "replay", help="estimate the trajectory of a recorded MCAP log",
         description="Read a log's /joint_states (or /wheel/odom) and /imu, run the estimator, and print the final "
         "pose; with -o write /omnifuse/odom (both covariances) and /tf (odom -> base_link) to a new MCAP that "
-        "ROS 2 and Foxglove open. Where the log holds /ground_truth/odom, prints the accuracy metrics. A damaged "
-        "log is read as far as it goes, with a warning that counts what was lost.",
+        "ROS 2 and Foxglove open. Where the log holds /ground_truth/odom (or --truth TOPIC, or one GPS "
+        "NavSatFix topic), prints the accuracy metrics. A damaged log is read as far as it goes, with a warning "
+        "that counts what was lost.",
     )
     parser.add_argument("input", metavar="IN.mcap", help="the recorded log")
     parser.add_argument("-o", "--output", metavar="OUT.mcap", help="write the estimate to this MCAP file")
