@@ -12,8 +12,8 @@
   "not given" marker, or an all-zero quaternion) it is position-only: yaw unknown (NaN), no yaw metrics.
 - ``sensor_msgs/NavSatFix``: east and north in the WGS-84 tangent plane at the first valid fix
   (:mod:`omnifuse.geodesy`); position-only. Fixes with status -1 (no fix), non-finite or out-of-range
-  coordinates are skipped and counted by reason. The reference's own noise is the median over fixes of the
-  horizontal RMS error their covariance claims, ``sqrt(var_east + var_north)`` (fixes with covariance type
+  coordinates, or exactly 0/0 (a driver's placeholder before its first fix) are skipped and counted by
+  reason. The reference's own noise is the median over fixes of the horizontal RMS error their covariance claims, ``sqrt(var_east + var_north)`` (fixes with covariance type
   UNKNOWN do not count there). An ENU frame's x is east, not the robot's start heading, so a GPS reference is
   compared after rotating the estimate about its start (alignment ``start``) unless asked otherwise.
 - The path length (for ``final_error_percent``) of a GPS reference with a known sigma is summed over points at
@@ -59,6 +59,8 @@ def fix_problem(msg: NavSatFix) -> str | None:
         return "not_finite"
     if not (-90.0 <= msg.latitude <= 90.0 and -180.0 <= msg.longitude <= 180.0):
         return "out_of_range"
+    if msg.latitude == 0.0 and msg.longitude == 0.0:  # what some drivers publish before their first fix
+        return "zero"
     return None
 
 

@@ -39,9 +39,10 @@ def test_fixes_become_east_north_from_the_first_valid_one():
     rec.add(NavSatFix(3, "gps", NavSatStatus(0, 1), math.nan, 8.5, 0.0, (0.0,) * 9, 0))
     rec.add(NavSatFix(4, "gps", NavSatStatus(0, 1), 95.0, 8.5, 0.0, (0.0,) * 9, 0))
     rec.add(fix(5, 10.0, 30.0, cov_type=0))
+    rec.add(NavSatFix(6, "gps", NavSatStatus(0, 1), 0.0, 0.0, 0.0, (1.0,) * 9, 2))
     ref = rec.reference()
     assert ref.position_only and ref.kind == "navsatfix" and len(ref.trajectory) == 3
-    assert ref.skipped == {"no_fix": 1, "not_finite": 1, "out_of_range": 1, "covariance_unknown": 1}
+    assert ref.skipped == {"no_fix": 1, "not_finite": 1, "out_of_range": 1, "zero": 1, "covariance_unknown": 1}
     assert ref.trajectory.x == pytest.approx([0.0, 3.0, 0.0], abs=1e-4)  # another tangent plane
     assert ref.trajectory.y == pytest.approx([0.0, 4.0, 10.0], abs=1e-4)
     # sqrt(var_e + var_n) of the fixes whose covariance is known: 0.71 and 1.41 m, median 1.06.
