@@ -13,8 +13,9 @@
 - ``sensor_msgs/NavSatFix``: east and north in the WGS-84 tangent plane at the first valid fix
   (:mod:`omnifuse.geodesy`); position-only. Fixes with status -1 (no fix), non-finite or out-of-range
   coordinates, or exactly 0/0 (a driver's placeholder before its first fix) are skipped and counted by
-  reason. The reference's own noise is the median over fixes of the horizontal RMS error their covariance claims, ``sqrt(var_east + var_north)`` (fixes with covariance type
-  UNKNOWN do not count there). An ENU frame's x is east, not the robot's start heading, so a GPS reference is
+  reason. The reference's own noise is the median over fixes of the horizontal RMS error their covariance
+  claims, ``sqrt(var_east + var_north)`` (fixes with covariance type UNKNOWN do not count there). An ENU frame's
+  x is east, not the robot's start heading, so a GPS reference is
   compared after rotating the estimate about its start (alignment ``start``) unless asked otherwise.
 - The path length (for ``final_error_percent``) of a GPS reference with a known sigma is summed over points at
   least :data:`PATH_STEP_SIGMAS` sigmas apart: summed over every fix, its noise would lengthen it (x1.6 for
