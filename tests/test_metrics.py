@@ -10,7 +10,7 @@ import pytest
 
 from omnifuse.metrics import Trajectory, align_start, distance_pairs, drift_percent, trajectory_metrics
 
-SAMPLE = Path(__file__).resolve().parents[2] / "datasets" / "samples" / "circle.mcap"
+SAMPLE = Path(__file__).resolve().parents[1] / "datasets" / "samples" / "circle.mcap"
 
 
 def arc(n: int = 400, noise: float = 0.0, seed: int = 0) -> Trajectory:
