@@ -361,14 +361,24 @@ def plot(kept: dict[str, tuple[Trajectory | None, dict[str, Trajectory]]], path:
     rows = (n + cols - 1) // cols
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.0 * rows), squeeze=False)
     for ax, (name, (truth, methods)) in zip(axes.ravel(), kept.items(), strict=False):
-        frame = truth if truth is not None else methods["ekf"]
         if truth is not None:
             ax.plot(truth.x, truth.y, color="black", lw=2.5, alpha=0.35, label="truth")
         for method, traj in methods.items():
             color, style, width = STYLES.get(method, ("tab:cyan", "-", 1.0))
             ax.plot(traj.x, traj.y, color=color, ls=style, lw=width, label=method)
-        span = max(np.ptp(frame.x), np.ptp(frame.y), 0.5) * 0.8
-        cx, cy = (frame.x.max() + frame.x.min()) / 2, (frame.y.max() + frame.y.min()) / 2
+        if truth is None:  # no path to frame: every method's, and the reference's end distance as a circle
+            xs = np.concatenate([t.x for t in methods.values()])
+            ys = np.concatenate([t.y for t in methods.values()])
+            real = REAL.get(name)
+            if real is not None:
+                ring = np.linspace(0.0, 2 * np.pi, 200)
+                ax.plot(real.end_distance_m * np.cos(ring), real.end_distance_m * np.sin(ring), color="black",
+                        lw=1.0, ls=":", label=f"reference end: {real.end_distance_m} m from the start")
+            margin = 0.55
+        else:
+            xs, ys, margin = truth.x, truth.y, 0.8
+        span = max(np.ptp(xs), np.ptp(ys), 0.5) * margin
+        cx, cy = (xs.max() + xs.min()) / 2, (ys.max() + ys.min()) / 2
         ax.set_xlim(cx - span, cx + span)
         ax.set_ylim(cy - span, cy + span)
         ax.set_aspect("equal")
