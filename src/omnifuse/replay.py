@@ -56,7 +56,7 @@ class ReplayResult:
 def replay_messages(messages: Iterable[tuple[str, Message]], vehicle: Vehicle, config: Config | None = None, *,
                     sinks: Sequence[Sink] = (), smoothed_sinks: Sequence[Sink] = (), smooth: bool = False,
                     progress: Progress | None = None, metrics: bool = True, source: str = "<messages>",
-                    warn: Callable[[str], None] | None = None) -> ReplayResult:
+                    warn: Callable[[str], None] | None = None, align: str | None = None) -> ReplayResult:
     """Run the estimator over decoded ``(role, message)`` pairs; the core of every replay.
 
     Every estimate goes to ``sinks``; with ``smooth`` the RTS-smoothed trajectory then goes to
@@ -101,14 +101,15 @@ def replay_messages(messages: Iterable[tuple[str, Message]], vehicle: Vehicle, c
     out = ReplayResult(estimates=summary["estimates"], final_pose=summary["final_pose"], metrics=None,
                        summary=result, warnings=warnings, trajectory=trajectory, smoothed=smoothed)
     if trajectory is not None and len(trajectory.truth) >= 2:
-        _add_metrics(out, trajectory, smoothed, warning)
+        _add_metrics(out, trajectory, smoothed, warning, align)
     return out
 
 
 def replay_log(path: str | Path, vehicle: Vehicle | str | Path | None = None, config: Config | str | Path | None = None,
                sinks: Sequence[SinkOrFactory] = (), topics: Iterable[str] | None = None, smooth: bool = False,
                progress: Progress | None = None, *, output: str | Path | None = None, with_input: bool = False,
-               command: str = "replay", warn: Callable[[str], None] | None = None) -> ReplayResult:
+               command: str = "replay", warn: Callable[[str], None] | None = None, truth: str | None = None,
+               align: str | None = None) -> ReplayResult:
     """Replay the MCAP log at ``path``: evo's ``main_ape.ape()`` for omnifuse.
 
     ``vehicle``: a :class:`Vehicle` or a description file (default: the log's ``vehicle.toml`` attachment);
@@ -118,7 +119,9 @@ def replay_log(path: str | Path, vehicle: Vehicle | str | Path | None = None, co
     on ``/omnifuse/odom_filtered``) and the ground truth (``with_input``: every input too) to this MCAP file.
     ``progress`` is called as ``progress(messages, stamp_ns)``; if it has a ``start(first_ns, last_ns)``
     method, that is called first with the log's time span. Warnings (a damaged log, no metrics) go to
-    ``warn`` as they arise and into ``ReplayResult.warnings``.
+    ``warn`` as they arise and into ``ReplayResult.warnings``. ``truth``: the reference topic (Odometry or
+    NavSatFix; default: the config's ground truth, else the log's one GPS topic); ``align``: none, start or se2
+    (default: none for an Odometry truth, start for GPS; omnifuse.truth).
     """
     from omnifuse.io.mcap_reader import read_log
     from omnifuse.io.topics import apply_topic_overrides
@@ -129,6 +132,8 @@ def replay_log(path: str | Path, vehicle: Vehicle | str | Path | None = None, co
         config = load_config(config)
     if topics:
         config = replace(config, topics=apply_topic_overrides(config.topics, topics))
+    if truth:
+        config = replace(config, topics=apply_topic_overrides(config.topics, [f"ground_truth={truth}"]))
     warnings: list[str] = []
 
     def warning(text: str) -> None:
@@ -137,6 +142,12 @@ def replay_log(path: str | Path, vehicle: Vehicle | str | Path | None = None, co
             warn(text)
 
     log = read_log(path, config.topics)
+    gps = gps_reference_topic(log) if not truth else None
+    if gps is not None:  # no Odometry truth but one GPS track: evaluate against it, and say so
+        log.close()
+        warning(f"no {config.topics.ground_truth} in the log; using the GPS fixes on {gps} as the reference")
+        config = replace(config, topics=replace(config.topics, ground_truth=gps))
+        log = read_log(path, config.topics)
     writer = None
     try:
         if isinstance(vehicle, Vehicle):
@@ -158,7 +169,8 @@ def replay_log(path: str | Path, vehicle: Vehicle | str | Path | None = None, co
         try:
             result = replay_messages(log.messages(), vehicle, config, sinks=[*extra, *filtered_sinks],
                                      smoothed_sinks=smoothed_sinks, smooth=smooth, progress=progress,
-                                     metrics=ROLE_GROUND_TRUTH in log.roles_present, source=str(path), warn=warning)
+                                     metrics=ROLE_GROUND_TRUTH in log.roles_present, source=str(path), warn=warning,
+                                     align=align)
         finally:
             if writer is not None:
                 writer.close()
@@ -222,19 +234,32 @@ def _output_sinks(output: str | Path | None, log: Any, config: Config, vehicle: 
     return [filtered], smoothed, writer
 
 
-def _add_metrics(out: ReplayResult, trajectory: Any, smoothed: Any, warning: Callable[[str], None]) -> None:
-    from omnifuse.metrics import trajectory_metrics
+def _add_metrics(out: ReplayResult, trajectory: Any, smoothed: Any, warning: Callable[[str], None],
+                 align: str | None) -> None:
+    """Metrics against the reference (ground truth or GPS; omnifuse.truth), of the smoothed trajectory if any."""
+    from omnifuse.truth import evaluate_against
 
-    truth = trajectory.truth.trajectory()
     best = smoothed if smoothed is not None else trajectory
     try:
-        out.metrics = trajectory_metrics(best.estimate.trajectory(), truth)
+        reference = trajectory.truth.reference()
+        out.metrics = evaluate_against(best.estimate.trajectory(), reference, align)
+        out.summary["reference"] = reference.to_dict()
         out.summary["metrics"] = out.metrics
         if smoothed is not None:
-            out.metrics_filtered = trajectory_metrics(trajectory.estimate.trajectory(), truth)
+            out.metrics_filtered = evaluate_against(trajectory.estimate.trajectory(), reference, align)
             out.summary["metrics_filtered"] = out.metrics_filtered
     except OmnifuseError as exc:  # the replay itself worked: say why there are no metrics
         warning(f"no metrics: {exc}")
+
+
+def gps_reference_topic(log: Any) -> str | None:
+    """The one NavSatFix topic of a log that has no ground truth (None when it has truth, or 0 or 2+ GPS)."""
+    from omnifuse.io.ros2_types import NAV_SAT_FIX
+
+    if ROLE_GROUND_TRUTH in log.roles_present:
+        return None
+    fixes = [c.topic for c in log.channels() if c.type == NAV_SAT_FIX and c.role is None]
+    return fixes[0] if len(fixes) == 1 else None
 
 
 def print_warning(text: str) -> None:

@@ -13,6 +13,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from omnifuse.cli.cmd_evaluate import add_align_option
+from omnifuse.cli.cmd_evaluate import add_align_option
 from omnifuse.cli.output import add_json_flag, emit
 
 
@@ -21,8 +23,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "replay", help="estimate the trajectory of a recorded MCAP log",
         description="Read a log's /joint_states (or /wheel/odom) and /imu, run the estimator, and print the final "
         "pose; with -o write /omnifuse/odom (both covariances) and /tf (odom -> base_link) to a new MCAP that "
-        "ROS 2 and Foxglove open. Where the log holds /ground_truth/odom, prints the accuracy metrics. A damaged "
-        "log is read as far as it goes, with a warning that counts what was lost. Given several logs and "
+        "ROS 2 and Foxglove open. Where the log holds /ground_truth/odom (or --truth TOPIC, or one GPS NavSatFix "
+        "topic), prints the accuracy metrics. A damaged log is read as far as it goes, with a warning that counts "
+        "what was lost. Given several logs and "
         "--out-dir, replays each into DIR/<stem>-est.mcap in parallel and prints one table of per-log metrics.",
     )
     parser.add_argument("input", metavar="IN.mcap", nargs="+", help="the recorded log (several with --out-dir)")
@@ -35,6 +38,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="copy the input channels into the output too (one file shows both in Foxglove)")
     parser.add_argument("--smooth", action="store_true", help="offline RTS smoothing of the whole trajectory")
     parser.add_argument("--force", action="store_true", help="overwrite existing -o / --rrd files")
+    parser.add_argument("--truth", metavar="TOPIC", help="reference for the metrics: nav_msgs/Odometry or "
+                        "sensor_msgs/NavSatFix (GPS) topic (the same as --topic ground_truth=TOPIC)")
+    add_align_option(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
     many = parser.add_argument_group("many logs at once")
     many.add_argument("--out-dir", metavar="DIR", help="replay every log into DIR/<stem>-est.mcap; summary.json "
@@ -142,7 +148,7 @@ def _replay(args: argparse.Namespace, paths: dict[str, Any]) -> tuple[int, Any]:
     try:
         result = replay_log(args.input, vehicle=args.vehicle, config=args.config, sinks=sinks, topics=args.topic,
                             smooth=args.smooth, progress=progress, output=paths["output"],
-                            with_input=args.with_input, warn=print_warning)
+                            with_input=args.with_input, warn=print_warning, truth=args.truth, align=args.align)
     finally:
         progress.done()
     check_rerun_file(rerun, args.rrd)
