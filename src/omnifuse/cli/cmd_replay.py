@@ -14,7 +14,6 @@ from pathlib import Path
 from typing import Any
 
 from omnifuse.cli.cmd_evaluate import add_align_option
-from omnifuse.cli.cmd_evaluate import add_align_option
 from omnifuse.cli.output import add_json_flag, emit
 
 
