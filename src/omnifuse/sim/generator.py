@@ -108,9 +108,8 @@ def simulate_blocks(scenario: Scenario, progress: Progress | None = None,
     errors = draw_imu_errors(s.imu, np.arange(0, n, every["imu"]) * tick, scenario.seed)
     speeds = np.zeros(len(vehicle.tracks))
     theta = np.zeros(len(vehicle.tracks))
-    ids, tracks, dirs = cv.roller_geoms, cv.roller_track, cv.link_velocity_in_geom
-    surfacevel = model.geom_surfacevel
-    patches = patch_updater(scenario, origin, r_slope) if scenario.patches else None
+    ids = cv.roller_geoms
+    patches = patch_updater(scenario, origin, r_slope, cv.isotropic_friction) if scenario.patches else None
     patch_every = max(1, round(PATCH_UPDATE_S / tick))
     odom_frame = scenario.control.command_frame == "odom"
     heading = ImuHeading(scenario, errors, q_slope) if scenario.control.heading_hold or odom_frame else None
@@ -143,10 +142,10 @@ def simulate_blocks(scenario: Scenario, progress: Progress | None = None,
             error = target - speeds
             if np.abs(error).max() > _SPEED_EPS:   # converged drives keep their surface velocities untouched
                 speeds = speeds + alpha * error
-                surfacevel[ids, :3] = speeds[tracks, None] * dirs
+                cv.set_track_speeds(data, speeds)
             elif error.any():
                 speeds = target.copy()
-                surfacevel[ids, :3] = speeds[tracks, None] * dirs
+                cv.set_track_speeds(data, speeds)
             track_speed[i] = speeds
             if patches is not None and k % patch_every == 0:
                 patches(data.geom_xpos[ids], model.pair_friction, cv.pair_ids)
@@ -155,6 +154,7 @@ def simulate_blocks(scenario: Scenario, progress: Progress | None = None,
                 min_contacts = ncon
             if k + 1 < n:
                 mujoco.mj_step(model, data, nstep=tick_steps)
+                cv.after_step(data)
             if progress is not None and k % report_every == 0:
                 progress(times[i], scenario.duration_s)
         wall = time.perf_counter() - t0

@@ -38,6 +38,15 @@ class PhysicalParams:
     motor_time_constant_s: float = 0.02      # first-order lag of each track drive behind its command
     imu_position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)   # IMU site in base_link
     settle_s: float = 1.0                    # unrecorded settling on the ground before t = 0
+    # the roller model: "fixed" (rollers fixed to the body, anisotropic friction, surface-velocity tracks) or
+    # "hinged" (omnifuse.sim.hinged_model: moving carriers, free rollers on hinges with bearing drag)
+    roller_model: str = "fixed"
+    roller_shape: str = "sphere"             # hinged: "sphere" (one contact point) or "capsule" (two: scrubs)
+    roller_mass_kg: float = 0.05             # hinged: each roller
+    roller_bearing_drag: float = 0.02        # hinged: Coulomb torque of each roller's bearing [N m]
+    roller_bearing_damping: float = 0.0      # hinged: viscous torque of each roller's bearing [N m s/rad]
+    com_offset_m: tuple[float, float] = (0.0, 0.0)   # the vehicle's centre of mass moved by (x, y) in base_link
+    load_imbalance: float = 0.0              # weight moved from the inner tracks onto the outer ones (-0.9..0.9)
 
     @property
     def total_mass_kg(self) -> float:
@@ -45,10 +54,14 @@ class PhysicalParams:
         return self.body_mass_kg + 4 * self.track_mass_kg
 
 
-_TUPLE_LENGTHS = {"solref": 2, "solimp": 3, "imu_position_m": 3}
+_TUPLE_LENGTHS = {"solref": 2, "solimp": 3, "imu_position_m": 3, "com_offset_m": 2}
+_CHOICES = {"cone": ("pyramidal", "elliptic"), "roller_model": ("fixed", "hinged"),
+            "roller_shape": ("sphere", "capsule")}
+_SIGNED = {"com_offset_m", "imu_position_m", "load_imbalance"}
+HINGED_ONLY = ("roller_shape", "roller_mass_kg", "roller_bearing_drag", "roller_bearing_damping")
 _POSITIVE = {
     "body_mass_kg", "body_length_m", "body_width_m", "body_height_m", "track_width_m", "roller_radius_m",
-    "roller_length_m", "contact_patch_length_m", "friction", "timestep_s", "impratio",
+    "roller_length_m", "contact_patch_length_m", "friction", "timestep_s", "impratio", "roller_mass_kg",
 }
 
 
@@ -71,8 +84,9 @@ def params_from_dict(raw: dict[str, Any], where: str, base: PhysicalParams | Non
                 raise OmnifuseError(f"{where}: key '{key}' must be a list of {n} numbers, got {value!r}")
             values[key] = tuple(_number(v, where, key) for v in value)
         elif isinstance(default, str):
-            if value not in ("pyramidal", "elliptic"):
-                raise OmnifuseError(f"{where}: key '{key}' must be \"pyramidal\" or \"elliptic\", got {value!r}")
+            if value not in _CHOICES[key]:
+                allowed = " or ".join(f'"{c}"' for c in _CHOICES[key])
+                raise OmnifuseError(f"{where}: key '{key}' must be {allowed}, got {value!r}")
             values[key] = value
         elif isinstance(default, int):
             if isinstance(value, bool) or not isinstance(value, int) or value < 2:
@@ -82,10 +96,23 @@ def params_from_dict(raw: dict[str, Any], where: str, base: PhysicalParams | Non
             number = _number(value, where, key)
             if key in _POSITIVE and number <= 0:
                 raise OmnifuseError(f"{where}: key '{key}' must be positive, got {number}")
-            if number < 0:
+            if number < 0 and key not in _SIGNED:
                 raise OmnifuseError(f"{where}: key '{key}' must not be negative, got {number}")
             values[key] = number
-    return replace(base, **values)
+    if values.get("roller_shape") == "capsule" and "cone" not in values:
+        # two contact points per roller on a pyramidal cone share the load unevenly between the tracks at rest
+        # (20/29/32/19 % instead of 25 % each); the elliptic cone shares it evenly
+        values["cone"] = "elliptic"
+    result = replace(base, **values)
+    if not -0.9 <= result.load_imbalance <= 0.9:
+        raise OmnifuseError(f"{where}: key 'load_imbalance' must be between -0.9 and 0.9 (a fraction of the weight "
+                            f"moved from the inner tracks onto the outer ones), got {result.load_imbalance:g}")
+    if result.roller_model != "hinged":
+        misplaced = [k for k in HINGED_ONLY if k in raw]
+        if misplaced:
+            raise OmnifuseError(f"{where}: key(s) {', '.join(misplaced)} need roller_model = \"hinged\" "
+                                f"(the \"{result.roller_model}\" model has no roller bodies)")
+    return result
 
 
 def _number(value: Any, where: str, key: str) -> float:
@@ -94,6 +121,22 @@ def _number(value: Any, where: str, key: str) -> float:
     return float(value)
 
 
+OPTIONAL_KEYS = ("roller_model", "roller_shape", "roller_mass_kg", "roller_bearing_drag", "roller_bearing_damping",
+                 "com_offset_m", "load_imbalance")
+
+
 def params_to_dict(params: PhysicalParams) -> dict[str, Any]:
-    """The parameters as plain TOML-able values (for log metadata)."""
-    return {f.name: (list(v) if isinstance(v := getattr(params, f.name), tuple) else v) for f in fields(params)}
+    """The parameters as plain TOML-able values (for log metadata).
+
+    The keys of the hinged model and the load options appear only when they are used (a hinged model, or a
+    value other than the default), so the metadata of a fixed-model log is what it was before they existed.
+    """
+    default = PhysicalParams()
+    hinged = params.roller_model == "hinged"
+    out = {}
+    for f in fields(params):
+        value = getattr(params, f.name)
+        if f.name in OPTIONAL_KEYS and not hinged and value == getattr(default, f.name):
+            continue
+        out[f.name] = list(value) if isinstance(value, tuple) else value
+    return out

@@ -43,8 +43,13 @@ def to_gravity_frame(pos: np.ndarray | None, quat: np.ndarray, q_slope: np.ndarr
 
 
 def patch_updater(scenario: Scenario, origin: tuple[float, float, float, float],
-                   r_slope: np.ndarray | None) -> Callable[..., None]:
-    """Set each roller's floor-pair friction from the patch it stands on (patches in odom = the start pose)."""
+                   r_slope: np.ndarray | None, isotropic: bool = False) -> Callable[..., None]:
+    """Set each roller's floor-pair friction from the patch it stands on (patches in odom = the start pose).
+
+    The fixed-roller model's friction acts along the roller axis only (the first tangent); ``isotropic``
+    (hinged rollers) sets both tangents.
+    """
+    columns = slice(0, 2) if isotropic else slice(0, 1)
     base = scenario.physics.friction
     x0, y0, _, yaw0 = origin
     c, s = math.cos(yaw0), math.sin(yaw0)
@@ -58,6 +63,7 @@ def patch_updater(scenario: Scenario, origin: tuple[float, float, float, float],
         ox, oy = c * dx + s * dy, -s * dx + c * dy
         inside = ((ox[:, None] >= bounds[:, 0]) & (ox[:, None] <= bounds[:, 1])
                   & (oy[:, None] >= bounds[:, 2]) & (oy[:, None] <= bounds[:, 3]))
-        pair_friction[pair_ids, 0] = np.where(inside.any(axis=1), mus[np.argmax(inside, axis=1)], base)
+        mu = np.where(inside.any(axis=1), mus[np.argmax(inside, axis=1)], base)
+        pair_friction[pair_ids, columns] = mu[:, None]
 
     return update
