@@ -167,6 +167,9 @@ def record_messages(record: SimRecord, topics: Any = None) -> list[tuple[str, Me
     return MessageStream(record.scenario, topics).messages(record, final=True)
 
 
+_MODEL_NAMES = {"fixed": "continuous-track", "hinged": "hinged-roller"}
+
+
 def scenario_metadata(scenario: Scenario) -> dict[str, dict[str, str]]:
     """MCAP metadata records: the scenario (its TOML text and effective seed) and the physical parameters."""
     physics = {k: str(v) for k, v in params_to_dict(scenario.physics).items()}
@@ -176,7 +179,8 @@ def scenario_metadata(scenario: Scenario) -> dict[str, dict[str, str]]:
                      "vehicle": scenario.vehicle_path, "toml": scenario.text,
                      "start_time_ns": str(START_TIME_NS)},
         "physics": physics,
-        "omnifuse": {"generator": "omnifuse.sim (MuJoCo continuous-track model)", "version": __version__},
+        "omnifuse": {"generator": f"omnifuse.sim (MuJoCo {_MODEL_NAMES[scenario.physics.roller_model]} model)",
+                     "version": __version__},
     }
 
 
