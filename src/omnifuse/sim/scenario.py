@@ -11,6 +11,10 @@ The schema (every table optional except the commands; unknown keys are errors na
     [physics]                              # any PhysicalParams field (omnifuse.sim.params)
     friction = 1.0
     contact_patch_length_m = 0.4
+    roller_model = "fixed"                 # or "hinged": free rollers on hinges (omnifuse.sim.hinged_model)
+    roller_bearing_drag = 0.02             # hinged only: Coulomb bearing torque per roller [N m]
+    com_offset_m = [0.0, 0.0]              # centre of mass moved by (x, y) in base_link [m]
+    load_imbalance = 0.0                   # weight moved from the inner tracks onto the outer ones (-0.9..0.9)
 
     [control]
     ramp_s = 0.5                           # default ramp of each command (smoothstep from the previous twist)
