@@ -153,3 +153,22 @@ def test_capsule_rollers_default_to_the_elliptic_cone_and_metadata_keeps_fixed_l
     assert "roller_model" not in params_to_dict(PhysicalParams())
     assert params_to_dict(PhysicalParams(com_offset_m=(0.1, 0.0)))["com_offset_m"] == [0.1, 0.0]
     assert params_to_dict(capsule)["roller_bearing_drag"] == 0.02
+
+
+def test_friction_patches_set_both_tangents_of_the_hinged_rollers():
+    from omnifuse.sim.terrain import patch_updater
+
+    scenario = make_scenario(_physics() + twist_commands((0.2, (0.1, 0.0, 0.0)))
+                             + "[[terrain.patches]]\nx_m = [-1.0, 0.1]\ny_m = [-1.0, 1.0]\nfriction = 0.2\n")
+    cv = compile_vehicle(scenario.vehicle, scenario.physics)
+    import mujoco
+
+    data = mujoco.MjData(cv.model)
+    mujoco.mj_forward(cv.model, data)
+    update = patch_updater(scenario, (0.0, 0.0, 0.0, 0.0), None, cv.isotropic_friction)
+    update(data.geom_xpos[cv.roller_geoms], cv.model.pair_friction, cv.pair_ids)
+    on_patch = data.geom_xpos[cv.roller_geoms][:, 0] <= 0.1
+    friction = cv.model.pair_friction[cv.pair_ids]
+    np.testing.assert_allclose(friction[on_patch, :2], 0.2)
+    np.testing.assert_allclose(friction[~on_patch, :2], 1.0)
+    assert on_patch.sum() == 16                       # 4 of the 6 rollers of each track stand at x <= 0.1

@@ -1,4 +1,4 @@
-"""Physical parameters of the simulated vehicle (MuJoCo continuous-track model).
+"""Physical parameters of the simulated vehicle (MuJoCo: the continuous-track and the hinged-roller model).
 
 Defaults describe the paper's vehicle (Fieden 2025, Section 2.2): 100 kg in total, of which 86 kg is the body,
 about 0.6 m x 0.6 m, 30 mm free rollers, rubber on concrete (friction about 1). A scenario's ``[physics]`` table
