@@ -1,6 +1,7 @@
 """The two roller models side by side: rotation slip, translation slip and the yaw creep of straight travel.
 
     PYTHONPATH=src python tools/sim_physics_study.py [--speed 0.15] [--omega 0.3] [--markdown]
+    PYTHONPATH=src python tools/sim_physics_study.py --stepping     # bare stepping speed of each model
 
 For each physics variant (the fixed-roller model, the hinged model and its options) it runs short MuJoCo
 scenarios from rest and reports, in steady state (after 1.5 s):
@@ -79,12 +80,45 @@ def study(physics: dict[str, object], speed: float, omega: float) -> dict[str, l
     return {"rotation": rotation, "slip": slip, "creep": creep, "rtf": float(np.median(rtf))}
 
 
+def stepping_rate(physics: dict[str, object], twist: tuple[float, float, float]) -> tuple[float, float]:
+    """(simulated s per wall s, mean Newton iterations) of 2 s of ``mj_step`` in 5 ms ticks, after 1.5 s."""
+    import mujoco
+
+    from omnifuse.kinematics import constraint_matrix
+    from omnifuse.sim.model import compile_vehicle
+    from omnifuse.sim.params import params_from_dict
+    from omnifuse.vehicle import load_vehicle
+
+    vehicle = load_vehicle(VEHICLES / "paper-omnitrack.toml")
+    cv = compile_vehicle(vehicle, params_from_dict(physics, "<study>"))
+    data = mujoco.MjData(cv.model)
+    mujoco.mj_step(cv.model, data, nstep=500)
+    cv.set_track_speeds(data, constraint_matrix(vehicle) @ np.array(twist))
+    mujoco.mj_step(cv.model, data, nstep=1000)
+    iterations = []
+    t0 = time.perf_counter()
+    for _ in range(400):
+        mujoco.mj_step(cv.model, data, nstep=5)
+        cv.after_step(data)
+        iterations.append(int(data.solver_niter[0]))
+    return 2.0 / (time.perf_counter() - t0), float(np.mean(iterations))
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--speed", type=float, default=0.15, help="translation speed [m/s]")
     parser.add_argument("--omega", type=float, default=0.3, help="rotation in place [rad/s]")
     parser.add_argument("--markdown", action="store_true", help="print a markdown table")
+    parser.add_argument("--stepping", action="store_true", help="only the bare stepping speed of each model")
     args = parser.parse_args()
+    if args.stepping:
+        for name, physics in VARIANTS[:3]:
+            cells = []
+            for what, twist in (("translation", (args.speed, 0.0, 0.0)), ("rotation", (0.0, 0.0, args.omega))):
+                rate, iterations = stepping_rate(physics, twist)
+                cells.append(f"{what} {rate:5.1f}x real time ({iterations:.1f} solver iterations)")
+            print(f"{name:28} " + "  ".join(cells), flush=True)
+        return 0
     dirs = " ".join(f"{d:+.0f}" for d in DIRECTIONS_DEG)
     if args.markdown:
         print("| model | rotation 45/135 | rotation 30/150 | translation slip (" + dirs + " deg) "

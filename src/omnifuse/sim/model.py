@@ -144,11 +144,13 @@ def build_mjcf(vehicle: Vehicle, params: PhysicalParams) -> str:
     # the hinged drives are stiff joint dampers: "discrete" solves the contacts in the same damped metric as the
     # update (with Euler the solver would see a free 0.3 kg carrier and the vehicle jumps off the ground)
     integrator = HINGED_INTEGRATOR if hinged else "Euler"
+    # 34 degrees of freedom in chains of three bodies: sparse Jacobians step about 25 % faster than dense ones
+    jacobian = ' jacobian="sparse"' if hinged else ""
     imu_site = f'<site name="{IMU_SITE}" pos="{_fmt(p.imu_position_m)}" quat="{_fmt(imu_quat)}" size="0.01"/>'
     return "\n".join([
         f'<mujoco model="{_xml_escape(vehicle.name)}">',
         f'  <option timestep="{_fmt(p.timestep_s)}" cone="{p.cone}" impratio="{_fmt(p.impratio)}"'
-        f' integrator="{integrator}"/>',
+        f' integrator="{integrator}"{jacobian}/>',
         '  <default><geom contype="0" conaffinity="0"/></default>',
         "  <worldbody>",
         f'    <geom name="{FLOOR}" type="plane" size="0 0 1" rgba="0.7 0.7 0.7 1"/>',
