@@ -8,7 +8,9 @@ on one timeline, ``stamp``, the sensors' measurement time. Data is buffered and 
 Entities (all SI; the 3D view in ``odom``)::
 
     /world/estimate                 Transform3D per estimate (base_link in odom)
-    /world/estimate/body, /tracks   the drawn vehicle (static boxes, omnifuse.viz.shapes)
+    /world/estimate/body, /tracks   the drawn vehicle (static boxes, omnifuse.viz.shapes), each track in the colour
+                                    of its series in the track-speed plot
+    /world/estimate/heading         an arrow along base_link's x (the body is drawn square: it shows which way is ahead)
     /world/truth                    Transform3D per ground-truth message, with /world/truth/body
     /world/covariance               2-sigma ellipse of the position covariance (at most covariance_rate_hz)
     /world/paths/estimate, /truth   the trajectories so far (static line strips, thinned to path_step_m)
@@ -48,11 +50,38 @@ CLOSE_TIMEOUT_S = 30.0  # longest wait for buffered Rerun data to leave at the e
 PATH_RESEND_S = 1.0  # the (static) paths are re-sent at most this often while running, and at the end
 ESTIMATE_COLOR = (40, 140, 255)
 TRUTH_COLOR = (60, 200, 90)
+# one colour per track, used for its box in the 3D view and its series in the track-speed plot
+TRACK_COLORS = ((214, 39, 40), (148, 103, 189), (255, 127, 14), (23, 190, 207), (140, 86, 75), (227, 119, 194),
+                (188, 189, 34), (127, 127, 127))
+ESTIMATE_PATH_LIFT_M = 0.002  # the estimate's path is drawn just above the truth's, thinner, so both stay visible
 
 
-def blueprint(vehicle: Vehicle) -> rrb.Blueprint:
-    """3D view on the left; on the right track speeds, yaw, twist/gyro and the estimator's diagnostics in tabs
-    (innovations, NIS against the gates, slip indicators, everything)."""
+def track_color(index: int) -> tuple[int, int, int]:
+    return TRACK_COLORS[index % len(TRACK_COLORS)]
+
+
+def _lighter(color: tuple[int, int, int]) -> tuple[int, int, int]:
+    r, g, b = color
+    return ((r + 255) // 2, (g + 255) // 2, (b + 255) // 2)
+
+
+def eye_over(points: list[tuple[float, float, float]], margin_m: float = 0.0) -> rrb.EyeControls3D | None:
+    """A camera that frames every point, ``margin_m`` around them, from behind, to the right and above (None without
+    points): the whole trajectory is in view when a recording opens, not wherever the viewer's heuristic puts it."""
+    if not points:
+        return None
+    xyz = np.asarray(points, float)
+    low, high = xyz.min(axis=0), xyz.max(axis=0)
+    centre = (low + high) / 2
+    size = max(float(np.max(high[:2] - low[:2])) + 2 * margin_m, 1.0)
+    position = centre + np.array([-0.45, -1.0, 1.15]) * size
+    return rrb.EyeControls3D(position=position.tolist(), look_target=[float(centre[0]), float(centre[1]), 0.0],
+                             eye_up=[0.0, 0.0, 1.0])
+
+
+def blueprint(vehicle: Vehicle, eye: rrb.EyeControls3D | None = None) -> rrb.Blueprint:
+    """3D view on the left (camera ``eye`` if given); on the right track speeds, yaw, twist/gyro and the estimator's
+    diagnostics in tabs (innovations, NIS against the gates, slip indicators, everything)."""
     diagnostics = rrb.Tabs(
         rrb.TimeSeriesView(origin="/plots/diagnostics/innovation", name="innovations"),
         rrb.TimeSeriesView(origin="/plots/diagnostics/nis", name="NIS (gating)"),
@@ -63,12 +92,13 @@ def blueprint(vehicle: Vehicle) -> rrb.Blueprint:
                         rrb.Tabs(rrb.TimeSeriesView(origin="/plots/twist", name="body twist"),
                                  rrb.TimeSeriesView(origin="/plots/gyro", name="gyro")),
                         diagnostics]
+    shares = [1.0, 1.0, 1.0]
     if vehicle.tracks:
         plots.insert(0, rrb.TimeSeriesView(origin="/plots/track_speed", name="track speeds: measured vs implied"))
-    return rrb.Blueprint(
-        rrb.Horizontal(rrb.Spatial3DView(origin="/world", name="odom"), rrb.Vertical(*plots), column_shares=[3, 2]),
-        collapse_panels=True,
-    )
+        shares.insert(0, 1.0 + 0.1 * len(vehicle.tracks))  # room for its legend: two entries per track
+    view = rrb.Spatial3DView(origin="/world", name=f"odom: {vehicle.name}", eye_controls=eye)
+    return rrb.Blueprint(rrb.Horizontal(view, rrb.Vertical(*plots, row_shares=shares), column_shares=[3, 2]),
+                         collapse_panels=True)
 
 
 class RerunSink:
@@ -84,6 +114,9 @@ class RerunSink:
                  covariance_rate_hz: float = 10.0, path_step_m: float = 0.01, check_viewer: bool = True) -> None:
         if rrd_path is None and connect_url is None:
             raise OmnifuseError("Rerun output needs --rrd PATH or --connect URL")
+        # a recording file gets the blueprint again at the end, with a camera framing the whole run; a viewer the
+        # run streams to keeps the layout its user may have changed meanwhile
+        self._frame_at_close = connect_url is None
         os.environ.setdefault("RERUN_ANALYTICS", "0")
         self.vehicle = vehicle
         self.batch_rows = batch_rows
@@ -123,18 +156,31 @@ class RerunSink:
     # ----------------------------------------------------------------------------------------------------------
     def _log_static(self) -> None:
         body, tracks = vehicle_boxes(self.vehicle)
+        self._vehicle_size_m = float(2 * body.half_sizes[0, :2].max())
         log = self.rec.log
+        # no labels drawn: at any zoom that shows a trajectory, the tracks' names pile up on each other; the colours
+        # tie each track to its series in the track-speed plot, and the names show on hover and in the selection
         log("/world/estimate/body", rr.Boxes3D(centers=body.centers, half_sizes=body.half_sizes,
-                                               labels=list(body.labels), colors=[ESTIMATE_COLOR]), static=True)
+                                               labels=list(body.labels), show_labels=False,
+                                               colors=[ESTIMATE_COLOR]), static=True)
+        length = float(body.half_sizes[0, 0])
+        log("/world/estimate/heading", rr.Arrows3D(origins=[[0.0, 0.0, float(body.centers[0, 2])]],
+                                                   vectors=[[1.6 * length, 0.0, 0.0]], colors=[ESTIMATE_COLOR],
+                                                   radii=[0.012]), static=True)
         if len(tracks.labels):
             log("/world/estimate/tracks", rr.Boxes3D(centers=tracks.centers, half_sizes=tracks.half_sizes,
-                                                     labels=list(tracks.labels), colors=[(70, 70, 70)],
+                                                     labels=list(tracks.labels), show_labels=False,
+                                                     colors=[track_color(i) for i in range(len(tracks.labels))],
                                                      fill_mode="solid"), static=True)
         log("/world/truth/body", rr.Boxes3D(centers=body.centers, half_sizes=body.half_sizes,
                                             colors=[TRUTH_COLOR]), static=True)
-        for name in self.vehicle.track_names:
-            log(f"/plots/track_speed/{name}/measured", rr.SeriesLines(names=f"{name} measured"), static=True)
-            log(f"/plots/track_speed/{name}/implied", rr.SeriesLines(names=f"{name} implied"), static=True)
+        for i, name in enumerate(self.vehicle.track_names):
+            log(f"/plots/track_speed/{name}/measured", rr.SeriesLines(names=f"{name} measured",
+                                                                      colors=[track_color(i)], widths=[2.0]),
+                static=True)
+            log(f"/plots/track_speed/{name}/implied", rr.SeriesLines(names=f"{name} implied",
+                                                                     colors=[_lighter(track_color(i))], widths=[1.0]),
+                static=True)
         log("/plots/yaw/estimate", rr.SeriesLines(names="estimate", colors=[ESTIMATE_COLOR]), static=True)
         log("/plots/yaw/imu", rr.SeriesLines(names="IMU (aligned)", colors=[(230, 120, 30)]), static=True)
 
@@ -238,10 +284,12 @@ class RerunSink:
             strips.clear()
         if self._paths_dirty and (final or time.monotonic() - self._last_path_send >= PATH_RESEND_S):
             self._last_path_send = time.monotonic()
-            for name, color in (("estimate", ESTIMATE_COLOR), ("truth", TRUTH_COLOR)):
+            for name, color, radius, lift in (("estimate", ESTIMATE_COLOR, 0.004, ESTIMATE_PATH_LIFT_M),
+                                              ("truth", TRUTH_COLOR, 0.009, 0.0)):
                 if len(self._paths[name]) > 1:
-                    self.rec.log(f"/world/paths/{name}", rr.LineStrips3D([self._paths[name]], colors=[color],
-                                                                         radii=[0.004]), static=True)
+                    strip = np.asarray(self._paths[name], float) + np.array([0.0, 0.0, lift])
+                    self.rec.log(f"/world/paths/{name}", rr.LineStrips3D([strip], colors=[color], radii=[radius]),
+                                 static=True)
             self._paths_dirty = False
         self._rows = 0
         self._last_flush = time.monotonic()
@@ -250,6 +298,9 @@ class RerunSink:
         """Send the rest and wait (at most ``CLOSE_TIMEOUT_S``) until it left; a viewer that never answered is a
         warning, not an exception, so the sinks closed after this one (recordings) still finish."""
         self.flush(final=True)
+        eye = eye_over(self._paths["truth"] + self._paths["estimate"], margin_m=self._vehicle_size_m)
+        if self._frame_at_close and eye is not None:
+            self.rec.send_blueprint(blueprint(self.vehicle, eye))
         try:
             self.rec.flush(timeout_sec=CLOSE_TIMEOUT_S)
         except RuntimeError as exc:  # rerun-sdk 0.41 raises RuntimeError when a gRPC sink could not connect
