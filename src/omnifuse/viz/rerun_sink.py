@@ -74,7 +74,7 @@ def eye_over(points: list[tuple[float, float, float]], margin_m: float = 0.0) ->
     low, high = xyz.min(axis=0), xyz.max(axis=0)
     centre = (low + high) / 2
     size = max(float(np.max(high[:2] - low[:2])) + 2 * margin_m, 1.0)
-    position = centre + np.array([-0.45, -1.0, 1.15]) * size
+    position = centre + np.array([-0.4, -0.9, 1.0]) * size
     return rrb.EyeControls3D(position=position.tolist(), look_target=[float(centre[0]), float(centre[1]), 0.0],
                              eye_up=[0.0, 0.0, 1.0])
 
@@ -298,7 +298,7 @@ class RerunSink:
         """Send the rest and wait (at most ``CLOSE_TIMEOUT_S``) until it left; a viewer that never answered is a
         warning, not an exception, so the sinks closed after this one (recordings) still finish."""
         self.flush(final=True)
-        eye = eye_over(self._paths["truth"] + self._paths["estimate"], margin_m=self._vehicle_size_m)
+        eye = eye_over(self._paths["truth"] + self._paths["estimate"], margin_m=self._vehicle_size_m / 2)
         if self._frame_at_close and eye is not None:
             self.rec.send_blueprint(blueprint(self.vehicle, eye))
         try:

@@ -156,9 +156,10 @@ class DevToolsPipe:
 
 
 @contextmanager
-def chromium_page(chromium: str, width: int, height: int, workdir: Path) -> Iterator[tuple[DevToolsPipe, str]]:
-    """A headless Chromium with a fresh profile and one page of ``width`` x ``height`` CSS pixels at scale 1;
-    yields the DevTools pipe and the page's session id."""
+def chromium_page(chromium: str, url: str, width: int, height: int,
+                  workdir: Path) -> Iterator[tuple[DevToolsPipe, str]]:
+    """A headless Chromium with a fresh profile and a page opened at ``url``, ``width`` x ``height`` CSS pixels at
+    scale 1; yields the DevTools pipe and the page's session id."""
     profile = workdir / "chromium-profile"
     to_read, to_browser = os.pipe()  # Chromium reads commands on fd 3
     from_browser, to_write = os.pipe()  # and writes replies on fd 4
@@ -176,11 +177,11 @@ def chromium_page(chromium: str, width: int, height: int, workdir: Path) -> Iter
     os.close(to_write)
     try:
         pipe = DevToolsPipe(to_browser, from_browser)
-        targets = pipe.call("Target.getTargets", timeout_s=START_TIMEOUT_S)["targetInfos"]
-        page = next((t for t in targets if t.get("type") == "page"), None)
-        if page is None:
-            raise OmnifuseError("Chromium opened no page")
-        session = pipe.call("Target.attachToTarget", {"targetId": page["targetId"], "flatten": True})["sessionId"]
+        # a page created at the URL, rather than about:blank navigated there: a navigation to another site swaps
+        # the renderer process, which can leave the session detached
+        target = pipe.call("Target.createTarget", {"url": url},
+                           timeout_s=START_TIMEOUT_S)["targetId"]
+        session = pipe.call("Target.attachToTarget", {"targetId": target, "flatten": True})["sessionId"]
         pipe.call("Emulation.setDeviceMetricsOverride",
                   {"width": width, "height": height, "deviceScaleFactor": 1, "mobile": False}, session)
         yield pipe, session
@@ -222,14 +223,18 @@ def screenshot_recording(rrd: str | Path, *, width: int = 1600, height: int = 10
     start = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="omnifuse-web-view-") as tmp:
         workdir = Path(tmp)
-        with served_recording(rrd, workdir) as url, chromium_page(browser, width, height, workdir) as (pipe, page):
-            pipe.call("Page.navigate", {"url": url}, page)
+        with served_recording(rrd, workdir) as url, \
+                chromium_page(browser, url, width, height, workdir) as (pipe, page):
             same_since: float | None = None
             last_digest = ""
             repeats = captures = 0
             while True:
                 time.sleep(0.5)
-                png = base64.b64decode(pipe.call("Page.captureScreenshot", {"format": "png"}, page)["data"])
+                try:
+                    png = base64.b64decode(pipe.call("Page.captureScreenshot", {"format": "png"}, page)["data"])
+                except OmnifuseError as exc:
+                    log = (workdir / "chromium.log").read_text(errors="replace").strip().splitlines()
+                    raise OmnifuseError(f"{exc} (Chromium's last log line: {log[-1] if log else 'none'})") from None
                 captures += 1
                 rgb = _decode(png)
                 now = time.monotonic()
