@@ -1,7 +1,7 @@
 """Plot what the continuous-track model does: true paths (MuJoCo) beside the paths the commanded twists give
 through the kinematic model, for a few library scenarios; and what the sensors see.
 
-    PYTHONPATH=src python tools/plot_sim.py [-o docs/sim-paths.png] [--sensors docs/sim-sensors.png]
+    PYTHONPATH=src python tools/plot_sim.py [-o docs/images/sim-paths.png] [--sensors docs/images/sim-sensors.png]
 """
 
 from __future__ import annotations
@@ -40,8 +40,8 @@ def main() -> int:
     import matplotlib.pyplot as plt
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("-o", "--output", default=str(REPO / "docs" / "sim-paths.png"))
-    parser.add_argument("--sensors", default=str(REPO / "docs" / "sim-sensors.png"))
+    parser.add_argument("-o", "--output", default=str(REPO / "docs" / "images" / "sim-paths.png"))
+    parser.add_argument("--sensors", default=str(REPO / "docs" / "images" / "sim-sensors.png"))
     args = parser.parse_args()
     plot_sensors(plt, args.sensors)
     fig, axes = plt.subplots(2, len(PANELS) // 2, figsize=(4.2 * len(PANELS) // 2, 8.6))

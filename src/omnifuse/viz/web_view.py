@@ -39,7 +39,7 @@ CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrom
 CHROMIUM_FLAGS = (
     "--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
     "--disable-gpu-sandbox", "--no-first-run", "--disable-background-networking", "--disable-component-update",
-    "--disable-sync", "--hide-scrollbars", "--mute-audio",
+    "--disable-sync", "--hide-scrollbars", "--mute-audio", "--disable-breakpad", "--disable-crash-reporter",
 )
 START_TIMEOUT_S = 30.0
 
