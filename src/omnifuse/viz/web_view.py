@@ -38,8 +38,9 @@ from omnifuse.viz.drawn import is_loading_screen
 CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 CHROMIUM_FLAGS = (
     "--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-    "--disable-gpu-sandbox", "--no-first-run", "--disable-background-networking", "--disable-component-update",
-    "--disable-sync", "--hide-scrollbars", "--mute-audio", "--disable-breakpad", "--disable-crash-reporter",
+    "--disable-gpu-sandbox", "--disable-dev-shm-usage", "--no-first-run", "--disable-background-networking",
+    "--disable-component-update", "--disable-sync", "--hide-scrollbars", "--mute-audio", "--disable-breakpad",
+    "--disable-crash-reporter",
 )
 START_TIMEOUT_S = 30.0
 
