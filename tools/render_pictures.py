@@ -1,6 +1,6 @@
 """Render the pictures of the README and docs/ into docs/images/, from the shipped samples, with omnifuse itself.
 
-    PYTHONPATH=src python tools/render_pictures.py                  # every picture (about 5 minutes on 2 cores)
+    PYTHONPATH=src python tools/render_pictures.py                  # every picture (5-8 minutes on 2 cores)
     PYTHONPATH=src python tools/render_pictures.py --only rerun-view  # one of them (repeatable); --list names them
 
 Every picture is made by the commands a user runs (omnifuse replay / evaluate / simulate paper, tools/accuracy.py,
