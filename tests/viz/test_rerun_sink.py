@@ -120,14 +120,17 @@ def test_recording_carries_the_blueprint(tmp_path: Path, vehicle: Vehicle, drive
     out = tmp_path / "run.rrd"
     _run(RerunSink(vehicle, rrd_path=out), vehicle, drive(vehicle, seconds=0.5))
     reader = RrdReader(str(out))
-    # sent when the run starts, and again at the end with a camera that frames the whole run
-    first, final = reader.blueprints()
-    for blueprint in (first, final):
+    # sent when the run starts, and again at the end with a camera that frames the whole run (the reader lists the
+    # two stores in no particular order)
+    blueprints = reader.blueprints()
+    assert len(blueprints) == 2
+    with_eye = 0
+    for blueprint in blueprints:
         entities = {chunk.entity_path for chunk in reader.stream(store=blueprint)}
         views = {e for e in entities if e.startswith("/view/") and e.count("/") == 2}
         assert len(views) == 9  # 3D, track speeds, yaw, twist, gyro, four diagnostics tabs
-    eyes = [chunk for chunk in reader.stream(store=final) if "eye" in chunk.entity_path.lower()]
-    assert eyes and not [chunk for chunk in reader.stream(store=first) if "eye" in chunk.entity_path.lower()]
+        with_eye += any("eye" in e.lower() for e in entities)
+    assert with_eye == 1
 
 
 def test_long_paths_are_thinned_not_unbounded(tmp_path: Path, vehicle: Vehicle) -> None:
