@@ -147,3 +147,16 @@ def test_long_paths_are_thinned_not_unbounded(tmp_path: Path, vehicle: Vehicle) 
     sink.close()
     rows, _, static = _read(tmp_path / "long.rrd")
     assert rows["/world/estimate"] == n and "/world/paths/estimate" in static
+
+
+def test_the_final_camera_looks_at_the_middle_of_the_run_from_behind_and_above() -> None:
+    from omnifuse.viz.rerun_sink import eye_over
+
+    assert eye_over([]) is None
+    small = eye_over([(0.0, 0.0, 0.0), (2.0, 1.0, 0.0)], margin_m=0.3)
+    large = eye_over([(0.0, 0.0, 0.0), (20.0, 10.0, 0.0)], margin_m=0.3)
+    assert small.look_target.as_arrow_array().to_pylist() == [[1.0, 0.5, 0.0]]
+    eye = np.array(small.position.as_arrow_array().to_pylist()[0]) - [1.0, 0.5, 0.0]
+    assert eye[0] < 0 and eye[1] < 0 and eye[2] > 0  # behind (-x), to the right (-y), above
+    far = np.array(large.position.as_arrow_array().to_pylist()[0]) - [10.0, 5.0, 0.0]
+    assert np.linalg.norm(far) > 5 * np.linalg.norm(eye)  # it backs off with the run's size (2.6 m -> 20.6 m)
