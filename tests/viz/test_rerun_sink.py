@@ -120,10 +120,17 @@ def test_recording_carries_the_blueprint(tmp_path: Path, vehicle: Vehicle, drive
     out = tmp_path / "run.rrd"
     _run(RerunSink(vehicle, rrd_path=out), vehicle, drive(vehicle, seconds=0.5))
     reader = RrdReader(str(out))
-    (blueprint,) = reader.blueprints()
-    entities = {chunk.entity_path for chunk in reader.stream(store=blueprint)}
-    views = {e for e in entities if e.startswith("/view/") and e.count("/") == 2}
-    assert len(views) == 9  # 3D, track speeds, yaw, twist, gyro, four diagnostics tabs
+    # sent when the run starts, and again at the end with a camera that frames the whole run (the reader lists the
+    # two stores in no particular order)
+    blueprints = reader.blueprints()
+    assert len(blueprints) == 2
+    with_eye = 0
+    for blueprint in blueprints:
+        entities = {chunk.entity_path for chunk in reader.stream(store=blueprint)}
+        views = {e for e in entities if e.startswith("/view/") and e.count("/") == 2}
+        assert len(views) == 9  # 3D, track speeds, yaw, twist, gyro, four diagnostics tabs
+        with_eye += any("eye" in e.lower() for e in entities)
+    assert with_eye == 1
 
 
 def test_long_paths_are_thinned_not_unbounded(tmp_path: Path, vehicle: Vehicle) -> None:
@@ -140,3 +147,16 @@ def test_long_paths_are_thinned_not_unbounded(tmp_path: Path, vehicle: Vehicle) 
     sink.close()
     rows, _, static = _read(tmp_path / "long.rrd")
     assert rows["/world/estimate"] == n and "/world/paths/estimate" in static
+
+
+def test_the_final_camera_looks_at_the_middle_of_the_run_from_behind_and_above() -> None:
+    from omnifuse.viz.rerun_sink import eye_over
+
+    assert eye_over([]) is None
+    small = eye_over([(0.0, 0.0, 0.0), (2.0, 1.0, 0.0)], margin_m=0.3)
+    large = eye_over([(0.0, 0.0, 0.0), (20.0, 10.0, 0.0)], margin_m=0.3)
+    assert small.look_target.as_arrow_array().to_pylist() == [[1.0, 0.5, 0.0]]
+    eye = np.array(small.position.as_arrow_array().to_pylist()[0]) - [1.0, 0.5, 0.0]
+    assert eye[0] < 0 and eye[1] < 0 and eye[2] > 0  # behind (-x), to the right (-y), above
+    far = np.array(large.position.as_arrow_array().to_pylist()[0]) - [10.0, 5.0, 0.0]
+    assert np.linalg.norm(far) > 5 * np.linalg.norm(eye)  # it backs off with the run's size (2.6 m -> 20.6 m)
