@@ -184,14 +184,16 @@ def run_study(study: Any, task: EvalTask, specs: list[ParamSpec], indices: tuple
     from optuna.trial import TrialState
 
     in_flight: dict[cf.Future, Any] = {}
+    asked: Any = None  # asked but not yet in flight (the in-process executor evaluates inside submit)
     ran = 0
     try:
         while True:
             done = len(finished_trials(study))
             while len(in_flight) < executor.slots and done + len(in_flight) < n_trials:
-                trial = study.ask()
-                values = suggest(trial, specs)
-                in_flight[executor.pool.submit(evaluate, task, values, indices)] = trial
+                asked = study.ask()
+                values = suggest(asked, specs)
+                in_flight[executor.pool.submit(evaluate, task, values, indices)] = asked
+                asked = None
             if not in_flight:
                 return ran
             finished, _ = cf.wait(list(in_flight), return_when=cf.FIRST_COMPLETED)
@@ -217,7 +219,7 @@ def run_study(study: Any, task: EvalTask, specs: list[ParamSpec], indices: tuple
                     progress(len(trials), failed, trial.number, value, (best.number, best.value) if best else None,
                              error)
     except BaseException:
-        for trial in in_flight.values():
+        for trial in [*in_flight.values(), *([asked] if asked is not None else [])]:
             try:
                 trial.set_user_attr("interrupted", True)
                 study.tell(trial, state=TrialState.FAIL)
@@ -225,7 +227,9 @@ def run_study(study: Any, task: EvalTask, specs: list[ParamSpec], indices: tuple
                 pass
         raise
     finally:
-        executor.pool.shutdown(wait=False, cancel_futures=True)
+        for fut in in_flight:
+            fut.cancel()  # those not started yet (Dask's executor has no shutdown(cancel_futures=))
+        executor.pool.shutdown(wait=False)
         executor.close()
 
 
