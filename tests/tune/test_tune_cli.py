@@ -37,7 +37,12 @@ def test_small_study_writes_a_config_replay_takes(short_logs: list[Path], tmp_pa
     result = tune_json(*short_logs, "--holdout", "1", "--trials", "4", "-o", out, "--plot", plot)
     assert result["objective"] == "ate"  # both logs have ground truth
     assert result["study"]["finished"] == 4 and result["study"]["failed"] == 0
-    assert [t[1] for t in _trials(tmp_path / "tuned.optuna.db")] == ["COMPLETE"] * 4
+    db = tmp_path / "tuned.optuna.db"
+    assert [t[1] for t in _trials(db)] == ["COMPLETE"] * 4
+    with sqlite3.connect(db) as con:  # trial 0 is the start config: its value is the "before" of the fitted log
+        first = con.execute("SELECT v.value FROM trial_values v JOIN trials t USING (trial_id) WHERE t.number = 0")
+        assert math.isclose(first.fetchone()[0], result["fit"]["before"]["value"], rel_tol=1e-12)
+    assert result["fit"]["after"]["value"] <= result["fit"]["before"]["value"] * (1 + 1e-3)  # rounding only
     assert result["fit"]["logs"] == [short_logs[0].name] and result["holdout"]["logs"] == [short_logs[1].name]
     assert result["overfits"] == (result["holdout"]["after"]["value"] > result["holdout"]["before"]["value"])
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -56,13 +61,18 @@ def test_small_study_writes_a_config_replay_takes(short_logs: list[Path], tmp_pa
                         result["holdout"]["before"]["figures"][0]["ate_rmse_m"], rel_tol=1e-9)
 
 
-def test_same_seed_one_worker_same_result(short_logs: list[Path], tmp_path: Path) -> None:
-    runs = [tune_json(short_logs[0], "--params", FAST, "--trials", "3", "--seed", "7", "-o", tmp_path / f"{i}.toml")
-            for i in range(2)]
-    assert runs[0]["params"] == runs[1]["params"]
-    assert runs[0]["best_value"] == runs[1]["best_value"]
+@pytest.fixture(scope="module")
+def reference(short_logs: list[Path], tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """A 3-trial study in this process, seed 0: what the other executors and reruns must reproduce."""
+    return tune_json(short_logs[0], "--params", FAST, "--trials", "3", "--seed", "0",
+                     "-o", tmp_path_factory.mktemp("reference") / "ref.toml")
+
+
+def test_same_seed_one_worker_same_result(short_logs: list[Path], reference: dict, tmp_path: Path) -> None:
+    again = tune_json(short_logs[0], "--params", FAST, "--trials", "3", "--seed", "0", "-o", tmp_path / "a.toml")
+    assert again["params"] == reference["params"] and again["best_value"] == reference["best_value"]
     other = tune_json(short_logs[0], "--params", FAST, "--trials", "3", "--seed", "8", "-o", tmp_path / "o.toml")
-    assert other["params"] != runs[0]["params"]
+    assert other["params"] != reference["params"]
 
 
 def test_failed_trials_are_recorded_and_the_study_goes_on(short_logs: list[Path], tmp_path: Path) -> None:
@@ -114,7 +124,7 @@ def _safe_trials(db: Path) -> list[tuple[int, str]]:
         return []
 
 
-def test_dask_local_cluster(short_logs: list[Path], tmp_path: Path) -> None:
+def test_dask_local_cluster(short_logs: list[Path], reference: dict, tmp_path: Path) -> None:
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
                                   env=cli_env()) as cluster:
@@ -122,9 +132,8 @@ def test_dask_local_cluster(short_logs: list[Path], tmp_path: Path) -> None:
                            "-o", tmp_path / "d.toml")
     assert result["study"]["executor"].startswith("dask ") and result["study"]["finished"] == 3
     assert [s for _, s in _trials(tmp_path / "d.optuna.db")] == ["COMPLETE"] * 3
-    # the same seed in this process proposes the same points: the executor does not change the study
-    local = tune_json(short_logs[0], "--params", FAST, "--trials", "3", "-o", tmp_path / "l.toml")
-    assert local["params"] == result["params"]
+    # one Dask thread runs the trials one by one: the same study as in this process
+    assert result["params"] == reference["params"] and result["best_value"] == reference["best_value"]
 
 
 def test_local_worker_processes(short_logs: list[Path], tmp_path: Path) -> None:

@@ -62,6 +62,8 @@ def _check_args(args: argparse.Namespace) -> None:
     for path in args.logs:
         if not Path(path).is_file():
             raise OmnifuseError(f"{path}: no such log")
+    if not Path(args.output).resolve().parent.is_dir():
+        raise OmnifuseError(f"{args.output}: its directory does not exist")
     if Path(args.output).resolve() in {Path(p).resolve() for p in args.logs}:
         raise OmnifuseError(f"{args.output}: the output would overwrite a log")
 
@@ -89,6 +91,7 @@ def run_tune(args: argparse.Namespace) -> int:
         _import_optuna,
         best_trial,
         default_storage,
+        enqueue_start,
         evaluate,
         finished_trials,
         make_executor,
@@ -123,6 +126,7 @@ def run_tune(args: argparse.Namespace) -> int:
              "params": [s.describe() for s in specs], "topics": asdict(base.topics), "vehicle": args.vehicle,
              "start_filter": asdict(base.filter)}
     study = open_study(storage, args.study_name, setup, args.seed)
+    enqueue_start(study, specs, base.filter)
     already = len(finished_trials(study))
     executor = make_executor(args.workers, args.scheduler)
     if not args.quiet:

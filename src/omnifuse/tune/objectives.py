@@ -28,8 +28,10 @@ YAW_WEIGHT_M_PER_DEG = 0.1
 
 def log_figures(name: str, result: RunResult, truth: Trajectory | None) -> dict[str, Any]:
     """JSON-able figures of one run over one log: metrics against the truth (where there is one) and NIS sums."""
+    if not len(result.trajectory):
+        raise OmnifuseError(f"{name}: no estimate (do the joint names match the vehicle's tracks?)")
     figures: dict[str, Any] = {"log": name, "estimates": len(result.trajectory)}
-    if truth is not None and len(result.trajectory):
+    if truth is not None:
         metrics = trajectory_metrics(result.trajectory, truth)
         figures["ate_rmse_m"] = metrics["ate_rmse_m"]
         figures["yaw_rmse_deg"] = metrics["yaw_rmse_deg"]

@@ -109,6 +109,18 @@ def open_study(storage_url: str, name: str, setup: dict[str, Any], seed: int) ->
     return study
 
 
+def enqueue_start(study: Any, specs: list[ParamSpec], start: Any) -> bool:
+    """Make a new study's first trial the start config (when it lies inside the ranges), so the tuned result is
+    never worse than the start on the fitted logs and a start config that cannot run shows at once."""
+    if study.get_trials(deepcopy=False):
+        return False
+    values = {s.key: getattr(start, s.key) for s in specs}
+    inside = all(s.kind != "float" or s.low <= values[s.key] <= s.high for s in specs)
+    if inside:
+        study.enqueue_trial(values)
+    return inside
+
+
 class _Inline:
     """An executor that runs each task at submit, in this process (one worker: the deterministic path)."""
 
