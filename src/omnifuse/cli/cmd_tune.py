@@ -125,10 +125,14 @@ def run_tune(args: argparse.Namespace) -> int:
     setup = {"logs": [str(Path(p).resolve()) for p in args.logs[:n_fit]], "objective": objective,
              "params": [s.describe() for s in specs], "topics": asdict(base.topics), "vehicle": args.vehicle,
              "start_filter": asdict(base.filter)}
-    study = open_study(storage, args.study_name, setup, args.seed)
-    enqueue_start(study, specs, base.filter)
+    executor = make_executor(args.workers, args.scheduler)  # first: an unreachable cluster leaves no database
+    try:
+        study = open_study(storage, args.study_name, setup, args.seed)
+        enqueue_start(study, specs, base.filter)
+    except BaseException:
+        executor.close()
+        raise
     already = len(finished_trials(study))
-    executor = make_executor(args.workers, args.scheduler)
     if not args.quiet:
         print(f"tune: study {args.study_name!r} in {storage}: {already} trials done, running up to {args.trials} on "
               f"{executor.label}; {len(specs)} keys: {', '.join(s.key for s in specs)}", file=sys.stderr, flush=True)
