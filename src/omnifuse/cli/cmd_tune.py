@@ -76,6 +76,18 @@ def _on_sigterm(signum: int, frame: Any) -> None:
     raise _Terminated()
 
 
+def _param_specs(params: str | None, start: Any, logs: list[Any]) -> list[Any]:
+    """--params, else the noise keys that act on these logs (see omnifuse.tune.space)."""
+    from omnifuse.tune.space import default_keys, parse_params, spec_for
+
+    if params:
+        return parse_params(params, start)
+    covariance_roles = set.intersection(*(set(log.covariance_roles) for log in logs))
+    keys = default_keys(any(log.vehicle.tracks for log in logs), any(log.vehicle.is_twist_source for log in logs),
+                        covariance_roles, start.use_message_covariance)
+    return [spec_for(key, start) for key in keys]
+
+
 def run_tune(args: argparse.Namespace) -> int:
     from omnifuse import __version__
     from omnifuse.config import load_config
@@ -84,7 +96,7 @@ def run_tune(args: argparse.Namespace) -> int:
     from omnifuse.tune import report
     from omnifuse.tune.logs import LogSource, load_logs
     from omnifuse.tune.objectives import NEEDS_REFERENCE
-    from omnifuse.tune.space import default_keys, parse_params, round_value, spec_for
+    from omnifuse.tune.space import round_value
     from omnifuse.tune.study import (
         EvalTask,
         Progress,
@@ -114,13 +126,7 @@ def run_tune(args: argparse.Namespace) -> int:
         if missing:
             raise OmnifuseError(f"--objective {objective} needs ground truth (/ground_truth/odom or --topic "
                                 f"ground_truth=...); none in {', '.join(missing)}; use --objective nis")
-    if args.params:
-        specs = parse_params(args.params, base.filter)
-    else:
-        covariance_roles = set.intersection(*(set(log.covariance_roles) for log in logs))
-        keys = default_keys(any(log.vehicle.tracks for log in logs), any(log.vehicle.is_twist_source for log in logs),
-                            covariance_roles, base.filter.use_message_covariance)
-        specs = [spec_for(key, base.filter) for key in keys]
+    specs = _param_specs(args.params, base.filter, logs)
     storage = args.storage or default_storage(args.output)
     setup = {"logs": [str(Path(p).resolve()) for p in args.logs[:n_fit]], "objective": objective,
              "params": [s.describe() for s in specs], "topics": asdict(base.topics), "vehicle": args.vehicle,
@@ -153,9 +159,9 @@ def run_tune(args: argparse.Namespace) -> int:
     best = best_trial(study)
     tuned = {k: round_value(v) for k, v in best.params.items()}
     start_values = {s.key: getattr(base.filter, s.key) for s in specs}
-    after_task = replace(task)
-    fit_cmp = report.compare(objective, evaluate(task, {}, fit), evaluate(after_task, tuned, fit))
-    held_cmp = report.compare(objective, evaluate(task, {}, held), evaluate(after_task, tuned, held)) if held else None
+    # before/after on the same logs, in this process: the start config and the rounded values that are written
+    fit_cmp = report.compare(evaluate(task, {}, fit), evaluate(task, tuned, fit))
+    held_cmp = report.compare(evaluate(task, {}, held), evaluate(task, tuned, held)) if held else None
     trials = finished_trials(study)
     failed = sum(t.state.name == "FAIL" for t in trials)
     provenance = [

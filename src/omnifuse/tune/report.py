@@ -75,7 +75,7 @@ def change_text(before: float, after: float) -> str:
     return f" ({100.0 * (after - before) / abs(before):+.1f} %)"
 
 
-def compare(objective: str, before: dict[str, Any], after: dict[str, Any]) -> dict[str, Any]:
+def compare(before: dict[str, Any], after: dict[str, Any]) -> dict[str, Any]:
     """Before/after figures of one set of logs and whether tuning made the objective worse there."""
     return {"logs": [f["log"] for f in before["figures"]], "before": before, "after": after,
             "worse": after["value"] > before["value"]}
