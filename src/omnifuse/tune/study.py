@@ -12,12 +12,15 @@ not count.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import math
 import multiprocessing
 import os
+import signal
 import sys
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -121,6 +124,21 @@ def enqueue_start(study: Any, specs: list[ParamSpec], start: Any) -> bool:
     return inside
 
 
+@contextlib.contextmanager
+def _signals_deferred() -> Iterator[None]:
+    """Hold SIGINT/SIGTERM while the study's database is written, so an interruption lands between trials'
+    bookkeeping, never inside it (where it could leave an asked trial RUNNING and unaccounted for)."""
+    held = {signal.SIGINT, signal.SIGTERM}
+    can = hasattr(signal, "pthread_sigmask") and threading.current_thread() is threading.main_thread()
+    if can:
+        signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        if can:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, held)
+
+
 class _Inline:
     """An executor that runs each task at submit, in this process (one worker: the deterministic path)."""
 
@@ -202,8 +220,9 @@ def run_study(study: Any, task: EvalTask, specs: list[ParamSpec], indices: tuple
         while True:
             done = len(finished_trials(study))
             while len(in_flight) < executor.slots and done + len(in_flight) < n_trials:
-                asked = study.ask()
-                values = suggest(asked, specs)
+                with _signals_deferred():
+                    asked = study.ask()
+                    values = suggest(asked, specs)
                 in_flight[executor.pool.submit(evaluate, task, values, indices)] = asked
                 asked = None
             if not in_flight:
@@ -213,16 +232,17 @@ def run_study(study: Any, task: EvalTask, specs: list[ParamSpec], indices: tuple
                 trial = in_flight.pop(fut)
                 ran += 1
                 value, error = None, None
-                try:
-                    result = fut.result()
-                    value = float(result["value"])
-                    trial.set_user_attr("parts", result["parts"])
-                    trial.set_user_attr("wall_s", result["wall_s"])
-                    study.tell(trial, value)
-                except Exception as exc:  # a failed trial is recorded and the study goes on
-                    error = f"{type(exc).__name__}: {exc}"[:300]
-                    trial.set_user_attr("error", error)
-                    study.tell(trial, state=TrialState.FAIL)
+                with _signals_deferred():
+                    try:
+                        result = fut.result()
+                        value = float(result["value"])
+                        trial.set_user_attr("parts", result["parts"])
+                        trial.set_user_attr("wall_s", result["wall_s"])
+                        study.tell(trial, value)
+                    except Exception as exc:  # a failed trial is recorded and the study goes on
+                        error = f"{type(exc).__name__}: {exc}"[:300]
+                        trial.set_user_attr("error", error)
+                        study.tell(trial, state=TrialState.FAIL)
                 if progress is not None:
                     trials = finished_trials(study)
                     failed = sum(t.state == TrialState.FAIL for t in trials)
