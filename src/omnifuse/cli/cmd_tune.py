@@ -100,19 +100,19 @@ def run_tune(args: argparse.Namespace) -> int:
     from omnifuse.tune.study import (
         EvalTask,
         Progress,
-        _import_optuna,
         best_trial,
         default_storage,
         enqueue_start,
         evaluate,
         finished_trials,
+        import_optuna,
         make_executor,
         open_study,
         run_study,
     )
 
     _check_args(args)
-    _import_optuna()
+    import_optuna()
     report.check_output(args.output)
     base = load_config(args.config)
     base = replace(base, topics=apply_topic_overrides(base.topics, args.topic))

@@ -64,7 +64,7 @@ def suggest(trial: Any, specs: list[ParamSpec]) -> dict[str, Any]:
     return values
 
 
-def _import_optuna() -> Any:
+def import_optuna() -> Any:
     try:
         import optuna
     except ImportError:
@@ -75,7 +75,7 @@ def _import_optuna() -> Any:
 
 def storage_for(url: str) -> Any:
     """An Optuna RDB storage; SQLite waits for a busy database instead of failing at once."""
-    optuna = _import_optuna()
+    optuna = import_optuna()
     kwargs: dict[str, Any] = {}
     if url.startswith("sqlite"):
         kwargs = {"connect_args": {"timeout": 60}}
@@ -97,7 +97,7 @@ def open_study(storage_url: str, name: str, setup: dict[str, Any], seed: int) ->
     """Create or load the study; a loaded one must have been made for the same ``setup`` (logs, objective,
     parameters). The TPE sampler is seeded with ``seed`` plus the trials already there, so a resumed study
     draws new points rather than repeating its first ones."""
-    optuna = _import_optuna()
+    optuna = import_optuna()
     storage = storage_for(storage_url)
     study = optuna.create_study(storage=storage, study_name=name, direction="minimize", load_if_exists=True)
     old = study.user_attrs.get("setup")
