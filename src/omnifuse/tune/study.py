@@ -126,8 +126,8 @@ def enqueue_start(study: Any, specs: list[ParamSpec], start: Any) -> bool:
 
 @contextlib.contextmanager
 def _signals_deferred() -> Iterator[None]:
-    """Hold SIGINT/SIGTERM while the study's database is written, so an interruption lands between trials'
-    bookkeeping, never inside it (where it could leave an asked trial RUNNING and unaccounted for)."""
+    """Hold SIGINT/SIGTERM while the study's database is used, so an interruption lands between database calls,
+    never inside one (where it could leave the session unusable and an asked trial RUNNING, unaccounted for)."""
     held = {signal.SIGINT, signal.SIGTERM}
     can = hasattr(signal, "pthread_sigmask") and threading.current_thread() is threading.main_thread()
     if can:
@@ -218,7 +218,8 @@ def run_study(study: Any, task: EvalTask, specs: list[ParamSpec], indices: tuple
     ran = 0
     try:
         while True:
-            done = len(finished_trials(study))
+            with _signals_deferred():
+                done = len(finished_trials(study))
             while len(in_flight) < executor.slots and done + len(in_flight) < n_trials:
                 with _signals_deferred():
                     asked = study.ask()
@@ -243,13 +244,13 @@ def run_study(study: Any, task: EvalTask, specs: list[ParamSpec], indices: tuple
                         error = f"{type(exc).__name__}: {exc}"[:300]
                         trial.set_user_attr("error", error)
                         study.tell(trial, state=TrialState.FAIL)
-                if progress is not None:
-                    trials = finished_trials(study)
-                    failed = sum(t.state == TrialState.FAIL for t in trials)
-                    complete = [t for t in trials if t.state == TrialState.COMPLETE and t.value is not None]
-                    best = min(complete, key=lambda t: t.value) if complete else None
-                    progress(len(trials), failed, trial.number, value, (best.number, best.value) if best else None,
-                             error)
+                    if progress is not None:
+                        trials = finished_trials(study)
+                        failed = sum(t.state == TrialState.FAIL for t in trials)
+                        complete = [t for t in trials if t.state == TrialState.COMPLETE and t.value is not None]
+                        best = min(complete, key=lambda t: t.value) if complete else None
+                        progress(len(trials), failed, trial.number, value,
+                                 (best.number, best.value) if best else None, error)
     except BaseException:
         for trial in [*in_flight.values(), *([asked] if asked is not None else [])]:
             try:
