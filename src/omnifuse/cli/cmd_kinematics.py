@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import argparse
 import math
+from typing import TYPE_CHECKING
 
 from omnifuse.cli.output import add_json_flag, emit
 from omnifuse.errors import OmnifuseError
-from omnifuse.kinematics import forward, inverse, track_speeds_to_motor_rates
-from omnifuse.vehicle import Vehicle, load_vehicle
+
+if TYPE_CHECKING:
+    from omnifuse.vehicle import Vehicle
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -36,6 +38,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _tracked(path: str) -> Vehicle:
+    from omnifuse.vehicle import load_vehicle
+
     vehicle = load_vehicle(path)
     if vehicle.is_twist_source:
         raise OmnifuseError(f"{path}: describes no tracks (a twist-source robot): no track kinematics to compute")
@@ -64,6 +68,8 @@ def run_forward(args: argparse.Namespace) -> int:
     if len(args.speed_sigma) not in (1, n) or not all(s > 0 and math.isfinite(s) for s in args.speed_sigma):
         raise OmnifuseError(f"--speed-sigma takes one positive value or {n} (one per track)")
     sigma = args.speed_sigma[0] if len(args.speed_sigma) == 1 else args.speed_sigma
+    from omnifuse.kinematics import forward
+
     body = forward(vehicle, args.track_speeds, sigma)
     result = {
         "v_x": _clean(body.v_x), "v_y": _clean(body.v_y), "omega": _clean(body.omega),
@@ -85,6 +91,8 @@ def run_forward(args: argparse.Namespace) -> int:
 def run_inverse(args: argparse.Namespace) -> int:
     vehicle = _tracked(args.vehicle)
     _finite(list(args.twist), "--twist")
+    from omnifuse.kinematics import inverse, track_speeds_to_motor_rates
+
     speeds = inverse(vehicle, *args.twist)
     rates = track_speeds_to_motor_rates(speeds, vehicle)
     result = {

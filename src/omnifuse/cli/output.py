@@ -7,18 +7,14 @@ import math
 import sys
 from typing import Any
 
-import numpy as np
-
 
 def _plain(value: Any) -> Any:
     if isinstance(value, dict):
         return {str(k): _plain(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
         return [_plain(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _plain(value.tolist())
-    if isinstance(value, np.generic):
-        return _plain(value.item())
+    if hasattr(value, "tolist") and type(value).__module__ == "numpy":  # ndarray or numpy scalar, without
+        return _plain(value.tolist())  # importing numpy at start-up (omnifuse --version stays fast)
     if isinstance(value, float) and not math.isfinite(value):
         return None  # JSON has no NaN or infinity
     return value
