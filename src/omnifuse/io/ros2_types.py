@@ -28,9 +28,7 @@ TYPE_OF_CLASS: dict[type, str] = {Imu: IMU, JointState: JOINT_STATE, Odometry: O
 """The ROS 2 type each :mod:`omnifuse.messages` dataclass is written as."""
 
 SUPPORTED_TYPES = tuple(TYPE_OF_CLASS.values())
-
-NAV_SAT_FIX = "sensor_msgs/msg/NavSatFix"
-VENDORED_TYPES = (*SUPPORTED_TYPES, NAV_SAT_FIX)
+VENDORED_TYPES = SUPPORTED_TYPES
 """The types whose ``ros2msg`` definition ships in ``omnifuse/data/ros2msg/``."""
 
 _MSGDEF_DIR = Path(__file__).resolve().parents[1] / "data" / "ros2msg"
