@@ -6,8 +6,8 @@ Predict (state model :func:`omnifuse.estimator.state.process_model`), split into
     x <- f(x, dt),   P <- F P F^T + Q,   Q = diag(q) dt
 
 Update with innovation y = z - h(x) (yaw components wrapped into [-pi, pi)), Joseph form so that P stays
-symmetric positive definite over millions of steps (as filterpy's ExtendedKalmanFilter.update); angles (yaw,
-psi) are wrapped into [-pi, pi) after each step::
+symmetric positive definite over millions of steps (as filterpy's ExtendedKalmanFilter.update); the angles of
+the state table (``state.ANGLES``: yaw, psi) are wrapped into [-pi, pi) after each step::
 
     S = H P H^T + R,   K = P H^T S^-1,   NIS = y^T S^-1 y
     x <- x + K y,      P <- (I - K H) P (I - K H)^T + K R K^T
@@ -30,7 +30,7 @@ import numpy as np
 from omnifuse.errors import OmnifuseError
 from omnifuse.estimator.jit import NUMBA_AVAILABLE, invalidate_stale_cache, jitable, njit
 from omnifuse.estimator.models import tracks_model
-from omnifuse.estimator.state import DIM_X, IMU_YAW_OFFSET, SLIP, YAW, process_model
+from omnifuse.estimator.state import ANGLES, DIM_X, SLIP, process_model
 
 MAX_SUBSTEPS = 200
 
@@ -64,8 +64,8 @@ def joseph_update(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R:
         return nis, False
     K = PHT @ SI
     x += K @ y
-    x[YAW] = (x[YAW] + math.pi) % (2.0 * math.pi) - math.pi
-    x[IMU_YAW_OFFSET] = (x[IMU_YAW_OFFSET] + math.pi) % (2.0 * math.pi) - math.pi
+    for i in ANGLES:
+        x[i] = (x[i] + math.pi) % (2.0 * math.pi) - math.pi
     I_KH = np.eye(DIM_X) - K @ H
     Pn = I_KH @ P @ I_KH.T + K @ R @ K.T
     P[:, :] = 0.5 * (Pn + Pn.T)
@@ -166,7 +166,9 @@ def kernels(backend: str = "auto") -> Kernels:
 
 
 class EkfCore:
-    """The EKF's x, P and step functions, with a k clamp (``slip_bounds``) applied after each update."""
+    """The fast path's :class:`~omnifuse.estimator.core.FilterCore`: x, P and the step functions above (numba or
+    numpy), with a k clamp (``slip_bounds``) applied after each update. Its kernels fuse the steps that the
+    generic cores compose (:class:`~omnifuse.estimator.core.ComposedUpdates`): the same arithmetic, one call."""
 
     kind = "ekf"
 
@@ -177,7 +179,8 @@ class EkfCore:
         self.q = np.asarray(q, dtype=float)
         self.max_step_s = float(max_step_s)
         self.slip_min, self.slip_max = slip_bounds
-        self.k = kernels(backend)
+        self.kernels = kernels(backend)
+        self.k = self.kernels  # the short name the step calls below use
         self.F_last = np.eye(DIM_X)  # the last prediction's Jacobian (product over its steps)
         self._y: dict[int, np.ndarray] = {}
         self._y2 = np.zeros(2)
@@ -190,10 +193,12 @@ class EkfCore:
         return self.k.name
 
     def predict(self, dt: float) -> None:
+        """x, P <- f(x, dt), F P F^T + Q (in steps of at most ``max_step_s``)."""
         self.k.predict(self.x, self.P, dt, self.q, self.max_step_s, self.F_last)
 
     def update_tracks(self, z: np.ndarray, A: np.ndarray, R: np.ndarray, gate_nis: float) -> tuple[float, bool,
                                                                                                    np.ndarray]:
+        """Track-speed update with noise R: (NIS, applied, per-track innovations)."""
         y = self._buffer(z.shape[0])
         nis, ok = self.k.update_tracks(self.x, self.P, z, A, R, gate_nis, y)
         if ok:
@@ -202,6 +207,7 @@ class EkfCore:
 
     def update_linear(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, gate_nis: float,
                       wrap_yaw: bool = False) -> tuple[float, bool, np.ndarray]:
+        """Update with h = H x; ``wrap_yaw``: the innovation is an angle. (NIS, applied, innovation)."""
         y = self._buffer(z.shape[0])
         nis, ok = self.k.update_linear(self.x, self.P, z, H, R, gate_nis, wrap_yaw, y)
         if ok:
@@ -242,6 +248,7 @@ class EkfCore:
         """x or P were edited in place (IMU yaw alignment): nothing to refresh for the EKF."""
 
     def _clamp_slip(self) -> None:
+        """k into [slip_min, slip_max] (a physical fraction; the kernels' fused updates clamp the same way)."""
         x = self.x
         k = x[SLIP]
         if k < self.slip_min:

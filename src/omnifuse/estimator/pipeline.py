@@ -10,43 +10,34 @@
 
     Pipeline(vehicle, config, record=True) ... pipeline.smoothed()   # RTS-smoothed estimates (offline replay)
 
-Inside: a :class:`~omnifuse.estimator.ordering.ReorderQueue` puts measurements in stamp order; each one is
-checked and converted (:mod:`omnifuse.estimator.inputs`), the filter (:mod:`omnifuse.estimator.ekf`, or the UKF)
-is predicted to its stamp and updated through its measurement model (:mod:`omnifuse.estimator.models`), with
-Mahalanobis gating per sensor. Estimates come after every velocity measurement (joint_states, or wheel_odom for
-a robot without tracks) and, while that source is silent, at least every ``max_estimate_gap_s`` of the other
-sensors' time; or, with ``estimate_rate_hz`` > 0, on a fixed grid of measurement time. Diagnostics names:
-docs/estimator.md.
+The pipeline does admission (role and type checks), time ordering (a
+:class:`~omnifuse.estimator.ordering.ReorderQueue`), prediction, emission and the order of the updates; each
+sensor's model, noise, gate and counts live in its unit (:mod:`omnifuse.estimator.sensors`), the predict/update
+algebra in the filter core (:mod:`omnifuse.estimator.core`). Estimates come after every velocity measurement
+(joint_states, or wheel_odom for a robot without tracks) and, while that source is silent, at least every
+``max_estimate_gap_s`` of the other sensors' time; or, with ``estimate_rate_hz`` > 0, on a fixed grid of
+measurement time. Estimates that are not finite or whose covariances are not positive definite are withheld
+and counted (:mod:`omnifuse.estimator.emission`). Diagnostics names: docs/estimator.md.
 """
 
 from __future__ import annotations
 
-import itertools
-import math
-from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from omnifuse.errors import OmnifuseError
-from omnifuse.estimator.ekf import NUMPY_KERNELS, EkfCore
-from omnifuse.estimator.inputs import GravityCheck, ImuDecoder, JointDecoder, decode_twist
-from omnifuse.estimator.models import gyro_jacobian, twist_jacobian, yaw_jacobian
+from omnifuse.estimator.core import make_core
+from omnifuse.estimator.counters import Counters
+from omnifuse.estimator.emission import Emitter, Estimate
 from omnifuse.estimator.ordering import TIME_RESET, ReorderQueue
-from omnifuse.estimator.smoother import Recording, rts_smooth
-from omnifuse.estimator.state import (
-    GYRO_BIAS,
-    IMU_YAW_DRIFT,
-    IMU_YAW_OFFSET,
-    SLIP,
-    STATE_NAMES,
-    YAW,
-    initial_state,
-    noise_densities,
-    still_noise_densities,
-)
-from omnifuse.geometry import quat_from_rpy, wrap_angle
-from omnifuse.kinematics import constraint_matrix
+from omnifuse.estimator.sensors.at_rest import AtRestUnit
+from omnifuse.estimator.sensors.base import SensorUnit, Shared
+from omnifuse.estimator.sensors.imu import ImuUnit
+from omnifuse.estimator.sensors.tracks import TracksUnit
+from omnifuse.estimator.sensors.twist import TwistUnit
+from omnifuse.estimator.smoother import Recording, smooth_recording
+from omnifuse.estimator.state import STATE_NAMES, noise_densities, still_noise_densities
 from omnifuse.messages import (
     ROLE_IMU,
     ROLE_JOINT_STATES,
@@ -56,68 +47,22 @@ from omnifuse.messages import (
     JointState,
     Message,
     Odometry,
-    TFMessage,
 )
 from omnifuse.vehicle import Vehicle
 
 if TYPE_CHECKING:  # omnifuse.config imports estimator.settings, so import it lazily here
     from omnifuse.config import Config
 
-MEASUREMENT_ROLES = (ROLE_JOINT_STATES, ROLE_IMU, ROLE_WHEEL_ODOM)
+__all__ = ["MEASUREMENT_ROLES", "Estimate", "Pipeline"]
+
+MEASUREMENT_ROLES = (ROLE_JOINT_STATES, ROLE_IMU, ROLE_WHEEL_ODOM)  # also the tie-break order of equal stamps
 _EXPECTED = {ROLE_JOINT_STATES: JointState, ROLE_IMU: Imu, ROLE_WHEEL_ODOM: Odometry}
-_GYRO_FRESH_NS = 100_000_000  # a gyro reading older than this is not used to judge the tracks' slip
-_RESIDUAL_TAU_S = 0.5  # time constant of the tracks' averaged least-squares residual (are they exact?)
-
-
-@dataclass(slots=True)
-class Estimate:
-    """The estimated state at ``stamp_ns``: pose of base_link in odom, body twist, both covariances.
-
-    ``pose_covariance`` is 3x3 over (x, y, yaw); ``twist_covariance`` 3x3 over (v_x, v_y, omega).
-    ``diagnostics`` holds named scalars (innovations, slip indicators, gating events) for plots.
-    """
-
-    stamp_ns: int
-    x: float
-    y: float
-    yaw: float
-    twist: np.ndarray
-    pose_covariance: np.ndarray
-    twist_covariance: np.ndarray
-    diagnostics: dict[str, float] = field(default_factory=dict)
-
-    def to_odometry(self, frame_id: str = "odom", child_frame_id: str = "base_link") -> Odometry:
-        """The estimate as nav_msgs/Odometry (/omnifuse/odom), 6x6 covariances over (x, y, z, roll, pitch, yaw)."""
-        vx, vy, omega = self.twist.tolist()
-        return Odometry(
-            stamp_ns=self.stamp_ns, frame_id=frame_id, child_frame_id=child_frame_id,
-            position=(self.x, self.y, 0.0), orientation=quat_from_rpy(0.0, 0.0, self.yaw),
-            pose_covariance=_planar_to_6x6(self.pose_covariance),
-            linear=(vx, vy, 0.0), angular=(0.0, 0.0, omega),
-            twist_covariance=_planar_to_6x6(self.twist_covariance),
-        )
-
-
-def _planar_to_6x6(cov3: np.ndarray) -> tuple[float, ...]:
-    """A 3x3 covariance over (x, y, yaw) as the row-major 6x6 over (x, y, z, roll, pitch, yaw) of a ROS message,
-    zeros elsewhere."""
-    a, b, c, d, e, f, g, h, i = cov3.ravel().tolist()
-    z = 0.0
-    return (a, b, z, z, z, c,
-            d, e, z, z, z, f,
-            z, z, z, z, z, z,
-            z, z, z, z, z, z,
-            z, z, z, z, z, z,
-            g, h, z, z, z, i)
-
-
-def _gate(mahalanobis: float) -> float:
-    """NIS threshold of a Mahalanobis gate (0 = off)."""
-    return mahalanobis * mahalanobis
+_NEVER = -(2**62)
 
 
 class Pipeline:
-    """Orders measurements by stamp, checks them and feeds the filter; see the module docstring."""
+    """Orders measurements by stamp, hands each to its sensor unit and emits estimates; see the module
+    docstring."""
 
     def __init__(self, vehicle: Vehicle, config: Config | None = None, *, record: bool = False) -> None:
         from omnifuse.config import Config
@@ -127,146 +72,68 @@ class Pipeline:
         fs = self.config.filter
         self.settings = fs
         self.record = record
-        x0, P0 = initial_state(fs)
-        q = noise_densities(fs)
-        self._q = q
-        self._q_still = still_noise_densities(fs)
-        self._still = False  # the tracks are exact and say the body does not yaw: yaw held (see _tracks)
-        self._still_ns = 0  # stamp of the track message that holds it
-        self._residual_avg = 0.0  # the tracks' averaged squared residual [(m/s)^2], from their first reading
-        self._residual_t: int | None = None
-        self._still_steps = bytearray()  # per recorded step: predicted with the held-yaw noise (for smoothing)
-        if fs.kind == "ukf":
-            from omnifuse.estimator.ukf import UkfCore
-
-            self.core: Any = UkfCore(x0, P0, q, fs.max_predict_step_s, (fs.rotation_slip_min, fs.rotation_slip_max))
-        elif fs.kind == "filterpy-ekf":
-            from omnifuse.estimator.reference import FilterpyEkfCore
-
-            self.core = FilterpyEkfCore(x0, P0, q, fs.max_predict_step_s,
-                                        (fs.rotation_slip_min, fs.rotation_slip_max))
-        else:
-            self.core = EkfCore(x0, P0, q, fs.max_predict_step_s, (fs.rotation_slip_min, fs.rotation_slip_max),
-                                backend=fs.backend)
-        # tracks: the kinematic model (paper Eqs. 1-2 + CONTRACT constraint), its least squares and residual
-        self.A: np.ndarray | None = None
-        if vehicle.tracks:
-            self.A = np.ascontiguousarray(constraint_matrix(vehicle))
-            pinv = np.linalg.pinv(self.A)
-            n_tracks = len(vehicle.tracks)
-            # one product gives the least-squares residual (rows 0..N-1) and the tracks' yaw rate (row N)
-            self._residual_and_omega = np.vstack([np.eye(n_tracks) - self.A @ pinv, pinv[2]])
-            rank = int(np.linalg.matrix_rank(self.A))
-            self._residual_dof = n_tracks - rank
-            # a layout whose tracks cannot see rotation (e.g. one two-track module, paper Fig. 6): no yaw rate
-            # from the tracks, so no zero-rotation update and no rotation term in their noise
-            self._tracks_see_rotation = rank == 3
-            self._eye_tracks = np.eye(n_tracks)
-            # the part of the rotation column A[:, 2] that translation cannot explain: inflating the noise along it
-            # takes rotation information out of the tracks without weakening what they say about (v_x, v_y)
-            translation = self.A[:, :2]
-            a = self.A[:, 2]
-            a_perp = a - translation @ np.linalg.lstsq(translation, a, rcond=None)[0]
-            self._rotation_outer = np.outer(a_perp, a_perp)
-            self.joints = JointDecoder(vehicle)
-            self._innovation_names = [f"innovation/{name}" for name in vehicle.track_names]
+        self.core = make_core(fs)
+        self._q = noise_densities(fs)
+        self._q_held = still_noise_densities(fs)  # while the yaw is held (sensors.at_rest)
+        self.counters = Counters()
+        self.shared = Shared(self.core, fs, self.counters)
+        self.shared.advance = self._advance
+        self.at_rest = AtRestUnit(self.shared)
+        self.imu = ImuUnit(vehicle, self.shared, self.at_rest)
+        self.units: dict[str, SensorUnit] = {
+            ROLE_JOINT_STATES: TracksUnit(vehicle, self.shared, self.at_rest),
+            ROLE_IMU: self.imu,
+            ROLE_WHEEL_ODOM: TwistUnit(self.shared),
+        }
         self.primary_role = ROLE_WHEEL_ODOM if vehicle.is_twist_source else ROLE_JOINT_STATES
-        # IMU mounting: the description's [imu], else /tf_static, else identity
-        if vehicle.imu is not None:
-            q_bi = quat_from_rpy(*(math.radians(a) for a in vehicle.imu.rotation_rpy_deg))
-            self._mount_source = "vehicle"
-            self._imu_frame = vehicle.imu.frame_id
-        else:
-            q_bi = (0.0, 0.0, 0.0, 1.0)
-            self._mount_source = "identity"
-            self._imu_frame = "base_link"
-        self.imu = ImuDecoder(q_bi, fs.quaternion_norm_tolerance)
-        self._tf_mounts: dict[str, tuple[float, float, float, float]] = {}
-        self._gravity = GravityCheck(fs.gravity_warning_deg)
-        self._yaw_aligned = False
-        self._yaw_gated_since: int | None = None
-        self._yaw_realigned = 0
-        self._realign_ns = round(fs.imu_yaw_realign_s * 1e9)
-        self._H_gyro = gyro_jacobian()
-        self._H_yaw = yaw_jacobian()
-        self._H_twist = twist_jacobian()
-        self._R1 = np.zeros((1, 1))
-        self._R3 = np.zeros((3, 3))
-        self._zero3 = np.zeros(3)
-        self._zero_velocity_updates = 0
-        self._zero_rotation_updates = 0
-        self._yaw_held_updates = 0
-        self._H_omega = self._H_twist[2:3].copy()
-        self._z1 = np.zeros(1)
-        self._z2 = np.zeros(2)
-        self._R2 = np.zeros((2, 1, 1))
-        self._fused = isinstance(self.core, EkfCore)  # its kernels fuse steps; the UKF / filterpy cores do not
-        self._gates = {ROLE_JOINT_STATES: _gate(fs.tracks_gate_mahalanobis), "gyro": _gate(fs.gyro_gate_mahalanobis),
-                       "imu_yaw": _gate(fs.imu_yaw_gate_mahalanobis),
-                       ROLE_WHEEL_ODOM: _gate(fs.wheel_odom_gate_mahalanobis),
-                       "zero_velocity": _gate(fs.zero_velocity_gate_mahalanobis),
-                       "zero_rotation": _gate(fs.zero_rotation_gate_mahalanobis)}
-        self._gates_imu = np.array([self._gates["gyro"], self._gates["imu_yaw"]])
         self.queue = ReorderQueue(round(fs.reorder_window_s * 1e9), round(fs.time_jump_s * 1e9), MEASUREMENT_ROLES)
         self._period_ns = round(1e9 / fs.estimate_rate_hz) if fs.estimate_rate_hz > 0 else 0
         self._max_gap_ns = round(fs.max_estimate_gap_s * 1e9)
-        self._last_emit_ns = -(2**62)
+        self._last_emit_ns = _NEVER
         self._t: int | None = None
         self._next_emit: int | None = None
-        self._last_gyro: tuple[int, float] | None = None
-        self._diag: dict[str, float] = dict.fromkeys(
-            [*(getattr(self, "_innovation_names", [])), "nis/tracks", "nis/gyro", "nis/imu_yaw", "nis/wheel_odom",
-             "nis/zero_velocity", "nis/zero_rotation", "innovation/imu_yaw", "slip/track_residual_mps",
-             "slip/gyro_disagreement_radps", "zero_velocity"], 0.0)
-        self._diag["slip/track_noise_scale"] = 1.0
-        self._received: dict[str, int] = {}
-        self._applied: dict[str, int] = {}
-        self._rejected: dict[str, dict[str, int]] = {}
-        self._gated = {"tracks": 0, "gyro": 0, "imu_yaw": 0, "wheel_odom": 0, "zero_velocity": 0,
-                       "zero_rotation": 0}
-        self._covariance_replaced: dict[str, int] = {}
-        self._ignored = 0
         self._forward_jumps = 0
-        self._estimates = 0
-        self._warned: set[str] = set()
-        self.warnings: list[str] = []
+        self._out: list[Estimate] = []  # where the estimates of the measurement being applied go
         self._recording = Recording(len(self.core.x)) if record else None
-        self._emitted: list[tuple[int, Estimate]] = []
+        self._held_steps = bytearray()  # per recorded step: 1 if predicted with the held-yaw noise
+        self.emitter = Emitter(self.shared, self._recording)
+        self.warnings: list[str] = self.shared.warnings
 
     # --- public API ------------------------------------------------------------------------------------
 
     def push(self, role: str, msg: Message) -> list[Estimate]:
         """Add one measurement (any order within the reordering window); returns the estimates it completes."""
-        self._received[role] = self._received.get(role, 0) + 1
+        counters = self.counters
+        counters.received[role] = counters.received.get(role, 0) + 1
         if role == ROLE_TF_STATIC:
-            self._tf_static(msg)
+            self.imu.tf_static(msg)
             return []
         expected = _EXPECTED.get(role)
         if expected is None:
-            self._ignored += 1
+            counters.ignored += 1
             return []
         if not isinstance(msg, expected):
-            self._reject(role, "wrong_type")
+            counters.reject(role, "wrong_type")
             return []
         stamp = msg.stamp_ns
         if not isinstance(stamp, int) or stamp < 0:
-            self._reject(role, "bad_stamp")
+            counters.reject(role, "bad_stamp")
             return []
         released = self.queue.push(stamp, role, msg)
         if not released:
             return []
-        out: list[Estimate] = []
+        out = self._out = []
         for stamp_ns, r, m in released:
-            self._apply(stamp_ns, r, m, out)
+            self._apply(stamp_ns, r, m)
         return out
 
     def finish(self) -> list[Estimate]:
         """Apply everything still held in the reordering window; the last estimate is at the last stamp."""
-        out: list[Estimate] = []
+        out = self._out = []
         for stamp_ns, r, m in self.queue.drain():
-            self._apply(stamp_ns, r, m, out)
+            self._apply(stamp_ns, r, m)
         if self._t is not None and self._period_ns and self._next_emit is not None and self._next_emit <= self._t:
-            self._emit(self._t, out)
+            self._emit(self._t)
             self._next_emit = self._t + self._period_ns
         return out
 
@@ -277,36 +144,11 @@ class Pipeline:
         rec = self._recording
         if rec is None or self._t is None:
             return []
-        n = len(rec) + 1  # the recorded steps, and the current one
-        current_x, current_P = self.core.x.copy(), self.core.P.copy()
-        stamps = [*rec.stamps, self._t]
-        kernel = getattr(self.core, "k", NUMPY_KERNELS).predict
-        fs = self.settings
-        still = self._still_steps
-
-        def x_post(k: int) -> np.ndarray:
-            return rec.x(k) if k < n - 1 else current_x
-
-        def P_post(k: int) -> np.ndarray:
-            return rec.P(k) if k < n - 1 else current_P
-
-        def predict(x: np.ndarray, P: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-            x_prior, P_prior, F = x.copy(), P.copy(), np.empty_like(P)
-            q = self._q_still if k < len(still) and still[k] else self._q
-            kernel(x_prior, P_prior, (stamps[k + 1] - stamps[k]) * 1e-9, q, fs.max_predict_step_s, F)
-            return x_prior, P_prior, F
-
-        xs: list[np.ndarray] = []
-        Ps: list[np.ndarray] = []
-        bounds = [*rec.segment_starts, n]
-        for a, b in itertools.pairwise(bounds):
-            if b > a:
-                seg_x, seg_P = rts_smooth(lambda k, a=a: x_post(a + k), lambda k, a=a: P_post(a + k), b - a,
-                                          lambda x, P, k, a=a: predict(x, P, a + k))
-                xs += seg_x
-                Ps += seg_P
+        xs, Ps = smooth_recording(rec, (self._t, self.core.x.copy(), self.core.P.copy()),
+                                  self.core.kernels.predict, (self._q, self._q_held), self._held_steps,
+                                  self.settings.max_predict_step_s)
         out = []
-        for index, est in self._emitted:
+        for index, est in self.emitter.emitted:
             x, P = xs[index], Ps[index]
             out.append(Estimate(est.stamp_ns, float(x[0]), float(x[1]), float(x[2]), x[3:6].copy(),
                                 P[:3, :3].copy(), P[3:6, 3:6].copy(), {"smoothed": 1.0}))
@@ -319,101 +161,67 @@ class Pipeline:
 
     @property
     def covariance(self) -> np.ndarray:
+        """The current state covariance, a copy."""
         return self.core.P.copy()
 
     def summary(self) -> dict[str, Any]:
         """JSON-able counts and the final state."""
-        x = self.core.x
+        c = self.counters
         return {
             "filter": {"kind": self.core.kind, "backend": self.core.backend},
-            "received": dict(self._received),
-            "applied": dict(self._applied),
-            "rejected": {k: dict(v) for k, v in self._rejected.items()},
-            "rejected_total": sum(sum(v.values()) for v in self._rejected.values()),
-            "gated": dict(self._gated),
-            "zero_velocity_updates": self._zero_velocity_updates,
-            "zero_rotation_updates": self._zero_rotation_updates,
-            "yaw_held_updates": self._yaw_held_updates,
-            "covariance_replaced": dict(self._covariance_replaced),
+            "received": dict(c.received),
+            "applied": dict(c.applied),
+            "rejected": {k: dict(v) for k, v in c.rejected.items()},
+            "rejected_total": c.rejected_total(),
+            "gated": dict(c.gated),
+            "zero_velocity_updates": self.at_rest.zero_velocity_updates,
+            "zero_rotation_updates": self.at_rest.zero_rotation_updates,
+            "yaw_held_updates": self.shared.hold.updates,
+            "covariance_replaced": dict(c.covariance_replaced),
             "time": dict(self.queue.counts, forward_jumps=self._forward_jumps),
-            "ignored": self._ignored,
-            "estimates": self._estimates,
-            "imu": {"mount_source": self._mount_source,
-                    "yaw_offset_deg": math.degrees(float(x[IMU_YAW_OFFSET])) if self._yaw_aligned else None,
-                    "gravity_angle_deg": self._gravity.angle_deg, "yaw_realigned": self._yaw_realigned},
-            "state": {n: float(v) for n, v in zip(STATE_NAMES, x, strict=True)},
+            "ignored": c.ignored,
+            "estimates": self.emitter.count,
+            "estimates_withheld": dict(self.emitter.withheld),
+            "imu": self.imu.summary(),
+            "state": {n: float(v) for n, v in zip(STATE_NAMES, self.core.x, strict=True)},
             "warnings": list(self.warnings),
             "warnings_count": len(self.warnings),
         }
 
     # --- internals -------------------------------------------------------------------------------------
 
-    def _reject(self, sensor: str, reason: str) -> None:
-        by = self._rejected.setdefault(sensor, {})
-        by[reason] = by.get(reason, 0) + 1
-
-    def _warn(self, key: str, text: str) -> None:
-        if key not in self._warned:
-            self._warned.add(key)
-            self.warnings.append(text)
-
-    def _tf_static(self, msg: Message) -> None:
-        if not isinstance(msg, TFMessage):
-            self._reject(ROLE_TF_STATIC, "wrong_type")
-            return
-        for tf in msg.transforms:
-            q = tf.rotation
-            n = math.sqrt(sum(c * c for c in q)) if all(math.isfinite(c) for c in q) else 0.0
-            if abs(n - 1.0) > self.settings.quaternion_norm_tolerance:
-                self._reject(ROLE_TF_STATIC, "non_unit_quaternion")
-                continue
-            if tf.frame_id.lstrip("/") == "base_link":
-                self._tf_mounts[tf.child_frame_id.lstrip("/")] = tuple(c / n for c in q)  # type: ignore[assignment]
-
-    def _imu_frame_check(self, frame_id: str) -> None:
-        frame = frame_id.lstrip("/")
-        if frame == self._imu_frame or not frame:
-            return
-        if self._mount_source != "vehicle" and frame in self._tf_mounts:
-            self.imu.set_mount(self._tf_mounts[frame])
-            self._mount_source = "tf_static"
-            self._imu_frame = frame
-            return
-        if frame != "base_link":
-            self._warn(f"frame:{frame}", f"imu: messages in frame '{frame}' but no mounting for it (vehicle [imu] or "
-                       f"/tf_static base_link -> {frame}): using the '{self._imu_frame}' mounting")
-
-    def _apply(self, stamp: int, role: str, msg: Any, out: list[Estimate]) -> None:
-        """Check and convert one measurement; only a usable one moves the filter's time (predict) and updates."""
+    def _apply(self, stamp: int, role: str, msg: Any) -> None:
+        """Hand one measurement to its unit (only a usable one predicts and updates); then emit if due."""
         if role == TIME_RESET:
-            self._last_emit_ns = -(2**62)
-            if self._recording is not None and self._t is not None:
-                self._recording.append(self._t, self.core.x, self.core.P)
-                self._still_steps.append(0)
-                self._recording.new_segment()
-            self._t = None
-            self._last_gyro = None
-            self._still = False
-            self._residual_t = None
+            self._restart()
             return
         try:
-            if role == ROLE_JOINT_STATES:
-                ok = self._tracks(stamp, msg, out)
-            elif role == ROLE_IMU:
-                ok = self._imu(stamp, msg, out)
-            else:
-                ok = self._twist(stamp, msg, out)
+            ok = self.units[role].apply(stamp, msg)
         except (TypeError, ValueError, IndexError, AttributeError, OverflowError):
             # fields of the wrong kind or size (hand-built messages): checked before any state changes
-            self._reject(role, "malformed")
+            self.counters.reject(role, "malformed")
             return
         if ok:
-            self._applied[role] = self._applied.get(role, 0) + 1
+            applied = self.counters.applied
+            applied[role] = applied.get(role, 0) + 1
             if not self._period_ns and (role == self.primary_role or stamp - self._last_emit_ns > self._max_gap_ns):
-                self._emit(stamp, out)
+                self._emit(stamp)
 
-    def _advance(self, stamp: int, out: list[Estimate]) -> None:
-        """Emit the grid estimates before ``stamp`` and predict the filter to it."""
+    def _restart(self) -> None:
+        """A backward time jump: the state stays, the clock (and what depends on it) restarts."""
+        self._last_emit_ns = _NEVER
+        if self._recording is not None and self._t is not None:
+            self._recording.append(self._t, self.core.x, self.core.P)
+            self._held_steps.append(0)
+            self._recording.new_segment()
+        self._t = None
+        for unit in self.units.values():
+            unit.restart()
+        self.at_rest.restart()
+
+    def _advance(self, stamp: int) -> None:
+        """Emit the grid estimates before ``stamp`` and predict the filter to it (called by the units once a
+        measurement has passed its checks)."""
         if self._t is None:
             self._t = stamp
             if self._next_emit is None or self._period_ns == 0 or self._next_emit < stamp:
@@ -426,7 +234,7 @@ class Pipeline:
         if self._period_ns:
             while self._next_emit < stamp:  # type: ignore[operator]
                 self._predict_to(self._next_emit)  # type: ignore[arg-type]
-                self._emit(self._next_emit, out)  # type: ignore[arg-type]
+                self._emit(self._next_emit)  # type: ignore[arg-type]
                 self._next_emit += self._period_ns  # type: ignore[operator]
         self._predict_to(stamp)
 
@@ -434,314 +242,16 @@ class Pipeline:
         dt = (stamp - self._t) * 1e-9  # type: ignore[operator]
         if dt <= 0.0:
             return
+        held = self.shared.hold.held
         if self._recording is not None:
             self._recording.append(self._t, self.core.x, self.core.P)  # type: ignore[arg-type]
-            self._still_steps.append(1 if self._still else 0)
-        self.core.q = self._q_still if self._still else self._q
+            self._held_steps.append(1 if held else 0)
+        self.core.q = self._q_held if held else self._q
         self.core.predict(dt)
         self._t = stamp
 
-    def _emit(self, stamp: int, out: list[Estimate]) -> None:
-        x = self.core.x
-        P = self.core.P
-        xs = x.tolist()  # Python floats: one conversion instead of one per element
-        var = P.diagonal().tolist()
-        diag = self._diag
-        diag["slip/rotation_factor"] = xs[SLIP]
-        diag["slip/rotation_factor_sigma"] = math.sqrt(max(var[SLIP], 0.0))
-        diag["gyro_bias"] = xs[GYRO_BIAS]
-        diag["gyro_bias_sigma"] = math.sqrt(max(var[GYRO_BIAS], 0.0))
-        diag["sigma/yaw_deg"] = math.degrees(math.sqrt(max(var[YAW], 0.0)))
-        diag["imu_yaw_offset_deg"] = math.degrees(xs[IMU_YAW_OFFSET])
-        diag["imu_yaw_drift_deg_per_min"] = math.degrees(xs[IMU_YAW_DRIFT]) * 60.0
-        diag["yaw_held"] = 1.0 if self._still else 0.0
-        est = Estimate(stamp, xs[0], xs[1], xs[2], x[3:6].copy(), P[:3, :3].copy(), P[3:6, 3:6].copy(), dict(diag))
-        self._last_emit_ns = stamp
-        self._estimates += 1
-        if self._recording is not None:
-            self._emitted.append((len(self._recording), est))
-        out.append(est)
-
-    # --- sensors -----------------------------------------------------------------------------------------
-
-    def _tracks(self, stamp: int, msg: JointState, out: list[Estimate]) -> bool:
-        if self.A is None:
-            self._reject(ROLE_JOINT_STATES, "no_tracks_in_vehicle")
-            return False
-        s, reason = self.joints.track_speeds(msg)
-        if s is None:
-            if reason != "no_rate_yet":
-                self._reject(ROLE_JOINT_STATES, reason)
-            return False
-        self._advance(stamp, out)
-        fs = self.settings
-        if self._fused:
-            rr, omega, s_max = self.core.track_statistics(s, self._residual_and_omega)
-        else:
-            ro = self._residual_and_omega @ s
-            rr, omega, s_max = float(ro[:-1] @ ro[:-1]), float(ro[-1]), float(np.abs(s).max())
-        rr = rr / self._residual_dof if self._residual_dof > 0 else 0.0
-        exact = self._tracks_exact(stamp, rr)
-        if fs.zero_velocity_threshold_mps > 0.0 and s_max < fs.zero_velocity_threshold_mps:
-            ok = self._zero_velocity(stamp, exact)
-            self._still = ok and exact
-            self._still_ns = stamp
-            self._yaw_held_updates += self._still
-            return ok
-        x = self.core.x
-        var = fs.track_speed_sigma_mps**2
-        residual_rms = 0.0
-        omega_tracks = omega if self._tracks_see_rotation else 0.0
-        if self._residual_dof > 0:
-            residual_rms = math.sqrt(rr)
-            var += fs.track_residual_gain * max(0.0, rr - fs.track_speed_sigma_mps**2)
-        g = self._last_gyro
-        gyro_fresh = g is not None and stamp - g[0] <= _GYRO_FRESH_NS
-        if not self._tracks_see_rotation:
-            disagreement = 0.0
-        elif gyro_fresh:
-            disagreement = abs(omega_tracks - (g[1] - float(x[GYRO_BIAS])))  # type: ignore[index]
-        else:
-            disagreement = abs(omega_tracks) * abs(1.0 - float(x[SLIP]))
-        var += (fs.slip_noise_mps_per_radps * disagreement) ** 2
-        # R = var I + c a_perp a_perp^T: the commanded rotation's share of the track speeds is only as good as the
-        # slip model, so add its uncertainty (fraction * omega_cmd)^2 along that one direction (only with a fresh
-        # gyro: without one the tracks are the best we have)
-        c = (fs.track_rotation_sigma_fraction * omega_tracks) ** 2 if (
-            fs.track_rotation_sigma_fraction > 0.0 and gyro_fresh) else 0.0
-        gate = self._gates[ROLE_JOINT_STATES]
-        if self._fused:
-            nis, ok, y = self.core.update_tracks_noise(s, self.A, var, c, self._rotation_outer, gate)
-        else:
-            R = self._eye_tracks * var
-            if c != 0.0:
-                R = R + c * self._rotation_outer
-            nis, ok, y = self.core.update_tracks(s, self.A, R, gate)
-        innovations = y.tolist()  # y is the core's buffer: read it before the next update
-        held = False
-        if self._tracks_see_rotation and abs(omega_tracks) < fs.zero_rotation_threshold_radps:
-            held = self._zero_rotation(stamp, exact) and exact
-        self._still = held
-        self._still_ns = stamp
-        self._yaw_held_updates += held
-        diag = self._diag
-        for name, value in zip(self._innovation_names, innovations, strict=True):
-            diag[name] = value
-        diag["nis/tracks"] = nis
-        diag["zero_velocity"] = 0.0
-        diag["slip/track_residual_mps"] = residual_rms
-        diag["slip/gyro_disagreement_radps"] = float(disagreement)
-        diag["slip/track_noise_scale"] = math.sqrt(var) / fs.track_speed_sigma_mps
-        if not ok:
-            self._gated["tracks"] += 1
-            diag["gated/tracks"] = float(self._gated["tracks"])
-        return ok
-
-    def _imu(self, stamp: int, msg: Imu, out: list[Estimate]) -> bool:
-        fs = self.settings
-        self._imu_frame_check(msg.frame_id)
-        rate, rate_var, reason = self.imu.gyro_z(msg)
-        if reason:
-            self._reject("imu_gyro", reason)
-        cov = msg.orientation_covariance
-        has_orientation = len(cov) > 0 and cov[0] != -1.0
-        yaw, yaw_var, yaw_reason = 0.0, None, "absent"
-        if has_orientation:
-            yaw, yaw_var, yaw_reason = self.imu.base_yaw(msg)
-            if yaw_reason:
-                self._reject("imu_orientation", yaw_reason)
-        if reason and yaw_reason:
-            return False
-        if self._still and (stamp - self._still_ns > _GYRO_FRESH_NS or (
-                not reason and self._rate_sees_rotation(rate, self._gates["zero_rotation"]))):
-            self._still = False  # the tracks went silent, or the gyro sees a rotation (a push): no longer held
-        self._advance(stamp, out)
-        used = False
-        if not reason:
-            if rate_var is None or not fs.use_message_covariance:
-                if rate_var is None:
-                    self._covariance_replaced["imu_gyro"] = self._covariance_replaced.get("imu_gyro", 0) + 1
-                rate_var = fs.gyro_sigma_radps**2
-            if not yaw_reason and self._yaw_aligned and self._gravity.done and self._fused:
-                # the common case: gyro then yaw in one kernel call (the same two updates, in the same order)
-                yaw_var = self._yaw_variance(yaw_var)
-                z, R = self._z2, self._R2
-                z[0], z[1] = rate, yaw
-                R[0, 0, 0], R[1, 0, 0] = rate_var, yaw_var
-                nis, ok, nis_yaw, ok_yaw, y_yaw = self.core.update_gyro_and_yaw(z, self._H_gyro, self._H_yaw, R,
-                                                                                self._gates_imu)
-                self._gyro_result(stamp, rate, nis, ok)
-                return self._yaw_result(stamp, yaw, yaw_var, nis_yaw, ok_yaw, y_yaw, ok)
-            self._z1[0] = rate
-            self._R1[0, 0] = rate_var
-            nis, ok, _ = self.core.update_linear(self._z1, self._H_gyro, self._R1, self._gates["gyro"])
-            used = self._gyro_result(stamp, rate, nis, ok)
-            if not self._gravity.done:
-                accel = self.imu.accel_base(msg)
-                if accel is not None:
-                    text = self._gravity.add(accel, rate - float(self.core.x[GYRO_BIAS]))
-                    if text:
-                        self._warn("gravity", text)
-        if yaw_reason:
-            return used
-        yaw_var = self._yaw_variance(yaw_var)
-        if not self._yaw_aligned:
-            self._align_yaw(yaw, yaw_var)
-            return True
-        self._z1[0] = yaw
-        self._R1[0, 0] = yaw_var
-        nis, ok, y = self.core.update_linear(self._z1, self._H_yaw, self._R1, self._gates["imu_yaw"], True)
-        return self._yaw_result(stamp, yaw, yaw_var, nis, ok, float(y[0]), used)
-
-    def _gyro_result(self, stamp: int, rate: float, nis: float, ok: bool) -> bool:
-        """Book-keeping after the gyro update: the last used rate, the gating count."""
-        self._diag["nis/gyro"] = nis
-        if ok:
-            self._last_gyro = (stamp, rate)
-        else:
-            self._gated["gyro"] += 1
-            self._diag["gated/gyro"] = float(self._gated["gyro"])
-        return ok
-
-    def _yaw_variance(self, yaw_var: float | None) -> float:
-        """The IMU yaw's variance: the message's, or the configured one when absent or not to be used."""
-        fs = self.settings
-        if yaw_var is None or not fs.use_message_covariance:
-            if yaw_var is None:
-                self._covariance_replaced["imu_orientation"] = self._covariance_replaced.get("imu_orientation", 0) + 1
-            yaw_var = fs.imu_yaw_sigma_rad**2
-        return yaw_var
-
-    def _yaw_result(self, stamp: int, yaw: float, yaw_var: float, nis: float, ok: bool, innovation: float,
-                    used: bool) -> bool:
-        """Book-keeping after the IMU yaw update: gating count, and re-anchoring psi after a long rejection."""
-        self._diag["nis/imu_yaw"] = nis
-        self._diag["innovation/imu_yaw"] = innovation
-        if ok:
-            self._yaw_gated_since = None
-            return True
-        self._gated["imu_yaw"] += 1
-        self._diag["gated/imu_yaw"] = float(self._gated["imu_yaw"])
-        if self._yaw_gated_since is None:
-            self._yaw_gated_since = stamp
-        elif self._realign_ns and stamp - self._yaw_gated_since > self._realign_ns:
-            # rejected for so long that the IMU's world frame, not a disturbance, has moved (or the first
-            # alignment was disturbed): re-anchor psi; the pose keeps the gyro's yaw
-            self._align_yaw(yaw, yaw_var)
-            self._yaw_realigned += 1
-            self._yaw_gated_since = None
-        return used
-
-    def _gyro_sees_rotation(self, stamp: int, gate: float, sigma_radps: float) -> bool:
-        """True when the latest bias-corrected gyro reading says the body turns (beyond ``gate`` sigmas)."""
-        g = self._last_gyro
-        if g is None or stamp - g[0] > _GYRO_FRESH_NS:
-            return False
-        return self._rate_sees_rotation(g[1], gate, sigma_radps)
-
-    def _rate_sees_rotation(self, rate: float, gate: float, sigma_radps: float = 0.0) -> bool:
-        """True when the gyro ``rate``, bias-corrected, says the body turns (beyond the NIS ``gate``; 0 = never)."""
-        if gate <= 0.0:
-            return False
-        P = self.core.P
-        omega = rate - float(self.core.x[GYRO_BIAS])
-        var = self.settings.gyro_sigma_radps**2 + P[GYRO_BIAS, GYRO_BIAS] + sigma_radps**2
-        return omega * omega > gate * var
-
-    def _tracks_exact(self, stamp: int, rr: float) -> bool:
-        """Average the tracks' squared least-squares residual over ~``_RESIDUAL_TAU_S``; True while its RMS is
-        below ``still_residual_mps``: the tracks agree with each other to encoder resolution (no slip evidence)."""
-        fs = self.settings
-        if self._residual_t is None:
-            self._residual_avg = rr
-        elif stamp > self._residual_t:
-            alpha = 1.0 - math.exp(-(stamp - self._residual_t) * 1e-9 / _RESIDUAL_TAU_S)
-            self._residual_avg += alpha * (rr - self._residual_avg)
-        self._residual_t = stamp
-        limit = fs.still_residual_mps
-        return self._residual_dof > 0 and limit > 0.0 and self._residual_avg < limit * limit
-
-    def _zero_velocity(self, stamp: int, exact: bool) -> bool:
-        """Every track at rest: the body is at rest (v_x = v_y = omega = 0), which pins the gyro bias.
-
-        Gated against the gyro and the state (``zero_velocity_gate_mahalanobis``): a body moved with its tracks
-        still (pushed, carried) is not forced to rest. With ``exact`` tracks omega's noise is at most
-        ``still_rotation_sigma_radps``.
-        """
-        fs = self.settings
-        if self._gyro_sees_rotation(stamp, self._gates["zero_velocity"], fs.zero_velocity_sigma_radps):
-            self._gated["zero_velocity"] += 1
-            self._diag["gated/zero_velocity"] = float(self._gated["zero_velocity"])
-            return False
-        self._R3[0, 0] = self._R3[1, 1] = fs.zero_velocity_sigma_mps**2
-        sigma = min(fs.zero_velocity_sigma_radps, fs.still_rotation_sigma_radps) if exact else \
-            fs.zero_velocity_sigma_radps
-        self._R3[2, 2] = sigma**2
-        nis, ok, _ = self.core.update_linear(self._zero3, self._H_twist, self._R3, self._gates["zero_velocity"])
-        self._diag["nis/zero_velocity"] = nis
-        if ok:
-            self._zero_velocity_updates += 1
-            self._diag["zero_velocity"] = 1.0
-        else:  # the tracks stand still but the body moves (pushed, carried): the gyro and the model win
-            self._gated["zero_velocity"] += 1
-            self._diag["gated/zero_velocity"] = float(self._gated["zero_velocity"])
-        return ok
-
-    def _zero_rotation(self, stamp: int, exact: bool) -> bool:
-        """The tracks command no rotation: without a rotation command the body does not yaw (omega = 0).
-
-        Gated against the gyro (``zero_rotation_gate_mahalanobis``), so a real rotation it sees (a push) wins.
-        With ``exact`` tracks the measurement is ``still_rotation_sigma_radps`` tight. True when it was applied.
-        """
-        fs = self.settings
-        sigma = min(fs.zero_rotation_sigma_radps, fs.still_rotation_sigma_radps) if exact else \
-            fs.zero_rotation_sigma_radps
-        if self._gyro_sees_rotation(stamp, self._gates["zero_rotation"], fs.zero_rotation_sigma_radps):
-            self._gated["zero_rotation"] += 1
-            self._diag["gated/zero_rotation"] = float(self._gated["zero_rotation"])
-            return False
-        self._z1[0] = 0.0
-        self._R1[0, 0] = sigma**2
-        nis, ok, _ = self.core.update_linear(self._z1, self._H_omega, self._R1, self._gates["zero_rotation"])
-        self._diag["nis/zero_rotation"] = nis
-        if ok:
-            self._zero_rotation_updates += 1
-        else:
-            self._gated["zero_rotation"] += 1
-            self._diag["gated/zero_rotation"] = float(self._gated["zero_rotation"])
-        return ok
-
-    def _align_yaw(self, yaw: float, var: float) -> None:
-        """Relative mode: psi = z - yaw at the first valid orientation, with its exact covariance.
-
-        psi's variance is R + P_yaw and its cross-covariance -P[yaw, :], so later IMU yaws refine both.
-        """
-        x, P = self.core.x, self.core.P
-        psi = IMU_YAW_OFFSET
-        x[psi] = wrap_angle(yaw - float(x[YAW]))
-        row = -P[YAW, :].copy()
-        row[psi] = var + P[YAW, YAW]
-        P[psi, :] = row
-        P[:, psi] = row
-        self.core.changed()
-        self._yaw_aligned = True
-
-    def _twist(self, stamp: int, msg: Odometry, out: list[Estimate]) -> bool:
-        fs = self.settings
-        z, variances, reason = decode_twist(msg)
-        if z is None:
-            self._reject(ROLE_WHEEL_ODOM, reason)
-            return False
-        self._advance(stamp, out)
-        configured = (fs.wheel_odom_linear_sigma_mps**2, fs.wheel_odom_linear_sigma_mps**2,
-                      fs.wheel_odom_angular_sigma_radps**2)
-        if any(v is None for v in variances):
-            self._covariance_replaced[ROLE_WHEEL_ODOM] = self._covariance_replaced.get(ROLE_WHEEL_ODOM, 0) + 1
-        R = np.diag([c if v is None or not fs.use_message_covariance else v
-                     for v, c in zip(variances, configured, strict=True)])
-        nis, ok, _ = self.core.update_linear(z, self._H_twist, R, self._gates[ROLE_WHEEL_ODOM])
-        self._diag["nis/wheel_odom"] = nis
-        if not ok:
-            self._gated["wheel_odom"] += 1
-            self._diag["gated/wheel_odom"] = float(self._gated["wheel_odom"])
-        return ok
+    def _emit(self, stamp: int) -> None:
+        est = self.emitter.emit(stamp)
+        if est is not None:
+            self._last_emit_ns = stamp
+            self._out.append(est)

@@ -13,8 +13,10 @@ import math
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
+from omnifuse.estimator.core import ComposedUpdates
+from omnifuse.estimator.ekf import MAX_SUBSTEPS, NUMPY_KERNELS
 from omnifuse.estimator.models import tracks_model
-from omnifuse.estimator.state import DIM_X, IMU_YAW_OFFSET, SLIP, YAW, process_model
+from omnifuse.estimator.state import ANGLES, DIM_X, SLIP, process_model
 from omnifuse.geometry import wrap_angle
 
 
@@ -26,18 +28,17 @@ def _angle_residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
 
 def predict_steps(dt: float, max_step: float) -> tuple[int, float]:
     """How the fast path splits a prediction: ``n`` equal steps of ``h`` [s] (``ekf.predict``)."""
-    from omnifuse.estimator.ekf import MAX_SUBSTEPS
-
     n = math.ceil(dt / max_step) if dt > max_step else 1
     n = min(n, MAX_SUBSTEPS)
     return n, dt / n
 
 
-class FilterpyEkfCore:
-    """Same interface as :class:`omnifuse.estimator.ekf.EkfCore`, computed by filterpy."""
+class FilterpyEkfCore(ComposedUpdates):
+    """A :class:`~omnifuse.estimator.core.FilterCore` computed by filterpy (the fused updates composed)."""
 
     kind = "filterpy-ekf"
     backend = "filterpy"
+    kernels = NUMPY_KERNELS
 
     def __init__(self, x0: np.ndarray, P0: np.ndarray, q: np.ndarray, max_step_s: float,
                  slip_bounds: tuple[float, float]) -> None:
@@ -76,8 +77,8 @@ class FilterpyEkfCore:
 
     def _after(self) -> None:
         x = self.ekf.x
-        x[YAW] = wrap_angle(x[YAW])
-        x[IMU_YAW_OFFSET] = wrap_angle(x[IMU_YAW_OFFSET])
+        for i in ANGLES:
+            x[i] = wrap_angle(x[i])
         x[SLIP] = min(max(x[SLIP], self.slip_min), self.slip_max)
 
     def update_tracks(self, z: np.ndarray, A: np.ndarray, R: np.ndarray,

@@ -1,7 +1,8 @@
 """Rauch-Tung-Striebel smoothing of a recorded filter run (offline replay).
 
 The pipeline built with ``record=True`` keeps, per filter time step k, only the stamp and the posterior
-(x_k, P_k) after that step's updates (:class:`Recording`, in preallocated blocks: 90 floats a step). The
+(x_k, P_k) after that step's updates (:class:`Recording`, in preallocated blocks: DIM_X + DIM_X^2 floats a
+step). The
 prediction into step k+1 (prior x_{k+1}^-, P_{k+1}^- and Jacobian F_{k+1}) is recomputed from (x_k, P_k) by
 the very function the filter used, so it is bit-for-bit the filter's. The extended RTS smoother (Rauch, Tung,
 Striebel 1965; Saerkkae 2013, "Bayesian Filtering and Smoothing") then runs backwards::
@@ -17,11 +18,13 @@ to 1e-9. A restarted clock (backward time jump) starts a new segment; segments a
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import itertools
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
-from omnifuse.estimator.state import IMU_YAW_OFFSET, YAW
+from omnifuse.estimator.state import ANGLES
 from omnifuse.geometry import wrap_angle
 
 Predict = Callable[[np.ndarray, np.ndarray, int], tuple[np.ndarray, np.ndarray, np.ndarray]]
@@ -42,6 +45,7 @@ class Recording:
         return len(self.stamps)
 
     def append(self, stamp_ns: int, x: np.ndarray, P: np.ndarray) -> int:
+        """Store step i's stamp and posterior (copied); returns i."""
         i = len(self.stamps)
         block, row = divmod(i, _BLOCK)
         if block == len(self._x):
@@ -58,14 +62,16 @@ class Recording:
             self.segment_starts.append(len(self.stamps))
 
     def x(self, i: int) -> np.ndarray:
+        """The posterior state of step i."""
         return self._x[i // _BLOCK][i % _BLOCK]
 
     def P(self, i: int) -> np.ndarray:
+        """The posterior covariance of step i."""
         return self._P[i // _BLOCK][i % _BLOCK]
 
 
 def rts_smooth(x_post: Callable[[int], np.ndarray], P_post: Callable[[int], np.ndarray], n: int, predict: Predict,
-               angles: tuple[int, ...] = (YAW, IMU_YAW_OFFSET)) -> tuple[list[np.ndarray], list[np.ndarray]]:
+               angles: tuple[int, ...] = ANGLES) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Smoothed states and covariances of steps 0..n-1.
 
     ``x_post(k)``, ``P_post(k)``: the filter's posterior at step k; ``predict(x_k, P_k, k)`` returns the prior
@@ -88,4 +94,37 @@ def rts_smooth(x_post: Callable[[int], np.ndarray], P_post: Callable[[int], np.n
         Pk = P + C @ (Ps[k + 1] - P_prior) @ C.T
         xs[k] = xk
         Ps[k] = 0.5 * (Pk + Pk.T)
+    return xs, Ps
+
+
+def smooth_recording(rec: Recording, current: tuple[int, np.ndarray, np.ndarray], kernel_predict: Any,
+                     q: Sequence[np.ndarray], q_of_step: bytes | bytearray, max_step_s: float
+                     ) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Smoothed states and covariances of every recorded step and the ``current`` one (stamp, x, P), segment
+    by segment; the predictions are ``kernel_predict`` (``ekf.predict``) with the densities ``q[q_of_step[k]]``
+    that the filter used from step k on (steps beyond ``q_of_step``: ``q[0]``)."""
+    n = len(rec) + 1  # the recorded steps, and the current one
+    t, current_x, current_P = current
+    stamps = [*rec.stamps, t]
+
+    def x_post(k: int) -> np.ndarray:
+        return rec.x(k) if k < n - 1 else current_x
+
+    def P_post(k: int) -> np.ndarray:
+        return rec.P(k) if k < n - 1 else current_P
+
+    def predict(x: np.ndarray, P: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        x_prior, P_prior, F = x.copy(), P.copy(), np.empty_like(P)
+        q_k = q[q_of_step[k]] if k < len(q_of_step) else q[0]
+        kernel_predict(x_prior, P_prior, (stamps[k + 1] - stamps[k]) * 1e-9, q_k, max_step_s, F)
+        return x_prior, P_prior, F
+
+    xs: list[np.ndarray] = []
+    Ps: list[np.ndarray] = []
+    for a, b in itertools.pairwise([*rec.segment_starts, n]):
+        if b > a:
+            seg_x, seg_P = rts_smooth(lambda k, a=a: x_post(a + k), lambda k, a=a: P_post(a + k), b - a,
+                                      lambda x, P, k, a=a: predict(x, P, a + k))
+            xs += seg_x
+            Ps += seg_P
     return xs, Ps

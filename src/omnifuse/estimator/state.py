@@ -1,6 +1,7 @@
-"""The filter state and its process model (pure functions; numba-compilable, see :mod:`omnifuse.estimator.ekf`).
+"""The filter state: one table (:data:`STATE`) and the process model (pure functions; numba-compilable, see
+:mod:`omnifuse.estimator.ekf`).
 
-State vector x (8,), in SI units::
+State vector x (``DIM_X`` = 10 entries, one per row of :data:`STATE`), in SI units::
 
     x = [ x, y, yaw,  v_x, v_y, omega,  b_g,  k,  psi,  d_psi ]
           |  odom  |  |  base_link  |   |      |   |      |
@@ -15,6 +16,12 @@ State vector x (8,), in SI units::
   then refined by every accepted IMU yaw, since odom's yaw is known exactly only at the start);
 - d_psi: drift rate of psi [rad/s] (an IMU's own fusion drifts slowly, e.g. 0.5 deg/min; observable at rest,
   where the tracks say omega = 0 and so the IMU yaw's rate is its drift).
+
+Everything about the layout derives from :data:`STATE`: the dimension, the names (``summary()["state"]``), the
+index constants, the process noise densities Q (:func:`noise_densities`), x0 and P0 (:func:`initial_state`) and
+the angles that are wrapped after every step (:data:`ANGLES`, used by the EKF, the UKF and the smoother). A new
+state is one row here (plus its terms in :func:`process_model` and the measurement models that see it; see
+docs/estimator.md, "How to add a state").
 
 Process model f (constant body twist over dt, Euler step; bias and k constant)::
 
@@ -31,21 +38,57 @@ walks on the twist (white acceleration), the bias and k. F = df/dx is the Jacobi
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
 from omnifuse.estimator.jit import jitable
 from omnifuse.estimator.settings import FilterSettings
 
-X, Y, YAW, VX, VY, OMEGA, GYRO_BIAS, SLIP, IMU_YAW_OFFSET, IMU_YAW_DRIFT = range(10)
-DIM_X = 10
-STATE_NAMES = ("x", "y", "yaw", "v_x", "v_y", "omega", "gyro_bias", "rotation_slip", "imu_yaw_offset",
-               "imu_yaw_drift")
+
+@dataclass(frozen=True, slots=True)
+class StateEntry:
+    """One entry of the state vector.
+
+    ``noise_key``: the ``[filter]`` key of its white-noise density (Q = diag(density**2) dt); ``initial_sigma``:
+    its initial standard deviation, a ``[filter]`` key or a number; ``initial_value``: a ``[filter]`` key or a
+    number; ``is_angle``: wrapped into [-pi, pi) after every step and averaged on the circle.
+    """
+
+    name: str
+    unit: str
+    noise_key: str
+    initial_sigma: str | float
+    is_angle: bool = False
+    initial_value: str | float = 0.0
+
+
+STATE: tuple[StateEntry, ...] = (
+    StateEntry("x", "m", "position_noise_m_rthz", 1e-6),
+    StateEntry("y", "m", "position_noise_m_rthz", 1e-6),
+    StateEntry("yaw", "rad", "yaw_noise_rad_rthz", 1e-6, is_angle=True),
+    StateEntry("v_x", "m/s", "accel_noise_mps2_rthz", "initial_twist_sigma_mps"),
+    StateEntry("v_y", "m/s", "accel_noise_mps2_rthz", "initial_twist_sigma_mps"),
+    StateEntry("omega", "rad/s", "yaw_accel_noise_radps2_rthz", "initial_omega_sigma_radps"),
+    StateEntry("gyro_bias", "rad/s", "gyro_bias_noise_radps_rthz", "initial_gyro_bias_sigma_radps"),
+    StateEntry("rotation_slip", "-", "rotation_slip_noise_rthz", "initial_rotation_slip_sigma",
+               initial_value="initial_rotation_slip"),
+    StateEntry("imu_yaw_offset", "rad", "imu_yaw_offset_noise_rad_rthz", 1.0, is_angle=True),  # set at alignment
+    StateEntry("imu_yaw_drift", "rad/s", "imu_yaw_drift_noise_radps_rthz", "initial_imu_yaw_drift_sigma_radps"),
+)
+DIM_X = len(STATE)
+STATE_NAMES = tuple(e.name for e in STATE)
+ANGLES = tuple(i for i, e in enumerate(STATE) if e.is_angle)  # (YAW, IMU_YAW_OFFSET)
+_INDEX = {name: i for i, name in enumerate(STATE_NAMES)}
+X, Y, YAW = _INDEX["x"], _INDEX["y"], _INDEX["yaw"]
+VX, VY, OMEGA = _INDEX["v_x"], _INDEX["v_y"], _INDEX["omega"]
+GYRO_BIAS, SLIP = _INDEX["gyro_bias"], _INDEX["rotation_slip"]
+IMU_YAW_OFFSET, IMU_YAW_DRIFT = _INDEX["imu_yaw_offset"], _INDEX["imu_yaw_drift"]
 
 
 @jitable
 def process_model(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """f(x, dt) and its Jacobian F (10x10) for a step of ``dt`` [s]; yaw wrapped into [-pi, pi)."""
+    """f(x, dt) and its Jacobian F (DIM_X x DIM_X) for a step of ``dt`` [s]; yaw wrapped into [-pi, pi)."""
     c = math.cos(x[YAW])
     s = math.sin(x[YAW])
     vx = x[VX]
@@ -68,14 +111,8 @@ def process_model(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def noise_densities(settings: FilterSettings) -> np.ndarray:
-    """q (10,): the squared white-noise densities, so that Q = diag(q) * dt."""
-    return np.array([
-        settings.position_noise_m_rthz**2, settings.position_noise_m_rthz**2, settings.yaw_noise_rad_rthz**2,
-        settings.accel_noise_mps2_rthz**2, settings.accel_noise_mps2_rthz**2,
-        settings.yaw_accel_noise_radps2_rthz**2, settings.gyro_bias_noise_radps_rthz**2,
-        settings.rotation_slip_noise_rthz**2, settings.imu_yaw_offset_noise_rad_rthz**2,
-        settings.imu_yaw_drift_noise_radps_rthz**2,
-    ])
+    """q (DIM_X,): the squared white-noise densities of :data:`STATE`, so that Q = diag(q) * dt."""
+    return np.array([getattr(settings, e.noise_key) ** 2 for e in STATE])
 
 
 def still_noise_densities(settings: FilterSettings) -> np.ndarray:
@@ -88,11 +125,13 @@ def still_noise_densities(settings: FilterSettings) -> np.ndarray:
     return q
 
 
+def _setting(settings: FilterSettings, value: str | float) -> float:
+    return float(getattr(settings, value)) if isinstance(value, str) else float(value)
+
+
 def initial_state(settings: FilterSettings) -> tuple[np.ndarray, np.ndarray]:
-    """x0 (odom origin, at rest, k = initial_rotation_slip) and P0 (diagonal; psi is set at alignment)."""
-    x0 = np.zeros(DIM_X)
-    x0[SLIP] = settings.initial_rotation_slip
-    sigma = np.array([1e-6, 1e-6, 1e-6, settings.initial_twist_sigma_mps, settings.initial_twist_sigma_mps,
-                      settings.initial_omega_sigma_radps, settings.initial_gyro_bias_sigma_radps,
-                      settings.initial_rotation_slip_sigma, 1.0, settings.initial_imu_yaw_drift_sigma_radps])
+    """x0 (odom origin, at rest, k = initial_rotation_slip) and P0 (diagonal; psi is set at alignment), from
+    :data:`STATE`."""
+    x0 = np.array([_setting(settings, e.initial_value) for e in STATE])
+    sigma = np.array([_setting(settings, e.initial_sigma) for e in STATE])
     return x0, np.diag(sigma**2)

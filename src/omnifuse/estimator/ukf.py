@@ -1,8 +1,9 @@
 """The alternative filter: filterpy's ``UnscentedKalmanFilter`` on the same models (``[filter] kind = "ukf"``).
 
-Merwe scaled sigma points (alpha, beta, kappa below); angles (yaw, psi) are averaged on the circle and their
-residuals wrapped. The same interface as :class:`omnifuse.estimator.ekf.EkfCore`, so the pipeline, gating and
-smoothing are shared; it is slower (about 2n+1 = 19 model evaluations per step) and serves as a check of the
+Merwe scaled sigma points (alpha, beta, kappa below); the state table's angles (``state.ANGLES``: yaw, psi)
+are averaged on the circle and their residuals wrapped. A :class:`~omnifuse.estimator.core.FilterCore` like
+:class:`omnifuse.estimator.ekf.EkfCore`, so the sensor units, gating and smoothing are shared; it is slower
+(about 2n+1 = 21 model evaluations per step) and serves as a check of the
 EKF's linearisation on strongly turning, slipping runs.
 """
 
@@ -13,32 +14,36 @@ import math
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
+from omnifuse.estimator.core import ComposedUpdates
+from omnifuse.estimator.ekf import NUMPY_KERNELS
 from omnifuse.estimator.models import tracks_model
 from omnifuse.estimator.reference import predict_steps
-from omnifuse.estimator.state import DIM_X, IMU_YAW_OFFSET, SLIP, YAW, process_model
+from omnifuse.estimator.state import ANGLES, DIM_X, SLIP, process_model
 from omnifuse.geometry import wrap_angle
 
 ALPHA, BETA, KAPPA = 0.5, 2.0, 0.0
-_ANGLES = (YAW, IMU_YAW_OFFSET)
 
 
 def residual_x(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a - b with the angles wrapped."""
     d = np.subtract(a, b)
-    for i in _ANGLES:
+    for i in ANGLES:
         d[i] = wrap_angle(d[i])
     return d
 
 
 def state_mean(sigmas: np.ndarray, Wm: np.ndarray) -> np.ndarray:
+    """Weighted mean of sigma points, the angles on the circle."""
     x = Wm @ sigmas
-    for i in _ANGLES:
+    for i in ANGLES:
         x[i] = math.atan2(float(Wm @ np.sin(sigmas[:, i])), float(Wm @ np.cos(sigmas[:, i])))
     return x
 
 
 def state_add(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    """x + dx with the angles wrapped."""
     out = np.add(x, dx)
-    for i in _ANGLES:
+    for i in ANGLES:
         out[i] = wrap_angle(out[i])
     return out
 
@@ -53,11 +58,12 @@ def _angle_mean(sigmas: np.ndarray, Wm: np.ndarray) -> np.ndarray:
     return np.array([math.atan2(float(Wm @ np.sin(sigmas[:, 0])), float(Wm @ np.cos(sigmas[:, 0])))])
 
 
-class UkfCore:
+class UkfCore(ComposedUpdates):
     """x, P and steps by filterpy's UKF; k clamped to ``slip_bounds`` after each update."""
 
     kind = "ukf"
     backend = "filterpy"
+    kernels = NUMPY_KERNELS  # smoothing a UKF run uses the EKF's linearised predictions
 
     def __init__(self, x0: np.ndarray, P0: np.ndarray, q: np.ndarray, max_step_s: float,
                  slip_bounds: tuple[float, float]) -> None:
@@ -108,7 +114,7 @@ class UkfCore:
             self.changed()
             return nis, False, y
         f.x[SLIP] = min(max(f.x[SLIP], self.slip_min), self.slip_max)
-        for i in _ANGLES:
+        for i in ANGLES:
             f.x[i] = wrap_angle(f.x[i])
         self.changed()
         return nis, True, y

@@ -1,0 +1,121 @@
+"""What a filter core offers the sensor units, and the factory that builds one from ``[filter] kind``.
+
+A core owns the state x and covariance P (layout: :mod:`omnifuse.estimator.state`) and the predict/update
+algebra; it knows nothing of messages, sensors or noise policy. Three implement :class:`FilterCore`:
+
+- :class:`omnifuse.estimator.ekf.EkfCore`: the fast path, numba or numpy kernels (``kind = "ekf"``);
+- :class:`omnifuse.estimator.reference.FilterpyEkfCore`: filterpy's ExtendedKalmanFilter (the reference);
+- :class:`omnifuse.estimator.ukf.UkfCore`: filterpy's UnscentedKalmanFilter.
+
+Every measurement has one code path in the sensor units: the fast core fuses some steps into one kernel call
+(``track_statistics``, ``update_tracks_noise``, ``update_gyro_and_yaw``); the other two get the same methods
+from :class:`ComposedUpdates`, built from their generic ``update_linear`` / ``update_tracks`` with the same
+arithmetic in the same order, so all three give the same result where their algebra agrees.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from omnifuse.estimator.ekf import Kernels
+    from omnifuse.estimator.settings import FilterSettings
+
+Update = tuple[float, bool, np.ndarray]
+"""(NIS, applied, innovation y): y is the core's buffer, valid until its next update."""
+
+
+class FilterCore(Protocol):
+    """The filter core's interface (predict, the gated updates, in-place edits of x and P)."""
+
+    kind: str
+    """``[filter] kind`` that selects it: "ekf", "filterpy-ekf" or "ukf"."""
+    q: np.ndarray
+    """The process noise densities squared in use (Q = diag(q) dt); the pipeline swaps it while yaw is held."""
+    kernels: Kernels
+    """EKF step functions whose ``predict`` recomputes this core's predictions for RTS smoothing."""
+
+    @property
+    def x(self) -> np.ndarray: ...
+
+    @property
+    def P(self) -> np.ndarray: ...
+
+    @property
+    def backend(self) -> str: ...
+
+    def predict(self, dt: float) -> None:
+        """Propagate x, P by ``dt`` seconds (split into steps of at most ``max_predict_step_s``)."""
+
+    def update_linear(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, gate_nis: float,
+                      wrap_yaw: bool = False) -> Update:
+        """Update with h = H x, unless NIS > ``gate_nis`` (0 = no gate); ``wrap_yaw``: y is an angle."""
+
+    def update_tracks(self, z: np.ndarray, A: np.ndarray, R: np.ndarray, gate_nis: float) -> Update:
+        """Track-speed update (``models.tracks_model``, paper Eqs. 1-2) with noise R."""
+
+    def update_tracks_noise(self, z: np.ndarray, A: np.ndarray, var: float, c: float, outer: np.ndarray,
+                            gate_nis: float) -> Update:
+        """:meth:`update_tracks` with R = var I + c ``outer`` (the c term only when c != 0)."""
+
+    def track_statistics(self, s: np.ndarray, RO: np.ndarray) -> tuple[float, float, float]:
+        """(sum of the squared least-squares residuals, the tracks' yaw rate, max |s|) of track speeds ``s``;
+        ``RO`` stacks the residual projector over the yaw-rate row of pinv(A)."""
+
+    def update_gyro_and_yaw(self, z: np.ndarray, H_gyro: np.ndarray, H_yaw: np.ndarray, R: np.ndarray,
+                            gates: np.ndarray) -> tuple[float, bool, float, bool, float]:
+        """The gyro rate z[0] then the IMU yaw z[1] (an angle), R (2, 1, 1), gates (2,): (gyro NIS, applied,
+        yaw NIS, applied, yaw innovation)."""
+
+    def changed(self) -> None:
+        """x or P were edited in place (IMU yaw alignment): refresh what depends on them."""
+
+
+class ComposedUpdates:
+    """:class:`FilterCore`'s fused methods built from a core's generic ``update_linear`` / ``update_tracks``."""
+
+    def update_linear(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, gate_nis: float,
+                      wrap_yaw: bool = False) -> Update:
+        raise NotImplementedError
+
+    def update_tracks(self, z: np.ndarray, A: np.ndarray, R: np.ndarray, gate_nis: float) -> Update:
+        raise NotImplementedError
+
+    def track_statistics(self, s: np.ndarray, RO: np.ndarray) -> tuple[float, float, float]:
+        ro = RO @ s
+        return float(ro[:-1] @ ro[:-1]), float(ro[-1]), float(np.abs(s).max())
+
+    def update_tracks_noise(self, z: np.ndarray, A: np.ndarray, var: float, c: float, outer: np.ndarray,
+                            gate_nis: float) -> Update:
+        R = np.eye(z.shape[0]) * var
+        if c != 0.0:
+            R = R + c * outer
+        return self.update_tracks(z, A, R, gate_nis)
+
+    def update_gyro_and_yaw(self, z: np.ndarray, H_gyro: np.ndarray, H_yaw: np.ndarray, R: np.ndarray,
+                            gates: np.ndarray) -> tuple[float, bool, float, bool, float]:
+        nis, ok, _ = self.update_linear(z[0:1], H_gyro, R[0], float(gates[0]))
+        nis_yaw, ok_yaw, y = self.update_linear(z[1:2], H_yaw, R[1], float(gates[1]), True)
+        return nis, ok, nis_yaw, ok_yaw, float(y[0])
+
+
+def make_core(settings: FilterSettings) -> FilterCore:
+    """The core that ``settings.kind`` (and ``backend``) names, at the initial state of the state table."""
+    from omnifuse.estimator.state import initial_state, noise_densities
+
+    x0, P0 = initial_state(settings)
+    q = noise_densities(settings)
+    bounds = (settings.rotation_slip_min, settings.rotation_slip_max)
+    if settings.kind == "ukf":
+        from omnifuse.estimator.ukf import UkfCore
+
+        return UkfCore(x0, P0, q, settings.max_predict_step_s, bounds)
+    if settings.kind == "filterpy-ekf":
+        from omnifuse.estimator.reference import FilterpyEkfCore
+
+        return FilterpyEkfCore(x0, P0, q, settings.max_predict_step_s, bounds)
+    from omnifuse.estimator.ekf import EkfCore
+
+    return EkfCore(x0, P0, q, settings.max_predict_step_s, bounds, backend=settings.backend)

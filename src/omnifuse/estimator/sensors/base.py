@@ -1,0 +1,104 @@
+"""What the sensor units share, and the interface the pipeline drives them through."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, Protocol
+
+from omnifuse.estimator.core import FilterCore
+from omnifuse.estimator.counters import Counters
+from omnifuse.estimator.settings import FilterSettings
+from omnifuse.estimator.state import GYRO_BIAS
+
+GYRO_FRESH_NS = 100_000_000  # a gyro reading older than this is not used to judge the tracks or the hold
+
+
+class SensorUnit(Protocol):
+    """One sensor's measurement model, noise policy, gate, counters and diagnostics.
+
+    The pipeline hands it each measurement of its role in stamp order; the unit checks and converts it, and
+    only a usable one moves the filter's time (``shared.advance(stamp)``) and updates the core.
+    """
+
+    role: str
+
+    def apply(self, stamp: int, msg: Any) -> bool:
+        """Check, predict to ``stamp``, update; True when the measurement was used."""
+
+    def restart(self) -> None:
+        """The clock restarted (a backward time jump): forget what depends on time."""
+
+
+class GyroReading:
+    """The latest gyro rate the filter accepted (the tracks' slip and the at-rest gates compare with it)."""
+
+    __slots__ = ("rate", "stamp_ns")
+
+    def __init__(self) -> None:
+        self.stamp_ns: int | None = None
+        self.rate = 0.0
+
+    def fresh(self, stamp: int) -> bool:
+        """There is one, at most ``GYRO_FRESH_NS`` before ``stamp``."""
+        return self.stamp_ns is not None and stamp - self.stamp_ns <= GYRO_FRESH_NS
+
+
+class HeldYaw:
+    """The held yaw: exact tracks say the body does not yaw (set by the at-rest unit, ended by the gyro)."""
+
+    __slots__ = ("held", "since_ns", "updates")
+
+    def __init__(self) -> None:
+        self.held = False
+        self.since_ns = 0  # stamp of the track message that holds it
+        self.updates = 0   # track messages that held it (summary "yaw_held_updates")
+
+    def set(self, stamp: int, held: bool) -> None:
+        """The track message at ``stamp`` holds the yaw, or not."""
+        self.held = held
+        self.since_ns = stamp
+        self.updates += held
+
+
+class Shared:
+    """The filter core and the state the sensor units share.
+
+    ``advance(stamp)`` (set by the pipeline) emits what is due before ``stamp`` and predicts the core to it.
+    """
+
+    def __init__(self, core: FilterCore, settings: FilterSettings, counters: Counters) -> None:
+        self.core = core
+        self.settings = settings
+        self.counters = counters
+        self.diagnostics = counters.diagnostics
+        self.gyro = GyroReading()
+        self.hold = HeldYaw()
+        self.advance: Callable[[int], None] = lambda stamp: None
+        self.warnings: list[str] = []
+        self._warned: set[str] = set()
+
+    def warn(self, key: str, text: str) -> None:
+        """Add a warning once per ``key``."""
+        if key not in self._warned:
+            self._warned.add(key)
+            self.warnings.append(text)
+
+    def sees_rotation(self, rate: float, gate_nis: float, sigma_radps: float = 0.0) -> bool:
+        """True when the gyro ``rate``, bias-corrected, says the body turns (beyond the NIS ``gate_nis``; 0 =
+        never): (rate - b_g)^2 > gate (sigma_gyro^2 + P_bg + sigma^2)."""
+        if gate_nis <= 0.0:
+            return False
+        core = self.core
+        omega = rate - float(core.x[GYRO_BIAS])
+        var = self.settings.gyro_sigma_radps**2 + core.P[GYRO_BIAS, GYRO_BIAS] + sigma_radps**2
+        return omega * omega > gate_nis * var
+
+    def fresh_gyro_sees_rotation(self, stamp: int, gate_nis: float, sigma_radps: float) -> bool:
+        """:meth:`sees_rotation` of the latest accepted gyro reading, if it is fresh at ``stamp``."""
+        g = self.gyro
+        return g.fresh(stamp) and self.sees_rotation(g.rate, gate_nis, sigma_radps)
+
+
+def gate_nis(mahalanobis: float) -> float:
+    """NIS threshold of a Mahalanobis gate (0 = off)."""
+    return mahalanobis * mahalanobis

@@ -1,0 +1,146 @@
+"""The track encoders: N track speeds s_n [m/s] against the body twist (Fieden 2025 Eqs. 1-2, and the
+omni-track no-slip constraint of docs/contract.md generalised to N tracks and rotation; the model is
+``models.tracks_model``: s = A (v_x, v_y, omega / k)).
+
+Noise policy (adaptive: the tracks are only as good as their agreement with each other and with the gyro)::
+
+    var = sigma_s^2 + gain max(0, r^2 / (N - rank A) - sigma_s^2) + (c_slip |omega_tracks - (omega_gyro - b_g)|)^2
+    R   = var I + (f omega_tracks)^2 a_perp a_perp^T
+
+with r the least-squares residual of s (tracks disagreeing: slip), omega_tracks the tracks' own yaw rate
+(row 2 of pinv(A)), ``c_slip`` = ``slip_noise_mps_per_radps`` (without a fresh gyro reading |omega_tracks| |1 -
+k| stands in for the disagreement), and a_perp the part of A's rotation column that translation cannot
+explain, inflated by ``track_rotation_sigma_fraction`` f only while a fresh gyro knows better. Gate:
+``tracks_gate_mahalanobis``. At rest, or without commanded rotation, the tracks also make the
+:mod:`.at_rest` pseudo-measurements.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from omnifuse.estimator.inputs import JointDecoder
+from omnifuse.estimator.sensors.at_rest import AtRestUnit
+from omnifuse.estimator.sensors.base import Shared, gate_nis
+from omnifuse.estimator.state import GYRO_BIAS, SLIP
+from omnifuse.kinematics import constraint_matrix
+from omnifuse.messages import ROLE_JOINT_STATES, JointState
+from omnifuse.vehicle import Vehicle
+
+RESIDUAL_TAU_S = 0.5  # time constant of the tracks' averaged least-squares residual (are they exact?)
+
+
+class TrackGeometry:
+    """What the vehicle's track layout gives the noise policy, computed once (A, its least squares, a_perp)."""
+
+    def __init__(self, vehicle: Vehicle) -> None:
+        self.A = np.ascontiguousarray(constraint_matrix(vehicle))
+        pinv = np.linalg.pinv(self.A)
+        n_tracks = len(vehicle.tracks)
+        # one product gives the least-squares residual (rows 0..N-1) and the tracks' yaw rate (row N)
+        self.residual_and_omega = np.vstack([np.eye(n_tracks) - self.A @ pinv, pinv[2]])
+        rank = int(np.linalg.matrix_rank(self.A))
+        self.residual_dof = n_tracks - rank
+        # a layout whose tracks cannot see rotation (e.g. one two-track module, paper Fig. 6): no yaw rate
+        # from the tracks, so no zero-rotation update and no rotation term in their noise
+        self.sees_rotation = rank == 3
+        # the part of the rotation column A[:, 2] that translation cannot explain: inflating the noise along it
+        # takes rotation information out of the tracks without weakening what they say about (v_x, v_y)
+        translation = self.A[:, :2]
+        a = self.A[:, 2]
+        a_perp = a - translation @ np.linalg.lstsq(translation, a, rcond=None)[0]
+        self.rotation_outer = np.outer(a_perp, a_perp)
+
+
+class TracksUnit:
+    """sensor_msgs/JointState (the track motors) -> the track-speed update, the at-rest updates, slip
+    diagnostics."""
+
+    role = ROLE_JOINT_STATES
+
+    def __init__(self, vehicle: Vehicle, shared: Shared, at_rest: AtRestUnit) -> None:
+        self.shared = shared
+        self.core = shared.core
+        self.at_rest = at_rest
+        self.geometry = TrackGeometry(vehicle) if vehicle.tracks else None
+        self.joints = JointDecoder(vehicle) if vehicle.tracks else None
+        self._innovation_names = [f"innovation/{name}" for name in vehicle.track_names]
+        self._gate = gate_nis(shared.settings.tracks_gate_mahalanobis)
+        self._residual_avg = 0.0  # the tracks' averaged squared residual [(m/s)^2], from their first reading
+        self._residual_t: int | None = None
+        diag = shared.diagnostics
+        for name in [*self._innovation_names, "nis/tracks", "slip/track_residual_mps",
+                     "slip/gyro_disagreement_radps"]:
+            diag[name] = 0.0
+        diag["slip/track_noise_scale"] = 1.0
+
+    def apply(self, stamp: int, msg: JointState) -> bool:
+        """Track speeds from the motors (paper Eqs. 1-2), then the at-rest update or the track-speed update."""
+        geometry, joints = self.geometry, self.joints
+        if geometry is None or joints is None:
+            self.shared.counters.reject(ROLE_JOINT_STATES, "no_tracks_in_vehicle")
+            return False
+        s, reason = joints.track_speeds(msg)
+        if s is None:
+            if reason != "no_rate_yet":
+                self.shared.counters.reject(ROLE_JOINT_STATES, reason)
+            return False
+        self.shared.advance(stamp)
+        fs = self.shared.settings
+        rr, omega, s_max = self.core.track_statistics(s, geometry.residual_and_omega)
+        rr = rr / geometry.residual_dof if geometry.residual_dof > 0 else 0.0
+        exact = self._exact(stamp, rr, geometry.residual_dof)
+        if fs.zero_velocity_threshold_mps > 0.0 and s_max < fs.zero_velocity_threshold_mps:
+            return self.at_rest.tracks_still(stamp, exact)
+        omega_tracks = omega if geometry.sees_rotation else 0.0
+        var, c, disagreement = self._noise(stamp, rr, omega_tracks, geometry)
+        nis, ok, y = self.core.update_tracks_noise(s, geometry.A, var, c, geometry.rotation_outer, self._gate)
+        innovations = y.tolist()  # y is the core's buffer: read it before the next update
+        self.at_rest.tracks_moving(stamp, exact, omega_tracks if geometry.sees_rotation else None)
+        diag = self.shared.diagnostics
+        for name, value in zip(self._innovation_names, innovations, strict=True):
+            diag[name] = value
+        diag["slip/track_residual_mps"] = math.sqrt(rr) if geometry.residual_dof > 0 else 0.0
+        diag["slip/gyro_disagreement_radps"] = float(disagreement)
+        diag["slip/track_noise_scale"] = math.sqrt(var) / fs.track_speed_sigma_mps
+        return self.shared.counters.result("tracks", nis, ok)
+
+    def restart(self) -> None:
+        self._residual_t = None
+
+    def _noise(self, stamp: int, rr: float, omega_tracks: float, geometry: TrackGeometry
+               ) -> tuple[float, float, float]:
+        """(var, c, |omega disagreement|) of R = var I + c a_perp a_perp^T (see the module docstring)."""
+        fs = self.shared.settings
+        var = fs.track_speed_sigma_mps**2
+        if geometry.residual_dof > 0:
+            var += fs.track_residual_gain * max(0.0, rr - fs.track_speed_sigma_mps**2)
+        gyro = self.shared.gyro
+        gyro_fresh = gyro.fresh(stamp)
+        if not geometry.sees_rotation:
+            disagreement = 0.0
+        elif gyro_fresh:
+            disagreement = abs(omega_tracks - (gyro.rate - float(self.core.x[GYRO_BIAS])))
+        else:
+            disagreement = abs(omega_tracks) * abs(1.0 - float(self.core.x[SLIP]))
+        var += (fs.slip_noise_mps_per_radps * disagreement) ** 2
+        # the commanded rotation's share of the track speeds is only as good as the slip model: add its
+        # uncertainty (fraction * omega_cmd)^2 along a_perp (only with a fresh gyro: without one the tracks are
+        # the best we have)
+        c = (fs.track_rotation_sigma_fraction * omega_tracks) ** 2 if (
+            fs.track_rotation_sigma_fraction > 0.0 and gyro_fresh) else 0.0
+        return var, c, disagreement
+
+    def _exact(self, stamp: int, rr: float, residual_dof: int) -> bool:
+        """Average the tracks' squared least-squares residual over ~``RESIDUAL_TAU_S``; True while its RMS is
+        below ``still_residual_mps``: the tracks agree with each other to encoder resolution (no slip evidence)."""
+        if self._residual_t is None:
+            self._residual_avg = rr
+        elif stamp > self._residual_t:
+            alpha = 1.0 - math.exp(-(stamp - self._residual_t) * 1e-9 / RESIDUAL_TAU_S)
+            self._residual_avg += alpha * (rr - self._residual_avg)
+        self._residual_t = stamp
+        limit = self.shared.settings.still_residual_mps
+        return residual_dof > 0 and limit > 0.0 and self._residual_avg < limit * limit
