@@ -9,6 +9,8 @@ from __future__ import annotations
 
 GATED = ("tracks", "gyro", "imu_yaw", "wheel_odom", "zero_velocity", "zero_rotation")
 """Every gated measurement's name: ``summary()["gated"]`` keys, ``nis/<name>`` and ``gated/<name>`` diagnostics."""
+_NIS = {name: "nis/" + name for name in GATED}  # built once: the names are written on every update
+_GATED = {name: "gated/" + name for name in GATED}
 
 
 class Counters:
@@ -37,11 +39,11 @@ class Counters:
         """One measurement of ``sensor`` rejected by its gate (counted, and shown as ``gated/<sensor>``)."""
         n = self.gated[sensor] + 1
         self.gated[sensor] = n
-        self.diagnostics["gated/" + sensor] = float(n)
+        self.diagnostics[_GATED[sensor]] = float(n)
 
     def result(self, sensor: str, nis: float, ok: bool) -> bool:
         """An update's outcome: its NIS as ``nis/<sensor>``, counted as gated unless ``ok``; returns ``ok``."""
-        self.diagnostics["nis/" + sensor] = nis
+        self.diagnostics[_NIS[sensor]] = nis
         if not ok:
             self.gate(sensor)
         return ok

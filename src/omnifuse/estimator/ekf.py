@@ -142,11 +142,12 @@ class Kernels:
     update_two_linear: Any
     track_statistics: Any
     update_tracks_noise: Any
+    estimate_problem: Any  # validity.estimate_problem, compiled; None: run on Python floats (faster uncompiled)
 
 
 _NUMBA_KERNELS: Kernels | None = None
 NUMPY_KERNELS = Kernels("numpy", predict, update_tracks, update_linear, update_two_linear, track_statistics,
-                        update_tracks_noise)
+                        update_tracks_noise, None)
 
 
 def kernels(backend: str = "auto") -> Kernels:
@@ -157,11 +158,12 @@ def kernels(backend: str = "auto") -> Kernels:
     if not NUMBA_AVAILABLE:
         raise OmnifuseError("[filter] backend = \"numba\" needs numba (pip install 'omnifuse[fast]')")
     if _NUMBA_KERNELS is None:
-        from omnifuse.estimator import models, state
+        from omnifuse.estimator import models, state, validity
 
-        invalidate_stale_cache(__file__, [__file__, state.__file__, models.__file__])
+        invalidate_stale_cache(__file__, [__file__, state.__file__, models.__file__, validity.__file__])
         _NUMBA_KERNELS = Kernels("numba", njit(predict), njit(update_tracks), njit(update_linear),
-                                 njit(update_two_linear), njit(track_statistics), njit(update_tracks_noise))
+                                 njit(update_two_linear), njit(track_statistics), njit(update_tracks_noise),
+                                 njit(validity.estimate_problem))
     return _NUMBA_KERNELS
 
 
@@ -218,7 +220,8 @@ class EkfCore:
         """:func:`track_statistics` as (squared residual sum, tracks' yaw rate, max |s|)."""
         out = self._stats
         self.k.track_statistics(s, RO, out)
-        return float(out[0]), float(out[1]), float(out[2])
+        rr, omega, s_max = out.tolist()  # one conversion to Python floats
+        return rr, omega, s_max
 
     def update_tracks_noise(self, z: np.ndarray, A: np.ndarray, var: float, c: float, outer: np.ndarray,
                             gate_nis: float) -> tuple[float, bool, np.ndarray]:
@@ -235,7 +238,8 @@ class EkfCore:
         (gyro NIS, applied, yaw NIS, applied, yaw innovation)."""
         r = self._two
         self.k.update_two_linear(self.x, self.P, z, H_gyro, H_yaw, R, gates, self._slip_bounds, self._y2, r)
-        return float(r[0]), bool(r[1]), float(r[2]), bool(r[3]), float(self._y2[1])
+        nis, ok, nis_yaw, ok_yaw = r.tolist()  # one conversion to Python floats
+        return nis, ok != 0.0, nis_yaw, ok_yaw != 0.0, self._y2.item(1)
 
     def _buffer(self, n: int) -> np.ndarray:
         """The innovation buffer of size n (reused: the returned y is valid until the next update)."""

@@ -2,8 +2,8 @@
 
 Every estimate emitted has finite values and positive definite pose and twist covariances; one that has not
 (a filter driven into NaN by hostile input, a covariance that lost definiteness) is withheld and counted by
-reason in ``summary()["estimates_withheld"]`` (:func:`withheld_reason`: a finite test and Sylvester's criterion
-on each 3x3 block, cheap enough to run on every estimate).
+reason in ``summary()["estimates_withheld"]`` (:mod:`omnifuse.estimator.validity`: a finite test and
+Sylvester's criterion on each 3x3 block, cheap enough to run on every estimate).
 """
 
 from __future__ import annotations
@@ -16,10 +16,9 @@ import numpy as np
 from omnifuse.estimator.sensors.base import Shared
 from omnifuse.estimator.smoother import Recording
 from omnifuse.estimator.state import GYRO_BIAS, IMU_YAW_DRIFT, IMU_YAW_OFFSET, SLIP, YAW
+from omnifuse.estimator.validity import OK, REASONS, estimate_problem_of_lists
 from omnifuse.geometry import quat_from_rpy
 from omnifuse.messages import Odometry
-
-_isfinite = math.isfinite
 
 
 @dataclass(slots=True)
@@ -64,31 +63,15 @@ def _planar_to_6x6(cov3: np.ndarray) -> tuple[float, ...]:
             g, h, z, z, z, i)
 
 
-def positive_definite_3x3(m: list[float]) -> bool:
-    """A symmetric 3x3 (row-major) is finite and positive definite: Sylvester's criterion (leading minors > 0)."""
-    a, b, c, d, e, f, g, h, i = m
-    if not _isfinite(a + b + c + d + e + f + g + h + i):  # NaN and inf propagate through the sum
-        return False
-    return a > 0.0 and a * e - b * d > 0.0 and a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g) > 0.0
-
-
-def withheld_reason(values: list[float], pose_covariance: np.ndarray, twist_covariance: np.ndarray) -> str:
-    """Why an estimate of pose and twist ``values`` (6) must not be emitted, or "" when it may."""
-    if not _isfinite(values[0] + values[1] + values[2] + values[3] + values[4] + values[5]):
-        return "not_finite"
-    if not positive_definite_3x3(pose_covariance.ravel().tolist()):
-        return "pose_covariance_not_positive_definite"
-    if not positive_definite_3x3(twist_covariance.ravel().tolist()):
-        return "twist_covariance_not_positive_definite"
-    return ""
-
-
 class Emitter:
     """Builds estimates from the core with the state's diagnostics; withholds and counts unusable ones; keeps
     the recorded step index of each estimate when the run is recorded (for smoothing)."""
 
     def __init__(self, shared: Shared, recording: Recording | None) -> None:
-        self.shared = shared
+        self.core = shared.core
+        self.diagnostics = shared.diagnostics
+        self.hold = shared.hold
+        self._compiled_check = shared.core.kernels.estimate_problem
         self.recording = recording
         self.count = 0
         self.withheld: dict[str, int] = {}
@@ -96,12 +79,12 @@ class Emitter:
 
     def emit(self, stamp: int) -> Estimate | None:
         """The estimate at ``stamp`` (the core already predicted to it), or None when withheld."""
-        core = self.shared.core
+        core = self.core
         x = core.x
         P = core.P
         xs = x.tolist()  # Python floats: one conversion instead of one per element
         var = P.diagonal().tolist()
-        diag = self.shared.diagnostics
+        diag = self.diagnostics
         diag["slip/rotation_factor"] = xs[SLIP]
         diag["slip/rotation_factor_sigma"] = math.sqrt(max(var[SLIP], 0.0))
         diag["gyro_bias"] = xs[GYRO_BIAS]
@@ -109,11 +92,14 @@ class Emitter:
         diag["sigma/yaw_deg"] = math.degrees(math.sqrt(max(var[YAW], 0.0)))
         diag["imu_yaw_offset_deg"] = math.degrees(xs[IMU_YAW_OFFSET])
         diag["imu_yaw_drift_deg_per_min"] = math.degrees(xs[IMU_YAW_DRIFT]) * 60.0
-        diag["yaw_held"] = 1.0 if self.shared.hold.held else 0.0
+        diag["yaw_held"] = 1.0 if self.hold.held else 0.0
         pose_covariance = P[:3, :3].copy()
         twist_covariance = P[3:6, 3:6].copy()
-        reason = withheld_reason(xs, pose_covariance, twist_covariance)
-        if reason:
+        check = self._compiled_check
+        problem = check(x, P) if check is not None else estimate_problem_of_lists(
+            xs, pose_covariance.ravel().tolist(), twist_covariance.ravel().tolist())
+        if problem != OK:
+            reason = REASONS[problem]
             self.withheld[reason] = self.withheld.get(reason, 0) + 1
             return None
         est = Estimate(stamp, xs[0], xs[1], xs[2], x[3:6].copy(), pose_covariance, twist_covariance, dict(diag))

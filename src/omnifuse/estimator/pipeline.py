@@ -76,8 +76,10 @@ class Pipeline:
         self._q = noise_densities(fs)
         self._q_held = still_noise_densities(fs)  # while the yaw is held (sensors.at_rest)
         self.counters = Counters()
+        self._received, self._applied = self.counters.received, self.counters.applied
         self.shared = Shared(self.core, fs, self.counters)
         self.shared.advance = self._advance
+        self._hold = self.shared.hold
         self.at_rest = AtRestUnit(self.shared)
         self.imu = ImuUnit(vehicle, self.shared, self.at_rest)
         self.units: dict[str, SensorUnit] = {
@@ -89,6 +91,7 @@ class Pipeline:
         self.queue = ReorderQueue(round(fs.reorder_window_s * 1e9), round(fs.time_jump_s * 1e9), MEASUREMENT_ROLES)
         self._period_ns = round(1e9 / fs.estimate_rate_hz) if fs.estimate_rate_hz > 0 else 0
         self._max_gap_ns = round(fs.max_estimate_gap_s * 1e9)
+        self._forward_jump_ns = 10 * self.queue.jump_ns  # a gap this long in measurement time is counted
         self._last_emit_ns = _NEVER
         self._t: int | None = None
         self._next_emit: int | None = None
@@ -103,21 +106,21 @@ class Pipeline:
 
     def push(self, role: str, msg: Message) -> list[Estimate]:
         """Add one measurement (any order within the reordering window); returns the estimates it completes."""
-        counters = self.counters
-        counters.received[role] = counters.received.get(role, 0) + 1
+        received = self._received
+        received[role] = received.get(role, 0) + 1
         if role == ROLE_TF_STATIC:
             self.imu.tf_static(msg)
             return []
         expected = _EXPECTED.get(role)
         if expected is None:
-            counters.ignored += 1
+            self.counters.ignored += 1
             return []
         if not isinstance(msg, expected):
-            counters.reject(role, "wrong_type")
+            self.counters.reject(role, "wrong_type")
             return []
         stamp = msg.stamp_ns
         if not isinstance(stamp, int) or stamp < 0:
-            counters.reject(role, "bad_stamp")
+            self.counters.reject(role, "bad_stamp")
             return []
         released = self.queue.push(stamp, role, msg)
         if not released:
@@ -202,7 +205,7 @@ class Pipeline:
             self.counters.reject(role, "malformed")
             return
         if ok:
-            applied = self.counters.applied
+            applied = self._applied
             applied[role] = applied.get(role, 0) + 1
             if not self._period_ns and (role == self.primary_role or stamp - self._last_emit_ns > self._max_gap_ns):
                 self._emit(stamp)
@@ -227,7 +230,7 @@ class Pipeline:
             if self._next_emit is None or self._period_ns == 0 or self._next_emit < stamp:
                 self._next_emit = stamp
             return
-        if stamp - self._t > 10 * self.queue.jump_ns:
+        if stamp - self._t > self._forward_jump_ns:
             self._forward_jumps += 1
             if self._period_ns:
                 self._next_emit = stamp
@@ -242,7 +245,7 @@ class Pipeline:
         dt = (stamp - self._t) * 1e-9  # type: ignore[operator]
         if dt <= 0.0:
             return
-        held = self.shared.hold.held
+        held = self._hold.held
         if self._recording is not None:
             self._recording.append(self._t, self.core.x, self.core.P)  # type: ignore[arg-type]
             self._held_steps.append(1 if held else 0)

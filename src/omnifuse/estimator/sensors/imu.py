@@ -54,6 +54,7 @@ class ImuUnit:
             self._frame = "base_link"
         self.decoder = ImuDecoder(q_bi, fs.quaternion_norm_tolerance)
         self._tf_mounts: dict[str, tuple[float, float, float, float]] = {}
+        self._frame_seen: str | None = None  # the last frame_id that matched the mounting in use
         self.gravity = GravityCheck(fs.gravity_warning_deg)
         self.aligned = False
         self.realigned = 0
@@ -62,12 +63,19 @@ class ImuUnit:
         self._gate_gyro = gate_nis(fs.gyro_gate_mahalanobis)
         self._gate_yaw = gate_nis(fs.imu_yaw_gate_mahalanobis)
         self._gates = np.array([self._gate_gyro, self._gate_yaw])
+        self._gyro_var = fs.gyro_sigma_radps**2  # the configured noise, where a message has none usable
+        self._yaw_var = fs.imu_yaw_sigma_rad**2
+        self._use_message_covariance = fs.use_message_covariance
+        self._hold = shared.hold
+        self._advance = shared.advance  # set by the pipeline before the units are built
         self._H_gyro = gyro_jacobian()
         self._H_yaw = yaw_jacobian()
         self._z1 = np.zeros(1)
         self._R1 = np.zeros((1, 1))
-        self._z2 = np.zeros(2)
-        self._R2 = np.zeros((2, 1, 1))
+        # z (2,) and R (2, 1, 1) of the fused call are views of one buffer: four 1-D writes per message
+        self._zR = np.zeros(4)
+        self._z2 = self._zR[0:2]
+        self._R2 = self._zR[2:4].reshape(2, 1, 1)
         for name in ("nis/gyro", "nis/imu_yaw", "innovation/imu_yaw"):
             shared.diagnostics[name] = 0.0
 
@@ -80,7 +88,8 @@ class ImuUnit:
 
     def apply(self, stamp: int, msg: Imu) -> bool:
         """The gyro rate, then the yaw (or the first alignment); True when either was used."""
-        self._frame_check(msg.frame_id)
+        if msg.frame_id != self._frame_seen:  # the same frame as before needs no check again
+            self._frame_check(msg.frame_id)
         rate, rate_var, reason = self.decoder.gyro_z(msg)
         if reason:
             self.counters.reject("imu_gyro", reason)
@@ -92,19 +101,24 @@ class ImuUnit:
                 self.counters.reject("imu_orientation", yaw_reason)
         if reason and yaw_reason:
             return False
-        self.at_rest.gyro_reading(stamp, None if reason else rate)
-        self.shared.advance(stamp)
+        if self._hold.held:
+            self.at_rest.gyro_reading(stamp, None if reason else rate)
+        self._advance(stamp)
         if reason:
             return self._yaw(stamp, yaw, yaw_var, yaw_reason, False)
-        rate_var = self._variance(rate_var, "imu_gyro", self.shared.settings.gyro_sigma_radps**2)
+        if rate_var is None or not self._use_message_covariance:
+            rate_var = self._variance(rate_var, "imu_gyro", self._gyro_var)
         if not yaw_reason and self.aligned and self.gravity.done:
             # the common case: gyro then yaw in one core call (the same two updates, in the same order)
-            yaw_var = self._variance(yaw_var, "imu_orientation", self.shared.settings.imu_yaw_sigma_rad**2)
-            z, R = self._z2, self._R2
-            z[0], z[1] = rate, yaw
-            R[0, 0, 0], R[1, 0, 0] = rate_var, yaw_var
-            nis, ok, nis_yaw, ok_yaw, y_yaw = self.core.update_gyro_and_yaw(z, self._H_gyro, self._H_yaw, R,
-                                                                            self._gates)
+            if yaw_var is None or not self._use_message_covariance:
+                yaw_var = self._variance(yaw_var, "imu_orientation", self._yaw_var)
+            zR = self._zR
+            zR[0] = rate
+            zR[1] = yaw
+            zR[2] = rate_var
+            zR[3] = yaw_var
+            nis, ok, nis_yaw, ok_yaw, y_yaw = self.core.update_gyro_and_yaw(self._z2, self._H_gyro, self._H_yaw,
+                                                                            self._R2, self._gates)
             self._gyro_result(stamp, rate, nis, ok)
             return self._yaw_result(stamp, yaw, yaw_var, nis_yaw, ok_yaw, y_yaw, ok)
         self._z1[0] = rate
@@ -140,6 +154,7 @@ class ImuUnit:
         """Messages in another frame: take its /tf_static mounting (unless the vehicle declares one), or warn."""
         frame = frame_id.lstrip("/")
         if frame == self._frame or not frame:
+            self._frame_seen = frame_id
             return
         if self.mount_source != "vehicle" and frame in self._tf_mounts:
             self.decoder.set_mount(self._tf_mounts[frame])
@@ -151,8 +166,9 @@ class ImuUnit:
                              f"[imu] or /tf_static base_link -> {frame}): using the '{self._frame}' mounting")
 
     def _variance(self, var: float | None, sensor: str, configured: float) -> float:
-        """The message's variance, or ``configured`` when absent (counted) or not to be used."""
-        if var is None or not self.shared.settings.use_message_covariance:
+        """The message's variance, or ``configured`` when absent (counted) or not to be used (the caller
+        skips this call in the common case of a usable message variance)."""
+        if var is None or not self._use_message_covariance:
             if var is None:
                 self.counters.replaced(sensor)
             var = configured
@@ -170,7 +186,7 @@ class ImuUnit:
         """The yaw alone (after the gyro alone, or without one): aligned first, then updated."""
         if reason:
             return used
-        var = self._variance(yaw_var, "imu_orientation", self.shared.settings.imu_yaw_sigma_rad**2)
+        var = self._variance(yaw_var, "imu_orientation", self._yaw_var)
         if not self.aligned:
             self._align_yaw(yaw, var)
             return True

@@ -68,6 +68,8 @@ class TracksUnit:
         self.joints = JointDecoder(vehicle) if vehicle.tracks else None
         self._innovation_names = [f"innovation/{name}" for name in vehicle.track_names]
         self._gate = gate_nis(shared.settings.tracks_gate_mahalanobis)
+        self._var = shared.settings.track_speed_sigma_mps**2  # the speed noise of tracks that agree
+        self._advance = shared.advance  # set by the pipeline before the units are built
         self._residual_avg = 0.0  # the tracks' averaged squared residual [(m/s)^2], from their first reading
         self._residual_t: int | None = None
         diag = shared.diagnostics
@@ -87,7 +89,7 @@ class TracksUnit:
             if reason != "no_rate_yet":
                 self.shared.counters.reject(ROLE_JOINT_STATES, reason)
             return False
-        self.shared.advance(stamp)
+        self._advance(stamp)
         fs = self.shared.settings
         rr, omega, s_max = self.core.track_statistics(s, geometry.residual_and_omega)
         rr = rr / geometry.residual_dof if geometry.residual_dof > 0 else 0.0
@@ -100,8 +102,7 @@ class TracksUnit:
         innovations = y.tolist()  # y is the core's buffer: read it before the next update
         self.at_rest.tracks_moving(stamp, exact, omega_tracks if geometry.sees_rotation else None)
         diag = self.shared.diagnostics
-        for name, value in zip(self._innovation_names, innovations, strict=True):
-            diag[name] = value
+        diag.update(zip(self._innovation_names, innovations, strict=True))
         diag["slip/track_residual_mps"] = math.sqrt(rr) if geometry.residual_dof > 0 else 0.0
         diag["slip/gyro_disagreement_radps"] = float(disagreement)
         diag["slip/track_noise_scale"] = math.sqrt(var) / fs.track_speed_sigma_mps
@@ -114,9 +115,9 @@ class TracksUnit:
                ) -> tuple[float, float, float]:
         """(var, c, |omega disagreement|) of R = var I + c a_perp a_perp^T (see the module docstring)."""
         fs = self.shared.settings
-        var = fs.track_speed_sigma_mps**2
+        var = self._var
         if geometry.residual_dof > 0:
-            var += fs.track_residual_gain * max(0.0, rr - fs.track_speed_sigma_mps**2)
+            var += fs.track_residual_gain * max(0.0, rr - self._var)
         gyro = self.shared.gyro
         gyro_fresh = gyro.fresh(stamp)
         if not geometry.sees_rotation:

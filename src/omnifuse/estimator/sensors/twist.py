@@ -25,6 +25,7 @@ class TwistUnit:
         fs = shared.settings
         self.shared = shared
         self._H = twist_jacobian()
+        self._advance = shared.advance  # set by the pipeline before the units are built
         self._gate = gate_nis(fs.wheel_odom_gate_mahalanobis)
         self._configured = (fs.wheel_odom_linear_sigma_mps**2, fs.wheel_odom_linear_sigma_mps**2,
                             fs.wheel_odom_angular_sigma_radps**2)
@@ -37,7 +38,7 @@ class TwistUnit:
         if z is None:
             counters.reject(ROLE_WHEEL_ODOM, reason)
             return False
-        self.shared.advance(stamp)
+        self._advance(stamp)
         if any(v is None for v in variances):
             counters.replaced(ROLE_WHEEL_ODOM)
         use_message = self.shared.settings.use_message_covariance
