@@ -1,0 +1,93 @@
+"""Every estimate that leaves the pipeline is finite with positive definite covariances; others are withheld
+and counted (summary()["estimates_withheld"])."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from omnifuse.estimator.jit import NUMBA_AVAILABLE
+from omnifuse.estimator.validity import (
+    NOT_FINITE,
+    OK,
+    POSE_NOT_PD,
+    TWIST_NOT_PD,
+    estimate_problem,
+    estimate_problem_of_lists,
+    positive_definite_3x3,
+)
+from omnifuse.messages import ROLE_WHEEL_ODOM
+from omnifuse.synthetic import SyntheticSpec, generate, plan_turning
+
+
+def _state(P_pose: np.ndarray, P_twist: np.ndarray, x: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    P = np.eye(10) * 1e-3
+    P[:3, :3] = P_pose
+    P[3:6, 3:6] = P_twist
+    return (np.zeros(10) if x is None else x), P
+
+
+SPD = np.array([[2.0, 0.5, 0.1], [0.5, 1.0, 0.2], [0.1, 0.2, 0.5]])
+INDEFINITE = np.array([[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]])  # eigenvalues 3, -1, 1
+SINGULAR = np.array([[1.0, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+
+
+@pytest.mark.parametrize(("case", "expected"), [
+    (_state(SPD, SPD), OK),
+    (_state(INDEFINITE, SPD), POSE_NOT_PD),
+    (_state(SPD, SINGULAR), TWIST_NOT_PD),
+    (_state(SPD, -SPD), TWIST_NOT_PD),
+    (_state(SPD * np.inf, SPD), POSE_NOT_PD),
+    (_state(SPD, SPD, np.array([0.0, math.nan, *[0.0] * 8])), NOT_FINITE),
+    (_state(SPD, SPD, np.array([0.0, 0.0, 0.0, math.inf, *[0.0] * 6])), NOT_FINITE),
+])
+def test_the_estimate_check_finds_what_is_wrong_compiled_or_not(case, expected):
+    x, P = case
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # inf * 0 in the hostile cases
+        assert estimate_problem(x, P) == expected
+        assert estimate_problem_of_lists(x[:6].tolist(), P[:3, :3].ravel().tolist(),
+                                         P[3:6, 3:6].ravel().tolist()) == expected
+    if NUMBA_AVAILABLE:
+        from omnifuse.estimator.ekf import kernels
+
+        assert kernels("numba").estimate_problem(x, P) == expected
+    # Sylvester's criterion agrees with a Cholesky factorisation on finite matrices
+    for m in (P[:3, :3], P[3:6, 3:6]):
+        if np.isfinite(m).all():
+            try:
+                np.linalg.cholesky(m)
+                spd = True
+            except np.linalg.LinAlgError:
+                spd = False
+            assert positive_definite_3x3(*m.ravel().tolist()) == spd
+
+
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_a_hostile_twist_that_blows_the_filter_up_gives_no_unusable_estimate(vehicle, run, backend):
+    if backend == "numba" and not NUMBA_AVAILABLE:
+        pytest.skip("numba not installed (the fast extra)")
+    robot = vehicle("twist-robot")
+    inputs = generate(SyntheticSpec(robot, plan_turning()[:4], seed=3)).inputs()
+    at = next(k for k, (r, _) in enumerate(inputs) if r == ROLE_WHEEL_ODOM and k > len(inputs) // 2)
+    hostile = dataclasses.replace(inputs[at][1], linear=(1e300, 0.0, 0.0))  # finite, so it passes the input check
+    stream = [*inputs[:at], (ROLE_WHEEL_ODOM, hostile), *inputs[at + 1:]]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # overflow in the numpy kernels: the point of the test
+        estimates, pipeline = run(robot, stream, backend=backend, estimate_rate_hz=20.0)
+        clean, _ = run(robot, inputs, backend=backend, estimate_rate_hz=20.0)
+    withheld = pipeline.summary()["estimates_withheld"]
+    assert sum(withheld.values()) > 50 and set(withheld) <= {
+        "not_finite", "pose_covariance_not_positive_definite", "twist_covariance_not_positive_definite"}
+    assert pipeline.summary()["estimates"] == len(estimates) < len(clean)
+    for e in estimates:
+        assert math.isfinite(e.x + e.y + e.yaw) and np.isfinite(e.twist).all()
+        np.linalg.cholesky(e.pose_covariance)
+        np.linalg.cholesky(e.twist_covariance)
+    before = [e for e in estimates if e.stamp_ns < hostile.stamp_ns]
+    assert before and all(a.x == b.x and a.stamp_ns == b.stamp_ns for a, b in zip(before, clean, strict=False))
+    assert run(robot, inputs, backend=backend)[1].summary()["estimates_withheld"] == {}
