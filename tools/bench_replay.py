@@ -9,10 +9,13 @@ Builds a log of ``--minutes`` (default 60) of a 4-track vehicle driving a circle
 - ``omnifuse replay``: ``omnifuse replay IN -o OUT`` in-process (read, Pipeline, write /omnifuse/odom and /tf),
 
 as messages/s, multiples of real time and peak resident memory; and the same for a ``--memory-minutes`` log
-(default 10), to show that peak memory does not grow with the log's length.
+(default 10), to show that peak memory does not grow with the log's length. With ``--baseline-src DIR``
+(another checkout's ``src``, e.g. the code before a change) the two replay measures also run on those
+sources, alternating with the current ones, and a second table gives both per message and their ratio.
 
     PYTHONPATH=src python tools/bench_replay.py                  # the full hour (about 2-3 minutes)
     PYTHONPATH=src python tools/bench_replay.py --minutes 2 --memory-minutes 1   # quick
+    PYTHONPATH=src python tools/bench_replay.py --minutes 5 --memory-minutes 0 --baseline-src /tmp/old-main/src
 """
 
 from __future__ import annotations
@@ -131,8 +134,9 @@ def child(name: str, path: str) -> None:
                       "rss_after_imports_kb": rss_before}))
 
 
-def run_child(name: str, path: Path) -> dict:
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO / "src"), os.environ.get("PYTHONPATH", "")])}
+def run_child(name: str, path: Path, src: Path = REPO / "src") -> dict:
+    """One measure in a fresh process that imports omnifuse from ``src``."""
+    env = {**os.environ, "PYTHONPATH": str(src)}
     proc = subprocess.run([sys.executable, __file__, "--child", name, str(path)], capture_output=True, text=True,
                           env=env, check=False)
     if proc.returncode != 0:
@@ -146,6 +150,10 @@ def main() -> None:
     parser.add_argument("--memory-minutes", type=float, default=10.0,
                         help="length of the shorter log for the memory comparison (default 10; 0 skips it)")
     parser.add_argument("--keep", metavar="DIR", help="keep the generated logs in DIR (reused when present)")
+    parser.add_argument("--baseline-src", type=Path, metavar="DIR",
+                        help="another checkout's src directory: its replay measured side by side")
+    parser.add_argument("--rounds", type=int, default=2,
+                        help="with --baseline-src: alternating runs per source tree, best taken (default 2)")
     parser.add_argument("--child", nargs=2, metavar=("MEASURE", "LOG"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
@@ -168,11 +176,39 @@ def main() -> None:
         for name in MEASURES:
             print(f"{minutes:g} min: {name} ...", file=sys.stderr, flush=True)
             results[minutes][name] = run_child(name, path)
+    side = side_by_side(directory / f"bench-{args.minutes:g}min.mcap", args) if args.baseline_src else None
     if not args.keep:
         for p in directory.glob("*.mcap"):
             p.unlink()
         directory.rmdir()
     report(results, lengths)
+    if side:
+        report_side_by_side(side, int(args.minutes * 60 * (IMU_HZ + JOINT_HZ)))
+
+
+REPLAYS = ("replay, no output", "omnifuse replay")
+
+
+def side_by_side(path: Path, args: argparse.Namespace) -> dict[str, dict[str, float]]:
+    """CPU seconds of the replay measures, current sources and ``--baseline-src`` alternating, best of rounds."""
+    trees = {"now": REPO / "src", "baseline": args.baseline_src}
+    best: dict[str, dict[str, float]] = {name: dict.fromkeys(trees, math.inf) for name in REPLAYS}
+    for round_ in range(args.rounds):
+        for name in REPLAYS:
+            for tree, src in trees.items():
+                print(f"side by side {round_ + 1}/{args.rounds}: {name}, {tree} ...", file=sys.stderr, flush=True)
+                best[name][tree] = min(best[name][tree], run_child(name, path, src)["cpu_s"])
+    return best
+
+
+def report_side_by_side(best: dict[str, dict[str, float]], messages: int) -> None:
+    print(f"\nside by side with the baseline sources ({messages:,} messages; CPU us per message, best of the "
+          "alternating rounds)\n")
+    print(f"| {'measure':<18} | {'now':>8} | {'baseline':>8} | {'now / baseline':>14} |")
+    print(f"|{'-' * 20}|{'-' * 10}|{'-' * 10}|{'-' * 16}|")
+    for name, row in best.items():
+        now, base = row["now"] / messages * 1e6, row["baseline"] / messages * 1e6
+        print(f"| {name:<18} | {now:8.2f} | {base:8.2f} | {now / base:14.3f} |")
 
 
 def report(results: dict[float, dict[str, dict]], lengths: list[float]) -> None:

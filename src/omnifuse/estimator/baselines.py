@@ -26,6 +26,15 @@ from omnifuse.vehicle import Vehicle
 BASELINES = ("encoders", "encoders+imu_yaw", "encoders+gyro")
 
 
+def _body_twist(vehicle: Vehicle, joints: JointDecoder | None, msg: Message) -> np.ndarray | None:
+    """The encoders' body twist: the tracks' least-squares forward kinematics, or the twist source's own."""
+    if joints is not None:
+        speeds, _ = joints.track_speeds(msg)  # type: ignore[arg-type]
+        return None if speeds is None else forward(vehicle, speeds).twist
+    z, _, _ = decode_twist(msg)  # type: ignore[arg-type]
+    return z
+
+
 def dead_reckoning(vehicle: Vehicle, messages: Iterable[tuple[str, Message]], yaw_source: str) -> Trajectory:
     """Integrate the encoders' body velocity with the yaw from ``yaw_source`` (one of :data:`BASELINES`)."""
     if yaw_source not in BASELINES:
@@ -64,16 +73,10 @@ def dead_reckoning(vehicle: Vehicle, messages: Iterable[tuple[str, Message]], ya
             continue
         if role != velocity_role:
             continue
-        if joints is not None:
-            speeds, reason = joints.track_speeds(msg)  # type: ignore[arg-type]
-            if speeds is None:
-                continue
-            twist = forward(vehicle, speeds).twist
-        else:
-            z, _, reason = decode_twist(msg)  # type: ignore[arg-type]
-            if z is None:
-                continue
-            twist = z
+        measured = _body_twist(vehicle, joints, msg)
+        if measured is None:
+            continue
+        twist = measured
         t = msg.stamp_ns
         if t_last is not None and t > t_last:
             dt = (t - t_last) * 1e-9

@@ -3,7 +3,7 @@
 State layout: :mod:`omnifuse.estimator.state`. Every model returns ``(h, H)``.
 
 Tracks (the N track speeds s_n [m/s] are the measurement; Fieden 2025 Eqs. 1-2 give s_n from the encoders and
-the omni-track no-slip constraint of CONTRACT.md, generalised to N tracks and rotation, relates them to the
+the omni-track no-slip constraint of docs/contract.md, generalised to N tracks and rotation, relates them to the
 body twist)::
 
     s_n = v_x - (omega / k) y_n + tan(delta_n) v_y     i.e.  h(x) = A @ (v_x, v_y, omega / k)
