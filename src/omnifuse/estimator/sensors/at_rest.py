@@ -15,6 +15,8 @@ the hold (:meth:`AtRestUnit.gyro_reading`).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from omnifuse.estimator.models import twist_jacobian
@@ -37,14 +39,14 @@ class AtRestUnit:
         self._H_twist = twist_jacobian()
         self._H_omega = self._H_twist[2:3].copy()
         self._zero3 = np.zeros(3)
-        self._z1 = np.zeros(1)
-        self._R1 = np.zeros((1, 1))
-        self._R3 = np.zeros((3, 3))
-        self._R3[0, 0] = self._R3[1, 1] = fs.zero_velocity_sigma_mps**2
-        self._velocity_var = fs.zero_velocity_sigma_radps**2
-        self._velocity_var_exact = min(fs.zero_velocity_sigma_radps, fs.still_rotation_sigma_radps) ** 2
-        self._rotation_var = fs.zero_rotation_sigma_radps**2
-        self._rotation_var_exact = min(fs.zero_rotation_sigma_radps, fs.still_rotation_sigma_radps) ** 2
+        self._zero1 = np.zeros(1)
+        # R by exactness of the tracks (index False / True): with exact tracks omega's noise is at most
+        # still_rotation_sigma_radps
+        velocity = fs.zero_velocity_sigma_mps**2
+        self._R_velocity = tuple(np.diag([velocity, velocity, min(fs.zero_velocity_sigma_radps, still) ** 2])
+                                 for still in (math.inf, fs.still_rotation_sigma_radps))
+        self._R_rotation = tuple(np.array([[min(fs.zero_rotation_sigma_radps, still) ** 2]])
+                                 for still in (math.inf, fs.still_rotation_sigma_radps))
         for name in ("nis/zero_velocity", "nis/zero_rotation", "zero_velocity"):
             shared.diagnostics[name] = 0.0
 
@@ -75,30 +77,28 @@ class AtRestUnit:
             hold.held = False
 
     def restart(self) -> None:
+        """A restarted clock ends the hold."""
         self.hold.held = False
 
     def _zero_velocity(self, stamp: int, exact: bool) -> bool:
-        fs = self.shared.settings
-        counters = self.counters
-        if self.shared.fresh_gyro_sees_rotation(stamp, self._gate_velocity, fs.zero_velocity_sigma_radps):
-            counters.gate("zero_velocity")
-            return False
-        self._R3[2, 2] = self._velocity_var_exact if exact else self._velocity_var
-        nis, ok, _ = self.core.update_linear(self._zero3, self._H_twist, self._R3, self._gate_velocity)
-        if counters.result("zero_velocity", nis, ok):
+        ok = self._update("zero_velocity", stamp, self._zero3, self._H_twist, self._R_velocity[exact],
+                          self._gate_velocity, self.shared.settings.zero_velocity_sigma_radps)
+        if ok:
             self.zero_velocity_updates += 1
             self.shared.diagnostics["zero_velocity"] = 1.0
         return ok
 
     def _zero_rotation(self, stamp: int, exact: bool) -> bool:
-        fs = self.shared.settings
-        counters = self.counters
-        if self.shared.fresh_gyro_sees_rotation(stamp, self._gate_rotation, fs.zero_rotation_sigma_radps):
-            counters.gate("zero_rotation")
-            return False
-        self._z1[0] = 0.0
-        self._R1[0, 0] = self._rotation_var_exact if exact else self._rotation_var
-        nis, ok, _ = self.core.update_linear(self._z1, self._H_omega, self._R1, self._gate_rotation)
-        if counters.result("zero_rotation", nis, ok):
-            self.zero_rotation_updates += 1
+        ok = self._update("zero_rotation", stamp, self._zero1, self._H_omega, self._R_rotation[exact],
+                          self._gate_rotation, self.shared.settings.zero_rotation_sigma_radps)
+        self.zero_rotation_updates += ok
         return ok
+
+    def _update(self, name: str, stamp: int, z: np.ndarray, H: np.ndarray, R: np.ndarray, gate: float,
+                sigma_radps: float) -> bool:
+        """One pseudo-measurement, gated twice: a rotation the fresh gyro sees wins, then its own gate."""
+        if self.shared.fresh_gyro_sees_rotation(stamp, gate, sigma_radps):
+            self.counters.gate(name)
+            return False
+        nis, ok, _ = self.core.update_linear(z, H, R, gate)
+        return self.counters.result(name, nis, ok)
