@@ -38,13 +38,16 @@ class FilterCore(Protocol):
     """EKF step functions whose ``predict`` recomputes this core's predictions for RTS smoothing."""
 
     @property
-    def x(self) -> np.ndarray: ...
+    def x(self) -> np.ndarray:
+        """The state (layout :data:`omnifuse.estimator.state.STATE`), edited in place by the updates."""
 
     @property
-    def P(self) -> np.ndarray: ...
+    def P(self) -> np.ndarray:
+        """The state covariance."""
 
     @property
-    def backend(self) -> str: ...
+    def backend(self) -> str:
+        """What computes it: "numba", "numpy" or "filterpy"."""
 
     def predict(self, dt: float) -> None:
         """Propagate x, P by ``dt`` seconds (split into steps of at most ``max_predict_step_s``)."""

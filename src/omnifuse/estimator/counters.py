@@ -49,4 +49,5 @@ class Counters:
         return ok
 
     def rejected_total(self) -> int:
+        """All rejections, every sensor and reason."""
         return sum(sum(v.values()) for v in self.rejected.values())

@@ -192,6 +192,7 @@ class EkfCore:
 
     @property
     def backend(self) -> str:
+        """"numba" or "numpy"."""
         return self.k.name
 
     def predict(self, dt: float) -> None:

@@ -242,6 +242,7 @@ class Pipeline:
         self._predict_to(stamp)
 
     def _predict_to(self, stamp: int) -> None:
+        """Predict the core to ``stamp`` (with the held-yaw densities while held), recording the step."""
         dt = (stamp - self._t) * 1e-9  # type: ignore[operator]
         if dt <= 0.0:
             return
@@ -254,6 +255,7 @@ class Pipeline:
         self._t = stamp
 
     def _emit(self, stamp: int) -> None:
+        """An estimate at ``stamp`` into the current output, unless withheld."""
         est = self.emitter.emit(stamp)
         if est is not None:
             self._last_emit_ns = stamp

@@ -20,7 +20,8 @@ from omnifuse.estimator.state import ANGLES, DIM_X, SLIP, process_model
 from omnifuse.geometry import wrap_angle
 
 
-def _angle_residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
+def angle_residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
+    """z - h(x) of a 1-D angle measurement, wrapped into [-pi, pi)."""
     y = np.subtract(z, hx)
     y[0] = wrap_angle(y[0])
     return y
@@ -53,16 +54,19 @@ class FilterpyEkfCore(ComposedUpdates):
 
     @property
     def x(self) -> np.ndarray:
+        """filterpy's state (edited in place by the updates)."""
         return self.ekf.x
 
     @property
     def P(self) -> np.ndarray:
+        """filterpy's covariance."""
         return self.ekf.P
 
     def _predict_x(self, u: object = 0) -> None:
         self.ekf.x = self._x_next
 
     def predict(self, dt: float) -> None:
+        """filterpy's predict, in the fast path's steps (:func:`predict_steps`)."""
         n, h = predict_steps(dt, self.max_step_s)
         for _ in range(n):
             self._x_next, F = process_model(self.ekf.x, h)
@@ -83,6 +87,7 @@ class FilterpyEkfCore(ComposedUpdates):
 
     def update_tracks(self, z: np.ndarray, A: np.ndarray, R: np.ndarray,
                       gate_nis: float) -> tuple[float, bool, np.ndarray]:
+        """filterpy's update with the tracks model, unless gated."""
         h, H = tracks_model(self.ekf.x, A)
         y = z - h
         nis, ok = self._gate(y, H, R, gate_nis)
@@ -93,7 +98,8 @@ class FilterpyEkfCore(ComposedUpdates):
 
     def update_linear(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, gate_nis: float,
                       wrap_yaw: bool = False) -> tuple[float, bool, np.ndarray]:
-        residual = _angle_residual if wrap_yaw else np.subtract
+        """filterpy's update with h = H x, unless gated."""
+        residual = angle_residual if wrap_yaw else np.subtract
         y = residual(z, H @ self.ekf.x)
         nis, ok = self._gate(y, H, R, gate_nis)
         if ok:

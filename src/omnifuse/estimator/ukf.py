@@ -17,7 +17,7 @@ from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from omnifuse.estimator.core import ComposedUpdates
 from omnifuse.estimator.ekf import NUMPY_KERNELS
 from omnifuse.estimator.models import tracks_model
-from omnifuse.estimator.reference import predict_steps
+from omnifuse.estimator.reference import angle_residual, predict_steps
 from omnifuse.estimator.state import ANGLES, DIM_X, SLIP, process_model
 from omnifuse.geometry import wrap_angle
 
@@ -48,13 +48,8 @@ def state_add(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
     return out
 
 
-def _angle_residual(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    d = np.subtract(a, b)
-    d[0] = wrap_angle(d[0])
-    return d
-
-
 def _angle_mean(sigmas: np.ndarray, Wm: np.ndarray) -> np.ndarray:
+    """Weighted circular mean of a 1-D angle measurement's sigma points."""
     return np.array([math.atan2(float(Wm @ np.sin(sigmas[:, 0])), float(Wm @ np.cos(sigmas[:, 0])))])
 
 
@@ -79,10 +74,12 @@ class UkfCore(ComposedUpdates):
 
     @property
     def x(self) -> np.ndarray:
+        """filterpy's state (edited in place by the updates)."""
         return self.ukf.x
 
     @property
     def P(self) -> np.ndarray:
+        """filterpy's covariance."""
         return self.ukf.P
 
     def _fx(self, x: np.ndarray, dt: float) -> np.ndarray:
@@ -97,6 +94,7 @@ class UkfCore(ComposedUpdates):
         self.ukf.sigmas_f = self.ukf.points_fn.sigma_points(self.ukf.x, self.ukf.P)
 
     def predict(self, dt: float) -> None:
+        """The unscented predict over ``dt`` (the model stepped as the fast path steps it)."""
         self.ukf.Q = np.diag(self.q * dt)
         self.ukf.predict(dt=dt)
 
@@ -104,7 +102,7 @@ class UkfCore(ComposedUpdates):
                 ) -> tuple[float, bool, np.ndarray]:
         f = self.ukf
         x0, P0 = f.x.copy(), f.P.copy()
-        f.residual_z = _angle_residual if angle else np.subtract
+        f.residual_z = angle_residual if angle else np.subtract
         f.z_mean = _angle_mean if angle else None
         f.update(z, R=R, hx=hx)
         y = np.array(f.y, dtype=float)
@@ -121,8 +119,10 @@ class UkfCore(ComposedUpdates):
 
     def update_tracks(self, z: np.ndarray, A: np.ndarray, R: np.ndarray,
                       gate_nis: float) -> tuple[float, bool, np.ndarray]:
+        """The unscented update with the tracks model, unless gated."""
         return self._update(z, R, lambda s: tracks_model(s, A)[0], False, gate_nis)
 
     def update_linear(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, gate_nis: float,
                       wrap_yaw: bool = False) -> tuple[float, bool, np.ndarray]:
+        """The unscented update with h = H x, unless gated."""
         return self._update(z, R, lambda s: H @ s, wrap_yaw, gate_nis)

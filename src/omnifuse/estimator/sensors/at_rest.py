@@ -81,6 +81,7 @@ class AtRestUnit:
         self.hold.held = False
 
     def _zero_velocity(self, stamp: int, exact: bool) -> bool:
+        """z = (v_x, v_y, omega) = 0 (``zero_velocity_*``)."""
         ok = self._update("zero_velocity", stamp, self._zero3, self._H_twist, self._R_velocity[exact],
                           self._gate_velocity, self.shared.settings.zero_velocity_sigma_radps)
         if ok:
@@ -89,6 +90,7 @@ class AtRestUnit:
         return ok
 
     def _zero_rotation(self, stamp: int, exact: bool) -> bool:
+        """z = omega = 0 (``zero_rotation_*``)."""
         ok = self._update("zero_rotation", stamp, self._zero1, self._H_omega, self._R_rotation[exact],
                           self._gate_rotation, self.shared.settings.zero_rotation_sigma_radps)
         self.zero_rotation_updates += ok

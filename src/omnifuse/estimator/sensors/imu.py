@@ -134,6 +134,7 @@ class ImuUnit:
         return self._yaw(stamp, yaw, yaw_var, yaw_reason, used)
 
     def restart(self) -> None:
+        """A restarted clock: the latest gyro reading is of the old time base."""
         self.shared.gyro.stamp_ns = None
 
     def tf_static(self, msg: Message) -> None:

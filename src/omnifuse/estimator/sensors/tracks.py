@@ -109,6 +109,7 @@ class TracksUnit:
         return self.shared.counters.result("tracks", nis, ok)
 
     def restart(self) -> None:
+        """A restarted clock: the residual average starts again."""
         self._residual_t = None
 
     def _noise(self, stamp: int, rr: float, omega_tracks: float, geometry: TrackGeometry
