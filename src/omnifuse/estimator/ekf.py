@@ -22,12 +22,14 @@ filterpy to 1e-9.
 from __future__ import annotations
 
 import math
+import types
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from omnifuse.errors import OmnifuseError
+from omnifuse.estimator.core import ComposedUpdates
 from omnifuse.estimator.jit import NUMBA_AVAILABLE, invalidate_stale_cache, jitable, njit
 from omnifuse.estimator.models import tracks_model
 from omnifuse.estimator.state import ANGLES, DIM_X, SLIP, process_model
@@ -189,6 +191,10 @@ class EkfCore:
         self._stats = np.zeros(3)
         self._two = np.zeros(4)
         self._slip_bounds = np.array([self.slip_min, self.slip_max], dtype=float)
+        if self.k is NUMPY_KERNELS:
+            # uncompiled, the fused kernel saves no call but costs its temporaries: compose the two generic
+            # updates instead (the same arithmetic in the same order, as the filterpy cores do)
+            self.update_gyro_and_yaw = types.MethodType(ComposedUpdates.update_gyro_and_yaw, self)  # type: ignore[method-assign]
 
     @property
     def backend(self) -> str:
