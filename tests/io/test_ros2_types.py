@@ -15,6 +15,7 @@ def test_vendored_definition_equals_rosbags_humble(ros_type: str) -> None:
     assert schema_text(ros_type) == store.generate_msgdef(ros_type, ros_version=2)[0].encode()
 
 
-def test_an_unknown_type_has_no_definition() -> None:
-    with pytest.raises(KeyError, match="no vendored"):
-        schema_text("sensor_msgs/msg/LaserScan")
+def test_another_type_comes_from_rosbags_and_an_unknown_one_is_a_key_error() -> None:
+    assert schema_text("std_msgs/msg/String").startswith(b"string data")
+    with pytest.raises(KeyError):
+        schema_text("no_msgs/msg/Nothing")

@@ -85,6 +85,15 @@ class StandstillBias:
         return self._start is not None
 
 
+def _body_twist(vehicle: Vehicle, joints: JointDecoder | None, msg: Message) -> np.ndarray | None:
+    """The encoders' body twist: the tracks' least-squares forward kinematics, or the twist source's own."""
+    if joints is not None:
+        speeds, _ = joints.track_speeds(msg)  # type: ignore[arg-type]
+        return None if speeds is None else forward(vehicle, speeds).twist
+    z, _, _ = decode_twist(msg)  # type: ignore[arg-type]
+    return z
+
+
 def dead_reckoning(vehicle: Vehicle, messages: Iterable[tuple[str, Message]], yaw_source: str) -> Trajectory:
     """Integrate the encoders' body velocity with the yaw from ``yaw_source`` (one of :data:`BASELINES`)."""
     if yaw_source not in BASELINES:
@@ -136,16 +145,10 @@ def dead_reckoning(vehicle: Vehicle, messages: Iterable[tuple[str, Message]], ya
             continue
         if role != velocity_role:
             continue
-        if joints is not None:
-            speeds, reason = joints.track_speeds(msg)  # type: ignore[arg-type]
-            if speeds is None:
-                continue
-            twist = forward(vehicle, speeds).twist
-        else:
-            z, _, reason = decode_twist(msg)  # type: ignore[arg-type]
-            if z is None:
-                continue
-            twist = z
+        measured = _body_twist(vehicle, joints, msg)
+        if measured is None:
+            continue
+        twist = measured
         t = msg.stamp_ns
         if use_bias:
             bias.velocity(t, math.hypot(twist[0], twist[1]) < STANDSTILL_SPEED_MPS

@@ -6,8 +6,8 @@ Predict (state model :func:`omnifuse.estimator.state.process_model`), split into
     x <- f(x, dt),   P <- F P F^T + Q,   Q = diag(q) dt
 
 Update with innovation y = z - h(x) (yaw components wrapped into [-pi, pi)), Joseph form so that P stays
-symmetric positive definite over millions of steps (as filterpy's ExtendedKalmanFilter.update); angles (yaw,
-psi) are wrapped into [-pi, pi) after each step::
+symmetric positive definite over millions of steps (as filterpy's ExtendedKalmanFilter.update); the angles of
+the state table (``state.ANGLES``: yaw, psi) are wrapped into [-pi, pi) after each step::
 
     S = H P H^T + R,   K = P H^T S^-1,   NIS = y^T S^-1 y
     x <- x + K y,      P <- (I - K H) P (I - K H)^T + K R K^T
@@ -22,15 +22,17 @@ filterpy to 1e-9.
 from __future__ import annotations
 
 import math
+import types
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from omnifuse.errors import OmnifuseError
+from omnifuse.estimator.core import ComposedUpdates
 from omnifuse.estimator.jit import NUMBA_AVAILABLE, invalidate_stale_cache, jitable, njit
 from omnifuse.estimator.models import tracks_model
-from omnifuse.estimator.state import DIM_X, IMU_YAW_OFFSET, SLIP, YAW, process_model
+from omnifuse.estimator.state import ANGLES, DIM_X, SLIP, process_model
 
 MAX_SUBSTEPS = 200
 
@@ -64,8 +66,8 @@ def joseph_update(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R:
         return nis, False
     K = PHT @ SI
     x += K @ y
-    x[YAW] = (x[YAW] + math.pi) % (2.0 * math.pi) - math.pi
-    x[IMU_YAW_OFFSET] = (x[IMU_YAW_OFFSET] + math.pi) % (2.0 * math.pi) - math.pi
+    for i in ANGLES:
+        x[i] = (x[i] + math.pi) % (2.0 * math.pi) - math.pi
     I_KH = np.eye(DIM_X) - K @ H
     Pn = I_KH @ P @ I_KH.T + K @ R @ K.T
     P[:, :] = 0.5 * (Pn + Pn.T)
@@ -142,11 +144,12 @@ class Kernels:
     update_two_linear: Any
     track_statistics: Any
     update_tracks_noise: Any
+    estimate_problem: Any  # validity.estimate_problem, compiled; None: run on Python floats (faster uncompiled)
 
 
 _NUMBA_KERNELS: Kernels | None = None
 NUMPY_KERNELS = Kernels("numpy", predict, update_tracks, update_linear, update_two_linear, track_statistics,
-                        update_tracks_noise)
+                        update_tracks_noise, None)
 
 
 def kernels(backend: str = "auto") -> Kernels:
@@ -157,16 +160,19 @@ def kernels(backend: str = "auto") -> Kernels:
     if not NUMBA_AVAILABLE:
         raise OmnifuseError("[filter] backend = \"numba\" needs numba (pip install 'omnifuse[fast]')")
     if _NUMBA_KERNELS is None:
-        from omnifuse.estimator import models, state
+        from omnifuse.estimator import models, state, validity
 
-        invalidate_stale_cache(__file__, [__file__, state.__file__, models.__file__])
+        invalidate_stale_cache(__file__, [__file__, state.__file__, models.__file__, validity.__file__])
         _NUMBA_KERNELS = Kernels("numba", njit(predict), njit(update_tracks), njit(update_linear),
-                                 njit(update_two_linear), njit(track_statistics), njit(update_tracks_noise))
+                                 njit(update_two_linear), njit(track_statistics), njit(update_tracks_noise),
+                                 njit(validity.estimate_problem))
     return _NUMBA_KERNELS
 
 
 class EkfCore:
-    """The EKF's x, P and step functions, with a k clamp (``slip_bounds``) applied after each update."""
+    """The fast path's :class:`~omnifuse.estimator.core.FilterCore`: x, P and the step functions above (numba or
+    numpy), with a k clamp (``slip_bounds``) applied after each update. Its kernels fuse the steps that the
+    generic cores compose (:class:`~omnifuse.estimator.core.ComposedUpdates`): the same arithmetic, one call."""
 
     kind = "ekf"
 
@@ -177,23 +183,31 @@ class EkfCore:
         self.q = np.asarray(q, dtype=float)
         self.max_step_s = float(max_step_s)
         self.slip_min, self.slip_max = slip_bounds
-        self.k = kernels(backend)
+        self.kernels = kernels(backend)
+        self.k = self.kernels  # the short name the step calls below use
         self.F_last = np.eye(DIM_X)  # the last prediction's Jacobian (product over its steps)
         self._y: dict[int, np.ndarray] = {}
         self._y2 = np.zeros(2)
         self._stats = np.zeros(3)
         self._two = np.zeros(4)
         self._slip_bounds = np.array([self.slip_min, self.slip_max], dtype=float)
+        if self.k is NUMPY_KERNELS:
+            # uncompiled, the fused kernel saves no call but costs its temporaries: compose the two generic
+            # updates instead (the same arithmetic in the same order, as the filterpy cores do)
+            self.update_gyro_and_yaw = types.MethodType(ComposedUpdates.update_gyro_and_yaw, self)  # type: ignore[method-assign]
 
     @property
     def backend(self) -> str:
+        """"numba" or "numpy"."""
         return self.k.name
 
     def predict(self, dt: float) -> None:
+        """x, P <- f(x, dt), F P F^T + Q (in steps of at most ``max_step_s``)."""
         self.k.predict(self.x, self.P, dt, self.q, self.max_step_s, self.F_last)
 
     def update_tracks(self, z: np.ndarray, A: np.ndarray, R: np.ndarray, gate_nis: float) -> tuple[float, bool,
                                                                                                    np.ndarray]:
+        """Track-speed update with noise R: (NIS, applied, per-track innovations)."""
         y = self._buffer(z.shape[0])
         nis, ok = self.k.update_tracks(self.x, self.P, z, A, R, gate_nis, y)
         if ok:
@@ -202,6 +216,7 @@ class EkfCore:
 
     def update_linear(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, gate_nis: float,
                       wrap_yaw: bool = False) -> tuple[float, bool, np.ndarray]:
+        """Update with h = H x; ``wrap_yaw``: the innovation is an angle. (NIS, applied, innovation)."""
         y = self._buffer(z.shape[0])
         nis, ok = self.k.update_linear(self.x, self.P, z, H, R, gate_nis, wrap_yaw, y)
         if ok:
@@ -212,7 +227,8 @@ class EkfCore:
         """:func:`track_statistics` as (squared residual sum, tracks' yaw rate, max |s|)."""
         out = self._stats
         self.k.track_statistics(s, RO, out)
-        return float(out[0]), float(out[1]), float(out[2])
+        rr, omega, s_max = out.tolist()  # one conversion to Python floats
+        return rr, omega, s_max
 
     def update_tracks_noise(self, z: np.ndarray, A: np.ndarray, var: float, c: float, outer: np.ndarray,
                             gate_nis: float) -> tuple[float, bool, np.ndarray]:
@@ -229,7 +245,8 @@ class EkfCore:
         (gyro NIS, applied, yaw NIS, applied, yaw innovation)."""
         r = self._two
         self.k.update_two_linear(self.x, self.P, z, H_gyro, H_yaw, R, gates, self._slip_bounds, self._y2, r)
-        return float(r[0]), bool(r[1]), float(r[2]), bool(r[3]), float(self._y2[1])
+        nis, ok, nis_yaw, ok_yaw = r.tolist()  # one conversion to Python floats
+        return nis, ok != 0.0, nis_yaw, ok_yaw != 0.0, self._y2.item(1)
 
     def _buffer(self, n: int) -> np.ndarray:
         """The innovation buffer of size n (reused: the returned y is valid until the next update)."""
@@ -242,6 +259,7 @@ class EkfCore:
         """x or P were edited in place (IMU yaw alignment): nothing to refresh for the EKF."""
 
     def _clamp_slip(self) -> None:
+        """k into [slip_min, slip_max] (a physical fraction; the kernels' fused updates clamp the same way)."""
         x = self.x
         k = x[SLIP]
         if k < self.slip_min:

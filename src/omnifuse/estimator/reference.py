@@ -13,12 +13,15 @@ import math
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
+from omnifuse.estimator.core import ComposedUpdates
+from omnifuse.estimator.ekf import MAX_SUBSTEPS, NUMPY_KERNELS
 from omnifuse.estimator.models import tracks_model
-from omnifuse.estimator.state import DIM_X, IMU_YAW_OFFSET, SLIP, YAW, process_model
+from omnifuse.estimator.state import ANGLES, DIM_X, SLIP, process_model
 from omnifuse.geometry import wrap_angle
 
 
-def _angle_residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
+def angle_residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
+    """z - h(x) of a 1-D angle measurement, wrapped into [-pi, pi)."""
     y = np.subtract(z, hx)
     y[0] = wrap_angle(y[0])
     return y
@@ -26,18 +29,17 @@ def _angle_residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
 
 def predict_steps(dt: float, max_step: float) -> tuple[int, float]:
     """How the fast path splits a prediction: ``n`` equal steps of ``h`` [s] (``ekf.predict``)."""
-    from omnifuse.estimator.ekf import MAX_SUBSTEPS
-
     n = math.ceil(dt / max_step) if dt > max_step else 1
     n = min(n, MAX_SUBSTEPS)
     return n, dt / n
 
 
-class FilterpyEkfCore:
-    """Same interface as :class:`omnifuse.estimator.ekf.EkfCore`, computed by filterpy."""
+class FilterpyEkfCore(ComposedUpdates):
+    """A :class:`~omnifuse.estimator.core.FilterCore` computed by filterpy (the fused updates composed)."""
 
     kind = "filterpy-ekf"
     backend = "filterpy"
+    kernels = NUMPY_KERNELS
 
     def __init__(self, x0: np.ndarray, P0: np.ndarray, q: np.ndarray, max_step_s: float,
                  slip_bounds: tuple[float, float]) -> None:
@@ -52,16 +54,19 @@ class FilterpyEkfCore:
 
     @property
     def x(self) -> np.ndarray:
+        """filterpy's state (edited in place by the updates)."""
         return self.ekf.x
 
     @property
     def P(self) -> np.ndarray:
+        """filterpy's covariance."""
         return self.ekf.P
 
     def _predict_x(self, u: object = 0) -> None:
         self.ekf.x = self._x_next
 
     def predict(self, dt: float) -> None:
+        """filterpy's predict, in the fast path's steps (:func:`predict_steps`)."""
         n, h = predict_steps(dt, self.max_step_s)
         for _ in range(n):
             self._x_next, F = process_model(self.ekf.x, h)
@@ -76,12 +81,13 @@ class FilterpyEkfCore:
 
     def _after(self) -> None:
         x = self.ekf.x
-        x[YAW] = wrap_angle(x[YAW])
-        x[IMU_YAW_OFFSET] = wrap_angle(x[IMU_YAW_OFFSET])
+        for i in ANGLES:
+            x[i] = wrap_angle(x[i])
         x[SLIP] = min(max(x[SLIP], self.slip_min), self.slip_max)
 
     def update_tracks(self, z: np.ndarray, A: np.ndarray, R: np.ndarray,
                       gate_nis: float) -> tuple[float, bool, np.ndarray]:
+        """filterpy's update with the tracks model, unless gated."""
         h, H = tracks_model(self.ekf.x, A)
         y = z - h
         nis, ok = self._gate(y, H, R, gate_nis)
@@ -92,7 +98,8 @@ class FilterpyEkfCore:
 
     def update_linear(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, gate_nis: float,
                       wrap_yaw: bool = False) -> tuple[float, bool, np.ndarray]:
-        residual = _angle_residual if wrap_yaw else np.subtract
+        """filterpy's update with h = H x, unless gated."""
+        residual = angle_residual if wrap_yaw else np.subtract
         y = residual(z, H @ self.ekf.x)
         nis, ok = self._gate(y, H, R, gate_nis)
         if ok:

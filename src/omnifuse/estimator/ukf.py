@@ -1,8 +1,9 @@
 """The alternative filter: filterpy's ``UnscentedKalmanFilter`` on the same models (``[filter] kind = "ukf"``).
 
-Merwe scaled sigma points (alpha, beta, kappa below); angles (yaw, psi) are averaged on the circle and their
-residuals wrapped. The same interface as :class:`omnifuse.estimator.ekf.EkfCore`, so the pipeline, gating and
-smoothing are shared; it is slower (about 2n+1 = 19 model evaluations per step) and serves as a check of the
+Merwe scaled sigma points (alpha, beta, kappa below); the state table's angles (``state.ANGLES``: yaw, psi)
+are averaged on the circle and their residuals wrapped. A :class:`~omnifuse.estimator.core.FilterCore` like
+:class:`omnifuse.estimator.ekf.EkfCore`, so the sensor units, gating and smoothing are shared; it is slower
+(about 2n+1 = 21 model evaluations per step) and serves as a check of the
 EKF's linearisation on strongly turning, slipping runs.
 """
 
@@ -13,51 +14,51 @@ import math
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
+from omnifuse.estimator.core import ComposedUpdates
+from omnifuse.estimator.ekf import NUMPY_KERNELS
 from omnifuse.estimator.models import tracks_model
-from omnifuse.estimator.reference import predict_steps
-from omnifuse.estimator.state import DIM_X, IMU_YAW_OFFSET, SLIP, YAW, process_model
+from omnifuse.estimator.reference import angle_residual, predict_steps
+from omnifuse.estimator.state import ANGLES, DIM_X, SLIP, process_model
 from omnifuse.geometry import wrap_angle
 
 ALPHA, BETA, KAPPA = 0.5, 2.0, 0.0
-_ANGLES = (YAW, IMU_YAW_OFFSET)
 
 
 def residual_x(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a - b with the angles wrapped."""
     d = np.subtract(a, b)
-    for i in _ANGLES:
+    for i in ANGLES:
         d[i] = wrap_angle(d[i])
     return d
 
 
 def state_mean(sigmas: np.ndarray, Wm: np.ndarray) -> np.ndarray:
+    """Weighted mean of sigma points, the angles on the circle."""
     x = Wm @ sigmas
-    for i in _ANGLES:
+    for i in ANGLES:
         x[i] = math.atan2(float(Wm @ np.sin(sigmas[:, i])), float(Wm @ np.cos(sigmas[:, i])))
     return x
 
 
 def state_add(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    """x + dx with the angles wrapped."""
     out = np.add(x, dx)
-    for i in _ANGLES:
+    for i in ANGLES:
         out[i] = wrap_angle(out[i])
     return out
 
 
-def _angle_residual(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    d = np.subtract(a, b)
-    d[0] = wrap_angle(d[0])
-    return d
-
-
 def _angle_mean(sigmas: np.ndarray, Wm: np.ndarray) -> np.ndarray:
+    """Weighted circular mean of a 1-D angle measurement's sigma points."""
     return np.array([math.atan2(float(Wm @ np.sin(sigmas[:, 0])), float(Wm @ np.cos(sigmas[:, 0])))])
 
 
-class UkfCore:
+class UkfCore(ComposedUpdates):
     """x, P and steps by filterpy's UKF; k clamped to ``slip_bounds`` after each update."""
 
     kind = "ukf"
     backend = "filterpy"
+    kernels = NUMPY_KERNELS  # smoothing a UKF run uses the EKF's linearised predictions
 
     def __init__(self, x0: np.ndarray, P0: np.ndarray, q: np.ndarray, max_step_s: float,
                  slip_bounds: tuple[float, float]) -> None:
@@ -73,10 +74,12 @@ class UkfCore:
 
     @property
     def x(self) -> np.ndarray:
+        """filterpy's state (edited in place by the updates)."""
         return self.ukf.x
 
     @property
     def P(self) -> np.ndarray:
+        """filterpy's covariance."""
         return self.ukf.P
 
     def _fx(self, x: np.ndarray, dt: float) -> np.ndarray:
@@ -91,6 +94,7 @@ class UkfCore:
         self.ukf.sigmas_f = self.ukf.points_fn.sigma_points(self.ukf.x, self.ukf.P)
 
     def predict(self, dt: float) -> None:
+        """The unscented predict over ``dt`` (the model stepped as the fast path steps it)."""
         self.ukf.Q = np.diag(self.q * dt)
         self.ukf.predict(dt=dt)
 
@@ -98,7 +102,7 @@ class UkfCore:
                 ) -> tuple[float, bool, np.ndarray]:
         f = self.ukf
         x0, P0 = f.x.copy(), f.P.copy()
-        f.residual_z = _angle_residual if angle else np.subtract
+        f.residual_z = angle_residual if angle else np.subtract
         f.z_mean = _angle_mean if angle else None
         f.update(z, R=R, hx=hx)
         y = np.array(f.y, dtype=float)
@@ -108,15 +112,17 @@ class UkfCore:
             self.changed()
             return nis, False, y
         f.x[SLIP] = min(max(f.x[SLIP], self.slip_min), self.slip_max)
-        for i in _ANGLES:
+        for i in ANGLES:
             f.x[i] = wrap_angle(f.x[i])
         self.changed()
         return nis, True, y
 
     def update_tracks(self, z: np.ndarray, A: np.ndarray, R: np.ndarray,
                       gate_nis: float) -> tuple[float, bool, np.ndarray]:
+        """The unscented update with the tracks model, unless gated."""
         return self._update(z, R, lambda s: tracks_model(s, A)[0], False, gate_nis)
 
     def update_linear(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, gate_nis: float,
                       wrap_yaw: bool = False) -> tuple[float, bool, np.ndarray]:
+        """The unscented update with h = H x, unless gated."""
         return self._update(z, R, lambda s: H @ s, wrap_yaw, gate_nis)

@@ -60,6 +60,10 @@ def msgdef_path(ros_type: str) -> Path:
 @cache
 def schema_text(ros_type: str) -> bytes:
     """The ``ros2msg`` definition of ``ros_type`` with its dependencies, as ``ros2 bag`` records it."""
-    if ros_type not in VENDORED_TYPES:
-        raise KeyError(f"no vendored ros2msg definition for {ros_type}")
-    return msgdef_path(ros_type).read_bytes()
+    if ros_type in VENDORED_TYPES:
+        return msgdef_path(ros_type).read_bytes()
+    try:  # another type (a tool or test writing other channels): rosbags knows ROS 2's, where it is installed
+        from rosbags.typesys import Stores, get_typestore
+    except ImportError:
+        raise KeyError(f"no vendored ros2msg definition for {ros_type} (rosbags would generate it)") from None
+    return get_typestore(Stores.ROS2_HUMBLE).generate_msgdef(ros_type, ros_version=2)[0].encode()
