@@ -66,4 +66,7 @@ def schema_text(ros_type: str) -> bytes:
         from rosbags.typesys import Stores, get_typestore
     except ImportError:
         raise KeyError(f"no vendored ros2msg definition for {ros_type} (rosbags would generate it)") from None
-    return get_typestore(Stores.ROS2_HUMBLE).generate_msgdef(ros_type, ros_version=2)[0].encode()
+    try:
+        return get_typestore(Stores.ROS2_HUMBLE).generate_msgdef(ros_type, ros_version=2)[0].encode()
+    except Exception as exc:  # rosbags' TypesysError: a type ROS 2 Humble does not have
+        raise KeyError(f"no ros2msg definition for {ros_type}: {exc}") from None
