@@ -1,8 +1,7 @@
 """Run one pipeline over decoded messages and keep what the objectives need: the one function a trial calls.
 
-:func:`run_messages` has the shape of ``omnifuse.replay.replay_messages(messages, vehicle, config)`` so that it
-can be replaced by it once that library call exists; everything else in :mod:`omnifuse.tune` sees only its
-:class:`RunResult`.
+:func:`run_messages` is ``omnifuse.replay.replay_messages`` (the one replay path) with a sink that keeps what the
+objectives need; everything else in :mod:`omnifuse.tune` sees only its :class:`RunResult`.
 """
 
 from __future__ import annotations
@@ -12,10 +11,11 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
-from omnifuse.estimator import Pipeline
+from omnifuse.estimator import Estimate
 from omnifuse.io.sinks import PoseRecorder
-from omnifuse.messages import ROLE_GROUND_TRUTH, Message
+from omnifuse.messages import Message
 from omnifuse.metrics import Trajectory
+from omnifuse.replay import replay_messages
 from omnifuse.vehicle import Vehicle
 
 NIS_SENSORS = ("tracks", "gyro", "imu_yaw", "wheel_odom")
@@ -74,38 +74,44 @@ def nis_dof(vehicle: Vehicle) -> dict[str, int]:
     return {"tracks": len(vehicle.tracks), "gyro": 1, "imu_yaw": 1, "wheel_odom": 3}
 
 
-def run_messages(messages: Iterable[tuple[str, Message]], vehicle: Vehicle, config: Any) -> RunResult:
-    """A fresh :class:`Pipeline` over ``messages`` (the ground truth is never pushed).
+class _NisSink:
+    """Collects the estimated poses and every update's NIS from the estimates' diagnostics.
 
     ``nis/<sensor>`` holds the NIS of that sensor's last update, copied into every estimate; a value that
     differs from the one in the estimate before is a new update, so each update is counted once (an exact
     repeat of a float NIS by a different update has probability zero in practice).
     """
-    pipeline = Pipeline(vehicle, config)
-    poses = PoseRecorder()
-    dof = nis_dof(vehicle)
-    stats = {s: NisStats(dof[s]) for s in NIS_SENSORS}
-    keys = [(s, f"nis/{s}") for s in NIS_SENSORS]
-    last = dict.fromkeys(NIS_SENSORS, 0.0)  # the pipeline starts every NIS at 0.0 before the first update
-    yaw_stats = stats["imu_yaw"]
 
-    def take(batch: list) -> None:
-        for est in batch:
-            poses.add(est.stamp_ns, est.x, est.y, est.yaw)
-            diag = est.diagnostics
-            for sensor, key in keys:
-                value = diag.get(key)
-                if value is not None and value != last[sensor]:
-                    last[sensor] = value
-                    stats[sensor].add(value)
-                    if sensor == "imu_yaw":
-                        yaw_stats.add_scalar_nll(value, diag.get("innovation/imu_yaw", 0.0))
+    def __init__(self, vehicle: Vehicle) -> None:
+        self.poses = PoseRecorder()
+        dof = nis_dof(vehicle)
+        self.stats = {s: NisStats(dof[s]) for s in NIS_SENSORS}
+        self._keys = [(s, f"nis/{s}") for s in NIS_SENSORS]
+        self._last = dict.fromkeys(NIS_SENSORS, 0.0)  # the pipeline starts every NIS at 0.0 before the first update
 
-    push = pipeline.push
-    for role, msg in messages:
-        if role != ROLE_GROUND_TRUTH:
-            batch = push(role, msg)
-            if batch:
-                take(batch)
-    take(pipeline.finish())
-    return RunResult(poses.trajectory(), {s: v for s, v in stats.items() if v.count}, pipeline.summary())
+    def on_input(self, role: str, msg: Message) -> None:
+        pass
+
+    def on_estimate(self, est: Estimate) -> None:
+        self.poses.add(est.stamp_ns, est.x, est.y, est.yaw)
+        diag = est.diagnostics
+        last = self._last
+        for sensor, key in self._keys:
+            value = diag.get(key)
+            if value is not None and value != last[sensor]:
+                last[sensor] = value
+                self.stats[sensor].add(value)
+                if sensor == "imu_yaw":
+                    self.stats[sensor].add_scalar_nll(value, diag.get("innovation/imu_yaw", 0.0))
+
+    def close(self) -> None:
+        pass
+
+
+def run_messages(messages: Iterable[tuple[str, Message]], vehicle: Vehicle, config: Any) -> RunResult:
+    """One replay of ``messages`` (``omnifuse.replay.replay_messages``, the path every replay takes; the ground
+    truth never reaches the estimator) with a sink that keeps the poses and the NIS per sensor."""
+    sink = _NisSink(vehicle)
+    result = replay_messages(messages, vehicle, config, sinks=[sink], metrics=False, source="tune")
+    return RunResult(sink.poses.trajectory(), {s: v for s, v in sink.stats.items() if v.count},
+                     result.summary["pipeline"])
