@@ -72,17 +72,23 @@ def _run_alone(job: Callable[[T], Result], item: T, failed: Callable[[T, str], R
             return failed(item, f"{type(exc).__name__}: {exc}")
 
 
-def _run_dask(job: Callable[[T], Result], items: Sequence[T], collect: Callable[[Result], None],
-              failed: Callable[[T, str], Result], scheduler: str) -> None:
+def dask_client(scheduler: str) -> Any:
+    """A Dask distributed client of the scheduler at ``scheduler``; one clear error without Dask or a scheduler."""
     try:
         from distributed import Client
-        from distributed import as_completed as dask_completed
     except ImportError:
         raise OmnifuseError("--scheduler needs Dask distributed: pip install 'omnifuse[cluster]'") from None
     try:
-        client = Client(scheduler, timeout="10s")
+        return Client(scheduler, timeout="10s")
     except (OSError, TimeoutError, ValueError) as exc:
         raise OmnifuseError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+
+
+def _run_dask(job: Callable[[T], Result], items: Sequence[T], collect: Callable[[Result], None],
+              failed: Callable[[T, str], Result], scheduler: str) -> None:
+    client = dask_client(scheduler)  # checks that Dask is installed
+    from distributed import as_completed as dask_completed
+
     try:
         futures = client.map(job, list(items), pure=False)
         item_of = {fut.key: item for fut, item in zip(futures, items, strict=True)}

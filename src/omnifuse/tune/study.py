@@ -167,14 +167,9 @@ class Executor:
 def make_executor(workers: int, scheduler: str | None) -> Executor:
     """In-process (1 worker), local processes (forked: they inherit the logs decoded here) or Dask."""
     if scheduler:
-        try:
-            from distributed import Client
-        except ImportError:
-            raise OmnifuseError("--scheduler needs Dask distributed: pip install 'omnifuse[cluster]'") from None
-        try:
-            client = Client(scheduler, timeout="10s")
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise OmnifuseError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+        from omnifuse.parallel import dask_client
+
+        client = dask_client(scheduler)
         slots = max(1, sum(w.get("nthreads", 1) for w in client.scheduler_info()["workers"].values()))
         return Executor(client.get_executor(pure=False), slots, f"dask {scheduler} ({slots} threads)", client.close)
     if workers <= 1:
