@@ -111,14 +111,18 @@ def make_core(settings: FilterSettings) -> FilterCore:
     x0, P0 = initial_state(settings)
     q = noise_densities(settings)
     bounds = (settings.rotation_slip_min, settings.rotation_slip_max)
-    if settings.kind == "ukf":
-        from omnifuse.estimator.ukf import UkfCore
+    if settings.kind in ("ukf", "filterpy-ekf"):
+        try:
+            if settings.kind == "ukf":
+                from omnifuse.estimator.ukf import UkfCore as Core
+            else:
+                from omnifuse.estimator.reference import FilterpyEkfCore as Core
+        except ModuleNotFoundError as exc:  # the core install has no filterpy (nor scipy): the [reference] extra
+            from omnifuse.errors import OmnifuseError
 
-        return UkfCore(x0, P0, q, settings.max_predict_step_s, bounds)
-    if settings.kind == "filterpy-ekf":
-        from omnifuse.estimator.reference import FilterpyEkfCore
-
-        return FilterpyEkfCore(x0, P0, q, settings.max_predict_step_s, bounds)
+            raise OmnifuseError(f'[filter] kind = "{settings.kind}" needs filterpy: '
+                                f"pip install 'omnifuse[reference]' ({exc})") from None
+        return Core(x0, P0, q, settings.max_predict_step_s, bounds)
     from omnifuse.estimator.ekf import EkfCore
 
     return EkfCore(x0, P0, q, settings.max_predict_step_s, bounds, backend=settings.backend)
