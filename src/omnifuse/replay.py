@@ -164,6 +164,7 @@ def replay_log(path: str | Path, vehicle: Vehicle | str | Path | None = None, co
         filtered_sinks, smoothed_sinks, writer = _output_sinks(output, log, config, vehicle, smooth, with_input,
                                                                command)
         stats = log.index.statistics
+        config = backend_for_length(config, stats.message_count if stats else None)
         if progress is not None and callable(getattr(progress, "start", None)):
             progress.start(stats.message_start_time if stats else None, stats.message_end_time if stats else None)
         try:
@@ -250,6 +251,19 @@ def _add_metrics(out: ReplayResult, trajectory: Any, smoothed: Any, warning: Cal
             out.summary["metrics_filtered"] = out.metrics_filtered
     except OmnifuseError as exc:  # the replay itself worked: say why there are no metrics
         warning(f"no metrics: {exc}")
+
+
+SHORT_LOG_MESSAGES = 20_000
+"""Below this many messages ``backend = "auto"`` replays on numpy: loading numba's cached kernels costs about
+0.5-0.8 s a process, numba saves about 45 us a message (docs/logs.md, Speed), so short logs finish sooner without it."""
+
+
+def backend_for_length(config: Config, messages: int | None) -> Config:
+    """``config`` with ``backend = "auto"`` resolved to numpy for a log of fewer than :data:`SHORT_LOG_MESSAGES`
+    messages (a shell loop over many small logs is then not dominated by numba's start-up)."""
+    if config.filter.backend != "auto" or messages is None or messages >= SHORT_LOG_MESSAGES:
+        return config
+    return replace(config, filter=replace(config.filter, backend="numpy"))
 
 
 def gps_reference_topic(log: Any) -> str | None:

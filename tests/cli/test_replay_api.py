@@ -51,8 +51,10 @@ def test_replay_messages_on_one_decoding_repeats_exactly_and_feeds_the_sinks():
     again = replay_messages(messages, vehicle, Config())
     assert first.final_pose == again.final_pose and first.metrics == again.metrics
     assert len(sink.estimate) == first.estimates
-    # the same as replaying the file
-    assert first.final_pose == replay_log(SAMPLE).final_pose
+    # the same as replaying the file (which runs this short log on the numpy kernels, replay_messages on numba's
+    # where installed: the same arithmetic to rounding)
+    from_file = replay_log(SAMPLE).final_pose
+    assert all(abs(first.final_pose[k] - from_file[k]) < 1e-9 for k in ("x", "y", "yaw"))
 
 
 def test_smoothing_goes_through_the_same_call():
