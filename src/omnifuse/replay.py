@@ -109,7 +109,7 @@ def replay_log(path: str | Path, vehicle: Vehicle | str | Path | None = None, co
                sinks: Sequence[SinkOrFactory] = (), topics: Iterable[str] | None = None, smooth: bool = False,
                progress: Progress | None = None, *, output: str | Path | None = None, with_input: bool = False,
                command: str = "replay", warn: Callable[[str], None] | None = None, truth: str | None = None,
-               align: str | None = None) -> ReplayResult:
+               align: str | None = None, force: bool = False) -> ReplayResult:
     """Replay the MCAP log at ``path``: evo's ``main_ape.ape()`` for omnifuse.
 
     ``vehicle``: a :class:`Vehicle` or a description file (default: the log's ``vehicle.toml`` attachment);
@@ -121,7 +121,8 @@ def replay_log(path: str | Path, vehicle: Vehicle | str | Path | None = None, co
     method, that is called first with the log's time span. Warnings (a damaged log, no metrics) go to
     ``warn`` as they arise and into ``ReplayResult.warnings``. ``truth``: the reference topic (Odometry or
     NavSatFix; default: the config's ground truth, else the log's one GPS topic); ``align``: none, start or se2
-    (default: none for an Odometry truth, start for GPS; omnifuse.truth).
+    (default: none for an Odometry truth, start for GPS; omnifuse.truth). ``output`` is never an input, and an
+    existing file is replaced only with ``force``.
     """
     from omnifuse.io.mcap_reader import read_log
     from omnifuse.io.topics import apply_topic_overrides
@@ -162,7 +163,7 @@ def replay_log(path: str | Path, vehicle: Vehicle | str | Path | None = None, co
         # Sinks that may fail (a Rerun viewer not listening) come first: then no output file is opened.
         extra = [s(vehicle) if callable(s) and not hasattr(s, "on_estimate") else s for s in sinks]
         filtered_sinks, smoothed_sinks, writer = _output_sinks(output, log, config, vehicle, smooth, with_input,
-                                                               command)
+                                                               command, force)
         stats = log.index.statistics
         config = backend_for_length(config, stats.message_count if stats else None)
         if progress is not None and callable(getattr(progress, "start", None)):
@@ -208,7 +209,7 @@ def _pipeline(pipeline_class: Any, vehicle: Vehicle, config: Config, smooth: boo
 
 
 def _output_sinks(output: str | Path | None, log: Any, config: Config, vehicle: Vehicle, smooth: bool,
-                  with_input: bool, command: str) -> tuple[list[Sink], list[Sink], Any]:
+                  with_input: bool, command: str, force: bool) -> tuple[list[Sink], list[Sink], Any]:
     """The MCAP output's sinks: for the filter's estimates, for the smoothed ones, and its writer (or None)."""
     if output is None:
         return [], [], None
@@ -219,7 +220,7 @@ def _output_sinks(output: str | Path | None, log: Any, config: Config, vehicle: 
     from omnifuse.io.sinks import McapSink
     from omnifuse.messages import ROLE_IMU, ROLE_JOINT_STATES, ROLE_TF_STATIC, ROLE_WHEEL_ODOM
 
-    check_output(output, option="output", inputs=[log.path], force=True)  # never the input (device and inode)
+    check_output(output, option="output", inputs=[log.path], force=force)  # never the input (device and inode)
     topics = config.topics
     copy = {ROLE_GROUND_TRUTH: topics.ground_truth} if ROLE_GROUND_TRUTH in log.roles_present else {}
     if with_input:

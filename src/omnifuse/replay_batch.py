@@ -59,8 +59,12 @@ def plan_jobs(logs: Sequence[str | Path], out_dir: str | Path, **options: Any) -
     out_dir = Path(out_dir).resolve()
     jobs: list[ReplayJob] = []
     seen: dict[Path, str] = {}
+    inputs = {Path(log).resolve() for log in logs}
     for log in logs:
         output = output_path(log, out_dir)
+        if output in inputs:
+            raise OmnifuseError(f"{output} is one of the logs given and the output of {log}: replay into another "
+                                "--out-dir")
         if output in seen:
             raise OmnifuseError(f"{log} and {seen[output]} would both write {output}: rename one of them")
         seen[output] = str(log)
@@ -81,7 +85,8 @@ def replay_one(job: ReplayJob) -> dict[str, Any]:
     start = time.perf_counter()
     try:
         replayed = replay_log(job.input, vehicle=job.vehicle, config=job.config, topics=job.topics,
-                              smooth=job.smooth, output=partial, with_input=job.with_input, warn=warnings.append)
+                              smooth=job.smooth, output=partial, with_input=job.with_input, warn=warnings.append,
+                              force=True)  # a .part left by an interrupted run is ours to replace
         os.replace(partial, output)
         summary = {**replayed.summary, "output": str(output)}
         return {**result, "status": "ok", "summary": summary, "warnings": warnings,

@@ -20,7 +20,7 @@ from collections.abc import Sequence
 
 from omnifuse import __version__
 from omnifuse.errors import OmnifuseError
-from omnifuse.text import printable_lines
+from omnifuse.text import printable
 
 EXIT_USAGE = 2
 EXIT_INTERNAL = 70
@@ -31,7 +31,7 @@ class _Parser(argparse.ArgumentParser):
     """argparse that reports usage errors as one line, like every other omnifuse error."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(EXIT_USAGE, f"omnifuse: error: {self.prog}: {printable_lines(message)} (see --help)\n")
+        self.exit(EXIT_USAGE, f"omnifuse: error: {self.prog}: {printable(message)} (see --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -58,7 +58,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(run(args) or 0)
     except OmnifuseError as exc:
-        print(f"omnifuse: error: {printable_lines(str(exc))}", file=sys.stderr)
+        print(f"omnifuse: error: {printable(str(exc))}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("omnifuse: interrupted", file=sys.stderr)
@@ -68,7 +68,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:  # the last line of defence: never a traceback for a user
         if os.environ.get("OMNIFUSE_DEBUG"):
             raise
-        print(f"omnifuse: internal error: {type(exc).__name__}: {printable_lines(str(exc))} (OMNIFUSE_DEBUG=1 shows "
+        print(f"omnifuse: internal error: {type(exc).__name__}: {printable(str(exc))} (OMNIFUSE_DEBUG=1 shows "
               "where)",
               file=sys.stderr)
         return EXIT_INTERNAL

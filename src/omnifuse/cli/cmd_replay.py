@@ -123,7 +123,8 @@ def run_replay(args: argparse.Namespace) -> int:
     args.input = args.input[0]
     with Outputs() as outputs:  # renamed into place only when the replay succeeded, removed on any error
         # checked before the log is read: a refused output costs nothing
-        paths = {name: outputs.add(getattr(args, name), option=option, inputs=[args.input], force=args.force)
+        inputs = [p for p in (args.input, args.vehicle, args.config) if p]  # none of them may be overwritten
+        paths = {name: outputs.add(getattr(args, name), option=option, inputs=inputs, force=args.force)
                  for name, option in (("output", "-o"), ("rrd", "--rrd"))}
         code, report = _replay(args, paths)
     report()  # "wrote OUT" only once it is written
@@ -147,7 +148,8 @@ def _replay(args: argparse.Namespace, paths: dict[str, Any]) -> tuple[int, Any]:
     try:
         result = replay_log(args.input, vehicle=args.vehicle, config=args.config, sinks=sinks, topics=args.topic,
                             smooth=args.smooth, progress=progress, output=paths["output"],
-                            with_input=args.with_input, warn=print_warning, truth=args.truth, align=args.align)
+                            with_input=args.with_input, warn=print_warning, truth=args.truth, align=args.align,
+                            force=True)  # paths["output"]: the temporary file io.outputs made for the checked -o
     finally:
         progress.done()
     check_rerun_file(rerun, args.rrd)
