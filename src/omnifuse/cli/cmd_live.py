@@ -67,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
     from omnifuse.viz.urls import check_connect_url, viewer_reachable
 
     host, port = parse_udp_url(args.listen, "--listen")
-    check_recording(args.output, force=args.force)  # an existing recording is refused before anything starts
+    inputs = tuple(p for p in (args.vehicle, args.config) if p)
+    check_recording(args.output, force=args.force, inputs=inputs)  # refused before anything starts
     estimate_to = parse_udp_url(args.estimate_to, "--estimate-to") if args.estimate_to else None
     allow = parse_allow(args.allow) if args.allow else None
     if args.connect:
@@ -90,13 +91,18 @@ def run(args: argparse.Namespace) -> int:
             parts["status"].on_input("", None)
 
     source = LiveSource(args.queue, duration_s=args.duration, max_idle_s=args.max_idle, on_idle=on_idle)
+    pipeline = GuardedPipeline(Pipeline(vehicle, config))  # one bad measurement never stops a live run
     # resolved once, before anything binds or is written: a name that does not resolve is one error line
     estimate_sink = UdpEstimateSink(*estimate_to) if estimate_to else None
-    receiver = UdpReceiver(host, port, source, ctx, allow_remote=args.bind_any, allow=allow)  # before recording
-    pipeline = GuardedPipeline(Pipeline(vehicle, config))  # one bad measurement never stops a live run
+    try:
+        receiver = UdpReceiver(host, port, source, ctx, allow_remote=args.bind_any, allow=allow)  # before recording
+    except BaseException:
+        if estimate_sink is not None:
+            estimate_sink.close()
+        raise
     try:
         parts["recording"] = open_recording(args.output, vehicle, config, flush_interval_s=LIVE_FLUSH_INTERVAL_S,
-                                            listen=args.listen, force=args.force)
+                                            listen=args.listen, force=args.force, inputs=inputs)
         latency = LatencySink(source)
         sinks: list[Any] = [latency]  # first: measures before any other sink's work
         if estimate_sink is not None:
@@ -112,6 +118,10 @@ def run(args: argparse.Namespace) -> int:
             parts["rerun"] = RerunSink(vehicle, connect_url=args.connect, recording_name="live", flush_interval_s=0.2,
                                        check_viewer=False)
             sinks.append(parts["rerun"])
+        if not args.quiet:
+            print("omnifuse live: warming up the estimator (compiles its kernels on a fresh install)",
+                  file=sys.stderr)
+        warm_up(vehicle, config)
     except BaseException:
         receiver.stop()
         if estimate_sink is not None:
@@ -119,9 +129,6 @@ def run(args: argparse.Namespace) -> int:
         if "recording" in parts:
             parts["recording"].close()
         raise
-    if not args.quiet:
-        print("omnifuse live: warming up the estimator (compiles its kernels on a fresh install)", file=sys.stderr)
-    warm_up(vehicle, config)
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     receiver.start()
 

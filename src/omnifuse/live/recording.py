@@ -90,17 +90,18 @@ class RecordingSink(McapSink):
         return {"error": self.error, "not_recorded": self.not_recorded}
 
 
-def check_recording(path: str | Path, force: bool = False) -> Path:
-    """The checks of :func:`omnifuse.io.outputs.check_output` for ``-o`` (before the socket is bound)."""
-    target = check_output(path, option="-o", force=force)
+def check_recording(path: str | Path, force: bool = False, inputs: tuple[str | Path, ...] = ()) -> Path:
+    """The checks of :func:`omnifuse.io.outputs.check_output` for ``-o`` (before the socket is bound); ``inputs``
+    (the vehicle and config files) are never overwritten."""
+    target = check_output(path, option="-o", force=force, inputs=inputs)
     assert target is not None
     return target
 
 
 def open_recording(path: str | Path, vehicle: Vehicle, config: Config, *, flush_interval_s: float,
-                   listen: str, force: bool = False) -> RecordingSink:
+                   listen: str, force: bool = False, inputs: tuple[str | Path, ...] = ()) -> RecordingSink:
     """The recording sink writing ``path``; a file that cannot be written at the start is one clear error."""
-    target = check_recording(path, force)
+    target = check_recording(path, force, inputs)
     metadata = {"omnifuse": {"command": "live", "version": __version__, "listen": listen,
                              "vehicle": vehicle.name, "config": config_to_toml(config)}}
     try:
