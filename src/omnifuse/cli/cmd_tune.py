@@ -45,6 +45,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--holdout", type=int, default=0, metavar="K",
                         help="keep the last K logs out of the fit and report the objective on them")
     parser.add_argument("--plot", metavar="OUT.png", help="objective per trial, best so far, importances")
+    parser.add_argument("--force", action="store_true", help="overwrite an existing --plot file")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
     add_json_flag(parser)
     parser.set_defaults(run=run_tune)
@@ -66,6 +67,12 @@ def _check_args(args: argparse.Namespace) -> None:
         raise OmnifuseError(f"{args.output}: its directory does not exist")
     if Path(args.output).resolve() in {Path(p).resolve() for p in args.logs}:
         raise OmnifuseError(f"{args.output}: the output would overwrite a log")
+    if args.plot is not None:  # checked before the study runs, not after it
+        from omnifuse.io.outputs import check_output
+        from omnifuse.plots import check_plot_format
+
+        check_plot_format(args.plot)
+        check_output(args.plot, option="--plot", inputs=[*args.logs, args.output], force=args.force)
 
 
 class _Terminated(KeyboardInterrupt):
@@ -194,10 +201,13 @@ def run_tune(args: argparse.Namespace) -> int:
         "importances": imp, "plot": None,
     }
     if args.plot:
+        from omnifuse.io.outputs import OutputFile
         from omnifuse.tune.plot import plot_study
 
-        plot_study(study, imp, args.plot, f"omnifuse tune: {objective} on {n_fit} log(s)",
-                   fit_cmp["before"]["value"])
+        with OutputFile(args.plot, option="--plot", inputs=[*args.logs, args.output], force=args.force,
+                        suffix=Path(args.plot).suffix) as out:  # matplotlib takes the format from the name
+            plot_study(study, imp, out.path, f"omnifuse tune: {objective} on {n_fit} log(s)",
+                       fit_cmp["before"]["value"])
         result["plot"] = args.plot
     emit(result, args.json, report.summary_text(result))
     return 0
