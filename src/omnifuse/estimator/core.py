@@ -33,7 +33,7 @@ class FilterCore(Protocol):
     kind: str
     """``[filter] kind`` that selects it: "ekf", "filterpy-ekf" or "ukf"."""
     q: np.ndarray
-    """The process noise densities squared in use (Q = diag(q) dt); the pipeline swaps it while yaw is held."""
+    """The process noise densities squared in use (Q = diag(q) dt)."""
     kernels: Kernels
     """EKF step functions whose ``predict`` recomputes this core's predictions for RTS smoothing."""
 

@@ -70,7 +70,6 @@ class Emitter:
     def __init__(self, shared: Shared, recording: Recording | None) -> None:
         self.core = shared.core
         self.diagnostics = shared.diagnostics
-        self.hold = shared.hold
         self._compiled_check = shared.core.kernels.estimate_problem
         self.recording = recording
         self.count = 0
@@ -92,7 +91,6 @@ class Emitter:
         diag["sigma/yaw_deg"] = math.degrees(math.sqrt(max(var[YAW], 0.0)))
         diag["imu_yaw_offset_deg"] = math.degrees(xs[IMU_YAW_OFFSET])
         diag["imu_yaw_drift_deg_per_min"] = math.degrees(xs[IMU_YAW_DRIFT]) * 60.0
-        diag["yaw_held"] = 1.0 if self.hold.held else 0.0
         pose_covariance = P[:3, :3].copy()
         twist_covariance = P[3:6, 3:6].copy()
         check = self._compiled_check

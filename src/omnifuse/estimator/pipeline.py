@@ -37,7 +37,7 @@ from omnifuse.estimator.sensors.imu import ImuUnit
 from omnifuse.estimator.sensors.tracks import TracksUnit
 from omnifuse.estimator.sensors.twist import TwistUnit
 from omnifuse.estimator.smoother import Recording, smooth_recording
-from omnifuse.estimator.state import STATE_NAMES, noise_densities, still_noise_densities
+from omnifuse.estimator.state import STATE_NAMES, noise_densities
 from omnifuse.messages import (
     ROLE_IMU,
     ROLE_JOINT_STATES,
@@ -74,14 +74,12 @@ class Pipeline:
         self.record = record
         self.core = make_core(fs)
         self._q = noise_densities(fs)
-        self._q_held = still_noise_densities(fs)  # while the yaw is held (sensors.at_rest)
         self.counters = Counters()
         self._received, self._applied = self.counters.received, self.counters.applied
         self.shared = Shared(self.core, fs, self.counters)
         self.shared.advance = self._advance
-        self._hold = self.shared.hold
         self.at_rest = AtRestUnit(self.shared)
-        self.imu = ImuUnit(vehicle, self.shared, self.at_rest)
+        self.imu = ImuUnit(vehicle, self.shared)
         self.units: dict[str, SensorUnit] = {
             ROLE_JOINT_STATES: TracksUnit(vehicle, self.shared, self.at_rest),
             ROLE_IMU: self.imu,
@@ -98,7 +96,6 @@ class Pipeline:
         self._forward_jumps = 0
         self._out: list[Estimate] = []  # where the estimates of the measurement being applied go
         self._recording = Recording(len(self.core.x)) if record else None
-        self._held_steps = bytearray()  # per recorded step: 1 if predicted with the held-yaw noise
         self.emitter = Emitter(self.shared, self._recording)
         self.warnings: list[str] = self.shared.warnings
 
@@ -148,7 +145,7 @@ class Pipeline:
         if rec is None or self._t is None:
             return []
         xs, Ps = smooth_recording(rec, (self._t, self.core.x.copy(), self.core.P.copy()),
-                                  self.core.kernels.predict, (self._q, self._q_held), self._held_steps,
+                                  self.core.kernels.predict, (self._q,), b"",
                                   self.settings.max_predict_step_s)
         out = []
         for index, est in self.emitter.emitted:
@@ -179,13 +176,13 @@ class Pipeline:
             "gated": dict(c.gated),
             "zero_velocity_updates": self.at_rest.zero_velocity_updates,
             "zero_rotation_updates": self.at_rest.zero_rotation_updates,
-            "yaw_held_updates": self.shared.hold.updates,
             "covariance_replaced": dict(c.covariance_replaced),
             "time": dict(self.queue.counts, forward_jumps=self._forward_jumps),
             "ignored": c.ignored,
             "estimates": self.emitter.count,
             "estimates_withheld": dict(self.emitter.withheld),
             "imu": self.imu.summary(),
+            "health": self.shared.health.summary(),
             "state": {n: float(v) for n, v in zip(STATE_NAMES, self.core.x, strict=True)},
             "warnings": list(self.warnings),
             "warnings_count": len(self.warnings),
@@ -215,12 +212,12 @@ class Pipeline:
         self._last_emit_ns = _NEVER
         if self._recording is not None and self._t is not None:
             self._recording.append(self._t, self.core.x, self.core.P)
-            self._held_steps.append(0)
             self._recording.new_segment()
         self._t = None
         for unit in self.units.values():
             unit.restart()
         self.at_rest.restart()
+        self.shared.health.restart()
 
     def _advance(self, stamp: int) -> None:
         """Emit the grid estimates before ``stamp`` and predict the filter to it (called by the units once a
@@ -242,15 +239,12 @@ class Pipeline:
         self._predict_to(stamp)
 
     def _predict_to(self, stamp: int) -> None:
-        """Predict the core to ``stamp`` (with the held-yaw densities while held), recording the step."""
+        """Predict the core to ``stamp``, recording the step."""
         dt = (stamp - self._t) * 1e-9  # type: ignore[operator]
         if dt <= 0.0:
             return
-        held = self._hold.held
         if self._recording is not None:
             self._recording.append(self._t, self.core.x, self.core.P)  # type: ignore[arg-type]
-            self._held_steps.append(1 if held else 0)
-        self.core.q = self._q_held if held else self._q
         self.core.predict(dt)
         self._t = stamp
 

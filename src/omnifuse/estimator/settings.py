@@ -37,6 +37,8 @@ class FilterSettings:
     # adaptive encoder noise (slip)
     track_residual_gain: float = 1.0           # adds gain * (tracks' least-squares residual)^2 / (N - 3) [(m/s)^2]
     slip_noise_mps_per_radps: float = 0.05     # adds (this * |omega_tracks - omega_gyro|)^2 [(m/s)^2] per track
+    twist_disagreement_gain: float = 1.0       # a twist source's omega variance += (this * |omega_twist -
+    #                                            (gyro - b_g) / k|)^2: it never overrides a healthy gyro
     track_rotation_sigma_fraction: float = 1.0  # the tracks' commanded yaw rate is uncertain by this fraction of
     #                                             itself (beyond k): R += (f omega_tracks)^2 a a^T, a = the part
     #                                             of A[:, 2] orthogonal to the translation columns
@@ -49,13 +51,11 @@ class FilterSettings:
     zero_rotation_threshold_radps: float = 0.002  # |tracks' yaw rate| below this; 0 = off
     zero_rotation_sigma_radps: float = 0.001   # omega noise of that measurement [rad/s]
     zero_rotation_gate_mahalanobis: float = 4.0  # a rotation the gyro sees (a push) rejects it
-    # kinematically exact tracks: while they agree with each other (RMS least-squares residual, averaged over
-    # ~0.5 s, below still_residual_mps), command no rotation (or rest) and the gyro agrees, the body's yaw is
-    # held: the zero-rotation/at-rest omega noise drops to still_rotation_sigma_radps and the omega and yaw
-    # process noise are scaled by still_process_noise_scale, so the IMU's absolute yaw informs its offset psi
-    still_residual_mps: float = 1e-4           # 0 = off
-    still_rotation_sigma_radps: float = 1e-4   # omega noise of the zero-rotation / at-rest update while held
-    still_process_noise_scale: float = 1e-3    # omega and yaw process noise densities times this while held
+    # yaw creep (zero-rotation update): the bias-corrected gyro's mean while the tracks command no rotation
+    # widens that update's sigma by creep_gain * |creep| (bearing drag, uneven load yaw the body uncommanded)
+    creep_tau_s: float = 10.0                  # time constant of the creep's average [s]
+    creep_gain: float = 10.0                   # sigma += this * |creep| [rad/s per rad/s]
+    creep_unknown_sigma_radps: float = 0.005   # sigma before any zero-velocity update has referenced the bias
     # process noise densities
     accel_noise_mps2_rthz: float = 1.0         # v_x, v_y random walk
     yaw_accel_noise_radps2_rthz: float = 2.0   # omega random walk
@@ -68,7 +68,7 @@ class FilterSettings:
     # initial state
     initial_twist_sigma_mps: float = 0.05      # v_x, v_y [m/s] (the vehicle starts near rest)
     initial_omega_sigma_radps: float = 0.05    # omega [rad/s]
-    initial_gyro_bias_sigma_radps: float = 0.02  # gyro z bias [rad/s]
+    initial_gyro_bias_sigma_radps: float = 0.01  # gyro z bias [rad/s] (the prior: a MEMS gyro's bias)
     initial_rotation_slip: float = 1.0         # k: achieved / commanded yaw rate (1 = kinematic model)
     initial_rotation_slip_sigma: float = 0.3   # its standard deviation
     initial_imu_yaw_drift_sigma_radps: float = 1e-5  # IMU yaw drift rate d_psi (1e-5: practically none; a
@@ -80,7 +80,15 @@ class FilterSettings:
     gyro_gate_mahalanobis: float = 8.0
     imu_yaw_gate_mahalanobis: float = 4.0
     wheel_odom_gate_mahalanobis: float = 0.0
-    imu_yaw_realign_s: float = 30.0            # IMU yaw gated this long without a break: re-anchor it; 0 = never
+    imu_yaw_realign_s: float = 30.0            # IMU yaw consistent but level-gated this long: re-anchor it; 0 = never
+    # IMU absolute yaw arbitration (sensors/imu.py): a long-term reference checked against the gyro
+    imu_yaw_window_s: float = 5.0              # window of the innovation's slope (consistency test) [s]
+    imu_yaw_max_rate_deg_per_s: float = 0.1    # slope allowed beyond 3 sigma of the gyro bias [deg/s]; 0 = off
+    imu_yaw_correlation_s: float = 10.0        # the yaw's error is correlated over this: one sample's
+    #                                            information per this many seconds, whatever the rate; 0 = white
+    # sensor health (summary()["health"], diagnostics health/<sensor>)
+    health_faulted_s: float = 10.0             # rejected (or disturbed) this long without a break: "faulted"
+    health_noise_factor: float = 5.0           # noise inflated by disagreement beyond this factor: "disturbed"
     # time
     reorder_window_s: float = 0.05             # how long to hold measurements for late arrivals [s]
     time_jump_s: float = 1.0                   # older than the last applied stamp by more: a backward time jump [s]
@@ -120,6 +128,15 @@ _BOUNDS: dict[str, Field] = {
     "max_predict_step_s": Field(float, minimum=1e-4, maximum=1.0, positive=True),
     "max_estimate_gap_s": Field(float, minimum=0.0, maximum=3600.0),
     "imu_yaw_realign_s": Field(float, minimum=0.0, maximum=86400.0),
+    "imu_yaw_window_s": Field(float, minimum=0.5, maximum=3600.0),
+    "imu_yaw_max_rate_deg_per_s": Field(float, minimum=0.0, maximum=360.0),
+    "imu_yaw_correlation_s": Field(float, minimum=0.0, maximum=3600.0),
+    "creep_tau_s": Field(float, minimum=0.01, maximum=3600.0, positive=True),
+    "creep_gain": Field(float, minimum=0.0, maximum=1000.0),
+    "creep_unknown_sigma_radps": Field(float, minimum=0.0, maximum=10.0),
+    "twist_disagreement_gain": Field(float, minimum=0.0, maximum=1000.0),
+    "health_faulted_s": Field(float, minimum=0.0, maximum=86400.0, positive=True),
+    "health_noise_factor": Field(float, minimum=1.0, maximum=MAX_NUMBER),
     "quaternion_norm_tolerance": Field(float, minimum=0.0, maximum=1.0, positive=True),
     "gravity_warning_deg": Field(float, minimum=0.0, maximum=180.0),
 }

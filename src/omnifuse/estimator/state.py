@@ -115,16 +115,6 @@ def noise_densities(settings: FilterSettings) -> np.ndarray:
     return np.array([getattr(settings, e.noise_key) ** 2 for e in STATE])
 
 
-def still_noise_densities(settings: FilterSettings) -> np.ndarray:
-    """q while the yaw is held (exact tracks commanding no rotation): omega's and yaw's densities scaled by
-    ``still_process_noise_scale``, the rest as :func:`noise_densities`."""
-    q = noise_densities(settings)
-    scale = settings.still_process_noise_scale**2
-    q[YAW] *= scale
-    q[OMEGA] *= scale
-    return q
-
-
 def _setting(settings: FilterSettings, value: str | float) -> float:
     return float(getattr(settings, value)) if isinstance(value, str) else float(value)
 

@@ -7,10 +7,11 @@ from typing import Any, Protocol
 
 from omnifuse.estimator.core import FilterCore
 from omnifuse.estimator.counters import Counters
+from omnifuse.estimator.health import Health
 from omnifuse.estimator.settings import FilterSettings
 from omnifuse.estimator.state import GYRO_BIAS
 
-GYRO_FRESH_NS = 100_000_000  # a gyro reading older than this is not used to judge the tracks or the hold
+GYRO_FRESH_NS = 100_000_000  # a gyro reading older than this is not used to judge the tracks or a twist source
 
 
 class SensorUnit(Protocol):
@@ -30,7 +31,8 @@ class SensorUnit(Protocol):
 
 
 class GyroReading:
-    """The latest gyro rate the filter accepted (the tracks' slip and the at-rest gates compare with it)."""
+    """The latest gyro rate the filter accepted (the tracks' slip, a twist source's disagreement and the at-rest
+    gates compare with it)."""
 
     __slots__ = ("rate", "stamp_ns")
 
@@ -41,23 +43,6 @@ class GyroReading:
     def fresh(self, stamp: int) -> bool:
         """There is one, at most ``GYRO_FRESH_NS`` before ``stamp``."""
         return self.stamp_ns is not None and stamp - self.stamp_ns <= GYRO_FRESH_NS
-
-
-class HeldYaw:
-    """The held yaw: exact tracks say the body does not yaw (set by the at-rest unit, ended by the gyro)."""
-
-    __slots__ = ("held", "since_ns", "updates")
-
-    def __init__(self) -> None:
-        self.held = False
-        self.since_ns = 0  # stamp of the track message that holds it
-        self.updates = 0   # track messages that held it (summary "yaw_held_updates")
-
-    def set(self, stamp: int, held: bool) -> None:
-        """The track message at ``stamp`` holds the yaw, or not."""
-        self.held = held
-        self.since_ns = stamp
-        self.updates += held
 
 
 class Shared:
@@ -72,7 +57,7 @@ class Shared:
         self.counters = counters
         self.diagnostics = counters.diagnostics
         self.gyro = GyroReading()
-        self.hold = HeldYaw()
+        self.health = Health(counters.diagnostics, settings.health_faulted_s)
         self.advance: Callable[[int], None] = lambda stamp: None
         self.warnings: list[str] = []
         self._warned: set[str] = set()

@@ -3,15 +3,37 @@
 Models (``omnifuse.estimator.models``)::
 
     gyro:  h = omega + b_g                 [rad/s]   R = the message's variance, or gyro_sigma_radps^2
-    yaw:   h = yaw + psi  (innovation wrapped)  [rad]  R = the message's variance, or imu_yaw_sigma_deg^2
+    yaw:   h = yaw + psi  (innovation wrapped)  [rad]  R = see "arbitration" below
 
 The mounting (the IMU frame's orientation in base_link, docs/contract.md frames) comes from the vehicle's
 ``[imu]`` table, else from /tf_static (base_link -> the messages' frame_id), else identity. psi is set from the
-first valid orientation (relative mode, :meth:`ImuUnit._align_yaw`) and re-anchored when the yaw has been gated
-for ``imu_yaw_realign_s`` without a break (the IMU's world frame moved, or the first alignment was
-disturbed). Gates: ``gyro_gate_mahalanobis``, ``imu_yaw_gate_mahalanobis``. The gyro and the orientation are
-checked separately, so a bad quaternion does not cost the gyro reading. At rest the accelerometer must read
-gravity along base_link +z (a wrong mounting otherwise gives a warning).
+first valid orientation (relative mode, :meth:`ImuUnit._align_yaw`). The gyro and the orientation are checked
+separately, so a bad quaternion does not cost the gyro reading. At rest the accelerometer must read gravity
+along base_link +z (a wrong mounting otherwise gives a warning). Gyro gate: ``gyro_gate_mahalanobis``.
+
+Arbitration of the absolute yaw against the gyro (evidence, not fixed trust). Over seconds the gyro with its
+learned bias is the best yaw-rate source; the absolute yaw is a long-term reference whose errors (magnetic
+disturbances, the IMU's own fusion drifting or re-converging) are slow and correlated. Each orientation is
+judged on the state predicted to its stamp (before this message's gyro update), with y = wrap(z - yaw - psi):
+
+a. level test, with the raw per-sample variance R_raw: y^2 / (P_yy + 2 P_ypsi + P_psipsi + R_raw) <= gate^2
+   (``imu_yaw_gate_mahalanobis``);
+b. consistency test: the least-squares slope of y over the last ``imu_yaw_window_s`` must be at most
+   3 sqrt(P_bg) + ``imu_yaw_max_rate_deg_per_s``. A disturbance that ramps in over 10 s shows as about 1 deg/s,
+   an IMU's drift as about 0.01 deg/s, and the gyro's bias uncertainty bounds what the gyro itself can explain:
+   a slow ramp is caught like a step, which a level gate alone misses (it follows the ramp);
+c. both pass: fused, with a variance for a correlated error, R = R_raw max(1, tau / dt) where dt is the time
+   since the last fused yaw and tau = ``imu_yaw_correlation_s``: one sample's information per tau whatever the
+   IMU's rate (100 Hz of "independent" 1 deg samples would otherwise outvote the gyro within a second);
+d. consistent but the level is off: held back (counted as gated); after ``imu_yaw_realign_s`` of that without
+   a break, psi is re-anchored (the IMU's world frame moved, or the first alignment was disturbed; the pose
+   keeps the gyro's yaw). Inconsistent: a disturbance in progress, held back, and the re-anchoring clock
+   restarts (never re-anchor onto a ramp). So no gate locks the reference out for good, and a reference that
+   is wrong for minutes costs at most the re-anchoring, not the gyro's yaw.
+
+Health (:mod:`omnifuse.estimator.health`): the yaw is "disturbed" while held back (b or d), "faulted" after
+``health_faulted_s`` of that; the gyro is "disturbed" while gated. Diagnostics: ``imu_yaw/slope_deg_per_s``,
+``imu_yaw/slope_limit_deg_per_s``, ``imu_yaw/consistent``.
 
 The IMU's policy (noise, gates, alignment) lives here alone: changing how the absolute yaw is arbitrated
 against the gyro is a change to this module.
@@ -20,30 +42,92 @@ against the gyro is a change to this module.
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 
 from omnifuse.estimator.inputs import GravityCheck, ImuDecoder
 from omnifuse.estimator.models import gyro_jacobian, yaw_jacobian
-from omnifuse.estimator.sensors.at_rest import AtRestUnit
 from omnifuse.estimator.sensors.base import Shared, gate_nis
 from omnifuse.estimator.state import GYRO_BIAS, IMU_YAW_OFFSET, YAW
 from omnifuse.geometry import quat_from_rpy, wrap_angle
 from omnifuse.messages import ROLE_IMU, ROLE_TF_STATIC, Imu, Message, TFMessage
 from omnifuse.vehicle import Vehicle
 
+FUSED, LEVEL_OFF, INCONSISTENT = 0, 1, 2  # the arbitration's outcomes (module docstring c, d, b)
+_REBASE_S = 600.0  # the slope window's running sums are re-based this often (keeps them well conditioned)
+
+
+class SlopeWindow:
+    """The least-squares slope of (t, y) samples over the last ``window_s`` seconds (running sums, O(1) per
+    sample); None until the window holds more than 10 samples spread over at least half of it."""
+
+    def __init__(self, window_s: float) -> None:
+        self.window_s = window_s
+        self._samples: deque[tuple[float, float]] = deque()
+        self._t0 = 0.0
+        self._n = 0
+        self._su = self._sy = self._suu = self._suy = 0.0
+
+    def clear(self) -> None:
+        self._samples.clear()
+        self._n = 0
+        self._su = self._sy = self._suu = self._suy = 0.0
+
+    def add(self, t: float, y: float) -> float | None:
+        """Add a sample at ``t`` [s]; the slope [1/s] of the window, or None."""
+        samples = self._samples
+        if not samples or t - self._t0 > _REBASE_S or t < samples[-1][0]:
+            if samples and t >= samples[-1][0]:
+                self._rebase(samples[0][0])
+            else:
+                self.clear()
+                self._t0 = t
+        samples.append((t, y))
+        u = t - self._t0
+        self._n += 1
+        self._su += u
+        self._sy += y
+        self._suu += u * u
+        self._suy += u * y
+        start = t - self.window_s
+        while samples[0][0] < start:
+            t_old, y_old = samples.popleft()
+            u = t_old - self._t0
+            self._n -= 1
+            self._su -= u
+            self._sy -= y_old
+            self._suu -= u * u
+            self._suy -= u * y_old
+        n = self._n
+        if n <= 10:
+            return None
+        mu = self._su / n
+        var_t = self._suu / n - mu * mu
+        if var_t <= 0.25 * self.window_s**2 / 12.0:  # the samples span less than about half the window
+            return None
+        return (self._suy / n - mu * self._sy / n) / var_t
+
+    def _rebase(self, t0: float) -> None:
+        self._t0 = t0
+        self._n = len(self._samples)
+        us = [(t - t0, y) for t, y in self._samples]
+        self._su = sum(u for u, _ in us)
+        self._sy = sum(y for _, y in us)
+        self._suu = sum(u * u for u, _ in us)
+        self._suy = sum(u * y for u, y in us)
+
 
 class ImuUnit:
-    """sensor_msgs/Imu -> the gyro update and the IMU yaw update (one fused core call when both are usable)."""
+    """sensor_msgs/Imu -> the gyro update and the arbitrated IMU yaw update (one core call per message)."""
 
     role = ROLE_IMU
 
-    def __init__(self, vehicle: Vehicle, shared: Shared, at_rest: AtRestUnit) -> None:
+    def __init__(self, vehicle: Vehicle, shared: Shared) -> None:
         fs = shared.settings
         self.shared = shared
         self.core = shared.core
         self.counters = shared.counters
-        self.at_rest = at_rest
         if vehicle.imu is not None:
             q_bi = quat_from_rpy(*(math.radians(a) for a in vehicle.imu.rotation_rpy_deg))
             self.mount_source = "vehicle"
@@ -62,11 +146,15 @@ class ImuUnit:
         self._realign_ns = round(fs.imu_yaw_realign_s * 1e9)
         self._gate_gyro = gate_nis(fs.gyro_gate_mahalanobis)
         self._gate_yaw = gate_nis(fs.imu_yaw_gate_mahalanobis)
-        self._gates = np.array([self._gate_gyro, self._gate_yaw])
+        self._gates = np.array([self._gate_gyro, 0.0])  # the yaw is decided before the fused call
         self._gyro_var = fs.gyro_sigma_radps**2  # the configured noise, where a message has none usable
         self._yaw_var = fs.imu_yaw_sigma_rad**2
         self._use_message_covariance = fs.use_message_covariance
-        self._hold = shared.hold
+        self._health = shared.health
+        self._window = SlopeWindow(fs.imu_yaw_window_s)
+        self._max_rate = math.radians(fs.imu_yaw_max_rate_deg_per_s) if fs.imu_yaw_max_rate_deg_per_s > 0 else math.inf
+        self._correlation_s = fs.imu_yaw_correlation_s
+        self._last_fused_ns: int | None = None
         self._advance = shared.advance  # set by the pipeline before the units are built
         self._H_gyro = gyro_jacobian()
         self._H_yaw = yaw_jacobian()
@@ -76,7 +164,8 @@ class ImuUnit:
         self._zR = np.zeros(4)
         self._z2 = self._zR[0:2]
         self._R2 = self._zR[2:4].reshape(2, 1, 1)
-        for name in ("nis/gyro", "nis/imu_yaw", "innovation/imu_yaw"):
+        for name in ("nis/gyro", "nis/imu_yaw", "innovation/imu_yaw", "imu_yaw/slope_deg_per_s",
+                     "imu_yaw/slope_limit_deg_per_s", "imu_yaw/consistent"):
             shared.diagnostics[name] = 0.0
 
     def summary(self) -> dict[str, object]:
@@ -101,26 +190,32 @@ class ImuUnit:
                 self.counters.reject("imu_orientation", yaw_reason)
         if reason and yaw_reason:
             return False
-        if self._hold.held:
-            self.at_rest.gyro_reading(stamp, None if reason else rate)
         self._advance(stamp)
         if reason:
             return self._yaw(stamp, yaw, yaw_var, yaw_reason, False)
         if rate_var is None or not self._use_message_covariance:
             rate_var = self._variance(rate_var, "imu_gyro", self._gyro_var)
         if not yaw_reason and self.aligned and self.gravity.done:
-            # the common case: gyro then yaw in one core call (the same two updates, in the same order)
+            # the common case: the yaw judged on the predicted state; if fused, gyro then yaw in one core call
             if yaw_var is None or not self._use_message_covariance:
                 yaw_var = self._variance(yaw_var, "imu_orientation", self._yaw_var)
-            zR = self._zR
-            zR[0] = rate
-            zR[1] = yaw
-            zR[2] = rate_var
-            zR[3] = yaw_var
-            nis, ok, nis_yaw, ok_yaw, y_yaw = self.core.update_gyro_and_yaw(self._z2, self._H_gyro, self._H_yaw,
-                                                                            self._R2, self._gates)
-            self._gyro_result(stamp, rate, nis, ok)
-            return self._yaw_result(stamp, yaw, yaw_var, nis_yaw, ok_yaw, y_yaw, ok)
+            outcome, fused_var = self._arbitrate(stamp, yaw, yaw_var)
+            if outcome == FUSED:
+                zR = self._zR
+                zR[0] = rate
+                zR[1] = yaw
+                zR[2] = rate_var
+                zR[3] = fused_var
+                nis, ok, _, _, _ = self.core.update_gyro_and_yaw(self._z2, self._H_gyro, self._H_yaw, self._R2,
+                                                                 self._gates)
+                self._gyro_result(stamp, rate, nis, ok)
+                return True
+            self._z1[0] = rate
+            self._R1[0, 0] = rate_var
+            nis, ok, _ = self.core.update_linear(self._z1, self._H_gyro, self._R1, self._gate_gyro)
+            used = self._gyro_result(stamp, rate, nis, ok)
+            self._held_back(stamp, yaw, yaw_var, outcome)
+            return used
         self._z1[0] = rate
         self._R1[0, 0] = rate_var
         nis, ok, _ = self.core.update_linear(self._z1, self._H_gyro, self._R1, self._gate_gyro)
@@ -134,8 +229,12 @@ class ImuUnit:
         return self._yaw(stamp, yaw, yaw_var, yaw_reason, used)
 
     def restart(self) -> None:
-        """A restarted clock: the latest gyro reading is of the old time base."""
+        """A restarted clock: the latest gyro reading, the slope window and the correlation clock are of the
+        old time base."""
         self.shared.gyro.stamp_ns = None
+        self._window.clear()
+        self._last_fused_ns = None
+        self._gated_since = None
 
     def tf_static(self, msg: Message) -> None:
         """/tf_static: remember base_link -> child rotations, the mounting of an IMU in that child frame."""
@@ -176,7 +275,8 @@ class ImuUnit:
         return var
 
     def _gyro_result(self, stamp: int, rate: float, nis: float, ok: bool) -> bool:
-        """After the gyro update: the gate's count, and the latest accepted rate (for the tracks, the hold)."""
+        """After the gyro update: the gate's count, health, and the latest accepted rate (for the other units)."""
+        self._health.report("gyro", stamp, ok)
         if self.counters.result("gyro", nis, ok):
             gyro = self.shared.gyro
             gyro.stamp_ns = stamp
@@ -184,34 +284,72 @@ class ImuUnit:
         return ok
 
     def _yaw(self, stamp: int, yaw: float, yaw_var: float | None, reason: str, used: bool) -> bool:
-        """The yaw alone (after the gyro alone, or without one): aligned first, then updated."""
+        """The yaw alone (after the gyro alone, or without one): aligned first, then arbitrated."""
         if reason:
             return used
         var = self._variance(yaw_var, "imu_orientation", self._yaw_var)
         if not self.aligned:
             self._align_yaw(yaw, var)
             return True
+        outcome, fused_var = self._arbitrate(stamp, yaw, var)
+        if outcome != FUSED:
+            self._held_back(stamp, yaw, var, outcome)
+            return used
         self._z1[0] = yaw
-        self._R1[0, 0] = var
-        nis, ok, y = self.core.update_linear(self._z1, self._H_yaw, self._R1, self._gate_yaw, True)
-        return self._yaw_result(stamp, yaw, var, nis, ok, float(y[0]), used)
+        self._R1[0, 0] = fused_var
+        self.core.update_linear(self._z1, self._H_yaw, self._R1, 0.0, True)
+        return True
 
-    def _yaw_result(self, stamp: int, yaw: float, yaw_var: float, nis: float, ok: bool, innovation: float,
-                    used: bool) -> bool:
-        """After the yaw update: the gate's count, and re-anchoring psi after a long rejection."""
-        self.shared.diagnostics["innovation/imu_yaw"] = innovation
-        if self.counters.result("imu_yaw", nis, ok):
-            self._gated_since = None
-            return True
+    def _arbitrate(self, stamp: int, yaw: float, raw_var: float) -> tuple[int, float]:
+        """(outcome, the variance to fuse with): rules a-c of the module docstring, on the current state.
+
+        A fused outcome is booked here (counts, health, the correlation clock); :meth:`_held_back` books the
+        others.
+        """
+        x, P = self.core.x, self.core.P
+        y = wrap_angle(yaw - float(x[YAW]) - float(x[IMU_YAW_OFFSET]))
+        nis = y * y / (P[YAW, YAW] + 2.0 * P[YAW, IMU_YAW_OFFSET] + P[IMU_YAW_OFFSET, IMU_YAW_OFFSET] + raw_var)
+        slope = self._window.add(stamp * 1e-9, y)
+        limit = 3.0 * math.sqrt(max(float(P[GYRO_BIAS, GYRO_BIAS]), 0.0)) + self._max_rate
+        consistent = slope is None or abs(slope) <= limit
+        diag = self.shared.diagnostics
+        diag["innovation/imu_yaw"] = y
+        diag["imu_yaw/slope_deg_per_s"] = math.degrees(slope) if slope is not None else 0.0
+        diag["imu_yaw/slope_limit_deg_per_s"] = math.degrees(limit) if math.isfinite(limit) else 0.0
+        diag["imu_yaw/consistent"] = 1.0 if consistent else 0.0
+        level_ok = self._gate_yaw <= 0.0 or nis <= self._gate_yaw
+        self.counters.diagnostics["nis/imu_yaw"] = nis
+        if not consistent:
+            return INCONSISTENT, raw_var
+        if not level_ok:
+            return LEVEL_OFF, raw_var
+        self.counters.result("imu_yaw", nis, True)
+        self._gated_since = None
+        self._health.report("imu_yaw", stamp, True)
+        last = self._last_fused_ns
+        self._last_fused_ns = stamp
+        var = raw_var
+        if self._correlation_s > 0.0 and last is not None and stamp > last:
+            var *= max(1.0, self._correlation_s / ((stamp - last) * 1e-9))
+        return FUSED, var
+
+    def _held_back(self, stamp: int, yaw: float, raw_var: float, outcome: int) -> None:
+        """A yaw not fused (rule d): counted as gated; re-anchor psi after a long consistent level offset."""
+        self.counters.gate("imu_yaw")
+        self._health.report("imu_yaw", stamp, False)
+        if outcome == INCONSISTENT:
+            self._gated_since = None  # a disturbance in progress: never re-anchor onto it
+            return
         if self._gated_since is None:
             self._gated_since = stamp
         elif self._realign_ns and stamp - self._gated_since > self._realign_ns:
-            # rejected for so long that the IMU's world frame, not a disturbance, has moved (or the first
-            # alignment was disturbed): re-anchor psi; the pose keeps the gyro's yaw
-            self._align_yaw(yaw, yaw_var)
+            # consistent with the gyro but off in level for so long that the IMU's world frame, not a
+            # disturbance, has moved (or the first alignment was disturbed): re-anchor psi; the pose keeps the
+            # gyro's yaw
+            self._align_yaw(yaw, raw_var)
             self.realigned += 1
             self._gated_since = None
-        return used
+            self._window.clear()
 
     def _align_yaw(self, yaw: float, var: float) -> None:
         """Relative mode: psi = z - yaw at the first valid orientation, with its exact covariance.

@@ -12,7 +12,9 @@ with r the least-squares residual of s (tracks disagreeing: slip), omega_tracks 
 k| stands in for the disagreement), and a_perp the part of A's rotation column that translation cannot
 explain, inflated by ``track_rotation_sigma_fraction`` f only while a fresh gyro knows better. Gate:
 ``tracks_gate_mahalanobis``. At rest, or without commanded rotation, the tracks also make the
-:mod:`.at_rest` pseudo-measurements.
+:mod:`.at_rest` pseudo-measurements. Health (:mod:`omnifuse.estimator.health`): "disturbed" while their residual
+inflates the noise beyond ``health_noise_factor`` times ``track_speed_sigma_mps`` (the tracks disagree with each
+other: slip) or they are gated; their expected rotation slip, learned in k, does not count.
 """
 
 from __future__ import annotations
@@ -28,8 +30,6 @@ from omnifuse.estimator.state import GYRO_BIAS, SLIP
 from omnifuse.kinematics import constraint_matrix
 from omnifuse.messages import ROLE_JOINT_STATES, JointState
 from omnifuse.vehicle import Vehicle
-
-RESIDUAL_TAU_S = 0.5  # time constant of the tracks' averaged least-squares residual (are they exact?)
 
 
 class TrackGeometry:
@@ -70,8 +70,9 @@ class TracksUnit:
         self._gate = gate_nis(shared.settings.tracks_gate_mahalanobis)
         self._var = shared.settings.track_speed_sigma_mps**2  # the speed noise of tracks that agree
         self._advance = shared.advance  # set by the pipeline before the units are built
-        self._residual_avg = 0.0  # the tracks' averaged squared residual [(m/s)^2], from their first reading
-        self._residual_t: int | None = None
+        # the tracks' squared residual per degree of freedom above which they are "disturbed" (see health)
+        self._disturbed_rr = (shared.settings.health_noise_factor**2 - 1.0) * self._var / max(
+            shared.settings.track_residual_gain, 1e-12) + self._var
         diag = shared.diagnostics
         for name in [*self._innovation_names, "nis/tracks", "slip/track_residual_mps",
                      "slip/gyro_disagreement_radps"]:
@@ -93,24 +94,26 @@ class TracksUnit:
         fs = self.shared.settings
         rr, omega, s_max = self.core.track_statistics(s, geometry.residual_and_omega)
         rr = rr / geometry.residual_dof if geometry.residual_dof > 0 else 0.0
-        exact = self._exact(stamp, rr, geometry.residual_dof)
         if fs.zero_velocity_threshold_mps > 0.0 and s_max < fs.zero_velocity_threshold_mps:
-            return self.at_rest.tracks_still(stamp, exact)
+            return self.at_rest.tracks_still(stamp)
         omega_tracks = omega if geometry.sees_rotation else 0.0
         var, c, disagreement = self._noise(stamp, rr, omega_tracks, geometry)
         nis, ok, y = self.core.update_tracks_noise(s, geometry.A, var, c, geometry.rotation_outer, self._gate)
         innovations = y.tolist()  # y is the core's buffer: read it before the next update
-        self.at_rest.tracks_moving(stamp, exact, omega_tracks if geometry.sees_rotation else None)
+        self.at_rest.tracks_moving(stamp, omega_tracks if geometry.sees_rotation else None)
         diag = self.shared.diagnostics
         diag.update(zip(self._innovation_names, innovations, strict=True))
         diag["slip/track_residual_mps"] = math.sqrt(rr) if geometry.residual_dof > 0 else 0.0
         diag["slip/gyro_disagreement_radps"] = float(disagreement)
         diag["slip/track_noise_scale"] = math.sqrt(var) / fs.track_speed_sigma_mps
+        # health: disturbed while the tracks disagree with each other (slip beyond encoder noise: their
+        # residual inflates the noise beyond health_noise_factor) or are gated; the expected rotation slip
+        # (learned in k) does not count
+        self.shared.health.report("tracks", stamp, ok and rr <= self._disturbed_rr)
         return self.shared.counters.result("tracks", nis, ok)
 
     def restart(self) -> None:
-        """A restarted clock: the residual average starts again."""
-        self._residual_t = None
+        """Nothing here depends on time."""
 
     def _noise(self, stamp: int, rr: float, omega_tracks: float, geometry: TrackGeometry
                ) -> tuple[float, float, float]:
@@ -134,15 +137,3 @@ class TracksUnit:
         c = (fs.track_rotation_sigma_fraction * omega_tracks) ** 2 if (
             fs.track_rotation_sigma_fraction > 0.0 and gyro_fresh) else 0.0
         return var, c, disagreement
-
-    def _exact(self, stamp: int, rr: float, residual_dof: int) -> bool:
-        """Average the tracks' squared least-squares residual over ~``RESIDUAL_TAU_S``; True while its RMS is
-        below ``still_residual_mps``: the tracks agree with each other to encoder resolution (no slip evidence)."""
-        if self._residual_t is None:
-            self._residual_avg = rr
-        elif stamp > self._residual_t:
-            alpha = 1.0 - math.exp(-(stamp - self._residual_t) * 1e-9 / RESIDUAL_TAU_S)
-            self._residual_avg += alpha * (rr - self._residual_avg)
-        self._residual_t = stamp
-        limit = self.shared.settings.still_residual_mps
-        return residual_dof > 0 and limit > 0.0 and self._residual_avg < limit * limit
