@@ -51,7 +51,10 @@ def test_disturbed_imu_yaw_is_rejected_counted_and_ridden_through(paper, run):
     imu_in_disturbance = sum(1 for r, m in data.messages if r == ROLE_IMU and (
         12.0 <= (m.stamp_ns - spec.start_ns) * 1e-9 < 18.0 or 30.0 <= (m.stamp_ns - spec.start_ns) * 1e-9 < 34.0))
     gated = pipeline.summary()["gated"]["imu_yaw"]
-    assert imu_in_disturbance - 5 <= gated <= imu_in_disturbance + 5
+    # held back through each disturbance and for at most one consistency window after each of its four edges
+    # (the innovation's slope over imu_yaw_window_s sees the step until it leaves the window)
+    window = pipeline.settings.imu_yaw_window_s * 100  # IMU samples per window (100 Hz)
+    assert imu_in_disturbance - 5 <= gated <= imu_in_disturbance + 4 * window
     assert estimates[-1].diagnostics["gated/imu_yaw"] == gated
     metrics = trajectory_metrics(trajectory(estimates), truth_trajectory(data.messages))
     assert metrics["yaw_max_deg"] < 1.0  # the 15 and 25 deg offsets never reached the estimate
@@ -360,38 +363,7 @@ def test_a_two_track_module_that_cannot_see_rotation_relies_on_the_gyro(paper, r
     json.dumps(pipeline.summary())  # JSON-able as it is
 
 
-def _drifting_imu(messages: list, deg_per_min: float) -> list:
-    """The IMU's absolute yaw drifting at a constant rate (its own fusion drifting, as in MuJoCo's IMU)."""
-    t0 = messages[0][1].stamp_ns
-    out = []
-    for role, msg in messages:
-        if role == ROLE_IMU:
-            drift = math.radians(deg_per_min / 60.0) * (msg.stamp_ns - t0) * 1e-9
-            msg = dataclasses.replace(msg, orientation=quat_multiply(yaw_quat(drift), msg.orientation))
-        out.append((role, msg))
-    return out
-
-
-def test_exact_tracks_without_rotation_hold_yaw_against_a_drifting_imu(paper, run):
-    # kinematically exact tracks (no encoder noise) in pure translation, the IMU's yaw drifting 3 deg/min
-    data = generate(SyntheticSpec(paper, (Segment(2.0), Segment(8.0, 0.3, 0.0), Segment(4.0), Segment(8.0, 0.0, 0.3),
-                                          Segment(2.0)), seed=31, track_speed_sigma_mps=0.0))
-    messages = _drifting_imu(data.inputs(), 3.0)
-    truth = truth_trajectory(data.messages)
-    held, pipeline = run(paper, messages)
-    free, free_pipeline = run(paper, messages, still_residual_mps=0.0)  # off: the behaviour before
-    assert pipeline.summary()["yaw_held_updates"] > 0.9 * pipeline.summary()["applied"]["joint_states"]
-    assert free_pipeline.summary()["yaw_held_updates"] == 0
-    assert held[-1].diagnostics["yaw_held"] == 1.0
-    m_held = trajectory_metrics(trajectory(held), truth)
-    m_free = trajectory_metrics(trajectory(free), truth)
-    assert m_held["yaw_rmse_deg"] < 0.01 < m_free["yaw_rmse_deg"]
-    assert m_held["ate_rmse_m"] < m_free["ate_rmse_m"]
-    # the IMU's drift (3 deg/min over 24 s: 1.2 deg) went into its offset psi, not into the vehicle's yaw
-    assert math.degrees(pipeline.state[8]) == pytest.approx(37.0 + 1.2, abs=0.3)
-
-
-def test_a_push_the_gyro_sees_ends_the_held_yaw(paper, run):
+def test_a_push_the_gyro_sees_wins_over_the_zero_rotation_update(paper, run):
     # exact tracks commanding no rotation while the body is turned (pushed): the gyro wins, the yaw follows it
     data = generate(SyntheticSpec(paper, (Segment(2.0), Segment(6.0, 0.3, 0.0), Segment(2.0)), seed=32,
                                   track_speed_sigma_mps=0.0))

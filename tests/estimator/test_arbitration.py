@@ -1,0 +1,137 @@
+"""Arbitration by evidence (sensors/imu.py, twist.py, at_rest.py) and sensor health (estimator/health.py)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+from estimator_support import REPO, trajectory, truth_trajectory
+
+from omnifuse.estimator.health import Health
+from omnifuse.geometry import quat_multiply, yaw_quat
+from omnifuse.messages import ROLE_IMU, ROLE_WHEEL_ODOM
+from omnifuse.metrics import trajectory_metrics
+from omnifuse.synthetic import Disturbance, SyntheticSpec, generate, plan_turning
+
+
+def _imu_yaw_offset(messages: list, offset_deg) -> list:
+    """The IMU's absolute yaw plus ``offset_deg(t)`` [deg] at t seconds from the first message (its gyro
+    untouched): a magnetic disturbance, or an IMU fusion that is wrong for a while."""
+    t0 = messages[0][1].stamp_ns
+    out = []
+    for role, msg in messages:
+        if role == ROLE_IMU:
+            off = math.radians(offset_deg((msg.stamp_ns - t0) * 1e-9))
+            msg = dataclasses.replace(msg, orientation=quat_multiply(yaw_quat(off), msg.orientation))
+        out.append((role, msg))
+    return out
+
+
+def _ramp(start: float, ramp: float, hold: float, amplitude: float):
+    """0 before ``start``, then linear to ``amplitude`` over ``ramp`` s, held ``hold`` s, back over ``ramp`` s."""
+    def offset(t: float) -> float:
+        u = t - start
+        if u <= 0.0 or u >= 2 * ramp + hold:
+            return 0.0
+        return amplitude * min(u / ramp, 1.0, (2 * ramp + hold - u) / ramp)
+    return offset
+
+
+def _without_orientation(messages: list) -> list:
+    return [(r, dataclasses.replace(m, orientation_covariance=(-1.0,) + (0.0,) * 8) if r == ROLE_IMU else m)
+            for r, m in messages]
+
+
+@pytest.fixture(scope="module")
+def turning(paper):
+    return generate(SyntheticSpec(paper, plan_turning(), seed=61, gyro_bias_radps=0.008, rotation_slip_factor=0.4))
+
+
+def test_a_slow_ramp_is_not_followed(paper, run, turning):
+    # -9 deg ramping in over 10 s (about 1 deg/s: a level gate alone follows it), held 10 s, ramping out
+    messages = _imu_yaw_offset(turning.inputs(), _ramp(12.0, 10.0, 10.0, -9.0))
+    estimates, pipeline = run(paper, messages)
+    metrics = trajectory_metrics(trajectory(estimates), truth_trajectory(turning.messages))
+    assert metrics["yaw_max_deg"] < 1.5  # the 9 deg never reached the estimate
+    assert pipeline.summary()["gated"]["imu_yaw"] > 500
+    assert max(e.diagnostics["imu_yaw/slope_deg_per_s"] for e in estimates) < -0.5 or \
+        min(e.diagnostics["imu_yaw/slope_deg_per_s"] for e in estimates) < -0.5
+
+
+def test_a_reference_wrong_for_minutes_costs_no_more_than_none(paper, run):
+    spec = SyntheticSpec(paper, plan_turning() * 4, seed=62, gyro_bias_radps=0.008, rotation_slip_factor=0.4)
+    data = generate(spec)
+    truth = truth_trajectory(data.messages)
+    # 20 deg ramped in over 10 s, wrong for two minutes, ramping out again; 30 s more of the true reference
+    wrong = _imu_yaw_offset(data.inputs(), _ramp(20.0, 10.0, 100.0, 20.0))
+    with_wrong, pipeline = run(paper, wrong)
+    without, _ = run(paper, _without_orientation(data.inputs()))
+    m_wrong = trajectory_metrics(trajectory(with_wrong), truth)
+    m_none = trajectory_metrics(trajectory(without), truth)
+    # the gyro's own drift is the cost (the re-anchored reference holds the yaw error it had then; without a
+    # reference the gyro's random walk goes on): no more than the gyro alone's worst error, plus a little
+    assert m_wrong["yaw_max_deg"] <= m_none["yaw_max_deg"] + 0.3
+    assert m_wrong["ate_rmse_m"] <= 1.5 * m_none["ate_rmse_m"] + 0.005
+    summary = pipeline.summary()
+    assert summary["imu"]["yaw_realigned"] >= 2  # re-examined and re-anchored twice, never locked out
+    assert summary["health"]["imu_yaw"]["seconds"]["faulted"] > 10.0
+    assert summary["health"]["imu_yaw"]["state"] == "healthy"
+
+
+def test_a_twist_sources_over_reported_rotation_goes_into_k_not_the_bias(vehicle, run):
+    robot = vehicle("twist-robot")
+    data = generate(SyntheticSpec(robot, plan_turning(), seed=63, gyro_bias_radps=0.004,
+                                  wheel_odom_sigma_radps=0.02))
+    # a skid-steer computing its yaw rate with the nominal track width: twice the body's
+    messages = [(r, dataclasses.replace(m, angular=(m.angular[0], m.angular[1], 2.0 * m.angular[2]))
+                 if r == ROLE_WHEEL_ODOM else m) for r, m in data.inputs()]
+    estimates, pipeline = run(robot, messages)
+    state = pipeline.summary()["state"]
+    assert state["rotation_slip"] == pytest.approx(0.5, abs=0.05)
+    assert state["gyro_bias"] == pytest.approx(0.004, abs=0.002)
+    assert trajectory_metrics(trajectory(estimates), truth_trajectory(data.messages))["yaw_rmse_deg"] < 1.0
+
+
+def test_imu_yaw_health_goes_disturbed_and_back_to_healthy(paper, run):
+    data = generate(SyntheticSpec(paper, plan_turning(), seed=64, rotation_slip_factor=0.4,
+                                  disturbances=(Disturbance(12.0, 4.0, 15.0),)))
+    estimates, pipeline = run(paper, data.inputs())
+    t0 = estimates[0].stamp_ns
+    states = [(round((e.stamp_ns - t0) * 1e-9, 2), e.diagnostics.get("health/imu_yaw", 0.0)) for e in estimates]
+    assert all(s == 0.0 for t, s in states if t < 11.5)
+    assert any(s == 1.0 for t, s in states if 12.5 <= t < 16.0)
+    assert states[-1][1] == 0.0
+    health = pipeline.summary()["health"]
+    assert health["imu_yaw"]["state"] == "healthy" and health["imu_yaw"]["transitions"] >= 2
+    assert health["imu_yaw"]["seconds"]["disturbed"] >= 3.5
+    assert health["gyro"]["state"] == "healthy" and health["tracks"]["state"] in ("healthy", "disturbed")
+
+
+def test_health_faults_after_a_long_rejection_and_recovers_at_once():
+    diagnostics: dict[str, float] = {}
+    health = Health(diagnostics, faulted_s=10.0)
+    s = 1_000_000_000
+    assert health.report("gyro", 0, True) == 0 and diagnostics["health/gyro"] == 0.0
+    assert health.report("gyro", 1 * s, False) == 1
+    assert health.report("gyro", 10 * s, False) == 1
+    assert health.report("gyro", 11 * s, False) == 2 and diagnostics["health/gyro"] == 2.0
+    assert health.report("gyro", 12 * s, True) == 0
+    summary = health.summary()["gyro"]
+    assert summary["transitions"] == 3 and summary["seconds"] == {"healthy": 1.0, "disturbed": 10.0, "faulted": 1.0}
+
+
+def test_jackal_end_point_is_within_the_target(run):
+    from omnifuse.config import Config
+    from omnifuse.io.mcap_reader import read_log
+    from omnifuse.io.topics import apply_topic_overrides
+    from omnifuse.vehicle import load_vehicle
+
+    topics = apply_topic_overrides(Config().topics, ["imu=/imu/data"])
+    log = read_log(REPO / "datasets" / "real" / "jackal-rl-test2.mcap", topics)
+    estimates, pipeline = run(load_vehicle(REPO / "datasets" / "vehicles" / "jackal.toml"), log.messages())
+    end = math.hypot(estimates[-1].x, estimates[-1].y)
+    assert end == pytest.approx(3.58, abs=0.3)  # robot_localization's end point (datasets/real/README.md)
+    summary = pipeline.summary()
+    assert abs(summary["state"]["gyro_bias"]) < 0.01  # the wheels' 7.4x yaw rate went into k, not the bias
+    assert summary["gated"]["imu_yaw"] < 0.2 * summary["applied"]["imu"]  # the IMU yaw is not locked out
