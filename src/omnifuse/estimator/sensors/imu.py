@@ -55,6 +55,7 @@ from omnifuse.messages import ROLE_IMU, ROLE_TF_STATIC, Imu, Message, TFMessage
 from omnifuse.vehicle import Vehicle
 
 FUSED, LEVEL_OFF, INCONSISTENT = 0, 1, 2  # the arbitration's outcomes (module docstring c, d, b)
+_TWO_PI = 2.0 * math.pi
 _REBASE_S = 600.0  # the slope window's running sums are re-based this often (keeps them well conditioned)
 
 
@@ -307,10 +308,11 @@ class ImuUnit:
         others.
         """
         x, P = self.core.x, self.core.P
-        y = wrap_angle(yaw - float(x[YAW]) - float(x[IMU_YAW_OFFSET]))
-        nis = y * y / (P[YAW, YAW] + 2.0 * P[YAW, IMU_YAW_OFFSET] + P[IMU_YAW_OFFSET, IMU_YAW_OFFSET] + raw_var)
+        y = (yaw - x.item(YAW) - x.item(IMU_YAW_OFFSET) + math.pi) % _TWO_PI - math.pi  # wrap_angle, inlined
+        nis = y * y / (P.item(YAW, YAW) + 2.0 * P.item(YAW, IMU_YAW_OFFSET)
+                       + P.item(IMU_YAW_OFFSET, IMU_YAW_OFFSET) + raw_var)
         slope = self._window.add(stamp * 1e-9, y)
-        limit = 3.0 * math.sqrt(max(float(P[GYRO_BIAS, GYRO_BIAS]), 0.0)) + self._max_rate
+        limit = 3.0 * math.sqrt(max(P.item(GYRO_BIAS, GYRO_BIAS), 0.0)) + self._max_rate
         consistent = slope is None or abs(slope) <= limit
         diag = self.shared.diagnostics
         diag["innovation/imu_yaw"] = y
