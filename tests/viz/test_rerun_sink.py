@@ -32,7 +32,8 @@ def _run(sink: RerunSink, vehicle: Vehicle, messages) -> int:
                                       yaw_from_quat(truth.orientation),
                                       np.array([truth.linear[0], truth.linear[1], truth.angular[2]]),
                                       np.diag([1e-4, 4e-4, 1e-3]), np.eye(3) * 1e-4,
-                                      {"innovation_gyro": 0.01 * n, "gated_imu_yaw": float(n % 2)}))
+                                      {"innovation_gyro": 0.01 * n, "gated_imu_yaw": float(n % 2),
+                                       "health/imu_yaw": float(n % 3)}))
             n += 1
     sink.close()
     return n
@@ -70,6 +71,7 @@ def test_recording_holds_trajectories_vehicle_and_series(tmp_path: Path, vehicle
         assert timelines[entity] == {TIMELINE}, entity  # sensor stamps only, no wall-clock timeline
     assert {"/world/estimate/body", "/world/estimate/tracks", "/world/paths/estimate", "/world/paths/truth",
             "/plots/yaw/imu"} <= static
+    assert rows["/plots/diagnostics/health/imu_yaw"] == n_est  # a sensor's health: its own series (0, 1, 2)
 
 
 def test_implied_track_speeds_match_measured_on_a_clean_drive(tmp_path: Path, vehicle: Vehicle, drive) -> None:
@@ -128,7 +130,7 @@ def test_recording_carries_the_blueprint(tmp_path: Path, vehicle: Vehicle, drive
     for blueprint in blueprints:
         entities = {chunk.entity_path for chunk in reader.stream(store=blueprint)}
         views = {e for e in entities if e.startswith("/view/") and e.count("/") == 2}
-        assert len(views) == 9  # 3D, track speeds, yaw, twist, gyro, four diagnostics tabs
+        assert len(views) == 10  # 3D, track speeds, yaw, twist, gyro, five diagnostics tabs (one is health)
         with_eye += any("eye" in e.lower() for e in entities)
     assert with_eye == 1
 

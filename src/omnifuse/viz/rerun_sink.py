@@ -18,7 +18,8 @@ Entities (all SI; the 3D view in ``odom``)::
     /plots/gyro/x|y|z               IMU angular velocity [rad/s]
     /plots/yaw/estimate, /imu       yaw [rad]; the IMU's yaw aligned to the estimate at its first reading
     /plots/twist/v_x|v_y|omega      the estimated body twist
-    /plots/diagnostics/<name>       every scalar in Estimate.diagnostics (innovations, gating, slip)
+    /plots/diagnostics/<name>       every scalar in Estimate.diagnostics (innovations, gating, slip; health/<sensor>
+                                    0 healthy, 1 disturbed, 2 faulted, in its own tab)
 """
 
 from __future__ import annotations
@@ -81,11 +82,12 @@ def eye_over(points: list[tuple[float, float, float]], margin_m: float = 0.0) ->
 
 def blueprint(vehicle: Vehicle, eye: rrb.EyeControls3D | None = None) -> rrb.Blueprint:
     """3D view on the left (camera ``eye`` if given); on the right track speeds, yaw, twist/gyro and the estimator's
-    diagnostics in tabs (innovations, NIS against the gates, slip indicators, everything)."""
+    diagnostics in tabs (innovations, NIS against the gates, slip indicators, sensor health, everything)."""
     diagnostics = rrb.Tabs(
         rrb.TimeSeriesView(origin="/plots/diagnostics/innovation", name="innovations"),
         rrb.TimeSeriesView(origin="/plots/diagnostics/nis", name="NIS (gating)"),
         rrb.TimeSeriesView(origin="/plots/diagnostics/slip", name="slip"),
+        rrb.TimeSeriesView(origin="/plots/diagnostics/health", name="health (0 ok, 1 disturbed, 2 faulted)"),
         rrb.TimeSeriesView(origin="/plots/diagnostics", name="all diagnostics"),
     )
     plots: list[Any] = [rrb.TimeSeriesView(origin="/plots/yaw", name="yaw: estimate vs IMU"),
