@@ -199,8 +199,10 @@ def test_imu_yaw_is_relative_to_its_first_reading_whatever_the_offset(paper, run
     for offset in (0.0, 179.9, -120.0):
         data = generate(SyntheticSpec(paper, plan, seed=16, imu_yaw_offset_deg=offset, tilt_amplitude_deg=8.0))
         estimates, pipeline = run(paper, data.inputs())
-        assert pipeline.summary()["imu"]["yaw_offset_deg"] == pytest.approx(offset, abs=0.5) or \
-            abs(abs(pipeline.summary()["imu"]["yaw_offset_deg"]) - 180.0) < 0.5
+        # psi from the first reading, refined by one sample's information per imu_yaw_correlation_s: within
+        # about one sample's noise (1 deg) of the offset
+        assert pipeline.summary()["imu"]["yaw_offset_deg"] == pytest.approx(offset, abs=1.0) or \
+            abs(abs(pipeline.summary()["imu"]["yaw_offset_deg"]) - 180.0) < 1.0
         metrics = trajectory_metrics(trajectory(estimates), truth_trajectory(data.messages))
         assert metrics["yaw_max_deg"] < 0.6
 
@@ -214,7 +216,9 @@ def test_a_twist_robot_fuses_its_wheel_odometry_with_the_imu(vehicle, run):
     assert summary["applied"][ROLE_WHEEL_ODOM] == summary["received"][ROLE_WHEEL_ODOM]
     assert summary["gated"]["imu_yaw"] >= 490
     metrics = trajectory_metrics(trajectory(estimates), truth_trajectory(data.messages))
-    assert metrics["final_error_percent"] < 0.5 and metrics["yaw_rmse_deg"] < 0.3
+    # yaw 0.59 deg: the IMU yaw weighed as correlated (this simulator's is white: 0.08 deg if weighed as white,
+    # imu_yaw_correlation_s = 0, which loses on every MuJoCo log; docs/estimator.md)
+    assert metrics["final_error_percent"] < 0.5 and metrics["yaw_rmse_deg"] < 0.7
 
 
 def test_a_fixed_estimate_rate_gives_a_grid_through_outages(paper, run):

@@ -46,7 +46,9 @@ def test_smoothed_replay_is_more_accurate_than_the_filter(paper, run):
     truth = truth_trajectory(data.messages)
     filtered = trajectory_metrics(trajectory(estimates), truth)
     better = trajectory_metrics(trajectory(smoothed), truth)
-    assert better["yaw_rmse_deg"] < 0.8 * filtered["yaw_rmse_deg"]
+    # the filter weighs the IMU yaw as correlated (one sample's information per imu_yaw_correlation_s), so the
+    # future holds less for the smoother to add than with white IMU noise: 0.62 against 0.70 deg here
+    assert better["yaw_rmse_deg"] < 0.9 * filtered["yaw_rmse_deg"]
     assert better["ate_rmse_m"] < 1.1 * filtered["ate_rmse_m"]  # position: integrated either way
     for e in smoothed[::200]:
         assert np.all(np.linalg.eigvalsh(e.pose_covariance) > 0)
