@@ -18,8 +18,9 @@ JUMP = 1_000_000_000
 def streams(draw: st.DrawFn) -> tuple[list[tuple[int, str]], list[tuple[int, str]]]:
     """(sorted unique stream, the same with delays below the window and some messages sent twice)."""
     n = draw(st.integers(1, 60))
-    # gaps up to the jump threshold: a larger gap in every stream at once is a time jump, tested below
-    steps = draw(st.lists(st.integers(1, JUMP), min_size=n, max_size=n))
+    # gaps up to the jump threshold less the window (a delay within the window can stretch an observed gap by
+    # up to the window): a larger gap in every stream at once is a time jump, tested below
+    steps = draw(st.lists(st.integers(1, JUMP - WINDOW), min_size=n, max_size=n))
     stamps = list(itertools.accumulate(steps))
     items = [(s, draw(st.sampled_from(ROLES))) for s in stamps]
     delays = draw(st.lists(st.integers(0, WINDOW - 1), min_size=n, max_size=n))
