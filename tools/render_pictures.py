@@ -72,9 +72,11 @@ class Work:
         return self._replay
 
     def accuracy(self) -> dict:
-        """``tools/accuracy.py --json``, once, drawing its paths figure on the way."""
+        """``tools/accuracy.py --only synthetic samples real --json``, once, drawing its paths figure on the way (the
+        MuJoCo accuracy suite's 52 logs would take half an hour to generate: its table is in docs/estimator.md)."""
         if self._accuracy is None:
-            out = self.run("tools/accuracy.py", "--json", "--plot", str(IMAGES / "accuracy-paths.png"), capture=True)
+            out = self.run("tools/accuracy.py", "--only", "synthetic", "samples", "real", "--json", "--plot",
+                           str(IMAGES / "accuracy-paths.png"), capture=True)
             self._accuracy = json.loads(out)
         return self._accuracy
 
@@ -83,7 +85,7 @@ class Work:
 def render_evaluate(work: Work) -> list[Path]:
     estimate, _ = work.replay()
     out = IMAGES / "evaluate-square-magnetic.png"
-    work.run("evaluate", str(estimate), "--plot", str(out))
+    work.run("evaluate", str(estimate), "--plot", str(out), "--force")
     return [out]
 
 
@@ -158,9 +160,9 @@ def render_paper_table5(work: Work) -> list[Path]:
 
 
 def render_paper_figure16(work: Work) -> list[Path]:
-    """Figure 16 as ``omnifuse.sim.paper_plot`` draws it (through the module's command line)."""
+    """Figure 16 as ``omnifuse.sim.paper_plot`` draws it (``omnifuse simulate paper --plot``)."""
     out = IMAGES / "paper-figure16.png"
-    work.run("-m", "omnifuse.sim.paper", "--plot", str(out))
+    work.run("simulate", "paper", "--plot", str(out))
     return [out]
 
 
@@ -176,7 +178,11 @@ def render_accuracy(work: Work) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    datasets: dict[str, dict] = {k: v for k, v in work.accuracy().get("datasets", {}).items() if isinstance(v, dict)}
+    # tools/accuracy.py --json: datasets -> {group, methods: {method: metrics}, targets}
+    raw = work.accuracy().get("datasets", {})
+    groups = {k: v.get("group", "") for k, v in raw.items() if isinstance(v, dict)}
+    datasets: dict[str, dict] = {k: v["methods"] for k, v in raw.items()
+                                 if isinstance(v, dict) and isinstance(v.get("methods"), dict)}
     if not datasets:
         raise OmnifuseError("tools/accuracy.py --json: no datasets")
     methods: list[str] = []
@@ -185,7 +191,8 @@ def render_accuracy(work: Work) -> list[Path]:
             if isinstance(values, dict) and method not in methods:
                 methods.append(method)
     methods.sort(key=lambda m: m != "ekf")  # the EKF first, the baselines in the tool's order
-    names = list(datasets)
+    # a log without a trajectory reference (the Jackal: an end point only) has no bars to draw
+    names = [n for n in datasets if any(isinstance(m, dict) and m.get("ate_rmse_m") for m in datasets[n].values())]
     fig, axes = plt.subplots(1, len(ACCURACY_METRICS), figsize=(13, 0.42 * len(names) * len(methods) / 4 + 1.8),
                              sharey=True)
     height = 0.8 / len(methods)
@@ -204,12 +211,14 @@ def render_accuracy(work: Work) -> list[Path]:
         ax.set_xscale("log")
         ax.set_xlabel(label + " (log)")
         ax.grid(axis="x", alpha=0.3, which="both")
-    labels = [f"MuJoCo sample {n.removesuffix('.mcap')}" if n.endswith(".mcap") else f"synthetic {n}" for n in names]
+    kinds = {"samples": "MuJoCo sample", "real": "real log", "synthetic": "synthetic"}
+    labels = [f"{kinds.get(groups.get(n, ''), groups.get(n, ''))} {n.removesuffix('.mcap')}".strip() for n in names]
     axes[0].set_yticks(range(len(names)), labels, fontsize=8)
     axes[0].invert_yaxis()  # the datasets top to bottom in the tool's order
     handles, legend_labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, legend_labels, loc="lower center", ncol=len(methods), fontsize=9, frameon=False)
-    fig.suptitle("python tools/accuracy.py --json: the EKF beside dead-reckoning baselines (shorter is better)",
+    fig.suptitle("python tools/accuracy.py --only synthetic samples real --json: the EKF beside dead-reckoning "
+                 "baselines (shorter is better)",
                  fontsize=10)
     fig.tight_layout(rect=(0, 0.05, 1, 1))
     return [save_figure(fig, IMAGES / "accuracy.png"), IMAGES / "accuracy-paths.png"]
