@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-JACKAL = (REPO / "datasets" / "real" / "jackal-rl-test2.mcap", Path("/work/shared/datasets/real/jackal-rl-test2.mcap"))
+JACKAL = (REPO / "datasets" / "real" / "jackal-rl-test2.mcap",)
 SCENARIO = """description = "bench_tune: a 60 s circle"
 vehicle = "{vehicle}"
 duration_s = 60.0

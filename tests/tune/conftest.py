@@ -21,8 +21,7 @@ at_s = 5.0
 twist = [0.0, 0.0, 0.0]
 """
 
-JACKAL_PATHS = (REPO / "datasets" / "real" / "jackal-rl-test2.mcap",
-                Path("/work/shared/datasets/real/jackal-rl-test2.mcap"))
+JACKAL_PATHS = (REPO / "datasets" / "real" / "jackal-rl-test2.mcap",)
 
 
 @pytest.fixture(scope="session")
