@@ -250,6 +250,7 @@ class ImuUnit:
                 continue
             if tf.frame_id.lstrip("/") == "base_link":
                 self._tf_mounts[tf.child_frame_id.lstrip("/")] = tuple(c / n for c in q)  # type: ignore[assignment]
+                self._frame_seen = None  # a new mounting: check the messages' frame again
 
     def _frame_check(self, frame_id: str) -> None:
         """Messages in another frame: take its /tf_static mounting (unless the vehicle declares one), or warn."""
@@ -265,6 +266,7 @@ class ImuUnit:
         if frame != "base_link":
             self.shared.warn(f"frame:{frame}", f"imu: messages in frame '{frame}' but no mounting for it (vehicle "
                              f"[imu] or /tf_static base_link -> {frame}): using the '{self._frame}' mounting")
+        self._frame_seen = frame_id  # warned once: the next messages in this frame skip the check
 
     def _variance(self, var: float | None, sensor: str, configured: float) -> float:
         """The message's variance, or ``configured`` when absent (counted) or not to be used (the caller
