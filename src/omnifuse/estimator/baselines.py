@@ -29,7 +29,7 @@ import numpy as np
 from omnifuse.estimator.inputs import ImuDecoder, JointDecoder, decode_twist
 from omnifuse.geometry import quat_from_rpy, wrap_angle
 from omnifuse.kinematics import forward
-from omnifuse.messages import ROLE_IMU, ROLE_JOINT_STATES, ROLE_WHEEL_ODOM, Message
+from omnifuse.messages import ROLE_IMU, ROLE_JOINT_STATES, ROLE_WHEEL_ODOM, Imu, Message
 from omnifuse.metrics import Trajectory
 from omnifuse.vehicle import Vehicle
 
@@ -98,74 +98,87 @@ def dead_reckoning(vehicle: Vehicle, messages: Iterable[tuple[str, Message]], ya
     """Integrate the encoders' body velocity with the yaw from ``yaw_source`` (one of :data:`BASELINES`)."""
     if yaw_source not in BASELINES:
         raise ValueError(f"unknown baseline {yaw_source!r} (one of {', '.join(BASELINES)})")
-    ordered = sorted(messages, key=lambda rm: rm[1].stamp_ns)
-    joints = JointDecoder(vehicle) if vehicle.tracks else None
-    mount = (quat_from_rpy(*(math.radians(a) for a in vehicle.imu.rotation_rpy_deg)) if vehicle.imu is not None
-             else (0.0, 0.0, 0.0, 1.0))
-    imu = ImuDecoder(mount)
+    reckoner = _DeadReckoner(vehicle, yaw_source)
     velocity_role = ROLE_JOINT_STATES if vehicle.tracks else ROLE_WHEEL_ODOM
-    use_gyro = yaw_source in ("encoders+gyro", "encoders+gyro_standstill", "encoders+gyro+imu_cf")
-    use_bias = yaw_source in ("encoders+gyro_standstill", "encoders+gyro+imu_cf")
-    bias = StandstillBias()
-    x = y = yaw = 0.0
-    gyro_yaw = 0.0                       # the gyro alone (bias-corrected), for the complementary filter's test
-    t_last: int | None = None
-    twist = np.zeros(3)
-    yaw_offset: float | None = None
-    complementary = Complementary()
-    gyro_t: int | None = None
-    gyro_rate = 0.0
-    stamps: list[int] = []
-    xs: list[float] = []
-    ys: list[float] = []
-    yaws: list[float] = []
-    for role, msg in ordered:
+    for role, msg in sorted(messages, key=lambda rm: rm[1].stamp_ns):
         if role == ROLE_IMU:
-            if use_gyro:
-                rate, _, reason = imu.gyro_z(msg)  # type: ignore[arg-type]
-                if not reason:
-                    if gyro_t is not None and not (use_bias and bias.still):
-                        step = (gyro_rate - (bias.bias if use_bias else 0.0)) * (msg.stamp_ns - gyro_t) * 1e-9
-                        yaw = wrap_angle(yaw + step)
-                        gyro_yaw += step
-                    if use_bias:
-                        bias.gyro(msg.stamp_ns, rate)
-                    gyro_t, gyro_rate = msg.stamp_ns, rate
-            if yaw_source in ("encoders+imu_yaw", "encoders+gyro+imu_cf") and len(msg.orientation_covariance) and \
-                    msg.orientation_covariance[0] != -1.0:  # type: ignore[union-attr]
-                value, _, reason = imu.base_yaw(msg)  # type: ignore[arg-type]
-                if not reason:
-                    if yaw_offset is None:
-                        yaw_offset = wrap_angle(value - yaw)
-                    absolute = wrap_angle(value - yaw_offset)
-                    if yaw_source == "encoders+imu_yaw":
-                        yaw = absolute
-                    else:
-                        yaw = complementary.update(yaw, absolute, gyro_yaw, msg.stamp_ns)
-            continue
-        if role != velocity_role:
-            continue
-        measured = _body_twist(vehicle, joints, msg)
-        if measured is None:
-            continue
-        twist = measured
+            reckoner.imu(msg)  # type: ignore[arg-type]
+        elif role == velocity_role:
+            reckoner.velocity(msg)
+    return Trajectory.from_lists(reckoner.stamps, reckoner.xs, reckoner.ys, reckoner.yaws)
+
+
+class _DeadReckoner:
+    """The state of one dead reckoning: the pose, the yaw source's bookkeeping, the poses so far."""
+
+    def __init__(self, vehicle: Vehicle, yaw_source: str) -> None:
+        self.vehicle = vehicle
+        self.source = yaw_source
+        self.joints = JointDecoder(vehicle) if vehicle.tracks else None
+        mount = (quat_from_rpy(*(math.radians(a) for a in vehicle.imu.rotation_rpy_deg)) if vehicle.imu is not None
+                 else (0.0, 0.0, 0.0, 1.0))
+        self.decoder = ImuDecoder(mount)
+        self.use_gyro = yaw_source in ("encoders+gyro", "encoders+gyro_standstill", "encoders+gyro+imu_cf")
+        self.use_bias = yaw_source in ("encoders+gyro_standstill", "encoders+gyro+imu_cf")
+        self.use_absolute = yaw_source in ("encoders+imu_yaw", "encoders+gyro+imu_cf")
+        self.bias = StandstillBias()
+        self.complementary = Complementary()
+        self.x = self.y = self.yaw = 0.0
+        self.gyro_yaw = 0.0                  # the gyro alone (bias-corrected), for the complementary filter's test
+        self.yaw_offset: float | None = None
+        self.gyro_t: int | None = None
+        self.gyro_rate = 0.0
+        self.t_last: int | None = None
+        self.stamps: list[int] = []
+        self.xs: list[float] = []
+        self.ys: list[float] = []
+        self.yaws: list[float] = []
+
+    def imu(self, msg: Imu) -> None:
+        """The gyro (integrated, bias-corrected where the source says so) and the absolute yaw."""
+        if self.use_gyro:
+            rate, _, reason = self.decoder.gyro_z(msg)
+            if not reason:
+                if self.gyro_t is not None and not (self.use_bias and self.bias.still):
+                    bias = self.bias.bias if self.use_bias else 0.0
+                    step = (self.gyro_rate - bias) * (msg.stamp_ns - self.gyro_t) * 1e-9
+                    self.yaw = wrap_angle(self.yaw + step)
+                    self.gyro_yaw += step
+                if self.use_bias:
+                    self.bias.gyro(msg.stamp_ns, rate)
+                self.gyro_t, self.gyro_rate = msg.stamp_ns, rate
+        if self.use_absolute and len(msg.orientation_covariance) and msg.orientation_covariance[0] != -1.0:
+            value, _, reason = self.decoder.base_yaw(msg)
+            if not reason:
+                if self.yaw_offset is None:
+                    self.yaw_offset = wrap_angle(value - self.yaw)
+                absolute = wrap_angle(value - self.yaw_offset)
+                if self.source == "encoders+imu_yaw":
+                    self.yaw = absolute
+                else:
+                    self.yaw = self.complementary.update(self.yaw, absolute, self.gyro_yaw, msg.stamp_ns)
+
+    def velocity(self, msg: Message) -> None:
+        """The body velocity (tracks' least squares or the twist source): the pose moves, one pose recorded."""
+        twist = _body_twist(self.vehicle, self.joints, msg)
+        if twist is None:
+            return
         t = msg.stamp_ns
-        if use_bias:
-            bias.velocity(t, math.hypot(twist[0], twist[1]) < STANDSTILL_SPEED_MPS
-                          and abs(twist[2]) < STANDSTILL_RATE_RADPS)
-        if t_last is not None and t > t_last:
-            dt = (t - t_last) * 1e-9
-            c, s = math.cos(yaw), math.sin(yaw)
-            x += dt * (c * twist[0] - s * twist[1])
-            y += dt * (s * twist[0] + c * twist[1])
-            if yaw_source == "encoders":
-                yaw = wrap_angle(yaw + dt * twist[2])
-        t_last = t
-        stamps.append(t)
-        xs.append(x)
-        ys.append(y)
-        yaws.append(yaw)
-    return Trajectory.from_lists(stamps, xs, ys, yaws)
+        if self.use_bias:
+            self.bias.velocity(t, math.hypot(twist[0], twist[1]) < STANDSTILL_SPEED_MPS
+                               and abs(twist[2]) < STANDSTILL_RATE_RADPS)
+        if self.t_last is not None and t > self.t_last:
+            dt = (t - self.t_last) * 1e-9
+            c, s = math.cos(self.yaw), math.sin(self.yaw)
+            self.x += dt * (c * twist[0] - s * twist[1])
+            self.y += dt * (s * twist[0] + c * twist[1])
+            if self.source == "encoders":
+                self.yaw = wrap_angle(self.yaw + dt * twist[2])
+        self.t_last = t
+        self.stamps.append(t)
+        self.xs.append(self.x)
+        self.ys.append(self.y)
+        self.yaws.append(self.yaw)
 
 
 class Complementary:
