@@ -41,8 +41,8 @@ class FilterSettings:
     twist_disagreement_gain: float = 1.0       # a twist source's omega variance += (this * |omega_twist -
     #                                            (gyro - b_g) / k|)^2: it never overrides a healthy gyro
     track_rotation_sigma_fraction: float = 1.0  # the tracks' commanded yaw rate is uncertain by this fraction of
-    #                                             itself (beyond k): R += (f omega_tracks)^2 a a^T, a = the part
-    #                                             of A[:, 2] orthogonal to the translation columns
+    #                                             itself (beyond k): R += (f omega_tracks)^2 a a^T, a = A[:, 2]
+    #                                             (the rotation column: translation stays the least squares')
     # zero-velocity update: every track slower than the threshold -> the body is at rest
     zero_velocity_threshold_mps: float = 0.001  # 0 = off
     zero_velocity_sigma_mps: float = 0.001     # v_x, v_y noise of the at-rest measurement [m/s]

@@ -5,12 +5,12 @@ omni-track no-slip constraint of docs/contract.md generalised to N tracks and ro
 Noise policy (adaptive: the tracks are only as good as their agreement with each other and with the gyro)::
 
     var = sigma_s^2 + gain max(0, r^2 / (N - rank A) - sigma_s^2) + (c_slip |omega_tracks - (omega_gyro - b_g)|)^2
-    R   = var I + (f omega_tracks)^2 a_perp a_perp^T
+    R   = var I + (f omega_tracks)^2 a a^T
 
 with r the least-squares residual of s (tracks disagreeing: slip), omega_tracks the tracks' own yaw rate
 (row 2 of pinv(A)), ``c_slip`` = ``slip_noise_mps_per_radps`` (without a fresh gyro reading |omega_tracks| |1 -
-k| stands in for the disagreement), and a_perp the part of A's rotation column that translation cannot
-explain, inflated by ``track_rotation_sigma_fraction`` f only while a fresh gyro knows better. Gate:
+k| stands in for the disagreement), and a = A[:, 2] the rotation column: the commanded yaw rate is uncertain by
+``track_rotation_sigma_fraction`` f of itself only while a fresh gyro knows better. Gate:
 ``tracks_gate_mahalanobis``. At rest, or without commanded rotation, the tracks also make the
 :mod:`.at_rest` pseudo-measurements. Health (:mod:`omnifuse.estimator.health`): "disturbed" while their residual
 inflates the noise beyond ``health_noise_factor`` times ``track_speed_sigma_mps`` (the tracks disagree with each
@@ -33,7 +33,7 @@ from omnifuse.vehicle import Vehicle
 
 
 class TrackGeometry:
-    """What the vehicle's track layout gives the noise policy, computed once (A, its least squares, a_perp)."""
+    """What the vehicle's track layout gives the noise policy, computed once (A, its least squares, a a^T)."""
 
     def __init__(self, vehicle: Vehicle) -> None:
         self.A = np.ascontiguousarray(constraint_matrix(vehicle))
@@ -46,12 +46,14 @@ class TrackGeometry:
         # a layout whose tracks cannot see rotation (e.g. one two-track module, paper Fig. 6): no yaw rate
         # from the tracks, so no zero-rotation update and no rotation term in their noise
         self.sees_rotation = rank == 3
-        # the part of the rotation column A[:, 2] that translation cannot explain: inflating the noise along it
-        # takes rotation information out of the tracks without weakening what they say about (v_x, v_y)
-        translation = self.A[:, :2]
+        # the direction of the commanded rotation's uncertainty: the whole rotation column A[:, 2], since an error
+        # of the commanded yaw rate moves every track speed along it. Noise along it takes the rotation
+        # information out of the tracks and leaves (v_x, v_y) as the least squares with that rate free (the
+        # forward kinematics). Only its part orthogonal to the translation columns would claim the rest exact:
+        # then each error of omega / k leaks into (v_x, v_y) by lstsq(A[:, :2], A[:, 2]) times it (-0.13 m in
+        # v_y at 30/150) and through P's cross terms into the position (docs/estimator.md, "Tracks")
         a = self.A[:, 2]
-        a_perp = a - translation @ np.linalg.lstsq(translation, a, rcond=None)[0]
-        self.rotation_outer = np.outer(a_perp, a_perp)
+        self.rotation_outer = np.outer(a, a)
 
 
 class TracksUnit:
@@ -117,7 +119,7 @@ class TracksUnit:
 
     def _noise(self, stamp: int, rr: float, omega_tracks: float, geometry: TrackGeometry
                ) -> tuple[float, float, float]:
-        """(var, c, |omega disagreement|) of R = var I + c a_perp a_perp^T (see the module docstring)."""
+        """(var, c, |omega disagreement|) of R = var I + c a a^T (see the module docstring)."""
         fs = self.shared.settings
         var = self._var
         if geometry.residual_dof > 0:
@@ -132,7 +134,7 @@ class TracksUnit:
             disagreement = abs(omega_tracks) * abs(1.0 - float(self.core.x[SLIP]))
         var += (fs.slip_noise_mps_per_radps * disagreement) ** 2
         # the commanded rotation's share of the track speeds is only as good as the slip model: add its
-        # uncertainty (fraction * omega_cmd)^2 along a_perp (only with a fresh gyro: without one the tracks are
+        # uncertainty (fraction * omega_cmd)^2 along a (only with a fresh gyro: without one the tracks are
         # the best we have)
         c = (fs.track_rotation_sigma_fraction * omega_tracks) ** 2 if (
             fs.track_rotation_sigma_fraction > 0.0 and gyro_fresh) else 0.0
