@@ -8,13 +8,21 @@ the 30/150 layout v_y takes -0.13 m times that error) and, through P's cross ter
 
 from __future__ import annotations
 
-import numpy as np
+import sys
 
+import numpy as np
+from estimator_support import REPO
+
+from omnifuse.config import Config, Topics
 from omnifuse.estimator.baselines import dead_reckoning
 from omnifuse.estimator.inputs import JointDecoder
+from omnifuse.io.mcap_writer import LogWriter
 from omnifuse.kinematics import forward
 from omnifuse.messages import ROLE_GROUND_TRUTH, ROLE_JOINT_STATES
-from omnifuse.synthetic import Segment, SyntheticSpec, generate
+from omnifuse.synthetic import Segment, SyntheticSpec, generate, plan_turning
+
+sys.path.insert(0, str(REPO / "tools"))
+import translation_split
 
 # rotation in place at three rates with stops between; the body achieves half the commanded rotation, so k
 # (prior 1.0) is wrong while it is learned, and the tracks' commanded rate is twice the gyro's
@@ -65,3 +73,21 @@ def test_while_turning_the_body_velocity_follows_the_tracks_least_squares(vehicl
     # only, 0.1 mm/s without the leak
     rms = np.sqrt(np.mean(d**2, axis=0))
     assert rms[0] < 0.0005 and rms[1] < 0.0005, rms
+
+
+def test_translation_split_tool_on_a_turning_log(vehicle, tmp_path):
+    """tools/translation_split.py on a real MCAP file: the EKF's velocity drifts no more than the forward
+    kinematics' (drive, spin, arcs, sideways while turning), with the true yaw and with the EKF's."""
+    veh = vehicle("omnitrack-30-150")
+    # plan_turning backwards: with the leak of omega / k's error, 3.27 cm against the kinematics' 1.27 cm (the
+    # plan forwards happened to favour the leak: 2.73 against 4.23; on random plans it went either way)
+    data = generate(SyntheticSpec(veh, tuple(reversed(plan_turning())), seed=4, rotation_slip_factor=0.5,
+                                  translation_slip_per_radps=0.03))
+    path = tmp_path / "turning.mcap"
+    topics = Topics()
+    with LogWriter(path, vehicle=veh) as writer:
+        for role, msg in data.messages:
+            writer.write(getattr(topics, role), msg)
+    row = translation_split.split(str(path), Config())
+    assert row["ekf_v+true_yaw"] <= 1.01 * row["fk+true_yaw"], row
+    assert row["ekf_v+ekf_yaw"] <= 1.01 * row["fk+ekf_yaw"], row
