@@ -1,6 +1,13 @@
 """A live run never stops for one measurement: the pipeline, wrapped so that a measurement making it raise is
 dropped and counted (``internal_errors`` in the summary) and the run goes on. Replay does not use this: there a
-failure is a bug to see, here a robot is waiting for the next estimate."""
+failure is a bug to see, here a robot is waiting for the next estimate.
+
+One ``push()`` can apply several measurements (those the reordering window releases together) and emit an
+estimate after each. When one of them raises, the estimates emitted before it are still handed on: the pipeline
+collects a call's estimates in ``Pipeline._out``, a new list at the start of each ``push``/``finish`` that
+applies anything, so a list that is not the one of the previous call holds exactly this call's estimates. What
+is lost is the failing measurement and those released after it in the same call (the pipeline does not say how
+many); they are counted once, as the call's internal error."""
 
 from __future__ import annotations
 
@@ -17,30 +24,38 @@ class GuardedPipeline:
         self.pipeline = pipeline
         self.failures: dict[str, int] = {}
         self.last_failure = ""
+        self.estimates_kept = 0  # estimates of a failed call that were still handed on
 
-    def _fail(self, exc: Exception) -> list[Estimate]:
+    def _fail(self, exc: Exception, before: object) -> list[Estimate]:
         name = type(exc).__name__
         self.failures[name] = self.failures.get(name, 0) + 1
         self.last_failure = f"{name}: {exc}"[:300]
-        return []
+        produced = getattr(self.pipeline, "_out", None)
+        if not isinstance(produced, list) or produced is before:
+            return []  # it raised before applying anything: nothing of this call was emitted
+        self.estimates_kept += len(produced)
+        return list(produced)
 
     def push(self, role: str, msg: Message) -> list[Estimate]:
+        before = getattr(self.pipeline, "_out", None)
         try:
             return self.pipeline.push(role, msg)
         except Exception as exc:  # counted; the run goes on
-            return self._fail(exc)
+            return self._fail(exc, before)
 
     def finish(self) -> list[Estimate]:
+        before = getattr(self.pipeline, "_out", None)
         try:
             return self.pipeline.finish()
         except Exception as exc:  # counted; the run goes on
-            return self._fail(exc)
+            return self._fail(exc, before)
 
     def summary(self) -> dict[str, Any]:
         summary = dict(self.pipeline.summary())
         summary["internal_errors"] = dict(self.failures)
         if self.last_failure:
             summary["last_internal_error"] = self.last_failure
+            summary["internal_error_estimates_kept"] = self.estimates_kept
         return summary
 
     def __getattr__(self, name: str) -> Any:

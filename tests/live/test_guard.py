@@ -1,0 +1,117 @@
+"""The live guard: a measurement that makes the estimator raise is counted and the run goes on, and the
+estimates the same call emitted before the failure still reach the sinks."""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+from typing import Any
+
+from omnifuse.config import Config
+from omnifuse.estimator import Estimate, Pipeline
+from omnifuse.live.api import LiveEstimator
+from omnifuse.live.guard import GuardedPipeline, drops_by_reason
+from omnifuse.messages import ROLE_IMU
+from omnifuse.runner import run
+from omnifuse.synthetic import SyntheticSpec, generate, plan_turning
+from omnifuse.vehicle import load_vehicle
+
+from support import VEHICLES
+
+
+class FailingUnit:
+    """The pipeline's real IMU unit, except that every ``every``-th measurement it gets raises (a defect in the
+    estimator, injected: no real input is known to make it raise, and one that did would be fixed)."""
+
+    def __init__(self, unit: Any, every: int) -> None:
+        self.unit, self.every, self.calls, self.raised = unit, every, 0, 0
+
+    def apply(self, stamp: int, msg: Any) -> bool:
+        self.calls += 1
+        if self.calls % self.every == 0:
+            self.raised += 1
+            raise RuntimeError(f"injected failure {self.raised}")
+        return self.unit.apply(stamp, msg)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.unit, name)
+
+
+def _inputs() -> tuple[Any, list]:
+    vehicle = load_vehicle(VEHICLES / "paper-omnitrack.toml")
+    return vehicle, generate(SyntheticSpec(vehicle=vehicle, plan=plan_turning()[:3], seed=1)).inputs()
+
+
+def _config() -> Config:
+    # a wide reordering window: a push can release several measurements (joint states and IMU readings in stamp
+    # order), so a failing IMU reading can come after joint states that already emitted estimates in that push
+    return Config(filter=dataclasses.replace(Config().filter, reorder_window_s=0.5))
+
+
+def _failing(pipeline: Pipeline, every: int) -> FailingUnit:
+    unit = FailingUnit(pipeline.units[ROLE_IMU], every)
+    pipeline.units[ROLE_IMU] = unit
+    return unit
+
+
+def test_estimates_emitted_before_a_failure_in_the_same_push_reach_the_sinks() -> None:
+    vehicle, inputs = _inputs()
+    guarded = GuardedPipeline(Pipeline(vehicle, _config()))
+    failing = _failing(guarded.pipeline, every=7)
+    got: list[Estimate] = []
+
+    class Collect:
+        def on_input(self, role: str, msg: Any) -> None:
+            pass
+
+        def on_estimate(self, estimate: Estimate) -> None:
+            got.append(estimate)
+
+        def close(self) -> None:
+            pass
+
+    summary = run(inputs, guarded, [Collect()])
+    pipeline = summary["pipeline"]
+    assert failing.raised > 10
+    assert pipeline["internal_errors"] == {"RuntimeError": failing.raised}
+    assert pipeline["last_internal_error"] == f"RuntimeError: injected failure {failing.raised}"
+    # every estimate the pipeline emitted was handed on, none twice, in stamp order
+    assert summary["estimates"] == len(got) == pipeline["estimates"] > 50
+    assert len({e.stamp_ns for e in got}) == len(got)
+    assert all(a.stamp_ns < b.stamp_ns for a, b in itertools.pairwise(got))
+    assert pipeline["internal_error_estimates_kept"] > 0  # the case of this test did happen
+    assert drops_by_reason(None, {}, pipeline) == {"internal_error_RuntimeError": failing.raised}
+
+
+def test_live_estimator_hands_on_every_estimate_despite_failures() -> None:
+    vehicle, inputs = _inputs()
+    got: list[Estimate] = []
+    with LiveEstimator(vehicle, _config(), on_estimate=got.append, maxsize=len(inputs)) as estimator:
+        failing = _failing(estimator.pipeline.pipeline, every=5)  # before the first push: the thread waits
+        for role, msg in inputs:
+            assert estimator.push(role, msg)
+    pipeline = estimator.summary["pipeline"]
+    assert failing.raised > 10 and pipeline["internal_errors"] == {"RuntimeError": failing.raised}
+    assert estimator.summary["estimates"] == len(got) == pipeline["estimates"] > 50
+
+
+def test_a_failure_before_anything_is_applied_returns_nothing_twice() -> None:
+    """A push that raises before it applies anything must not hand on the previous call's estimates again."""
+    vehicle, inputs = _inputs()
+    guarded = GuardedPipeline(Pipeline(vehicle, Config()))
+    first = []
+    for role, msg in inputs:
+        first = guarded.push(role, msg)
+        if first:
+            break
+    assert first
+    queue = guarded.pipeline.queue
+
+    class BrokenQueue:
+        def push(self, *args: Any) -> Any:
+            raise RuntimeError("injected before any measurement")
+
+    guarded.pipeline.queue = BrokenQueue()
+    assert guarded.push(*inputs[-1]) == []
+    guarded.pipeline.queue = queue
+    assert guarded.summary()["internal_error_estimates_kept"] == 0
