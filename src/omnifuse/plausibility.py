@@ -10,7 +10,6 @@ never moves), a topic is mistyped (no IMU at all), or almost all of a sensor's m
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -121,8 +120,10 @@ def run_problems(pipeline: Mapping[str, Any], vehicle: Any, topics: Any,
                      skipped=skipped)
 
 
-def report_problems(problems: list[Problem], prefix: str = "omnifuse") -> int:
+def report_problems(problems: list[Problem]) -> int:
     """One warning line per problem on stderr; returns the exit code they call for (0 or EXIT_IMPLAUSIBLE)."""
+    from omnifuse.cli.output import warn
+
     for problem in problems:
-        print(f"{prefix}: warning: {problem.message}", file=sys.stderr)
+        warn(problem.message)
     return EXIT_IMPLAUSIBLE if any(p.fatal for p in problems) else 0

@@ -315,7 +315,7 @@ def test_a_sensor_on_another_clock_is_one_warning_and_live_goes_on(start_live, c
     # it ran to the end (no stop); with every joint state dropped, the run's estimate is meaningless: exit 3
     assert code == 3 and "no velocity measurement was applied" in err, err
     warnings = [line for line in err.splitlines() if "different clocks" in line]
-    assert len(warnings) == 1 and warnings[0].startswith("omnifuse live: warning: ")
+    assert len(warnings) == 1 and warnings[0].startswith("omnifuse: warning: ")
     assert "stamps are 25200 s" in warnings[0]
     joints = sum(1 for r, _ in messages[:3000] if r == ROLE_JOINT_STATES)
     dropped = summary["dropped"]

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 from typing import Any
 
-from omnifuse.cli.output import add_json_flag, emit
+from omnifuse.cli.output import add_json_flag, emit, warn
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -93,7 +92,7 @@ def _evaluate(args: argparse.Namespace, plot_path: Path | None, plot_format: str
             truth.add(msg)  # type: ignore[arg-type]
     warning = log.loss.warning(log.path)
     if warning:
-        print(f"omnifuse: warning: {warning}", file=sys.stderr)
+        warn(warning)
     estimate = estimates.trajectory()
     reference = truth.reference()
     metrics = evaluate_against(estimate, reference, args.align)

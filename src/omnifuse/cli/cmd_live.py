@@ -9,7 +9,7 @@ import time
 from typing import Any
 
 from omnifuse.cli.bounds import number
-from omnifuse.cli.output import add_json_flag, emit
+from omnifuse.cli.output import add_json_flag, emit, warn
 
 LIVE_FLUSH_INTERVAL_S = 0.5  # the recording's open chunk reaches the OS at least this often
 MAX_QUEUE = 1_000_000  # messages (~1 KB each): beyond, a backlog is memory, not a buffer
@@ -74,8 +74,7 @@ def run(args: argparse.Namespace) -> int:
     if args.connect:
         check_connect_url(args.connect)
         if not viewer_reachable(args.connect):
-            print(f"omnifuse live: warning: no Rerun viewer at {args.connect} yet; estimates are streamed once one "
-                  "listens there", file=sys.stderr)
+            warn(f"no Rerun viewer at {args.connect} yet; estimates are streamed once one listens there")
     vehicle = load_vehicle(args.vehicle)
     config = load_config(args.config)
     ctx = dg.Context(joint_names=vehicle.track_names,
@@ -171,7 +170,11 @@ def run(args: argparse.Namespace) -> int:
     problems = run_problems(summary["pipeline"], vehicle, config.topics) if summary["inputs"] else []
     result["problems"] = [p.to_dict() for p in problems]
     result["recording_status"] = parts["recording"].counts()
-    code = report_problems(problems, "omnifuse live")
+    if pipeline.failures:
+        n = sum(pipeline.failures.values())
+        warn(f"{n} measurement(s) made the estimator raise (last: {pipeline.last_failure}): dropped, the run went "
+             f"on, {pipeline.estimates_kept} estimate(s) of those calls kept; please report this")
+    code = report_problems(problems)
     if parts["recording"].error is not None:
         text += f"\nrecording FAILED: {parts['recording'].error} ({parts['recording'].not_recorded} not recorded)"
         code = EXIT_RECORDING_FAILED

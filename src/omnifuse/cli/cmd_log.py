@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from typing import Any
 
-from omnifuse.cli.output import add_json_flag, emit
+from omnifuse.cli.output import add_json_flag, emit, warn
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -36,7 +35,7 @@ def _loss_warning(path: str, loss: dict[str, Any]) -> None:
     fields = LossReport.__dataclass_fields__
     line = LossReport(**{k: v for k, v in loss.items() if k in fields}).warning(path)
     if line:
-        print(f"omnifuse: warning: {line}", file=sys.stderr)
+        warn(line)
 
 
 def _fmt(value: float | None, fmt: str) -> str:

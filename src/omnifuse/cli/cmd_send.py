@@ -7,7 +7,7 @@ import sys
 
 from omnifuse.cli.bounds import number
 from omnifuse.cli.cmd_replay import add_log_options
-from omnifuse.cli.output import add_json_flag, emit
+from omnifuse.cli.output import add_json_flag, emit, warn
 from omnifuse.errors import OmnifuseError
 
 MIN_RATE = 1e-3   # --rate below: a second of log would take over a quarter of an hour
@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
             sender.close()
         warning = log.loss.warning(args.log)
         if warning:
-            print(f"omnifuse send: warning: {warning}", file=sys.stderr)
+            warn(warning)
         result["loss"] = log.loss.to_dict()
     result["to"] = args.to
     failed = result["send_errors"]
@@ -78,7 +78,6 @@ def run(args: argparse.Namespace) -> int:
               f"({result['last_error']})", file=sys.stderr)
         return 2
     if failed:
-        print(f"omnifuse send: warning: {failed} datagrams could not be sent "
-              f"({', '.join(f'{k} {v}' for k, v in result['failed'].items())}; last: {result['last_error']})",
-              file=sys.stderr)
+        warn(f"{failed} datagrams could not be sent "
+             f"({', '.join(f'{k} {v}' for k, v in result['failed'].items())}; last: {result['last_error']})")
     return 0

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from typing import Any
 
 from omnifuse.cli.cmd_replay import add_log_options, check_rerun_file
-from omnifuse.cli.output import add_json_flag, emit
+from omnifuse.cli.output import add_json_flag, emit, warn
 from omnifuse.errors import OmnifuseError
 
 
@@ -79,7 +78,7 @@ def _view(args: argparse.Namespace, rrd: Any) -> Any:
         check_rerun_file([sink], args.rrd)
         warning = log.loss.warning(args.log)
         if warning:
-            print(f"omnifuse view: warning: {warning}", file=sys.stderr)
+            warn(warning)
     result = {"log": args.log, "estimates_from": "log" if use_log_estimates else "pipeline",
               "rerun": sink.counts(), "rrd": args.rrd, "connect": args.connect, "run": summary}
     text = (f"omnifuse view: {sink.estimates} estimates drawn ({result['estimates_from']}) to "

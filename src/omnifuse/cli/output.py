@@ -1,4 +1,5 @@
-"""How commands report: exactly one JSON object on stdout with ``--json``, readable text without it."""
+"""How commands report: exactly one JSON object on stdout with ``--json``, readable text without it; warnings
+as lines ``omnifuse: warning: ...`` on stderr (every command the same, docs/contract.md)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import math
 import sys
 from typing import Any
 
-from omnifuse.text import printable_lines
+from omnifuse.text import printable, printable_lines
 
 
 def _plain(value: Any) -> Any:
@@ -31,6 +32,16 @@ def emit(result: dict[str, Any], as_json: bool, text: str) -> None:
     # Text can hold names from untrusted files: escaped, so that no name can drive the terminal (JSON escapes its own).
     sys.stdout.write((to_json(result) if as_json else printable_lines(text.rstrip("\n"))) + "\n")
     sys.stdout.flush()
+
+
+WARNING_PREFIX = "omnifuse: warning: "
+
+
+def warn(text: str) -> None:
+    """One warning line on stderr, flushed (a live run's warning should show when it happens). ``text`` can name
+    things from untrusted files: escaped, one line whatever it holds."""
+    sys.stderr.write(WARNING_PREFIX + printable(text) + "\n")
+    sys.stderr.flush()
 
 
 def add_json_flag(parser: Any) -> None:

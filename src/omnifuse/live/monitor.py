@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from omnifuse.cli.output import warn
 from omnifuse.estimator import Estimate
 from omnifuse.live.source import LiveSource
 from omnifuse.messages import Message
@@ -69,15 +70,14 @@ class ClockWatch:
     """A sink that prints each new time warning of the pipeline (a stream found on another clock) once, when it
     happens: the run goes on without that stream, the user should know now rather than at the end."""
 
-    def __init__(self, pipeline: Any, prefix: str = "omnifuse live") -> None:
+    def __init__(self, pipeline: Any) -> None:
         self.queue = getattr(pipeline, "queue", None)
-        self.prefix = prefix
         self.shown = 0
 
     def _check(self) -> None:
         warnings = getattr(self.queue, "warnings", ())
         while self.shown < len(warnings):
-            print(f"{self.prefix}: warning: {warnings[self.shown]}", file=sys.stderr, flush=True)
+            warn(warnings[self.shown])
             self.shown += 1
 
     def on_input(self, role: str, msg: Any) -> None:

@@ -14,10 +14,10 @@ away) stops the recording, not the estimator: one warning line, the messages not
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 from omnifuse import __version__
+from omnifuse.cli.output import warn
 from omnifuse.config import Config, config_to_toml
 from omnifuse.errors import OmnifuseError
 from omnifuse.estimator import Estimate
@@ -47,8 +47,7 @@ class RecordingSink(McapSink):
 
     def _failed(self, exc: OSError | OmnifuseError) -> None:
         self.error = str(write_error(self.name, exc)) if isinstance(exc, OSError) else str(exc)
-        print(f"omnifuse live: warning: {self.error}; the recording stopped here, estimating goes on",
-              file=sys.stderr, flush=True)
+        warn(f"{self.error}; the recording stopped here, estimating goes on")
 
     def on_input(self, role: str, msg: Message) -> None:
         if self.error is not None:
