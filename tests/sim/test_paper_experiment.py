@@ -203,7 +203,9 @@ def test_simulate_paper_bad_option_is_one_line_and_nonzero() -> None:
         timeout=60,
     )
     assert proc.returncode == 2 and proc.stdout == ""
-    assert proc.stderr.strip().splitlines() == ["omnifuse: error: paper model: timestep_s must be positive, got -0.001"]
+    assert proc.stderr.strip().splitlines() == [
+        "omnifuse: error: omnifuse simulate: argument --timestep: --timestep must be a number from 1e-05 to 0.01, got "
+        "-0.001 (see --help)"]
 
 
 def test_continuous_model_is_reported_beside_the_beam_model(result: dict) -> None:

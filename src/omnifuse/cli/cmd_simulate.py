@@ -2,7 +2,7 @@
 
     omnifuse simulate SCENARIO.toml -o OUT.mcap [--seed N] [--json]
     omnifuse simulate --sweep SWEEP.toml --out DIR [--workers N] [--scheduler ADDRESS] [--json]
-    omnifuse simulate paper [--json] [--transient | --timestep-study | --sensitivity] [--plot OUT.png]
+    omnifuse simulate paper [--json] [--transient | --timestep-study | --sensitivity] [--plot OUT.png [--force]]
                             [--timestep S] [--drive actuator|equality] [--kp N/m] [--kv Ns/m] [--ramp S]
 """
 
@@ -30,7 +30,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("scenario", nargs="?", metavar="SCENARIO.toml|paper",
                         help="scenario file, or 'paper' for the paper's Tables 5-6 experiment")
     parser.add_argument("-o", "--output", metavar="OUT.mcap", help="the log to write (single scenario)")
-    parser.add_argument("--force", action="store_true", help="overwrite an existing -o file")
+    parser.add_argument("--force", action="store_true", help="overwrite an existing -o file (or 'paper' --plot file)")
     parser.add_argument("--seed", type=number("--seed", 0, 2**32 - 1, integer=True),
                         help="replace the scenario's seed (0 to 2^32-1)")
     parser.add_argument("--sweep", metavar="SWEEP.toml", help="run a sweep file instead of one scenario")
@@ -43,11 +43,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     paper.add_argument("--timestep-study", action="store_true", help="rerun Table 5 at 0.5, 1, 2, 3, 5 ms")
     paper.add_argument("--sensitivity", action="store_true", help="Tables 5-6 under variants of the settings")
     paper.add_argument("--plot", metavar="OUT.png", help="also write Figure 16's error curves for cases 2 and 4")
-    paper.add_argument("--timestep", type=float, help="MuJoCo step [s] (default 0.001)")
+    paper.add_argument("--timestep", type=number("--timestep", 1e-5, 0.01), metavar="S",
+                       help="MuJoCo step [s] (default 0.001, 1e-05 to 0.01)")
     paper.add_argument("--drive", choices=("actuator", "equality"), help="how q_n is driven (default actuator)")
-    paper.add_argument("--kp", type=float, help="drive position gain [N/m]")
-    paper.add_argument("--kv", type=float, help="drive velocity gain [N s/m]")
-    paper.add_argument("--ramp", type=float, help="track speed ramp at the start [s] (paper: 0)")
+    paper.add_argument("--kp", type=number("--kp", 1e-6, 1e12), metavar="N/m",
+                       help="drive position gain [N/m] (positive)")
+    paper.add_argument("--kv", type=number("--kv", 0.0, 1e12), metavar="Ns/m", help="drive velocity gain [N s/m]")
+    paper.add_argument("--ramp", type=number("--ramp", 0.0, 10.0), metavar="S",
+                       help="track speed ramp at the start [s] (paper: 0; at most 10)")
     add_json_flag(parser)
     parser.set_defaults(run=run)
 
@@ -145,23 +148,36 @@ def _run_paper(args: argparse.Namespace) -> int:
     def progress(*values: Any) -> None:
         print("simulate paper: " + " ".join(str(v) for v in values), file=sys.stderr, flush=True)
 
+    from omnifuse.io.outputs import Outputs
+
     changes = {"timestep_s": args.timestep, "drive": args.drive, "slide_kp": args.kp, "slide_kv": args.kv,
                "speed_ramp_s": args.ramp}
     params = dataclasses.replace(PaperModelParams(), **{k: v for k, v in changes.items() if v is not None})
-    if args.plot:
-        from omnifuse.sim.paper_plot import plot_error_traces
+    outputs = Outputs()  # the plot is checked before anything runs and renamed into place only when complete
+    plot_path, plot_format = None, None
+    if args.plot is not None:
+        from omnifuse.plots import check_plot_format
 
-        progress(f"wrote {plot_error_traces(args.plot, params=params)}")
-    if args.sensitivity:
-        study = studies.run_sensitivity_study(progress=progress, params=params)
-        emit(study, args.json, studies.format_sensitivity_study(study))
-    elif args.transient:
-        rows = studies.transient_study(params)
-        emit({"transient": rows}, args.json, studies.format_transient_study(rows))
-    elif args.timestep_study:
-        study = studies.run_timestep_study(progress=progress, params=params)
-        emit(study, args.json, studies.format_timestep_study(study))
-    else:
-        result = run_paper_experiment(progress=progress, params=params)
-        emit(result, args.json, format_paper_report(result))
+        plot_format = check_plot_format(args.plot)
+        plot_path = outputs.add(args.plot, option="--plot", force=args.force)
+    with outputs:
+        if plot_path is not None:
+            from omnifuse.sim.paper_plot import plot_error_traces
+
+            plot_error_traces(plot_path, params=params, fmt=plot_format, shown_as=args.plot)
+        if args.sensitivity:
+            result = studies.run_sensitivity_study(progress=progress, params=params)
+            text = studies.format_sensitivity_study(result)
+        elif args.transient:
+            rows = studies.transient_study(params)
+            result, text = {"transient": rows}, studies.format_transient_study(rows)
+        elif args.timestep_study:
+            result = studies.run_timestep_study(progress=progress, params=params)
+            text = studies.format_timestep_study(result)
+        else:
+            result = run_paper_experiment(progress=progress, params=params)
+            text = format_paper_report(result)
+    if args.plot is not None:
+        progress(f"wrote {args.plot}")  # only once it is in place
+    emit(result, args.json, text)
     return 0

@@ -13,9 +13,11 @@ from omnifuse.sim.paper_studies import error_trace
 
 
 def plot_error_traces(
-    path: str | Path, case_ids: Sequence[int] = (2, 4), params: PaperModelParams | None = None
+    path: str | Path, case_ids: Sequence[int] = (2, 4), params: PaperModelParams | None = None,
+    fmt: str | None = None, shown_as: str | Path | None = None,
 ) -> Path:
-    """Write a PNG of Delta e_x and Delta e_y (RK - RS, mm) against time for the Table 5 cases ``case_ids``.
+    """Write a PNG (or ``fmt``) of Delta e_x and Delta e_y (RK - RS, mm) against time for the Table 5 cases
+    ``case_ids``; an unwritable ``path`` is one error naming ``shown_as`` (the user's name for a temporary path).
 
     Case 2 (delta 45/135, q_dot 100/0 mm/s) is the one the paper's Figure 16 shows; case 4 is its worst.
     """
@@ -44,4 +46,4 @@ def plot_error_traces(
         ax.legend()
     fig.suptitle("MuJoCo beam model: point R's position error against the kinematics (cf. paper Figure 16)")
     fig.tight_layout()
-    return save_figure(fig, path)
+    return save_figure(fig, path, fmt=fmt, shown_as=shown_as)
