@@ -1,7 +1,8 @@
 """Plausibility of a finished run: problems that make an estimate doubtful or meaningless, from its counts alone.
 
 A run that "worked" can still be clearly wrong: the vehicle's track names match no joint of the log (the estimate
-never moves), a topic is mistyped (no IMU at all), or almost all of a sensor's messages were rejected or gated.
+never moves), a topic is mistyped (no IMU at all), or almost all of a sensor's messages were rejected or gated;
+or doubtful: most of the IMU's orientations were held back, so the yaw is the gyro's alone.
 :func:`check_run` reads the pipeline's summary (``Pipeline.summary()``: ``received``, ``applied``, ``rejected``,
 ``gated``) and returns the problems; :func:`report_problems` prints each as one warning line. A problem is
 ``fatal`` when no velocity source was applied at all: then the estimate is meaningless and the command exits
@@ -22,6 +23,11 @@ MOSTLY = 0.9
 """Share of a sensor's messages rejected (or gated) from which the sensor counts as unusable."""
 MIN_MESSAGES = 10
 """Sensors with fewer messages are not judged by shares (a short run can reject its first few)."""
+MOSTLY_HELD_BACK = 0.5
+"""Share of the IMU's usable orientations held back (not fused) from which the yaw is reported as mostly the
+gyro's. Lower than :data:`MOSTLY`: holding a yaw back is the arbitration working (a disturbance, docs/estimator.md),
+so the estimate is not wrong, but a user relying on the IMU's yaw as the long-term reference should know that it
+mostly was not; a disturbed stretch of a few minutes in a long run stays below it."""
 
 _SENSOR_ROLE = {"joint_states": "joint_states", "imu_gyro": "imu", "imu_orientation": "imu", "imu": "imu",
                 "wheel_odom": "wheel_odom"}
@@ -104,6 +110,15 @@ def check_run(pipeline: Mapping[str, Any], *, velocity_role: str, topics: Mappin
         if role and n >= MIN_MESSAGES and count >= MOSTLY * n:
             problems.append(Problem(f"{gate}_gated", f"{count} of {n} {gate} updates from {topic(role)} failed the "
                                                      "innovation gate: the measurements disagree with the model"))
+    held = _total(gated.get("imu_yaw", 0))
+    # the orientations that reached the arbitration, at most: every IMU message less those whose orientation was
+    # rejected (messages without an orientation are not counted anywhere, so this over-counts, never under)
+    usable = received.get("imu", 0) - _total(rejected.get("imu_orientation", {}))
+    if usable >= MIN_MESSAGES and held > MOSTLY_HELD_BACK * usable:
+        problems.append(Problem("imu_yaw_held_back",
+                                f"{held} of {usable} IMU orientations on {topic('imu')} held back, not fused: they "
+                                "disagreed with the gyro (a magnetic disturbance, or the IMU's own fusion "
+                                "drifting), so the yaw is mostly the gyro's"))
 
     if sum(applied.get(role, 0) for role in _VELOCITY_ROLES) == 0:
         problems.append(Problem("no_velocity_applied",

@@ -70,3 +70,38 @@ def test_a_mistyped_topic_is_a_warning_that_names_the_likely_one(log):
     assert [p["code"] for p in json.loads(proc.stdout)["problems"]] == ["no_imu"]
     clean = run_omnifuse("replay", str(log), "--json", "--quiet")
     assert clean.returncode == 0 and json.loads(clean.stdout)["problems"] == []
+
+
+def test_an_imu_yaw_mostly_held_back_is_a_warning_not_an_exit_code():
+    held = {"received": {"joint_states": 1000, "imu": 2000}, "applied": {"joint_states": 1000, "imu": 2000},
+            "rejected": {"imu_orientation": {"non_unit_quaternion": 100}}, "gated": {"imu_yaw": 1000}}
+    problems = check_run(held, velocity_role="joint_states", topics=TOPICS)
+    assert [(p.code, p.fatal) for p in problems] == [("imu_yaw_held_back", False)]
+    assert problems[0].message.startswith("1000 of 1900 IMU orientations on /imu held back")
+    # at most half held back (a disturbed stretch of the run), or an IMU without orientation: nothing to say
+    half = {**held, "gated": {"imu_yaw": 950}}
+    assert check_run(half, velocity_role="joint_states", topics=TOPICS) == []
+    no_orientation = {**held, "rejected": {}, "gated": {"imu_yaw": 0}}
+    assert check_run(no_orientation, velocity_role="joint_states", topics=TOPICS) == []
+
+
+def test_replay_warns_when_a_disturbance_holds_most_of_the_imu_yaw_back(tmp_path):
+    from logs_testdata import write_synthetic_log
+
+    from omnifuse.synthetic import Disturbance
+
+    # a 40 deg offset (steel nearby) over 17 of the 20 s: the arbitration holds it back, the yaw is the gyro's
+    disturbed = write_synthetic_log(tmp_path / "disturbed.mcap", disturbances=(Disturbance(2.0, 17.0, 40.0),))
+    clean = write_synthetic_log(tmp_path / "clean.mcap")
+    proc = run_omnifuse("replay", str(disturbed), "--json", "--quiet")
+    assert proc.returncode == 0, proc.stderr                  # doubtful, not meaningless: no exit 3
+    result = json.loads(proc.stdout)
+    assert [p["code"] for p in result["problems"]] == ["imu_yaw_held_back"]
+    held = result["pipeline"]["gated"]["imu_yaw"]
+    assert held > 1000
+    warning = [line for line in proc.stderr.splitlines() if "IMU orientations" in line]
+    assert warning == [f"omnifuse: warning: {held} of 2000 IMU orientations on /imu held back, not fused: they "
+                       "disagreed with the gyro (a magnetic disturbance, or the IMU's own fusion drifting), so the "
+                       "yaw is mostly the gyro's"]
+    proc = run_omnifuse("replay", str(clean), "--json", "--quiet")
+    assert proc.returncode == 0 and json.loads(proc.stdout)["problems"] == [] and "warning" not in proc.stderr
