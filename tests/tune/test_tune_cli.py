@@ -162,6 +162,7 @@ def test_bad_input_one_line_errors(short_logs: list[Path], jackal_log: Path, tmp
         ([short_logs[0], "--holdout", "1", "-o", tmp_path / "x.toml"], "--holdout"),
         ([short_logs[0], "--params", "bogus_key", "-o", tmp_path / "x.toml"], "unknown [filter] key"),
         ([tmp_path / "missing.mcap", "-o", tmp_path / "x.toml"], "no such log"),
+        ([tmp_path, "-o", tmp_path / "x.toml"], f"{tmp_path}: is a directory; tune takes MCAP files"),  # not "no such"
     ]
     for args, words in cases:
         proc = run_omnifuse("tune", *map(str, args))

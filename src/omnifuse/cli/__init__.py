@@ -12,6 +12,7 @@ exits 2; any other exception prints one line ``omnifuse: internal error: ...`` a
 from __future__ import annotations
 
 import argparse
+import difflib
 import importlib
 import os
 import pkgutil
@@ -28,10 +29,37 @@ EXIT_INTERRUPTED = 130
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse that reports usage errors as one line, like every other omnifuse error."""
+    """argparse that reports usage errors as one line, like every other omnifuse error, and lets an option with an
+    optional value (``--align [none|start|se2]``) stand bare before a positional (``--align est.mcap``)."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(EXIT_USAGE, f"omnifuse: error: {self.prog}: {printable(message)} (see --help)\n")
+
+    def parse_known_args(self, args: Sequence[str] | None = None,  # type: ignore[override]
+                         namespace: argparse.Namespace | None = None) -> tuple[argparse.Namespace, list[str]]:
+        return super().parse_known_args(self._bare_values(sys.argv[1:] if args is None else list(args)), namespace)
+
+    def _bare_values(self, args: list[str]) -> list[str]:
+        """``--opt WORD`` -> ``--opt=CONST`` for an option of ``nargs="?"`` with choices when WORD is none of them
+        nor a near miss of one: argparse would take the positional as the option's value and refuse it. A near miss
+        that is no path (``--align strat``) stays, to be refused as an invalid choice rather than read as a file."""
+        bare = {opt: a for a in self._actions if a.option_strings and a.nargs == "?" and a.choices is not None
+                and a.const is not None for opt in a.option_strings}
+        if not bare:
+            return args
+        out = list(args)
+        for i, token in enumerate(args[:-1]):
+            if token == "--":
+                break
+            action = bare.get(token)
+            word = args[i + 1]
+            if action is None or word.startswith("-") or word in action.choices:  # type: ignore[operator]
+                continue
+            path_like = os.path.exists(word) or any(c in word for c in "./\\")  # start.mcap is a file name
+            choices = [str(c).lower() for c in action.choices]  # type: ignore[union-attr]
+            if path_like or not difflib.get_close_matches(word.lower(), choices, n=1, cutoff=0.6):
+                out[i] = f"{token}={action.const}"
+        return out
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -31,7 +31,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def add_align_option(parser: argparse.ArgumentParser) -> None:
-    """--align none|start|se2 (shared with replay); a bare --align means se2."""
+    """--align none|start|se2 (shared with replay); a bare --align means se2, also before the log (``--align
+    est.mcap``: see ``omnifuse.cli._Parser``)."""
     parser.add_argument("--align", nargs="?", const="se2", choices=("none", "start", "se2"), default=None,
                         help="align the estimate to the reference first: none, start (put its start on the "
                         "reference's and rotate about it), se2 (rotation + translation, Umeyama); a bare --align "

@@ -61,6 +61,8 @@ def _check_args(args: argparse.Namespace) -> None:
     if not 0 <= args.holdout < len(args.logs):
         raise OmnifuseError(f"--holdout {args.holdout}: must leave at least one of the {len(args.logs)} logs to fit")
     for path in args.logs:
+        if Path(path).is_dir():
+            raise OmnifuseError(f"{path}: is a directory; tune takes MCAP files (LOG.mcap ...)")
         if not Path(path).is_file():
             raise OmnifuseError(f"{path}: no such log")
     if not Path(args.output).resolve().parent.is_dir():
