@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import json
+import socket
+import threading
 from typing import Any
 
 from omnifuse.config import Config
@@ -115,3 +118,67 @@ def test_a_failure_before_anything_is_applied_returns_nothing_twice() -> None:
     assert guarded.push(*inputs[-1]) == []
     guarded.pipeline.queue = queue
     assert guarded.summary()["internal_error_estimates_kept"] == 0
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_bound(port: int) -> None:
+    """Until something has bound ``port`` (a bind of ours fails): the receiver is listening."""
+    while True:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                return
+        threading.Event().wait(0.02)
+
+
+def test_live_cli_reports_the_failures_in_one_warning_and_keeps_the_estimates(monkeypatch, tmp_path, capsys):
+    """``omnifuse live`` as run by ``omnifuse.cli.main``, datagrams over loopback, the estimator failing on every
+    5th IMU reading: the run goes on, every estimate is recorded, one warning line names the failures."""
+    from mcap_ros2.reader import read_ros2_messages
+
+    import omnifuse.live.guard as guard
+    from omnifuse.cli import main
+    from omnifuse.live import datagram as dg
+    from omnifuse.live.sender import DatagramSender, stream
+
+    class FailingGuard(GuardedPipeline):
+        def __init__(self, pipeline: Pipeline) -> None:
+            super().__init__(pipeline)
+            _failing(pipeline, every=5)
+
+    monkeypatch.setattr(guard, "GuardedPipeline", FailingGuard)
+    vehicle, inputs = _inputs()
+    port = _free_udp_port()
+    out = tmp_path / "live.mcap"
+
+    def send() -> None:
+        _wait_bound(port)
+        sender = DatagramSender("127.0.0.1", port, dg.Context(joint_names=vehicle.track_names))
+        try:
+            stream(inputs, sender, rate=None, max_rate_hz=2000.0)
+        finally:
+            sender.close()
+
+    sender = threading.Thread(target=send, daemon=True)
+    sender.start()
+    code = main(["live", "--listen", f"udp://127.0.0.1:{port}", "-o", str(out), "--max-idle", "1", "--quiet",
+                 "--vehicle", str(VEHICLES / "paper-omnitrack.toml"), "--json"])
+    sender.join(30)
+    captured = capsys.readouterr()
+    result = json.loads(captured.out)
+    pipeline = result["run"]["pipeline"]
+    raised = pipeline["internal_errors"]["RuntimeError"]
+    assert code == 0 and raised > 10 and result["dropped"]["internal_error_RuntimeError"] == raised
+    warnings = [line for line in captured.err.splitlines() if "made the estimator raise" in line]
+    assert warnings == [f"omnifuse: warning: {raised} measurement(s) made the estimator raise (last: RuntimeError: "
+                        f"injected failure {raised}): dropped, the run went on, "
+                        f"{pipeline['internal_error_estimates_kept']} estimate(s) of those calls kept; please "
+                        "report this"]
+    recorded = sum(1 for _ in read_ros2_messages(str(out), topics=["/omnifuse/odom"]))
+    assert recorded == result["estimates"] == pipeline["estimates"] > 50
