@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 from typing import Any
 
-from omnifuse.cli.output import add_json_flag, emit
+from omnifuse.cli.output import add_json_flag, emit, warn
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -32,7 +31,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def add_align_option(parser: argparse.ArgumentParser) -> None:
-    """--align none|start|se2 (shared with replay); a bare --align means se2."""
+    """--align none|start|se2 (shared with replay); a bare --align means se2, also before the log (``--align
+    est.mcap``: see ``omnifuse.cli._Parser``)."""
     parser.add_argument("--align", nargs="?", const="se2", choices=("none", "start", "se2"), default=None,
                         help="align the estimate to the reference first: none, start (put its start on the "
                         "reference's and rotate about it), se2 (rotation + translation, Umeyama); a bare --align "
@@ -93,7 +93,7 @@ def _evaluate(args: argparse.Namespace, plot_path: Path | None, plot_format: str
             truth.add(msg)  # type: ignore[arg-type]
     warning = log.loss.warning(log.path)
     if warning:
-        print(f"omnifuse: warning: {warning}", file=sys.stderr)
+        warn(warning)
     estimate = estimates.trajectory()
     reference = truth.reference()
     metrics = evaluate_against(estimate, reference, args.align)
