@@ -52,11 +52,11 @@ class FilterSettings:
     zero_rotation_threshold_radps: float = 0.002  # |tracks' yaw rate| below this; 0 = off
     zero_rotation_sigma_radps: float = 0.001   # omega noise of that measurement [rad/s]
     zero_rotation_gate_mahalanobis: float = 4.0  # a rotation the gyro sees (a push) rejects it
-    # yaw creep (zero-rotation update): the bias-corrected gyro's mean while the tracks command no rotation
-    # widens that update's sigma by creep_gain * |creep| (bearing drag, uneven load yaw the body uncommanded)
-    creep_tau_s: float = 10.0                  # time constant of the creep's average [s]
-    creep_gain: float = 10.0                   # sigma += this * |creep| [rad/s per rad/s]
-    creep_unknown_sigma_radps: float = 0.005   # sigma before any zero-velocity update has referenced the bias
+    # yaw-rate evidence (sensors/yaw_evidence.py): how good the tracks' yaw rate is, from its disagreement with
+    # the gyro; sets the zero-rotation update's sigma (at least zero_rotation_sigma_radps)
+    yaw_evidence_tau_s: float = 10.0           # window (time constant) of the disagreement's statistics [s]
+    yaw_evidence_correlation_s: float = 10.0   # a persistent disagreement (creep) is worth one sample per this [s]
+    yaw_evidence_unknown_sigma_radps: float = 0.005  # zero-rotation sigma until the window has filled [rad/s]
     # process noise densities
     accel_noise_mps2_rthz: float = 1.0         # v_x, v_y random walk
     yaw_accel_noise_radps2_rthz: float = 2.0   # omega random walk
@@ -132,9 +132,9 @@ _BOUNDS: dict[str, Field] = {
     "imu_yaw_window_s": Field(float, minimum=0.5, maximum=3600.0),
     "imu_yaw_max_rate_deg_per_s": Field(float, minimum=0.0, maximum=360.0),
     "imu_yaw_correlation_s": Field(float, minimum=0.0, maximum=3600.0),
-    "creep_tau_s": Field(float, minimum=0.01, maximum=3600.0, positive=True),
-    "creep_gain": Field(float, minimum=0.0, maximum=1000.0),
-    "creep_unknown_sigma_radps": Field(float, minimum=0.0, maximum=10.0),
+    "yaw_evidence_tau_s": Field(float, minimum=0.01, maximum=3600.0, positive=True),
+    "yaw_evidence_correlation_s": Field(float, minimum=0.0, maximum=3600.0),
+    "yaw_evidence_unknown_sigma_radps": Field(float, minimum=0.0, maximum=10.0),
     "twist_disagreement_gain": Field(float, minimum=0.0, maximum=1000.0),
     "health_faulted_s": Field(float, minimum=0.0, maximum=86400.0, positive=True),
     "health_noise_factor": Field(float, minimum=1.0, maximum=MAX_NUMBER),

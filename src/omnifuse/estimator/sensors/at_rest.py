@@ -1,19 +1,29 @@
-"""The at-rest pseudo-measurements the tracks make, and the yaw-creep evidence that widens one of them.
+"""The at-rest pseudo-measurements the tracks make, with a zero-rotation sigma measured from evidence.
 
 - Zero velocity: every track at rest (all |s_n| < ``zero_velocity_threshold_mps``) -> the body is at rest,
   z = (v_x, v_y, omega) = 0 with H = ``models.twist_jacobian()``; pins the gyro bias b_g. The bias after the
-  last accepted zero-velocity update is kept as b_rest (where the bias is observable).
+  last accepted zero-velocity update is kept as b_rest (where the bias is observable), with its variance.
 - Zero rotation: the tracks command no yaw rate (|omega_tracks| < ``zero_rotation_threshold_radps``) -> the
-  body does not yaw, z = omega = 0, with a sigma that the evidence widens::
+  body does not yaw, z = omega = 0, with a sigma the evidence decides (:mod:`.yaw_evidence`)::
 
-      sigma = zero_rotation_sigma_radps + creep_gain |creep|
-      creep = EWMA over creep_tau_s of (gyro - b_rest) while the tracks command no rotation
+      d     = gyro - b_ref         while the tracks command no rotation (fresh gyro readings only)
+      sigma = sqrt(max(zero_rotation_sigma_radps^2, V)),  V = white + mu^2 max(1, tau_c / dt)
 
-  and, before any zero-velocity update has given b_rest, sigma >= ``creep_unknown_sigma_radps``. Why: a real
-  vehicle yaws a little while its tracks command none (bearing drag, an asymmetric layout or load: about
-  1 deg per 4 m in the hinged-roller model); the gyro sees that creep, and a tight "no rotation" would reject
-  it. The creep is measured against b_rest, not the live bias: the zero-rotation update itself drags the live
-  bias towards the gyro's mean and would hide the creep it should reveal.
+  white: the variance of d over ``yaw_evidence_tau_s`` minus the gyro's own white noise (measured from its
+  successive readings): the body's uncommanded yaw rate that the gyro sees. mu: the mean of d beyond
+  3 sigmas of its own noise and of b_ref's uncertainty, a creep (bearing drag, an asymmetric layout or load:
+  about 1 deg per 4 m in the hinged-roller model), worth one sample per ``yaw_evidence_correlation_s``.
+  Until the window has filled, sigma = max(floor, ``yaw_evidence_unknown_sigma_radps``). So tracks whose
+  "no rotation" agrees with the gyro to within its noise earn the floor's weight (far above the gyro's), and
+  tracks the gyro contradicts lose it.
+
+  b_ref is b_rest, not the live bias: the zero-rotation update itself drags the live bias towards the gyro's
+  mean and would hide the creep it should reveal; b_rest's uncertainty (its P_bg plus the bias's random walk
+  since, ``gyro_bias_noise_radps_rthz``) bounds what a mean can reveal. Before any zero-velocity update the
+  live bias stands in, and then a creep cannot be told from a bias at all: only the white agreement decides
+  (a consistent absolute yaw is then the only check on a creep). The floor ``zero_rotation_sigma_radps`` is
+  the trust the tracks' "no rotation" never exceeds: the window's estimate of V has its own noise (about 6 %
+  of the gyro's variance over 10 s at 100 Hz), so V near 0 is not proof of exact tracks.
 
 Both are gated twice: first against the latest fresh gyro reading (a rotation the gyro sees, i.e. the body
 pushed or carried while its tracks stand still or run straight, wins), then by their own Mahalanobis gate.
@@ -26,7 +36,8 @@ import math
 import numpy as np
 
 from omnifuse.estimator.models import twist_jacobian
-from omnifuse.estimator.sensors.base import Shared, gate_nis
+from omnifuse.estimator.sensors.base import GYRO_FRESH_NS, Shared, gate_nis
+from omnifuse.estimator.sensors.yaw_evidence import GyroNoise, YawRateEvidence
 from omnifuse.estimator.state import GYRO_BIAS
 
 
@@ -50,10 +61,16 @@ class AtRestUnit:
         self._R_velocity = np.diag([velocity, velocity, fs.zero_velocity_sigma_radps**2])
         self._R_rotation = np.zeros((1, 1))
         self.bias_at_rest: float | None = None  # b_rest: b_g after the last accepted zero-velocity update
-        self.creep = 0.0                        # [rad/s] EWMA of (gyro - b_rest) without commanded rotation
-        self._creep_t: int | None = None
-        self._creep_rate = 1.0 / fs.creep_tau_s
-        for name in ("nis/zero_velocity", "nis/zero_rotation", "zero_velocity", "slip/yaw_creep_radps"):
+        # the evidence: the gyro's yaw rate (against b_rest) while the tracks command none, and the gyro's noise
+        self.evidence = YawRateEvidence(fs.yaw_evidence_tau_s, fs.yaw_evidence_correlation_s)
+        self.gyro_noise = GyroNoise(fs.yaw_evidence_tau_s)
+        self._floor2 = fs.zero_rotation_sigma_radps**2
+        self._gyro_var = fs.gyro_sigma_radps**2
+        self._rest_var = 0.0  # P_bg at b_rest, and when it was taken
+        self._rest_ns = 0
+        self._bias_walk = fs.gyro_bias_noise_radps_rthz**2 * 1e-9  # the bias's random walk [(rad/s)^2 per ns]
+        for name in ("nis/zero_velocity", "nis/zero_rotation", "zero_velocity", "slip/yaw_creep_radps",
+                     "slip/zero_rotation_sigma_radps"):
             shared.diagnostics[name] = 0.0
 
     def tracks_still(self, stamp: int) -> bool:
@@ -63,10 +80,16 @@ class AtRestUnit:
         """
         ok = self._update("zero_velocity", stamp, self._zero3, self._H_twist, self._R_velocity,
                           self._gate_velocity, self.shared.settings.zero_velocity_sigma_radps)
+        g = self.shared.gyro
+        if g.fresh(stamp):  # at rest is without rotation too: evidence for the zero-rotation update
+            self.gyro_noise.add(g.stamp_ns, g.rate, GYRO_FRESH_NS)  # type: ignore[arg-type]
+            self.evidence.add(stamp, g.rate - float(self.core.x[GYRO_BIAS]))
         if ok:
             self.zero_velocity_updates += 1
             self.shared.diagnostics["zero_velocity"] = 1.0
             self.bias_at_rest = float(self.core.x[GYRO_BIAS])
+            self._rest_var = float(self.core.P[GYRO_BIAS, GYRO_BIAS])
+            self._rest_ns = stamp
         return ok
 
     def tracks_moving(self, stamp: int, omega_tracks: float | None) -> None:
@@ -75,33 +98,45 @@ class AtRestUnit:
         self.shared.diagnostics["zero_velocity"] = 0.0
         if omega_tracks is not None and abs(omega_tracks) < self.shared.settings.zero_rotation_threshold_radps:
             sigma = self._rotation_sigma(stamp)
+            self.shared.diagnostics["slip/zero_rotation_sigma_radps"] = sigma
             self._R_rotation[0, 0] = sigma * sigma
             ok = self._update("zero_rotation", stamp, self._zero1, self._H_omega, self._R_rotation,
                               self._gate_rotation, sigma)
             self.zero_rotation_updates += ok
         else:
-            self._creep_t = None  # the creep is averaged only over stretches without commanded rotation
+            # the evidence is averaged only over stretches without commanded rotation
+            self.evidence.pause()
+            self.gyro_noise.pause()
+
+    @property
+    def gyro_var(self) -> float:
+        """The gyro's white-noise variance as measured (the configured one until measured)."""
+        return self.gyro_noise.variance(self._gyro_var)
 
     def restart(self) -> None:
-        """A restarted clock: the creep's average restarts its clock (its value stays)."""
-        self._creep_t = None
+        """A restarted clock: the evidence's averages restart their clocks (their values stay)."""
+        self.evidence.pause()
+        self.gyro_noise.pause()
 
     def _rotation_sigma(self, stamp: int) -> float:
-        """sigma of the zero-rotation update, widened by the yaw creep the gyro sees (module docstring)."""
+        """sigma of the zero-rotation update: the evidence's V, at least the floor (module docstring)."""
         fs = self.shared.settings
-        sigma = fs.zero_rotation_sigma_radps
-        b_rest = self.bias_at_rest
-        if b_rest is None:
-            return max(sigma, fs.creep_unknown_sigma_radps)
         g = self.shared.gyro
+        ev = self.evidence
+        if self.bias_at_rest is not None:
+            b_ref = self.bias_at_rest
+            ref_var = self._rest_var + self._bias_walk * max(0, stamp - self._rest_ns)
+        else:
+            b_ref = float(self.core.x[GYRO_BIAS])
+            ref_var = float(self.core.P[GYRO_BIAS, GYRO_BIAS])
         if g.fresh(stamp):
-            d = g.rate - b_rest
-            if self._creep_t is not None and stamp > self._creep_t:
-                a = 1.0 - math.exp(-(stamp - self._creep_t) * 1e-9 * self._creep_rate)
-                self.creep += a * (d - self.creep)
-            self._creep_t = stamp
-        self.shared.diagnostics["slip/yaw_creep_radps"] = self.creep
-        return sigma + fs.creep_gain * abs(self.creep)
+            self.gyro_noise.add(g.stamp_ns, g.rate, GYRO_FRESH_NS)  # type: ignore[arg-type]
+            ev.add(stamp, g.rate - b_ref)
+        if not ev.ready:
+            return max(fs.zero_rotation_sigma_radps, fs.yaw_evidence_unknown_sigma_radps)
+        mean, _ = ev.moments()
+        self.shared.diagnostics["slip/yaw_creep_radps"] = mean
+        return math.sqrt(max(self._floor2, ev.variance(self.gyro_var, ref_var)))
 
     def _update(self, name: str, stamp: int, z: np.ndarray, H: np.ndarray, R: np.ndarray, gate: float,
                 sigma_radps: float) -> bool:
