@@ -50,7 +50,8 @@ class FilterSettings:
     zero_velocity_gate_mahalanobis: float = 4.0  # a body moved with its tracks still (pushed) rejects it
     # zero-rotation update: the tracks command no yaw rate -> the body does not yaw
     zero_rotation_threshold_radps: float = 0.002  # |tracks' yaw rate| below this; 0 = off
-    zero_rotation_sigma_radps: float = 0.001   # omega noise of that measurement [rad/s]
+    zero_rotation_sigma_radps: float = 0.001   # floor of that measurement's omega sigma, which the evidence sets
+    #                                            (sensors/at_rest.py): never trusted beyond this [rad/s]
     zero_rotation_gate_mahalanobis: float = 4.0  # a rotation the gyro sees (a push) rejects it
     # yaw-rate evidence (sensors/yaw_evidence.py): how good the tracks' yaw rate is, from its disagreement with
     # the gyro; sets the zero-rotation update's sigma (at least zero_rotation_sigma_radps)
