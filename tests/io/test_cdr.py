@@ -94,3 +94,33 @@ def test_unknown_type_is_refused():
 def test_stamp_beyond_int32_seconds_is_a_clear_error():
     with pytest.raises(cdr.CdrError, match="int32 seconds"):
         cdr.encode(JointState(2**31 * 10**9, ("a",), (), (1.0,)))
+
+
+_FLOAT = st.floats(allow_nan=False, width=64) | st.sampled_from([0.0, -0.0, 1e-300, float("inf")])
+_FRAME = st.text(st.characters(codec="utf-8", exclude_characters="\x00"), max_size=9)
+
+
+@settings(max_examples=150, deadline=None)
+@given(frame=_FRAME, child=_FRAME, stamp=st.integers(-(2**31) * 10**9, 2**31 * 10**9 - 1),
+       values=st.lists(_FLOAT, min_size=27, max_size=27))
+def test_planar_pose_encoder_gives_the_generic_encoders_bytes(frame, child, stamp, values):
+    """The estimate's fast path (PlanarPoseEncoder) packs what encode_odometry and encode_tf_message do, for
+    frame names of every length (the alignment of the doubles after them) and signed zeros."""
+    x, y, *rest = values
+    q, pose, twist, twist_cov = tuple(rest[:4]), rest[4:13], rest[13:16], rest[16:25]
+
+    def six(c):  # the 3x3 over (x, y, yaw) as the 6x6 over (x, y, z, roll, pitch, yaw)
+        z = 0.0
+        return (c[0], c[1], z, z, z, c[2], c[3], c[4], z, z, z, c[5], *(z,) * 18, c[6], c[7], z, z, z, c[8])
+
+    encoder = cdr.PlanarPoseEncoder(frame, child)
+    odom = Odometry(stamp, frame, child, (x, y, 0.0), q, six(pose), (twist[0], twist[1], 0.0),
+                    (0.0, 0.0, twist[2]), six(twist_cov))
+    assert encoder.odometry(stamp, x, y, q, pose, twist, twist_cov) == cdr.encode(odom)
+    tf = TFMessage((TransformStamped(stamp, frame, child, (x, y, 0.0), q),))
+    assert encoder.transform(stamp, x, y, q) == cdr.encode(tf)
+
+
+def test_planar_pose_encoder_refuses_a_stamp_beyond_int32_seconds():
+    with pytest.raises(cdr.CdrError, match="int32 seconds"):
+        cdr.PlanarPoseEncoder("odom", "base_link").transform(2**31 * 10**9, 0.0, 0.0, (0.0, 0.0, 0.0, 1.0))

@@ -131,6 +131,47 @@ def encode_nav_sat_fix(msg: NavSatFix) -> bytes:
     return bytes(out)
 
 
+_PLANAR_COVARIANCE = "2d24xd" "2d24xd" "144x" "2d24xd"
+"""A 6x6 covariance over (x, y, z, roll, pitch, yaw) of which only the (x, y, yaw) block is set: its nine values,
+the zeros as pad bytes (0.0 is eight zero bytes)."""
+
+
+class PlanarPoseEncoder:
+    """nav_msgs/Odometry and tf2_msgs/TFMessage bytes of planar poses between two fixed frames, one precompiled
+    ``struct`` pack per message (an estimate's /omnifuse/odom and /tf on the replay's output path).
+
+    The bytes are :func:`encode_odometry`'s and :func:`encode_tf_message`'s of the same messages (z, roll, pitch
+    and their covariances zero; tests/io/test_cdr.py compares them): the block of frame names between the stamp
+    and the doubles comes from those encoders once, and the zeros are pad bytes.
+    """
+
+    def __init__(self, frame_id: str, child_frame_id: str) -> None:
+        zero = (0.0,) * 36
+        odom = encode_odometry(Odometry(0, frame_id, child_frame_id, (0.0,) * 3, (0.0,) * 4, zero, (0.0,) * 3,
+                                        (0.0,) * 3, zero))
+        names = odom[12:-85 * 8]
+        self._odometry = struct.Struct(f"<4siI{len(names)}s" "2d8x4d" + _PLANAR_COVARIANCE + "2d8x16xd"
+                                       + _PLANAR_COVARIANCE)
+        self._odometry_head = (odom[:4], names)
+        tf = encode_tf_message(TFMessage((TransformStamped(0, frame_id, child_frame_id, (0.0,) * 3, (0.0,) * 4),)))
+        tf_names = tf[16:-7 * 8]
+        self._transform = struct.Struct(f"<8siI{len(tf_names)}s2d8x4d")
+        self._transform_head = (tf[:8], tf_names)
+
+    def odometry(self, stamp_ns: int, x: float, y: float, orientation: tuple[float, float, float, float],
+                 pose_covariance: list[float], twist: list[float], twist_covariance: list[float]) -> bytes:
+        """Pose (x, y, orientation), twist (v_x, v_y, omega); both covariances row-major 3x3 over (x, y, yaw)."""
+        head, names = self._odometry_head
+        vx, vy, omega = twist
+        return self._odometry.pack(head, *_stamp(stamp_ns), names, x, y, *orientation, *pose_covariance, vx, vy,
+                                   omega, *twist_covariance)
+
+    def transform(self, stamp_ns: int, x: float, y: float, rotation: tuple[float, float, float, float]) -> bytes:
+        """A TFMessage of one transform: translation (x, y, 0), ``rotation``."""
+        head, names = self._transform_head
+        return self._transform.pack(head, *_stamp(stamp_ns), names, x, y, *rotation)
+
+
 _ENCODERS: dict[type, Callable] = {
     Imu: encode_imu, JointState: encode_joint_state, Odometry: encode_odometry, TFMessage: encode_tf_message,
     NavSatFix: encode_nav_sat_fix,

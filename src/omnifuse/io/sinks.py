@@ -5,8 +5,10 @@ from __future__ import annotations
 from array import array
 
 from omnifuse.estimator import Estimate
-from omnifuse.geometry import yaw_from_quat
+from omnifuse.geometry import quat_from_rpy, yaw_from_quat
+from omnifuse.io.cdr import PlanarPoseEncoder
 from omnifuse.io.mcap_writer import LogWriter
+from omnifuse.io.ros2_types import ODOMETRY, TF_MESSAGE
 from omnifuse.messages import ROLE_GROUND_TRUTH, Message, NavSatFix, Odometry, TFMessage, TransformStamped
 from omnifuse.metrics import Trajectory
 from omnifuse.truth import TruthRecorder
@@ -25,6 +27,9 @@ class McapSink:
     ``copy_roles`` maps input roles to the topics they are copied to (``--with-input``, and the ground truth so
     that ``omnifuse evaluate`` works on the output). ``close`` finishes the file, unless ``close_writer`` is
     False (then it only flushes, and the caller can write more after a run, e.g. the smoothed trajectory).
+
+    The bytes are those of ``writer.write(topic, estimate.to_odometry())`` and of its :func:`odometry_to_tf`,
+    packed directly from the estimate (:class:`~omnifuse.io.cdr.PlanarPoseEncoder`: no message objects between).
     """
 
     def __init__(self, writer: LogWriter, estimate_topic: str = "/omnifuse/odom", tf_topic: str | None = "/tf",
@@ -34,6 +39,7 @@ class McapSink:
         self.estimate_topic = estimate_topic
         self.tf_topic = tf_topic
         self.copy_roles = copy_roles or {}
+        self._encoder = PlanarPoseEncoder("odom", "base_link")  # Estimate.to_odometry's frames
 
     def on_input(self, role: str, msg: Message) -> None:
         topic = self.copy_roles.get(role)
@@ -41,10 +47,14 @@ class McapSink:
             self.writer.write(topic, msg)
 
     def on_estimate(self, estimate: Estimate) -> None:
-        odom = estimate.to_odometry()
-        self.writer.write(self.estimate_topic, odom)
+        stamp, x, y = estimate.stamp_ns, estimate.x, estimate.y
+        orientation = quat_from_rpy(0.0, 0.0, estimate.yaw)
+        encoder = self._encoder
+        self.writer.write_raw(self.estimate_topic, ODOMETRY, encoder.odometry(
+            stamp, x, y, orientation, estimate.pose_covariance.ravel().tolist(), estimate.twist.tolist(),
+            estimate.twist_covariance.ravel().tolist()), stamp)
         if self.tf_topic is not None:
-            self.writer.write(self.tf_topic, odometry_to_tf(odom))
+            self.writer.write_raw(self.tf_topic, TF_MESSAGE, encoder.transform(stamp, x, y, orientation), stamp)
 
     def close(self) -> None:
         if self.close_writer:
