@@ -9,9 +9,11 @@ Builds a log of ``--minutes`` (default 60) of a 4-track vehicle driving a circle
 - ``omnifuse replay``: ``omnifuse replay IN -o OUT`` in-process (read, Pipeline, write /omnifuse/odom and /tf),
 
 as messages/s, multiples of real time and peak resident memory; and the same for a ``--memory-minutes`` log
-(default 10), to show that peak memory does not grow with the log's length. With ``--baseline-src DIR``
-(another checkout's ``src``, e.g. the code before a change) the two replay measures also run on those
-sources, alternating with the current ones, and a second table gives both per message and their ratio.
+(default 10), to show that peak memory does not grow with the log's length. The CPU time per message is then
+split into decoding (``omnifuse decode``), estimation (``replay, no output`` minus decoding) and output
+(``omnifuse replay`` minus ``replay, no output``). With ``--baseline-src DIR`` (another checkout's ``src``,
+e.g. the code before a change) the decode and the two replay measures also run on those sources, alternating
+with the current ones, and a second table gives them and the same split per message, with their ratio.
 
     PYTHONPATH=src python tools/bench_replay.py                  # the full hour (about 2-3 minutes)
     PYTHONPATH=src python tools/bench_replay.py --minutes 2 --memory-minutes 1   # quick
@@ -186,15 +188,22 @@ def main() -> None:
         report_side_by_side(side, int(args.minutes * 60 * (IMU_HZ + JOINT_HZ)))
 
 
-REPLAYS = ("replay, no output", "omnifuse replay")
+SIDE_BY_SIDE = ("omnifuse decode", "replay, no output", "omnifuse replay")
+
+
+def split(cpu: dict[str, float]) -> dict[str, float]:
+    """CPU seconds of decoding, estimation and output, from the decode and the two replay measures."""
+    return {"decoding": cpu["omnifuse decode"], "estimation": cpu["replay, no output"] - cpu["omnifuse decode"],
+            "output": cpu["omnifuse replay"] - cpu["replay, no output"]}
 
 
 def side_by_side(path: Path, args: argparse.Namespace) -> dict[str, dict[str, float]]:
-    """CPU seconds of the replay measures, current sources and ``--baseline-src`` alternating, best of rounds."""
+    """CPU seconds of the decode and replay measures, current sources and ``--baseline-src`` alternating, best of
+    rounds."""
     trees = {"now": REPO / "src", "baseline": args.baseline_src}
-    best: dict[str, dict[str, float]] = {name: dict.fromkeys(trees, math.inf) for name in REPLAYS}
+    best: dict[str, dict[str, float]] = {name: dict.fromkeys(trees, math.inf) for name in SIDE_BY_SIDE}
     for round_ in range(args.rounds):
-        for name in REPLAYS:
+        for name in SIDE_BY_SIDE:
             for tree, src in trees.items():
                 print(f"side by side {round_ + 1}/{args.rounds}: {name}, {tree} ...", file=sys.stderr, flush=True)
                 best[name][tree] = min(best[name][tree], run_child(name, path, src)["cpu_s"])
@@ -206,9 +215,13 @@ def report_side_by_side(best: dict[str, dict[str, float]], messages: int) -> Non
           "alternating rounds)\n")
     print(f"| {'measure':<18} | {'now':>8} | {'baseline':>8} | {'now / baseline':>14} |")
     print(f"|{'-' * 20}|{'-' * 10}|{'-' * 10}|{'-' * 16}|")
-    for name, row in best.items():
+    parts = {tree: split({name: row[tree] for name, row in best.items()}) for tree in ("now", "baseline")}
+    rows = [*best.items(), *((f"  {part}", {tree: parts[tree][part] for tree in parts}) for part in parts["now"])]
+    for name, row in rows:
         now, base = row["now"] / messages * 1e6, row["baseline"] / messages * 1e6
-        print(f"| {name:<18} | {now:8.2f} | {base:8.2f} | {now / base:14.3f} |")
+        print(f"| {name:<18} | {now:8.2f} | {base:8.2f} | {now / base if base > 0 else math.nan:14.3f} |")
+    print("\n(decoding: omnifuse decode; estimation: replay without output minus decoding; output: replay with -o "
+          "minus replay without output)")
 
 
 def report(results: dict[float, dict[str, dict]], lengths: list[float]) -> None:
@@ -235,6 +248,9 @@ def report(results: dict[float, dict[str, dict]], lengths: list[float]) -> None:
         print(line)
     print("\n'vs mcap-ros2': speed-up over mcap-ros2-support's decoding; 'vs omnifuse decode': time relative to "
           "omnifuse's own decoding (target <= 2x for replay); real time = log duration / CPU time (target >= 100x).")
+    parts = split({name: row["cpu_s"] for name, row in rows.items()})
+    print("\nCPU us per message: " + ", ".join(f"{part} {cpu / messages * 1e6:.2f}" for part, cpu in parts.items())
+          + " (estimation: replay without output minus decoding; output: replay with -o minus replay without)")
 
 
 if __name__ == "__main__":
