@@ -71,6 +71,8 @@ class Emitter:
         self.core = shared.core
         self.diagnostics = shared.diagnostics
         self._compiled_check = shared.core.kernels.estimate_problem
+        n = shared.core.P.shape[1]  # flat indices of P's pose block (rows, columns 0-2) and twist block (3-5)
+        self._blocks = np.array([[[r * n + c for c in range(o, o + 3)] for r in range(o, o + 3)] for o in (0, 3)])
         self.recording = recording
         self.count = 0
         self.withheld: dict[str, int] = {}
@@ -91,8 +93,7 @@ class Emitter:
         diag["sigma/yaw_deg"] = math.degrees(math.sqrt(max(var[YAW], 0.0)))
         diag["imu_yaw_offset_deg"] = math.degrees(xs[IMU_YAW_OFFSET])
         diag["imu_yaw_drift_deg_per_min"] = math.degrees(xs[IMU_YAW_DRIFT]) * 60.0
-        pose_covariance = P[:3, :3].copy()
-        twist_covariance = P[3:6, 3:6].copy()
+        pose_covariance, twist_covariance = P.take(self._blocks)  # both 3x3 blocks in one copy (C-contiguous)
         check = self._compiled_check
         problem = check(x, P) if check is not None else estimate_problem_of_lists(
             xs, pose_covariance.ravel().tolist(), twist_covariance.ravel().tolist())
