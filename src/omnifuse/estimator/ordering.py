@@ -49,8 +49,9 @@ class ReorderQueue:
         self._heap: list[tuple[int, int, int, str, Any]] = []
         self._rank = {r: i for i, r in enumerate(role_order)}
         self._seq = 0
-        self._queued_keys: set[tuple[str, int]] = set()
-        self._recent: dict[str, tuple[deque[int], set[int]]] = {}
+        # per role, for duplicates: the stamps held and the last _RECENT released ones, and those in order
+        self._known: dict[str, set[int]] = {}
+        self._released_stamps: dict[str, deque[int]] = {}
         self._pool = CandidatePool(self.jump_ns)
         self._streams = StreamClocks(self.jump_ns)
         self.newest_ns: int | None = None
@@ -78,8 +79,8 @@ class ReorderQueue:
         ``(stamp, TIME_RESET, None)``, then anything from the new time base.
         """
         self._streams.seen(role)
-        recent = self._recent.get(role)
-        if (role, stamp_ns) in self._queued_keys or (recent is not None and stamp_ns in recent[1]):
+        known = self._known.get(role)
+        if known is not None and stamp_ns in known:
             self.counts["duplicates"] += 1
             return []
         newest = self.newest_ns
@@ -129,7 +130,8 @@ class ReorderQueue:
         if newest is not None and stamp_ns < newest:
             self.counts["backward_jumps"] += 1
             out = self._flush()
-            self._recent.clear()
+            self._known.clear()  # nothing is held after the flush: these are released stamps only
+            self._released_stamps.clear()
             self.newest_ns = None
             self.released_ns = None
             self._streams.restart()
@@ -137,7 +139,7 @@ class ReorderQueue:
         elif newest is not None:
             self.counts["clock_set_forward"] += 1
         for c_stamp, c_role, c_msg, _ in cluster:
-            if (c_role, c_stamp) in self._queued_keys:
+            if self._is_held(c_role, c_stamp):
                 self.counts["duplicates"] += 1
                 continue
             out.extend(self._insert(c_stamp, c_role, c_msg))
@@ -146,33 +148,36 @@ class ReorderQueue:
 
     # --- the window --------------------------------------------------------------------------------------
 
+    def _is_held(self, role: str, stamp_ns: int) -> bool:
+        """``(role, stamp_ns)`` is in the window now (a candidate confirmed twice is a duplicate)."""
+        return stamp_ns in self._known.get(role, ()) and any(h[0] == stamp_ns and h[3] == role for h in self._heap)
+
     def _insert(self, stamp_ns: int, role: str, msg: Any) -> list[tuple[int, str, Any]]:
-        key = (role, stamp_ns)
         out: list[tuple[int, str, Any]] = []
         if self.newest_ns is None or stamp_ns >= self.newest_ns:
             self.newest_ns = stamp_ns
         else:
             self.counts["reordered"] += 1
         self._streams.accepted(role, stamp_ns)
-        heapq.heappush(self._heap, (stamp_ns, self._rank.get(role, 99), self._seq, role, msg))
-        self._seq += 1
-        self._queued_keys.add(key)
-        limit = self.newest_ns - self.window_ns
         heap = self._heap
+        heapq.heappush(heap, (stamp_ns, self._rank.get(role, 99), self._seq, role, msg))
+        self._seq += 1
+        known = self._known.get(role)
+        if known is None:
+            known = self._known[role] = set()
+            self._released_stamps[role] = deque()
+        known.add(stamp_ns)
+        limit = self.newest_ns - self.window_ns
         while heap and heap[0][0] <= limit:
             out.append(self._pop())
         return out
 
     def _pop(self) -> tuple[int, str, Any]:
         stamp, _, _, role, msg = heapq.heappop(self._heap)
-        self._queued_keys.discard((role, stamp))
-        recent = self._recent.get(role)
-        if recent is None:
-            recent = self._recent[role] = (deque(), set())
-        recent[0].append(stamp)
-        recent[1].add(stamp)
-        if len(recent[0]) > _RECENT:
-            recent[1].discard(recent[0].popleft())
+        released = self._released_stamps[role]
+        released.append(stamp)
+        if len(released) > _RECENT:
+            self._known[role].discard(released.popleft())
         self.released_ns = stamp
         return stamp, role, msg
 
@@ -192,7 +197,7 @@ class ReorderQueue:
             cluster, rest = self._pool.largest()
             self._count_dropped(rest)
             for c_stamp, c_role, c_msg, _ in sorted(cluster, key=lambda c: (c[0], self._rank.get(c[1], 99))):
-                if (c_role, c_stamp) in self._queued_keys:
+                if self._is_held(c_role, c_stamp):
                     self.counts["duplicates"] += 1
                     continue
                 out.extend(self._insert(c_stamp, c_role, c_msg))
