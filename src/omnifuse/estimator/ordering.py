@@ -49,7 +49,8 @@ class ReorderQueue:
         self._heap: list[tuple[int, int, int, str, Any]] = []
         self._rank = {r: i for i, r in enumerate(role_order)}
         self._seq = 0
-        # per role, for duplicates: the stamps held and the last _RECENT released ones, and those in order
+        # per role, to spot duplicates: its stamps held or among its last _RECENT released (one set), and the
+        # released ones oldest first (which stamp leaves the set next)
         self._known: dict[str, set[int]] = {}
         self._released_stamps: dict[str, deque[int]] = {}
         self._pool = CandidatePool(self.jump_ns)
