@@ -5,10 +5,13 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numpy as np
 import pytest
 from estimator_support import REPO, trajectory, truth_trajectory
 
 from omnifuse.estimator.health import Health
+from omnifuse.estimator.sensors.imu import BiasWalk
+from omnifuse.estimator.state import GYRO_BIAS
 from omnifuse.geometry import quat_multiply, yaw_quat
 from omnifuse.messages import ROLE_IMU, ROLE_WHEEL_ODOM
 from omnifuse.metrics import trajectory_metrics
@@ -135,3 +138,58 @@ def test_jackal_end_point_is_within_the_target(run):
     summary = pipeline.summary()
     assert abs(summary["state"]["gyro_bias"]) < 0.01  # the wheels' 7.4x yaw rate went into k, not the bias
     assert summary["gated"]["imu_yaw"] < 0.2 * summary["applied"]["imu"]  # the IMU yaw is not locked out
+
+
+def _rests(walk_radps_rthz: float, seed: int, rests: int = 60, gap_s: float = 8.0, rate_hz: float = 200.0,
+           rest_s: float = 1.5, noise_radps: float = 0.0025):
+    """Gyro readings (t, rate, at_rest) of a body at rest for ``rest_s`` every ``gap_s``, its bias random-walking
+    with density ``walk_radps_rthz``; in between it turns (the rates there do not matter)."""
+    rng = np.random.default_rng(seed)
+    dt = 1.0 / rate_hz
+    n = round(rests * gap_s * rate_hz)
+    bias = 0.01 + np.cumsum(rng.normal(0.0, walk_radps_rthz * math.sqrt(dt), n))
+    t = np.arange(n) * dt
+    still = (t % gap_s) < rest_s
+    rate = bias + rng.normal(0.0, noise_radps, n) + np.where(still, 0.0, 0.3)
+    return t, rate, still
+
+
+@pytest.mark.parametrize("walk", [2e-5, 1e-4, 5e-4])
+def test_the_bias_walk_is_measured_at_the_rests(walk):
+    prior = 2e-4
+    w = BiasWalk(prior**2, 1e-6**2)
+    t, rate, still = _rests(walk, seed=7)
+    for ti, ri, si in zip(t.tolist(), rate.tolist(), still.tolist(), strict=True):
+        w.add(ti, ri, 0.0025**2, si)
+    assert w.intervals == 59
+    # 59 intervals: the rests' estimate is within about +-40 % of the true walk (chi-square, 59 dof); in use, the
+    # prior's two pseudo-intervals averaged in
+    measured = w.measured2
+    assert measured is not None and 0.6 * walk < math.sqrt(max(measured, 0.0)) < 1.4 * walk, (walk, measured)
+    assert w.density2() == pytest.approx((2 * prior**2 + 59 * measured) / 61, rel=1e-12)
+
+
+def test_without_rests_the_prior_walk_stays_and_the_floor_holds():
+    w = BiasWalk(2e-4**2, 1e-5**2)
+    for i in range(2000):
+        w.add(i * 0.005, 0.01, 0.0025**2, False)
+    assert w.intervals == 0 and w.density2() == 2e-4**2
+    t, rate, still = _rests(0.0, seed=8, noise_radps=0.0)  # a bias that does not move at all
+    for ti, ri, si in zip(t.tolist(), rate.tolist(), still.tolist(), strict=True):
+        w.add(ti, ri, 0.0025**2, si)
+    assert w.density2() == 1e-5**2  # every interval says 0 (minus the mean's variance): the floor
+
+
+def test_the_pipeline_uses_the_walk_the_rests_show(paper, run):
+    # three laps of the turning plan: a constant gyro bias and a rest between the laps, so the measured walk
+    # falls below the prior, and the core's process noise of b_g is that walk; switched off, the prior stays
+    laps = generate(SyntheticSpec(paper, plan_turning() * 3, seed=61, gyro_bias_radps=0.008,
+                                  rotation_slip_factor=0.4))
+    estimates, pipeline = run(paper, laps.inputs())
+    walk = estimates[-1].diagnostics["gyro/bias_walk_radps_rthz"]
+    prior = pipeline.settings.gyro_bias_noise_radps_rthz
+    assert walk < 0.8 * prior
+    assert pipeline.core.q[GYRO_BIAS] == pytest.approx(walk**2, rel=1e-12)
+    estimates_off, pipeline_off = run(paper, laps.inputs(), gyro_bias_walk_from_rests=False)
+    assert estimates_off[-1].diagnostics["gyro/bias_walk_radps_rthz"] == prior
+    assert pipeline_off.core.q[GYRO_BIAS] == prior**2

@@ -37,7 +37,7 @@ from omnifuse.estimator.sensors.imu import ImuUnit
 from omnifuse.estimator.sensors.tracks import TracksUnit
 from omnifuse.estimator.sensors.twist import TwistUnit
 from omnifuse.estimator.smoother import Recording, smooth_recording
-from omnifuse.estimator.state import STATE_NAMES, noise_densities
+from omnifuse.estimator.state import STATE_NAMES
 from omnifuse.messages import (
     ROLE_IMU,
     ROLE_JOINT_STATES,
@@ -73,7 +73,6 @@ class Pipeline:
         self.settings = fs
         self.record = record
         self.core = make_core(fs)
-        self._q = noise_densities(fs)
         self.counters = Counters()
         self._received, self._applied = self.counters.received, self.counters.applied
         self.shared = Shared(self.core, fs, self.counters)
@@ -145,7 +144,7 @@ class Pipeline:
         if rec is None or self._t is None:
             return []
         xs, Ps = smooth_recording(rec, (self._t, self.core.x.copy(), self.core.P.copy()),
-                                  self.core.kernels.predict, (self._q,), b"",
+                                  self.core.kernels.predict, (self.core.q,), b"",
                                   self.settings.max_predict_step_s)
         out = []
         for index, est in self.emitter.emitted:

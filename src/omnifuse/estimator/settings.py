@@ -62,7 +62,9 @@ class FilterSettings:
     yaw_accel_noise_radps2_rthz: float = 2.0   # omega random walk
     position_noise_m_rthz: float = 0.001       # x, y (keeps P well conditioned at rest)
     yaw_noise_rad_rthz: float = 0.0005         # yaw
-    gyro_bias_noise_radps_rthz: float = 0.0002  # gyro z bias random walk
+    gyro_bias_noise_radps_rthz: float = 0.0002  # gyro z bias random walk (the prior, until rests measure it)
+    gyro_bias_walk_from_rests: bool = True     # measure the walk from the bias change between rests (imu.py)
+    gyro_bias_noise_min_radps_rthz: float = 1e-5  # the measured walk is kept at least this
     rotation_slip_noise_rthz: float = 0.01     # rotation-slip factor k random walk [1/sqrt(s)]
     imu_yaw_offset_noise_rad_rthz: float = 0.001   # random walk of the IMU world frame's yaw against odom
     imu_yaw_drift_noise_radps_rthz: float = 0.0    # random walk of its drift rate

@@ -31,6 +31,11 @@ d. consistent but the level is off: held back (counted as gated); after ``imu_ya
    restarts (never re-anchor onto a ramp). So no gate locks the reference out for good, and a reference that
    is wrong for minutes costs at most the re-anchoring, not the gyro's yaw.
 
+The gyro bias's random walk (:class:`BiasWalk`, ``gyro_bias_walk_from_rests``): how far the gyro drifts
+between rests decides how much the absolute yaw may pull the yaw, so the walk's density is measured at the rests
+(the bias change from one rest to the next) and set as b_g's process noise in the core (``core.q``), starting
+from ``gyro_bias_noise_radps_rthz`` (the prior) and kept at least ``gyro_bias_noise_min_radps_rthz``.
+
 Health (:mod:`omnifuse.estimator.health`): the yaw is "disturbed" while held back (b or d), "faulted" after
 ``health_faulted_s`` of that; the gyro is "disturbed" while gated. Diagnostics: ``imu_yaw/slope_deg_per_s``,
 ``imu_yaw/slope_limit_deg_per_s``, ``imu_yaw/consistent``.
@@ -119,6 +124,66 @@ class SlopeWindow:
         self._suy = sum(u * y for u, y in us)
 
 
+class BiasWalk:
+    """The gyro bias's random walk measured at the rests: q^2 [(rad/s)^2/s], the density in use for b_g.
+
+    A rest (the zero-velocity update applied) shows the bias directly, as the mean gyro rate over it (variance
+    ``var / n``). Two rests dt apart give one estimate of the walk, ``(b_2 - b_1)^2 - v_1 - v_2) / dt``; these are
+    averaged with ``prior_weight`` pseudo-estimates at the configured density, and the result is kept at or
+    above ``floor2``. Without rests (no zero-velocity update, e.g. a twist source) the prior stays.
+    """
+
+    MIN_SAMPLES = 20  # a rest with fewer gyro readings says too little about the bias
+
+    def __init__(self, prior2: float, floor2: float, prior_weight: float = 2.0) -> None:
+        self.prior2 = prior2
+        self.floor2 = min(floor2, prior2)
+        self.prior_weight = prior_weight
+        self.intervals = 0
+        self._sum = 0.0          # sum of the per-interval estimates of q^2
+        self._rest_n = 0
+        self._rest_sum = self._rest_var = self._rest_t = 0.0
+        self._last: tuple[float, float, float] | None = None  # (t, b, var) of the last rest
+
+    @property
+    def measured2(self) -> float | None:
+        """The rests' own estimate of q^2 (the mean over the intervals), None before two rests."""
+        return self._sum / self.intervals if self.intervals else None
+
+    def density2(self) -> float:
+        """q^2 in use: the rests' estimates and the prior's pseudo-estimates averaged, at least the floor."""
+        return max(self.floor2, (self.prior_weight * self.prior2 + self._sum) / (self.prior_weight + self.intervals))
+
+    def add(self, t: float, rate: float, var: float, at_rest: bool) -> bool:
+        """A gyro reading at ``t`` [s]; True when a rest just ended and changed the density."""
+        if at_rest:
+            self._rest_n += 1
+            self._rest_sum += rate
+            self._rest_var += var
+            self._rest_t += t
+            return False
+        if self._rest_n == 0:
+            return False
+        n = self._rest_n
+        rest = (self._rest_t / n, self._rest_sum / n, self._rest_var / (n * n))
+        self._rest_n = 0
+        self._rest_sum = self._rest_var = self._rest_t = 0.0
+        if n < self.MIN_SAMPLES:
+            return False
+        last, self._last = self._last, rest
+        if last is None or rest[0] <= last[0]:
+            return False
+        self._sum += ((rest[1] - last[1]) ** 2 - rest[2] - last[2]) / (rest[0] - last[0])
+        self.intervals += 1
+        return True
+
+    def restart(self) -> None:
+        """A restarted clock: the rest in progress and the last one are of the old time base."""
+        self._rest_n = 0
+        self._rest_sum = self._rest_var = self._rest_t = 0.0
+        self._last = None
+
+
 class ImuUnit:
     """sensor_msgs/Imu -> the gyro update and the arbitrated IMU yaw update (one core call per message)."""
 
@@ -156,6 +221,8 @@ class ImuUnit:
         self._max_rate = math.radians(fs.imu_yaw_max_rate_deg_per_s) if fs.imu_yaw_max_rate_deg_per_s > 0 else math.inf
         self._correlation_s = fs.imu_yaw_correlation_s
         self._last_fused_ns: int | None = None
+        self._walk = (BiasWalk(fs.gyro_bias_noise_radps_rthz**2, fs.gyro_bias_noise_min_radps_rthz**2)
+                      if fs.gyro_bias_walk_from_rests else None)
         self._advance = shared.advance  # set by the pipeline before the units are built
         self._H_gyro = gyro_jacobian()
         self._H_yaw = yaw_jacobian()
@@ -166,8 +233,10 @@ class ImuUnit:
         self._z2 = self._zR[0:2]
         self._R2 = self._zR[2:4].reshape(2, 1, 1)
         for name in ("nis/gyro", "nis/imu_yaw", "innovation/imu_yaw", "imu_yaw/slope_deg_per_s",
-                     "imu_yaw/slope_limit_deg_per_s", "imu_yaw/consistent"):
+                     "imu_yaw/slope_limit_deg_per_s", "imu_yaw/consistent",
+                     "gyro/bias_walk_radps_rthz"):
             shared.diagnostics[name] = 0.0
+        shared.diagnostics["gyro/bias_walk_radps_rthz"] = fs.gyro_bias_noise_radps_rthz
 
     def summary(self) -> dict[str, object]:
         """``summary()["imu"]``: where the mounting came from, psi, the gravity check, re-alignments."""
@@ -209,18 +278,18 @@ class ImuUnit:
                 zR[3] = fused_var
                 nis, ok, _, _, _ = self.core.update_gyro_and_yaw(self._z2, self._H_gyro, self._H_yaw, self._R2,
                                                                  self._gates)
-                self._gyro_result(stamp, rate, nis, ok)
+                self._gyro_result(stamp, rate, nis, ok, rate_var)
                 return True
             self._z1[0] = rate
             self._R1[0, 0] = rate_var
             nis, ok, _ = self.core.update_linear(self._z1, self._H_gyro, self._R1, self._gate_gyro)
-            used = self._gyro_result(stamp, rate, nis, ok)
+            used = self._gyro_result(stamp, rate, nis, ok, rate_var)
             self._held_back(stamp, yaw, yaw_var, outcome)
             return used
         self._z1[0] = rate
         self._R1[0, 0] = rate_var
         nis, ok, _ = self.core.update_linear(self._z1, self._H_gyro, self._R1, self._gate_gyro)
-        used = self._gyro_result(stamp, rate, nis, ok)
+        used = self._gyro_result(stamp, rate, nis, ok, rate_var)
         if not self.gravity.done:
             accel = self.decoder.accel_base(msg)
             if accel is not None:
@@ -236,6 +305,8 @@ class ImuUnit:
         self._window.clear()
         self._last_fused_ns = None
         self._gated_since = None
+        if self._walk is not None:
+            self._walk.restart()
 
     def tf_static(self, msg: Message) -> None:
         """/tf_static: remember base_link -> child rotations, the mounting of an IMU in that child frame."""
@@ -277,9 +348,15 @@ class ImuUnit:
             var = configured
         return var
 
-    def _gyro_result(self, stamp: int, rate: float, nis: float, ok: bool) -> bool:
-        """After the gyro update: the gate's count, health, and the latest accepted rate (for the other units)."""
+    def _gyro_result(self, stamp: int, rate: float, nis: float, ok: bool, var: float) -> bool:
+        """After the gyro update: the gate's count, health, the latest accepted rate (for the other units), and
+        the bias walk measured at the rests (the density of b_g in use)."""
         self._health.report("gyro", stamp, ok)
+        walk = self._walk
+        if walk is not None and ok and walk.add(stamp * 1e-9, rate, var,
+                                                self.shared.diagnostics.get("zero_velocity") == 1.0):
+            self.core.q[GYRO_BIAS] = walk.density2()
+            self.shared.diagnostics["gyro/bias_walk_radps_rthz"] = math.sqrt(walk.density2())
         if self.counters.result("gyro", nis, ok):
             gyro = self.shared.gyro
             gyro.stamp_ns = stamp
