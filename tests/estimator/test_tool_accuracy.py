@@ -69,21 +69,20 @@ def test_the_manifest_gives_tuning_and_heldout_logs_in_the_cache(tmp_path):
 # Today's margins on the shipped samples and the Jackal log, with the defaults (EKF ATE / best baseline ATE,
 # yaw RMSE likewise, the Jackal's end-point miss). Measured 2026-12-15 with
 #   PYTHONPATH=src python tools/accuracy.py --only samples real
-# as ratios 0.998 / 0.899 (circle), 0.855 / 24.4 (square-magnetic; 0.961 / 37.6 before the zero-rotation
-# update's sigma came from evidence), 0.692 / 26.7 (translate-x), 0.124 m (Jackal, 3.704 m from the start
-# against 3.58). The yaw ratios of the two translation samples are large because the
-# fixed-roller MuJoCo tracks are kinematically exact there: the encoders alone keep yaw to 0.001-0.002 deg, the
-# EKF to 0.02-0.08 deg since it no longer assumes exact tracks (the held yaw, which holds only in that model,
-# is gone; docs/estimator.md). The limits are today's figures plus about 3 %: they may only get better (lower
-# them when the fusion improves; the issue's targets are ratios of 1.0 and 0.5, and 0.3 m).
-# circle's ATE ratio went from 0.997 to 1.745 when the tracks' rotation uncertainty was put along the whole
-# rotation column (translation = the forward kinematics'; the ratio was 1.00 only because the old leak of omega
-# / k's error into (v_x, v_y) happened to point along this fixed-roller model's lateral slip while turning: the
-# forward kinematics integrated with the true yaw give 3.27 cm here, the best baseline 2.39 cm by its yaw
-# errors' luck; docs/estimator.md, "Translation"). The limit is that figure plus about 3 %.
+# as ratios 1.745 / 0.899 (circle), 0.855 / 24.4 (square-magnetic), 0.692 / 26.7 (translate-x), 0.124 m
+# (Jackal, 3.704 m from the start against 3.58). The limits are today's figures plus about 3 %: they may only get
+# better (lower them when the fusion improves; the issue's targets are ratios of 1.0 and 0.5, and 0.3 m).
+# circle's ATE ratio was 0.997 before the tracks' rotation uncertainty was put along the whole rotation column
+# (translation = the forward kinematics'): the old figure came from a leak of omega / k's error into (v_x, v_y)
+# that happened to point along this fixed-roller model's lateral slip while turning (the forward kinematics
+# integrated with the true yaw give 3.27 cm here; the best baseline's 2.39 cm comes from its yaw errors
+# cancelling its translation errors; docs/estimator.md, "Translation"). The yaw ratios of the two translation
+# samples are large because the fixed-roller MuJoCo tracks are kinematically exact there: the encoders alone keep
+# yaw to 0.001-0.002 deg, the EKF to 0.02-0.05 deg (the zero-rotation update's sigma comes from evidence, with a
+# floor of zero_rotation_sigma_radps: square-magnetic was 37.6 before; docs/estimator.md).
 PINNED = {
     "circle": {"ate": 1.80, "yaw": 0.92},
-    "square-magnetic": {"ate": 0.99, "yaw": 39.0},
+    "square-magnetic": {"ate": 0.88, "yaw": 25.2},
     "translate-x": {"ate": 0.72, "yaw": 27.5},
 }
 PINNED_JACKAL_OFF_M = 0.16
