@@ -25,6 +25,9 @@ def test_config_round_trips_through_toml():
 
 @pytest.mark.parametrize(("table", "message"), [
     ({"gyro_sigma": 0.1}, "unknown key(s) gyro_sigma"),
+    # a key of an earlier release says what replaced it
+    ({"creep_gain": 10.0}, "creep_gain is retired (the zero-rotation update's sigma now comes from evidence: "
+                           "yaw_evidence_tau_s"),
     ({"kind": "kalman"}, "key 'kind' must be one of ekf, ukf, filterpy-ekf"),
     ({"backend": 3}, "key 'backend' must be a string"),
     ({"use_message_covariance": 1}, "must be true or false"),

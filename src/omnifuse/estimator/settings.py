@@ -145,11 +145,20 @@ _BOUNDS: dict[str, Field] = {
     "gravity_warning_deg": Field(float, minimum=0.0, maximum=180.0),
 }
 FIELDS: dict[str, Field] = dataclass_fields(FilterSettings, _BOUNDS, minimum=0.0, maximum=MAX_NUMBER)
+RETIRED: dict[str, str] = {
+    key: "the zero-rotation update's sigma now comes from evidence: yaw_evidence_tau_s, "
+         "yaw_evidence_correlation_s, yaw_evidence_unknown_sigma_radps (docs/estimator.md)"
+    for key in ("creep_tau_s", "creep_gain", "creep_unknown_sigma_radps")
+}
+"""Keys of earlier releases: a config that still has one gets an error that says what replaced it."""
 
 
 def settings_from_dict(raw: dict[str, Any], source: str) -> FilterSettings:
     """Validate a parsed ``[filter]`` table against :data:`FIELDS`; errors name the file and the key."""
     where = f"{source}: [filter]"
+    retired = sorted(set(raw) & set(RETIRED))
+    if retired:
+        raise OmnifuseError(f"{where}: {retired[0]} is retired ({RETIRED[retired[0]]})")
     check_unknown(raw, FIELDS, where)
     settings = FilterSettings(**check_table(raw, FIELDS, where))
     if settings.rotation_slip_max <= settings.rotation_slip_min:
