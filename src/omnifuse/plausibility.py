@@ -137,7 +137,7 @@ def run_problems(pipeline: Mapping[str, Any], vehicle: Any, topics: Any,
 
 def report_problems(problems: list[Problem]) -> int:
     """One warning line per problem on stderr; returns the exit code they call for (0 or EXIT_IMPLAUSIBLE)."""
-    from omnifuse.cli.output import warn
+    from omnifuse.text import warn
 
     for problem in problems:
         warn(problem.message)

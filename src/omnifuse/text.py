@@ -8,6 +8,7 @@ name stays recognisable and one name is always one line.
 
 from __future__ import annotations
 
+import sys
 import unicodedata
 
 _SAFE_CATEGORIES_EXCLUDED = frozenset({"Cc", "Cf", "Cs", "Co", "Cn", "Zl", "Zp"})
@@ -54,3 +55,13 @@ def printable(text: object) -> str:
 def printable_lines(text: str) -> str:
     """:func:`printable` line by line: the text's own line breaks stay, nothing else can move the cursor."""
     return "\n".join(printable(line) for line in str(text).split("\n"))
+
+
+WARNING_PREFIX = "omnifuse: warning: "
+
+
+def warn(text: str) -> None:
+    """One warning line on stderr, flushed (a live run's warning should show when it happens). ``text`` can name
+    things from untrusted files: escaped, one line whatever it holds."""
+    sys.stderr.write(WARNING_PREFIX + printable(text) + "\n")
+    sys.stderr.flush()

@@ -8,7 +8,7 @@ import math
 import sys
 from typing import Any
 
-from omnifuse.text import printable, printable_lines
+from omnifuse.text import WARNING_PREFIX, printable, printable_lines, warn  # noqa: F401 (re-exported)
 
 
 def _plain(value: Any) -> Any:
@@ -32,16 +32,6 @@ def emit(result: dict[str, Any], as_json: bool, text: str) -> None:
     # Text can hold names from untrusted files: escaped, so that no name can drive the terminal (JSON escapes its own).
     sys.stdout.write((to_json(result) if as_json else printable_lines(text.rstrip("\n"))) + "\n")
     sys.stdout.flush()
-
-
-WARNING_PREFIX = "omnifuse: warning: "
-
-
-def warn(text: str) -> None:
-    """One warning line on stderr, flushed (a live run's warning should show when it happens). ``text`` can name
-    things from untrusted files: escaped, one line whatever it holds."""
-    sys.stderr.write(WARNING_PREFIX + printable(text) + "\n")
-    sys.stderr.flush()
 
 
 def add_json_flag(parser: Any) -> None:

@@ -9,10 +9,10 @@ from typing import Any
 
 import numpy as np
 
-from omnifuse.cli.output import warn
 from omnifuse.estimator import Estimate
 from omnifuse.live.source import LiveSource
 from omnifuse.messages import Message
+from omnifuse.text import warn
 
 
 class LatencySink:

@@ -17,7 +17,6 @@ from __future__ import annotations
 from pathlib import Path
 
 from omnifuse import __version__
-from omnifuse.cli.output import warn
 from omnifuse.config import Config, config_to_toml
 from omnifuse.errors import OmnifuseError
 from omnifuse.estimator import Estimate
@@ -25,6 +24,7 @@ from omnifuse.io.mcap_writer import LIVE_CHUNK_SIZE, LogWriter
 from omnifuse.io.outputs import check_output, write_error
 from omnifuse.io.sinks import McapSink
 from omnifuse.messages import INPUT_ROLES, Message
+from omnifuse.text import warn
 from omnifuse.vehicle import Vehicle
 
 EXIT_RECORDING_FAILED = 4
