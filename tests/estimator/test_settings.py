@@ -32,6 +32,8 @@ def test_config_round_trips_through_toml():
     ({"backend": 3}, "key 'backend' must be a string"),
     ({"use_message_covariance": 1}, "must be true or false"),
     ({"gyro_sigma_radps": 0.0}, "key 'gyro_sigma_radps' must be positive"),
+    # 0 would let evidence V = 0 (exact agreement) give R = 0 and collapse P_omega: estimates withheld
+    ({"zero_rotation_sigma_radps": 0.0}, "key 'zero_rotation_sigma_radps' must be positive"),
     ({"reorder_window_s": -1.0}, "key 'reorder_window_s' must not be negative"),
     ({"imu_yaw_sigma_deg": "1"}, "must be a finite number"),
     ({"rotation_slip_min": 2.0}, "rotation_slip_max must be above rotation_slip_min"),

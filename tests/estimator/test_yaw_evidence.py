@@ -22,7 +22,7 @@ NS = 10_000_000  # 100 Hz
 def _fed(d: np.ndarray, tau: float = 10.0, correlation: float = 10.0) -> YawRateEvidence:
     ev = YawRateEvidence(tau, correlation)
     for i, x in enumerate(d):
-        ev.add(i * NS, float(x))
+        ev.add(i * NS, float(x), 100_000_000)
     return ev
 
 

@@ -118,7 +118,8 @@ MAX_NUMBER = 1e6
 _POSITIVE = ("track_speed_sigma_mps", "gyro_sigma_radps", "imu_yaw_sigma_deg", "wheel_odom_linear_sigma_mps",
              "wheel_odom_angular_sigma_radps", "initial_twist_sigma_mps", "initial_omega_sigma_radps",
              "initial_gyro_bias_sigma_radps", "initial_rotation_slip", "rotation_slip_min",
-             "initial_imu_yaw_drift_sigma_radps")
+             "initial_imu_yaw_drift_sigma_radps",
+             "zero_rotation_sigma_radps")  # 0 would let evidence V = 0 give R = 0 and collapse P_omega
 _BOUNDS: dict[str, Field] = {
     "kind": Field(str, choices=FILTER_KINDS),
     "backend": Field(str, choices=BACKENDS),

@@ -7,15 +7,16 @@ variance by covariance matching::
 
     mean, var = the exponentially weighted mean and variance of d over tau = ``yaw_evidence_tau_s``
     white     = max(0, var - sigma_g^2)                       the source's white error, the gyro's noise removed
-    mu^2      = max(0, mean^2 - var dt / (2 tau))             the persistent part (the mean's own noise removed)
+    mu        = max(0, |mean| - 3 sqrt(var dt / (2 tau) + sigma_ref^2))   the persistent part: beyond 3 sigmas
+                of the mean's own noise and of the reference's (b's) variance sigma_ref^2
     V         = white + mu^2 max(1, tau_c / dt)               tau_c = ``yaw_evidence_correlation_s``
 
 A persistent error (a creep, a wrong rotation-slip factor) of size mu over a correlation time tau_c is worth
-one sample per tau_c, not one per message (dt: the mean interval between samples), so a creep costs like an
-unknown bias while white agreement earns weight. sigma_g^2 is the gyro's own white noise, measured here too
-(:class:`GyroNoise`: half the mean squared difference of successive gyro readings while the body does not
-turn), not taken from the configured value: a gyro quieter than configured would otherwise make every source
-look exact. Pure arithmetic: no I/O, no filter state.
+one sample per tau_c, not one per message (dt: the mean interval between samples, one per gyro reading), so
+a creep costs like an unknown bias while white agreement earns weight. sigma_g^2 is the gyro's own white
+noise, measured here too (:class:`GyroNoise`: half the mean squared difference of successive gyro readings
+while the body is at rest), not taken from the configured value: a gyro quieter than configured would
+otherwise make every source look exact. Pure arithmetic: no I/O, no filter state.
 """
 
 from __future__ import annotations
@@ -44,11 +45,15 @@ class YawRateEvidence:
         """The next sample starts a new stretch (the time in between is not averaged over); values stay."""
         self._t = None
 
-    def add(self, stamp: int, d: float) -> None:
-        """One disagreement sample at ``stamp`` [ns]."""
+    def add(self, stamp: int, d: float, max_gap_ns: int) -> None:
+        """One disagreement sample of the gyro reading taken at ``stamp`` [ns] (the same reading twice is
+        skipped). After a gap longer than ``max_gap_ns`` the sample starts a new stretch: one sample after a
+        long gap would otherwise weigh as the whole window."""
         t = self._t
+        if t is not None and stamp <= t:
+            return
         self._t = stamp
-        if t is None or stamp <= t:
+        if t is None or stamp - t > max_gap_ns:
             return
         dt = (stamp - t) * 1e-9
         a = 1.0 - math.exp(-dt * self._rate)
@@ -78,7 +83,8 @@ class YawRateEvidence:
 
 
 class GyroNoise:
-    """The gyro's white-noise variance [(rad/s)^2], from successive readings while the body does not turn:
+    """The gyro's white-noise variance [(rad/s)^2], from successive readings while the body is at rest (its
+    tracks still: driving straight, the body's own fast yaw would count as the gyro's noise):
     Var(g_n - g_{n-1}) = 2 sigma_g^2 for white noise on a steady rate."""
 
     __slots__ = ("_last", "_rate", "_t", "second", "weight")
