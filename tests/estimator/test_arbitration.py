@@ -140,33 +140,45 @@ def test_jackal_end_point_is_within_the_target(run):
     assert summary["gated"]["imu_yaw"] < 0.2 * summary["applied"]["imu"]  # the IMU yaw is not locked out
 
 
-def _rests(walk_radps_rthz: float, seed: int, rests: int = 60, gap_s: float = 8.0, rate_hz: float = 200.0,
-           rest_s: float = 1.5, noise_radps: float = 0.0025):
-    """Gyro readings (t, rate, at_rest) of a body at rest for ``rest_s`` every ``gap_s``, its bias random-walking
-    with density ``walk_radps_rthz``; in between it turns (the rates there do not matter)."""
+def _rests(walk: float, seed: int, intervals: int = 30, gap_s: float = 11.5, rest_s: float = 1.5,
+           rate_hz: float = 100.0, noise: float = 0.005, bias: float = 0.01) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(stamps, gyro rates) of ``intervals + 1`` rests of ``rest_s`` every ``gap_s``, the bias random-walking with
+    density ``walk`` [rad/s/sqrt(s)] throughout (what the gyro reads between the rests does not matter)."""
     rng = np.random.default_rng(seed)
-    dt = 1.0 / rate_hz
-    n = round(rests * gap_s * rate_hz)
-    bias = 0.01 + np.cumsum(rng.normal(0.0, walk_radps_rthz * math.sqrt(dt), n))
-    t = np.arange(n) * dt
-    still = (t % gap_s) < rest_s
-    rate = bias + rng.normal(0.0, noise_radps, n) + np.where(still, 0.0, 0.3)
-    return t, rate, still
+    k = round(rest_s * rate_hz)
+    out = []
+    for j in range(intervals + 1):
+        if j:
+            bias += rng.normal(0.0, walk * math.sqrt(gap_s - rest_s))
+        steps = np.cumsum(rng.normal(0.0, walk * math.sqrt(1.0 / rate_hz), k))
+        out.append((j * gap_s + np.arange(k) / rate_hz, bias + steps + rng.normal(0.0, noise, k)))
+        bias += steps[-1]
+    return out
 
 
-@pytest.mark.parametrize("walk", [2e-5, 1e-4, 5e-4])
-def test_the_bias_walk_is_measured_at_the_rests(walk):
-    prior = 2e-4
-    w = BiasWalk(prior**2, 1e-6**2)
-    t, rate, still = _rests(walk, seed=7)
-    for ti, ri, si in zip(t.tolist(), rate.tolist(), still.tolist(), strict=True):
-        w.add(ti, ri, 0.0025**2, si)
-    assert w.intervals == 59
-    # 59 intervals: the rests' estimate is within about +-40 % of the true walk (chi-square, 59 dof); in use, the
-    # prior's two pseudo-intervals averaged in
-    measured = w.measured2
-    assert measured is not None and 0.6 * walk < math.sqrt(max(measured, 0.0)) < 1.4 * walk, (walk, measured)
-    assert w.density2() == pytest.approx((2 * prior**2 + 59 * measured) / 61, rel=1e-12)
+def _walk(rests: list, prior: float = 2e-4, floor: float = 1e-5, noise: float = 0.005) -> BiasWalk:
+    w = BiasWalk(prior**2, floor**2)
+    for t, rate in rests:
+        for ti, ri in zip(t.tolist(), rate.tolist(), strict=True):
+            w.add(ti, ri, noise**2, True)
+        w.add(float(t[-1]) + 0.01, 0.3, noise**2, False)  # moving: the rest ends
+    return w
+
+
+@pytest.mark.parametrize(("walk", "intervals", "gap_s"), [
+    (5e-5, 30, 11.5), (1e-4, 10, 11.5), (1e-4, 30, 11.5), (2e-4, 10, 11.5), (2e-4, 30, 11.5), (5e-4, 30, 11.5),
+    (1e-4, 30, 1.9),  # 0.4 s moves between the stops: each interval's walk far below the rests' noise
+])
+def test_the_bias_walk_measured_at_the_rests_is_within_a_factor_3_of_the_truth(walk, intervals, gap_s):
+    # Monte-Carlo over 60 seeds at the default gyro noise (0.005 rad/s, 100 Hz) and 1.5 s rests: the measured
+    # walk is within a factor 3 of the truth in at least 95 % of the seeds (after 30 intervals: a factor 2 in
+    # 90 %), never at the floor (a plain mean of per-interval estimates ended there in 7-17 % of such seeds)
+    got = np.array([math.sqrt(_walk(_rests(walk, seed, intervals, gap_s)).density2()) for seed in range(60)])
+    ratio = got / walk
+    if intervals >= 30:
+        assert np.mean((ratio > 0.5) & (ratio < 2.0)) >= 0.9, np.sort(ratio)
+    assert np.mean((ratio > 1 / 3) & (ratio < 3.0)) >= 0.95, np.sort(ratio)
+    assert got.min() > 2e-5
 
 
 def test_without_rests_the_prior_walk_stays_and_the_floor_holds():
@@ -174,10 +186,42 @@ def test_without_rests_the_prior_walk_stays_and_the_floor_holds():
     for i in range(2000):
         w.add(i * 0.005, 0.01, 0.0025**2, False)
     assert w.intervals == 0 and w.density2() == 2e-4**2
-    t, rate, still = _rests(0.0, seed=8, noise_radps=0.0)  # a bias that does not move at all
-    for ti, ri, si in zip(t.tolist(), rate.tolist(), still.tolist(), strict=True):
-        w.add(ti, ri, 0.0025**2, si)
-    assert w.density2() == 1e-5**2  # every interval says 0 (minus the mean's variance): the floor
+    # a bias that does not move at all over 200 rests, without noise: the posterior goes down to the floor's
+    # neighbourhood, never below it
+    w = _walk(_rests(0.0, seed=8, intervals=200, noise=0.0), noise=0.0025)
+    assert w.intervals == 200
+    assert 1e-5**2 <= w.density2() < (3e-5) ** 2
+
+
+def test_a_restarted_clock_measures_no_interval_across_the_jump():
+    # two rests on the old clock (488.5 s, 500 s); the clock jumps back, and on the new one the rests come at
+    # 505 s and 516.5 s with the bias 0.02 rad/s away: 500 -> 505 s is no interval (a step of 0.02 rad/s in 5 s
+    # would say a walk of about 9e-3), the first rest on the new clock starts afresh
+    old = _rests(1e-4, seed=3, intervals=1)
+    new = _rests(1e-4, seed=4, intervals=1, bias=0.03)
+    w = _walk([(t + 488.5, r) for t, r in old])
+    assert w.intervals == 1
+    before = w.density2()
+    w.restart()
+    for t, rate in new:
+        for ti, ri in zip((t + 505.0).tolist(), rate.tolist(), strict=True):
+            w.add(ti, ri, 0.005**2, True)
+        w.add(float(t[-1]) + 505.01, 0.3, 0.005**2, False)
+    assert w.intervals == 2
+    assert w.density2() < 4 * before
+
+
+def test_a_rest_ends_when_the_tracks_stop_arriving(paper, run):
+    # three laps with rests between them; the joint states stop arriving 0.5 s into the second rest (48.5 s) and
+    # come back 12 s later, the body having driven and turned meanwhile (0.8 rad/s): that gyro is no rest
+    laps = generate(SyntheticSpec(paper, plan_turning() * 3, seed=61, gyro_bias_radps=0.008,
+                                  rotation_slip_factor=0.4))
+    inputs = laps.inputs()
+    t0 = inputs[0][1].stamp_ns
+    dropped = [(r, m) for r, m in inputs if not (r == "joint_states" and 49e9 < m.stamp_ns - t0 < 61e9)]
+    assert len(dropped) < len(inputs)
+    estimates, pipeline = run(paper, dropped)
+    assert estimates[-1].diagnostics["gyro/bias_walk_radps_rthz"] < pipeline.settings.gyro_bias_noise_radps_rthz
 
 
 def test_the_pipeline_uses_the_walk_the_rests_show(paper, run):

@@ -35,6 +35,8 @@ def test_config_round_trips_through_toml():
     ({"reorder_window_s": -1.0}, "key 'reorder_window_s' must not be negative"),
     ({"imu_yaw_sigma_deg": "1"}, "must be a finite number"),
     ({"rotation_slip_min": 2.0}, "rotation_slip_max must be above rotation_slip_min"),
+    ({"gyro_bias_noise_min_radps_rthz": 0.001}, "gyro_bias_noise_min_radps_rthz (0.001) must not be above "
+                                                "gyro_bias_noise_radps_rthz (0.0002)"),
     # bounds: values that would hang a replay or overflow its time arithmetic
     ({"estimate_rate_hz": 1e7}, "key 'estimate_rate_hz' must be between 0 and 1000, got 1e+07"),
     ({"time_jump_s": 1e300}, "key 'time_jump_s' must be between 0 and 3600, got 1e+300"),

@@ -69,3 +69,46 @@ def test_smoothing_survives_a_restarted_clock(paper, run):
     smoothed = pipeline.smoothed()
     assert len(smoothed) == len(estimates)
     assert all(np.isfinite([e.x, e.y, e.yaw]).all() for e in smoothed)
+
+
+def test_the_smoother_predicts_with_the_density_each_step_was_predicted_with(paper, run):
+    # three laps with rests between them: the bias walk measured at the rests changes core.q during the run;
+    # the smoother's recomputed predictions must be the filter's own, bit for bit (each step with its density)
+    from omnifuse.estimator import Pipeline
+    from omnifuse.estimator.state import GYRO_BIAS
+
+    laps = generate(SyntheticSpec(paper, plan_turning() * 3, seed=61, gyro_bias_radps=0.008, rotation_slip_factor=0.4))
+    pipeline = Pipeline(paper, record=True)
+    core = pipeline.core
+    priors, walks = [], set()
+    predict = core.predict
+
+    def spy(dt: float) -> None:  # the filter's prior after every step, in order
+        predict(dt)
+        priors.append((core.x.copy(), core.P.copy()))
+        walks.add(float(core.q[GYRO_BIAS]))
+
+    core.predict = spy  # type: ignore[method-assign]
+    for role, msg in laps.inputs():
+        pipeline.push(role, msg)
+    pipeline.finish()
+    assert len(walks) > 2  # the density did change during the run
+
+    recomputed = []
+    kernel = core.kernels.predict
+
+    def recording_kernel(x, P, dt, q, max_step, F):
+        kernel(x, P, dt, q, max_step, F)
+        recomputed.append((x.copy(), P.copy()))
+
+    original = core.kernels
+    try:
+        core.kernels = type("K", (), {"predict": staticmethod(recording_kernel)})()
+        pipeline.smoothed()
+    finally:
+        core.kernels = original
+    recomputed.reverse()  # the backward pass predicts from the last step to the first
+    assert len(recomputed) == len(priors)
+    worst = max(float(np.abs(P1 - P2).max()) for (_, P1), (_, P2) in zip(priors, recomputed, strict=True))
+    assert all(np.array_equal(x1, x2) for (x1, _), (x2, _) in zip(priors, recomputed, strict=True))
+    assert worst == 0.0

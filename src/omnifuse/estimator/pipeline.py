@@ -143,8 +143,9 @@ class Pipeline:
         rec = self._recording
         if rec is None or self._t is None:
             return []
+        # each step predicted with the density it was predicted with (the bias walk changes core.q in a run)
         xs, Ps = smooth_recording(rec, (self._t, self.core.x.copy(), self.core.P.copy()),
-                                  self.core.kernels.predict, (self.core.q,), b"",
+                                  self.core.kernels.predict, rec.qs or (self.core.q,), rec.q_of_step,
                                   self.settings.max_predict_step_s)
         out = []
         for index, est in self.emitter.emitted:
@@ -210,9 +211,10 @@ class Pipeline:
         """A backward time jump: the state stays, the clock (and what depends on it) restarts."""
         self._last_emit_ns = _NEVER
         if self._recording is not None and self._t is not None:
-            self._recording.append(self._t, self.core.x, self.core.P)
+            self._recording.append(self._t, self.core.x, self.core.P, self.core.q)
             self._recording.new_segment()
         self._t = None
+        self.shared.rest_ns = None
         for unit in self.units.values():
             unit.restart()
         self.at_rest.restart()
@@ -243,7 +245,7 @@ class Pipeline:
         if dt <= 0.0:
             return
         if self._recording is not None:
-            self._recording.append(self._t, self.core.x, self.core.P)  # type: ignore[arg-type]
+            self._recording.append(self._t, self.core.x, self.core.P, self.core.q)  # type: ignore[arg-type]
         self.core.predict(dt)
         self._t = stamp
 

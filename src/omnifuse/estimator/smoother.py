@@ -2,7 +2,8 @@
 
 The pipeline built with ``record=True`` keeps, per filter time step k, only the stamp and the posterior
 (x_k, P_k) after that step's updates (:class:`Recording`, in preallocated blocks: DIM_X + DIM_X^2 floats a
-step). The
+step), and which process-noise density q it was predicted on with (a copy each time q changes, e.g. when the
+gyro bias walk measured at the rests moves, and an index per step). The
 prediction into step k+1 (prior x_{k+1}^-, P_{k+1}^- and Jacobian F_{k+1}) is recomputed from (x_k, P_k) by
 the very function the filter used, so it is bit-for-bit the filter's. The extended RTS smoother (Rauch, Tung,
 Striebel 1965; Saerkkae 2013, "Bayesian Filtering and Smoothing") then runs backwards::
@@ -19,6 +20,7 @@ to 1e-9. A restarted clock (backward time jump) starts a new segment; segments a
 from __future__ import annotations
 
 import itertools
+from array import array
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -40,13 +42,21 @@ class Recording:
         self._P: list[np.ndarray] = []
         self.stamps: list[int] = []
         self.segment_starts: list[int] = [0]
+        self.qs: list[np.ndarray] = []  # the distinct densities, in the order the filter used them
+        self.q_of_step: array[int] = array("I")  # per step, the index into qs it was predicted with
 
     def __len__(self) -> int:
         return len(self.stamps)
 
-    def append(self, stamp_ns: int, x: np.ndarray, P: np.ndarray) -> int:
-        """Store step i's stamp and posterior (copied); returns i."""
+    def append(self, stamp_ns: int, x: np.ndarray, P: np.ndarray, q: np.ndarray | None = None) -> int:
+        """Store step i's stamp and posterior (copied) and the density ``q`` it is predicted on with (None:
+        ``qs[0]``); returns i."""
         i = len(self.stamps)
+        if q is not None:
+            qs = self.qs
+            if not qs or not np.array_equal(q, qs[-1]):
+                qs.append(q.copy())
+            self.q_of_step.append(len(qs) - 1)
         block, row = divmod(i, _BLOCK)
         if block == len(self._x):
             self._x.append(np.empty((_BLOCK, self.dim)))
@@ -98,7 +108,7 @@ def rts_smooth(x_post: Callable[[int], np.ndarray], P_post: Callable[[int], np.n
 
 
 def smooth_recording(rec: Recording, current: tuple[int, np.ndarray, np.ndarray], kernel_predict: Any,
-                     q: Sequence[np.ndarray], q_of_step: bytes | bytearray, max_step_s: float
+                     q: Sequence[np.ndarray], q_of_step: Sequence[int], max_step_s: float
                      ) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Smoothed states and covariances of every recorded step and the ``current`` one (stamp, x, P), segment
     by segment; the predictions are ``kernel_predict`` (``ekf.predict``) with the densities ``q[q_of_step[k]]``

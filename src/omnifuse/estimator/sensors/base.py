@@ -12,6 +12,7 @@ from omnifuse.estimator.settings import FilterSettings
 from omnifuse.estimator.state import GYRO_BIAS
 
 GYRO_FRESH_NS = 100_000_000  # a gyro reading older than this is not used to judge the tracks or a twist source
+REST_FRESH_NS = 100_000_000  # a zero-velocity update older than this no longer says the body is at rest
 
 
 class SensorUnit(Protocol):
@@ -61,6 +62,15 @@ class Shared:
         self.advance: Callable[[int], None] = lambda stamp: None
         self.warnings: list[str] = []
         self._warned: set[str] = set()
+        # the stamp of the last ACCEPTED zero-velocity update, None once the tracks move, the update is gated
+        # (a body pushed with its tracks still) or the clock restarts (set by the tracks unit)
+        self.rest_ns: int | None = None
+
+    def at_rest(self, stamp: int) -> bool:
+        """The body is at rest at ``stamp``: a zero-velocity update was accepted at most ``REST_FRESH_NS``
+        before it and nothing since said otherwise (tracks that stop arriving stop the rest too)."""
+        rest = self.rest_ns
+        return rest is not None and 0 <= stamp - rest <= REST_FRESH_NS
 
     def warn(self, key: str, text: str) -> None:
         """Add a warning once per ``key``."""

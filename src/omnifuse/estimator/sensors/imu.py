@@ -33,8 +33,10 @@ d. consistent but the level is off: held back (counted as gated); after ``imu_ya
 
 The gyro bias's random walk (:class:`BiasWalk`, ``gyro_bias_walk_from_rests``): how far the gyro drifts
 between rests decides how much the absolute yaw may pull the yaw, so the walk's density is measured at the rests
-(the bias change from one rest to the next) and set as b_g's process noise in the core (``core.q``), starting
-from ``gyro_bias_noise_radps_rthz`` (the prior) and kept at least ``gyro_bias_noise_min_radps_rthz``.
+(the likelihood of the bias changes from rest to rest, each interval by its own information) and set as b_g's
+process noise in the core (``core.q``): the posterior around ``gyro_bias_noise_radps_rthz`` (the prior), at
+least ``gyro_bias_noise_min_radps_rthz``. A rest is :meth:`Shared.at_rest` (a recent accepted zero-velocity
+update), not the last track message's diagnostic.
 
 Health (:mod:`omnifuse.estimator.health`): the yaw is "disturbed" while held back (b or d), "faulted" after
 ``health_faulted_s`` of that; the gyro is "disturbed" while gated. Diagnostics: ``imu_yaw/slope_deg_per_s``,
@@ -127,61 +129,91 @@ class SlopeWindow:
 class BiasWalk:
     """The gyro bias's random walk measured at the rests: q^2 [(rad/s)^2/s], the density in use for b_g.
 
-    A rest (the zero-velocity update applied) shows the bias directly, as the mean gyro rate over it (variance
-    ``var / n``). Two rests dt apart give one estimate of the walk, ``(b_2 - b_1)^2 - v_1 - v_2) / dt``; these are
-    averaged with ``prior_weight`` pseudo-estimates at the configured density, and the result is kept at or
-    above ``floor2``. Without rests (no zero-velocity update, e.g. a twist source) the prior stays.
+    A rest (a gyro reading while a zero-velocity update is recent, :meth:`Shared.at_rest`) shows the bias
+    directly: the mean gyro rate over it, b_j, with variance v_j = max(var / n, s^2 / n) (the readings'
+    variance, or their own scatter s^2 if larger). The rests are noisy measurements of a random walk,
+    b_j = beta(t_j) + e_j, e_j ~ N(0, v_j), beta with density q^2; for a given q^2 a scalar Kalman filter over
+    the rests gives the exact likelihood (innovation y_j, variance S_j = P_j^- + v_j, P_j^- = P_{j-1} + q^2 dt_j)::
+
+        log L(q^2) = -1/2 sum_j (log S_j + y_j^2 / S_j)
+
+    so each interval counts by its own information (a short rest or a short gap says little, and the
+    measurement noise of both ends is accounted for, not subtracted). This is evaluated on a log-spaced grid
+    of q^2 from ``floor2`` to ``GRID_SPAN`` times the prior, with a log-normal prior on q around the configured
+    density (``PRIOR_SPREAD`` in ln q); the density in use is the posterior's geometric mean,
+    exp(E[ln q^2]): exactly the prior without rests, at least the floor, and moved from the prior only as far
+    as the rests' evidence carries it (a few noisy intervals cannot pull it to the floor).
     """
 
-    MIN_SAMPLES = 20  # a rest with fewer gyro readings says too little about the bias
+    MIN_SAMPLES = 20     # a rest with fewer gyro readings says too little about the bias
+    GRID = 121           # points of the q^2 grid
+    GRID_SPAN = 1e4      # the grid's top, times the prior q^2 (100 x the prior q)
+    PRIOR_SPREAD = 1.0   # the prior's standard deviation in ln q (a factor e)
 
-    def __init__(self, prior2: float, floor2: float, prior_weight: float = 2.0) -> None:
+    def __init__(self, prior2: float, floor2: float) -> None:
         self.prior2 = prior2
-        self.floor2 = min(floor2, prior2)
-        self.prior_weight = prior_weight
+        self.floor2 = min(floor2, prior2)  # settings reject a floor above the prior; kept safe here too
+        lo = self.floor2 if self.floor2 > 0.0 else prior2 * 1e-6
+        self._grid = np.geomspace(lo, prior2 * self.GRID_SPAN, self.GRID) if lo < prior2 else np.array([prior2])
+        self._ln_grid = np.log(self._grid)
+        u = 0.5 * (self._ln_grid - math.log(prior2)) / self.PRIOR_SPREAD  # ln q = ln q^2 / 2
+        self._log_prior = -0.5 * u * u
+        self._log_lik = np.zeros_like(self._grid)
+        self._m = np.zeros_like(self._grid)  # the Kalman filter of the rests, one per grid point
+        self._P = np.zeros_like(self._grid)
         self.intervals = 0
-        self._sum = 0.0          # sum of the per-interval estimates of q^2
+        self._density2 = prior2
         self._rest_n = 0
-        self._rest_sum = self._rest_var = self._rest_t = 0.0
-        self._last: tuple[float, float, float] | None = None  # (t, b, var) of the last rest
-
-    @property
-    def measured2(self) -> float | None:
-        """The rests' own estimate of q^2 (the mean over the intervals), None before two rests."""
-        return self._sum / self.intervals if self.intervals else None
+        self._rest_sum = self._rest_sq = self._rest_var = self._rest_t = 0.0
+        self._last_t: float | None = None  # the stamp of the last rest (None: the next rest starts afresh)
 
     def density2(self) -> float:
-        """q^2 in use: the rests' estimates and the prior's pseudo-estimates averaged, at least the floor."""
-        return max(self.floor2, (self.prior_weight * self.prior2 + self._sum) / (self.prior_weight + self.intervals))
+        """q^2 in use: the posterior's geometric mean (the prior before two rests), at least the floor."""
+        return self._density2
 
     def add(self, t: float, rate: float, var: float, at_rest: bool) -> bool:
         """A gyro reading at ``t`` [s]; True when a rest just ended and changed the density."""
         if at_rest:
             self._rest_n += 1
             self._rest_sum += rate
+            self._rest_sq += rate * rate
             self._rest_var += var
             self._rest_t += t
             return False
         if self._rest_n == 0:
             return False
         n = self._rest_n
-        rest = (self._rest_t / n, self._rest_sum / n, self._rest_var / (n * n))
+        t_rest, b = self._rest_t / n, self._rest_sum / n
+        scatter = max(self._rest_sq / n - b * b, 0.0) * n / max(n - 1, 1)
+        v = max(self._rest_var / n, scatter) / n
         self._rest_n = 0
-        self._rest_sum = self._rest_var = self._rest_t = 0.0
+        self._rest_sum = self._rest_sq = self._rest_var = self._rest_t = 0.0
         if n < self.MIN_SAMPLES:
             return False
-        last, self._last = self._last, rest
-        if last is None or rest[0] <= last[0]:
+        last, self._last_t = self._last_t, t_rest
+        if last is None or t_rest <= last:
+            self._m[:] = b
+            self._P[:] = v
             return False
-        self._sum += ((rest[1] - last[1]) ** 2 - rest[2] - last[2]) / (rest[0] - last[0])
+        P_prior = self._P + self._grid * (t_rest - last)
+        S = P_prior + v
+        y = b - self._m
+        self._log_lik -= 0.5 * (np.log(S) + y * y / S)
+        K = P_prior / S
+        self._m += K * y
+        self._P = (1.0 - K) * P_prior
         self.intervals += 1
+        log_post = self._log_lik + self._log_prior
+        w = np.exp(log_post - log_post.max())
+        self._density2 = max(self.floor2, float(np.exp(np.dot(w, self._ln_grid) / w.sum())))
         return True
 
     def restart(self) -> None:
-        """A restarted clock: the rest in progress and the last one are of the old time base."""
+        """A restarted clock: the rest in progress and the last one are of the old time base (no interval
+        across the jump); what the intervals so far showed about the walk stays."""
         self._rest_n = 0
-        self._rest_sum = self._rest_var = self._rest_t = 0.0
-        self._last = None
+        self._rest_sum = self._rest_sq = self._rest_var = self._rest_t = 0.0
+        self._last_t = None
 
 
 class ImuUnit:
@@ -222,7 +254,7 @@ class ImuUnit:
         self._correlation_s = fs.imu_yaw_correlation_s
         self._last_fused_ns: int | None = None
         self._walk = (BiasWalk(fs.gyro_bias_noise_radps_rthz**2, fs.gyro_bias_noise_min_radps_rthz**2)
-                      if fs.gyro_bias_walk_from_rests else None)
+                      if fs.gyro_bias_walk_from_rests and fs.gyro_bias_noise_radps_rthz > 0.0 else None)
         self._advance = shared.advance  # set by the pipeline before the units are built
         self._H_gyro = gyro_jacobian()
         self._H_yaw = yaw_jacobian()
@@ -353,8 +385,7 @@ class ImuUnit:
         the bias walk measured at the rests (the density of b_g in use)."""
         self._health.report("gyro", stamp, ok)
         walk = self._walk
-        if walk is not None and ok and walk.add(stamp * 1e-9, rate, var,
-                                                self.shared.diagnostics.get("zero_velocity") == 1.0):
+        if walk is not None and ok and walk.add(stamp * 1e-9, rate, var, self.shared.at_rest(stamp)):
             self.core.q[GYRO_BIAS] = walk.density2()
             self.shared.diagnostics["gyro/bias_walk_radps_rthz"] = math.sqrt(walk.density2())
         if self.counters.result("gyro", nis, ok):

@@ -97,11 +97,14 @@ class TracksUnit:
         rr, omega, s_max = self.core.track_statistics(s, geometry.residual_and_omega)
         rr = rr / geometry.residual_dof if geometry.residual_dof > 0 else 0.0
         if fs.zero_velocity_threshold_mps > 0.0 and s_max < fs.zero_velocity_threshold_mps:
-            return self.at_rest.tracks_still(stamp)
+            still = self.at_rest.tracks_still(stamp)
+            self.shared.rest_ns = stamp if still else None  # a gated update (pushed): not at rest
+            return still
         omega_tracks = omega if geometry.sees_rotation else 0.0
         var, c, disagreement = self._noise(stamp, rr, omega_tracks, geometry)
         nis, ok, y = self.core.update_tracks_noise(s, geometry.A, var, c, geometry.rotation_outer, self._gate)
         innovations = y.tolist()  # y is the core's buffer: read it before the next update
+        self.shared.rest_ns = None
         self.at_rest.tracks_moving(stamp, omega_tracks if geometry.sees_rotation else None)
         diag = self.shared.diagnostics
         diag.update(zip(self._innovation_names, innovations, strict=True))
