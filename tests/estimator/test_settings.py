@@ -50,6 +50,16 @@ def test_bad_filter_settings_name_the_file_and_key(table, message):
     assert message in str(info.value)
 
 
+def test_a_prior_bias_walk_below_the_default_floor_is_accepted_and_the_floor_follows_it():
+    from omnifuse.estimator.sensors.imu import BiasWalk
+
+    # the default floor written out too (as the tuner does): it follows the prior, no error
+    fs = config_from_dict({"filter": {"gyro_bias_noise_radps_rthz": 2e-6, "gyro_bias_noise_min_radps_rthz": 1e-5}},
+                          "my.toml").filter
+    walk = BiasWalk(fs.gyro_bias_noise_radps_rthz**2, fs.gyro_bias_noise_min_radps_rthz**2)
+    assert walk.floor2 == walk.density2() == 2e-6**2
+
+
 def test_every_bound_admits_its_default():
     """The schema's bounds are stated once (settings.FIELDS) and the defaults sit inside them."""
     from omnifuse.estimator.settings import FIELDS

@@ -65,7 +65,9 @@ class FilterSettings:
     yaw_noise_rad_rthz: float = 0.0005         # yaw
     gyro_bias_noise_radps_rthz: float = 0.0002  # gyro z bias random walk (the prior, until rests measure it)
     gyro_bias_walk_from_rests: bool = True     # measure the walk from the bias change between rests (imu.py)
-    gyro_bias_noise_min_radps_rthz: float = 1e-5  # the measured walk is kept at least this (<= the prior)
+    # the measured walk is kept at least this; a floor chosen above the prior is an error, the default one
+    # follows a prior below it
+    gyro_bias_noise_min_radps_rthz: float = 1e-5
     rotation_slip_noise_rthz: float = 0.01     # rotation-slip factor k random walk [1/sqrt(s)]
     imu_yaw_offset_noise_rad_rthz: float = 0.001   # random walk of the IMU world frame's yaw against odom
     imu_yaw_drift_noise_radps_rthz: float = 0.0    # random walk of its drift rate
@@ -163,7 +165,11 @@ def settings_from_dict(raw: dict[str, Any], source: str) -> FilterSettings:
     settings = FilterSettings(**check_table(raw, FIELDS, where))
     if settings.rotation_slip_max <= settings.rotation_slip_min:
         raise OmnifuseError(f"{where}: rotation_slip_max must be above rotation_slip_min")
-    if settings.gyro_bias_noise_min_radps_rthz > settings.gyro_bias_noise_radps_rthz:
+    # a floor chosen above the prior is a contradiction; the DEFAULT floor under a lowered prior follows the
+    # prior (BiasWalk keeps the floor at most the prior), so a prior alone may go below 1e-5 (the tuner's range
+    # does, with every other key at its default)
+    floor = settings.gyro_bias_noise_min_radps_rthz
+    if floor != FilterSettings().gyro_bias_noise_min_radps_rthz and floor > settings.gyro_bias_noise_radps_rthz:
         raise OmnifuseError(f"{where}: gyro_bias_noise_min_radps_rthz ({settings.gyro_bias_noise_min_radps_rthz:g}) "
                             f"must not be above gyro_bias_noise_radps_rthz ({settings.gyro_bias_noise_radps_rthz:g})")
     return settings
