@@ -37,6 +37,8 @@ def test_config_round_trips_through_toml():
     ({"reorder_window_s": -1.0}, "key 'reorder_window_s' must not be negative"),
     ({"imu_yaw_sigma_deg": "1"}, "must be a finite number"),
     ({"rotation_slip_min": 2.0}, "rotation_slip_max must be above rotation_slip_min"),
+    ({"gyro_bias_noise_min_radps_rthz": 0.001}, "gyro_bias_noise_min_radps_rthz (0.001) must not be above "
+                                                "gyro_bias_noise_radps_rthz (0.0002)"),
     # bounds: values that would hang a replay or overflow its time arithmetic
     ({"estimate_rate_hz": 1e7}, "key 'estimate_rate_hz' must be between 0 and 1000, got 1e+07"),
     ({"time_jump_s": 1e300}, "key 'time_jump_s' must be between 0 and 3600, got 1e+300"),
@@ -48,6 +50,16 @@ def test_bad_filter_settings_name_the_file_and_key(table, message):
     with pytest.raises(OmnifuseError, match=r"my\.toml: ") as info:
         config_from_dict({"filter": table}, "my.toml")
     assert message in str(info.value)
+
+
+def test_a_prior_bias_walk_below_the_default_floor_is_accepted_and_the_floor_follows_it():
+    from omnifuse.estimator.sensors.imu import BiasWalk
+
+    # the default floor written out too (as the tuner does): it follows the prior, no error
+    fs = config_from_dict({"filter": {"gyro_bias_noise_radps_rthz": 2e-6, "gyro_bias_noise_min_radps_rthz": 1e-5}},
+                          "my.toml").filter
+    walk = BiasWalk(fs.gyro_bias_noise_radps_rthz**2, fs.gyro_bias_noise_min_radps_rthz**2)
+    assert walk.floor2 == walk.density2() == 2e-6**2
 
 
 def test_every_bound_admits_its_default():
