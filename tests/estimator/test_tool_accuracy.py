@@ -69,7 +69,7 @@ def test_the_manifest_gives_tuning_and_heldout_logs_in_the_cache(tmp_path):
 # Today's margins on the shipped samples and the Jackal log, with the defaults (EKF ATE / best baseline ATE,
 # yaw RMSE likewise, the Jackal's end-point miss). Measured 2026-12-15 with
 #   PYTHONPATH=src python tools/accuracy.py --only samples real
-# as ratios 1.745 / 0.899 (circle), 0.855 / 24.4 (square-magnetic), 0.692 / 26.7 (translate-x), 0.124 m
+# as ratios 1.745 / 0.897 (circle), 0.834 / 22.2 (square-magnetic), 0.691 / 25.8 (translate-x), 0.124 m
 # (Jackal, 3.704 m from the start against 3.58). The limits are today's figures plus about 3 %: they may only get
 # better (lower them when the fusion improves; the issue's targets are ratios of 1.0 and 0.5, and 0.3 m).
 # circle's ATE ratio was 0.997 before the tracks' rotation uncertainty was put along the whole rotation column
@@ -79,11 +79,11 @@ def test_the_manifest_gives_tuning_and_heldout_logs_in_the_cache(tmp_path):
 # cancelling its translation errors; docs/estimator.md, "Translation"). The yaw ratios of the two translation
 # samples are large because the fixed-roller MuJoCo tracks are kinematically exact there: the encoders alone keep
 # yaw to 0.001-0.002 deg, the EKF to 0.02-0.05 deg (the zero-rotation update's sigma comes from evidence, with a
-# floor of zero_rotation_sigma_radps: square-magnetic was 37.6 before; docs/estimator.md).
+# floor of zero_rotation_sigma_radps: square-magnetic was 37.6 at the start of this work; docs/estimator.md).
 PINNED = {
     "circle": {"ate": 1.80, "yaw": 0.92},
-    "square-magnetic": {"ate": 0.88, "yaw": 25.2},
-    "translate-x": {"ate": 0.72, "yaw": 27.5},
+    "square-magnetic": {"ate": 0.86, "yaw": 22.9},
+    "translate-x": {"ate": 0.72, "yaw": 26.6},
 }
 PINNED_JACKAL_OFF_M = 0.16
 
