@@ -64,6 +64,8 @@ def test_paper_vehicle_matches_the_paper_layout():
         ("imu = 5\n" + two_tracks(), "[imu] must be a table"),
         ("name = [\n", "not valid TOML"),
         ('name = 5\n', "key 'name' must be a string"),
+        ("", "empty vehicle description"),
+        ("\n# only a comment\n\n", "empty vehicle description"),
     ],
 )
 def test_bad_descriptions_give_one_clear_error(text, expected):
@@ -83,3 +85,9 @@ def test_no_tracks_is_a_twist_source_robot():
 def test_missing_file_is_an_error(tmp_path):
     with pytest.raises(OmnifuseError, match="no such vehicle description"):
         load_vehicle(tmp_path / "nope.toml")
+
+
+def test_a_directory_is_named_as_one_not_by_its_errno(tmp_path):
+    with pytest.raises(OmnifuseError) as info:
+        load_vehicle(tmp_path)
+    assert str(info.value) == f"{tmp_path}: a directory, not a vehicle description"

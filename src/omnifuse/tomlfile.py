@@ -23,6 +23,8 @@ def read_text_file(path: str | Path, what: str) -> str:
         return path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise OmnifuseError(f"{path}: no such {what}") from None
+    except IsADirectoryError:
+        raise OmnifuseError(f"{path}: a directory, not a {what}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise OmnifuseError(f"{path}: cannot read {what}: {exc}") from None
 

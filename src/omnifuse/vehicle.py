@@ -100,6 +100,9 @@ def parse_vehicle(text: str, source: str = "<string>") -> Vehicle:
 
 def vehicle_from_dict(doc: dict[str, Any], source: str = "<dict>") -> Vehicle:
     """Validate a parsed description (a dict as tomllib returns it)."""
+    if not doc:  # an empty or blank file, or the wrong file: not silently a twist robot
+        raise OmnifuseError(f"{source}: empty vehicle description: give two or more [[tracks]], or at least a "
+                            "name for a robot whose twist comes from /wheel/odom")
     check_unknown(doc, _TOP_KEYS, source, suffix=f" (allowed: {', '.join(('name', 'tracks', 'imu'))})")
     name = doc.get("name", Path(source).stem)
     if not isinstance(name, str):
