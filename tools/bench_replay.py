@@ -247,7 +247,8 @@ def report(results: dict[float, dict[str, dict]], lengths: list[float]) -> None:
             line += f" {results[minutes][name]['peak_rss_kb'] / 1024:22.1f} |"
         print(line)
     print("\n'vs mcap-ros2': speed-up over mcap-ros2-support's decoding; 'vs omnifuse decode': time relative to "
-          "omnifuse's own decoding (target <= 2x for replay); real time = log duration / CPU time (target >= 100x).")
+          "omnifuse's own decoding (issue 12's target: <= 3x with -o); real time = log duration / CPU time "
+          "(targets: >= 300x with -o, >= 500x without output).")
     parts = split({name: row["cpu_s"] for name, row in rows.items()})
     print("\nCPU us per message: " + ", ".join(f"{part} {cpu / messages * 1e6:.2f}" for part, cpu in parts.items())
           + " (estimation: replay without output minus decoding; output: replay with -o minus replay without)")

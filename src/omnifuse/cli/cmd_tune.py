@@ -81,10 +81,6 @@ class _Terminated(KeyboardInterrupt):
     """SIGTERM, handled like Ctrl-C: the study is left consistent and resumable."""
 
 
-def _on_sigterm(signum: int, frame: Any) -> None:
-    raise _Terminated()
-
-
 def _param_specs(params: str | None, start: Any, logs: list[Any]) -> list[Any]:
     """--params, else the noise keys that act on these logs (see omnifuse.tune.space)."""
     from omnifuse.tune.space import default_keys, parse_params, spec_for
@@ -115,6 +111,7 @@ def run_tune(args: argparse.Namespace) -> int:
         evaluate,
         finished_trials,
         import_optuna,
+        interrupt_handlers,
         make_executor,
         open_study,
         run_study,
@@ -152,7 +149,7 @@ def run_tune(args: argparse.Namespace) -> int:
         print(f"tune: study {args.study_name!r} in {storage}: {already} trials done, running up to {args.trials} on "
               f"{executor.label}; {len(specs)} keys: {', '.join(s.key for s in specs)}", file=sys.stderr, flush=True)
     task = EvalTask(source, base, objective)
-    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    previous = {signum: signal.signal(signum, handler) for signum, handler in interrupt_handlers(_Terminated).items()}
     start = time.perf_counter()
     try:
         ran = run_study(study, task, specs, fit, args.trials, executor, Progress(args.trials, already,
@@ -162,7 +159,8 @@ def run_tune(args: argparse.Namespace) -> int:
               f"again to continue the study", file=sys.stderr, flush=True)
         raise
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
     wall = time.perf_counter() - start
 
     best = best_trial(study)

@@ -18,7 +18,6 @@ import multiprocessing
 import os
 import signal
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -124,19 +123,46 @@ def enqueue_start(study: Any, specs: list[ParamSpec], start: Any) -> bool:
     return inside
 
 
+class _Deferral:
+    """Where an interruption may land: the signal handlers of :func:`interrupt_handlers` raise at once outside
+    :func:`_signals_deferred` and, inside, only when the outermost deferred block ends."""
+
+    depth = 0
+    pending: type[BaseException] | None = None
+
+
+def interrupt_handlers(sigterm: type[BaseException]) -> dict[int, Callable[[int, Any], None]]:
+    """SIGINT (KeyboardInterrupt) and SIGTERM (``sigterm``) handlers that respect :func:`_signals_deferred`.
+
+    A signal mask would not do: the kernel hands a process-directed signal to any thread that does not block
+    it (numpy's BLAS threads, for one), and Python then runs the handler in the main thread at its next
+    bytecode, inside the block the mask was meant to protect (measured: a trial left RUNNING in about half
+    of the runs of tests/tune/test_tune_cli.py::test_resumes_after_sigterm)."""
+
+    def handler_for(exc: type[BaseException]) -> Callable[[int, Any], None]:
+        def handler(signum: int, frame: Any) -> None:
+            if _Deferral.depth:
+                _Deferral.pending = exc
+                return
+            raise exc()
+        return handler
+
+    return {signal.SIGINT: handler_for(KeyboardInterrupt), signal.SIGTERM: handler_for(sigterm)}
+
+
 @contextlib.contextmanager
 def _signals_deferred() -> Iterator[None]:
     """Hold SIGINT/SIGTERM while the study's database is used, so an interruption lands between database calls,
-    never inside one (where it could leave the session unusable and an asked trial RUNNING, unaccounted for)."""
-    held = {signal.SIGINT, signal.SIGTERM}
-    can = hasattr(signal, "pthread_sigmask") and threading.current_thread() is threading.main_thread()
-    if can:
-        signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    never inside one (where it could leave the session unusable and an asked trial RUNNING, unaccounted for).
+    Effective with the handlers of :func:`interrupt_handlers` installed (``omnifuse tune`` does)."""
+    _Deferral.depth += 1
     try:
         yield
     finally:
-        if can:
-            signal.pthread_sigmask(signal.SIG_UNBLOCK, held)
+        _Deferral.depth -= 1
+        if not _Deferral.depth and _Deferral.pending is not None:
+            exc, _Deferral.pending = _Deferral.pending, None
+            raise exc()
 
 
 class _Inline:
@@ -225,10 +251,10 @@ def run_study(study: Any, task: EvalTask, specs: list[ParamSpec], indices: tuple
                 return ran
             finished, _ = cf.wait(list(in_flight), return_when=cf.FIRST_COMPLETED)
             for fut in finished:
-                trial = in_flight.pop(fut)
-                ran += 1
                 value, error = None, None
-                with _signals_deferred():
+                with _signals_deferred():  # from taking the trial out of in_flight to telling the study
+                    trial = in_flight.pop(fut)
+                    ran += 1
                     try:
                         result = fut.result()
                         value = float(result["value"])
