@@ -1,5 +1,6 @@
-"""The live guard: a measurement that makes the estimator raise is counted and the run goes on, and the
-estimates the same call emitted before the failure still reach the sinks."""
+"""The live guard: a measurement that makes the estimator raise is counted and the run goes on; only that
+measurement is lost (those released with it are applied), and a failure outside the measurements still hands
+on the estimates its call emitted before it."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from omnifuse.config import Config
 from omnifuse.estimator import Estimate, Pipeline
 from omnifuse.live.api import LiveEstimator
 from omnifuse.live.guard import GuardedPipeline, drops_by_reason
-from omnifuse.messages import ROLE_IMU
+from omnifuse.messages import ROLE_IMU, ROLE_JOINT_STATES
 from omnifuse.runner import run
 from omnifuse.synthetic import SyntheticSpec, generate, plan_turning
 from omnifuse.vehicle import load_vehicle
@@ -82,7 +83,10 @@ def test_estimates_emitted_before_a_failure_in_the_same_push_reach_the_sinks() -
     assert summary["estimates"] == len(got) == pipeline["estimates"] > 50
     assert len({e.stamp_ns for e in got}) == len(got)
     assert all(a.stamp_ns < b.stamp_ns for a, b in itertools.pairwise(got))
-    assert pipeline["internal_error_estimates_kept"] > 0  # the case of this test did happen
+    # only the failing measurements are lost: those the window released with them were applied (before the
+    # pipeline contained failures per measurement, a failing IMU reading took the rest of its push with it)
+    assert pipeline["applied"][ROLE_IMU] == pipeline["received"][ROLE_IMU] - failing.raised
+    assert pipeline["applied"][ROLE_JOINT_STATES] == pipeline["received"][ROLE_JOINT_STATES]
     assert drops_by_reason(None, {}, pipeline) == {"internal_error_RuntimeError": failing.raised}
 
 
@@ -177,8 +181,6 @@ def test_live_cli_reports_the_failures_in_one_warning_and_keeps_the_estimates(mo
     assert code == 0 and raised > 10 and result["dropped"]["internal_error_RuntimeError"] == raised
     warnings = [line for line in captured.err.splitlines() if "made the estimator raise" in line]
     assert warnings == [f"omnifuse: warning: {raised} measurement(s) made the estimator raise (last: RuntimeError: "
-                        f"injected failure {raised}): dropped, the run went on, "
-                        f"{pipeline['internal_error_estimates_kept']} estimate(s) of those calls kept; please "
-                        "report this"]
+                        f"injected failure {raised}): each dropped alone, the run went on; please report this"]
     recorded = sum(1 for _ in read_ros2_messages(str(out), topics=["/omnifuse/odom"]))
     assert recorded == result["estimates"] == pipeline["estimates"] > 50

@@ -172,8 +172,8 @@ def run(args: argparse.Namespace) -> int:
     result["recording_status"] = parts["recording"].counts()
     if pipeline.failures:
         n = sum(pipeline.failures.values())
-        warn(f"{n} measurement(s) made the estimator raise (last: {pipeline.last_failure}): dropped, the run went "
-             f"on, {pipeline.estimates_kept} estimate(s) of those calls kept; please report this")
+        warn(f"{n} measurement(s) made the estimator raise (last: {pipeline.last_failure}): each dropped alone, "
+             "the run went on; please report this")
     code = report_problems(problems)
     if parts["recording"].error is not None:
         text += f"\nrecording FAILED: {parts['recording'].error} ({parts['recording'].not_recorded} not recorded)"

@@ -22,6 +22,7 @@ and counted (:mod:`omnifuse.estimator.emission`). Diagnostics names: docs/estima
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -97,6 +98,7 @@ class Pipeline:
         self._recording = Recording(len(self.core.x)) if record else None
         self.emitter = Emitter(self.shared, self._recording)
         self.warnings: list[str] = self.shared.warnings
+        self._on_error: Callable[[Exception], None] | None = None  # see contain_errors
 
     # --- public API ------------------------------------------------------------------------------------
 
@@ -122,15 +124,13 @@ class Pipeline:
         if not released:
             return []
         out = self._out = []
-        for stamp_ns, r, m in released:
-            self._apply(stamp_ns, r, m)
+        self._apply_all(released)
         return out
 
     def finish(self) -> list[Estimate]:
         """Apply everything still held in the reordering window; the last estimate is at the last stamp."""
         out = self._out = []
-        for stamp_ns, r, m in self.queue.drain():
-            self._apply(stamp_ns, r, m)
+        self._apply_all(self.queue.drain())
         if self._t is not None and self._period_ns and self._next_emit is not None and self._next_emit <= self._t:
             self._emit(self._t)
             self._next_emit = self._t + self._period_ns
@@ -188,7 +188,25 @@ class Pipeline:
             "warnings_count": len(self.warnings),
         }
 
+    def contain_errors(self, on_error: Callable[[Exception], None]) -> None:
+        """Live: a measurement that makes the estimator raise is handed to ``on_error`` (which counts it) and
+        the measurements released with it are still applied. Replay does not call this: there a failure is a
+        bug to see."""
+        self._on_error = on_error
+
     # --- internals -------------------------------------------------------------------------------------
+
+    def _apply_all(self, released: Iterable[tuple[int, str, Any]]) -> None:
+        """Apply the measurements the reordering window released, in order (see :meth:`contain_errors`)."""
+        on_error = self._on_error
+        for stamp_ns, r, m in released:
+            if on_error is None:
+                self._apply(stamp_ns, r, m)
+                continue
+            try:
+                self._apply(stamp_ns, r, m)
+            except Exception as exc:  # live only: counted by on_error; the next measurement goes on
+                on_error(exc)
 
     def _apply(self, stamp: int, role: str, msg: Any) -> None:
         """Hand one measurement to its unit (only a usable one predicts and updates); then emit if due."""

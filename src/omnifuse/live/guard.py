@@ -3,11 +3,12 @@ dropped and counted (``internal_errors`` in the summary) and the run goes on. Re
 failure is a bug to see, here a robot is waiting for the next estimate.
 
 One ``push()`` can apply several measurements (those the reordering window releases together) and emit an
-estimate after each. When one of them raises, the estimates emitted before it are still handed on: the pipeline
+estimate after each. The guard has the pipeline contain a failure per measurement
+(:meth:`~omnifuse.estimator.Pipeline.contain_errors`): only the failing measurement is lost, those released
+with it are applied and their estimates handed on. A failure outside the measurements (in admission or the
+reordering window) fails the whole call; the estimates emitted before it are still handed on: the pipeline
 collects a call's estimates in ``Pipeline._out``, a new list at the start of each ``push``/``finish`` that
-applies anything, so a list that is not the one of the previous call holds exactly this call's estimates. What
-is lost is the failing measurement and those released after it in the same call (the pipeline does not say how
-many); they are counted once, as the call's internal error."""
+applies anything, so a list that is not the one of the previous call holds exactly this call's estimates."""
 
 from __future__ import annotations
 
@@ -25,11 +26,17 @@ class GuardedPipeline:
         self.failures: dict[str, int] = {}
         self.last_failure = ""
         self.estimates_kept = 0  # estimates of a failed call that were still handed on
+        contain = getattr(pipeline, "contain_errors", None)
+        if contain is not None:
+            contain(self._count)
 
-    def _fail(self, exc: Exception, before: object) -> list[Estimate]:
+    def _count(self, exc: Exception) -> None:
         name = type(exc).__name__
         self.failures[name] = self.failures.get(name, 0) + 1
         self.last_failure = f"{name}: {exc}"[:300]
+
+    def _fail(self, exc: Exception, before: object) -> list[Estimate]:
+        self._count(exc)
         produced = getattr(self.pipeline, "_out", None)
         if not isinstance(produced, list) or produced is before:
             return []  # it raised before applying anything: nothing of this call was emitted
