@@ -98,25 +98,28 @@ class ImuDecoder:
         self.q_bi = tuple(float(c) for c in q_bi)
         self.q_ib = quat_conjugate(self.q_bi)
         self.r_bi = quat_to_matrix(self.q_bi)
-        self._row_z = tuple(float(c) for c in self.r_bi[2])
+        self.row_z = tuple(float(c) for c in self.r_bi[2])
 
     def gyro_z(self, msg: Imu) -> tuple[float, float | None, str]:
         """(omega_z in base_link [rad/s], its variance or None, reason)."""
         w = msg.angular_velocity
         if len(w) != 3 or not _isfinite(w[0] + w[1] + w[2]):
             return 0.0, None, "not_finite"
-        r0, r1, r2 = self._row_z
+        r0, r1, r2 = self.row_z
         rate = r0 * w[0] + r1 * w[1] + r2 * w[2]
-        cov = msg.angular_velocity_covariance
+        return rate, self.rate_variance(msg.angular_velocity_covariance), ""
+
+    def rate_variance(self, cov: Sequence[float]) -> float | None:
+        """The variance of the base z rate from the message's angular_velocity_covariance, or None."""
         if cov != self._last_rate_cov:  # drivers repeat the same covariance: convert it once
             self._last_rate_cov, self._last_rate_var = cov, self._rate_variance(cov)
-        return rate, self._last_rate_var, ""
+        return self._last_rate_var
 
     def _rate_variance(self, cov: Sequence[float]) -> float | None:
         """Variance of the base z rate, r^T C r with r = R_bi's z row, or None for an unusable covariance."""
         if len(cov) != 9 or not all(_isfinite(c) for c in cov) or cov[0] < 0 or cov[4] < 0 or cov[8] <= 0:
             return None
-        r = self._row_z
+        r = self.row_z
         var = sum(r[i] * r[j] * cov[3 * i + j] for i in range(3) for j in range(3))
         return var if var > 0.0 else None
 
@@ -163,6 +166,8 @@ class GravityCheck:
     of g) and gives a warning text when its direction is more than ``limit_deg`` from +z.
     """
 
+    QUIET_RADPS = 0.05  # a quiet reading's gyro rate, at most [rad/s]
+
     def __init__(self, limit_deg: float, samples: int = 50) -> None:
         self.limit_deg = limit_deg
         self.samples = samples
@@ -174,7 +179,7 @@ class GravityCheck:
     def add(self, accel_base: np.ndarray, gyro_rate: float) -> str | None:
         if self.done:
             return None
-        if abs(gyro_rate) > 0.05 or abs(float(np.linalg.norm(accel_base)) - 9.80665) > 0.5:
+        if abs(gyro_rate) > self.QUIET_RADPS or abs(float(np.linalg.norm(accel_base)) - 9.80665) > 0.5:
             return None
         self._sum += accel_base
         self._n += 1

@@ -49,10 +49,11 @@ against the gyro is a change to this module.
 from __future__ import annotations
 
 import math
-from collections import deque
 
 import numpy as np
 
+from omnifuse.estimator import imu_kernel as kern
+from omnifuse.estimator.imu_kernel import FUSED, INCONSISTENT, OUTCOME, REALIGN, REST_ENDED, RING_FULL, rest_add
 from omnifuse.estimator.inputs import GravityCheck, ImuDecoder
 from omnifuse.estimator.models import gyro_jacobian, yaw_jacobian
 from omnifuse.estimator.sensors.base import Shared, gate_nis
@@ -61,69 +62,8 @@ from omnifuse.geometry import quat_from_rpy, wrap_angle
 from omnifuse.messages import ROLE_IMU, ROLE_TF_STATIC, Imu, Message, TFMessage
 from omnifuse.vehicle import Vehicle
 
-FUSED, LEVEL_OFF, INCONSISTENT = 0, 1, 2  # the arbitration's outcomes (module docstring c, d, b)
-_TWO_PI = 2.0 * math.pi
-_REBASE_S = 600.0  # the slope window's running sums are re-based this often (keeps them well conditioned)
-
-
-class SlopeWindow:
-    """The least-squares slope of (t, y) samples over the last ``window_s`` seconds (running sums, O(1) per
-    sample); None until the window holds more than 10 samples spread over at least half of it."""
-
-    def __init__(self, window_s: float) -> None:
-        self.window_s = window_s
-        self._samples: deque[tuple[float, float]] = deque()
-        self._t0 = 0.0
-        self._n = 0
-        self._su = self._sy = self._suu = self._suy = 0.0
-
-    def clear(self) -> None:
-        self._samples.clear()
-        self._n = 0
-        self._su = self._sy = self._suu = self._suy = 0.0
-
-    def add(self, t: float, y: float) -> float | None:
-        """Add a sample at ``t`` [s]; the slope [1/s] of the window, or None."""
-        samples = self._samples
-        if not samples or t - self._t0 > _REBASE_S or t < samples[-1][0]:
-            if samples and t >= samples[-1][0]:
-                self._rebase(samples[0][0])
-            else:
-                self.clear()
-                self._t0 = t
-        samples.append((t, y))
-        u = t - self._t0
-        self._n += 1
-        self._su += u
-        self._sy += y
-        self._suu += u * u
-        self._suy += u * y
-        start = t - self.window_s
-        while samples[0][0] < start:
-            t_old, y_old = samples.popleft()
-            u = t_old - self._t0
-            self._n -= 1
-            self._su -= u
-            self._sy -= y_old
-            self._suu -= u * u
-            self._suy -= u * y_old
-        n = self._n
-        if n <= 10:
-            return None
-        mu = self._su / n
-        var_t = self._suu / n - mu * mu
-        if var_t <= 0.25 * self.window_s**2 / 12.0:  # the samples span less than about half the window
-            return None
-        return (self._suy / n - mu * self._sy / n) / var_t
-
-    def _rebase(self, t0: float) -> None:
-        self._t0 = t0
-        self._n = len(self._samples)
-        us = [(t - t0, y) for t, y in self._samples]
-        self._su = sum(u for u, _ in us)
-        self._sy = sum(y for _, y in us)
-        self._suu = sum(u * u for u, _ in us)
-        self._suy = sum(u * y for u, y in us)
+_isfinite = math.isfinite
+_RING = 256  # the slope window's first capacity (doubled whenever it fills)
 
 
 class BiasWalk:
@@ -150,7 +90,7 @@ class BiasWalk:
     GRID_SPAN = 1e4      # the grid's top, times the prior q^2 (100 x the prior q)
     PRIOR_SPREAD = 1.0   # the prior's standard deviation in ln q (a factor e)
 
-    def __init__(self, prior2: float, floor2: float) -> None:
+    def __init__(self, prior2: float, floor2: float, state: np.ndarray | None = None) -> None:
         self.prior2 = prior2
         self.floor2 = min(floor2, prior2)  # settings reject a floor above the prior; kept safe here too
         lo = self.floor2 if self.floor2 > 0.0 else prior2 * 1e-6
@@ -163,8 +103,9 @@ class BiasWalk:
         self._P = np.zeros_like(self._grid)
         self.intervals = 0
         self._density2 = prior2
-        self._rest_n = 0
-        self._rest_sum = self._rest_sq = self._rest_var = self._rest_t = 0.0
+        # the rest in progress: n, sums of rates, squared rates, variances, stamps (imu_kernel.F_REST_*, in the
+        # IMU unit's state array when given, so its compiled step accumulates them)
+        self._acc = state if state is not None else np.zeros(kern.NF)
         self._last_t: float | None = None  # the stamp of the last rest (None: the next rest starts afresh)
 
     def density2(self) -> float:
@@ -173,21 +114,18 @@ class BiasWalk:
 
     def add(self, t: float, rate: float, var: float, at_rest: bool) -> bool:
         """A gyro reading at ``t`` [s]; True when a rest just ended and changed the density."""
-        if at_rest:
-            self._rest_n += 1
-            self._rest_sum += rate
-            self._rest_sq += rate * rate
-            self._rest_var += var
-            self._rest_t += t
-            return False
-        if self._rest_n == 0:
-            return False
-        n = self._rest_n
-        t_rest, b = self._rest_t / n, self._rest_sum / n
-        scatter = max(self._rest_sq / n - b * b, 0.0) * n / max(n - 1, 1)
-        v = max(self._rest_var / n, scatter) / n
-        self._rest_n = 0
-        self._rest_sum = self._rest_sq = self._rest_var = self._rest_t = 0.0
+        return rest_add(self._acc, t, rate, var, at_rest) and self.end_rest()
+
+    def end_rest(self) -> bool:
+        """The rest held by the accumulators ended (:func:`imu_kernel.rest_add` said so): its mean rate is one
+        measurement of the walk; True when it changed the density."""
+        acc = self._acc
+        rest_n, rest_sum, rest_sq, rest_var, rest_t = acc[kern.F_REST_N:kern.F_REST_T + 1].tolist()
+        n = int(rest_n)
+        t_rest, b = rest_t / n, rest_sum / n
+        scatter = max(rest_sq / n - b * b, 0.0) * n / max(n - 1, 1)
+        v = max(rest_var / n, scatter) / n
+        acc[kern.F_REST_N:kern.F_REST_T + 1] = 0.0
         if n < self.MIN_SAMPLES:
             return False
         last, self._last_t = self._last_t, t_rest
@@ -211,13 +149,18 @@ class BiasWalk:
     def restart(self) -> None:
         """A restarted clock: the rest in progress and the last one are of the old time base (no interval
         across the jump); what the intervals so far showed about the walk stays."""
-        self._rest_n = 0
-        self._rest_sum = self._rest_sq = self._rest_var = self._rest_t = 0.0
+        self._acc[kern.F_REST_N:kern.F_REST_T + 1] = 0.0
         self._last_t = None
 
 
 class ImuUnit:
-    """sensor_msgs/Imu -> the gyro update and the arbitrated IMU yaw update (one core call per message)."""
+    """sensor_msgs/Imu -> the gyro update and the arbitrated IMU yaw update.
+
+    The common message (a usable gyro rate and orientation, psi aligned, the EKF core) is one call of
+    :func:`omnifuse.estimator.imu_kernel.imu_step` on the unit's state arrays; every other message, and every
+    message with another core, takes the same steps through the core's generic updates. The bookkeeping
+    (counters, health, diagnostics, warnings) is here in both cases.
+    """
 
     role = ROLE_IMU
 
@@ -235,26 +178,41 @@ class ImuUnit:
             self.mount_source = "identity"
             self._frame = "base_link"
         self.decoder = ImuDecoder(q_bi, fs.quaternion_norm_tolerance)
+        self._norm_tolerance = fs.quaternion_norm_tolerance
         self._tf_mounts: dict[str, tuple[float, float, float, float]] = {}
         self._frame_seen: str | None = None  # the last frame_id that matched the mounting in use
         self.gravity = GravityCheck(fs.gravity_warning_deg)
         self.aligned = False
         self.realigned = 0
-        self._gated_since: int | None = None
-        self._realign_ns = round(fs.imu_yaw_realign_s * 1e9)
         self._gate_gyro = gate_nis(fs.gyro_gate_mahalanobis)
-        self._gate_yaw = gate_nis(fs.imu_yaw_gate_mahalanobis)
-        self._gates = np.array([self._gate_gyro, 0.0])  # the yaw is decided before the fused call
         self._gyro_var = fs.gyro_sigma_radps**2  # the configured noise, where a message has none usable
         self._yaw_var = fs.imu_yaw_sigma_rad**2
         self._use_message_covariance = fs.use_message_covariance
         self._health = shared.health
-        self._window = SlopeWindow(fs.imu_yaw_window_s)
-        self._max_rate = math.radians(fs.imu_yaw_max_rate_deg_per_s) if fs.imu_yaw_max_rate_deg_per_s > 0 else math.inf
-        self._correlation_s = fs.imu_yaw_correlation_s
-        self._last_fused_ns: int | None = None
-        self._walk = (BiasWalk(fs.gyro_bias_noise_radps_rthz**2, fs.gyro_bias_noise_min_radps_rthz**2)
+        # the state the arbitration and the bias walk carry from message to message (imu_kernel's layouts): the
+        # slope window's ring and running sums, the rest in progress, the correlation and re-anchoring clocks
+        self._ring = np.zeros((_RING, 2))
+        self._f = np.zeros(kern.NF)
+        self._c = np.zeros(kern.NC, dtype=np.int64)
+        self._c[kern.C_REALIGN_NS] = round(fs.imu_yaw_realign_s * 1e9)
+        p = self._p = np.zeros(kern.NP_)
+        p[kern.P_WINDOW] = fs.imu_yaw_window_s
+        p[kern.P_VAR_MIN] = 0.25 * fs.imu_yaw_window_s**2 / 12.0  # the samples span less than about half of it
+        p[kern.P_GATE_GYRO] = self._gate_gyro
+        p[kern.P_GATE_YAW] = gate_nis(fs.imu_yaw_gate_mahalanobis)
+        p[kern.P_MAX_RATE] = (math.radians(fs.imu_yaw_max_rate_deg_per_s) if fs.imu_yaw_max_rate_deg_per_s > 0
+                              else math.inf)
+        p[kern.P_CORRELATION] = fs.imu_yaw_correlation_s
+        p[kern.P_SLIP_MIN] = fs.rotation_slip_min
+        p[kern.P_SLIP_MAX] = fs.rotation_slip_max
+        self._mount_params()
+        self._out = np.zeros(kern.NO)
+        self._walk = (BiasWalk(fs.gyro_bias_noise_radps_rthz**2, fs.gyro_bias_noise_min_radps_rthz**2, self._f)
                       if fs.gyro_bias_walk_from_rests and fs.gyro_bias_noise_radps_rthz > 0.0 else None)
+        p[kern.P_WALK] = 1.0 if self._walk is not None else 0.0
+        # the EKF core's x and P are arrays the kernels edit in place; the other cores take the generic steps
+        self._kernels = kern.imu_kernels(self.core.backend)
+        self._step = self._kernels.imu_step if self.core.kind == "ekf" else None
         self._advance = shared.advance  # set by the pipeline before the units are built
         self._H_gyro = gyro_jacobian()
         self._H_yaw = yaw_jacobian()
@@ -264,11 +222,18 @@ class ImuUnit:
         self._zR = np.zeros(4)
         self._z2 = self._zR[0:2]
         self._R2 = self._zR[2:4].reshape(2, 1, 1)
+        self._gates = np.array([self._gate_gyro, 0.0])  # the yaw is decided before the fused call
         for name in ("nis/gyro", "nis/imu_yaw", "innovation/imu_yaw", "imu_yaw/slope_deg_per_s",
                      "imu_yaw/slope_limit_deg_per_s", "imu_yaw/consistent",
                      "gyro/bias_walk_radps_rthz"):
             shared.diagnostics[name] = 0.0
         shared.diagnostics["gyro/bias_walk_radps_rthz"] = fs.gyro_bias_noise_radps_rthz
+
+    def _mount_params(self) -> None:
+        """The mounting's numbers for the kernel (after the decoder's mounting changed)."""
+        p = self._p
+        p[kern.P_ROW_Z:kern.P_ROW_Z + 3] = self.decoder.row_z
+        p[kern.P_Q_IB:kern.P_Q_IB + 4] = self.decoder.q_ib
 
     def summary(self) -> dict[str, object]:
         """``summary()["imu"]``: where the mounting came from, psi, the gravity check, re-alignments."""
@@ -281,6 +246,51 @@ class ImuUnit:
         """The gyro rate, then the yaw (or the first alignment); True when either was used."""
         if msg.frame_id != self._frame_seen:  # the same frame as before needs no check again
             self._frame_check(msg.frame_id)
+        if self._step is not None and self.aligned:
+            # the common case, checked as ImuDecoder.gyro_z / base_yaw check it: one kernel call
+            w = msg.angular_velocity
+            q = msg.orientation
+            cov = msg.orientation_covariance
+            if len(w) == 3 and len(q) == 4 and len(cov) == 9 and cov[0] != -1.0:
+                wx, wy, wz = w
+                qx, qy, qz, qw = q
+                if _isfinite(wx + wy + wz) and _isfinite(qx + qy + qz + qw):
+                    norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+                    if norm >= 1e-6 and abs(norm - 1.0) <= self._norm_tolerance:
+                        return self._apply_step(stamp, msg, wx, wy, wz, qx, qy, qz, qw, norm, cov[8])
+        return self._apply_generic(stamp, msg)
+
+    def _apply_step(self, stamp: int, msg: Imu, wx: float, wy: float, wz: float, qx: float, qy: float, qz: float,
+                    qw: float, norm: float, cov8: float) -> bool:
+        """:meth:`apply` of a message with a usable gyro rate and orientation, psi aligned, on the EKF core."""
+        rate_var = self.decoder.rate_variance(msg.angular_velocity_covariance)
+        self._advance(stamp)
+        if rate_var is None or not self._use_message_covariance:
+            rate_var = self._variance(rate_var, "imu_gyro", self._gyro_var)
+        yaw_var = float(cov8) if _isfinite(cov8) and cov8 > 0.0 else None  # inputs.variance(cov, 8)
+        if yaw_var is None or not self._use_message_covariance:
+            yaw_var = self._variance(yaw_var, "imu_orientation", self._yaw_var)
+        judge_first = self.gravity.done  # else the gyro's update first: the gravity check takes its bias
+        walk = self._walk
+        at_rest = walk is not None and self.shared.at_rest(stamp)
+        core = self.core
+        code = self._step(core.x, core.P, self._ring, self._f, self._c, self._p, self._out, wx, wy, wz, rate_var,
+                          qx, qy, qz, qw, norm, yaw_var, stamp, at_rest, judge_first)
+        rate, nis, ok, y, nis_yaw, slope, valid, limit, bias, yaw = self._out.tolist()
+        fused = code & OUTCOME == FUSED
+        if judge_first:
+            self._judged(stamp, code, y, nis_yaw, slope, valid, limit)
+        self._gyro_result(stamp, rate, nis, ok != 0.0, rate_var, code & REST_ENDED)
+        if not judge_first:
+            self._gravity(msg, rate - bias)
+            self._judged(stamp, code, y, nis_yaw, slope, valid, limit)
+        if not fused:
+            self._held_back(stamp, yaw, yaw_var, code)
+        return fused or ok != 0.0
+
+    def _apply_generic(self, stamp: int, msg: Imu) -> bool:
+        """:meth:`apply` through the core's generic updates: the first alignment, a gyro rate or an orientation
+        that is missing or rejected, another core than the EKF."""
         rate, rate_var, reason = self.decoder.gyro_z(msg)
         if reason:
             self.counters.reject("imu_gyro", reason)
@@ -298,11 +308,11 @@ class ImuUnit:
         if rate_var is None or not self._use_message_covariance:
             rate_var = self._variance(rate_var, "imu_gyro", self._gyro_var)
         if not yaw_reason and self.aligned and self.gravity.done:
-            # the common case: the yaw judged on the predicted state; if fused, gyro then yaw in one core call
+            # the yaw judged on the predicted state; if fused, gyro then yaw in one core call
             if yaw_var is None or not self._use_message_covariance:
                 yaw_var = self._variance(yaw_var, "imu_orientation", self._yaw_var)
-            outcome, fused_var = self._arbitrate(stamp, yaw, yaw_var)
-            if outcome == FUSED:
+            code, fused_var = self._arbitrate(stamp, yaw, yaw_var)
+            if code & OUTCOME == FUSED:
                 zR = self._zR
                 zR[0] = rate
                 zR[1] = yaw
@@ -316,27 +326,22 @@ class ImuUnit:
             self._R1[0, 0] = rate_var
             nis, ok, _ = self.core.update_linear(self._z1, self._H_gyro, self._R1, self._gate_gyro)
             used = self._gyro_result(stamp, rate, nis, ok, rate_var)
-            self._held_back(stamp, yaw, yaw_var, outcome)
+            self._held_back(stamp, yaw, yaw_var, code)
             return used
         self._z1[0] = rate
         self._R1[0, 0] = rate_var
         nis, ok, _ = self.core.update_linear(self._z1, self._H_gyro, self._R1, self._gate_gyro)
         used = self._gyro_result(stamp, rate, nis, ok, rate_var)
-        if not self.gravity.done:
-            accel = self.decoder.accel_base(msg)
-            if accel is not None:
-                text = self.gravity.add(accel, rate - float(self.core.x[GYRO_BIAS]))
-                if text:
-                    self.shared.warn("gravity", text)
+        self._gravity(msg, rate - float(self.core.x[GYRO_BIAS]))
         return self._yaw(stamp, yaw, yaw_var, yaw_reason, used)
 
     def restart(self) -> None:
         """A restarted clock: the latest gyro reading, the slope window and the correlation clock are of the
         old time base."""
         self.shared.gyro.stamp_ns = None
-        self._window.clear()
-        self._last_fused_ns = None
-        self._gated_since = None
+        kern.slope_clear(self._f, self._c)
+        self._c[kern.C_HAS_LAST_FUSED] = 0
+        self._c[kern.C_HAS_GATED] = 0
         if self._walk is not None:
             self._walk.restart()
 
@@ -363,6 +368,7 @@ class ImuUnit:
             return
         if self.mount_source != "vehicle" and frame in self._tf_mounts:
             self.decoder.set_mount(self._tf_mounts[frame])
+            self._mount_params()
             self.mount_source = "tf_static"
             self._frame = frame
             return
@@ -380,14 +386,32 @@ class ImuUnit:
             var = configured
         return var
 
-    def _gyro_result(self, stamp: int, rate: float, nis: float, ok: bool, var: float) -> bool:
+    def _gravity(self, msg: Imu, omega: float) -> None:
+        """Until done, the gravity check with a quiet reading (``omega``: the rate less the gyro's bias)."""
+        gravity = self.gravity
+        if gravity.done or abs(omega) > GravityCheck.QUIET_RADPS:  # not quiet: the check would skip it
+            return
+        accel = self.decoder.accel_base(msg)
+        if accel is not None:
+            text = gravity.add(accel, omega)
+            if text:
+                self.shared.warn("gravity", text)
+
+    def _gyro_result(self, stamp: int, rate: float, nis: float, ok: bool, var: float,
+                     rest_ended: int = -1) -> bool:
         """After the gyro update: the gate's count, health, the latest accepted rate (for the other units), and
-        the bias walk measured at the rests (the density of b_g in use)."""
+        the bias walk measured at the rests (the density of b_g in use). ``rest_ended``: whether the kernel's
+        step ended a rest (it accumulated the reading), or -1 when the walk still has to take the reading."""
         self._health.report("gyro", stamp, ok)
         walk = self._walk
-        if walk is not None and ok and walk.add(stamp * 1e-9, rate, var, self.shared.at_rest(stamp)):
-            self.core.q[GYRO_BIAS] = walk.density2()
-            self.shared.diagnostics["gyro/bias_walk_radps_rthz"] = math.sqrt(walk.density2())
+        if walk is not None and ok:
+            if rest_ended < 0:
+                changed = walk.add(stamp * 1e-9, rate, var, self.shared.at_rest(stamp))
+            else:
+                changed = rest_ended > 0 and walk.end_rest()
+            if changed:
+                self.core.q[GYRO_BIAS] = walk.density2()
+                self.shared.diagnostics["gyro/bias_walk_radps_rthz"] = math.sqrt(walk.density2())
         if self.counters.result("gyro", nis, ok):
             gyro = self.shared.gyro
             gyro.stamp_ns = stamp
@@ -402,9 +426,9 @@ class ImuUnit:
         if not self.aligned:
             self._align_yaw(yaw, var)
             return True
-        outcome, fused_var = self._arbitrate(stamp, yaw, var)
-        if outcome != FUSED:
-            self._held_back(stamp, yaw, var, outcome)
+        code, fused_var = self._arbitrate(stamp, yaw, var)
+        if code & OUTCOME != FUSED:
+            self._held_back(stamp, yaw, var, code)
             return used
         self._z1[0] = yaw
         self._R1[0, 0] = fused_var
@@ -412,56 +436,52 @@ class ImuUnit:
         return True
 
     def _arbitrate(self, stamp: int, yaw: float, raw_var: float) -> tuple[int, float]:
-        """(outcome, the variance to fuse with): rules a-c of the module docstring, on the current state.
+        """(code, the variance to fuse with): rules a-d of the module docstring on the current state
+        (:func:`imu_kernel.arbitrate`), booked by :meth:`_judged`."""
+        core = self.core
+        out = self._out
+        code, var = self._kernels.arbitrate(core.x, core.P, yaw, raw_var, stamp, stamp * 1e-9, self._ring, self._f,
+                                            self._c, self._p, out)
+        y, nis, slope, valid, limit = out[kern.O_Y:kern.O_LIMIT + 1].tolist()
+        self._judged(stamp, code, y, nis, slope, valid, limit)
+        return code, var
 
-        A fused outcome is booked here (counts, health, the correlation clock); :meth:`_held_back` books the
-        others.
-        """
-        x, P = self.core.x, self.core.P
-        y = (yaw - x.item(YAW) - x.item(IMU_YAW_OFFSET) + math.pi) % _TWO_PI - math.pi  # wrap_angle, inlined
-        nis = y * y / (P.item(YAW, YAW) + 2.0 * P.item(YAW, IMU_YAW_OFFSET)
-                       + P.item(IMU_YAW_OFFSET, IMU_YAW_OFFSET) + raw_var)
-        slope = self._window.add(stamp * 1e-9, y)
-        limit = 3.0 * math.sqrt(max(P.item(GYRO_BIAS, GYRO_BIAS), 0.0)) + self._max_rate
-        consistent = slope is None or abs(slope) <= limit
+    def _judged(self, stamp: int, code: int, y: float, nis: float, slope: float, valid: float,
+                limit: float) -> None:
+        """An arbitration's diagnostics; a fused outcome booked (counts, health), :meth:`_held_back` books the
+        others; a full slope window's ring grown."""
         diag = self.shared.diagnostics
         diag["innovation/imu_yaw"] = y
-        diag["imu_yaw/slope_deg_per_s"] = math.degrees(slope) if slope is not None else 0.0
-        diag["imu_yaw/slope_limit_deg_per_s"] = math.degrees(limit) if math.isfinite(limit) else 0.0
-        diag["imu_yaw/consistent"] = 1.0 if consistent else 0.0
-        level_ok = self._gate_yaw <= 0.0 or nis <= self._gate_yaw
-        self.counters.diagnostics["nis/imu_yaw"] = nis
-        if not consistent:
-            return INCONSISTENT, raw_var
-        if not level_ok:
-            return LEVEL_OFF, raw_var
-        self.counters.result("imu_yaw", nis, True)
-        self._gated_since = None
-        self._health.report("imu_yaw", stamp, True)
-        last = self._last_fused_ns
-        self._last_fused_ns = stamp
-        var = raw_var
-        if self._correlation_s > 0.0 and last is not None and stamp > last:
-            var *= max(1.0, self._correlation_s / ((stamp - last) * 1e-9))
-        return FUSED, var
+        diag["imu_yaw/slope_deg_per_s"] = math.degrees(slope) if valid != 0.0 else 0.0
+        diag["imu_yaw/slope_limit_deg_per_s"] = math.degrees(limit) if _isfinite(limit) else 0.0
+        diag["imu_yaw/consistent"] = 0.0 if code & OUTCOME == INCONSISTENT else 1.0
+        diag["nis/imu_yaw"] = nis
+        if code & RING_FULL:
+            self._grow_ring()
+        if code & OUTCOME == FUSED:
+            self.counters.result("imu_yaw", nis, True)
+            self._health.report("imu_yaw", stamp, True)
 
-    def _held_back(self, stamp: int, yaw: float, raw_var: float, outcome: int) -> None:
-        """A yaw not fused (rule d): counted as gated; re-anchor psi after a long consistent level offset."""
+    def _grow_ring(self) -> None:
+        """Twice the slope window's capacity (a faster IMU than it held so far), its samples oldest first."""
+        ring, c = self._ring, self._c
+        cap = ring.shape[0]
+        order = (int(c[kern.C_HEAD]) + np.arange(int(c[kern.C_COUNT]))) % cap
+        grown = np.zeros((2 * cap, 2))
+        grown[:order.size] = ring[order]
+        self._ring = grown
+        c[kern.C_HEAD] = 0
+
+    def _held_back(self, stamp: int, yaw: float, raw_var: float, code: int) -> None:
+        """A yaw not fused (rule d): counted as gated; psi re-anchored after a long consistent level offset
+        (:func:`imu_kernel.arbitrate` said so: consistent with the gyro but off in level for so long that the
+        IMU's world frame, not a disturbance, has moved, or the first alignment was disturbed; the pose keeps
+        the gyro's yaw)."""
         self.counters.gate("imu_yaw")
         self._health.report("imu_yaw", stamp, False)
-        if outcome == INCONSISTENT:
-            self._gated_since = None  # a disturbance in progress: never re-anchor onto it
-            return
-        if self._gated_since is None:
-            self._gated_since = stamp
-        elif self._realign_ns and stamp - self._gated_since > self._realign_ns:
-            # consistent with the gyro but off in level for so long that the IMU's world frame, not a
-            # disturbance, has moved (or the first alignment was disturbed): re-anchor psi; the pose keeps the
-            # gyro's yaw
+        if code & REALIGN:
             self._align_yaw(yaw, raw_var)
             self.realigned += 1
-            self._gated_since = None
-            self._window.clear()
 
     def _align_yaw(self, yaw: float, var: float) -> None:
         """Relative mode: psi = z - yaw at the first valid orientation, with its exact covariance.

@@ -1,0 +1,300 @@
+"""The IMU message's arithmetic in one step (pure math on arrays; numba-compiled with the ``fast`` extra).
+
+What :class:`omnifuse.estimator.sensors.imu.ImuUnit` decides per sensor_msgs/Imu message, computed from the
+message's raw numbers and the unit's state held in arrays, so that a compiled backend makes it one call:
+
+- decoding through the mounting: omega_z = r_z . w (r_z: the z row of R_bi) and the base's yaw
+  yaw(q / |q| * q_ib) (the same arithmetic as ``inputs.ImuDecoder.gyro_z`` / ``base_yaw``);
+- the arbitration of the absolute yaw (rules a-d of ``sensors/imu.py``) with y = wrap(z - yaw - psi)::
+
+      NIS = y^2 / (P_yy + 2 P_ypsi + P_psipsi + R_raw)                        (a, level)
+      slope = cov(t, y) / var(t) over the window,  |slope| <= 3 sqrt(P_bg) + r_max   (b, consistency)
+      R = R_raw max(1, tau / dt_since_last_fused)                             (c, correlated error)
+
+  the slope window is a ring buffer (t, y) of fixed capacity with running sums of u = t - t0, y, u^2, u y;
+- the gyro update (h = omega + b_g) and the fused yaw update (h = yaw + psi), each the EKF's
+  :func:`omnifuse.estimator.ekf.update_linear` followed by the k clamp, as the core's own calls;
+- the bias walk's accumulators over a rest (n, sum of rates, of squared rates, of variances, of stamps).
+
+Every function edits its arrays in place and returns small codes; what is rare (warnings, the bias walk's grid
+likelihood at the end of a rest, re-anchoring psi, growing the ring) is left to the caller.
+
+Layouts: :data:`F_*` (float state), :data:`C_*` (int64 state: ring indices and clocks in ns), :data:`P_*`
+(parameters), :data:`O_*` (results of :func:`imu_step`); ``ring`` is (capacity, 2).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from omnifuse.estimator.ekf import update_linear
+from omnifuse.estimator.jit import NUMBA_AVAILABLE, invalidate_stale_cache, jitable, njit
+from omnifuse.estimator.state import DIM_X, GYRO_BIAS, IMU_YAW_OFFSET, OMEGA, SLIP, YAW
+
+FUSED, LEVEL_OFF, INCONSISTENT = 0, 1, 2  # the arbitration's outcomes (sensors/imu.py docstring c, d, b)
+OUTCOME = 3           # the outcome's bits in a step's code
+REALIGN = 4           # a level offset consistent for imu_yaw_realign_s: re-anchor psi (the caller does)
+REST_ENDED = 8        # a rest ended: the bias walk's accumulators hold it (the caller evaluates them)
+RING_FULL = 16        # the slope window's ring is full: the caller grows it before the next sample
+YAW_DONE = 32         # the orientation was arbitrated (and fused if FUSED)
+
+REBASE_S = 600.0      # the slope window's running sums are re-based this often (keeps them well conditioned)
+_TWO_PI = 2.0 * math.pi
+
+# float state
+F_T0, F_N, F_SU, F_SY, F_SUU, F_SUY = 0, 1, 2, 3, 4, 5          # the slope window's running sums
+F_REST_N, F_REST_SUM, F_REST_SQ, F_REST_VAR, F_REST_T = 6, 7, 8, 9, 10  # the rest in progress (bias walk)
+NF = 11
+# int64 state
+C_HEAD, C_COUNT = 0, 1                     # the ring's oldest sample and its number of samples
+C_LAST_FUSED, C_HAS_LAST_FUSED = 2, 3      # the correlation clock: the stamp of the last fused yaw [ns]
+C_GATED_SINCE, C_HAS_GATED = 4, 5          # the re-anchoring clock: held back (level off) since [ns]
+C_REALIGN_NS = 6                           # imu_yaw_realign_s [ns] (0: never)
+NC = 7
+# parameters
+P_WINDOW, P_VAR_MIN, P_GATE_GYRO, P_GATE_YAW, P_MAX_RATE, P_CORRELATION = 0, 1, 2, 3, 4, 5
+P_SLIP_MIN, P_SLIP_MAX, P_WALK = 6, 7, 8
+P_ROW_Z = 9        # 3: the z row of R_bi
+P_Q_IB = 12        # 4: the mounting's inverse quaternion (x, y, z, w)
+NP_ = 16
+# results of imu_step
+O_RATE, O_NIS_GYRO, O_OK_GYRO, O_Y, O_NIS_YAW, O_SLOPE, O_SLOPE_VALID, O_LIMIT, O_BIAS, O_YAW = range(10)
+NO = 10
+
+
+@jitable
+def slope_clear(f: np.ndarray, c: np.ndarray) -> None:
+    """Empty the slope window."""
+    c[C_HEAD] = 0
+    c[C_COUNT] = 0
+    f[F_N] = 0.0
+    f[F_SU] = 0.0
+    f[F_SY] = 0.0
+    f[F_SUU] = 0.0
+    f[F_SUY] = 0.0
+
+
+@jitable
+def slope_add(ring: np.ndarray, f: np.ndarray, c: np.ndarray, t: float, y: float, window_s: float,
+              var_min: float) -> tuple[float, bool]:
+    """Add (t [s], y) to the window of the last ``window_s``: (the least-squares slope [1/s], valid). Not valid
+    until the window holds more than 10 samples whose variance in t exceeds ``var_min`` (samples spread over at
+    least about half the window). The ring must have room for one more sample."""
+    cap = ring.shape[0]
+    head = c[C_HEAD]
+    count = c[C_COUNT]
+    t_last = ring[(head + count - 1) % cap, 0] if count > 0 else 0.0
+    if count == 0 or t - f[F_T0] > REBASE_S or t < t_last:
+        if count > 0 and t >= t_last:
+            t0 = ring[head, 0]
+            su = 0.0
+            sy = 0.0
+            suu = 0.0
+            suy = 0.0
+            for k in range(count):
+                i = (head + k) % cap
+                u = ring[i, 0] - t0
+                su += u
+                sy += ring[i, 1]
+                suu += u * u
+                suy += u * ring[i, 1]
+            f[F_T0] = t0
+            f[F_N] = float(count)
+            f[F_SU] = su
+            f[F_SY] = sy
+            f[F_SUU] = suu
+            f[F_SUY] = suy
+        else:
+            slope_clear(f, c)
+            head = 0
+            count = 0
+            f[F_T0] = t
+    i = (head + count) % cap
+    ring[i, 0] = t
+    ring[i, 1] = y
+    count += 1
+    t0 = f[F_T0]
+    u = t - t0
+    f[F_N] += 1.0
+    f[F_SU] += u
+    f[F_SY] += y
+    f[F_SUU] += u * u
+    f[F_SUY] += u * y
+    start = t - window_s
+    while ring[head, 0] < start:
+        t_old = ring[head, 0]
+        y_old = ring[head, 1]
+        u = t_old - t0
+        f[F_N] -= 1.0
+        f[F_SU] -= u
+        f[F_SY] -= y_old
+        f[F_SUU] -= u * u
+        f[F_SUY] -= u * y_old
+        head = (head + 1) % cap
+        count -= 1
+    c[C_HEAD] = head
+    c[C_COUNT] = count
+    n = f[F_N]
+    if n <= 10.0:
+        return 0.0, False
+    mu = f[F_SU] / n
+    var_t = f[F_SUU] / n - mu * mu
+    if var_t <= var_min:
+        return 0.0, False
+    return (f[F_SUY] / n - mu * f[F_SY] / n) / var_t, True
+
+
+@jitable
+def arbitrate(x: np.ndarray, P: np.ndarray, yaw: float, raw_var: float, stamp: int, t: float, ring: np.ndarray,
+              f: np.ndarray, c: np.ndarray, p: np.ndarray, out: np.ndarray) -> tuple[int, float]:
+    """Rules a-d on the current x, P: (code, the variance to fuse with). The code holds the outcome (FUSED,
+    LEVEL_OFF, INCONSISTENT), REALIGN (the window and the re-anchoring clock are then already reset) and
+    RING_FULL; ``out`` receives O_Y, O_NIS_YAW, O_SLOPE, O_SLOPE_VALID, O_LIMIT. The clocks are booked here."""
+    y = (yaw - x[YAW] - x[IMU_YAW_OFFSET] + math.pi) % _TWO_PI - math.pi
+    nis = y * y / (P[YAW, YAW] + 2.0 * P[YAW, IMU_YAW_OFFSET] + P[IMU_YAW_OFFSET, IMU_YAW_OFFSET] + raw_var)
+    slope, valid = slope_add(ring, f, c, t, y, p[P_WINDOW], p[P_VAR_MIN])
+    limit = 3.0 * math.sqrt(max(P[GYRO_BIAS, GYRO_BIAS], 0.0)) + p[P_MAX_RATE]
+    consistent = not valid or abs(slope) <= limit
+    out[O_Y] = y
+    out[O_NIS_YAW] = nis
+    out[O_SLOPE] = slope
+    out[O_SLOPE_VALID] = 1.0 if valid else 0.0
+    out[O_LIMIT] = limit
+    code = 0
+    var = raw_var
+    gate = p[P_GATE_YAW]
+    if not consistent:
+        code = INCONSISTENT
+        c[C_HAS_GATED] = 0  # a disturbance in progress: never re-anchor onto it
+    elif not (gate <= 0.0 or nis <= gate):
+        code = LEVEL_OFF
+        if c[C_HAS_GATED] == 0:
+            c[C_GATED_SINCE] = stamp
+            c[C_HAS_GATED] = 1
+        elif c[C_REALIGN_NS] != 0 and stamp - c[C_GATED_SINCE] > c[C_REALIGN_NS]:
+            code |= REALIGN
+            c[C_HAS_GATED] = 0
+            slope_clear(f, c)
+    else:
+        c[C_HAS_GATED] = 0
+        has_last = c[C_HAS_LAST_FUSED] != 0
+        last = c[C_LAST_FUSED]
+        c[C_LAST_FUSED] = stamp
+        c[C_HAS_LAST_FUSED] = 1
+        tau = p[P_CORRELATION]
+        if tau > 0.0 and has_last and stamp > last:
+            var *= max(1.0, tau / ((stamp - last) * 1e-9))
+    if c[C_COUNT] >= ring.shape[0]:
+        code |= RING_FULL
+    return code, var
+
+
+@jitable
+def rest_add(f: np.ndarray, t: float, rate: float, var: float, at_rest: bool) -> bool:
+    """A gyro reading for the bias walk: accumulated while at rest; True when it ends a rest (the accumulators
+    then hold the rest, for the caller to evaluate and reset)."""
+    if at_rest:
+        f[F_REST_N] += 1.0
+        f[F_REST_SUM] += rate
+        f[F_REST_SQ] += rate * rate
+        f[F_REST_VAR] += var
+        f[F_REST_T] += t
+        return False
+    return f[F_REST_N] != 0.0
+
+
+@jitable
+def base_yaw(qx: float, qy: float, qz: float, qw: float, norm: float, p: np.ndarray) -> float:
+    """The yaw of base_link [rad] from the IMU's orientation q of norm ``norm``: yaw(q / |q| * q_ib)
+    (``geometry.quat_multiply`` then ``geometry.yaw_from_quat``, the same arithmetic)."""
+    ax, ay, az, aw = qx / norm, qy / norm, qz / norm, qw / norm
+    bx, by, bz, bw = p[P_Q_IB], p[P_Q_IB + 1], p[P_Q_IB + 2], p[P_Q_IB + 3]
+    x = aw * bx + ax * bw + ay * bz - az * by
+    y = aw * by - ax * bz + ay * bw + az * bx
+    z = aw * bz + ax * by - ay * bx + az * bw
+    w = aw * bw - ax * bx - ay * by - az * bz
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+@jitable
+def _update_1d(x: np.ndarray, P: np.ndarray, H: np.ndarray, z: float, var: float, gate: float,
+               wrap: bool, p: np.ndarray) -> tuple[float, bool]:
+    """One 1-D :func:`update_linear` and the k clamp after it, as ``EkfCore.update_linear``."""
+    zz = np.empty(1)
+    zz[0] = z
+    R = np.empty((1, 1))
+    R[0, 0] = var
+    y = np.empty(1)
+    nis, ok = update_linear(x, P, zz, H, R, gate, wrap, y)
+    if ok:
+        if x[SLIP] < p[P_SLIP_MIN]:
+            x[SLIP] = p[P_SLIP_MIN]
+        elif x[SLIP] > p[P_SLIP_MAX]:
+            x[SLIP] = p[P_SLIP_MAX]
+    return nis, ok
+
+
+@jitable
+def imu_step(x: np.ndarray, P: np.ndarray, ring: np.ndarray, f: np.ndarray, c: np.ndarray, p: np.ndarray,
+             out: np.ndarray, wx: float, wy: float, wz: float, rate_var: float, qx: float, qy: float, qz: float,
+             qw: float, norm: float, yaw_var: float, stamp: int, at_rest: bool, judge_first: bool) -> int:
+    """One IMU message with a usable gyro rate and orientation, psi aligned: the gyro update and the arbitrated
+    yaw update. ``judge_first``: the yaw is judged on the predicted state and both updates follow (the common
+    case); else the gyro update comes first and the yaw is judged after it. Returns the arbitration's code
+    (with REST_ENDED, YAW_DONE); ``out`` receives O_RATE, O_NIS_GYRO, O_OK_GYRO, O_BIAS (b_g after the gyro
+    update), O_YAW and what :func:`arbitrate` gives."""
+    rate = p[P_ROW_Z] * wx + p[P_ROW_Z + 1] * wy + p[P_ROW_Z + 2] * wz
+    yaw = base_yaw(qx, qy, qz, qw, norm, p)
+    t = stamp * 1e-9
+    H_gyro = np.zeros((1, DIM_X))
+    H_gyro[0, OMEGA] = 1.0
+    H_gyro[0, GYRO_BIAS] = 1.0
+    H_yaw = np.zeros((1, DIM_X))
+    H_yaw[0, YAW] = 1.0
+    H_yaw[0, IMU_YAW_OFFSET] = 1.0
+    code = 0
+    fused_var = yaw_var
+    if judge_first:
+        code, fused_var = arbitrate(x, P, yaw, yaw_var, stamp, t, ring, f, c, p, out)
+    nis, ok = _update_1d(x, P, H_gyro, rate, rate_var, p[P_GATE_GYRO], False, p)
+    out[O_BIAS] = x[GYRO_BIAS]
+    if not judge_first:
+        code, fused_var = arbitrate(x, P, yaw, yaw_var, stamp, t, ring, f, c, p, out)
+    if (code & OUTCOME) == FUSED:
+        _update_1d(x, P, H_yaw, yaw, fused_var, 0.0, True, p)
+    out[O_RATE] = rate
+    out[O_NIS_GYRO] = nis
+    out[O_OK_GYRO] = 1.0 if ok else 0.0
+    out[O_YAW] = yaw
+    if ok and p[P_WALK] != 0.0 and rest_add(f, t, rate, rate_var, at_rest):
+        code |= REST_ENDED
+    return code | YAW_DONE
+
+
+class ImuKernels:
+    """One set of the functions above: compiled (``name`` "numba") or the plain ones ("numpy")."""
+
+    def __init__(self, name: str, step: object, arbitrate_fn: object, rest_add_fn: object) -> None:
+        self.name = name
+        self.imu_step = step
+        self.arbitrate = arbitrate_fn
+        self.rest_add = rest_add_fn
+
+
+NUMPY_IMU_KERNELS = ImuKernels("numpy", imu_step, arbitrate, rest_add)
+_NUMBA_IMU_KERNELS: ImuKernels | None = None
+
+
+def imu_kernels(backend: str) -> ImuKernels:
+    """The compiled set for ``backend`` "numba" (cached on disk), else the plain functions."""
+    global _NUMBA_IMU_KERNELS
+    if backend != "numba" or not NUMBA_AVAILABLE:
+        return NUMPY_IMU_KERNELS
+    if _NUMBA_IMU_KERNELS is None:
+        from omnifuse.estimator import ekf, models, state
+
+        invalidate_stale_cache(__file__, [__file__, ekf.__file__, state.__file__, models.__file__])
+        _NUMBA_IMU_KERNELS = ImuKernels("numba", njit(imu_step), njit(arbitrate), njit(rest_add))
+    return _NUMBA_IMU_KERNELS
