@@ -12,8 +12,8 @@ message's raw numbers and the unit's state held in arrays, so that a compiled ba
       R = R_raw max(1, tau / dt_since_last_fused)                             (c, correlated error)
 
   the slope window is a ring buffer (t, y) of fixed capacity with running sums of u = t - t0, y, u^2, u y;
-- the gyro update (h = omega + b_g) and the fused yaw update (h = yaw + psi), each the EKF's
-  :func:`omnifuse.estimator.ekf.update_linear` followed by the k clamp, as the core's own calls;
+- the gyro update (h = omega + b_g) and the fused yaw update (h = yaw + psi), each the EKF's Joseph update
+  followed by the k clamp as the core's own calls (:func:`update_pair`: the same arithmetic, for that H);
 - the bias walk's accumulators over a rest (n, sum of rates, of squared rates, of variances, of stamps).
 
 Every function edits its arrays in place and returns small codes; what is rare (warnings, the bias walk's grid
@@ -29,9 +29,8 @@ import math
 
 import numpy as np
 
-from omnifuse.estimator.ekf import update_linear
 from omnifuse.estimator.jit import NUMBA_AVAILABLE, invalidate_stale_cache, jitable, njit
-from omnifuse.estimator.state import DIM_X, GYRO_BIAS, IMU_YAW_OFFSET, OMEGA, SLIP, YAW
+from omnifuse.estimator.state import ANGLES, DIM_X, GYRO_BIAS, IMU_YAW_OFFSET, OMEGA, SLIP, YAW
 
 FUSED, LEVEL_OFF, INCONSISTENT = 0, 1, 2  # the arbitration's outcomes (sensors/imu.py docstring c, d, b)
 OUTCOME = 3           # the outcome's bits in a step's code
@@ -219,21 +218,40 @@ def base_yaw(qx: float, qy: float, qz: float, qw: float, norm: float, p: np.ndar
 
 
 @jitable
-def _update_1d(x: np.ndarray, P: np.ndarray, H: np.ndarray, z: float, var: float, gate: float,
-               wrap: bool, p: np.ndarray) -> tuple[float, bool]:
-    """One 1-D :func:`update_linear` and the k clamp after it, as ``EkfCore.update_linear``."""
-    zz = np.empty(1)
-    zz[0] = z
-    R = np.empty((1, 1))
-    R[0, 0] = var
-    y = np.empty(1)
-    nis, ok = update_linear(x, P, zz, H, R, gate, wrap, y)
-    if ok:
-        if x[SLIP] < p[P_SLIP_MIN]:
-            x[SLIP] = p[P_SLIP_MIN]
-        elif x[SLIP] > p[P_SLIP_MAX]:
-            x[SLIP] = p[P_SLIP_MAX]
-    return nis, ok
+def update_pair(x: np.ndarray, P: np.ndarray, a: int, b: int, z: float, var: float, gate: float, wrap: bool,
+                p: np.ndarray) -> tuple[float, bool]:
+    """The EKF's gated Joseph update (:func:`omnifuse.estimator.ekf.joseph_update` after ``update_linear``) for
+    h = x_a + x_b (the gyro: omega + b_g, the IMU yaw: yaw + psi), R = ``var``, then the angles wrapped and the
+    k clamp, with the products of H = e_a + e_b written out::
+
+        y = z - x_a - x_b (wrapped if ``wrap``),  PH = P[:, a] + P[:, b],  S = PH_a + PH_b + R,  K = PH / S
+        P <- (I - K H) P (I - K H)^T + R K K^T   (symmetrised)
+
+    Every written-out product has a single non-zero term (S^-1 of a 1 x 1 S is 1 / S), so the result is that of
+    the general kernel to the bit; the two products with P stay matrix products, as there."""
+    y = z - (x[a] + x[b])
+    if wrap:
+        y = (y + math.pi) % _TWO_PI - math.pi
+    PH = P[:, a] + P[:, b]
+    S = (PH[a] + PH[b]) + var
+    si = 1.0 / S
+    nis = y * si * y
+    if gate > 0.0 and not nis <= gate:
+        return nis, False
+    K = PH * si
+    x += K * y
+    for i in ANGLES:
+        x[i] = (x[i] + math.pi) % _TWO_PI - math.pi
+    I_KH = np.eye(DIM_X)
+    I_KH[:, a] -= K
+    I_KH[:, b] -= K
+    Pn = I_KH @ P @ I_KH.T + np.outer(K * var, K)
+    P[:, :] = 0.5 * (Pn + Pn.T)
+    if x[SLIP] < p[P_SLIP_MIN]:
+        x[SLIP] = p[P_SLIP_MIN]
+    elif x[SLIP] > p[P_SLIP_MAX]:
+        x[SLIP] = p[P_SLIP_MAX]
+    return nis, True
 
 
 @jitable
@@ -248,22 +266,16 @@ def imu_step(x: np.ndarray, P: np.ndarray, ring: np.ndarray, f: np.ndarray, c: n
     rate = p[P_ROW_Z] * wx + p[P_ROW_Z + 1] * wy + p[P_ROW_Z + 2] * wz
     yaw = base_yaw(qx, qy, qz, qw, norm, p)
     t = stamp * 1e-9
-    H_gyro = np.zeros((1, DIM_X))
-    H_gyro[0, OMEGA] = 1.0
-    H_gyro[0, GYRO_BIAS] = 1.0
-    H_yaw = np.zeros((1, DIM_X))
-    H_yaw[0, YAW] = 1.0
-    H_yaw[0, IMU_YAW_OFFSET] = 1.0
     code = 0
     fused_var = yaw_var
     if judge_first:
         code, fused_var = arbitrate(x, P, yaw, yaw_var, stamp, t, ring, f, c, p, out)
-    nis, ok = _update_1d(x, P, H_gyro, rate, rate_var, p[P_GATE_GYRO], False, p)
+    nis, ok = update_pair(x, P, OMEGA, GYRO_BIAS, rate, rate_var, p[P_GATE_GYRO], False, p)
     out[O_BIAS] = x[GYRO_BIAS]
     if not judge_first:
         code, fused_var = arbitrate(x, P, yaw, yaw_var, stamp, t, ring, f, c, p, out)
     if (code & OUTCOME) == FUSED:
-        _update_1d(x, P, H_yaw, yaw, fused_var, 0.0, True, p)
+        update_pair(x, P, YAW, IMU_YAW_OFFSET, yaw, fused_var, 0.0, True, p)
     out[O_RATE] = rate
     out[O_NIS_GYRO] = nis
     out[O_OK_GYRO] = 1.0 if ok else 0.0
