@@ -41,6 +41,7 @@ YAW_DONE = 32         # the orientation was arbitrated (and fused if FUSED)
 
 REBASE_S = 600.0      # the slope window's running sums are re-based this often (keeps them well conditioned)
 _TWO_PI = 2.0 * math.pi
+_DEG = 180.0 / math.pi  # math.degrees(x) is x * this, to the bit
 
 # float state
 F_T0, F_N, F_SU, F_SY, F_SUU, F_SUY = 0, 1, 2, 3, 4, 5          # the slope window's running sums
@@ -59,7 +60,9 @@ P_ROW_Z = 9        # 3: the z row of R_bi
 P_Q_IB = 12        # 4: the mounting's inverse quaternion (x, y, z, w)
 NP_ = 16
 # results of imu_step
-O_RATE, O_NIS_GYRO, O_OK_GYRO, O_Y, O_NIS_YAW, O_SLOPE, O_SLOPE_VALID, O_LIMIT, O_BIAS, O_YAW = range(10)
+# (O_Y .. O_CONSISTENT: the diagnostics innovation/imu_yaw, nis/imu_yaw, imu_yaw/slope_deg_per_s,
+# imu_yaw/slope_limit_deg_per_s, imu_yaw/consistent)
+O_RATE, O_NIS_GYRO, O_OK_GYRO, O_BIAS, O_YAW, O_Y, O_NIS_YAW, O_SLOPE_DEG, O_LIMIT_DEG, O_CONSISTENT = range(10)
 NO = 10
 
 
@@ -150,7 +153,8 @@ def arbitrate(x: np.ndarray, P: np.ndarray, yaw: float, raw_var: float, stamp: i
               f: np.ndarray, c: np.ndarray, p: np.ndarray, out: np.ndarray) -> tuple[int, float]:
     """Rules a-d on the current x, P: (code, the variance to fuse with). The code holds the outcome (FUSED,
     LEVEL_OFF, INCONSISTENT), REALIGN (the window and the re-anchoring clock are then already reset) and
-    RING_FULL; ``out`` receives O_Y, O_NIS_YAW, O_SLOPE, O_SLOPE_VALID, O_LIMIT. The clocks are booked here."""
+    RING_FULL; ``out`` receives O_Y .. O_CONSISTENT (the slope and its limit in deg/s, 0 when none or
+    unbounded). The clocks are booked here."""
     y = (yaw - x[YAW] - x[IMU_YAW_OFFSET] + math.pi) % _TWO_PI - math.pi
     nis = y * y / (P[YAW, YAW] + 2.0 * P[YAW, IMU_YAW_OFFSET] + P[IMU_YAW_OFFSET, IMU_YAW_OFFSET] + raw_var)
     slope, valid = slope_add(ring, f, c, t, y, p[P_WINDOW], p[P_VAR_MIN])
@@ -158,9 +162,9 @@ def arbitrate(x: np.ndarray, P: np.ndarray, yaw: float, raw_var: float, stamp: i
     consistent = not valid or abs(slope) <= limit
     out[O_Y] = y
     out[O_NIS_YAW] = nis
-    out[O_SLOPE] = slope
-    out[O_SLOPE_VALID] = 1.0 if valid else 0.0
-    out[O_LIMIT] = limit
+    out[O_SLOPE_DEG] = slope * _DEG if valid else 0.0
+    out[O_LIMIT_DEG] = limit * _DEG if math.isfinite(limit) else 0.0
+    out[O_CONSISTENT] = 1.0 if consistent else 0.0
     code = 0
     var = raw_var
     gate = p[P_GATE_YAW]

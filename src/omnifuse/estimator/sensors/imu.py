@@ -53,7 +53,7 @@ import math
 import numpy as np
 
 from omnifuse.estimator import imu_kernel as kern
-from omnifuse.estimator.imu_kernel import FUSED, INCONSISTENT, OUTCOME, REALIGN, REST_ENDED, RING_FULL, rest_add
+from omnifuse.estimator.imu_kernel import FUSED, OUTCOME, REALIGN, REST_ENDED, RING_FULL, rest_add
 from omnifuse.estimator.inputs import GravityCheck, ImuDecoder
 from omnifuse.estimator.models import gyro_jacobian, yaw_jacobian
 from omnifuse.estimator.sensors.base import Shared, gate_nis
@@ -276,17 +276,42 @@ class ImuUnit:
         core = self.core
         code = self._step(core.x, core.P, self._ring, self._f, self._c, self._p, self._out, wx, wy, wz, rate_var,
                           qx, qy, qz, qw, norm, yaw_var, stamp, at_rest, judge_first)
-        rate, nis, ok, y, nis_yaw, slope, valid, limit, bias, yaw = self._out.tolist()
+        rate, nis, ok, bias, yaw, y, nis_yaw, slope_deg, limit_deg, consistent = self._out.tolist()
         fused = code & OUTCOME == FUSED
-        if judge_first:
-            self._judged(stamp, code, y, nis_yaw, slope, valid, limit)
-        self._gyro_result(stamp, rate, nis, ok != 0.0, rate_var, code & REST_ENDED)
-        if not judge_first:
+        if code & (RING_FULL | REALIGN | REST_ENDED) or ok == 0.0:  # rare: booked step by step
+            if judge_first:
+                self._judged(stamp, code, y, nis_yaw, slope_deg, limit_deg, consistent)
+            self._gyro_result(stamp, rate, nis, ok != 0.0, rate_var, code & REST_ENDED)
+            if not judge_first:
+                self._gravity(msg, rate - bias)
+                self._judged(stamp, code, y, nis_yaw, slope_deg, limit_deg, consistent)
+            if not fused:
+                self._held_back(stamp, yaw, yaw_var, code)
+            return fused or ok != 0.0
+        # the common outcome, booked as the steps above book it (a fused yaw's counters.result only writes its
+        # NIS, written with the diagnostics here; health in the same order)
+        diag = self.shared.diagnostics
+        diag["innovation/imu_yaw"] = y
+        diag["imu_yaw/slope_deg_per_s"] = slope_deg
+        diag["imu_yaw/slope_limit_deg_per_s"] = limit_deg
+        diag["imu_yaw/consistent"] = consistent
+        diag["nis/imu_yaw"] = nis_yaw
+        diag["nis/gyro"] = nis
+        health = self._health
+        if fused and judge_first:
+            health.report("imu_yaw", stamp, True)
+        health.report("gyro", stamp, True)
+        gyro = self.shared.gyro
+        gyro.stamp_ns = stamp
+        gyro.rate = rate
+        if not judge_first and not self.gravity.done and abs(rate - bias) <= GravityCheck.QUIET_RADPS:
             self._gravity(msg, rate - bias)
-            self._judged(stamp, code, y, nis_yaw, slope, valid, limit)
         if not fused:
-            self._held_back(stamp, yaw, yaw_var, code)
-        return fused or ok != 0.0
+            self.counters.gate("imu_yaw")
+            health.report("imu_yaw", stamp, False)
+        elif not judge_first:
+            health.report("imu_yaw", stamp, True)
+        return True
 
     def _apply_generic(self, stamp: int, msg: Imu) -> bool:
         """:meth:`apply` through the core's generic updates: the first alignment, a gyro rate or an orientation
@@ -442,19 +467,19 @@ class ImuUnit:
         out = self._out
         code, var = self._kernels.arbitrate(core.x, core.P, yaw, raw_var, stamp, stamp * 1e-9, self._ring, self._f,
                                             self._c, self._p, out)
-        y, nis, slope, valid, limit = out[kern.O_Y:kern.O_LIMIT + 1].tolist()
-        self._judged(stamp, code, y, nis, slope, valid, limit)
+        y, nis, slope_deg, limit_deg, consistent = out[kern.O_Y:kern.O_CONSISTENT + 1].tolist()
+        self._judged(stamp, code, y, nis, slope_deg, limit_deg, consistent)
         return code, var
 
-    def _judged(self, stamp: int, code: int, y: float, nis: float, slope: float, valid: float,
-                limit: float) -> None:
+    def _judged(self, stamp: int, code: int, y: float, nis: float, slope_deg: float, limit_deg: float,
+                consistent: float) -> None:
         """An arbitration's diagnostics; a fused outcome booked (counts, health), :meth:`_held_back` books the
         others; a full slope window's ring grown."""
         diag = self.shared.diagnostics
         diag["innovation/imu_yaw"] = y
-        diag["imu_yaw/slope_deg_per_s"] = math.degrees(slope) if valid != 0.0 else 0.0
-        diag["imu_yaw/slope_limit_deg_per_s"] = math.degrees(limit) if _isfinite(limit) else 0.0
-        diag["imu_yaw/consistent"] = 0.0 if code & OUTCOME == INCONSISTENT else 1.0
+        diag["imu_yaw/slope_deg_per_s"] = slope_deg
+        diag["imu_yaw/slope_limit_deg_per_s"] = limit_deg
+        diag["imu_yaw/consistent"] = consistent
         diag["nis/imu_yaw"] = nis
         if code & RING_FULL:
             self._grow_ring()
