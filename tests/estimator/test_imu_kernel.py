@@ -1,0 +1,163 @@
+"""The IMU message's kernel (estimator/imu_kernel.py): its pieces against the code they stand for, compiled and
+plain."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from omnifuse.estimator import ekf
+from omnifuse.estimator import imu_kernel as k
+from omnifuse.estimator.jit import NUMBA_AVAILABLE, njit
+from omnifuse.estimator.state import DIM_X, GYRO_BIAS, IMU_YAW_OFFSET, OMEGA, SLIP, YAW
+from omnifuse.geometry import quat_conjugate, quat_from_rpy, quat_multiply, yaw_from_quat
+
+BACKENDS = ["numpy", pytest.param("numba", marks=pytest.mark.skipif(not NUMBA_AVAILABLE,
+                                                                    reason="numba not installed (the fast extra)"))]
+
+
+def _compiled(fn, backend):
+    return njit(fn) if backend == "numba" else fn
+
+
+def _params(window_s: float = 5.0) -> np.ndarray:
+    p = np.zeros(k.NP_)
+    p[k.P_WINDOW] = window_s
+    p[k.P_VAR_MIN] = 0.25 * window_s**2 / 12.0
+    p[k.P_SLIP_MIN], p[k.P_SLIP_MAX] = 0.2, 1.5
+    p[k.P_ROW_Z + 2] = 1.0
+    p[k.P_Q_IB + 3] = 1.0
+    return p
+
+
+def _random_state(g: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    x = g.normal(0.0, 0.5, DIM_X)
+    x[SLIP] = 1.0
+    A = g.normal(0.0, 0.03, (DIM_X, DIM_X))
+    return x, A @ A.T + 1e-6 * np.eye(DIM_X)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_the_base_yaw_is_the_decoders_to_the_bit(backend):
+    base_yaw = _compiled(k.base_yaw, backend)
+    g = np.random.default_rng(3)
+    p = _params()
+    for _ in range(200):
+        q_bi = quat_from_rpy(*g.uniform(-math.pi, math.pi, 3))
+        p[k.P_Q_IB:k.P_Q_IB + 4] = quat_conjugate(q_bi)
+        q = tuple(float(c) for c in g.normal(size=4) * 1.0)
+        norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        expected = yaw_from_quat(quat_multiply(tuple(c / norm for c in q), quat_conjugate(q_bi)))
+        assert base_yaw(*q, norm, p) == expected
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("wrap", [False, True])
+def test_the_pair_update_is_the_general_update_and_clamp_to_the_bit(backend, wrap):
+    update_pair = _compiled(k.update_pair, backend)
+    general = ekf.kernels(backend).update_linear
+    g = np.random.default_rng(5)
+    p = _params()
+    a, b = (YAW, IMU_YAW_OFFSET) if wrap else (OMEGA, GYRO_BIAS)
+    H = np.zeros((1, DIM_X))
+    H[0, a] = H[0, b] = 1.0
+    for gate in (0.0, 4.0):
+        for _ in range(50):
+            x, P = _random_state(g)
+            z, var = float(g.normal(0.0, 1.0)), float(g.uniform(1e-4, 1e-2))
+            x2, P2 = x.copy(), P.copy()
+            nis, ok = update_pair(x, P, a, b, z, var, gate, wrap, p)
+            nis2, ok2 = general(x2, P2, np.array([z]), H, np.array([[var]]), gate, wrap, np.zeros(1))
+            if ok2:
+                x2[SLIP] = min(max(x2[SLIP], p[k.P_SLIP_MIN]), p[k.P_SLIP_MAX])
+            assert (nis, ok) == (nis2, ok2)
+            assert np.array_equal(x, x2) and np.array_equal(P, P2)
+
+
+def _direct_slope(samples: list[tuple[float, float]], window_s: float) -> float | None:
+    t_end = samples[-1][0]
+    kept = np.array([s for s in samples if s[0] >= t_end - window_s])
+    if len(kept) <= 10 or np.var(kept[:, 0]) <= 0.25 * window_s**2 / 12.0:
+        return None
+    return float(np.polyfit(kept[:, 0], kept[:, 1], 1)[0])
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_the_ring_window_gives_the_least_squares_slope_over_its_window(backend):
+    slope_add = _compiled(k.slope_add, backend)
+    window_s = 2.0
+    ring, f, c = np.zeros((1024, 2)), np.zeros(k.NF), np.zeros(k.NC, dtype=np.int64)
+    g = np.random.default_rng(7)
+    samples: list[tuple[float, float]] = []
+    t = 1000.0
+    for i in range(3000):  # 100 Hz with jitter, past a re-basing of the sums (600 s) and through a restart
+        t = 100.0 if i == 2000 else t + float(g.uniform(0.005, 0.015)) + (650.0 if i == 1000 else 0.0)
+        if i in (1000, 2000):
+            samples = []  # a gap re-bases the sums (the window is then empty); going back clears it
+        y = 0.01 * t + float(g.normal(0.0, 1e-3))
+        samples.append((t, y))
+        slope, valid = slope_add(ring, f, c, t, y, window_s, 0.25 * window_s**2 / 12.0)
+        expected = _direct_slope(samples, window_s)
+        assert bool(valid) == (expected is not None), i
+        if expected is not None:
+            assert slope == pytest.approx(expected, rel=1e-6, abs=1e-9), i
+        assert c[k.C_COUNT] == sum(1 for s in samples if s[0] >= t - window_s)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_level_offset_held_for_the_realign_time_asks_for_a_re_anchoring_each_time(backend):
+    arbitrate = _compiled(k.arbitrate, backend)
+    p = _params()
+    p[k.P_GATE_YAW] = 9.0
+    p[k.P_MAX_RATE] = math.radians(0.5)
+    ring, f, c, out = np.zeros((4096, 2)), np.zeros(k.NF), np.zeros(k.NC, dtype=np.int64), np.zeros(k.NO)
+    c[k.C_REALIGN_NS] = 1_000_000_000
+    x, P = np.zeros(DIM_X), np.eye(DIM_X) * 1e-6
+    codes = []
+    for i in range(300):  # 100 Hz, a steady 0.3 rad offset: consistent, off in level
+        stamp = 5_000_000_000 + i * 10_000_000
+        code, var = arbitrate(x, P, 0.3, 1e-4, stamp, stamp * 1e-9, ring, f, c, p, out)
+        codes.append(code)
+        assert var == 1e-4 and out[k.O_CONSISTENT] == 1.0
+    realigns = [i for i, code in enumerate(codes) if code & k.REALIGN]
+    assert realigns == [101, 203]  # more than 1 s after the first held-back yaw; the clock starts again after it
+    assert all(code & k.OUTCOME == k.LEVEL_OFF for code in codes)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_fused_yaw_counts_one_sample_per_correlation_time(backend):
+    arbitrate = _compiled(k.arbitrate, backend)
+    p = _params()
+    p[k.P_CORRELATION] = 0.5
+    ring, f, c, out = np.zeros((256, 2)), np.zeros(k.NF), np.zeros(k.NC, dtype=np.int64), np.zeros(k.NO)
+    x, P = np.zeros(DIM_X), np.eye(DIM_X) * 1e-2
+    stamps = [1_000_000_000, 1_010_000_000, 1_510_000_000, 3_010_000_000]
+    variances = [arbitrate(x, P, 0.0, 1e-4, s, s * 1e-9, ring, f, c, p, out) for s in stamps]
+    assert [code for code, _ in variances] == [k.FUSED] * 4
+    assert [v for _, v in variances] == pytest.approx([1e-4, 1e-4 * 50.0, 1e-4, 1e-4])
+
+
+@pytest.mark.skipif(not NUMBA_AVAILABLE, reason="numba not installed (the fast extra)")
+def test_the_compiled_step_and_the_plain_one_agree():
+    g = np.random.default_rng(11)
+    runs = []
+    for backend in ("numpy", "numba"):
+        step = k.imu_kernels(backend).imu_step
+        x, P = _random_state(np.random.default_rng(1))
+        x[IMU_YAW_OFFSET] = 0.0
+        p = _params()
+        p[k.P_GATE_GYRO], p[k.P_GATE_YAW], p[k.P_MAX_RATE], p[k.P_WALK] = 25.0, 9.0, 0.01, 1.0
+        ring, f, c, out = np.zeros((2048, 2)), np.zeros(k.NF), np.zeros(k.NC, dtype=np.int64), np.zeros(k.NO)
+        codes = []
+        for i in range(400):
+            q = quat_from_rpy(0.0, 0.0, float(x[YAW]) + 0.01 * float(g.normal()))
+            codes.append(step(x, P, ring, f, c, p, out, 0.0, 0.0, 0.1 + 0.01 * float(g.normal()), 1e-4, *q, 1.0,
+                              1e-3, 10**9 + i * 5_000_000, i % 100 < 50, i % 2 == 0))
+        runs.append((codes, x.copy(), P.copy(), f.copy(), out.copy()))
+        g = np.random.default_rng(11)
+    (codes_a, *arrays_a), (codes_b, *arrays_b) = runs
+    assert codes_a == codes_b and any(code & k.REST_ENDED for code in codes_a)
+    for a, b in zip(arrays_a, arrays_b, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
