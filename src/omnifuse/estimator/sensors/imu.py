@@ -14,7 +14,8 @@ along base_link +z (a wrong mounting otherwise gives a warning). Gyro gate: ``gy
 Arbitration of the absolute yaw against the gyro (evidence, not fixed trust). Over seconds the gyro with its
 learned bias is the best yaw-rate source; the absolute yaw is a long-term reference whose errors (magnetic
 disturbances, the IMU's own fusion drifting or re-converging) are slow and correlated. Each orientation is
-judged on the state predicted to its stamp (before this message's gyro update), with y = wrap(z - yaw - psi):
+judged on the state predicted to its stamp (before this message's gyro update; until the gravity check below is
+done, after it), with y = wrap(z - yaw - psi):
 
 a. level test, with the raw per-sample variance R_raw: y^2 / (P_yy + 2 P_ypsi + P_psipsi + R_raw) <= gate^2
    (``imu_yaw_gate_mahalanobis``);
@@ -42,8 +43,17 @@ Health (:mod:`omnifuse.estimator.health`): the yaw is "disturbed" while held bac
 ``health_faulted_s`` of that; the gyro is "disturbed" while gated. Diagnostics: ``imu_yaw/slope_deg_per_s``,
 ``imu_yaw/slope_limit_deg_per_s``, ``imu_yaw/consistent``.
 
-The IMU's policy (noise, gates, alignment) lives here alone: changing how the absolute yaw is arbitrated
-against the gyro is a change to this module.
+How it runs: the arithmetic of a message with a usable gyro rate and orientation once psi is aligned (the
+decoding through the mounting, rules a-d, the gyro and yaw updates, the rest's sums) is one call of
+:func:`omnifuse.estimator.imu_kernel.imu_step` (compiled with numba) on state the unit keeps in arrays: the slope
+window as a ring buffer with running sums, the correlation and re-anchoring clocks, the rest in progress. The
+unit books what the kernel reports (counts, health, diagnostics, warnings) and does what is rare: the gravity
+check, the bias walk's likelihood when a rest ends, re-anchoring psi. Any other message (the first alignment, a
+gyro rate or orientation missing or rejected) and the other filter cores take the same steps through the core's
+generic updates.
+
+The IMU's policy (noise, gates, alignment) lives here and in the arithmetic of its kernel alone: changing how
+the absolute yaw is arbitrated against the gyro is a change to this module and ``estimator/imu_kernel.py``.
 """
 
 from __future__ import annotations
