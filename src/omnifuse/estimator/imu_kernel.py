@@ -29,7 +29,7 @@ import math
 
 import numpy as np
 
-from omnifuse.estimator.jit import NUMBA_AVAILABLE, invalidate_stale_cache, jitable, njit
+from omnifuse.estimator.jit import NUMBA_AVAILABLE, invalidate_stale_cache, jitable, jitable_as, njit
 from omnifuse.estimator.state import ANGLES, DIM_X, GYRO_BIAS, IMU_YAW_OFFSET, OMEGA, SLIP, YAW
 
 FUSED, LEVEL_OFF, INCONSISTENT = 0, 1, 2  # the arbitration's outcomes (sensors/imu.py docstring c, d, b)
@@ -221,6 +221,25 @@ def base_yaw(qx: float, qy: float, qz: float, qw: float, norm: float, p: np.ndar
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
+def _add_outer_symmetrised_loops(P: np.ndarray, Pn: np.ndarray, K: np.ndarray, var: float) -> None:
+    n = Pn.shape[0]
+    for i in range(n):
+        kr = K[i] * var
+        for j in range(n):
+            Pn[i, j] += kr * K[j]
+    for i in range(n):
+        for j in range(n):
+            P[i, j] = 0.5 * (Pn[i, j] + Pn[j, i])
+
+
+@jitable_as(_add_outer_symmetrised_loops)
+def add_outer_symmetrised(P: np.ndarray, Pn: np.ndarray, K: np.ndarray, var: float) -> None:
+    """P <- sym(Pn + var K K^T), sym(A) = (A + A^T) / 2 (the general kernel's ``K @ R @ K.T`` for a 1 x 1 R is
+    (K_i R) K_j); compiled, the same arithmetic element by element."""
+    Pn = Pn + np.outer(K * var, K)
+    P[:, :] = 0.5 * (Pn + Pn.T)
+
+
 @jitable
 def update_pair(x: np.ndarray, P: np.ndarray, a: int, b: int, z: float, var: float, gate: float, wrap: bool,
                 p: np.ndarray) -> tuple[float, bool]:
@@ -249,8 +268,7 @@ def update_pair(x: np.ndarray, P: np.ndarray, a: int, b: int, z: float, var: flo
     I_KH = np.eye(DIM_X)
     I_KH[:, a] -= K
     I_KH[:, b] -= K
-    Pn = I_KH @ P @ I_KH.T + np.outer(K * var, K)
-    P[:, :] = 0.5 * (Pn + Pn.T)
+    add_outer_symmetrised(P, I_KH @ P @ I_KH.T, K, var)
     if x[SLIP] < p[P_SLIP_MIN]:
         x[SLIP] = p[P_SLIP_MIN]
     elif x[SLIP] > p[P_SLIP_MAX]:

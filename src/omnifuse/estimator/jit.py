@@ -27,6 +27,7 @@ def _numba_installed() -> bool:
 
 NUMBA_AVAILABLE = _numba_installed()
 _pending: list[Callable[..., Any]] = []  # jitable functions not yet registered with numba
+_pending_loops: list[tuple[Callable[..., Any], Callable[..., Any]]] = []  # (plain function, its loops for numba)
 
 
 def jitable(fn: F) -> F:
@@ -35,15 +36,30 @@ def jitable(fn: F) -> F:
     return fn
 
 
+def jitable_as(loops: Callable[..., Any]) -> Callable[[F], F]:
+    """Mark a plain function (numpy's vector expressions) whose calls inside numba-compiled code run ``loops``
+    instead: the same arithmetic element by element, in the form each is fast in (numba's small temporary
+    arrays cost more than its loops; numpy's loops in Python cost more than its temporaries)."""
+
+    def mark(fn: F) -> F:
+        _pending_loops.append((fn, loops))
+        return fn
+
+    return mark
+
+
 def njit(fn: F) -> F:
     """numba.njit(cache=True) of ``fn`` (numba must be available); registers the pending jitable functions."""
     if not NUMBA_AVAILABLE:
         raise RuntimeError("numba is not installed")
     import numba
-    from numba.extending import register_jitable
+    from numba.extending import overload, register_jitable
 
     while _pending:
         register_jitable(_pending.pop())
+    while _pending_loops:
+        plain, loops = _pending_loops.pop()
+        overload(plain, strict=False)(lambda *args, loops=loops: loops)
     return numba.njit(cache=True)(fn)
 
 

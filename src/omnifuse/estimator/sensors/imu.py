@@ -73,6 +73,7 @@ from omnifuse.messages import ROLE_IMU, ROLE_TF_STATIC, Imu, Message, TFMessage
 from omnifuse.vehicle import Vehicle
 
 _isfinite = math.isfinite
+_RARE = RING_FULL | REALIGN | REST_ENDED  # what the kernel leaves to the unit, besides a gated gyro rate
 _RING = 256  # the slope window's first capacity (doubled whenever it fills)
 
 
@@ -275,11 +276,18 @@ class ImuUnit:
         """:meth:`apply` of a message with a usable gyro rate and orientation, psi aligned, on the EKF core."""
         rate_var = self.decoder.rate_variance(msg.angular_velocity_covariance)
         self._advance(stamp)
-        if rate_var is None or not self._use_message_covariance:
-            rate_var = self._variance(rate_var, "imu_gyro", self._gyro_var)
-        yaw_var = float(cov8) if _isfinite(cov8) and cov8 > 0.0 else None  # inputs.variance(cov, 8)
-        if yaw_var is None or not self._use_message_covariance:
-            yaw_var = self._variance(yaw_var, "imu_orientation", self._yaw_var)
+        use_message = self._use_message_covariance  # as _variance: configured where absent (counted) or not used
+        if rate_var is None:
+            self.counters.replaced("imu_gyro")
+            rate_var = self._gyro_var
+        elif not use_message:
+            rate_var = self._gyro_var
+        if _isfinite(cov8) and cov8 > 0.0 and use_message:  # inputs.variance(cov, 8)
+            yaw_var = float(cov8)
+        else:
+            if not (_isfinite(cov8) and cov8 > 0.0):
+                self.counters.replaced("imu_orientation")
+            yaw_var = self._yaw_var
         judge_first = self.gravity.done  # else the gyro's update first: the gravity check takes its bias
         walk = self._walk
         at_rest = walk is not None and self.shared.at_rest(stamp)
@@ -288,7 +296,7 @@ class ImuUnit:
                           qx, qy, qz, qw, norm, yaw_var, stamp, at_rest, judge_first)
         rate, nis, ok, bias, yaw, y, nis_yaw, slope_deg, limit_deg, consistent = self._out.tolist()
         fused = code & OUTCOME == FUSED
-        if code & (RING_FULL | REALIGN | REST_ENDED) or ok == 0.0:  # rare: booked step by step
+        if code & _RARE or ok == 0.0:  # booked step by step
             if judge_first:
                 self._judged(stamp, code, y, nis_yaw, slope_deg, limit_deg, consistent)
             self._gyro_result(stamp, rate, nis, ok != 0.0, rate_var, code & REST_ENDED)
