@@ -144,7 +144,7 @@ def test_the_compiled_step_and_the_plain_one_agree():
     g = np.random.default_rng(11)
     runs = []
     for backend in ("numpy", "numba"):
-        step = k.imu_kernels(backend).imu_step
+        step = k.imu_step_for(backend)
         x, P = _random_state(np.random.default_rng(1))
         x[IMU_YAW_OFFSET] = 0.0
         p = _params()

@@ -26,6 +26,7 @@ Layouts: :data:`F_*` (float state), :data:`C_*` (int64 state: ring indices and c
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -37,7 +38,6 @@ OUTCOME = 3           # the outcome's bits in a step's code
 REALIGN = 4           # a level offset consistent for imu_yaw_realign_s: re-anchor psi (the caller does)
 REST_ENDED = 8        # a rest ended: the bias walk's accumulators hold it (the caller evaluates them)
 RING_FULL = 16        # the slope window's ring is full: the caller grows it before the next sample
-YAW_DONE = 32         # the orientation was arbitrated (and fused if FUSED)
 
 REBASE_S = 600.0      # the slope window's running sums are re-based this often (keeps them well conditioned)
 _TWO_PI = 2.0 * math.pi
@@ -283,7 +283,7 @@ def imu_step(x: np.ndarray, P: np.ndarray, ring: np.ndarray, f: np.ndarray, c: n
     """One IMU message with a usable gyro rate and orientation, psi aligned: the gyro update and the arbitrated
     yaw update. ``judge_first``: the yaw is judged on the predicted state and both updates follow (the common
     case); else the gyro update comes first and the yaw is judged after it. Returns the arbitration's code
-    (with REST_ENDED, YAW_DONE); ``out`` receives O_RATE, O_NIS_GYRO, O_OK_GYRO, O_BIAS (b_g after the gyro
+    (with REST_ENDED); ``out`` receives O_RATE, O_NIS_GYRO, O_OK_GYRO, O_BIAS (b_g after the gyro
     update), O_YAW and what :func:`arbitrate` gives."""
     rate = p[P_ROW_Z] * wx + p[P_ROW_Z + 1] * wy + p[P_ROW_Z + 2] * wz
     yaw = base_yaw(qx, qy, qz, qw, norm, p)
@@ -304,31 +304,21 @@ def imu_step(x: np.ndarray, P: np.ndarray, ring: np.ndarray, f: np.ndarray, c: n
     out[O_YAW] = yaw
     if ok and p[P_WALK] != 0.0 and rest_add(f, t, rate, rate_var, at_rest):
         code |= REST_ENDED
-    return code | YAW_DONE
+    return code
 
 
-class ImuKernels:
-    """One set of the functions above: compiled (``name`` "numba") or the plain ones ("numpy")."""
-
-    def __init__(self, name: str, step: object, arbitrate_fn: object, rest_add_fn: object) -> None:
-        self.name = name
-        self.imu_step = step
-        self.arbitrate = arbitrate_fn
-        self.rest_add = rest_add_fn
+_NUMBA_STEP: Callable[..., int] | None = None
 
 
-NUMPY_IMU_KERNELS = ImuKernels("numpy", imu_step, arbitrate, rest_add)
-_NUMBA_IMU_KERNELS: ImuKernels | None = None
-
-
-def imu_kernels(backend: str) -> ImuKernels:
-    """The compiled set for ``backend`` "numba" (cached on disk), else the plain functions."""
-    global _NUMBA_IMU_KERNELS
+def imu_step_for(backend: str) -> Callable[..., int]:
+    """:func:`imu_step` compiled for ``backend`` "numba" (cached on disk), else the plain function. The other
+    functions run plain where the unit calls them itself (rare messages: no compilation in the middle of a run)."""
+    global _NUMBA_STEP
     if backend != "numba" or not NUMBA_AVAILABLE:
-        return NUMPY_IMU_KERNELS
-    if _NUMBA_IMU_KERNELS is None:
-        from omnifuse.estimator import ekf, models, state
+        return imu_step
+    if _NUMBA_STEP is None:
+        from omnifuse.estimator import state
 
-        invalidate_stale_cache(__file__, [__file__, ekf.__file__, state.__file__, models.__file__])
-        _NUMBA_IMU_KERNELS = ImuKernels("numba", njit(imu_step), njit(arbitrate), njit(rest_add))
-    return _NUMBA_IMU_KERNELS
+        invalidate_stale_cache(__file__, [__file__, state.__file__])  # the state's indices are compiled in
+        _NUMBA_STEP = njit(imu_step)
+    return _NUMBA_STEP

@@ -1,4 +1,5 @@
-"""Optional numba: ``jitable`` marks a pure function as callable from numba-compiled code, ``njit`` compiles.
+"""Optional numba: ``jitable`` marks a pure function as callable from numba-compiled code, ``jitable_as`` gives
+a numpy function a loop form for numba-compiled code, ``njit`` compiles.
 
 numba is imported only when the numba kernels are first asked for (``njit``), so importing the estimator stays
 cheap and works without numba (the robot's core install) or with ``OMNIFUSE_NUMBA=0``. Plain Python calls

@@ -222,8 +222,7 @@ class ImuUnit:
                       if fs.gyro_bias_walk_from_rests and fs.gyro_bias_noise_radps_rthz > 0.0 else None)
         p[kern.P_WALK] = 1.0 if self._walk is not None else 0.0
         # the EKF core's x and P are arrays the kernels edit in place; the other cores take the generic steps
-        self._kernels = kern.imu_kernels(self.core.backend)
-        self._step = self._kernels.imu_step if self.core.kind == "ekf" else None
+        self._step = kern.imu_step_for(self.core.backend) if self.core.kind == "ekf" else None
         self._advance = shared.advance  # set by the pipeline before the units are built
         self._H_gyro = gyro_jacobian()
         self._H_yaw = yaw_jacobian()
@@ -483,7 +482,7 @@ class ImuUnit:
         (:func:`imu_kernel.arbitrate`), booked by :meth:`_judged`."""
         core = self.core
         out = self._out
-        code, var = self._kernels.arbitrate(core.x, core.P, yaw, raw_var, stamp, stamp * 1e-9, self._ring, self._f,
+        code, var = kern.arbitrate(core.x, core.P, yaw, raw_var, stamp, stamp * 1e-9, self._ring, self._f,
                                             self._c, self._p, out)
         y, nis, slope_deg, limit_deg, consistent = out[kern.O_Y:kern.O_CONSISTENT + 1].tolist()
         self._judged(stamp, code, y, nis, slope_deg, limit_deg, consistent)
