@@ -17,6 +17,20 @@ a creep costs like an unknown bias while white agreement earns weight. sigma_g^2
 noise, measured here too (:class:`GyroNoise`: half the mean squared difference of successive gyro readings
 while the body is at rest), not taken from the configured value: a gyro quieter than configured would
 otherwise make every source look exact. Pure arithmetic: no I/O, no filter state.
+
+Why a threshold on the mean, not an unbiased estimate of mu^2. Write the window's mean as m = c + e, c the
+source's persistent error, e ~ N(0, s^2) with s^2 = var dt / (2 tau) + sigma_ref^2. The unbiased (covariance
+matching) estimate max(0, m^2 - s^2) is also the empirical-Bayes posterior mean of c^2 (a prior c ~ N(0,
+sigma_c^2) with sigma_c^2 fitted to m by maximum likelihood). Without any creep it is positive in 32 % of the
+windows (P(chi^2_1 > 1)), and each such window, weighed by tau_c / dt (1000 at 100 Hz), takes the source's
+"no rotation" away for a window: where nothing else holds the gyro bias (no rests) the gyro then drifts.
+The 3-sigma threshold fires in 0.27 % of the windows without creep, at the price of counting a creep only
+beyond 3 sigma: one window cannot tell a smaller creep from the bias's own walk (in the hinged-roller model
+the bias walks about 2.8e-4 rad/s over one 8 s leg, its creep is about 4e-4). Measured on the tuning seeds,
+samples, synthetic runs and the Jackal log (docs/estimator.md, "The hinged square's yaw"), 36 logs: the
+unbiased estimate changed the geometric mean of the EKF's ATE by x1.014 and of its yaw RMSE by x1.001, single
+logs from x0.38 to x1.82; a prior fitted over all of a run's windows (empirical Bayes across windows) by
+x1.044 and x1.050. So the threshold stays.
 """
 
 from __future__ import annotations
