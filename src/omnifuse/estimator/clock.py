@@ -95,33 +95,33 @@ class StreamClocks:
         self.jump_ns = jump_ns
         self.last: dict[str, int] = {}
         self.accepted_total = 0
-        self._runs: dict[str, tuple[int, deque[int]]] = {}
+        self.runs: dict[str, tuple[int, deque[int]]] = {}
         self.mismatch_s: dict[str, float] = {}
         self._reference: dict[str, tuple[str, ...]] = {}
-        self._seen: dict[str, int] = {}
-        self._pushes = 0
+        self.seen_at: dict[str, int] = {}
+        self.pushes = 0
 
     def accepted(self, role: str, stamp_ns: int) -> None:
         if stamp_ns > self.last.get(role, stamp_ns - 1):
             self.last[role] = stamp_ns
         self.accepted_total += 1
-        if role in self._runs:
-            del self._runs[role]
+        if role in self.runs:
+            del self.runs[role]
 
     def seen(self, role: str) -> None:
         """Note one message of ``role`` arriving (whatever its stamp)."""
-        self._pushes += 1
-        self._seen[role] = self._pushes
+        self.pushes += 1
+        self.seen_at[role] = self.pushes
 
     def recent_roles(self) -> int:
         """How many streams sent anything in the last :data:`RECENT_PUSHES` messages."""
-        return sum(1 for i in self._seen.values() if self._pushes - i < RECENT_PUSHES)
+        return sum(1 for i in self.seen_at.values() if self.pushes - i < RECENT_PUSHES)
 
     def off_clock(self, role: str, offset_ns: int) -> bool:
         """Note one stamp ``offset_ns`` off the clock; True when this makes ``role`` a stream on another clock."""
-        run = self._runs.get(role)
+        run = self.runs.get(role)
         if run is None:
-            run = self._runs[role] = (self.accepted_total, deque(maxlen=MISMATCH_CONFIRM))
+            run = self.runs[role] = (self.accepted_total, deque(maxlen=MISMATCH_CONFIRM))
         start, offsets = run
         offsets.append(offset_ns)
         if role in self.mismatch_s:
@@ -137,12 +137,12 @@ class StreamClocks:
     def readmit(self, role: str) -> None:
         """Its stamps fit the clock again."""
         self.mismatch_s.pop(role, None)
-        self._runs.pop(role, None)
+        self.runs.pop(role, None)
 
     def restart(self) -> None:
         """Time restarted (a confirmed backward jump): forget the old stamps."""
         self.last.clear()
-        self._runs.clear()
+        self.runs.clear()
 
     def _describe(self, role: str) -> str:
         offset = self.mismatch_s[role]

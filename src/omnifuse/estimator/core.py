@@ -27,6 +27,24 @@ Update = tuple[float, bool, np.ndarray]
 """(NIS, applied, innovation y): y is the core's buffer, valid until its next update."""
 
 
+class TracksStep:
+    """What one track-encoder step needs besides the state (``ekf.tracks_step``): the motor-rate scale, the
+    residual/yaw-rate projector ``RO``, A and a a^T of the layout, the ``models.TRACKS_*`` parameters, and
+    buffers for the speeds ``s`` and the results ``out``."""
+
+    __slots__ = ("A", "RO", "out", "outer", "prm", "s", "scale")
+
+    def __init__(self, scale: np.ndarray, RO: np.ndarray, A: np.ndarray, outer: np.ndarray, prm: np.ndarray
+                 ) -> None:
+        self.scale = np.ascontiguousarray(scale, dtype=float)
+        self.RO = np.ascontiguousarray(RO, dtype=float)
+        self.A = np.ascontiguousarray(A, dtype=float)
+        self.outer = np.ascontiguousarray(outer, dtype=float)
+        self.prm = np.ascontiguousarray(prm, dtype=float)
+        self.s = np.zeros(self.A.shape[0])
+        self.out = np.zeros(8)
+
+
 class FilterCore(Protocol):
     """The filter core's interface (predict, the gated updates, in-place edits of x and P)."""
 
@@ -67,6 +85,12 @@ class FilterCore(Protocol):
         """(sum of the squared least-squares residuals, the tracks' yaw rate, max |s|) of track speeds ``s``;
         ``RO`` stacks the residual projector over the yaw-rate row of pinv(A)."""
 
+    def tracks_step(self, rates: np.ndarray, step: TracksStep, gyro_fresh: bool, gyro_rate: float
+                    ) -> tuple[list[float], np.ndarray | None]:
+        """One track-encoder measurement after the prediction (``ekf.tracks_step``): (rr per degree of freedom,
+        the tracks' yaw rate, max |s|, updated (1) or at rest (0), var, |omega disagreement|, NIS, applied), and
+        the innovations (valid until the next update)."""
+
     def update_gyro_and_yaw(self, z: np.ndarray, H_gyro: np.ndarray, H_yaw: np.ndarray, R: np.ndarray,
                             gates: np.ndarray) -> tuple[float, bool, float, bool, float]:
         """The gyro rate z[0] then the IMU yaw z[1] (an angle), R (2, 1, 1), gates (2,): (gyro NIS, applied,
@@ -96,6 +120,24 @@ class ComposedUpdates:
         if c != 0.0:
             R = R + c * outer
         return self.update_tracks(z, A, R, gate_nis)
+
+    def tracks_step(self, rates: np.ndarray, step: TracksStep, gyro_fresh: bool, gyro_rate: float
+                    ) -> tuple[list[float], np.ndarray | None]:
+        from omnifuse.estimator.models import TRACKS_GATE, TRACKS_SEES_ROTATION, tracks_noise, tracks_prepare
+        from omnifuse.estimator.state import GYRO_BIAS, SLIP
+
+        prm, out = step.prm, step.out
+        if tracks_prepare(rates, step.scale, step.RO, prm, step.s, out):
+            out[3] = 0.0
+            return out.tolist(), None
+        x = self.x  # type: ignore[attr-defined]
+        rr, omega = float(out[0]), float(out[1])
+        omega_tracks = omega if prm[TRACKS_SEES_ROTATION] != 0.0 else 0.0
+        var, c, disagreement = tracks_noise(rr, omega_tracks, prm, gyro_fresh, gyro_rate, float(x[GYRO_BIAS]),
+                                            float(x[SLIP]))
+        nis, ok, y = self.update_tracks_noise(step.s, step.A, var, c, step.outer, float(prm[TRACKS_GATE]))
+        out[3:8] = (1.0, var, disagreement, nis, 1.0 if ok else 0.0)
+        return out.tolist(), y
 
     def update_gyro_and_yaw(self, z: np.ndarray, H_gyro: np.ndarray, H_yaw: np.ndarray, R: np.ndarray,
                             gates: np.ndarray) -> tuple[float, bool, float, bool, float]:

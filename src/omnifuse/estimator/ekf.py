@@ -24,15 +24,26 @@ from __future__ import annotations
 import math
 import types
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from omnifuse.errors import OmnifuseError
 from omnifuse.estimator.core import ComposedUpdates
 from omnifuse.estimator.jit import NUMBA_AVAILABLE, invalidate_stale_cache, jitable, njit
-from omnifuse.estimator.models import tracks_model
-from omnifuse.estimator.state import ANGLES, DIM_X, SLIP, process_model
+from omnifuse.estimator.models import (
+    TRACKS_GATE,
+    TRACKS_SEES_ROTATION,
+    TRACKS_SLIP_MAX,
+    TRACKS_SLIP_MIN,
+    tracks_model,
+    tracks_noise,
+    tracks_prepare,
+)
+from omnifuse.estimator.state import ANGLES, DIM_X, GYRO_BIAS, SLIP, process_model
+
+if TYPE_CHECKING:
+    from omnifuse.estimator.core import TracksStep
 
 MAX_SUBSTEPS = 200
 
@@ -191,6 +202,7 @@ class EkfCore:
         self._stats = np.zeros(3)
         self._two = np.zeros(4)
         self._slip_bounds = np.array([self.slip_min, self.slip_max], dtype=float)
+        self._tracks_step: Any = None  # compiled on the first track measurement (a twist robot never needs it)
         if self.k is NUMPY_KERNELS:
             # uncompiled, the fused kernel saves no call but costs its temporaries: compose the two generic
             # updates instead (the same arithmetic in the same order, as the filterpy cores do)
@@ -239,6 +251,17 @@ class EkfCore:
             self._clamp_slip()
         return nis, ok, y
 
+    def tracks_step(self, rates: np.ndarray, step: TracksStep, gyro_fresh: bool, gyro_rate: float
+                    ) -> tuple[list[float], np.ndarray]:
+        """The tracks' statistics, noise and update in one kernel call (:func:`tracks_step`): (``out`` as
+        Python floats, the innovation buffer)."""
+        y = self._buffer(step.s.shape[0])
+        if self._tracks_step is None:
+            self._tracks_step = tracks_step_kernel(self.k.name)
+        self._tracks_step(self.x, self.P, rates, step.scale, step.RO, step.A, step.outer, step.prm, gyro_fresh,
+                          gyro_rate, step.s, y, step.out)
+        return step.out.tolist(), y
+
     def update_gyro_and_yaw(self, z: np.ndarray, H_gyro: np.ndarray, H_yaw: np.ndarray, R: np.ndarray,
                             gates: np.ndarray) -> tuple[float, bool, float, bool, float]:
         """:meth:`update_linear` for the gyro rate z[0] then the IMU yaw z[1] (an angle), in one kernel call:
@@ -266,3 +289,46 @@ class EkfCore:
             x[SLIP] = self.slip_min
         elif k > self.slip_max:
             x[SLIP] = self.slip_max
+
+
+# --- the tracks' whole step in one call ------------------------------------------------------------------------
+
+@jitable
+def tracks_step(x: np.ndarray, P: np.ndarray, rates: np.ndarray, scale: np.ndarray, RO: np.ndarray, A: np.ndarray,
+                outer: np.ndarray, prm: np.ndarray, gyro_fresh: bool, gyro_rate: float, s: np.ndarray,
+                y: np.ndarray, out: np.ndarray) -> None:
+    """One track-encoder measurement after the prediction: speeds and statistics (``models.tracks_prepare``),
+    then, unless every track is at rest, the noise (``models.tracks_noise``) and the gated update with
+    R = var I + c ``outer`` (:func:`update_tracks_noise`) followed by the k clamp. ``prm``: the
+    ``models.TRACKS_*`` parameters; ``s``, ``y`` receive the speeds and innovations; ``out`` receives (rr per
+    degree of freedom, the tracks' yaw rate, max |s|, updated (1) or at rest (0), var, |omega disagreement|,
+    NIS, applied (1/0))."""
+    if tracks_prepare(rates, scale, RO, prm, s, out):
+        out[3] = 0.0
+        return
+    omega_tracks = out[1] if prm[TRACKS_SEES_ROTATION] != 0.0 else 0.0
+    var, c, disagreement = tracks_noise(out[0], omega_tracks, prm, gyro_fresh, gyro_rate, x[GYRO_BIAS], x[SLIP])
+    nis, ok = update_tracks_noise(x, P, s, A, var, c, outer, prm[TRACKS_GATE], y)
+    if ok:
+        if x[SLIP] < prm[TRACKS_SLIP_MIN]:
+            x[SLIP] = prm[TRACKS_SLIP_MIN]
+        elif x[SLIP] > prm[TRACKS_SLIP_MAX]:
+            x[SLIP] = prm[TRACKS_SLIP_MAX]
+    out[3] = 1.0
+    out[4] = var
+    out[5] = disagreement
+    out[6] = nis
+    out[7] = 1.0 if ok else 0.0
+
+
+_TRACKS_STEP: dict[str, Any] = {}
+
+
+def tracks_step_kernel(backend: str) -> Any:
+    """:func:`tracks_step` for the kernels named ``backend`` ("numba": compiled on first use, cached on disk)."""
+    if backend != "numba":
+        return tracks_step
+    fn = _TRACKS_STEP.get(backend)
+    if fn is None:
+        fn = _TRACKS_STEP[backend] = njit(tracks_step)
+    return fn

@@ -44,6 +44,7 @@ class JointDecoder:
         self.scale = np.array([motor_rate_to_track_speed(1.0, t) for t in vehicle.tracks])
         self._index: dict[tuple[str, ...], tuple[int, ...] | None] = {}
         self._last_angles: tuple[int, list[float]] | None = None
+        self._identity = tuple(range(len(self.track_names)))
 
     def _indices(self, names: tuple[str, ...]) -> tuple[int, ...] | None:
         idx = self._index.get(names, False)
@@ -57,17 +58,26 @@ class JointDecoder:
         return idx  # type: ignore[return-value]
 
     def track_speeds(self, msg: JointState) -> tuple[np.ndarray | None, str]:
+        rates, reason = self.motor_rates(msg)
+        if rates is None:
+            return None, reason
+        return rates * self.scale, ""
+
+    def motor_rates(self, msg: JointState) -> tuple[np.ndarray | None, str]:
+        """The track motors' rates [rad/s] in the vehicle's track order (times :attr:`scale`: the track speeds),
+        or None and the reason."""
         names = tuple(msg.name)
-        idx = self._indices(names)
+        idx = self._index.get(names) or self._indices(names)
         if idx is None:
             return None, "unknown_names"
         vel = msg.velocity
         n = len(names)
         if len(vel) == n:
-            rates = [vel[i] for i in idx]
+            # the tracks alone, in the vehicle's order (the common case): no reordering
+            rates = vel if n == len(idx) and idx == self._identity else [vel[i] for i in idx]
             if not _isfinite(sum(rates)):  # NaN and inf propagate through the sum
                 return None, "not_finite"
-            return np.array(rates) * self.scale, ""
+            return np.array(rates, dtype=float), ""
         if len(vel) != 0 or len(msg.position) != n:
             return None, "wrong_length"
         angles = [msg.position[i] for i in idx]
@@ -77,7 +87,7 @@ class JointDecoder:
         if last is None or msg.stamp_ns <= last[0]:
             return None, "no_rate_yet"
         dt = (msg.stamp_ns - last[0]) * 1e-9
-        return (np.array(angles) - np.array(last[1])) / dt * self.scale, ""
+        return (np.array(angles) - np.array(last[1])) / dt, ""
 
 
 class ImuDecoder:

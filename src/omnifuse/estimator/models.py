@@ -64,3 +64,59 @@ def twist_jacobian() -> np.ndarray:
     H[1, VY] = 1.0
     H[2, OMEGA] = 1.0
     return H
+
+
+# The tracks' step parameters, one float array in this order (:func:`tracks_prepare`, :func:`tracks_noise`,
+# ``ekf.tracks_step``): sigma_s^2, the residual gain, the residual's degrees of freedom N - rank A, whether the
+# layout sees rotation (1/0), the zero-velocity threshold [m/s], c_slip, the rotation sigma fraction f, the gate
+# (NIS), the k bounds
+(TRACKS_VAR, TRACKS_GAIN, TRACKS_DOF, TRACKS_SEES_ROTATION, TRACKS_REST_MPS, TRACKS_SLIP_NOISE,
+ TRACKS_ROTATION_FRACTION, TRACKS_GATE, TRACKS_SLIP_MIN, TRACKS_SLIP_MAX) = range(10)
+TRACKS_PARAMS = 10
+
+
+@jitable
+def tracks_prepare(rates: np.ndarray, scale: np.ndarray, RO: np.ndarray, prm: np.ndarray, s: np.ndarray,
+                   out: np.ndarray) -> bool:
+    """Track speeds s = motor rates times ``scale`` (paper Eqs. 1-2) into ``s``, and what the noise policy
+    needs before any update into ``out``: (squared least-squares residual per degree of freedom, the tracks' yaw
+    rate, max |s|); ``RO`` stacks the residual projector over the yaw-rate row of pinv(A). True when every
+    track is at rest (below the zero-velocity threshold): the at-rest update, not the track-speed one."""
+    for i in range(s.shape[0]):
+        s[i] = rates[i] * scale[i]
+    ro = RO @ s
+    n = ro.shape[0] - 1
+    r = ro[:n]
+    rr = r @ r
+    dof = prm[TRACKS_DOF]
+    out[0] = rr / dof if dof > 0.0 else 0.0
+    out[1] = ro[n]
+    s_max = np.max(np.abs(s))
+    out[2] = s_max
+    rest = prm[TRACKS_REST_MPS]
+    return rest > 0.0 and s_max < rest
+
+
+@jitable
+def tracks_noise(rr: float, omega_tracks: float, prm: np.ndarray, gyro_fresh: bool, gyro_rate: float,
+                 bias: float, slip: float) -> tuple[float, float, float]:
+    """(var, c, |omega disagreement|) of the tracks' noise R = var I + c a a^T (the policy of
+    :mod:`omnifuse.estimator.sensors.tracks`): ``rr`` the squared residual per degree of freedom, ``bias`` and
+    ``slip`` the state's b_g and k."""
+    var0 = prm[TRACKS_VAR]
+    var = var0
+    if prm[TRACKS_DOF] > 0.0:
+        var += prm[TRACKS_GAIN] * max(0.0, rr - var0)
+    if prm[TRACKS_SEES_ROTATION] == 0.0:
+        disagreement = 0.0
+    elif gyro_fresh:
+        disagreement = abs(omega_tracks - (gyro_rate - bias))
+    else:
+        disagreement = abs(omega_tracks) * abs(1.0 - slip)
+    var += (prm[TRACKS_SLIP_NOISE] * disagreement) ** 2
+    # the commanded rotation's share of the track speeds is only as good as the slip model: add its
+    # uncertainty (fraction * omega_cmd)^2 along a (only with a fresh gyro: without one the tracks are the best
+    # we have)
+    fraction = prm[TRACKS_ROTATION_FRACTION]
+    c = (fraction * omega_tracks) ** 2 if (fraction > 0.0 and gyro_fresh) else 0.0
+    return var, c, disagreement

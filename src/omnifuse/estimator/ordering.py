@@ -28,7 +28,7 @@ raises.
 
 from __future__ import annotations
 
-import heapq
+from bisect import insort
 from collections import deque
 from typing import Any
 
@@ -46,7 +46,9 @@ class ReorderQueue:
     def __init__(self, window_ns: int, jump_ns: int, role_order: tuple[str, ...] = ()) -> None:
         self.window_ns = max(0, int(window_ns))
         self.jump_ns = max(1, int(jump_ns))
-        self._heap: list[tuple[int, int, int, str, Any]] = []
+        self._ahead_ns = self.jump_ns + self.window_ns  # a stamp further ahead of the newest is implausible
+        # held measurements sorted by (stamp, role rank, arrival): in-order arrivals append, released from the front
+        self._held: deque[tuple[int, int, int, str, Any]] = deque()
         self._rank = {r: i for i, r in enumerate(role_order)}
         self._seq = 0
         # per role, to spot duplicates: its stamps held or among its last _RECENT released (one set), and the
@@ -62,7 +64,7 @@ class ReorderQueue:
         self.warnings: list[str] = []
 
     def __len__(self) -> int:
-        return len(self._heap)
+        return len(self._held)
 
     @property
     def clock_mismatch(self) -> dict[str, float]:
@@ -79,7 +81,9 @@ class ReorderQueue:
         When a backward jump restarts time, the list holds the flushed old measurements, then
         ``(stamp, TIME_RESET, None)``, then anything from the new time base.
         """
-        self._streams.seen(role)
+        streams = self._streams
+        pushes = streams.pushes = streams.pushes + 1  # StreamClocks.seen, inline: this runs per message
+        streams.seen_at[role] = pushes
         known = self._known.get(role)
         if known is not None and stamp_ns in known:
             self.counts["duplicates"] += 1
@@ -87,19 +91,48 @@ class ReorderQueue:
         newest = self.newest_ns
         if newest is None:
             return self._candidate(stamp_ns, role, msg)
+        if newest <= stamp_ns <= newest + self._ahead_ns and known is not None:
+            # in order (the common case): at or after everything queued and released, within the plausible
+            # range; the same checks and bookkeeping as below and in _insert, inline
+            if role in streams.mismatch_s:
+                streams.readmit(role)
+            self.newest_ns = stamp_ns
+            last = streams.last
+            if stamp_ns > last.get(role, stamp_ns - 1):
+                last[role] = stamp_ns
+            streams.accepted_total += 1
+            runs = streams.runs
+            if runs and role in runs:
+                del runs[role]
+            held = self._held
+            key = (stamp_ns, self._rank.get(role, 99), self._seq, role, msg)
+            if not held or key > held[-1]:
+                held.append(key)
+            else:
+                insort(held, key)
+            self._seq += 1
+            known.add(stamp_ns)
+            limit = stamp_ns - self.window_ns
+            if held[0][0] > limit:
+                return []
+            out = []
+            pop = self._pop
+            while held and held[0][0] <= limit:
+                out.append(pop())
+            return out
         floor = (self.released_ns if self.released_ns is not None else newest - self.window_ns) - self.jump_ns
         # ahead: by more than the jump, plus the window by which the newest stamp can lag behind the stream
-        if stamp_ns > newest + self.jump_ns + self.window_ns or stamp_ns < floor:
-            if role in self._streams.mismatch_s:
+        if stamp_ns > newest + self._ahead_ns or stamp_ns < floor:
+            if role in streams.mismatch_s:
                 self.counts["other_clock"] += 1
-                self._streams.off_clock(role, stamp_ns - newest)
+                streams.off_clock(role, stamp_ns - newest)
                 return []
             return self._candidate(stamp_ns, role, msg)
         if self.released_ns is not None and stamp_ns < self.released_ns:
             self.counts["too_late"] += 1
             return []
-        if role in self._streams.mismatch_s:
-            self._streams.readmit(role)
+        if role in streams.mismatch_s:
+            streams.readmit(role)
         return self._insert(stamp_ns, role, msg)
 
     # --- the clock ---------------------------------------------------------------------------------------
@@ -151,7 +184,7 @@ class ReorderQueue:
 
     def _is_held(self, role: str, stamp_ns: int) -> bool:
         """``(role, stamp_ns)`` is in the window now (a candidate confirmed twice is a duplicate)."""
-        return stamp_ns in self._known.get(role, ()) and any(h[0] == stamp_ns and h[3] == role for h in self._heap)
+        return stamp_ns in self._known.get(role, ()) and any(h[0] == stamp_ns and h[3] == role for h in self._held)
 
     def _insert(self, stamp_ns: int, role: str, msg: Any) -> list[tuple[int, str, Any]]:
         out: list[tuple[int, str, Any]] = []
@@ -160,8 +193,12 @@ class ReorderQueue:
         else:
             self.counts["reordered"] += 1
         self._streams.accepted(role, stamp_ns)
-        heap = self._heap
-        heapq.heappush(heap, (stamp_ns, self._rank.get(role, 99), self._seq, role, msg))
+        held = self._held
+        key = (stamp_ns, self._rank.get(role, 99), self._seq, role, msg)
+        if not held or key > held[-1]:
+            held.append(key)
+        else:
+            insort(held, key)
         self._seq += 1
         known = self._known.get(role)
         if known is None:
@@ -169,12 +206,12 @@ class ReorderQueue:
             self._released_stamps[role] = deque()
         known.add(stamp_ns)
         limit = self.newest_ns - self.window_ns
-        while heap and heap[0][0] <= limit:
+        while held and held[0][0] <= limit:
             out.append(self._pop())
         return out
 
     def _pop(self) -> tuple[int, str, Any]:
-        stamp, _, _, role, msg = heapq.heappop(self._heap)
+        stamp, _, _, role, msg = self._held.popleft()
         released = self._released_stamps[role]
         released.append(stamp)
         if len(released) > _RECENT:
@@ -184,7 +221,7 @@ class ReorderQueue:
 
     def _flush(self) -> list[tuple[int, str, Any]]:
         out = []
-        while self._heap:
+        while self._held:
             out.append(self._pop())
         return out
 

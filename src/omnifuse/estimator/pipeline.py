@@ -106,12 +106,12 @@ class Pipeline:
         """Add one measurement (any order within the reordering window); returns the estimates it completes."""
         received = self._received
         received[role] = received.get(role, 0) + 1
-        if role == ROLE_TF_STATIC:
-            self.imu.tf_static(msg)
-            return []
         expected = _EXPECTED.get(role)
         if expected is None:
-            self.counters.ignored += 1
+            if role == ROLE_TF_STATIC:
+                self.imu.tf_static(msg)
+            else:
+                self.counters.ignored += 1
             return []
         if not isinstance(msg, expected):
             self.counters.reject(role, "wrong_type")
@@ -197,33 +197,31 @@ class Pipeline:
     # --- internals -------------------------------------------------------------------------------------
 
     def _apply_all(self, released: Iterable[tuple[int, str, Any]]) -> None:
-        """Apply the measurements the reordering window released, in order (see :meth:`contain_errors`)."""
-        on_error = self._on_error
-        for stamp_ns, r, m in released:
-            if on_error is None:
-                self._apply(stamp_ns, r, m)
-                continue
+        """Apply the measurements the reordering window released, in order: each goes to its unit (only a
+        usable one predicts and updates), then an estimate if one is due. With :meth:`contain_errors`, a
+        failing measurement goes to ``on_error`` and the next one goes on."""
+        units = self.units
+        applied = self._applied
+        primary, period, max_gap = self.primary_role, self._period_ns, self._max_gap_ns
+        for stamp, role, msg in released:
             try:
-                self._apply(stamp_ns, r, m)
-            except Exception as exc:  # live only: counted by on_error; the next measurement goes on
-                on_error(exc)
-
-    def _apply(self, stamp: int, role: str, msg: Any) -> None:
-        """Hand one measurement to its unit (only a usable one predicts and updates); then emit if due."""
-        if role == TIME_RESET:
-            self._restart()
-            return
-        try:
-            ok = self.units[role].apply(stamp, msg)
-        except (TypeError, ValueError, IndexError, AttributeError, OverflowError):
-            # fields of the wrong kind or size (hand-built messages): checked before any state changes
-            self.counters.reject(role, "malformed")
-            return
-        if ok:
-            applied = self._applied
-            applied[role] = applied.get(role, 0) + 1
-            if not self._period_ns and (role == self.primary_role or stamp - self._last_emit_ns > self._max_gap_ns):
-                self._emit(stamp)
+                if role == TIME_RESET:
+                    self._restart()
+                    continue
+                try:
+                    ok = units[role].apply(stamp, msg)
+                except (TypeError, ValueError, IndexError, AttributeError, OverflowError):
+                    # fields of the wrong kind or size (hand-built messages): checked before any state changes
+                    self.counters.reject(role, "malformed")
+                    continue
+                if ok:
+                    applied[role] = applied.get(role, 0) + 1
+                    if not period and (role == primary or stamp - self._last_emit_ns > max_gap):
+                        self._emit(stamp)
+            except Exception as exc:
+                if self._on_error is None:
+                    raise
+                self._on_error(exc)  # live only: counted by on_error; the next measurement goes on
 
     def _restart(self) -> None:
         """A backward time jump: the state stays, the clock (and what depends on it) restarts."""
@@ -241,12 +239,20 @@ class Pipeline:
     def _advance(self, stamp: int) -> None:
         """Emit the grid estimates before ``stamp`` and predict the filter to it (called by the units once a
         measurement has passed its checks)."""
-        if self._t is None:
+        t = self._t
+        if t is not None and not self._period_ns and stamp - t <= self._forward_jump_ns:
+            if stamp > t:  # the common case: _predict_to, inline
+                if self._recording is not None:
+                    self._recording.append(t, self.core.x, self.core.P, self.core.q)
+                self.core.predict((stamp - t) * 1e-9)
+                self._t = stamp
+            return
+        if t is None:
             self._t = stamp
             if self._next_emit is None or self._period_ns == 0 or self._next_emit < stamp:
                 self._next_emit = stamp
             return
-        if stamp - self._t > self._forward_jump_ns:
+        if stamp - t > self._forward_jump_ns:
             self._forward_jumps += 1
             if self._period_ns:
                 self._next_emit = stamp

@@ -23,10 +23,23 @@ import math
 
 import numpy as np
 
+from omnifuse.estimator.core import TracksStep
 from omnifuse.estimator.inputs import JointDecoder
+from omnifuse.estimator.models import (
+    TRACKS_DOF,
+    TRACKS_GAIN,
+    TRACKS_GATE,
+    TRACKS_PARAMS,
+    TRACKS_REST_MPS,
+    TRACKS_ROTATION_FRACTION,
+    TRACKS_SEES_ROTATION,
+    TRACKS_SLIP_MAX,
+    TRACKS_SLIP_MIN,
+    TRACKS_SLIP_NOISE,
+    TRACKS_VAR,
+)
 from omnifuse.estimator.sensors.at_rest import AtRestUnit
-from omnifuse.estimator.sensors.base import Shared, gate_nis
-from omnifuse.estimator.state import GYRO_BIAS, SLIP
+from omnifuse.estimator.sensors.base import GYRO_FRESH_NS, Shared, gate_nis
 from omnifuse.kinematics import constraint_matrix
 from omnifuse.messages import ROLE_JOINT_STATES, JointState
 from omnifuse.vehicle import Vehicle
@@ -63,6 +76,7 @@ class TracksUnit:
     role = ROLE_JOINT_STATES
 
     def __init__(self, vehicle: Vehicle, shared: Shared, at_rest: AtRestUnit) -> None:
+        fs = shared.settings
         self.shared = shared
         self.core = shared.core
         self.at_rest = at_rest
@@ -80,65 +94,61 @@ class TracksUnit:
                      "slip/gyro_disagreement_radps"]:
             diag[name] = 0.0
         diag["slip/track_noise_scale"] = 1.0
+        self._sigma = fs.track_speed_sigma_mps
+        self.step: TracksStep | None = None
+        if self.geometry is not None and self.joints is not None:
+            g = self.geometry
+            prm = np.zeros(TRACKS_PARAMS)
+            prm[TRACKS_VAR] = self._var
+            prm[TRACKS_GAIN] = fs.track_residual_gain
+            prm[TRACKS_DOF] = g.residual_dof
+            prm[TRACKS_SEES_ROTATION] = 1.0 if g.sees_rotation else 0.0
+            prm[TRACKS_REST_MPS] = fs.zero_velocity_threshold_mps
+            prm[TRACKS_SLIP_NOISE] = fs.slip_noise_mps_per_radps
+            prm[TRACKS_ROTATION_FRACTION] = fs.track_rotation_sigma_fraction
+            prm[TRACKS_GATE] = self._gate
+            prm[TRACKS_SLIP_MIN] = fs.rotation_slip_min
+            prm[TRACKS_SLIP_MAX] = fs.rotation_slip_max
+            self.step = TracksStep(self.joints.scale, g.residual_and_omega, g.A, g.rotation_outer, prm)
 
     def apply(self, stamp: int, msg: JointState) -> bool:
         """Track speeds from the motors (paper Eqs. 1-2), then the at-rest update or the track-speed update."""
-        geometry, joints = self.geometry, self.joints
-        if geometry is None or joints is None:
+        geometry, joints, step = self.geometry, self.joints, self.step
+        if geometry is None or joints is None or step is None:
             self.shared.counters.reject(ROLE_JOINT_STATES, "no_tracks_in_vehicle")
             return False
-        s, reason = joints.track_speeds(msg)
-        if s is None:
+        rates, reason = joints.motor_rates(msg)
+        if rates is None:
             if reason != "no_rate_yet":
                 self.shared.counters.reject(ROLE_JOINT_STATES, reason)
             return False
         self._advance(stamp)
-        fs = self.shared.settings
-        rr, omega, s_max = self.core.track_statistics(s, geometry.residual_and_omega)
-        rr = rr / geometry.residual_dof if geometry.residual_dof > 0 else 0.0
-        if fs.zero_velocity_threshold_mps > 0.0 and s_max < fs.zero_velocity_threshold_mps:
+        shared = self.shared
+        gyro = shared.gyro
+        gyro_stamp = gyro.stamp_ns  # GyroReading.fresh, inline
+        gyro_fresh = gyro_stamp is not None and stamp - gyro_stamp <= GYRO_FRESH_NS
+        # speeds, statistics, noise (see the module docstring) and the update: one call
+        (rr, omega, _, moved, var, disagreement, nis, ok), y = self.core.tracks_step(rates, step, gyro_fresh,
+                                                                                      gyro.rate)
+        if not moved:
             still = self.at_rest.tracks_still(stamp)
-            self.shared.rest_ns = stamp if still else None  # a gated update (pushed): not at rest
+            shared.rest_ns = stamp if still else None  # a gated update (pushed): not at rest
             return still
-        omega_tracks = omega if geometry.sees_rotation else 0.0
-        var, c, disagreement = self._noise(stamp, rr, omega_tracks, geometry)
-        nis, ok, y = self.core.update_tracks_noise(s, geometry.A, var, c, geometry.rotation_outer, self._gate)
-        innovations = y.tolist()  # y is the core's buffer: read it before the next update
-        self.shared.rest_ns = None
-        self.at_rest.tracks_moving(stamp, omega_tracks if geometry.sees_rotation else None)
-        diag = self.shared.diagnostics
+        ok = ok != 0.0
+        innovations = y.tolist()  # type: ignore[union-attr]  # y is the core's buffer: read it now
+        shared.rest_ns = None
+        sees_rotation = geometry.sees_rotation
+        self.at_rest.tracks_moving(stamp, omega if sees_rotation else None)
+        diag = shared.diagnostics
         diag.update(zip(self._innovation_names, innovations, strict=True))
         diag["slip/track_residual_mps"] = math.sqrt(rr) if geometry.residual_dof > 0 else 0.0
-        diag["slip/gyro_disagreement_radps"] = float(disagreement)
-        diag["slip/track_noise_scale"] = math.sqrt(var) / fs.track_speed_sigma_mps
+        diag["slip/gyro_disagreement_radps"] = disagreement
+        diag["slip/track_noise_scale"] = math.sqrt(var) / self._sigma
         # health: disturbed while the tracks disagree with each other (slip beyond encoder noise: their
         # residual inflates the noise beyond health_noise_factor) or are gated; the expected rotation slip
         # (learned in k) does not count
-        self.shared.health.report("tracks", stamp, ok and rr <= self._disturbed_rr)
-        return self.shared.counters.result("tracks", nis, ok)
+        shared.health.report("tracks", stamp, ok and rr <= self._disturbed_rr)
+        return shared.counters.result("tracks", nis, ok)
 
     def restart(self) -> None:
         """Nothing here depends on time."""
-
-    def _noise(self, stamp: int, rr: float, omega_tracks: float, geometry: TrackGeometry
-               ) -> tuple[float, float, float]:
-        """(var, c, |omega disagreement|) of R = var I + c a a^T (see the module docstring)."""
-        fs = self.shared.settings
-        var = self._var
-        if geometry.residual_dof > 0:
-            var += fs.track_residual_gain * max(0.0, rr - self._var)
-        gyro = self.shared.gyro
-        gyro_fresh = gyro.fresh(stamp)
-        if not geometry.sees_rotation:
-            disagreement = 0.0
-        elif gyro_fresh:
-            disagreement = abs(omega_tracks - (gyro.rate - float(self.core.x[GYRO_BIAS])))
-        else:
-            disagreement = abs(omega_tracks) * abs(1.0 - float(self.core.x[SLIP]))
-        var += (fs.slip_noise_mps_per_radps * disagreement) ** 2
-        # the commanded rotation's share of the track speeds is only as good as the slip model: add its
-        # uncertainty (fraction * omega_cmd)^2 along a (only with a fresh gyro: without one the tracks are
-        # the best we have)
-        c = (fs.track_rotation_sigma_fraction * omega_tracks) ** 2 if (
-            fs.track_rotation_sigma_fraction > 0.0 and gyro_fresh) else 0.0
-        return var, c, disagreement
