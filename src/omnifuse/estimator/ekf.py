@@ -40,7 +40,7 @@ from omnifuse.estimator.models import (
     tracks_noise,
     tracks_prepare,
 )
-from omnifuse.estimator.state import ANGLES, DIM_X, GYRO_BIAS, SLIP, process_model
+from omnifuse.estimator.state import ANGLES, DIM_X, EYE, GYRO_BIAS, SLIP, process_model
 
 if TYPE_CHECKING:
     from omnifuse.estimator.core import TracksStep
@@ -54,12 +54,11 @@ def predict(x: np.ndarray, P: np.ndarray, dt: float, q: np.ndarray, max_step: fl
     n = math.ceil(dt / max_step) if dt > max_step else 1
     n = min(n, MAX_SUBSTEPS)
     h = dt / n
-    F_total[:, :] = np.eye(DIM_X)
+    F_total[:, :] = EYE
     for _ in range(n):
         xn, F = process_model(x, h)
         Pn = F @ P @ F.T
-        for i in range(DIM_X):
-            Pn[i, i] += q[i] * h
+        Pn.reshape(DIM_X * DIM_X)[::DIM_X + 1] += q * h  # the diagonal, in one operation (a view of Pn)
         P[:, :] = Pn
         x[:] = xn
         F_total[:, :] = F @ F_total
@@ -71,7 +70,14 @@ def joseph_update(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R:
     """Apply innovation y with Jacobian H and noise R, unless its NIS exceeds ``gate_nis`` (0 = no gate)."""
     PHT = P @ H.T
     S = H @ PHT + R
-    SI = np.linalg.inv(S)
+    s00 = S[0, 0]
+    if S.shape[0] == 1 and s00 != 0.0 and math.isfinite(s00):
+        # a scalar measurement: LAPACK's inverse of a 1 x 1 matrix is exactly 1 / s, without its call (the
+        # singular and non-finite cases still go to inv, which raises or propagates as before)
+        SI = np.empty((1, 1)).T  # Fortran order, as inv returns it compiled (one array type for numba)
+        SI[0, 0] = 1.0 / s00
+    else:
+        SI = np.linalg.inv(S)
     nis = float(y @ SI @ y)
     if gate_nis > 0.0 and not nis <= gate_nis:
         return nis, False
@@ -79,7 +85,7 @@ def joseph_update(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R:
     x += K @ y
     for i in ANGLES:
         x[i] = (x[i] + math.pi) % (2.0 * math.pi) - math.pi
-    I_KH = np.eye(DIM_X) - K @ H
+    I_KH = EYE - K @ H
     Pn = I_KH @ P @ I_KH.T + K @ R @ K.T
     P[:, :] = 0.5 * (Pn + Pn.T)
     return nis, True

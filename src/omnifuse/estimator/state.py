@@ -77,6 +77,9 @@ STATE: tuple[StateEntry, ...] = (
     StateEntry("imu_yaw_drift", "rad/s", "imu_yaw_drift_noise_radps_rthz", "initial_imu_yaw_drift_sigma_radps"),
 )
 DIM_X = len(STATE)
+EYE = np.eye(DIM_X)
+EYE.flags.writeable = False
+"""The identity of the state's size (a constant: the kernels copy or read it, never write it)."""
 STATE_NAMES = tuple(e.name for e in STATE)
 ANGLES = tuple(i for i, e in enumerate(STATE) if e.is_angle)  # (YAW, IMU_YAW_OFFSET)
 _INDEX = {name: i for i, name in enumerate(STATE_NAMES)}
@@ -98,7 +101,7 @@ def process_model(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     xn[Y] = x[Y] + dt * (s * vx + c * vy)
     xn[YAW] = (x[YAW] + dt * x[OMEGA] + math.pi) % (2.0 * math.pi) - math.pi
     xn[IMU_YAW_OFFSET] = (x[IMU_YAW_OFFSET] + dt * x[IMU_YAW_DRIFT] + math.pi) % (2.0 * math.pi) - math.pi
-    F = np.eye(DIM_X)
+    F = EYE.copy()
     F[X, YAW] = dt * (-s * vx - c * vy)
     F[X, VX] = dt * c
     F[X, VY] = -dt * s

@@ -28,7 +28,6 @@ from omnifuse.config import Topics
 from omnifuse.errors import OmnifuseError
 from omnifuse.io.cdr import DECODERS, CdrError
 from omnifuse.io.mcap_scan import Damage, LogIndex, McapWalker
-from omnifuse.io.mcap_writer import VEHICLE_ATTACHMENT
 from omnifuse.io.ros2_types import (
     IMU,
     JOINT_STATE,
@@ -36,6 +35,7 @@ from omnifuse.io.ros2_types import (
     NAV_SAT_FIX,
     ODOMETRY,
     TF_MESSAGE,
+    VEHICLE_ATTACHMENT,
     normalise_type_name,
 )
 from omnifuse.messages import (

@@ -29,11 +29,16 @@ from mcap.writer import CompressionType, Writer
 from omnifuse import __version__
 from omnifuse.errors import OmnifuseError
 from omnifuse.io.cdr import encode
-from omnifuse.io.ros2_types import MESSAGE_ENCODING, SCHEMA_ENCODING, ros_type_of, schema_text
+from omnifuse.io.ros2_types import (
+    MESSAGE_ENCODING,
+    SCHEMA_ENCODING,
+    VEHICLE_ATTACHMENT,
+    ros_type_of,
+    schema_text,
+)
 from omnifuse.messages import Message
 from omnifuse.vehicle import Vehicle, vehicle_to_toml
 
-VEHICLE_ATTACHMENT = "vehicle.toml"
 VEHICLE_MEDIA_TYPE = "application/toml"
 DEFAULT_CHUNK_SIZE = 1024 * 1024
 LIVE_CHUNK_SIZE = 64 * 1024

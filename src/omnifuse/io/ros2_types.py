@@ -22,6 +22,7 @@ NAV_SAT_FIX = "sensor_msgs/msg/NavSatFix"
 
 SCHEMA_ENCODING = "ros2msg"
 MESSAGE_ENCODING = "cdr"
+VEHICLE_ATTACHMENT = "vehicle.toml"  # the attachment holding the vehicle description a log was made with
 
 TYPE_OF_CLASS: dict[type, str] = {Imu: IMU, JointState: JOINT_STATE, Odometry: ODOMETRY, TFMessage: TF_MESSAGE,
                                   NavSatFix: NAV_SAT_FIX}

@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 from array import array
+from typing import TYPE_CHECKING
 
 from omnifuse.estimator import Estimate
 from omnifuse.geometry import quat_from_rpy, yaw_from_quat
 from omnifuse.io.cdr import PlanarPoseEncoder
-from omnifuse.io.mcap_writer import LogWriter
 from omnifuse.io.ros2_types import ODOMETRY, TF_MESSAGE
 from omnifuse.messages import ROLE_GROUND_TRUTH, Message, NavSatFix, Odometry, TFMessage, TransformStamped
-from omnifuse.metrics import Trajectory
-from omnifuse.truth import TruthRecorder
+
+if TYPE_CHECKING:  # imported where used: a replay without -o or ground truth needs neither (start-up time)
+    from omnifuse.io.mcap_writer import LogWriter
+    from omnifuse.metrics import Trajectory
 
 
 def odometry_to_tf(odom: Odometry) -> TFMessage:
@@ -90,6 +92,8 @@ class PoseRecorder:
         return {"x": self.x[-1], "y": self.y[-1], "yaw": self.yaw[-1]}
 
     def trajectory(self) -> Trajectory:
+        from omnifuse.metrics import Trajectory
+
         return Trajectory.from_lists(self.stamps, self.x, self.y, self.yaw)
 
 
@@ -97,6 +101,8 @@ class TrajectorySink:
     """Keeps the estimated trajectory and the reference (where the log has one: Odometry or NavSatFix)."""
 
     def __init__(self) -> None:
+        from omnifuse.truth import TruthRecorder
+
         self.estimate = PoseRecorder()
         self.truth = TruthRecorder()
 
