@@ -50,18 +50,22 @@ MAX_SUBSTEPS = 200
 
 @jitable
 def predict(x: np.ndarray, P: np.ndarray, dt: float, q: np.ndarray, max_step: float, F_total: np.ndarray) -> None:
-    """Propagate x, P by ``dt`` [s] in place; ``F_total`` receives the product of the steps' Jacobians."""
+    """Propagate x, P by ``dt`` [s] in place; ``F_total`` receives the product of the steps' Jacobians (the RTS
+    smoother's; a 0 x 0 array: not wanted, as by the filter itself)."""
     n = math.ceil(dt / max_step) if dt > max_step else 1
     n = min(n, MAX_SUBSTEPS)
     h = dt / n
-    F_total[:, :] = EYE
+    jacobian = F_total.shape[0] > 0
+    if jacobian:
+        F_total[:, :] = EYE
     for _ in range(n):
         xn, F = process_model(x, h)
         Pn = F @ P @ F.T
         Pn.reshape(DIM_X * DIM_X)[::DIM_X + 1] += q * h  # the diagonal, in one operation (a view of Pn)
         P[:, :] = Pn
         x[:] = xn
-        F_total[:, :] = F @ F_total
+        if jacobian:
+            F_total[:, :] = F @ F_total
 
 
 @jitable
@@ -202,7 +206,7 @@ class EkfCore:
         self.slip_min, self.slip_max = slip_bounds
         self.kernels = kernels(backend)
         self.k = self.kernels  # the short name the step calls below use
-        self.F_last = np.eye(DIM_X)  # the last prediction's Jacobian (product over its steps)
+        self._no_jacobian = np.zeros((0, 0))  # predict's F_total when only x and P are wanted
         self._y: dict[int, np.ndarray] = {}
         self._y2 = np.zeros(2)
         self._stats = np.zeros(3)
@@ -221,7 +225,7 @@ class EkfCore:
 
     def predict(self, dt: float) -> None:
         """x, P <- f(x, dt), F P F^T + Q (in steps of at most ``max_step_s``)."""
-        self.k.predict(self.x, self.P, dt, self.q, self.max_step_s, self.F_last)
+        self.k.predict(self.x, self.P, dt, self.q, self.max_step_s, self._no_jacobian)
 
     def update_tracks(self, z: np.ndarray, A: np.ndarray, R: np.ndarray, gate_nis: float) -> tuple[float, bool,
                                                                                                    np.ndarray]:
