@@ -82,8 +82,7 @@ def tracks_prepare(rates: np.ndarray, scale: np.ndarray, RO: np.ndarray, prm: np
     needs before any update into ``out``: (squared least-squares residual per degree of freedom, the tracks' yaw
     rate, max |s|); ``RO`` stacks the residual projector over the yaw-rate row of pinv(A). True when every
     track is at rest (below the zero-velocity threshold): the at-rest update, not the track-speed one."""
-    for i in range(s.shape[0]):
-        s[i] = rates[i] * scale[i]
+    s[:] = rates * scale
     ro = RO @ s
     n = ro.shape[0] - 1
     r = ro[:n]
