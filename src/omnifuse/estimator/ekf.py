@@ -24,34 +24,48 @@ from __future__ import annotations
 import math
 import types
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from omnifuse.errors import OmnifuseError
 from omnifuse.estimator.core import ComposedUpdates
 from omnifuse.estimator.jit import NUMBA_AVAILABLE, invalidate_stale_cache, jitable, njit
-from omnifuse.estimator.models import tracks_model
-from omnifuse.estimator.state import ANGLES, DIM_X, SLIP, process_model
+from omnifuse.estimator.models import (
+    TRACKS_GATE,
+    TRACKS_SEES_ROTATION,
+    TRACKS_SLIP_MAX,
+    TRACKS_SLIP_MIN,
+    tracks_model,
+    tracks_noise,
+    tracks_prepare,
+)
+from omnifuse.estimator.state import ANGLES, DIM_X, EYE, GYRO_BIAS, SLIP, process_model
+
+if TYPE_CHECKING:
+    from omnifuse.estimator.core import TracksStep
 
 MAX_SUBSTEPS = 200
 
 
 @jitable
 def predict(x: np.ndarray, P: np.ndarray, dt: float, q: np.ndarray, max_step: float, F_total: np.ndarray) -> None:
-    """Propagate x, P by ``dt`` [s] in place; ``F_total`` receives the product of the steps' Jacobians."""
+    """Propagate x, P by ``dt`` [s] in place; ``F_total`` receives the product of the steps' Jacobians (the RTS
+    smoother's; a 0 x 0 array: not wanted, as by the filter itself)."""
     n = math.ceil(dt / max_step) if dt > max_step else 1
     n = min(n, MAX_SUBSTEPS)
     h = dt / n
-    F_total[:, :] = np.eye(DIM_X)
+    jacobian = F_total.shape[0] > 0
+    if jacobian:
+        F_total[:, :] = EYE
     for _ in range(n):
         xn, F = process_model(x, h)
         Pn = F @ P @ F.T
-        for i in range(DIM_X):
-            Pn[i, i] += q[i] * h
+        Pn.reshape(DIM_X * DIM_X)[::DIM_X + 1] += q * h  # the diagonal, in one operation (a view of Pn)
         P[:, :] = Pn
         x[:] = xn
-        F_total[:, :] = F @ F_total
+        if jacobian:
+            F_total[:, :] = F @ F_total
 
 
 @jitable
@@ -60,7 +74,14 @@ def joseph_update(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R:
     """Apply innovation y with Jacobian H and noise R, unless its NIS exceeds ``gate_nis`` (0 = no gate)."""
     PHT = P @ H.T
     S = H @ PHT + R
-    SI = np.linalg.inv(S)
+    s00 = S[0, 0]
+    if S.shape[0] == 1 and s00 != 0.0 and math.isfinite(s00):
+        # a scalar measurement: LAPACK's inverse of a 1 x 1 matrix is exactly 1 / s, without its call (the
+        # singular and non-finite cases still go to inv, which raises or propagates as before)
+        SI = np.empty((1, 1)).T  # Fortran order, as inv returns it compiled (one array type for numba)
+        SI[0, 0] = 1.0 / s00
+    else:
+        SI = np.linalg.inv(S)
     nis = float(y @ SI @ y)
     if gate_nis > 0.0 and not nis <= gate_nis:
         return nis, False
@@ -68,7 +89,7 @@ def joseph_update(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R:
     x += K @ y
     for i in ANGLES:
         x[i] = (x[i] + math.pi) % (2.0 * math.pi) - math.pi
-    I_KH = np.eye(DIM_X) - K @ H
+    I_KH = EYE - K @ H
     Pn = I_KH @ P @ I_KH.T + K @ R @ K.T
     P[:, :] = 0.5 * (Pn + Pn.T)
     return nis, True
@@ -185,12 +206,13 @@ class EkfCore:
         self.slip_min, self.slip_max = slip_bounds
         self.kernels = kernels(backend)
         self.k = self.kernels  # the short name the step calls below use
-        self.F_last = np.eye(DIM_X)  # the last prediction's Jacobian (product over its steps)
+        self._no_jacobian = np.zeros((0, 0))  # predict's F_total when only x and P are wanted
         self._y: dict[int, np.ndarray] = {}
         self._y2 = np.zeros(2)
         self._stats = np.zeros(3)
         self._two = np.zeros(4)
         self._slip_bounds = np.array([self.slip_min, self.slip_max], dtype=float)
+        self._tracks_step: Any = None  # compiled on the first track measurement (a twist robot never needs it)
         if self.k is NUMPY_KERNELS:
             # uncompiled, the fused kernel saves no call but costs its temporaries: compose the two generic
             # updates instead (the same arithmetic in the same order, as the filterpy cores do)
@@ -203,7 +225,7 @@ class EkfCore:
 
     def predict(self, dt: float) -> None:
         """x, P <- f(x, dt), F P F^T + Q (in steps of at most ``max_step_s``)."""
-        self.k.predict(self.x, self.P, dt, self.q, self.max_step_s, self.F_last)
+        self.k.predict(self.x, self.P, dt, self.q, self.max_step_s, self._no_jacobian)
 
     def update_tracks(self, z: np.ndarray, A: np.ndarray, R: np.ndarray, gate_nis: float) -> tuple[float, bool,
                                                                                                    np.ndarray]:
@@ -239,6 +261,17 @@ class EkfCore:
             self._clamp_slip()
         return nis, ok, y
 
+    def tracks_step(self, rates: np.ndarray, step: TracksStep, gyro_fresh: bool, gyro_rate: float
+                    ) -> tuple[list[float], np.ndarray]:
+        """The tracks' statistics, noise and update in one kernel call (:func:`tracks_step`): (``out`` as
+        Python floats, the innovation buffer)."""
+        y = self._buffer(step.s.shape[0])
+        if self._tracks_step is None:
+            self._tracks_step = tracks_step_kernel(self.k.name)
+        self._tracks_step(self.x, self.P, rates, step.scale, step.RO, step.A, step.outer, step.prm, gyro_fresh,
+                          gyro_rate, step.s, y, step.out)
+        return step.out.tolist(), y
+
     def update_gyro_and_yaw(self, z: np.ndarray, H_gyro: np.ndarray, H_yaw: np.ndarray, R: np.ndarray,
                             gates: np.ndarray) -> tuple[float, bool, float, bool, float]:
         """:meth:`update_linear` for the gyro rate z[0] then the IMU yaw z[1] (an angle), in one kernel call:
@@ -266,3 +299,46 @@ class EkfCore:
             x[SLIP] = self.slip_min
         elif k > self.slip_max:
             x[SLIP] = self.slip_max
+
+
+# --- the tracks' whole step in one call ------------------------------------------------------------------------
+
+@jitable
+def tracks_step(x: np.ndarray, P: np.ndarray, rates: np.ndarray, scale: np.ndarray, RO: np.ndarray, A: np.ndarray,
+                outer: np.ndarray, prm: np.ndarray, gyro_fresh: bool, gyro_rate: float, s: np.ndarray,
+                y: np.ndarray, out: np.ndarray) -> None:
+    """One track-encoder measurement after the prediction: speeds and statistics (``models.tracks_prepare``),
+    then, unless every track is at rest, the noise (``models.tracks_noise``) and the gated update with
+    R = var I + c ``outer`` (:func:`update_tracks_noise`) followed by the k clamp. ``prm``: the
+    ``models.TRACKS_*`` parameters; ``s``, ``y`` receive the speeds and innovations; ``out`` receives (rr per
+    degree of freedom, the tracks' yaw rate, max |s|, updated (1) or at rest (0), var, |omega disagreement|,
+    NIS, applied (1/0))."""
+    if tracks_prepare(rates, scale, RO, prm, s, out):
+        out[3] = 0.0
+        return
+    omega_tracks = out[1] if prm[TRACKS_SEES_ROTATION] != 0.0 else 0.0
+    var, c, disagreement = tracks_noise(out[0], omega_tracks, prm, gyro_fresh, gyro_rate, x[GYRO_BIAS], x[SLIP])
+    nis, ok = update_tracks_noise(x, P, s, A, var, c, outer, prm[TRACKS_GATE], y)
+    if ok:
+        if x[SLIP] < prm[TRACKS_SLIP_MIN]:
+            x[SLIP] = prm[TRACKS_SLIP_MIN]
+        elif x[SLIP] > prm[TRACKS_SLIP_MAX]:
+            x[SLIP] = prm[TRACKS_SLIP_MAX]
+    out[3] = 1.0
+    out[4] = var
+    out[5] = disagreement
+    out[6] = nis
+    out[7] = 1.0 if ok else 0.0
+
+
+_TRACKS_STEP: dict[str, Any] = {}
+
+
+def tracks_step_kernel(backend: str) -> Any:
+    """:func:`tracks_step` for the kernels named ``backend`` ("numba": compiled on first use, cached on disk)."""
+    if backend != "numba":
+        return tracks_step
+    fn = _TRACKS_STEP.get(backend)
+    if fn is None:
+        fn = _TRACKS_STEP[backend] = njit(tracks_step)
+    return fn
