@@ -10,7 +10,9 @@ symmetric positive definite over millions of steps (as filterpy's ExtendedKalman
 the state table (``state.ANGLES``: yaw, psi) are wrapped into [-pi, pi) after each step::
 
     S = H P H^T + R,   K = P H^T S^-1,   NIS = y^T S^-1 y
-    x <- x + K y,      P <- (I - K H) P (I - K H)^T + K R K^T
+    x <- x + K y,      P <- (I - K H) P (I - K H)^T + K R K^T  =  P - K (H P) - (P H^T) K^T + K S K^T
+
+(:func:`joseph_update` computes the multiplied-out right-hand side: O(n^2 m) for an m-row H).
 
 A measurement whose NIS exceeds the gate (Mahalanobis distance squared) leaves x and P untouched.
 
@@ -30,7 +32,7 @@ import numpy as np
 
 from omnifuse.errors import OmnifuseError
 from omnifuse.estimator.core import ComposedUpdates
-from omnifuse.estimator.jit import NUMBA_AVAILABLE, invalidate_stale_cache, jitable, njit
+from omnifuse.estimator.jit import NUMBA_AVAILABLE, invalidate_stale_cache, jitable, jitable_as, njit
 from omnifuse.estimator.models import (
     TRACKS_GATE,
     TRACKS_SEES_ROTATION,
@@ -68,20 +70,140 @@ def predict(x: np.ndarray, P: np.ndarray, dt: float, q: np.ndarray, max_step: fl
             F_total[:, :] = F @ F_total
 
 
+def _joseph_update_loops(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R: np.ndarray,
+                         gate_nis: float) -> tuple[float, bool]:
+    n = P.shape[0]
+    m = H.shape[0]
+    PHT = np.empty((n, m))
+    HP = np.empty((m, n))
+    for i in range(n):
+        for r in range(m):
+            a = 0.0
+            b = 0.0
+            for k in range(n):
+                a += P[i, k] * H[r, k]
+                b += H[r, k] * P[k, i]
+            PHT[i, r] = a
+            HP[r, i] = b
+    S = np.empty((m, m))
+    for r in range(m):
+        for c in range(m):
+            a = 0.0
+            for k in range(n):
+                a += H[r, k] * PHT[k, c]
+            S[r, c] = a + R[r, c]
+    SI = np.empty((m, m))
+    if not _inverse_spd(S, SI):
+        SI[:, :] = np.linalg.inv(S)  # singular or not finite: inv raises or propagates, as the vector form
+    nis = 0.0
+    for c in range(m):
+        a = 0.0
+        for r in range(m):
+            a += y[r] * SI[r, c]
+        nis += a * y[c]
+    if gate_nis > 0.0 and not nis <= gate_nis:
+        return nis, False
+    K = np.empty((n, m))
+    KS = np.empty((n, m))
+    for i in range(n):
+        for c in range(m):
+            a = 0.0
+            for r in range(m):
+                a += PHT[i, r] * SI[r, c]
+            K[i, c] = a
+        a = 0.0
+        for r in range(m):
+            a += K[i, r] * y[r]
+        x[i] += a
+    for i in ANGLES:
+        x[i] = (x[i] + math.pi) % (2.0 * math.pi) - math.pi
+    for i in range(n):
+        for c in range(m):
+            a = 0.0
+            for r in range(m):
+                a += K[i, r] * S[r, c]
+            KS[i, c] = a
+    Pn = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            a = 0.0
+            b = 0.0
+            d = 0.0
+            for r in range(m):
+                a += K[i, r] * HP[r, j]
+                b += PHT[i, r] * K[j, r]
+                d += KS[i, r] * K[j, r]
+            Pn[i, j] = P[i, j] - a - b + d
+    for i in range(n):
+        for j in range(i, n):
+            v = 0.5 * (Pn[i, j] + Pn[j, i])
+            P[i, j] = v
+            P[j, i] = v
+    return nis, True
+
+
 @jitable
+def _inverse_spd(S: np.ndarray, SI: np.ndarray) -> bool:
+    """SI <- S^-1 of a symmetric positive definite S (its lower triangle) by Cholesky, S = L L^T,
+    S^-1 = L^-T L^-1 (a 1 x 1 S: 1 / s, as LAPACK's inverse); False (SI undefined) when S is not positive
+    definite or not finite."""
+    m = S.shape[0]
+    if m == 1:
+        s = S[0, 0]
+        if s != 0.0 and math.isfinite(s):
+            SI[0, 0] = 1.0 / s
+            return True
+        return False
+    L = np.zeros((m, m))
+    for j in range(m):
+        d = S[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not (d > 0.0 and math.isfinite(d)):
+            return False
+        ljj = math.sqrt(d)
+        L[j, j] = ljj
+        for i in range(j + 1, m):
+            a = S[i, j]
+            for k in range(j):
+                a -= L[i, k] * L[j, k]
+            L[i, j] = a / ljj
+    W = np.zeros((m, m))  # L^-1 (lower triangular), by forward substitution
+    for j in range(m):
+        W[j, j] = 1.0 / L[j, j]
+        for i in range(j + 1, m):
+            a = 0.0
+            for k in range(j, i):
+                a += L[i, k] * W[k, j]
+            W[i, j] = -a / L[i, i]
+    for r in range(m):
+        for c in range(r, m):
+            a = 0.0
+            for k in range(c, m):
+                a += W[k, r] * W[k, c]
+            SI[r, c] = a
+            SI[c, r] = a
+    return True
+
+
+@jitable_as(_joseph_update_loops)
 def joseph_update(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R: np.ndarray,
                   gate_nis: float) -> tuple[float, bool]:
-    """Apply innovation y with Jacobian H and noise R, unless its NIS exceeds ``gate_nis`` (0 = no gate)."""
+    """Apply innovation y with Jacobian H and noise R, unless its NIS exceeds ``gate_nis`` (0 = no gate).
+
+    The Joseph form (I - K H) P (I - K H)^T + K R K^T multiplied out, with S = H P H^T + R::
+
+        P <- P - K (H P) - (P H^T) K^T + K S K^T     (then symmetrised: (P + P^T) / 2)
+
+    the same matrix in O(n^2 m) for an m-row H (no n x n products). Compiled, it runs as loops (numba's loops
+    over 10 x 10 cost less than its small BLAS calls), and S^-1 by Cholesky (S is symmetric positive
+    definite; LAPACK's inverse when it is not); for m = 1 both forms are the same arithmetic to the bit."""
     PHT = P @ H.T
+    HP = H @ P
     S = H @ PHT + R
     s00 = S[0, 0]
-    if S.shape[0] == 1 and s00 != 0.0 and math.isfinite(s00):
-        # a scalar measurement: LAPACK's inverse of a 1 x 1 matrix is exactly 1 / s, without its call (the
-        # singular and non-finite cases still go to inv, which raises or propagates as before)
-        SI = np.empty((1, 1)).T  # Fortran order, as inv returns it compiled (one array type for numba)
-        SI[0, 0] = 1.0 / s00
-    else:
-        SI = np.linalg.inv(S)
+    scalar = S.shape[0] == 1 and s00 != 0.0 and math.isfinite(s00)
+    SI = np.array([[1.0 / s00]]) if scalar else np.linalg.inv(S)  # LAPACK's inverse of a 1 x 1 is 1 / s
     nis = float(y @ SI @ y)
     if gate_nis > 0.0 and not nis <= gate_nis:
         return nis, False
@@ -89,8 +211,7 @@ def joseph_update(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R:
     x += K @ y
     for i in ANGLES:
         x[i] = (x[i] + math.pi) % (2.0 * math.pi) - math.pi
-    I_KH = EYE - K @ H
-    Pn = I_KH @ P @ I_KH.T + K @ R @ K.T
+    Pn = P - K @ HP - PHT @ K.T + (K @ S) @ K.T
     P[:, :] = 0.5 * (Pn + Pn.T)
     return nis, True
 

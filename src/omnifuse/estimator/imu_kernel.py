@@ -31,7 +31,7 @@ from collections.abc import Callable
 import numpy as np
 
 from omnifuse.estimator.jit import NUMBA_AVAILABLE, invalidate_stale_cache, jitable, jitable_as, njit
-from omnifuse.estimator.state import ANGLES, DIM_X, GYRO_BIAS, IMU_YAW_OFFSET, OMEGA, SLIP, YAW
+from omnifuse.estimator.state import ANGLES, GYRO_BIAS, IMU_YAW_OFFSET, OMEGA, SLIP, YAW
 
 FUSED, LEVEL_OFF, INCONSISTENT = 0, 1, 2  # the arbitration's outcomes (sensors/imu.py docstring c, d, b)
 OUTCOME = 3           # the outcome's bits in a step's code
@@ -221,41 +221,66 @@ def base_yaw(qx: float, qy: float, qz: float, qw: float, norm: float, p: np.ndar
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
-def _add_outer_symmetrised_loops(P: np.ndarray, Pn: np.ndarray, K: np.ndarray, var: float) -> None:
-    n = Pn.shape[0]
+def _update_pair_loops(x: np.ndarray, P: np.ndarray, a: int, b: int, z: float, var: float, gate: float, wrap: bool,
+                       p: np.ndarray) -> tuple[float, bool]:
+    n = P.shape[0]
+    y = z - (x[a] + x[b])
+    if wrap:
+        y = (y + math.pi) % _TWO_PI - math.pi
+    PH = np.empty(n)
+    HP = np.empty(n)
     for i in range(n):
-        kr = K[i] * var
-        for j in range(n):
-            Pn[i, j] += kr * K[j]
+        PH[i] = P[i, a] + P[i, b]
+        HP[i] = P[a, i] + P[b, i]
+    S = (PH[a] + PH[b]) + var
+    si = 1.0 / S
+    nis = y * si * y
+    if gate > 0.0 and not nis <= gate:
+        return nis, False
+    K = np.empty(n)
     for i in range(n):
-        for j in range(n):
-            P[i, j] = 0.5 * (Pn[i, j] + Pn[j, i])
+        k = PH[i] * si
+        K[i] = k
+        x[i] += k * y
+    for i in ANGLES:
+        x[i] = (x[i] + math.pi) % _TWO_PI - math.pi
+    for i in range(n):
+        ki = K[i]
+        phi = PH[i]
+        ksi = ki * S
+        for j in range(i, n):
+            kj = K[j]
+            v_ij = P[i, j] - ki * HP[j] - phi * kj + ksi * kj
+            v_ji = P[j, i] - kj * HP[i] - PH[j] * ki + (kj * S) * ki
+            v = 0.5 * (v_ij + v_ji)
+            P[i, j] = v
+            P[j, i] = v
+    if x[SLIP] < p[P_SLIP_MIN]:
+        x[SLIP] = p[P_SLIP_MIN]
+    elif x[SLIP] > p[P_SLIP_MAX]:
+        x[SLIP] = p[P_SLIP_MAX]
+    return nis, True
 
 
-@jitable_as(_add_outer_symmetrised_loops)
-def add_outer_symmetrised(P: np.ndarray, Pn: np.ndarray, K: np.ndarray, var: float) -> None:
-    """P <- sym(Pn + var K K^T), sym(A) = (A + A^T) / 2 (the general kernel's ``K @ R @ K.T`` for a 1 x 1 R is
-    (K_i R) K_j); compiled, the same arithmetic element by element."""
-    Pn = Pn + np.outer(K * var, K)
-    P[:, :] = 0.5 * (Pn + Pn.T)
-
-
-@jitable
+@jitable_as(_update_pair_loops)
 def update_pair(x: np.ndarray, P: np.ndarray, a: int, b: int, z: float, var: float, gate: float, wrap: bool,
                 p: np.ndarray) -> tuple[float, bool]:
     """The EKF's gated Joseph update (:func:`omnifuse.estimator.ekf.joseph_update` after ``update_linear``) for
     h = x_a + x_b (the gyro: omega + b_g, the IMU yaw: yaw + psi), R = ``var``, then the angles wrapped and the
-    k clamp, with the products of H = e_a + e_b written out::
+    k clamp, with the products of H = e_a + e_b written out (P H^T a column sum, H P a row sum)::
 
-        y = z - x_a - x_b (wrapped if ``wrap``),  PH = P[:, a] + P[:, b],  S = PH_a + PH_b + R,  K = PH / S
-        P <- (I - K H) P (I - K H)^T + R K K^T   (symmetrised)
+        y = z - x_a - x_b (wrapped if ``wrap``),  PH = P[:, a] + P[:, b],  HP = P[a] + P[b]
+        S = PH_a + PH_b + R,  K = PH / S
+        P <- P - K HP - PH K^T + S K K^T   (the Joseph form (I - K H) P (I - K H)^T + R K K^T multiplied
+                                            out; symmetrised: (P + P^T) / 2)
 
     Every written-out product has a single non-zero term (S^-1 of a 1 x 1 S is 1 / S), so the result is that of
-    the general kernel to the bit; the two products with P stay matrix products, as there."""
+    the general kernel to the bit, in O(n^2) (compiled: loops over the upper triangle)."""
     y = z - (x[a] + x[b])
     if wrap:
         y = (y + math.pi) % _TWO_PI - math.pi
     PH = P[:, a] + P[:, b]
+    HP = P[a] + P[b]
     S = (PH[a] + PH[b]) + var
     si = 1.0 / S
     nis = y * si * y
@@ -265,10 +290,8 @@ def update_pair(x: np.ndarray, P: np.ndarray, a: int, b: int, z: float, var: flo
     x += K * y
     for i in ANGLES:
         x[i] = (x[i] + math.pi) % _TWO_PI - math.pi
-    I_KH = np.eye(DIM_X)
-    I_KH[:, a] -= K
-    I_KH[:, b] -= K
-    add_outer_symmetrised(P, I_KH @ P @ I_KH.T, K, var)
+    Pn = P - np.outer(K, HP) - np.outer(PH, K) + np.outer(K * S, K)
+    P[:, :] = 0.5 * (Pn + Pn.T)
     if x[SLIP] < p[P_SLIP_MIN]:
         x[SLIP] = p[P_SLIP_MIN]
     elif x[SLIP] > p[P_SLIP_MAX]:
