@@ -72,25 +72,34 @@ def predict(x: np.ndarray, P: np.ndarray, dt: float, q: np.ndarray, max_step: fl
 
 def _joseph_update_loops(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R: np.ndarray,
                          gate_nis: float) -> tuple[float, bool]:
+    # :func:`joseph_update` element by element, every sum over its index in ascending order; the products with
+    # H skip its all-zero columns (adding a product with 0 changes no finite sum)
     n = P.shape[0]
     m = H.shape[0]
-    PHT = np.empty((n, m))
-    HP = np.empty((m, n))
-    for i in range(n):
+    cols = np.empty(n, dtype=np.int64)
+    nc = 0
+    for k in range(n):
         for r in range(m):
-            a = 0.0
-            b = 0.0
-            for k in range(n):
-                a += P[i, k] * H[r, k]
-                b += H[r, k] * P[k, i]
-            PHT[i, r] = a
-            HP[r, i] = b
+            if H[r, k] != 0.0:
+                cols[nc] = k
+                nc += 1
+                break
+    PHT_T = np.zeros((m, n))  # (P H^T)^T
+    HP = np.zeros((m, n))
+    for r in range(m):
+        for c in range(nc):
+            k = cols[c]
+            h = H[r, k]
+            for i in range(n):
+                PHT_T[r, i] += P[i, k] * h
+                HP[r, i] += h * P[k, i]
     S = np.empty((m, m))
     for r in range(m):
         for c in range(m):
             a = 0.0
-            for k in range(n):
-                a += H[r, k] * PHT[k, c]
+            for t in range(nc):
+                k = cols[t]
+                a += H[r, k] * PHT_T[c, k]
             S[r, c] = a + R[r, c]
     SI = np.empty((m, m))
     if not _inverse_spd(S, SI):
@@ -103,26 +112,26 @@ def _joseph_update_loops(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndar
         nis += a * y[c]
     if gate_nis > 0.0 and not nis <= gate_nis:
         return nis, False
-    K = np.empty((n, m))
-    KS = np.empty((n, m))
-    for i in range(n):
-        for c in range(m):
-            a = 0.0
-            for r in range(m):
-                a += PHT[i, r] * SI[r, c]
-            K[i, c] = a
-        a = 0.0
+    K_T = np.zeros((m, n))  # K^T, K = P H^T S^-1
+    for c in range(m):
         for r in range(m):
-            a += K[i, r] * y[r]
-        x[i] += a
+            si = SI[r, c]
+            for i in range(n):
+                K_T[c, i] += PHT_T[r, i] * si
+    dx = np.zeros(n)
+    for r in range(m):
+        for i in range(n):
+            dx[i] += K_T[r, i] * y[r]
+    for i in range(n):
+        x[i] += dx[i]
     for i in ANGLES:
         x[i] = (x[i] + math.pi) % (2.0 * math.pi) - math.pi
-    for i in range(n):
-        for c in range(m):
-            a = 0.0
-            for r in range(m):
-                a += K[i, r] * S[r, c]
-            KS[i, c] = a
+    KS_T = np.zeros((m, n))  # (K S)^T
+    for c in range(m):
+        for r in range(m):
+            sv = S[r, c]
+            for i in range(n):
+                KS_T[c, i] += K_T[r, i] * sv
     Pn = np.empty((n, n))
     for i in range(n):
         for j in range(n):
@@ -130,9 +139,9 @@ def _joseph_update_loops(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndar
             b = 0.0
             d = 0.0
             for r in range(m):
-                a += K[i, r] * HP[r, j]
-                b += PHT[i, r] * K[j, r]
-                d += KS[i, r] * K[j, r]
+                a += K_T[r, i] * HP[r, j]
+                b += PHT_T[r, i] * K_T[r, j]
+                d += KS_T[r, i] * K_T[r, j]
             Pn[i, j] = P[i, j] - a - b + d
     for i in range(n):
         for j in range(i, n):
@@ -238,14 +247,29 @@ def track_statistics(s: np.ndarray, RO: np.ndarray, out: np.ndarray) -> None:
     out[2] = np.max(np.abs(s))
 
 
+def _tracks_noise_matrix_loops(n: int, var: float, c: float, outer: np.ndarray) -> np.ndarray:
+    R = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            r = var if i == j else 0.0 * var
+            R[i, j] = r + c * outer[i, j] if c != 0.0 else r
+    return R
+
+
+@jitable_as(_tracks_noise_matrix_loops)  # compiled: the same arithmetic without the vector temporaries
+def tracks_noise_matrix(n: int, var: float, c: float, outer: np.ndarray) -> np.ndarray:
+    """R = var I + c ``outer`` (n x n; the c term only when c != 0)."""
+    R = np.eye(n) * var
+    if c != 0.0:
+        R = R + c * outer
+    return R
+
+
 @jitable
 def update_tracks_noise(x: np.ndarray, P: np.ndarray, z: np.ndarray, A: np.ndarray, var: float, c: float,
                         outer: np.ndarray, gate_nis: float, y: np.ndarray) -> tuple[float, bool]:
-    """:func:`update_tracks` with R = var I + c ``outer`` built here (the c term only when c != 0)."""
-    R = np.eye(z.shape[0]) * var
-    if c != 0.0:
-        R = R + c * outer
-    return update_tracks(x, P, z, A, R, gate_nis, y)
+    """:func:`update_tracks` with R = var I + c ``outer`` built here (:func:`tracks_noise_matrix`)."""
+    return update_tracks(x, P, z, A, tracks_noise_matrix(z.shape[0], var, c, outer), gate_nis, y)
 
 
 @jitable

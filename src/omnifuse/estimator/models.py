@@ -22,11 +22,26 @@ from __future__ import annotations
 
 import numpy as np
 
-from omnifuse.estimator.jit import jitable
+from omnifuse.estimator.jit import jitable, jitable_as
 from omnifuse.estimator.state import DIM_X, GYRO_BIAS, IMU_YAW_OFFSET, OMEGA, SLIP, VX, VY, YAW
 
 
-@jitable
+def _tracks_model_loops(x: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n = A.shape[0]
+    k = x[SLIP]
+    w_cmd = x[OMEGA] / k
+    h = np.empty(n)
+    H = np.zeros((n, DIM_X))
+    for i in range(n):
+        h[i] = A[i, 0] * x[VX] + A[i, 1] * x[VY] + A[i, 2] * w_cmd
+        H[i, VX] = A[i, 0]
+        H[i, VY] = A[i, 1]
+        H[i, OMEGA] = A[i, 2] / k
+        H[i, SLIP] = -A[i, 2] * w_cmd / k
+    return h, H
+
+
+@jitable_as(_tracks_model_loops)  # compiled: the same arithmetic without the vector temporaries
 def tracks_model(x: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """h(x) = A @ (v_x, v_y, omega / k) and H (N x 10)."""
     n = A.shape[0]
