@@ -84,8 +84,11 @@ def _joseph_update_loops(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndar
                 cols[nc] = k
                 nc += 1
                 break
-    PHT_T = np.zeros((m, n))  # (P H^T)^T
-    HP = np.zeros((m, n))
+    work = np.zeros((4, m, n))  # one allocation for (P H^T)^T, H P, K^T and (K S)^T
+    PHT_T = work[0]
+    HP = work[1]
+    K_T = work[2]  # K = P H^T S^-1
+    KS_T = work[3]
     for r in range(m):
         for c in range(nc):
             k = cols[c]
@@ -93,7 +96,9 @@ def _joseph_update_loops(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndar
             for i in range(n):
                 PHT_T[r, i] += P[i, k] * h
                 HP[r, i] += h * P[k, i]
-    S = np.empty((m, m))
+    SS = np.empty((2, m, m))
+    S = SS[0]
+    SI = SS[1]
     for r in range(m):
         for c in range(m):
             a = 0.0
@@ -101,7 +106,6 @@ def _joseph_update_loops(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndar
                 k = cols[t]
                 a += H[r, k] * PHT_T[c, k]
             S[r, c] = a + R[r, c]
-    SI = np.empty((m, m))
     if not _inverse_spd(S, SI):
         SI[:, :] = np.linalg.inv(S)  # singular or not finite: inv raises or propagates, as the vector form
     nis = 0.0
@@ -112,40 +116,39 @@ def _joseph_update_loops(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndar
         nis += a * y[c]
     if gate_nis > 0.0 and not nis <= gate_nis:
         return nis, False
-    K_T = np.zeros((m, n))  # K^T, K = P H^T S^-1
     for c in range(m):
         for r in range(m):
             si = SI[r, c]
             for i in range(n):
                 K_T[c, i] += PHT_T[r, i] * si
-    dx = np.zeros(n)
-    for r in range(m):
-        for i in range(n):
-            dx[i] += K_T[r, i] * y[r]
     for i in range(n):
-        x[i] += dx[i]
+        a = 0.0
+        for r in range(m):
+            a += K_T[r, i] * y[r]
+        x[i] += a
     for i in ANGLES:
         x[i] = (x[i] + math.pi) % (2.0 * math.pi) - math.pi
-    KS_T = np.zeros((m, n))  # (K S)^T
     for c in range(m):
         for r in range(m):
             sv = S[r, c]
             for i in range(n):
                 KS_T[c, i] += K_T[r, i] * sv
-    Pn = np.empty((n, n))
-    for i in range(n):
-        for j in range(n):
+    for i in range(n):  # P_ij and P_ji from the same products, each pair once (P is read before written)
+        for j in range(i, n):
             a = 0.0
             b = 0.0
             d = 0.0
+            a2 = 0.0
+            b2 = 0.0
+            d2 = 0.0
             for r in range(m):
                 a += K_T[r, i] * HP[r, j]
                 b += PHT_T[r, i] * K_T[r, j]
                 d += KS_T[r, i] * K_T[r, j]
-            Pn[i, j] = P[i, j] - a - b + d
-    for i in range(n):
-        for j in range(i, n):
-            v = 0.5 * (Pn[i, j] + Pn[j, i])
+                a2 += K_T[r, j] * HP[r, i]
+                b2 += PHT_T[r, j] * K_T[r, i]
+                d2 += KS_T[r, j] * K_T[r, i]
+            v = 0.5 * ((P[i, j] - a - b + d) + (P[j, i] - a2 - b2 + d2))
             P[i, j] = v
             P[j, i] = v
     return nis, True
@@ -163,7 +166,9 @@ def _inverse_spd(S: np.ndarray, SI: np.ndarray) -> bool:
             SI[0, 0] = 1.0 / s
             return True
         return False
-    L = np.zeros((m, m))
+    LW = np.zeros((2, m, m))
+    L = LW[0]
+    W = LW[1]  # L^-1 (lower triangular), by forward substitution
     for j in range(m):
         d = S[j, j]
         for k in range(j):
@@ -177,7 +182,6 @@ def _inverse_spd(S: np.ndarray, SI: np.ndarray) -> bool:
             for k in range(j):
                 a -= L[i, k] * L[j, k]
             L[i, j] = a / ljj
-    W = np.zeros((m, m))  # L^-1 (lower triangular), by forward substitution
     for j in range(m):
         W[j, j] = 1.0 / L[j, j]
         for i in range(j + 1, m):

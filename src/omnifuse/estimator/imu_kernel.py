@@ -227,8 +227,9 @@ def _update_pair_loops(x: np.ndarray, P: np.ndarray, a: int, b: int, z: float, v
     y = z - (x[a] + x[b])
     if wrap:
         y = (y + math.pi) % _TWO_PI - math.pi
-    PH = np.empty(n)
-    HP = np.empty(n)
+    rows = np.empty((3, n))  # P H^T, H P, K: one allocation
+    PH = rows[0]
+    HP = rows[1]
     for i in range(n):
         PH[i] = P[i, a] + P[i, b]
         HP[i] = P[a, i] + P[b, i]
@@ -237,7 +238,7 @@ def _update_pair_loops(x: np.ndarray, P: np.ndarray, a: int, b: int, z: float, v
     nis = y * si * y
     if gate > 0.0 and not nis <= gate:
         return nis, False
-    K = np.empty(n)
+    K = rows[2]
     for i in range(n):
         k = PH[i] * si
         K[i] = k
