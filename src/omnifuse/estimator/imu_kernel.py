@@ -291,7 +291,8 @@ def update_pair(x: np.ndarray, P: np.ndarray, a: int, b: int, z: float, var: flo
     x += K * y
     for i in ANGLES:
         x[i] = (x[i] + math.pi) % _TWO_PI - math.pi
-    Pn = P - np.outer(K, HP) - np.outer(PH, K) + np.outer(K * S, K)
+    Kc = K[:, None]  # outer products by broadcasting (np.outer's products, without its calls)
+    Pn = P - Kc * HP - PH[:, None] * K + (Kc * S) * K
     P[:, :] = 0.5 * (Pn + Pn.T)
     if x[SLIP] < p[P_SLIP_MIN]:
         x[SLIP] = p[P_SLIP_MIN]
