@@ -210,7 +210,8 @@ def joseph_update(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R:
 
     the same matrix in O(n^2 m) for an m-row H (no n x n products). Compiled, it runs as loops (numba's loops
     over 10 x 10 cost less than its small BLAS calls), and S^-1 by Cholesky (S is symmetric positive
-    definite; LAPACK's inverse when it is not); for m = 1 both forms are the same arithmetic to the bit."""
+    definite; LAPACK's inverse when it is not); for h = x_a + x_b (every product a single
+    term) both forms are the same arithmetic to the bit."""
     PHT = P @ H.T
     HP = H @ P
     S = H @ PHT + R
