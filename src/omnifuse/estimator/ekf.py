@@ -10,7 +10,9 @@ symmetric positive definite over millions of steps (as filterpy's ExtendedKalman
 the state table (``state.ANGLES``: yaw, psi) are wrapped into [-pi, pi) after each step::
 
     S = H P H^T + R,   K = P H^T S^-1,   NIS = y^T S^-1 y
-    x <- x + K y,      P <- (I - K H) P (I - K H)^T + K R K^T
+    x <- x + K y,      P <- (I - K H) P (I - K H)^T + K R K^T  =  P - K (H P) - (P H^T) K^T + K S K^T
+
+(:func:`joseph_update` computes the multiplied-out right-hand side: O(n^2 m) for an m-row H).
 
 A measurement whose NIS exceeds the gate (Mahalanobis distance squared) leaves x and P untouched.
 
@@ -30,7 +32,7 @@ import numpy as np
 
 from omnifuse.errors import OmnifuseError
 from omnifuse.estimator.core import ComposedUpdates
-from omnifuse.estimator.jit import NUMBA_AVAILABLE, invalidate_stale_cache, jitable, njit
+from omnifuse.estimator.jit import NUMBA_AVAILABLE, invalidate_stale_cache, jitable, jitable_as, njit
 from omnifuse.estimator.models import (
     TRACKS_GATE,
     TRACKS_SEES_ROTATION,
@@ -68,20 +70,154 @@ def predict(x: np.ndarray, P: np.ndarray, dt: float, q: np.ndarray, max_step: fl
             F_total[:, :] = F @ F_total
 
 
+def _joseph_update_loops(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R: np.ndarray,
+                         gate_nis: float) -> tuple[float, bool]:
+    # :func:`joseph_update` element by element, every sum over its index in ascending order; the products with
+    # H skip its all-zero columns (adding a product with 0 changes no finite sum)
+    n = P.shape[0]
+    m = H.shape[0]
+    cols = np.empty(n, dtype=np.int64)
+    nc = 0
+    for k in range(n):
+        for r in range(m):
+            if H[r, k] != 0.0:
+                cols[nc] = k
+                nc += 1
+                break
+    work = np.zeros((4, m, n))  # one allocation for (P H^T)^T, H P, K^T and (K S)^T
+    PHT_T = work[0]
+    HP = work[1]
+    K_T = work[2]  # K = P H^T S^-1
+    KS_T = work[3]
+    for r in range(m):
+        for c in range(nc):
+            k = cols[c]
+            h = H[r, k]
+            for i in range(n):
+                PHT_T[r, i] += P[i, k] * h
+                HP[r, i] += h * P[k, i]
+    SS = np.empty((2, m, m))
+    S = SS[0]
+    SI = SS[1]
+    for r in range(m):
+        for c in range(m):
+            a = 0.0
+            for t in range(nc):
+                k = cols[t]
+                a += H[r, k] * PHT_T[c, k]
+            S[r, c] = a + R[r, c]
+    if not _inverse_spd(S, SI):
+        SI[:, :] = np.linalg.inv(S)  # singular or not finite: inv raises or propagates, as the vector form
+    nis = 0.0
+    for c in range(m):
+        a = 0.0
+        for r in range(m):
+            a += y[r] * SI[r, c]
+        nis += a * y[c]
+    if gate_nis > 0.0 and not nis <= gate_nis:
+        return nis, False
+    for c in range(m):
+        for r in range(m):
+            si = SI[r, c]
+            for i in range(n):
+                K_T[c, i] += PHT_T[r, i] * si
+    for i in range(n):
+        a = 0.0
+        for r in range(m):
+            a += K_T[r, i] * y[r]
+        x[i] += a
+    for i in ANGLES:
+        x[i] = (x[i] + math.pi) % (2.0 * math.pi) - math.pi
+    for c in range(m):
+        for r in range(m):
+            sv = S[r, c]
+            for i in range(n):
+                KS_T[c, i] += K_T[r, i] * sv
+    for i in range(n):  # P_ij and P_ji from the same products, each pair once (P is read before written)
+        for j in range(i, n):
+            a = 0.0
+            b = 0.0
+            d = 0.0
+            a2 = 0.0
+            b2 = 0.0
+            d2 = 0.0
+            for r in range(m):
+                a += K_T[r, i] * HP[r, j]
+                b += PHT_T[r, i] * K_T[r, j]
+                d += KS_T[r, i] * K_T[r, j]
+                a2 += K_T[r, j] * HP[r, i]
+                b2 += PHT_T[r, j] * K_T[r, i]
+                d2 += KS_T[r, j] * K_T[r, i]
+            v = 0.5 * ((P[i, j] - a - b + d) + (P[j, i] - a2 - b2 + d2))
+            P[i, j] = v
+            P[j, i] = v
+    return nis, True
+
+
 @jitable
+def _inverse_spd(S: np.ndarray, SI: np.ndarray) -> bool:
+    """SI <- S^-1 of a symmetric positive definite S (its lower triangle) by Cholesky, S = L L^T,
+    S^-1 = L^-T L^-1 (a 1 x 1 S: 1 / s, as LAPACK's inverse); False (SI undefined) when S is not positive
+    definite or not finite."""
+    m = S.shape[0]
+    if m == 1:
+        s = S[0, 0]
+        if s != 0.0 and math.isfinite(s):
+            SI[0, 0] = 1.0 / s
+            return True
+        return False
+    LW = np.zeros((2, m, m))
+    L = LW[0]
+    W = LW[1]  # L^-1 (lower triangular), by forward substitution
+    for j in range(m):
+        d = S[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not (d > 0.0 and math.isfinite(d)):
+            return False
+        ljj = math.sqrt(d)
+        L[j, j] = ljj
+        for i in range(j + 1, m):
+            a = S[i, j]
+            for k in range(j):
+                a -= L[i, k] * L[j, k]
+            L[i, j] = a / ljj
+    for j in range(m):
+        W[j, j] = 1.0 / L[j, j]
+        for i in range(j + 1, m):
+            a = 0.0
+            for k in range(j, i):
+                a += L[i, k] * W[k, j]
+            W[i, j] = -a / L[i, i]
+    for r in range(m):
+        for c in range(r, m):
+            a = 0.0
+            for k in range(c, m):
+                a += W[k, r] * W[k, c]
+            SI[r, c] = a
+            SI[c, r] = a
+    return True
+
+
+@jitable_as(_joseph_update_loops)
 def joseph_update(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R: np.ndarray,
                   gate_nis: float) -> tuple[float, bool]:
-    """Apply innovation y with Jacobian H and noise R, unless its NIS exceeds ``gate_nis`` (0 = no gate)."""
+    """Apply innovation y with Jacobian H and noise R, unless its NIS exceeds ``gate_nis`` (0 = no gate).
+
+    The Joseph form (I - K H) P (I - K H)^T + K R K^T multiplied out, with S = H P H^T + R::
+
+        P <- P - K (H P) - (P H^T) K^T + K S K^T     (then symmetrised: (P + P^T) / 2)
+
+    the same matrix in O(n^2 m) for an m-row H (no n x n products). Compiled, it runs as loops (numba's loops
+    over 10 x 10 cost less than its small BLAS calls), and S^-1 by Cholesky (S is symmetric positive
+    definite; LAPACK's inverse when it is not); for h = x_a + x_b (every product a single
+    term) both forms are the same arithmetic to the bit."""
     PHT = P @ H.T
+    HP = H @ P
     S = H @ PHT + R
     s00 = S[0, 0]
-    if S.shape[0] == 1 and s00 != 0.0 and math.isfinite(s00):
-        # a scalar measurement: LAPACK's inverse of a 1 x 1 matrix is exactly 1 / s, without its call (the
-        # singular and non-finite cases still go to inv, which raises or propagates as before)
-        SI = np.empty((1, 1)).T  # Fortran order, as inv returns it compiled (one array type for numba)
-        SI[0, 0] = 1.0 / s00
-    else:
-        SI = np.linalg.inv(S)
+    scalar = S.shape[0] == 1 and s00 != 0.0 and math.isfinite(s00)
+    SI = np.array([[1.0 / s00]]) if scalar else np.linalg.inv(S)  # LAPACK's inverse of a 1 x 1 is 1 / s
     nis = float(y @ SI @ y)
     if gate_nis > 0.0 and not nis <= gate_nis:
         return nis, False
@@ -89,8 +225,7 @@ def joseph_update(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R:
     x += K @ y
     for i in ANGLES:
         x[i] = (x[i] + math.pi) % (2.0 * math.pi) - math.pi
-    I_KH = EYE - K @ H
-    Pn = I_KH @ P @ I_KH.T + K @ R @ K.T
+    Pn = P - K @ HP - PHT @ K.T + (K @ S) @ K.T
     P[:, :] = 0.5 * (Pn + Pn.T)
     return nis, True
 
@@ -117,14 +252,29 @@ def track_statistics(s: np.ndarray, RO: np.ndarray, out: np.ndarray) -> None:
     out[2] = np.max(np.abs(s))
 
 
+def _tracks_noise_matrix_loops(n: int, var: float, c: float, outer: np.ndarray) -> np.ndarray:
+    R = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            r = var if i == j else 0.0 * var
+            R[i, j] = r + c * outer[i, j] if c != 0.0 else r
+    return R
+
+
+@jitable_as(_tracks_noise_matrix_loops)  # compiled: the same arithmetic without the vector temporaries
+def tracks_noise_matrix(n: int, var: float, c: float, outer: np.ndarray) -> np.ndarray:
+    """R = var I + c ``outer`` (n x n; the c term only when c != 0)."""
+    R = np.eye(n) * var
+    if c != 0.0:
+        R = R + c * outer
+    return R
+
+
 @jitable
 def update_tracks_noise(x: np.ndarray, P: np.ndarray, z: np.ndarray, A: np.ndarray, var: float, c: float,
                         outer: np.ndarray, gate_nis: float, y: np.ndarray) -> tuple[float, bool]:
-    """:func:`update_tracks` with R = var I + c ``outer`` built here (the c term only when c != 0)."""
-    R = np.eye(z.shape[0]) * var
-    if c != 0.0:
-        R = R + c * outer
-    return update_tracks(x, P, z, A, R, gate_nis, y)
+    """:func:`update_tracks` with R = var I + c ``outer`` built here (:func:`tracks_noise_matrix`)."""
+    return update_tracks(x, P, z, A, tracks_noise_matrix(z.shape[0], var, c, outer), gate_nis, y)
 
 
 @jitable
