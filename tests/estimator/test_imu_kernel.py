@@ -161,3 +161,37 @@ def test_the_compiled_step_and_the_plain_one_agree():
     assert codes_a == codes_b and any(code & k.REST_ENDED for code in codes_a)
     for a, b in zip(arrays_a, arrays_b, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_hand_built_integer_fields_are_measurements_not_a_crash(backend, paper):
+    """Integers where floats belong (a hand-built message; one beyond int64) take the common path as floats:
+    the same counts and estimates on both backends, nothing raised."""
+    import dataclasses
+
+    from estimator_support import run_pipeline
+
+    from omnifuse.messages import ROLE_IMU
+    from omnifuse.synthetic import SyntheticSpec, generate, plan_turning
+
+    data = generate(SyntheticSpec(paper, plan_turning(), seed=62, gyro_bias_radps=0.005))
+    messages = []
+    imu = 0
+    for role, msg in data.inputs()[:3000]:
+        if role == ROLE_IMU:
+            imu += 1
+            if imu == 900:
+                msg = dataclasses.replace(msg, angular_velocity=(0, 0, 10**30))
+            elif imu % 300 == 0:
+                msg = dataclasses.replace(msg, angular_velocity=tuple(round(c) for c in msg.angular_velocity),
+                                          orientation=(0, 0, 0, 1))
+        messages.append((role, msg))
+    estimates, pipeline = run_pipeline(paper, messages, backend=backend)
+    floats, reference = run_pipeline(paper, [(r, dataclasses.replace(m, angular_velocity=tuple(
+        float(c) for c in m.angular_velocity), orientation=tuple(float(c) for c in m.orientation)))
+        if r == ROLE_IMU else (r, m) for r, m in messages], backend=backend)
+    summary = pipeline.summary()
+    assert summary["gated"]["gyro"] >= 1  # 1e30 rad/s: a measurement, gated
+    assert summary["received"] == reference.summary()["received"]
+    assert summary["gated"] == reference.summary()["gated"]
+    assert [(e.stamp_ns, e.x, e.y, e.yaw) for e in estimates] == [(e.stamp_ns, e.x, e.y, e.yaw) for e in floats]

@@ -73,7 +73,8 @@ def predict(x: np.ndarray, P: np.ndarray, dt: float, q: np.ndarray, max_step: fl
 def _joseph_update_loops(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R: np.ndarray,
                          gate_nis: float) -> tuple[float, bool]:
     # :func:`joseph_update` element by element, every sum over its index in ascending order; the products with
-    # H skip its all-zero columns (adding a product with 0 changes no finite sum)
+    # H skip its all-zero columns (adding a product with 0 changes no finite sum; a non-finite P outside H's
+    # columns then stays out of S and K, where the vector form would spread it)
     n = P.shape[0]
     m = H.shape[0]
     cols = np.empty(n, dtype=np.int64)
@@ -107,7 +108,7 @@ def _joseph_update_loops(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndar
                 a += H[r, k] * PHT_T[c, k]
             S[r, c] = a + R[r, c]
     if not _inverse_spd(S, SI):
-        SI[:, :] = np.linalg.inv(S)  # singular or not finite: inv raises or propagates, as the vector form
+        SI[:, :] = np.linalg.inv(S)  # singular or not finite: inv (compiled, it raises on NaN where numpy's propagates)
     nis = 0.0
     for c in range(m):
         a = 0.0

@@ -262,8 +262,10 @@ class ImuUnit:
             q = msg.orientation
             cov = msg.orientation_covariance
             if len(w) == 3 and len(q) == 4 and len(cov) == 9 and cov[0] != -1.0:
-                wx, wy, wz = w
-                qx, qy, qz, qw = q
+                # as floats: a hand-built message's ints would make numba compile another specialisation in the
+                # middle of a run, or refuse one too large for int64 (TypeError/OverflowError: "malformed")
+                wx, wy, wz = float(w[0]), float(w[1]), float(w[2])
+                qx, qy, qz, qw = float(q[0]), float(q[1]), float(q[2]), float(q[3])
                 if _isfinite(wx + wy + wz) and _isfinite(qx + qy + qz + qw):
                     norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
                     if norm >= 1e-6 and abs(norm - 1.0) <= self._norm_tolerance:
