@@ -75,6 +75,9 @@ from omnifuse.vehicle import Vehicle
 _isfinite = math.isfinite
 _RARE = RING_FULL | REALIGN | REST_ENDED  # what the kernel leaves to the unit, besides a gated gyro rate
 _RING = 256  # the slope window's first capacity (doubled whenever it fills)
+# an arbitration's diagnostics, in the order :meth:`ImuUnit._judged` and the common booking give their values
+_ARBITRATION_DIAGNOSTICS = ("innovation/imu_yaw", "imu_yaw/slope_deg_per_s", "imu_yaw/slope_limit_deg_per_s",
+                            "imu_yaw/consistent", "nis/imu_yaw")
 
 
 class BiasWalk:
@@ -310,11 +313,7 @@ class ImuUnit:
         # the common outcome, booked as the steps above book it (a fused yaw's counters.result only writes its
         # NIS, written with the diagnostics here; health in the same order)
         diag = self.shared.diagnostics
-        diag["innovation/imu_yaw"] = y
-        diag["imu_yaw/slope_deg_per_s"] = slope_deg
-        diag["imu_yaw/slope_limit_deg_per_s"] = limit_deg
-        diag["imu_yaw/consistent"] = consistent
-        diag["nis/imu_yaw"] = nis_yaw
+        diag.update(zip(_ARBITRATION_DIAGNOSTICS, (y, slope_deg, limit_deg, consistent, nis_yaw), strict=True))
         diag["nis/gyro"] = nis
         health = self._health
         if fused and judge_first:
@@ -494,12 +493,8 @@ class ImuUnit:
                 consistent: float) -> None:
         """An arbitration's diagnostics; a fused outcome booked (counts, health), :meth:`_held_back` books the
         others; a full slope window's ring grown."""
-        diag = self.shared.diagnostics
-        diag["innovation/imu_yaw"] = y
-        diag["imu_yaw/slope_deg_per_s"] = slope_deg
-        diag["imu_yaw/slope_limit_deg_per_s"] = limit_deg
-        diag["imu_yaw/consistent"] = consistent
-        diag["nis/imu_yaw"] = nis
+        self.shared.diagnostics.update(zip(_ARBITRATION_DIAGNOSTICS, (y, slope_deg, limit_deg, consistent, nis),
+                                           strict=True))
         if code & RING_FULL:
             self._grow_ring()
         if code & OUTCOME == FUSED:
