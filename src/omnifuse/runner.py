@@ -5,7 +5,9 @@
     summary = run(source, Pipeline(vehicle, config), [McapSink(...), TrajectorySink()])
 
 ``source`` yields ``(role, message)`` (roles from :mod:`omnifuse.messages`); every message goes to every sink's
-``on_input`` (so a sink can copy inputs or collect the ground truth), and every role but the ground truth goes to
+``on_input`` (so a sink can copy inputs or collect the ground truth; a sink whose ``takes_inputs`` is False is
+skipped there: a call per message costs about as much as writing an estimate's share), and every role but the
+ground truth goes to
 the pipeline (truth must never reach the estimate). Each estimate the pipeline returns goes to every sink's
 ``on_estimate``; at the end the pipeline is drained with ``finish()`` and the sinks are closed, also when the
 source fails or the user interrupts, so nothing recorded is lost. :func:`emit_estimates` does the same for
@@ -54,6 +56,7 @@ def run(source: Iterable[tuple[str, Message]], pipeline: Pipeline, sinks: list[S
     last_stamp: int | None = None
     start = time.perf_counter()
     n = 0
+    input_sinks = [sink for sink in sinks if getattr(sink, "takes_inputs", True)]
 
     def deliver(batch: list[Estimate]) -> None:
         nonlocal estimates, last
@@ -72,7 +75,7 @@ def run(source: Iterable[tuple[str, Message]], pipeline: Pipeline, sinks: list[S
             if first_stamp is None:
                 first_stamp = stamp
             last_stamp = stamp
-            for sink in sinks:
+            for sink in input_sinks:
                 sink.on_input(role, msg)
             if role != ROLE_GROUND_TRUTH:
                 batch = pipeline.push(role, msg)

@@ -40,7 +40,8 @@ class CdrError(OmnifuseError):
 
 
 # ----------------------------------------------------------------------------------------------------- encoding
-def _stamp(stamp_ns: int) -> tuple[int, int]:
+def stamp_fields(stamp_ns: int) -> tuple[int, int]:
+    """(sec, nanosec) of builtin_interfaces/Time; :class:`CdrError` beyond int32 seconds."""
     sec, nanosec = divmod(int(stamp_ns), _NS)
     if not -(2**31) <= sec < 2**31:
         raise CdrError(f"stamp {stamp_ns} ns does not fit builtin_interfaces/Time (int32 seconds)")
@@ -62,7 +63,7 @@ def _put_string(out: bytearray, text: str) -> None:
 
 
 def _put_header(out: bytearray, stamp_ns: int, frame_id: str) -> None:
-    out += struct.pack("<iI", *_stamp(stamp_ns))
+    out += struct.pack("<iI", *stamp_fields(stamp_ns))
     _put_string(out, frame_id)
 
 
@@ -142,7 +143,11 @@ class PlanarPoseEncoder:
 
     The bytes are :func:`encode_odometry`'s and :func:`encode_tf_message`'s of the same messages (z, roll, pitch
     and their covariances zero; tests/io/test_cdr.py compares them): the block of frame names between the stamp
-    and the doubles comes from those encoders once, and the zeros are pad bytes.
+    and the doubles comes from those encoders once, and the zeros are pad bytes. ``odometry_format`` and
+    ``transform_format`` are the two ``struct`` formats, whose values are ``odometry_head`` (or
+    ``transform_head``), the stamp's seconds and nanoseconds, the frame names, then the floats of
+    :meth:`odometry` (or :meth:`transform`) in order: a writer that packs the message records itself
+    (:class:`omnifuse.io.mcap_writer.MessageGroup`) uses them.
     """
 
     def __init__(self, frame_id: str, child_frame_id: str) -> None:
@@ -150,26 +155,28 @@ class PlanarPoseEncoder:
         odom = encode_odometry(Odometry(0, frame_id, child_frame_id, (0.0,) * 3, (0.0,) * 4, zero, (0.0,) * 3,
                                         (0.0,) * 3, zero))
         names = odom[12:-85 * 8]
-        self._odometry = struct.Struct(f"<4siI{len(names)}s" "2d8x4d" + _PLANAR_COVARIANCE + "2d8x16xd"
-                                       + _PLANAR_COVARIANCE)
-        self._odometry_head = (odom[:4], names)
+        self.odometry_format = (f"<4siI{len(names)}s" "2d8x4d" + _PLANAR_COVARIANCE + "2d8x16xd"
+                                + _PLANAR_COVARIANCE)
+        self._odometry = struct.Struct(self.odometry_format)
+        self.odometry_head = odom[:4]
+        self.odometry_names = names
         tf = encode_tf_message(TFMessage((TransformStamped(0, frame_id, child_frame_id, (0.0,) * 3, (0.0,) * 4),)))
         tf_names = tf[16:-7 * 8]
-        self._transform = struct.Struct(f"<8siI{len(tf_names)}s2d8x4d")
-        self._transform_head = (tf[:8], tf_names)
+        self.transform_format = f"<8siI{len(tf_names)}s2d8x4d"
+        self._transform = struct.Struct(self.transform_format)
+        self.transform_head = tf[:8]
+        self.transform_names = tf_names
 
     def odometry(self, stamp_ns: int, x: float, y: float, orientation: tuple[float, float, float, float],
                  pose_covariance: list[float], twist: list[float], twist_covariance: list[float]) -> bytes:
         """Pose (x, y, orientation), twist (v_x, v_y, omega); both covariances row-major 3x3 over (x, y, yaw)."""
-        head, names = self._odometry_head
         vx, vy, omega = twist
-        return self._odometry.pack(head, *_stamp(stamp_ns), names, x, y, *orientation, *pose_covariance, vx, vy,
-                                   omega, *twist_covariance)
+        return self._odometry.pack(self.odometry_head, *stamp_fields(stamp_ns), self.odometry_names, x, y, *orientation,
+                                   *pose_covariance, vx, vy, omega, *twist_covariance)
 
     def transform(self, stamp_ns: int, x: float, y: float, rotation: tuple[float, float, float, float]) -> bytes:
         """A TFMessage of one transform: translation (x, y, 0), ``rotation``."""
-        head, names = self._transform_head
-        return self._transform.pack(head, *_stamp(stamp_ns), names, x, y, *rotation)
+        return self._transform.pack(self.transform_head, *stamp_fields(stamp_ns), self.transform_names, x, y, *rotation)
 
 
 _ENCODERS: dict[type, Callable] = {

@@ -18,13 +18,21 @@ the last is readable; ``omnifuse log recover`` turns such a file back into a com
 from __future__ import annotations
 
 import struct
+import sys
 import time
+import zlib
+from array import array
+from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import IO
 
-from mcap.records import MessageIndex
-from mcap.writer import CompressionType, Writer
+import zstandard
+from mcap._chunk_builder import ChunkBuilder
+from mcap.data_stream import RecordBuilder
+from mcap.records import Channel, ChunkIndex, Schema
+from mcap.records import Message as McapMessage
+from mcap.writer import CompressionType, IndexType, Writer
 
 from omnifuse import __version__
 from omnifuse.errors import OmnifuseError
@@ -46,49 +54,371 @@ LIVE_CHUNK_SIZE = 64 * 1024
 
 
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
+_MESSAGE_HEAD_SIZE = _MESSAGE_HEAD.size
+_INDEX_HEAD = struct.Struct("<BQHI")      # opcode, record length, channel id, length of the (time, offset) pairs
+_CHUNK_HEAD = struct.Struct("<BQQQQII")  # opcode, length, start and end time, size, CRC, compression's length
+_U64 = struct.Struct("<Q")
+_OP_MESSAGE, _OP_CHUNK, _OP_MESSAGE_INDEX = 0x05, 0x06, 0x07
+_MCAP_WRITER_ATTRIBUTES = ("statistics", "chunk_size", "finalize_chunk", "compression", "enable_crcs",
+                           "enable_data_crcs", "flush", "stream", "record_builder", "index_types", "chunk_indices")
+"""mcap 1.6's private Writer attributes the lean path uses (without all of them it leaves mcap's path alone)."""
+_BIG_ENDIAN = sys.byteorder == "big"
+
+
+class _ChannelIndex:
+    """A chunk's message index of one channel, packed in one piece (mcap's ``MessageIndex.write`` packs every
+    entry with two calls): the same bytes."""
+
+    __slots__ = ("channel_id", "entries")
+
+    def __init__(self, channel_id: int, entries: list[int]) -> None:
+        self.channel_id = channel_id
+        self.entries = entries  # log time, offset, log time, offset, ...
+
+    @property
+    def records(self) -> list[tuple[int, int]]:
+        """(log time, offset) pairs, as mcap's ``MessageIndex.records``."""
+        return list(zip(self.entries[0::2], self.entries[1::2], strict=True))
+
+    def write(self, stream: RecordBuilder) -> None:
+        pairs = array("Q", self.entries)
+        if _BIG_ENDIAN:
+            pairs.byteswap()
+        size = len(pairs) * 8
+        stream.write(_INDEX_HEAD.pack(_OP_MESSAGE_INDEX, 6 + size, self.channel_id, size))
+        stream.write(pairs.tobytes())
+
+
+class _Chunk:
+    """The chunk being built, in one growing ``bytearray``: what mcap 1.6's ``ChunkBuilder`` is to its ``Writer``
+    (``count``, ``end``, ``reset``, ``num_messages``, the message times and ``message_indices``), with messages
+    packed straight into the buffer.
+
+    ``entries`` keeps one list per channel for the whole file (cleared per chunk, so a writer may hold on to it);
+    ``order`` is the channels in the order of their first message in this chunk (mcap's index order)."""
+
+    __slots__ = ("buffer", "entries", "message_end_time", "message_start_time", "num_messages", "order", "used")
+
+    def __init__(self) -> None:
+        self.buffer = bytearray(64 * 1024)
+        self.used = 0
+        self.num_messages = 0
+        self.message_start_time = 0
+        self.message_end_time = 0
+        self.entries: dict[int, list[int]] = {}
+        self.order: list[int] = []
+
+    @property
+    def count(self) -> int:
+        return self.used
+
+    @property
+    def message_indices(self) -> dict[int, _ChannelIndex]:
+        return {c: _ChannelIndex(c, self.entries[c]) for c in self.order}
+
+    def channel_entries(self, channel_id: int) -> list[int]:
+        entries = self.entries.get(channel_id)
+        if entries is None:
+            entries = self.entries[channel_id] = []
+        return entries
+
+    def room(self, size: int) -> int:
+        """The offset at which ``size`` more bytes fit (the buffer grown if needed)."""
+        end = self.used + size
+        if end > len(self.buffer):
+            self.buffer.extend(bytes(max(end, 2 * len(self.buffer)) - len(self.buffer)))
+        return self.used
+
+    def write(self, data: bytes | bytearray | memoryview) -> None:
+        start = self.room(len(data))
+        self.used = start + len(data)
+        self.buffer[start:self.used] = data
+
+    def _record(self, record: Schema | Channel) -> None:
+        builder = RecordBuilder()
+        record.write(builder)
+        self.write(builder.end())
+
+    add_schema = _record
+    add_channel = _record
+
+    def add_message(self, message: McapMessage) -> None:  # mcap's ChunkBuilder interface (LeanMcapWriter packs)
+        if self.num_messages == 0 or message.log_time < self.message_start_time:
+            self.message_start_time = message.log_time
+        if message.log_time > self.message_end_time:
+            self.message_end_time = message.log_time
+        entries = self.channel_entries(message.channel_id)
+        if not entries:
+            self.order.append(message.channel_id)
+        entries += (message.log_time, self.used)
+        self.num_messages += 1
+        builder = RecordBuilder()
+        message.write(builder)
+        self.write(builder.end())
+
+    def end(self) -> bytes:
+        with memoryview(self.buffer) as view:
+            data = bytes(view[:self.used])
+        self.used = 0
+        return data
+
+    def reset(self) -> None:
+        self.used = 0
+        self.num_messages = 0
+        self.message_start_time = 0
+        self.message_end_time = 0
+        for channel_id in self.order:
+            self.entries[channel_id].clear()
+        self.order.clear()
 
 
 class LeanMcapWriter(Writer):
-    """mcap's Writer with a lean ``add_message``: the same bytes (tests compare files), about 4x less time.
+    """mcap's Writer with a lean message path: the same bytes (tests compare files), several times less time.
 
-    mcap's own ``add_message`` builds a record object and writes it field by field; this packs the record in one
-    call. It keeps mcap's bookkeeping (statistics, chunk's message index) exactly as ``Writer.add_message`` does,
-    through the attributes mcap 1.6 uses; when they are missing (another mcap version) it falls back to mcap's.
+    mcap's own ``add_message`` builds a record object and writes it field by field, and its chunk's message index
+    packs every entry with two calls; here the chunk is one ``bytearray`` (:class:`_Chunk`) a message is packed
+    into with one call, and an index is packed in one piece. It keeps mcap's bookkeeping (statistics, chunk
+    times and index order) exactly as ``Writer.add_message`` does, through the attributes mcap 1.6 uses; when they
+    are missing (another mcap version) it falls back to mcap's own path (``chunk`` is then None).
     """
 
     def __init__(self, *args: object, **kwargs: object) -> None:
         super().__init__(*args, **kwargs)  # type: ignore[arg-type]
-        builder = getattr(self, "_Writer__chunk_builder", None)
-        self._fast = (builder is not None and hasattr(self, "_Writer__statistics")
-                      and hasattr(self, "_Writer__chunk_size") and hasattr(self, "_Writer__finalize_chunk")
-                      and hasattr(getattr(builder, "record_writer", None), "_buffer"))
+        self.chunk: _Chunk | None = None
+        if not (isinstance(getattr(self, "_Writer__chunk_builder", None), ChunkBuilder)
+                and all(hasattr(self, "_Writer__" + name) for name in _MCAP_WRITER_ATTRIBUTES)):
+            return
+        self.chunk = _Chunk()
+        self._Writer__chunk_builder = self.chunk
+        self.statistics = self._Writer__statistics  # type: ignore[attr-defined]
+        self.chunk_size: int = self._Writer__chunk_size  # type: ignore[attr-defined]
+        self.finalize_chunk = self._Writer__finalize_chunk  # type: ignore[attr-defined]
+        compression = self._Writer__compression  # type: ignore[attr-defined]
+        compressor = {CompressionType.ZSTD: ("zstd", lambda: zstandard.ZstdCompressor().compress),
+                      CompressionType.NONE: ("", lambda: bytes)}.get(compression)
+        if compressor is not None and not self._Writer__enable_data_crcs:  # type: ignore[attr-defined]
+            # mcap's name-mangled call self.__finalize_chunk() finds this instance attribute first
+            self._compression, self._compress = compressor[0], compressor[1]()
+            self._Writer__finalize_chunk = self.finalize_chunk = self._finalize_chunk
+
+    def _finalize_chunk(self) -> None:
+        """mcap 1.6's ``Writer.__finalize_chunk`` (the same records, bytes and chunk index), with one reused zstd
+        compressor (mcap makes one per chunk: a third of its time for 1 MiB chunks; the same bytes), the chunk
+        compressed and checksummed straight from the buffer and written to the file without a copy."""
+        chunk = self.chunk
+        assert chunk is not None
+        if chunk.num_messages == 0:
+            return
+        self.statistics.chunk_count += 1
+        with memoryview(chunk.buffer) as whole, whole[:chunk.used] as data:
+            compressed = self._compress(data)
+            crc = zlib.crc32(data) if self._Writer__enable_crcs else 0  # type: ignore[attr-defined]
+        size = chunk.used
+        self._Writer__flush()  # type: ignore[attr-defined]
+        stream = self._Writer__stream  # type: ignore[attr-defined]
+        chunk_start = stream.tell()
+        name = self._compression.encode()
+        head = _CHUNK_HEAD.pack(_OP_CHUNK, 8 + 8 + 8 + 4 + 4 + len(name) + 8 + len(compressed),
+                                chunk.message_start_time, chunk.message_end_time, size, crc, len(name))
+        stream.write(head + name + _U64.pack(len(compressed)))
+        stream.write(compressed)
+        index = ChunkIndex(message_start_time=chunk.message_start_time, message_end_time=chunk.message_end_time,
+                           chunk_start_offset=chunk_start, chunk_length=len(head) + len(name) + 8 + len(compressed),
+                           message_index_offsets={}, message_index_length=0, compression=self._compression,
+                           compressed_size=len(compressed), uncompressed_size=size)
+        builder = self._Writer__record_builder  # type: ignore[attr-defined]
+        indexes_start = stream.tell()
+        if self._Writer__index_types & IndexType.MESSAGE:  # type: ignore[attr-defined]
+            for channel_id, channel_index in chunk.message_indices.items():
+                index.message_index_offsets[channel_id] = indexes_start + builder.count
+                channel_index.write(builder)
+        index.message_index_length = builder.count
+        self._Writer__flush()  # type: ignore[attr-defined]
+        self._Writer__chunk_indices.append(index)  # type: ignore[attr-defined]
+        chunk.reset()
+
+    @property
+    def _fast(self) -> bool:
+        return self.chunk is not None
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
-        if not self._fast:
+        chunk = self.chunk
+        if chunk is None:
             super().add_message(channel_id, log_time, data, publish_time, sequence)
             return
-        stats = self._Writer__statistics  # type: ignore[attr-defined]
+        stats = self.statistics
         if stats.message_count == 0 or log_time < stats.message_start_time:
             stats.message_start_time = log_time
         if log_time > stats.message_end_time:
             stats.message_end_time = log_time
         stats.channel_message_counts[channel_id] += 1
         stats.message_count += 1
-        chunk = self._Writer__chunk_builder  # type: ignore[attr-defined]
         if chunk.num_messages == 0 or log_time < chunk.message_start_time:
             chunk.message_start_time = log_time
         if log_time > chunk.message_end_time:
             chunk.message_end_time = log_time
-        buffer = chunk.record_writer._buffer
-        index = chunk.message_indices.get(channel_id)
-        if not index:
-            index = chunk.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
-        index.records.append((log_time, buffer.tell()))
+        entries = chunk.entries.get(channel_id)
+        if entries is None:
+            entries = chunk.channel_entries(channel_id)
+        if not entries:
+            chunk.order.append(channel_id)
+        size = len(data)
+        offset = chunk.room(_MESSAGE_HEAD_SIZE + size)
+        entries += (log_time, offset)
         chunk.num_messages += 1
-        buffer.write(_MESSAGE_HEAD.pack(5, 22 + len(data), channel_id, sequence, log_time, publish_time))
-        buffer.write(data)
-        if buffer.tell() > self._Writer__chunk_size:  # type: ignore[attr-defined]
-            self._Writer__finalize_chunk()  # type: ignore[attr-defined]
+        buffer = chunk.buffer
+        _MESSAGE_HEAD.pack_into(buffer, offset, _OP_MESSAGE, 22 + size, channel_id, sequence, log_time, publish_time)
+        start = offset + _MESSAGE_HEAD_SIZE
+        chunk.used = end = start + size
+        buffer[start:end] = data
+        if end > self.chunk_size:
+            self.finalize_chunk()
+
+
+class MessageGroup:
+    """One or two messages of fixed layouts, always written together with one log time (an estimate's
+    /omnifuse/odom and /tf): both records packed into the chunk with one ``struct`` call.
+
+    ``parts`` are ``(topic, ros_type, payload_format)``, the format a little-endian ``struct`` format (``<``
+    first) of the whole CDR payload; :meth:`write` takes the log time and each part's payload values. The file is
+    byte for byte the one :meth:`LogWriter.write_raw` of each payload would give (the same sequence numbers,
+    statistics, chunk boundaries and indexes; tests/io/test_mcap_writer.py compares them).
+    """
+
+    def __init__(self, log: LogWriter, parts: Sequence[tuple[str, str, str]]) -> None:
+        if not 1 <= len(parts) <= 2 or len({topic for topic, _, _ in parts}) != len(parts):
+            raise ValueError("a message group has one or two parts on different topics")
+        self._log = log
+        self._parts = list(parts)
+        self._payloads = [struct.Struct(fmt) for _, _, fmt in parts]
+        self._channels: list[int] = []  # registered by the first write, part by part, as write_raw would
+        self._entries: list[list[int]] = []  # the chunk's index entries of each channel (lists kept per file)
+        self._lengths = [22 + p.size for p in self._payloads]  # each message record's length field
+        record = "BQHIQQ"  # a message record's head; "<": no alignment, so the formats concatenate
+        self._struct = struct.Struct("<" + "".join(record + fmt.lstrip("<") for _, _, fmt in parts))
+        self._size = self._struct.size
+        self._l1 = self._lengths[0]
+        self._l2 = self._lengths[-1]
+        self._second = _MESSAGE_HEAD_SIZE + self._payloads[0].size  # offset of the second record
+        # Packed in one piece only when no chunk would close between the records (mcap checks after each).
+        self._cut = self._second if len(parts) == 2 else 0
+        self.write = self._write1 if len(parts) == 1 else self._write2  # type: ignore[method-assign]
+
+    def write(self, log_time: int, *payloads: tuple) -> None:
+        """Append the group's messages at ``log_time``, one payload tuple per part."""
+
+    def _fits(self) -> _Chunk | None:
+        """The chunk to pack into, or None for the part-by-part path (another mcap; a chunk closing between the
+        records; a closed log, which that path reports)."""
+        log = self._log
+        chunk = log._writer.chunk
+        if log._closed or chunk is None or chunk.used + self._cut > log._writer.chunk_size:
+            return None
+        return chunk
+
+    def _write_each(self, log_time: int, payloads: tuple[tuple, ...]) -> None:
+        """Part by part through write_raw: the first write (which registers each schema and channel just before
+        its first message, as without the group), another mcap, a chunk closing between the records."""
+        for (topic, ros_type, _), fmt, values in zip(self._parts, self._payloads, payloads, strict=True):
+            self._log.write_raw(topic, ros_type, fmt.pack(*values), log_time)
+        if not self._channels:
+            self._channels = [self._log.channel(topic, ros_type) for topic, ros_type, _ in self._parts]
+            chunk = self._log._writer.chunk
+            if chunk is not None:
+                self._entries = [chunk.channel_entries(c) for c in self._channels]
+
+    def _write1(self, log_time: int, first: tuple) -> None:
+        chunk = self._fits() if self._channels else None
+        if chunk is None:
+            self._write_each(log_time, (first,))
+            return
+        log = self._log
+        seqs = log._sequence
+        (c1,) = self._channels
+        s1 = seqs[c1]
+        offset = chunk.room(self._struct.size)
+        self._struct.pack_into(chunk.buffer, offset, _OP_MESSAGE, self._lengths[0], c1, s1, log_time, log_time,
+                               *first)
+        seqs[c1] = s1 + 1
+        self._commit(chunk, log_time, offset, 1)
+
+    def _write2(self, log_time: int, first: tuple, second: tuple) -> None:
+        # The hot path of a replay with -o: everything inline (each call costs about as much as a line here).
+        log = self._log
+        writer = log._writer
+        chunk = writer.chunk
+        if log._closed or chunk is None or not self._channels or chunk.used + self._cut > writer.chunk_size:
+            self._write_each(log_time, (first, second))
+            return
+        seqs = log._sequence
+        c1, c2 = self._channels
+        s1 = seqs[c1]
+        s2 = seqs[c2]
+        offset = chunk.used
+        end = offset + self._size
+        buffer = chunk.buffer
+        if end > len(buffer):
+            chunk.room(self._size)
+        self._struct.pack_into(buffer, offset, _OP_MESSAGE, self._l1, c1, s1, log_time, log_time, *first,
+                               _OP_MESSAGE, self._l2, c2, s2, log_time, log_time, *second)
+        seqs[c1] = s1 + 1
+        seqs[c2] = s2 + 1
+        chunk.used = end
+        if chunk.num_messages == 0 or log_time < chunk.message_start_time:
+            chunk.message_start_time = log_time
+        if log_time > chunk.message_end_time:
+            chunk.message_end_time = log_time
+        chunk.num_messages += 2
+        entries = self._entries
+        if not entries[0]:
+            chunk.order.append(c1)
+        entries[0] += (log_time, offset)
+        if not entries[1]:
+            chunk.order.append(c2)
+        entries[1] += (log_time, offset + self._second)
+        stats = writer.statistics
+        if stats.message_count == 0 or log_time < stats.message_start_time:
+            stats.message_start_time = log_time
+        if log_time > stats.message_end_time:
+            stats.message_end_time = log_time
+        stats.message_count += 2
+        counts = stats.channel_message_counts
+        counts[c1] += 1
+        counts[c2] += 1
+        log.messages_written += 2
+        if end > writer.chunk_size:
+            writer.finalize_chunk()
+        if log._flush_interval_s is not None:
+            log._after_write()
+
+    def _commit(self, chunk: _Chunk, log_time: int, offset: int, n: int) -> None:
+        """The bookkeeping of ``n`` records packed at ``offset``: what LeanMcapWriter.add_message does for each."""
+        log = self._log
+        writer = log._writer
+        stats = writer.statistics
+        if stats.message_count == 0 or log_time < stats.message_start_time:
+            stats.message_start_time = log_time
+        if log_time > stats.message_end_time:
+            stats.message_end_time = log_time
+        stats.message_count += n
+        counts = stats.channel_message_counts
+        if chunk.num_messages == 0 or log_time < chunk.message_start_time:
+            chunk.message_start_time = log_time
+        if log_time > chunk.message_end_time:
+            chunk.message_end_time = log_time
+        chunk.num_messages += n
+        at = offset
+        for channel_id, entries in zip(self._channels[:n], self._entries, strict=False):
+            counts[channel_id] += 1
+            if not entries:
+                chunk.order.append(channel_id)
+            entries += (log_time, at)
+            at = offset + self._second
+        chunk.used = end = offset + self._struct.size
+        log.messages_written += n
+        if end > writer.chunk_size:
+            writer.finalize_chunk()
+        log._after_write()
 
 
 class LogWriter:
@@ -172,6 +502,13 @@ class LogWriter:
         self._sequence[channel_id] = seq + 1
         self._writer.add_message(channel_id, int(log_time_ns), data, int(log_time_ns), seq)
         self.messages_written += 1
+        self._after_write()
+
+    def group(self, parts: Sequence[tuple[str, str, str]]) -> MessageGroup:
+        """A :class:`MessageGroup` of ``(topic, ros_type, payload_format)`` parts on this log."""
+        return MessageGroup(self, parts)
+
+    def _after_write(self) -> None:
         if self._flush_interval_s is not None:
             now = time.monotonic()
             if now - self._last_flush >= self._flush_interval_s:

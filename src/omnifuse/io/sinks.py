@@ -2,17 +2,18 @@
 
 from __future__ import annotations
 
+import math
 from array import array
 from typing import TYPE_CHECKING
 
 from omnifuse.estimator import Estimate
-from omnifuse.geometry import quat_from_rpy, yaw_from_quat
-from omnifuse.io.cdr import PlanarPoseEncoder
+from omnifuse.geometry import yaw_from_quat
+from omnifuse.io.cdr import PlanarPoseEncoder, stamp_fields
 from omnifuse.io.ros2_types import ODOMETRY, TF_MESSAGE
 from omnifuse.messages import ROLE_GROUND_TRUTH, Message, NavSatFix, Odometry, TFMessage, TransformStamped
 
 if TYPE_CHECKING:  # imported where used: a replay without -o or ground truth needs neither (start-up time)
-    from omnifuse.io.mcap_writer import LogWriter
+    from omnifuse.io.mcap_writer import LogWriter, MessageGroup
     from omnifuse.metrics import Trajectory
 
 
@@ -31,7 +32,9 @@ class McapSink:
     False (then it only flushes, and the caller can write more after a run, e.g. the smoothed trajectory).
 
     The bytes are those of ``writer.write(topic, estimate.to_odometry())`` and of its :func:`odometry_to_tf`,
-    packed directly from the estimate (:class:`~omnifuse.io.cdr.PlanarPoseEncoder`: no message objects between).
+    packed directly from the estimate: both message records in one ``struct`` call
+    (:class:`~omnifuse.io.cdr.PlanarPoseEncoder`'s layouts in a :class:`~omnifuse.io.mcap_writer.MessageGroup`;
+    no message objects between). The channels are registered at the first estimate, as ``writer.write`` would.
     """
 
     def __init__(self, writer: LogWriter, estimate_topic: str = "/omnifuse/odom", tf_topic: str | None = "/tf",
@@ -42,21 +45,50 @@ class McapSink:
         self.tf_topic = tf_topic
         self.copy_roles = copy_roles or {}
         self._encoder = PlanarPoseEncoder("odom", "base_link")  # Estimate.to_odometry's frames
+        self._group: MessageGroup | None = None
+
+    @property
+    def takes_inputs(self) -> bool:
+        """False when no input is copied (the runner then skips :meth:`on_input`); a subclass that overrides
+        ``on_input`` always takes them."""
+        return bool(self.copy_roles) or type(self).on_input is not McapSink.on_input
 
     def on_input(self, role: str, msg: Message) -> None:
         topic = self.copy_roles.get(role)
         if topic is not None:
             self.writer.write(topic, msg)
 
-    def on_estimate(self, estimate: Estimate) -> None:
-        stamp, x, y = estimate.stamp_ns, estimate.x, estimate.y
-        orientation = quat_from_rpy(0.0, 0.0, estimate.yaw)
+    def _make_group(self) -> MessageGroup:
         encoder = self._encoder
-        self.writer.write_raw(self.estimate_topic, ODOMETRY, encoder.odometry(
-            stamp, x, y, orientation, estimate.pose_covariance.ravel().tolist(), estimate.twist.tolist(),
-            estimate.twist_covariance.ravel().tolist()), stamp)
+        parts = [(self.estimate_topic, ODOMETRY, encoder.odometry_format)]
         if self.tf_topic is not None:
-            self.writer.write_raw(self.tf_topic, TF_MESSAGE, encoder.transform(stamp, x, y, orientation), stamp)
+            parts.append((self.tf_topic, TF_MESSAGE, encoder.transform_format))
+        self._group = self.writer.group(parts)
+        return self._group
+
+    def on_estimate(self, estimate: Estimate) -> None:
+        group = self._group
+        if group is None:
+            group = self._make_group()
+        stamp = int(estimate.stamp_ns)
+        sec, nanosec = divmod(stamp, 1_000_000_000)
+        if not -2147483648 <= sec <= 2147483647:
+            sec, nanosec = stamp_fields(stamp)  # the error saying why
+        x, y = estimate.x, estimate.y
+        # geometry.quat_from_rpy(0, 0, yaw) term by term (cos 0 = 1, sin 0 = 0), so signed zeros come out the same
+        half = estimate.yaw / 2
+        cy, sy = math.cos(half), math.sin(half)
+        qx, qy, qz, qw = 0.0 * cy - 0.0 * sy, 0.0 * cy + 0.0 * sy, 1.0 * sy - 0.0 * cy, 1.0 * cy + 0.0 * sy
+        vx, vy, omega = estimate.twist.tolist()
+        encoder = self._encoder
+        odometry = (encoder.odometry_head, sec, nanosec, encoder.odometry_names, x, y, qx, qy, qz, qw,
+                    *estimate.pose_covariance.ravel().tolist(), vx, vy, omega,
+                    *estimate.twist_covariance.ravel().tolist())
+        if self.tf_topic is None:
+            group.write(stamp, odometry)
+        else:
+            group.write(stamp, odometry, (encoder.transform_head, sec, nanosec, encoder.transform_names, x, y,
+                                          qx, qy, qz, qw))
 
     def close(self) -> None:
         if self.close_writer:
