@@ -195,7 +195,8 @@ def test_omnifuse_decodes_a_log_rosbags_wrote(tmp_path):
     assert sorted(got, key=lambda tm: (tm[1].stamp_ns, tm[0])) == expected
 
 
-def test_fast_message_path_writes_the_same_bytes_as_mcap(tmp_path):
+@pytest.mark.parametrize("compression", ["ZSTD", "LZ4", "NONE"])
+def test_fast_message_path_writes_the_same_bytes_as_mcap(tmp_path, compression):
     from mcap.writer import CompressionType, Writer
 
     from omnifuse.io.mcap_writer import LeanMcapWriter
@@ -205,7 +206,7 @@ def test_fast_message_path_writes_the_same_bytes_as_mcap(tmp_path):
     for cls in (Writer, LeanMcapWriter):
         path = tmp_path / f"{cls.__name__}.mcap"
         with open(path, "wb") as f:
-            writer = cls(f, chunk_size=4096, compression=CompressionType.ZSTD)
+            writer = cls(f, chunk_size=4096, compression=CompressionType[compression])
             assert cls is Writer or writer._fast
             writer.start(profile="ros2", library="test")
             channels = {}
@@ -217,3 +218,139 @@ def test_fast_message_path_writes_the_same_bytes_as_mcap(tmp_path):
             writer.finish()
         outputs.append(path.read_bytes())
     assert outputs[0] == outputs[1]
+
+
+# ------------------------------------------------------------------------------- message groups (the -o hot path)
+def _planar_payloads(k: int) -> tuple[tuple, tuple]:
+    """An estimate's odom and tf payload values (PlanarPoseEncoder's layouts), the k-th of a run."""
+    encoder = cdr.PlanarPoseEncoder("odom", "base_link")
+    stamp = 1_700_000_000_000_000_000 + k * 10_000_000
+    sec, nanosec = divmod(stamp, 10**9)
+    pose = (0.01 * k, -0.02 * k, 0.0, 0.0, 0.1 * k, 0.9)
+    odom = (encoder.odometry_head, sec, nanosec, encoder.odometry_names, *pose, *(float(i + k) for i in range(9)),
+            0.3, -0.1, 0.05, *(float(i - k) for i in range(9)))
+    return odom, (encoder.transform_head, sec, nanosec, encoder.transform_names, *pose)
+
+
+def _write_planar_log(path: Path, use_group: bool, parts: int, chunk_size: int, flush: float | None,
+                      n: int = 700) -> bytes:
+    """The same messages through a MessageGroup or through write_raw, with other writes between (another topic,
+    and the group's own topic) so that channels, sequences, indexes and chunk boundaries all interleave."""
+    import struct
+
+    from omnifuse.io.ros2_types import ODOMETRY, TF_MESSAGE
+
+    encoder = cdr.PlanarPoseEncoder("odom", "base_link")
+    formats = [("/omnifuse/odom", ODOMETRY, encoder.odometry_format),
+               ("/tf", TF_MESSAGE, encoder.transform_format)][:parts]
+    tf = cdr.encode(TFMessage((TransformStamped(5, "map", "odom", (1.0, 2.0, 0.0), (0.0, 0.0, 0.0, 1.0)),)))
+    with LogWriter(path, metadata={"test": {"k": "v"}}, chunk_size=chunk_size, flush_interval_s=flush) as log:
+        group = log.group(formats)
+        for k in range(n):
+            payloads = _planar_payloads(k)[:parts]
+            stamp = 1_700_000_000_000_000_000 + k * 10_000_000
+            if k % 7 == 3:
+                log.write_raw("/tf_static", TF_MESSAGE, tf, stamp - 1)
+            if k % 50 == 49:  # the group's own channel written outside the group
+                log.write_raw("/omnifuse/odom", ODOMETRY, struct.pack(formats[0][2], *payloads[0]), stamp - 2)
+            if use_group:
+                group.write(stamp, *payloads)
+            else:
+                for (topic, ros_type, fmt), values in zip(formats, payloads, strict=True):
+                    log.write_raw(topic, ros_type, struct.pack(fmt, *values), stamp)
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize(("parts", "chunk_size", "flush"), [(2, 1 << 20, None), (2, 4096, None), (2, 3000, 1e-4),
+                                                            (1, 4096, None)])
+def test_message_group_writes_the_bytes_of_write_raw(tmp_path, parts, chunk_size, flush):
+    """One struct pack per group gives the file of one write_raw per message: every byte (sequence numbers,
+    statistics, chunk boundaries where a chunk closes between the two records, indexes, flushes)."""
+    if flush is not None:  # the flush interval makes chunk boundaries follow the clock: the same clock for both
+        clock = iter(range(10**9))
+        time_monotonic = time.monotonic
+        time.monotonic = lambda: next(clock) * 1e-5
+    try:
+        grouped = _write_planar_log(tmp_path / "group.mcap", True, parts, chunk_size, flush)
+        if flush is not None:
+            clock = iter(range(10**9))
+        each = _write_planar_log(tmp_path / "each.mcap", False, parts, chunk_size, flush)
+    finally:
+        if flush is not None:
+            time.monotonic = time_monotonic
+    assert grouped == each
+    with open(tmp_path / "group.mcap", "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert len(summary.chunk_indexes) > (1 if chunk_size < 1 << 20 else 0)
+        messages = list(reader.iter_messages())
+    assert len(messages) == 700 * parts + 100 + 14
+    odom = [(m.sequence, m.log_time) for _, c, m in messages if c.topic == "/omnifuse/odom"]
+    assert [s for s, _ in odom] == list(range(len(odom)))
+
+
+def test_message_group_on_mcap_own_message_path(tmp_path, monkeypatch):
+    """Without the mcap 1.6 attributes the lean path needs, the group writes through mcap's own path: the same
+    file."""
+    import omnifuse.io.mcap_writer as mcap_writer
+
+    lean = _write_planar_log(tmp_path / "lean.mcap", True, 2, 4096, None)
+    monkeypatch.setattr(mcap_writer, "_MCAP_WRITER_ATTRIBUTES", ("no_such_attribute",))
+    with LogWriter(tmp_path / "probe.mcap") as probe:
+        assert probe._writer.chunk is None
+    assert _write_planar_log(tmp_path / "mcap.mcap", True, 2, 4096, None) == lean
+
+
+def test_message_group_refuses_a_closed_log_and_a_third_part(tmp_path):
+    from omnifuse.io.ros2_types import ODOMETRY
+
+    encoder = cdr.PlanarPoseEncoder("odom", "base_link")
+    log = LogWriter(tmp_path / "x.mcap")
+    with pytest.raises(ValueError, match="one or two parts"):
+        log.group([(f"/t{i}", ODOMETRY, encoder.odometry_format) for i in range(3)])
+    group = log.group([("/omnifuse/odom", ODOMETRY, encoder.odometry_format)])
+    odom, _ = _planar_payloads(1)
+    group.write(10, odom)
+    log.close()
+    with pytest.raises(OmnifuseError, match="already closed"):
+        group.write(11, odom)
+    with open(tmp_path / "x.mcap", "rb") as f:
+        assert [m.sequence for _, _, m in make_reader(f).iter_messages()] == [0]
+
+
+def test_mcap_sink_writes_the_estimates_odometry_and_tf(tmp_path):
+    """McapSink's packed records are cdr.encode of Estimate.to_odometry() and its odometry_to_tf, for any yaw
+    (signed zeros of the quaternion, yaw beyond pi); mcap-ros2-support decodes them."""
+    import math
+
+    import numpy as np
+
+    from omnifuse.estimator import Estimate
+    from omnifuse.io.sinks import McapSink, odometry_to_tf
+
+    rng = np.random.default_rng(3)
+    yaws = [0.0, -0.0, 1.0, -1.0, math.pi, -math.pi, 4.0, -7.5, 1e-300, -1e-300]
+    estimates = []
+    for k, yaw in enumerate(yaws * 3):
+        a, b = rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
+        estimates.append(Estimate(1_700_000_000_000_000_000 + k * 3_333_333, float(rng.normal()), -0.0 if k == 4
+                                  else float(rng.normal()), yaw, rng.normal(size=3), a @ a.T, b @ b.T))
+    path = tmp_path / "est.mcap"
+    sink = McapSink(LogWriter(path))
+    for estimate in estimates:
+        sink.on_estimate(estimate)
+    sink.close()
+    with open(path, "rb") as f:
+        got = [(c.topic, m.log_time, m.publish_time, m.sequence, m.data) for _, c, m in make_reader(f).iter_messages()]
+    expected = []
+    for k, estimate in enumerate(estimates):
+        odom = estimate.to_odometry()
+        expected += [("/omnifuse/odom", odom.stamp_ns, odom.stamp_ns, k, cdr.encode(odom)),
+                     ("/tf", odom.stamp_ns, odom.stamp_ns, k, cdr.encode(odometry_to_tf(odom)))]
+    assert got == expected
+    with open(path, "rb") as f:
+        decoded = [(c.topic, ros) for _, c, _, ros in
+                   make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages()]
+    assert decoded[12][1].pose.pose.orientation.z == math.sin(4.0 / 2)  # the 7th estimate: yaw 4.0
+    assert math.copysign(1.0, decoded[14][1].pose.pose.orientation.x) == -1.0  # yaw -7.5: quat_from_rpy gives -0.0
+    assert decoded[15][1].transforms[0].child_frame_id == "base_link"

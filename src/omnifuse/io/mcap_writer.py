@@ -309,10 +309,12 @@ class MessageGroup:
 
     def _fits(self) -> _Chunk | None:
         """The chunk to pack into, or None for the part-by-part path (another mcap; a chunk closing between the
-        records; a closed log, which that path reports)."""
+        records; a closed log, which that path reports; a flush interval, which write_raw checks after each
+        message: live recording, bounded by real time)."""
         log = self._log
         chunk = log._writer.chunk
-        if log._closed or chunk is None or chunk.used + self._cut > log._writer.chunk_size:
+        if (log._closed or chunk is None or chunk.used + self._cut > log._writer.chunk_size
+                or log._flush_interval_s is not None):
             return None
         return chunk
 
@@ -347,7 +349,8 @@ class MessageGroup:
         log = self._log
         writer = log._writer
         chunk = writer.chunk
-        if log._closed or chunk is None or not self._channels or chunk.used + self._cut > writer.chunk_size:
+        if (log._closed or chunk is None or not self._channels or chunk.used + self._cut > writer.chunk_size
+                or log._flush_interval_s is not None):
             self._write_each(log_time, (first, second))
             return
         seqs = log._sequence
@@ -388,8 +391,6 @@ class MessageGroup:
         log.messages_written += 2
         if end > writer.chunk_size:
             writer.finalize_chunk()
-        if log._flush_interval_s is not None:
-            log._after_write()
 
     def _commit(self, chunk: _Chunk, log_time: int, offset: int, n: int) -> None:
         """The bookkeeping of ``n`` records packed at ``offset``: what LeanMcapWriter.add_message does for each."""
@@ -418,7 +419,6 @@ class MessageGroup:
         log.messages_written += n
         if end > writer.chunk_size:
             writer.finalize_chunk()
-        log._after_write()
 
 
 class LogWriter:
