@@ -10,6 +10,11 @@ The file opens in Foxglove, ``ros2 bag`` (with the mcap storage plugin), rosbags
 carries the vehicle description as the attachment ``vehicle.toml`` (``application/toml``) so it is
 self-describing.
 
+Speed (a replay's ``-o``): messages are packed straight into the chunk's buffer (:class:`LeanMcapWriter`), and
+the messages always written together, an estimate's /omnifuse/odom and /tf, with one ``struct`` call for both
+(:meth:`LogWriter.group`, :class:`MessageGroup`); the file stays byte for byte what mcap's own Writer makes of
+the same messages (tests/io/test_mcap_writer.py).
+
 Crash safety for live recording: with ``flush_interval_s`` set, the chunk in progress is closed and handed to the
 operating system at least that often, so after ``kill -9`` (or a power cut after the OS wrote it) every chunk but
 the last is readable; ``omnifuse log recover`` turns such a file back into a complete one.
@@ -204,38 +209,44 @@ class LeanMcapWriter(Writer):
     def _finalize_chunk(self) -> None:
         """mcap 1.6's ``Writer.__finalize_chunk`` (the same records, bytes and chunk index), with one reused zstd
         compressor (mcap makes one per chunk: a third of its time for 1 MiB chunks; the same bytes), the chunk
-        compressed and checksummed straight from the buffer and written to the file without a copy."""
+        compressed and checksummed straight from the buffer and written to the file without a copy. As mcap's,
+        the chunk is taken out of the builder before anything is written (a failed write loses it, never writes
+        it twice)."""
         chunk = self.chunk
         assert chunk is not None
         if chunk.num_messages == 0:
             return
         self.statistics.chunk_count += 1
-        with memoryview(chunk.buffer) as whole, whole[:chunk.used] as data:
+        size = chunk.used
+        with memoryview(chunk.buffer) as whole, whole[:size] as data:
             compressed = self._compress(data)
             crc = zlib.crc32(data) if self._Writer__enable_crcs else 0  # type: ignore[attr-defined]
-        size = chunk.used
+        start_time, end_time = chunk.message_start_time, chunk.message_end_time
+        indexes: list[tuple[int, bytes]] = []
+        if self._Writer__index_types & IndexType.MESSAGE:  # type: ignore[attr-defined]
+            for channel_id, channel_index in chunk.message_indices.items():
+                builder = RecordBuilder()
+                channel_index.write(builder)
+                indexes.append((channel_id, builder.end()))
+        chunk.reset()
         self._Writer__flush()  # type: ignore[attr-defined]
         stream = self._Writer__stream  # type: ignore[attr-defined]
         chunk_start = stream.tell()
         name = self._compression.encode()
-        head = _CHUNK_HEAD.pack(_OP_CHUNK, 8 + 8 + 8 + 4 + 4 + len(name) + 8 + len(compressed),
-                                chunk.message_start_time, chunk.message_end_time, size, crc, len(name))
-        stream.write(head + name + _U64.pack(len(compressed)))
+        head = _CHUNK_HEAD.pack(_OP_CHUNK, 8 + 8 + 8 + 4 + 4 + len(name) + 8 + len(compressed), start_time, end_time,
+                                size, crc, len(name)) + name + _U64.pack(len(compressed))
+        stream.write(head)
         stream.write(compressed)
-        index = ChunkIndex(message_start_time=chunk.message_start_time, message_end_time=chunk.message_end_time,
-                           chunk_start_offset=chunk_start, chunk_length=len(head) + len(name) + 8 + len(compressed),
-                           message_index_offsets={}, message_index_length=0, compression=self._compression,
-                           compressed_size=len(compressed), uncompressed_size=size)
-        builder = self._Writer__record_builder  # type: ignore[attr-defined]
-        indexes_start = stream.tell()
-        if self._Writer__index_types & IndexType.MESSAGE:  # type: ignore[attr-defined]
-            for channel_id, channel_index in chunk.message_indices.items():
-                index.message_index_offsets[channel_id] = indexes_start + builder.count
-                channel_index.write(builder)
-        index.message_index_length = builder.count
-        self._Writer__flush()  # type: ignore[attr-defined]
+        index = ChunkIndex(message_start_time=start_time, message_end_time=end_time, chunk_start_offset=chunk_start,
+                           chunk_length=len(head) + len(compressed), message_index_offsets={},
+                           message_index_length=sum(len(record) for _, record in indexes),
+                           compression=self._compression, compressed_size=len(compressed), uncompressed_size=size)
+        at = chunk_start + index.chunk_length
+        for channel_id, record in indexes:
+            index.message_index_offsets[channel_id] = at
+            at += len(record)
+        stream.write(b"".join(record for _, record in indexes))
         self._Writer__chunk_indices.append(index)  # type: ignore[attr-defined]
-        chunk.reset()
 
     @property
     def _fast(self) -> bool:
