@@ -72,3 +72,27 @@ def test_sinks_are_closed_when_the_source_fails():
     with pytest.raises(RuntimeError):
         run(failing(), Pipeline(paper_vehicle()), [sink])
     assert sink.closed == 1 and sink.inputs
+
+
+def test_a_sink_that_takes_no_inputs_gets_only_estimates(tmp_path):
+    """``takes_inputs = False`` skips on_input (McapSink without roles to copy says so); estimates still arrive."""
+    from omnifuse.io.mcap_writer import LogWriter
+    from omnifuse.io.sinks import McapSink
+
+    class EstimatesOnly(Recorder):
+        takes_inputs = False
+
+    messages = source(1.0)
+    sinks = [EstimatesOnly(), Recorder()]
+    run(messages, Pipeline(paper_vehicle()), sinks)
+    assert sinks[0].inputs == [] and sinks[1].inputs
+    assert len(sinks[0].estimates) == len(sinks[1].estimates) > 0
+    with LogWriter(tmp_path / "a.mcap") as writer:
+        assert not McapSink(writer).takes_inputs
+        assert McapSink(writer, copy_roles={ROLE_GROUND_TRUTH: "/ground_truth/odom"}).takes_inputs
+
+        class Counting(McapSink):  # a subclass with its own on_input (live's RecordingSink) always takes them
+            def on_input(self, role, msg) -> None:
+                pass
+
+        assert Counting(writer).takes_inputs
