@@ -5,13 +5,12 @@
     summary = run(source, Pipeline(vehicle, config), [McapSink(...), TrajectorySink()])
 
 ``source`` yields ``(role, message)`` (roles from :mod:`omnifuse.messages`); every message goes to every sink's
-``on_input`` (so a sink can copy inputs or collect the ground truth; a sink whose ``takes_inputs`` is False is
-skipped there: a call per message costs about as much as writing an estimate's share), and every role but the
-ground truth goes to
-the pipeline (truth must never reach the estimate). Each estimate the pipeline returns goes to every sink's
-``on_estimate``; at the end the pipeline is drained with ``finish()`` and the sinks are closed, also when the
-source fails or the user interrupts, so nothing recorded is lost. :func:`emit_estimates` does the same for
-estimates made after the run (the RTS smoother's).
+``on_input`` (so a sink can copy inputs or collect the ground truth; a sink whose ``takes_inputs`` is False, such
+as an MCAP output copying nothing, is skipped there: a call per message that does nothing still costs), and every
+role but the ground truth goes to the pipeline (truth must never reach the estimate). Each estimate the pipeline
+returns goes to every sink's ``on_estimate``; at the end the pipeline is drained with ``finish()`` and the sinks
+are closed, also when the source fails or the user interrupts, so nothing recorded is lost.
+:func:`emit_estimates` does the same for estimates made after the run (the RTS smoother's).
 """
 
 from __future__ import annotations
