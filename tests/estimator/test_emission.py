@@ -91,3 +91,37 @@ def test_a_hostile_twist_that_blows_the_filter_up_gives_no_unusable_estimate(veh
     before = [e for e in estimates if e.stamp_ns < hostile.stamp_ns]
     assert before and all(a.x == b.x and a.stamp_ns == b.stamp_ns for a, b in zip(before, clean, strict=False))
     assert run(robot, inputs, backend=backend)[1].summary()["estimates_withheld"] == {}
+
+
+@pytest.mark.parametrize("hostile", [False, True])
+def test_the_compiled_emission_gives_the_uncompiled_estimate_to_the_bit(paper, hostile):
+    if not NUMBA_AVAILABLE:
+        pytest.skip("numba not installed (the fast extra)")
+    from omnifuse.config import Config
+    from omnifuse.estimator import Pipeline
+    from omnifuse.estimator.settings import FilterSettings
+
+    pipeline = Pipeline(paper, Config(filter=FilterSettings(backend="numba")))
+    rng = np.random.default_rng(5)
+    core, emitter = pipeline.core, pipeline.emitter
+    core.x[:] = rng.normal(size=10)
+    M = rng.normal(size=(10, 10))
+    core.P[:, :] = M @ M.T + np.eye(10)
+    core.P[7, 7] = -0.0  # sqrt(max(-0.0, 0.0)) keeps its sign in Python: so must the kernel
+    if hostile:
+        core.P[4, 4] = -1.0
+    a = emitter.emit(7)
+    da = dict(emitter.diagnostics)
+    b = emitter._emit_uncompiled(7)
+    assert da == emitter.diagnostics and math.copysign(1.0, da["slip/rotation_factor_sigma"]) == -1.0
+    if hostile:
+        assert a is None and b is None and emitter.withheld == {"twist_covariance_not_positive_definite": 2}
+        return
+    assert a is not None and b is not None and a.diagnostics == b.diagnostics
+    assert (a.stamp_ns, a.x, a.y, a.yaw) == (b.stamp_ns, b.x, b.y, b.yaw) == (7, *core.x[:3].tolist())
+    for name in ("twist", "pose_covariance", "twist_covariance"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert a.pose_covariance.shape == a.twist_covariance.shape == (3, 3)
+    core.P[0, 0] += 1.0  # an estimate is a copy: it does not move with the filter
+    assert a.pose_covariance[0, 0] == b.pose_covariance[0, 0] == core.P[0, 0] - 1.0
+    assert a.to_odometry() == b.to_odometry()

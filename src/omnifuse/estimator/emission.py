@@ -9,34 +9,107 @@ Sylvester's criterion on each 3x3 block, cheap enough to run on every estimate).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from omnifuse.estimator.sensors.base import Shared
 from omnifuse.estimator.smoother import Recording
 from omnifuse.estimator.state import GYRO_BIAS, IMU_YAW_DRIFT, IMU_YAW_OFFSET, SLIP, YAW
-from omnifuse.estimator.validity import OK, REASONS, estimate_problem_of_lists
+from omnifuse.estimator.validity import (
+    ESTIMATE_VALUES,
+    OK,
+    REASONS,
+    STATE_DIAGNOSTICS,
+    estimate_problem_of_lists,
+    estimate_values,
+)
 from omnifuse.geometry import quat_from_rpy
 from omnifuse.messages import Odometry
 
 
-@dataclass(slots=True)
 class Estimate:
     """The estimated state at ``stamp_ns``: pose of base_link in odom, body twist, both covariances.
 
     ``pose_covariance`` is 3x3 over (x, y, yaw); ``twist_covariance`` 3x3 over (v_x, v_y, omega).
     ``diagnostics`` holds named scalars (innovations, slip indicators, gating events) for plots.
+
+    The pipeline's estimates hold their values in one array (:func:`~omnifuse.estimator.validity.estimate_values`'
+    layout) and build ``twist`` and the covariances from it when first read (views of it): a consumer that
+    reads only the pose (a trajectory) pays for no arrays.
     """
 
-    stamp_ns: int
-    x: float
-    y: float
-    yaw: float
-    twist: np.ndarray
-    pose_covariance: np.ndarray
-    twist_covariance: np.ndarray
-    diagnostics: dict[str, float] = field(default_factory=dict)
+    __slots__ = ("_pose_covariance", "_twist", "_twist_covariance", "_values", "diagnostics", "stamp_ns", "x",
+                 "y", "yaw")
+
+    def __init__(self, stamp_ns: int, x: float, y: float, yaw: float, twist: np.ndarray,
+                 pose_covariance: np.ndarray, twist_covariance: np.ndarray,
+                 diagnostics: dict[str, float] | None = None) -> None:
+        self.stamp_ns = stamp_ns
+        self.x = x
+        self.y = y
+        self.yaw = yaw
+        self._twist: np.ndarray | None = twist
+        self._pose_covariance: np.ndarray | None = pose_covariance
+        self._twist_covariance: np.ndarray | None = twist_covariance
+        self._values: np.ndarray | None = None
+        self.diagnostics = {} if diagnostics is None else diagnostics
+
+    @classmethod
+    def of_values(cls, stamp_ns: int, x: float, y: float, yaw: float, values: np.ndarray,
+                  diagnostics: dict[str, float]) -> Estimate:
+        """An estimate whose twist and covariances are read from ``values`` (``estimate_values``' layout: x[0:6],
+        the pose block, the twist block, row-major) when first asked for."""
+        est = cls.__new__(cls)
+        est.stamp_ns = stamp_ns
+        est.x = x
+        est.y = y
+        est.yaw = yaw
+        est._twist = est._pose_covariance = est._twist_covariance = None
+        est._values = values
+        est.diagnostics = diagnostics
+        return est
+
+    @property
+    def twist(self) -> np.ndarray:
+        """(v_x, v_y, omega) [m/s, m/s, rad/s]."""
+        t = self._twist
+        if t is None:
+            t = self._twist = self._values[3:6]  # type: ignore[index]
+        return t
+
+    @twist.setter
+    def twist(self, value: np.ndarray) -> None:
+        self._twist = value
+
+    @property
+    def pose_covariance(self) -> np.ndarray:
+        """3x3 over (x, y, yaw)."""
+        c = self._pose_covariance
+        if c is None:
+            c = self._pose_covariance = self._values[6:15].reshape(3, 3)  # type: ignore[index]
+        return c
+
+    @pose_covariance.setter
+    def pose_covariance(self, value: np.ndarray) -> None:
+        self._pose_covariance = value
+
+    @property
+    def twist_covariance(self) -> np.ndarray:
+        """3x3 over (v_x, v_y, omega)."""
+        c = self._twist_covariance
+        if c is None:
+            c = self._twist_covariance = self._values[15:24].reshape(3, 3)  # type: ignore[index]
+        return c
+
+    @twist_covariance.setter
+    def twist_covariance(self, value: np.ndarray) -> None:
+        self._twist_covariance = value
+
+    def __repr__(self) -> str:
+        return (f"Estimate(stamp_ns={self.stamp_ns!r}, x={self.x!r}, y={self.y!r}, yaw={self.yaw!r}, "
+                f"twist={self.twist!r}, pose_covariance={self.pose_covariance!r}, "
+                f"twist_covariance={self.twist_covariance!r}, diagnostics={self.diagnostics!r})")
 
     def to_odometry(self, frame_id: str = "odom", child_frame_id: str = "base_link") -> Odometry:
         """The estimate as nav_msgs/Odometry (/omnifuse/odom), 6x6 covariances over (x, y, z, roll, pitch, yaw)."""
@@ -65,12 +138,17 @@ def _planar_to_6x6(cov3: np.ndarray) -> tuple[float, ...]:
 
 class Emitter:
     """Builds estimates from the core with the state's diagnostics; withholds and counts unusable ones; keeps
-    the recorded step index of each estimate when the run is recorded (for smoothing)."""
+    the recorded step index of each estimate when the run is recorded (for smoothing).
+
+    Compiled (the numba kernels), one call (:func:`~omnifuse.estimator.validity.estimate_values`) checks the
+    estimate and copies its values and the state's diagnostics into one new array; uncompiled, the same values
+    come from Python floats (cheaper there than a loop over the elements)."""
 
     def __init__(self, shared: Shared, recording: Recording | None) -> None:
         self.core = shared.core
         self.diagnostics = shared.diagnostics
         self._compiled_check = shared.core.kernels.estimate_problem
+        self._values = _values_kernel() if self._compiled_check is not None else None
         n = shared.core.P.shape[1]  # flat indices of P's pose block (rows, columns 0-2) and twist block (3-5)
         self._blocks = np.array([[[r * n + c for c in range(o, o + 3)] for r in range(o, o + 3)] for o in (0, 3)])
         self.recording = recording
@@ -80,6 +158,27 @@ class Emitter:
 
     def emit(self, stamp: int) -> Estimate | None:
         """The estimate at ``stamp`` (the core already predicted to it), or None when withheld."""
+        kernel = self._values
+        if kernel is None:
+            return self._emit_uncompiled(stamp)
+        core = self.core
+        values = np.empty(ESTIMATE_VALUES)
+        problem = kernel(core.x, core.P, values)
+        vs = values.tolist()  # Python floats: one conversion
+        diag = self.diagnostics
+        diag.update(zip(STATE_DIAGNOSTICS, vs[24:], strict=True))
+        if problem != OK:
+            reason = REASONS[problem]
+            self.withheld[reason] = self.withheld.get(reason, 0) + 1
+            return None
+        est = Estimate.of_values(stamp, vs[0], vs[1], vs[2], values, dict(diag))
+        self.count += 1
+        if self.recording is not None:
+            self.emitted.append((len(self.recording), est))
+        return est
+
+    def _emit_uncompiled(self, stamp: int) -> Estimate | None:
+        """:meth:`emit` on Python floats (the numpy and filterpy cores)."""
         core = self.core
         x = core.x
         P = core.P
@@ -93,10 +192,10 @@ class Emitter:
         diag["sigma/yaw_deg"] = math.degrees(math.sqrt(max(var[YAW], 0.0)))
         diag["imu_yaw_offset_deg"] = math.degrees(xs[IMU_YAW_OFFSET])
         diag["imu_yaw_drift_deg_per_min"] = math.degrees(xs[IMU_YAW_DRIFT]) * 60.0
-        pose_covariance, twist_covariance = P.take(self._blocks)  # both 3x3 blocks in one copy (C-contiguous)
-        check = self._compiled_check
-        problem = check(x, P) if check is not None else estimate_problem_of_lists(
-            xs, pose_covariance.ravel().tolist(), twist_covariance.ravel().tolist())
+        blocks = P.take(self._blocks)  # both 3x3 blocks in one copy (C-contiguous)
+        pose_covariance = blocks[0]  # indexing, not unpacking: iterating an array costs more
+        twist_covariance = blocks[1]
+        problem = estimate_problem_of_lists(xs, pose_covariance.ravel().tolist(), twist_covariance.ravel().tolist())
         if problem != OK:
             reason = REASONS[problem]
             self.withheld[reason] = self.withheld.get(reason, 0) + 1
@@ -106,3 +205,17 @@ class Emitter:
         if self.recording is not None:
             self.emitted.append((len(self.recording), est))
         return est
+
+
+_VALUES_KERNEL: list[Any] = []  # the compiled estimate_values, once built
+
+
+def _values_kernel() -> Any:
+    """:func:`estimate_values`, compiled on first use (cached on disk; stale when validity or state changed)."""
+    if not _VALUES_KERNEL:
+        from omnifuse.estimator import state, validity
+        from omnifuse.estimator.jit import invalidate_stale_cache, njit
+
+        invalidate_stale_cache(validity.__file__, [validity.__file__, state.__file__])
+        _VALUES_KERNEL.append(njit(estimate_values))
+    return _VALUES_KERNEL[0]

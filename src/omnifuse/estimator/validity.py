@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from omnifuse.estimator.jit import jitable
+from omnifuse.estimator.state import GYRO_BIAS, IMU_YAW_DRIFT, IMU_YAW_OFFSET, SLIP, YAW
 
 OK, NOT_FINITE, POSE_NOT_PD, TWIST_NOT_PD = range(4)
 REASONS = ("", "not_finite", "pose_covariance_not_positive_definite", "twist_covariance_not_positive_definite")
@@ -50,3 +51,38 @@ def estimate_problem_of_lists(values: list[float], pose_covariance: list[float],
     if not positive_definite_3x3(*twist_covariance):
         return TWIST_NOT_PD
     return OK
+
+
+ESTIMATE_VALUES = 31
+"""Length of :func:`estimate_values`' ``out``: x[0:6], the pose block (9, row-major), the twist block (9), then
+the :data:`STATE_DIAGNOSTICS` (7)."""
+STATE_DIAGNOSTICS = ("slip/rotation_factor", "slip/rotation_factor_sigma", "gyro_bias", "gyro_bias_sigma",
+                     "sigma/yaw_deg", "imu_yaw_offset_deg", "imu_yaw_drift_deg_per_min")
+"""The diagnostics every estimate reads off the state, in the order of :func:`estimate_values`' ``out[24:]``."""
+
+
+@jitable
+def _sigma(var: float) -> float:
+    """sqrt(max(var, 0.0)) as Python evaluates it (a NaN stays NaN, -0.0 stays -0.0)."""
+    return math.sqrt(0.0 if var < 0.0 else var)
+
+
+@jitable
+def estimate_values(x: np.ndarray, P: np.ndarray, out: np.ndarray) -> int:
+    """:func:`estimate_problem` of x, P, and everything an estimate holds into ``out`` (:data:`ESTIMATE_VALUES`
+    floats): x[0:6], P[0:3, 0:3] and P[3:6, 3:6] row-major, then the :data:`STATE_DIAGNOSTICS` (k and its sigma,
+    b_g and its sigma, the yaw's sigma [deg], psi [deg], d_psi [deg/min]). One compiled call per estimate."""
+    for i in range(6):
+        out[i] = x[i]
+    for r in range(3):
+        for c in range(3):
+            out[6 + 3 * r + c] = P[r, c]
+            out[15 + 3 * r + c] = P[3 + r, 3 + c]
+    out[24] = x[SLIP]
+    out[25] = _sigma(P[SLIP, SLIP])
+    out[26] = x[GYRO_BIAS]
+    out[27] = _sigma(P[GYRO_BIAS, GYRO_BIAS])
+    out[28] = math.degrees(_sigma(P[YAW, YAW]))
+    out[29] = math.degrees(x[IMU_YAW_OFFSET])
+    out[30] = math.degrees(x[IMU_YAW_DRIFT]) * 60.0
+    return estimate_problem(x, P)
