@@ -20,6 +20,7 @@ other: slip) or they are gated; their expected rotation slip, learned in k, does
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -110,6 +111,21 @@ class TracksUnit:
             prm[TRACKS_SLIP_MIN] = fs.rotation_slip_min
             prm[TRACKS_SLIP_MAX] = fs.rotation_slip_max
             self.step = TracksStep(self.joints.scale, g.residual_and_omega, g.A, g.rotation_outer, prm)
+        # the compiled core runs the whole step in one call with packed arguments (:mod:`..tracks_kernel`)
+        self._compiled: Any = None
+        if self.step is not None and getattr(self.core, "kind", "") == "ekf" and self.core.backend == "numba":
+            from omnifuse.estimator import tracks_kernel
+
+            step = self.step
+            self._compiled = tracks_kernel.compiled_tracks_apply()
+            self._constants = tracks_kernel.pack_constants(step.scale, step.RO, step.A, step.outer, step.prm,
+                                                           self._sigma, self._disturbed_rr)
+            n = len(vehicle.tracks)
+            self._work = np.zeros(tracks_kernel.work_size(n))
+            self._booked = slice(tracks_kernel.OUT, tracks_kernel.OUT + n + tracks_kernel.BOOKED - 1)
+            self._healthy = tracks_kernel.OUT + n + tracks_kernel.BOOKED - 1
+            self._booked_names = (*self._innovation_names, "slip/track_residual_mps", "slip/gyro_disagreement_radps",
+                                  "slip/track_noise_scale")
 
     def apply(self, stamp: int, msg: JointState) -> bool:
         """Track speeds from the motors (paper Eqs. 1-2), then the at-rest update or the track-speed update."""
@@ -127,6 +143,23 @@ class TracksUnit:
         gyro = shared.gyro
         gyro_stamp = gyro.stamp_ns  # GyroReading.fresh, inline
         gyro_fresh = gyro_stamp is not None and stamp - gyro_stamp <= GYRO_FRESH_NS
+        compiled = self._compiled
+        if compiled is not None:
+            # the same step and bookings as below, from one compiled call and one conversion
+            core = self.core
+            work = self._work
+            compiled(core.x, core.P, rates, self._constants, work, gyro_fresh, gyro.rate)
+            v = work.tolist()
+            if v[3] == 0.0:
+                still = self.at_rest.tracks_still(stamp)
+                shared.rest_ns = stamp if still else None
+                return still
+            ok = v[7] != 0.0
+            shared.rest_ns = None
+            self.at_rest.tracks_moving(stamp, v[1] if geometry.sees_rotation else None)
+            shared.diagnostics.update(zip(self._booked_names, v[self._booked], strict=True))
+            shared.health.report("tracks", stamp, v[self._healthy] != 0.0)
+            return shared.counters.result("tracks", v[6], ok)
         # speeds, statistics, noise (see the module docstring) and the update: one call
         (rr, omega, _, moved, var, disagreement, nis, ok), y = self.core.tracks_step(rates, step, gyro_fresh,
                                                                                       gyro.rate)
