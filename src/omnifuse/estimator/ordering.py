@@ -94,7 +94,8 @@ class ReorderQueue:
         if newest <= stamp_ns <= newest + self._ahead_ns and known is not None:
             # in order (the common case): at or after everything queued and released, within the plausible
             # range; the same checks and bookkeeping as below and in _insert, inline
-            if role in streams.mismatch_s:
+            mismatch = streams.mismatch_s
+            if mismatch and role in mismatch:
                 streams.readmit(role)
             self.newest_ns = stamp_ns
             last = streams.last
@@ -105,20 +106,29 @@ class ReorderQueue:
             if runs and role in runs:
                 del runs[role]
             held = self._held
-            key = (stamp_ns, self._rank.get(role, 99), self._seq, role, msg)
+            seq = self._seq
+            key = (stamp_ns, self._rank.get(role, 99), seq, role, msg)
             if not held or key > held[-1]:
                 held.append(key)
             else:
                 insort(held, key)
-            self._seq += 1
+            self._seq = seq + 1
             known.add(stamp_ns)
             limit = stamp_ns - self.window_ns
             if held[0][0] > limit:
                 return []
+            # release: _pop, inline
             out = []
-            pop = self._pop
+            popleft = held.popleft
+            released_stamps = self._released_stamps
             while held and held[0][0] <= limit:
-                out.append(pop())
+                stamp, _, _, r, m = popleft()
+                released = released_stamps[r]
+                released.append(stamp)
+                if len(released) > _RECENT:
+                    self._known[r].discard(released.popleft())
+                out.append((stamp, r, m))
+            self.released_ns = stamp
             return out
         floor = (self.released_ns if self.released_ns is not None else newest - self.window_ns) - self.jump_ns
         # ahead: by more than the jump, plus the window by which the newest stamp can lag behind the stream

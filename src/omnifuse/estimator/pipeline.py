@@ -203,6 +203,7 @@ class Pipeline:
         units = self.units
         applied = self._applied
         primary, period, max_gap = self.primary_role, self._period_ns, self._max_gap_ns
+        emit = self.emitter.emit
         for stamp, role, msg in released:
             try:
                 if role == TIME_RESET:
@@ -217,7 +218,10 @@ class Pipeline:
                 if ok:
                     applied[role] = applied.get(role, 0) + 1
                     if not period and (role == primary or stamp - self._last_emit_ns > max_gap):
-                        self._emit(stamp)
+                        est = emit(stamp)  # _emit, inline
+                        if est is not None:
+                            self._last_emit_ns = stamp
+                            self._out.append(est)
             except Exception as exc:
                 if self._on_error is None:
                     raise
