@@ -5,10 +5,11 @@
     summary = run(source, Pipeline(vehicle, config), [McapSink(...), TrajectorySink()])
 
 ``source`` yields ``(role, message)`` (roles from :mod:`omnifuse.messages`); every message goes to every sink's
-``on_input`` (so a sink can copy inputs or collect the ground truth), and every role but the ground truth goes to
-the pipeline (truth must never reach the estimate). Each estimate the pipeline returns goes to every sink's
-``on_estimate``; at the end the pipeline is drained with ``finish()`` and the sinks are closed, also when the
-source fails or the user interrupts, so nothing recorded is lost. :func:`emit_estimates` does the same for
+``on_input`` (so a sink can copy inputs or collect the ground truth; a sink with an ``input_roles`` set gets
+the messages of those roles only), and every role but the ground truth goes to the pipeline (truth must never
+reach the estimate). Each estimate the pipeline returns goes to every sink's ``on_estimate``; at the end the
+pipeline is drained with ``finish()`` and the sinks are closed, also when the source fails or the user
+interrupts, so nothing recorded is lost. :func:`emit_estimates` does the same for
 estimates made after the run (the RTS smoother's).
 """
 
@@ -26,7 +27,10 @@ PROGRESS_EVERY = 4096
 
 
 class Sink(Protocol):
-    """Where inputs and estimates go: an MCAP file, Rerun, a socket, a list in a test."""
+    """Where inputs and estimates go: an MCAP file, Rerun, a socket, a list in a test.
+
+    A sink may have an ``input_roles`` attribute (a set of roles): then :func:`run` hands it only the inputs of
+    those roles (a trajectory that wants the ground truth only is not called for every message)."""
 
     def on_input(self, role: str, msg: Message) -> None: ...
 
@@ -54,12 +58,17 @@ def run(source: Iterable[tuple[str, Message]], pipeline: Pipeline, sinks: list[S
     last_stamp: int | None = None
     start = time.perf_counter()
     n = 0
+    # bound methods, looked up once: the loop below runs per message
+    on_input = [s.on_input for s in sinks if getattr(s, "input_roles", None) is None]
+    on_some_inputs = [(s.input_roles, s.on_input) for s in sinks if getattr(s, "input_roles", None) is not None]
+    on_estimate = [s.on_estimate for s in sinks]
+    push = pipeline.push
 
     def deliver(batch: list[Estimate]) -> None:
         nonlocal estimates, last
         for estimate in batch:
-            for sink in sinks:
-                sink.on_estimate(estimate)
+            for deliver_one in on_estimate:
+                deliver_one(estimate)
         if batch:
             estimates += len(batch)
             last = batch[-1]
@@ -72,12 +81,19 @@ def run(source: Iterable[tuple[str, Message]], pipeline: Pipeline, sinks: list[S
             if first_stamp is None:
                 first_stamp = stamp
             last_stamp = stamp
-            for sink in sinks:
-                sink.on_input(role, msg)
+            for take in on_input:
+                take(role, msg)
+            for roles, take in on_some_inputs:
+                if role in roles:
+                    take(role, msg)
             if role != ROLE_GROUND_TRUTH:
-                batch = pipeline.push(role, msg)
+                batch = push(role, msg)
                 if batch:
-                    deliver(batch)
+                    for estimate in batch:  # deliver, inline
+                        for deliver_one in on_estimate:
+                            deliver_one(estimate)
+                    estimates += len(batch)
+                    last = batch[-1]
             if progress is not None and n % PROGRESS_EVERY == 0:
                 progress(n, stamp)
         deliver(pipeline.finish())

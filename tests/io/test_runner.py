@@ -72,3 +72,19 @@ def test_sinks_are_closed_when_the_source_fails():
     with pytest.raises(RuntimeError):
         run(failing(), Pipeline(paper_vehicle()), [sink])
     assert sink.closed == 1 and sink.inputs
+
+
+def test_a_sink_with_input_roles_gets_only_those_inputs_and_every_estimate():
+    from omnifuse.io.sinks import TrajectorySink
+
+    class TruthOnly(Recorder):
+        input_roles = frozenset({ROLE_GROUND_TRUTH})
+
+    messages = source()
+    picky, everything, trajectory = TruthOnly(), Recorder(), TrajectorySink()
+    run(messages, Pipeline(paper_vehicle()), [picky, everything, trajectory])
+    assert picky.inputs == [ROLE_GROUND_TRUTH] * 301 and len(everything.inputs) == len(messages)
+    assert len(picky.estimates) == len(everything.estimates) == len(trajectory.estimate) > 0
+    assert len(trajectory.truth) == 301
+    assert list(trajectory.estimate.x) == [e.x for e in everything.estimates]
+    assert list(trajectory.estimate.stamps) == [e.stamp_ns for e in everything.estimates]

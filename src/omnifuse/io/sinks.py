@@ -100,18 +100,26 @@ class PoseRecorder:
 class TrajectorySink:
     """Keeps the estimated trajectory and the reference (where the log has one: Odometry or NavSatFix)."""
 
+    input_roles = frozenset({ROLE_GROUND_TRUTH})  # omnifuse.runner.run hands it only these inputs
+
     def __init__(self) -> None:
         from omnifuse.truth import TruthRecorder
 
         self.estimate = PoseRecorder()
         self.truth = TruthRecorder()
+        e = self.estimate  # the arrays' appends, looked up once: on_estimate runs per estimate
+        self._append = (e.stamps.append, e.x.append, e.y.append, e.yaw.append)
 
     def on_input(self, role: str, msg: Message) -> None:
         if role == ROLE_GROUND_TRUTH and isinstance(msg, (Odometry, NavSatFix)):
             self.truth.add(msg)
 
     def on_estimate(self, estimate: Estimate) -> None:
-        self.estimate.add(estimate.stamp_ns, estimate.x, estimate.y, estimate.yaw)
+        stamps, xs, ys, yaws = self._append  # PoseRecorder.add, inline
+        stamps(estimate.stamp_ns)
+        xs(estimate.x)
+        ys(estimate.y)
+        yaws(estimate.yaw)
 
     def close(self) -> None:
         pass
