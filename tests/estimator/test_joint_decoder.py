@@ -30,3 +30,20 @@ def test_track_speeds_in_order_reordered_and_beside_other_joints(paper):
     assert bad is None and reason == "not_finite"
     missing, reason = decoder.track_speeds(JointState(5, names[1:], (), rates[1:]))
     assert missing is None and reason == "unknown_names"
+
+
+def test_the_same_names_again_take_the_short_path_and_a_reused_list_is_read_again(paper):
+    decoder = JointDecoder(paper)
+    names = tuple(paper.track_names)
+    rates = tuple(1.0 + i for i in range(len(names)))
+    for k in range(3):  # the same tuple object each time (as the CDR decoder hands it): the same rates
+        got, reason = decoder.motor_rates(JointState(k, names, (), rates))
+        assert reason == "" and got.tolist() == list(rates)
+    assert decoder.motor_rates(JointState(5, names, (), (math.inf, *rates[1:]))) == (None, "not_finite")
+    assert decoder.motor_rates(JointState(6, names, (), rates[:-1]))[1] == "wrong_length"
+    listed = list(names)  # a list may change between messages: never taken as known
+    assert decoder.motor_rates(JointState(7, listed, (), rates))[0].tolist() == list(rates)
+    listed.reverse()
+    assert decoder.motor_rates(JointState(8, listed, (), rates))[0].tolist() == list(rates[::-1])
+    listed[0] = "steering"
+    assert decoder.motor_rates(JointState(9, listed, (), rates)) == (None, "unknown_names")

@@ -45,6 +45,9 @@ class JointDecoder:
         self._index: dict[tuple[str, ...], tuple[int, ...] | None] = {}
         self._last_angles: tuple[int, list[float]] | None = None
         self._identity = tuple(range(len(self.track_names)))
+        # the names tuple of the last message whose joints were the tracks alone, in the vehicle's order (a
+        # decoder hands the same tuple object while the names stay the same: then nothing needs looking up)
+        self._plain_names: tuple[str, ...] | None = None
 
     def _indices(self, names: tuple[str, ...]) -> tuple[int, ...] | None:
         idx = self._index.get(names, False)
@@ -66,15 +69,23 @@ class JointDecoder:
     def motor_rates(self, msg: JointState) -> tuple[np.ndarray | None, str]:
         """The track motors' rates [rad/s] in the vehicle's track order (times :attr:`scale`: the track speeds),
         or None and the reason."""
-        names = tuple(msg.name)
+        vel = msg.velocity
+        names = msg.name
+        if names is self._plain_names and len(vel) == len(names):
+            # the same (immutable) names as the last message, the tracks alone in order: the common case
+            if not _isfinite(sum(vel)):
+                return None, "not_finite"
+            return np.array(vel, dtype=float), ""
+        names = tuple(names)
         idx = self._index.get(names) or self._indices(names)
         if idx is None:
             return None, "unknown_names"
-        vel = msg.velocity
         n = len(names)
+        plain = n == len(idx) and idx == self._identity
+        self._plain_names = names if plain and type(msg.name) is tuple else None
         if len(vel) == n:
             # the tracks alone, in the vehicle's order (the common case): no reordering
-            rates = vel if n == len(idx) and idx == self._identity else [vel[i] for i in idx]
+            rates = vel if plain else [vel[i] for i in idx]
             if not _isfinite(sum(rates)):  # NaN and inf propagate through the sum
                 return None, "not_finite"
             return np.array(rates, dtype=float), ""
