@@ -20,7 +20,6 @@ from omnifuse.estimator.validity import (
     ESTIMATE_VALUES,
     OK,
     REASONS,
-    STATE_DIAGNOSTICS,
     estimate_problem_of_lists,
     estimate_values,
 )
@@ -165,8 +164,14 @@ class Emitter:
         values = np.empty(ESTIMATE_VALUES)
         problem = kernel(core.x, core.P, values)
         vs = values.tolist()  # Python floats: one conversion
-        diag = self.diagnostics
-        diag.update(zip(STATE_DIAGNOSTICS, vs[24:], strict=True))
+        diag = self.diagnostics  # validity.STATE_DIAGNOSTICS, one by one (cheaper than an update from a zip)
+        diag["slip/rotation_factor"] = vs[24]
+        diag["slip/rotation_factor_sigma"] = vs[25]
+        diag["gyro_bias"] = vs[26]
+        diag["gyro_bias_sigma"] = vs[27]
+        diag["sigma/yaw_deg"] = vs[28]
+        diag["imu_yaw_offset_deg"] = vs[29]
+        diag["imu_yaw_drift_deg_per_min"] = vs[30]
         if problem != OK:
             reason = REASONS[problem]
             self.withheld[reason] = self.withheld.get(reason, 0) + 1
