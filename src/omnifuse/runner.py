@@ -59,8 +59,8 @@ def run(source: Iterable[tuple[str, Message]], pipeline: Pipeline, sinks: list[S
     start = time.perf_counter()
     n = 0
     # bound methods, looked up once: the loop below runs per message
-    on_input = [s.on_input for s in sinks if getattr(s, "input_roles", None) is None]
-    on_some_inputs = [(s.input_roles, s.on_input) for s in sinks if getattr(s, "input_roles", None) is not None]
+    wants = [(getattr(s, "input_roles", None), s.on_input) for s in sinks]
+    takers: dict[str, tuple[Callable[[str, Message], None], ...]] = {}  # per role: the sinks' on_input, in order
     on_estimate = [s.on_estimate for s in sinks]
     push = pipeline.push
 
@@ -81,11 +81,11 @@ def run(source: Iterable[tuple[str, Message]], pipeline: Pipeline, sinks: list[S
             if first_stamp is None:
                 first_stamp = stamp
             last_stamp = stamp
-            for take in on_input:
+            take_all = takers.get(role)
+            if take_all is None:
+                take_all = takers[role] = tuple(take for roles, take in wants if roles is None or role in roles)
+            for take in take_all:
                 take(role, msg)
-            for roles, take in on_some_inputs:
-                if role in roles:
-                    take(role, msg)
             if role != ROLE_GROUND_TRUTH:
                 batch = push(role, msg)
                 if batch:

@@ -48,10 +48,12 @@ class Health:
         """One measurement of ``sensor`` at ``stamp``: used as it is (``ok``), or down-weighted, held back or
         gated (not ``ok``); returns the new state."""
         h = self.sensors.get(sensor)
-        if ok and h is not None and h.state == HEALTHY and h.since is not None and stamp >= h.since:
-            h.seconds[HEALTHY] += (stamp - h.since) * 1e-9  # the common case, kept short
-            h.since = stamp
-            return HEALTHY
+        if ok and h is not None and h.state == HEALTHY:
+            since = h.since
+            if since is not None and stamp >= since:
+                h.seconds[HEALTHY] += (stamp - since) * 1e-9  # the common case, kept short
+                h.since = stamp
+                return HEALTHY
         if h is None:
             h = self.sensors[sensor] = SensorHealth()
             self._names[sensor] = "health/" + sensor
