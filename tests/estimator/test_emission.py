@@ -125,3 +125,7 @@ def test_the_compiled_emission_gives_the_uncompiled_estimate_to_the_bit(paper, h
     core.P[0, 0] += 1.0  # an estimate is a copy: it does not move with the filter
     assert a.pose_covariance[0, 0] == b.pose_covariance[0, 0] == core.P[0, 0] - 1.0
     assert a.to_odometry() == b.to_odometry()
+    assert a.lists() == b.lists() == (b.twist.tolist(), b.pose_covariance.ravel().tolist(),
+                                      b.twist_covariance.ravel().tolist())
+    a.twist = np.zeros(3)  # a field set by hand wins over the array it was built from
+    assert a.lists()[0] == [0.0, 0.0, 0.0] and a.lists()[1:] == b.lists()[1:]

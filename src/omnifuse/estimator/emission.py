@@ -105,27 +105,36 @@ class Estimate:
     def twist_covariance(self, value: np.ndarray) -> None:
         self._twist_covariance = value
 
+    def lists(self) -> tuple[list[float], list[float], list[float]]:
+        """(twist, pose covariance, twist covariance) as Python floats, the covariances row-major (9 each): what
+        a writer encodes, in one conversion for an estimate of the pipeline's."""
+        v = self._values
+        if v is not None and self._twist is None and self._pose_covariance is None and self._twist_covariance is None:
+            vs = v.tolist()
+            return vs[3:6], vs[6:15], vs[15:24]
+        return self.twist.tolist(), self.pose_covariance.ravel().tolist(), self.twist_covariance.ravel().tolist()
+
+    def to_odometry(self, frame_id: str = "odom", child_frame_id: str = "base_link") -> Odometry:
+        """The estimate as nav_msgs/Odometry (/omnifuse/odom), 6x6 covariances over (x, y, z, roll, pitch, yaw)."""
+        (vx, vy, omega), pose_covariance, twist_covariance = self.lists()
+        return Odometry(
+            stamp_ns=self.stamp_ns, frame_id=frame_id, child_frame_id=child_frame_id,
+            position=(self.x, self.y, 0.0), orientation=quat_from_rpy(0.0, 0.0, self.yaw),
+            pose_covariance=_planar_to_6x6(pose_covariance),
+            linear=(vx, vy, 0.0), angular=(0.0, 0.0, omega),
+            twist_covariance=_planar_to_6x6(twist_covariance),
+        )
+
     def __repr__(self) -> str:
         return (f"Estimate(stamp_ns={self.stamp_ns!r}, x={self.x!r}, y={self.y!r}, yaw={self.yaw!r}, "
                 f"twist={self.twist!r}, pose_covariance={self.pose_covariance!r}, "
                 f"twist_covariance={self.twist_covariance!r}, diagnostics={self.diagnostics!r})")
 
-    def to_odometry(self, frame_id: str = "odom", child_frame_id: str = "base_link") -> Odometry:
-        """The estimate as nav_msgs/Odometry (/omnifuse/odom), 6x6 covariances over (x, y, z, roll, pitch, yaw)."""
-        vx, vy, omega = self.twist.tolist()
-        return Odometry(
-            stamp_ns=self.stamp_ns, frame_id=frame_id, child_frame_id=child_frame_id,
-            position=(self.x, self.y, 0.0), orientation=quat_from_rpy(0.0, 0.0, self.yaw),
-            pose_covariance=_planar_to_6x6(self.pose_covariance),
-            linear=(vx, vy, 0.0), angular=(0.0, 0.0, omega),
-            twist_covariance=_planar_to_6x6(self.twist_covariance),
-        )
 
-
-def _planar_to_6x6(cov3: np.ndarray) -> tuple[float, ...]:
-    """A 3x3 covariance over (x, y, yaw) as the row-major 6x6 over (x, y, z, roll, pitch, yaw) of a ROS message,
-    zeros elsewhere."""
-    a, b, c, d, e, f, g, h, i = cov3.ravel().tolist()
+def _planar_to_6x6(cov3: list[float]) -> tuple[float, ...]:
+    """A 3x3 covariance over (x, y, yaw), row-major, as the row-major 6x6 over (x, y, z, roll, pitch, yaw) of a
+    ROS message, zeros elsewhere."""
+    a, b, c, d, e, f, g, h, i = cov3
     z = 0.0
     return (a, b, z, z, z, c,
             d, e, z, z, z, f,
