@@ -75,12 +75,12 @@ def test_sinks_are_closed_when_the_source_fails():
 
 
 def test_a_sink_that_takes_no_inputs_gets_only_estimates(tmp_path):
-    """``takes_inputs = False`` skips on_input (McapSink without roles to copy says so); estimates still arrive."""
+    """An empty ``input_roles`` skips on_input (McapSink without roles to copy says so); estimates still arrive."""
     from omnifuse.io.mcap_writer import LogWriter
     from omnifuse.io.sinks import McapSink
 
     class EstimatesOnly(Recorder):
-        takes_inputs = False
+        input_roles = frozenset()
 
     messages = source(1.0)
     sinks = [EstimatesOnly(), Recorder()]
@@ -88,11 +88,27 @@ def test_a_sink_that_takes_no_inputs_gets_only_estimates(tmp_path):
     assert sinks[0].inputs == [] and sinks[1].inputs
     assert len(sinks[0].estimates) == len(sinks[1].estimates) > 0
     with LogWriter(tmp_path / "a.mcap") as writer:
-        assert not McapSink(writer).takes_inputs
-        assert McapSink(writer, copy_roles={ROLE_GROUND_TRUTH: "/ground_truth/odom"}).takes_inputs
+        assert McapSink(writer).input_roles == frozenset()
+        assert McapSink(writer, copy_roles={ROLE_GROUND_TRUTH: "/ground_truth/odom"}).input_roles == {ROLE_GROUND_TRUTH}
 
         class Counting(McapSink):  # a subclass with its own on_input (live's RecordingSink) always takes them
             def on_input(self, role, msg) -> None:
                 pass
 
-        assert Counting(writer).takes_inputs
+        assert Counting(writer).input_roles is None
+
+
+def test_a_sink_with_input_roles_gets_only_those_inputs_and_every_estimate():
+    from omnifuse.io.sinks import TrajectorySink
+
+    class TruthOnly(Recorder):
+        input_roles = frozenset({ROLE_GROUND_TRUTH})
+
+    messages = source()
+    picky, everything, trajectory = TruthOnly(), Recorder(), TrajectorySink()
+    run(messages, Pipeline(paper_vehicle()), [picky, everything, trajectory])
+    assert picky.inputs == [ROLE_GROUND_TRUTH] * 301 and len(everything.inputs) == len(messages)
+    assert len(picky.estimates) == len(everything.estimates) == len(trajectory.estimate) > 0
+    assert len(trajectory.truth) == 301
+    assert list(trajectory.estimate.x) == [e.x for e in everything.estimates]
+    assert list(trajectory.estimate.stamps) == [e.stamp_ns for e in everything.estimates]

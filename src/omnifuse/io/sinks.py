@@ -48,10 +48,12 @@ class McapSink:
         self._group: MessageGroup | None = None
 
     @property
-    def takes_inputs(self) -> bool:
-        """False when no input is copied (the runner then skips :meth:`on_input`); a subclass that overrides
-        ``on_input`` always takes them."""
-        return bool(self.copy_roles) or type(self).on_input is not McapSink.on_input
+    def input_roles(self) -> frozenset[str] | None:
+        """The roles whose inputs it copies (:func:`omnifuse.runner.run` hands it only those); None, i.e. every
+        input, for a subclass that overrides ``on_input`` (live's recording sink)."""
+        if type(self).on_input is not McapSink.on_input:
+            return None
+        return frozenset(self.copy_roles)
 
     def on_input(self, role: str, msg: Message) -> None:
         topic = self.copy_roles.get(role)
@@ -79,11 +81,10 @@ class McapSink:
         half = estimate.yaw / 2
         cy, sy = math.cos(half), math.sin(half)
         qx, qy, qz, qw = 0.0 * cy - 0.0 * sy, 0.0 * cy + 0.0 * sy, 1.0 * sy - 0.0 * cy, 1.0 * cy + 0.0 * sy
-        vx, vy, omega = estimate.twist.tolist()
+        (vx, vy, omega), pose_covariance, twist_covariance = estimate.lists()  # one conversion to Python floats
         encoder = self._encoder
         odometry = (encoder.odometry_head, sec, nanosec, encoder.odometry_names, x, y, qx, qy, qz, qw,
-                    *estimate.pose_covariance.ravel().tolist(), vx, vy, omega,
-                    *estimate.twist_covariance.ravel().tolist())
+                    *pose_covariance, vx, vy, omega, *twist_covariance)
         if self.tf_topic is None:
             group.write(stamp, odometry)
         else:
@@ -132,18 +133,26 @@ class PoseRecorder:
 class TrajectorySink:
     """Keeps the estimated trajectory and the reference (where the log has one: Odometry or NavSatFix)."""
 
+    input_roles = frozenset({ROLE_GROUND_TRUTH})  # omnifuse.runner.run hands it only these inputs
+
     def __init__(self) -> None:
         from omnifuse.truth import TruthRecorder
 
         self.estimate = PoseRecorder()
         self.truth = TruthRecorder()
+        e = self.estimate  # the arrays' appends, looked up once: on_estimate runs per estimate
+        self._append = (e.stamps.append, e.x.append, e.y.append, e.yaw.append)
 
     def on_input(self, role: str, msg: Message) -> None:
         if role == ROLE_GROUND_TRUTH and isinstance(msg, (Odometry, NavSatFix)):
             self.truth.add(msg)
 
     def on_estimate(self, estimate: Estimate) -> None:
-        self.estimate.add(estimate.stamp_ns, estimate.x, estimate.y, estimate.yaw)
+        stamps, xs, ys, yaws = self._append  # PoseRecorder.add, inline
+        stamps(estimate.stamp_ns)
+        xs(estimate.x)
+        ys(estimate.y)
+        yaws(estimate.yaw)
 
     def close(self) -> None:
         pass
