@@ -3,7 +3,7 @@
 Predict (state model :func:`omnifuse.estimator.state.process_model`), split into ``n`` equal steps of at most
 ``max_step`` so long gaps stay accurate::
 
-    x <- f(x, dt),   P <- F P F^T + Q,   Q = diag(q) dt
+    x <- f(x, dt),   P <- F P F^T + Q,   Q = state.process_noise(F, dt, q) (the densities q integrated)
 
 Update with innovation y = z - h(x) (yaw components wrapped into [-pi, pi)), Joseph form so that P stays
 symmetric positive definite over millions of steps (as filterpy's ExtendedKalmanFilter.update); the angles of
@@ -40,7 +40,7 @@ from omnifuse.estimator.models import (
     tracks_noise,
     tracks_prepare,
 )
-from omnifuse.estimator.state import ANGLES, DIM_X, EYE, GYRO_BIAS, SLIP, process_model
+from omnifuse.estimator.state import ANGLES, EYE, GYRO_BIAS, SLIP, process_model, process_noise
 
 if TYPE_CHECKING:
     from omnifuse.estimator.core import TracksStep
@@ -60,9 +60,7 @@ def predict(x: np.ndarray, P: np.ndarray, dt: float, q: np.ndarray, max_step: fl
         F_total[:, :] = EYE
     for _ in range(n):
         xn, F = process_model(x, h)
-        Pn = F @ P @ F.T
-        Pn.reshape(DIM_X * DIM_X)[::DIM_X + 1] += q * h  # the diagonal, in one operation (a view of Pn)
-        P[:, :] = Pn
+        P[:, :] = F @ P @ F.T + process_noise(F, h, q)
         x[:] = xn
         if jacobian:
             F_total[:, :] = F @ F_total

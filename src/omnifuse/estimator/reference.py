@@ -16,7 +16,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 from omnifuse.estimator.core import ComposedUpdates
 from omnifuse.estimator.ekf import MAX_SUBSTEPS, NUMPY_KERNELS
 from omnifuse.estimator.models import tracks_model
-from omnifuse.estimator.state import ANGLES, DIM_X, SLIP, process_model
+from omnifuse.estimator.state import ANGLES, DIM_X, SLIP, process_model, process_noise
 from omnifuse.geometry import wrap_angle
 
 
@@ -71,7 +71,7 @@ class FilterpyEkfCore(ComposedUpdates):
         for _ in range(n):
             self._x_next, F = process_model(self.ekf.x, h)
             self.ekf.F = F
-            self.ekf.Q = np.diag(self.q * h)
+            self.ekf.Q = process_noise(F, h, self.q)
             self.ekf.predict()
 
     def _gate(self, y: np.ndarray, H: np.ndarray, R: np.ndarray, gate_nis: float) -> tuple[float, bool]:

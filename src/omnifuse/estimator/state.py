@@ -31,8 +31,16 @@ Process model f (constant body twist over dt, Euler step; bias and k constant)::
     psi' = wrap(psi + dt d_psi)
     v_x', v_y', omega', b_g', k', d_psi' = v_x, v_y, omega, b_g, k, d_psi
 
-driven by white noise: Q = diag(q) * dt with q the densities squared (FilterSettings ``*_rthz``), i.e. random
-walks on the twist (white acceleration), the bias and k. F = df/dx is the Jacobian below.
+driven by white noise of densities q (the ``*_rthz`` settings squared: random walks on the twist, i.e. white
+acceleration, on the bias, k, psi and its drift), integrated through the step's own dynamics
+(:func:`process_noise`): Q = int_0^dt e^(A s) diag(q) e^(A^T s) ds with A = (F - I) / dt, to third order in dt::
+
+    Q = diag(q) dt + (M diag(q) + diag(q) M^T) dt / 2 + M diag(q) M^T dt / 3,   M = F - I
+
+so the omega random walk reaches the yaw within the step (q_omega dt^3 / 3, and q_omega dt^2 / 2 between yaw
+and omega), as the twist's reaches the position. Without those terms (Q = diag(q) dt) the yaw would see the
+omega noise only through the next step's F P F^T: its uncertainty, and the estimate, would depend on how often
+the filter predicts (the sensors' rates, ``estimate_rate_hz``). F = df/dx is the Jacobian below.
 """
 
 from __future__ import annotations
@@ -113,8 +121,23 @@ def process_model(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     return xn, F
 
 
+@jitable
+def process_noise(F: np.ndarray, dt: float, q: np.ndarray) -> np.ndarray:
+    """Q (DIM_X x DIM_X) of one step of ``dt`` [s] whose Jacobian is ``F`` (:func:`process_model`): the white
+    noise of densities ``q`` integrated through the step's dynamics (module docstring), so that a prediction
+    over dt gives the same covariance whether it is taken in one step or in many."""
+    M = F - np.eye(DIM_X)
+    Mq = M * q  # M diag(q): the columns scaled
+    Q = (Mq @ M.T) * (dt / 3.0)
+    half = Mq * (dt / 2.0)
+    Q += half + half.T
+    for i in range(DIM_X):
+        Q[i, i] += q[i] * dt
+    return Q
+
+
 def noise_densities(settings: FilterSettings) -> np.ndarray:
-    """q (DIM_X,): the squared white-noise densities of :data:`STATE`, so that Q = diag(q) * dt."""
+    """q (DIM_X,): the squared white-noise densities of :data:`STATE` (:func:`process_noise`)."""
     return np.array([getattr(settings, e.noise_key) ** 2 for e in STATE])
 
 

@@ -18,7 +18,7 @@ from omnifuse.estimator.core import ComposedUpdates
 from omnifuse.estimator.ekf import NUMPY_KERNELS
 from omnifuse.estimator.models import tracks_model
 from omnifuse.estimator.reference import angle_residual, predict_steps
-from omnifuse.estimator.state import ANGLES, DIM_X, SLIP, process_model
+from omnifuse.estimator.state import ANGLES, DIM_X, SLIP, process_model, process_noise
 from omnifuse.geometry import wrap_angle
 
 ALPHA, BETA, KAPPA = 0.5, 2.0, 0.0
@@ -95,7 +95,8 @@ class UkfCore(ComposedUpdates):
 
     def predict(self, dt: float) -> None:
         """The unscented predict over ``dt`` (the model stepped as the fast path steps it)."""
-        self.ukf.Q = np.diag(self.q * dt)
+        # the noise integrated through the step's dynamics at the mean (state.process_noise), as the EKF's
+        self.ukf.Q = process_noise(process_model(self.ukf.x, dt)[1], dt, self.q)
         self.ukf.predict(dt=dt)
 
     def _update(self, z: np.ndarray, R: np.ndarray, hx: object, angle: bool, gate_nis: float

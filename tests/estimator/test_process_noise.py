@@ -1,0 +1,72 @@
+"""The process noise is integrated through each step's dynamics, so the estimate does not depend on how often
+the filter predicts (state.process_noise)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from estimator_support import trajectory, truth_trajectory
+
+from omnifuse.estimator.ekf import NUMBA_AVAILABLE, kernels
+from omnifuse.estimator.settings import FilterSettings
+from omnifuse.estimator.state import DIM_X, OMEGA, YAW, initial_state, noise_densities, process_model, process_noise
+from omnifuse.metrics import trajectory_metrics
+from omnifuse.synthetic import SyntheticSpec, generate, plan_turning
+
+BACKENDS = ["numpy", *(["numba"] if NUMBA_AVAILABLE else [])]
+
+
+def _predicted(backend: str, dt: float, max_step: float, x: np.ndarray, P: np.ndarray, q: np.ndarray
+               ) -> np.ndarray:
+    x, P = x.copy(), P.copy()
+    kernels(backend).predict(x, P, dt, q, max_step, np.eye(DIM_X))
+    return P
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_one_step_or_many_give_the_same_covariance(backend):
+    x, P = initial_state(FilterSettings())
+    q = noise_densities(FilterSettings())
+    x[OMEGA] = 0.3  # turning, at rest in translation: yaw and omega are a linear chain (A^2 = 0), Q is exact
+    one = _predicted(backend, 0.02, 0.05, x, P, q)
+    many = _predicted(backend, 0.02, 0.001, x, P, q)
+    block = np.ix_([YAW, OMEGA], [YAW, OMEGA])
+    np.testing.assert_allclose(one[block], many[block], rtol=1e-12, atol=0.0)
+    # the omega random walk reaches the yaw within the step: q h^3 / 3 and q h^2 / 2
+    q_w = q[OMEGA]
+    assert one[YAW, YAW] - P[YAW, YAW] - P[OMEGA, OMEGA] * 0.02**2 - q[YAW] * 0.02 == pytest.approx(
+        q_w * 0.02**3 / 3.0, rel=1e-9)
+    assert one[YAW, OMEGA] - P[OMEGA, OMEGA] * 0.02 == pytest.approx(q_w * 0.02**2 / 2.0, rel=1e-9)
+    # moving too: the Euler steps of a turning body differ by about omega dt (0.006 here) of the entries' scale
+    # sqrt(P_ii P_jj); the noise adds nothing to that
+    x[3], x[4] = 0.4, -0.2
+    one = _predicted(backend, 0.02, 0.05, x, P, q)
+    many = _predicted(backend, 0.02, 0.001, x, P, q)
+    scale = np.sqrt(np.outer(np.diag(many), np.diag(many)))
+    assert np.max(np.abs(one - many) / scale) < 0.3 * 0.02 * 1.5
+
+
+def test_process_noise_is_symmetric_and_reduces_to_the_densities_without_dynamics():
+    q = noise_densities(FilterSettings())
+    x, _ = initial_state(FilterSettings())
+    x[3], x[5] = 0.5, 0.2
+    Q = process_noise(process_model(x, 0.01)[1], 0.01, q)
+    np.testing.assert_array_equal(Q, Q.T)
+    assert np.all(np.linalg.eigvalsh(Q) > -1e-18)
+    np.testing.assert_allclose(process_noise(np.eye(DIM_X), 0.01, q), np.diag(q * 0.01), rtol=0, atol=0)
+
+
+def test_the_estimate_does_not_depend_on_the_prediction_rate(paper, run):
+    data = generate(SyntheticSpec(paper, plan_turning(), seed=21, gyro_bias_radps=0.008, rotation_slip_factor=0.5))
+    truth = truth_trajectory(data.messages)
+    results = []
+    for rate in (0.0, 1000.0):  # one prediction per measurement, or one every millisecond between them
+        estimates, pipeline = run(paper, data.inputs(), estimate_rate_hz=rate)
+        results.append((trajectory_metrics(trajectory(estimates), truth), pipeline.core.x.copy(),
+                        pipeline.core.P.copy()))
+    (m0, x0, P0), (m1, x1, P1) = results
+    # the same final state and uncertainty (Q = diag(q) dt gave yaw RMSE 0.22 against 0.064 deg here, and a
+    # yaw variance 3x apart); the RMSEs are of different samples (each message's, or every millisecond's)
+    assert m1["yaw_rmse_deg"] == pytest.approx(m0["yaw_rmse_deg"], rel=0.03)
+    assert abs(x1[YAW] - x0[YAW]) < 1e-9
+    assert P1[YAW, YAW] == pytest.approx(P0[YAW, YAW], rel=1e-6)
