@@ -3,6 +3,8 @@ the filter predicts (state.process_noise)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from estimator_support import trajectory, truth_trajectory
@@ -13,6 +15,7 @@ from omnifuse.estimator.state import DIM_X, OMEGA, YAW, initial_state, noise_den
 from omnifuse.metrics import trajectory_metrics
 from omnifuse.synthetic import SyntheticSpec, generate, plan_turning
 
+REPO = Path(__file__).resolve().parents[2]
 BACKENDS = ["numpy", *(["numba"] if NUMBA_AVAILABLE else [])]
 
 
@@ -70,3 +73,70 @@ def test_the_estimate_does_not_depend_on_the_prediction_rate(paper, run):
     assert m1["yaw_rmse_deg"] == pytest.approx(m0["yaw_rmse_deg"], rel=0.03)
     assert abs(x1[YAW] - x0[YAW]) < 1e-9
     assert P1[YAW, YAW] == pytest.approx(P0[YAW, YAW], rel=1e-6)
+
+
+def test_the_adaptive_density_is_measured_and_rate_independent(paper, run):
+    """The omega walk's density measured from the gyro (sensors/omega_walk.py, the default) moves during the
+    run, and the estimate still does not depend on how often the filter predicts."""
+    data = generate(SyntheticSpec(paper, plan_turning(), seed=21, gyro_bias_radps=0.008, rotation_slip_factor=0.5))
+    finals = []
+    for rate in (0.0, 1000.0):
+        _, pipeline = run(paper, data.inputs(), record=True, estimate_rate_hz=rate)
+        qs = [float(q[OMEGA]) for q in pipeline._recording.qs]
+        finals.append((pipeline.core.x.copy(), pipeline.core.P.copy(), qs))
+    (x0, P0, q0), (x1, P1, q1) = finals
+    assert q0 == q1  # the same densities, in the same order
+    assert len(set(q0)) >= 2  # measured, not fixed
+    assert max(q0) < 0.2**2  # far below the configured 2 (the prior) for this smooth motion between readings
+    assert len(q0) < 40  # a change per window at most (the recording does not grow per message)
+    assert abs(x1[YAW] - x0[YAW]) < 1e-9
+    assert P1[YAW, YAW] == pytest.approx(P0[YAW, YAW], rel=1e-6)
+    # with the fixed density (yaw_accel_noise_from_gyro = false) the recording holds one density throughout
+    _, fixed = run(paper, data.inputs(), record=True, yaw_accel_noise_from_gyro=False)
+    assert [float(q[OMEGA]) for q in fixed._recording.qs] == [4.0]
+
+
+def test_a_sample_log_gives_the_same_estimate_at_any_prediction_rate(run):
+    from omnifuse.config import Config
+    from omnifuse.io.mcap_reader import read_log
+
+    log = read_log(REPO / "datasets" / "samples" / "square-magnetic.mcap", Config().topics)
+    messages = list(log.messages())
+    finals = []
+    for rate in (0.0, 1000.0):
+        _, pipeline = run(log.vehicle(), messages, estimate_rate_hz=rate)
+        finals.append((pipeline.core.x.copy(), float(pipeline.core.q[OMEGA])))
+    (x0, q0), (x1, q1) = finals
+    assert q0 == q1
+    assert abs(x1[YAW] - x0[YAW]) < 1e-9
+    # the position's Euler steps of a turning body differ with the step (test above): 3e-8 m here
+    np.testing.assert_allclose(x1[:2], x0[:2], rtol=0.0, atol=1e-6)
+
+
+def test_omega_walk_measures_a_random_walk_and_takes_an_onset_without_gating():
+    from omnifuse.estimator.sensors.omega_walk import OmegaWalk
+
+    rng = np.random.default_rng(3)
+    dt, sigma = 0.005, 0.0025
+    for density in (0.1, 0.5, 2.0):
+        walk = OmegaWalk(0.01**2, 10.0**2, 1.0, 64.0)
+        omega = np.cumsum(rng.normal(0.0, density * np.sqrt(dt), 4000))
+        z = omega + 0.01 + rng.normal(0.0, sigma, omega.size)
+        for k, zk in enumerate(z):
+            walk.add(k * dt, float(zk), sigma**2, dt if k else 0.0)
+        assert np.sqrt(walk.density2()) == pytest.approx(density, rel=0.3)  # the grid and a window's scatter
+    # at the floor, a rate step the density cannot explain: raised at once, so the reading is judged at 3 sigma
+    walk = OmegaWalk(0.05**2, 10.0**2, 1.0, 64.0)
+    S = 0.005**2 + 0.05**2 * dt
+    add = walk.onset(0.3, S, dt)
+    assert 0.3**2 / (S + add * dt) == pytest.approx(OmegaWalk.ONSET_NIS)
+    assert walk.density2() >= 0.05**2 + add
+    assert walk.onset(0.001, S, dt) == 0.0  # within the gate: nothing
+
+
+def test_an_onset_of_rotation_is_not_gated(paper, run):
+    """The gyro at the floor density meets the start of a turn: no reading is gated (the 8 sigma gate locked
+    out the Jackal's gyro 506 times at a fixed 0.1)."""
+    data = generate(SyntheticSpec(paper, plan_turning(), seed=22, gyro_bias_radps=0.002))
+    _, pipeline = run(paper, data.inputs())
+    assert pipeline.summary()["gated"].get("gyro", 0) == 0

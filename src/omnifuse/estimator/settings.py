@@ -60,7 +60,13 @@ class FilterSettings:
     yaw_evidence_unknown_sigma_radps: float = 0.005  # zero-rotation sigma until the window has filled [rad/s]
     # process noise densities
     accel_noise_mps2_rthz: float = 1.0         # v_x, v_y random walk
-    yaw_accel_noise_radps2_rthz: float = 2.0   # omega random walk
+    yaw_accel_noise_radps2_rthz: float = 2.0   # omega random walk (measured from the gyro: the density while
+    #                                            no gyro reading is fresh)
+    # the omega walk's density measured from the gyro's rate changes (sensors/omega_walk.py), within [min, max]
+    yaw_accel_noise_from_gyro: bool = True
+    yaw_accel_noise_min_radps2_rthz: float = 0.05
+    yaw_accel_noise_max_radps2_rthz: float = 10.0
+    yaw_accel_noise_window_s: float = 1.0      # window of the rate changes' statistics [s]
     position_noise_m_rthz: float = 0.001       # x, y (keeps P well conditioned at rest)
     yaw_noise_rad_rthz: float = 0.0005         # yaw
     gyro_bias_noise_radps_rthz: float = 0.0002  # gyro z bias random walk (the prior, until rests measure it)
@@ -138,6 +144,8 @@ _BOUNDS: dict[str, Field] = {
     "imu_yaw_window_s": Field(float, minimum=0.5, maximum=3600.0),
     "imu_yaw_max_rate_deg_per_s": Field(float, minimum=0.0, maximum=360.0),
     "imu_yaw_correlation_s": Field(float, minimum=0.0, maximum=3600.0),
+    "yaw_accel_noise_min_radps2_rthz": Field(float, minimum=0.0, maximum=MAX_NUMBER, positive=True),
+    "yaw_accel_noise_window_s": Field(float, minimum=0.01, maximum=3600.0, positive=True),
     "yaw_evidence_tau_s": Field(float, minimum=0.01, maximum=3600.0, positive=True),
     "yaw_evidence_correlation_s": Field(float, minimum=0.0, maximum=3600.0),
     "yaw_evidence_unknown_sigma_radps": Field(float, minimum=0.0, maximum=10.0),
@@ -173,4 +181,7 @@ def settings_from_dict(raw: dict[str, Any], source: str) -> FilterSettings:
     if floor != FilterSettings().gyro_bias_noise_min_radps_rthz and floor > settings.gyro_bias_noise_radps_rthz:
         raise OmnifuseError(f"{where}: gyro_bias_noise_min_radps_rthz ({settings.gyro_bias_noise_min_radps_rthz:g}) "
                             f"must not be above gyro_bias_noise_radps_rthz ({settings.gyro_bias_noise_radps_rthz:g})")
+    if settings.yaw_accel_noise_max_radps2_rthz < settings.yaw_accel_noise_min_radps2_rthz:
+        raise OmnifuseError(f"{where}: yaw_accel_noise_max_radps2_rthz must not be below "
+                            f"yaw_accel_noise_min_radps2_rthz")
     return settings

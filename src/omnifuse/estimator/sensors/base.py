@@ -9,7 +9,7 @@ from omnifuse.estimator.core import FilterCore
 from omnifuse.estimator.counters import Counters
 from omnifuse.estimator.health import Health
 from omnifuse.estimator.settings import FilterSettings
-from omnifuse.estimator.state import GYRO_BIAS
+from omnifuse.estimator.state import GYRO_BIAS, OMEGA
 
 GYRO_FRESH_NS = 100_000_000  # a gyro reading older than this is not used to judge the tracks or a twist source
 REST_FRESH_NS = 100_000_000  # a zero-velocity update older than this no longer says the body is at rest
@@ -65,6 +65,20 @@ class Shared:
         # the stamp of the last ACCEPTED zero-velocity update, None once the tracks move, the update is gated
         # (a body pushed with its tracks still) or the clock restarts (set by the tracks unit)
         self.rest_ns: int | None = None
+        # the omega walk's prior density [(rad/s^2)^2/s] while it is measured from the gyro (sensors/omega_walk.py,
+        # set by the IMU unit), else None: without a fresh gyro reading there is no evidence, and the tracks
+        # unit predicts with the prior (omega_prior)
+        self.omega_prior2: float | None = None
+
+    def omega_prior(self, stamp: int) -> None:
+        """Before a prediction to ``stamp`` by a unit other than the gyro's: without a gyro reading within
+        ``GYRO_FRESH_NS`` the omega walk's density measured from the gyro says nothing; the prior is used."""
+        prior = self.omega_prior2
+        if prior is None:
+            return
+        g = self.gyro.stamp_ns
+        if (g is None or stamp - g > GYRO_FRESH_NS) and self.core.q[OMEGA] != prior:
+            self.core.q[OMEGA] = prior
 
     def at_rest(self, stamp: int) -> bool:
         """The body is at rest at ``stamp``: a zero-velocity update was accepted at most ``REST_FRESH_NS``

@@ -67,7 +67,8 @@ from omnifuse.estimator.imu_kernel import FUSED, OUTCOME, REALIGN, REST_ENDED, R
 from omnifuse.estimator.inputs import GravityCheck, ImuDecoder
 from omnifuse.estimator.models import gyro_jacobian, yaw_jacobian
 from omnifuse.estimator.sensors.base import Shared, gate_nis
-from omnifuse.estimator.state import GYRO_BIAS, IMU_YAW_OFFSET, YAW
+from omnifuse.estimator.sensors.omega_walk import OmegaWalk
+from omnifuse.estimator.state import GYRO_BIAS, IMU_YAW_OFFSET, OMEGA, YAW
 from omnifuse.geometry import quat_from_rpy, wrap_angle
 from omnifuse.messages import ROLE_IMU, ROLE_TF_STATIC, Imu, Message, TFMessage
 from omnifuse.vehicle import Vehicle
@@ -221,6 +222,14 @@ class ImuUnit:
         self._walk = (BiasWalk(fs.gyro_bias_noise_radps_rthz**2, fs.gyro_bias_noise_min_radps_rthz**2, self._f)
                       if fs.gyro_bias_walk_from_rests and fs.gyro_bias_noise_radps_rthz > 0.0 else None)
         p[kern.P_WALK] = 1.0 if self._walk is not None else 0.0
+        # the omega random walk's density from the gyro's readings (omega_walk.py), set as core.q[OMEGA]
+        self._omega = (OmegaWalk(fs.yaw_accel_noise_min_radps2_rthz**2, fs.yaw_accel_noise_max_radps2_rthz**2,
+                                 fs.yaw_accel_noise_window_s, self._gate_gyro)
+                       if fs.yaw_accel_noise_from_gyro else None)
+        self._omega_last: int | None = None  # the stamp of the previous gyro reading it took [ns]
+        if self._omega is not None:
+            self.core.q[OMEGA] = self._omega.density2()
+            shared.omega_prior2 = fs.yaw_accel_noise_radps2_rthz**2
         # the EKF core's x and P are arrays the kernels edit in place; the other cores take the generic steps
         self._step = kern.imu_step_for(self.core.backend) if self.core.kind == "ekf" else None
         self._advance = shared.advance  # set by the pipeline before the units are built
@@ -235,14 +244,16 @@ class ImuUnit:
         self._gates = np.array([self._gate_gyro, 0.0])  # the yaw is decided before the fused call
         for name in ("nis/gyro", "nis/imu_yaw", "innovation/imu_yaw", "imu_yaw/slope_deg_per_s",
                      "imu_yaw/slope_limit_deg_per_s", "imu_yaw/consistent",
-                     "gyro/bias_walk_radps_rthz"):
+                     "gyro/bias_walk_radps_rthz", "gyro/omega_walk_radps2_rthz"):
             shared.diagnostics[name] = 0.0
         shared.diagnostics["gyro/bias_walk_radps_rthz"] = fs.gyro_bias_noise_radps_rthz
+        shared.diagnostics["gyro/omega_walk_radps2_rthz"] = math.sqrt(self.core.q[OMEGA])
 
     def _mount_params(self) -> None:
         """The mounting's numbers for the kernel (after the decoder's mounting changed)."""
         p = self._p
         p[kern.P_ROW_Z:kern.P_ROW_Z + 3] = self.decoder.row_z
+        self._row_z = tuple(float(v) for v in p[kern.P_ROW_Z:kern.P_ROW_Z + 3])
         p[kern.P_Q_IB:kern.P_Q_IB + 4] = self.decoder.q_ib
 
     def summary(self) -> dict[str, object]:
@@ -291,6 +302,9 @@ class ImuUnit:
         walk = self._walk
         at_rest = walk is not None and self.shared.at_rest(stamp)
         core = self.core
+        if self._omega is not None:
+            rz = self._row_z
+            self._omega_evidence(stamp, rz[0] * wx + rz[1] * wy + rz[2] * wz, rate_var)
         code = self._step(core.x, core.P, self._ring, self._f, self._c, self._p, self._out, wx, wy, wz, rate_var,
                           qx, qy, qz, qw, norm, yaw_var, stamp, at_rest, judge_first)
         rate, nis, ok, bias, yaw, y, nis_yaw, slope_deg, limit_deg, consistent = self._out.tolist()
@@ -349,6 +363,8 @@ class ImuUnit:
             return self._yaw(stamp, yaw, yaw_var, yaw_reason, False)
         if rate_var is None or not self._use_message_covariance:
             rate_var = self._variance(rate_var, "imu_gyro", self._gyro_var)
+        if self._omega is not None:
+            self._omega_evidence(stamp, rate, rate_var)
         if not yaw_reason and self.aligned and self.gravity.done:
             # the yaw judged on the predicted state; if fused, gyro then yaw in one core call
             if yaw_var is None or not self._use_message_covariance:
@@ -377,10 +393,48 @@ class ImuUnit:
         self._gravity(msg, rate - float(self.core.x[GYRO_BIAS]))
         return self._yaw(stamp, yaw, yaw_var, yaw_reason, used)
 
+    def _omega_evidence(self, stamp: int, rate: float, var: float) -> None:
+        """Before the gyro update, on the predicted state: its innovation and expected variance for the omega
+        walk's density (omega_walk.py); an onset beyond the gate raises the density at once, and P^- with it by
+        the noise that density adds over the time since the previous reading (the yaw-omega chain of
+        ``state.process_noise``: q dt, q dt^2 / 2, q dt^3 / 3)."""
+        om = self._omega
+        assert om is not None
+        core = self.core
+        x, P = core.x, core.P
+        last = self._omega_last
+        self._omega_last = stamp
+        dt = (stamp - last) * 1e-9 if last is not None and stamp > last else 0.0
+        if core.q[OMEGA] != om.density2():  # the prior, while there was no gyro reading (Shared.omega_prior)
+            self._set_omega_density()
+        y = rate - (float(x[OMEGA]) + float(x[GYRO_BIAS]))
+        S = float(P[OMEGA, OMEGA] + 2.0 * P[OMEGA, GYRO_BIAS] + P[GYRO_BIAS, GYRO_BIAS]) + var
+        add = om.onset(y, S, dt)
+        if add > 0.0:
+            qd = add * dt
+            P[OMEGA, OMEGA] += qd
+            P[YAW, OMEGA] += qd * dt / 2.0
+            P[OMEGA, YAW] = P[YAW, OMEGA]
+            P[YAW, YAW] += qd * dt * dt / 3.0
+            core.changed()
+            S += qd
+            self._set_omega_density()
+        if om.add(stamp * 1e-9, rate, var, dt):
+            self._set_omega_density()
+
+    def _set_omega_density(self) -> None:
+        assert self._omega is not None
+        q = self._omega.density2()
+        self.core.q[OMEGA] = q
+        self.shared.diagnostics["gyro/omega_walk_radps2_rthz"] = math.sqrt(q)
+
     def restart(self) -> None:
         """A restarted clock: the latest gyro reading, the slope window and the correlation clock are of the
         old time base."""
         self.shared.gyro.stamp_ns = None
+        self._omega_last = None
+        if self._omega is not None:
+            self._omega.restart()
         kern.slope_clear(self._f, self._c)
         self._c[kern.C_HAS_LAST_FUSED] = 0
         self._c[kern.C_HAS_GATED] = 0

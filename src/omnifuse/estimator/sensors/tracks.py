@@ -122,8 +122,10 @@ class TracksUnit:
             if reason != "no_rate_yet":
                 self.shared.counters.reject(ROLE_JOINT_STATES, reason)
             return False
-        self._advance(stamp)
         shared = self.shared
+        if shared.omega_prior2 is not None:
+            shared.omega_prior(stamp)
+        self._advance(stamp)
         gyro = shared.gyro
         gyro_stamp = gyro.stamp_ns  # GyroReading.fresh, inline
         gyro_fresh = gyro_stamp is not None and stamp - gyro_stamp <= GYRO_FRESH_NS

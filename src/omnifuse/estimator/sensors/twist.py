@@ -51,6 +51,8 @@ class TwistUnit:
         if z is None:
             counters.reject(ROLE_WHEEL_ODOM, reason)
             return False
+        if shared.omega_prior2 is not None:
+            shared.omega_prior(stamp)
         self._advance(stamp)
         if any(v is None for v in variances):
             counters.replaced(ROLE_WHEEL_ODOM)
