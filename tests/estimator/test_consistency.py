@@ -10,7 +10,16 @@ from scipy.stats import chi2
 from omnifuse.estimator.ekf import EkfCore
 from omnifuse.estimator.models import gyro_jacobian, tracks_model, yaw_jacobian
 from omnifuse.estimator.settings import FilterSettings
-from omnifuse.estimator.state import DIM_X, IMU_YAW_OFFSET, SLIP, YAW, initial_state, noise_densities, process_model
+from omnifuse.estimator.state import (
+    DIM_X,
+    IMU_YAW_OFFSET,
+    SLIP,
+    YAW,
+    initial_state,
+    noise_densities,
+    process_model,
+    process_noise,
+)
 from omnifuse.kinematics import constraint_matrix
 
 
@@ -30,9 +39,10 @@ def _monte_carlo_run(rng: np.random.Generator, A: np.ndarray, steps: int, dt: fl
     r_track, r_gyro, r_yaw = 0.01**2, 0.005**2, math.radians(1.0) ** 2
     Hg, Hy = gyro_jacobian(), yaw_jacobian()
     nees = np.empty(steps)
+    zero = np.zeros(DIM_X)
     for k in range(steps):
-        truth, _ = process_model(truth, dt)
-        truth = truth + rng.normal(0.0, np.sqrt(q * dt))
+        truth, F = process_model(truth, dt)
+        truth = truth + rng.multivariate_normal(zero, process_noise(F, dt, q), method="eigh")
         core.predict(dt)
         core.update_linear(np.array([truth[5] + truth[6] + rng.normal(0, math.sqrt(r_gyro))]), Hg,
                            np.eye(1) * r_gyro, 0.0)

@@ -39,6 +39,12 @@ process noise in the core (``core.q``): the posterior around ``gyro_bias_noise_r
 least ``gyro_bias_noise_min_radps_rthz``. A rest is :meth:`Shared.at_rest` (a recent accepted zero-velocity
 update), not the last track message's diagnostic.
 
+The omega random walk (:class:`omnifuse.estimator.sensors.omega_walk.OmegaWalk`, ``yaw_accel_noise_from_gyro``):
+its density measured from the gyro's consecutive rate changes over ``yaw_accel_noise_window_s``, and raised at
+once (with P^-) by a reading beyond the gyro's gate, before the update (:meth:`ImuUnit._omega_evidence`, on the
+predicted state, outside the compiled step), set as ``core.q[OMEGA]``; the other units predict with the
+configured density while no gyro reading is fresh (``Shared.omega_prior``).
+
 Health (:mod:`omnifuse.estimator.health`): the yaw is "disturbed" while held back (b or d), "faulted" after
 ``health_faulted_s`` of that; the gyro is "disturbed" while gated. Diagnostics: ``imu_yaw/slope_deg_per_s``,
 ``imu_yaw/slope_limit_deg_per_s``, ``imu_yaw/consistent``.
