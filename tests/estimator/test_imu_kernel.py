@@ -141,6 +141,10 @@ def test_a_fused_yaw_counts_one_sample_per_correlation_time(backend):
 
 @pytest.mark.skipif(not NUMBA_AVAILABLE, reason="numba not installed (the fast extra)")
 def test_the_compiled_step_and_the_plain_one_agree():
+    """Both forms of the step, with the omega walk measured (a rate step at reading 200: an onset) and the bias
+    walk's rests: the same codes and arrays."""
+    from omnifuse.estimator.sensors.omega_walk import W_DENSITY2, W_ONSETS, walk_array
+
     g = np.random.default_rng(11)
     runs = []
     for backend in ("numpy", "numba"):
@@ -149,16 +153,22 @@ def test_the_compiled_step_and_the_plain_one_agree():
         x[IMU_YAW_OFFSET] = 0.0
         p = _params()
         p[k.P_GATE_GYRO], p[k.P_GATE_YAW], p[k.P_MAX_RATE], p[k.P_WALK] = 25.0, 9.0, 0.01, 1.0
+        p[k.P_OMEGA_WALK] = 1.0
         ring, f, c, out = np.zeros((2048, 2)), np.zeros(k.NF), np.zeros(k.NC, dtype=np.int64), np.zeros(k.NO)
+        w = walk_array(0.05**2, 10.0**2, 0.5, 25.0)
+        q = np.full(DIM_X, 1e-6)
         codes = []
         for i in range(400):
-            q = quat_from_rpy(0.0, 0.0, float(x[YAW]) + 0.01 * float(g.normal()))
-            codes.append(step(x, P, ring, f, c, p, out, 0.0, 0.0, 0.1 + 0.01 * float(g.normal()), 1e-4, *q, 1.0,
-                              1e-3, 10**9 + i * 5_000_000, i % 100 < 50, i % 2 == 0))
-        runs.append((codes, x.copy(), P.copy(), f.copy(), out.copy()))
+            o = quat_from_rpy(0.0, 0.0, float(x[YAW]) + 0.01 * float(g.normal()))
+            rate = (0.1 if i < 200 else 0.6) + 0.01 * float(g.normal())
+            codes.append(step(x, P, q, ring, f, c, p, w, out, 0.0, 0.0, rate, 1e-4, *o, 1.0, 1e-3,
+                              10**9 + i * 5_000_000, i % 100 < 50, i % 2 == 0))
+        runs.append((codes, x.copy(), P.copy(), f.copy(), out.copy(), w.copy(), q.copy()))
         g = np.random.default_rng(11)
     (codes_a, *arrays_a), (codes_b, *arrays_b) = runs
     assert codes_a == codes_b and any(code & k.REST_ENDED for code in codes_a)
+    assert codes_a[200] & k.OMEGA_CHANGED and arrays_a[4][W_ONSETS] >= 1  # the step raised the density at once
+    assert arrays_a[5][OMEGA] == arrays_a[4][W_DENSITY2]  # q[OMEGA] is the density in use
     for a, b in zip(arrays_a, arrays_b, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
 

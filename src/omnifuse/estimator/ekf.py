@@ -38,6 +38,7 @@ from omnifuse.estimator.models import (
     TRACKS_SEES_ROTATION,
     TRACKS_SLIP_MAX,
     TRACKS_SLIP_MIN,
+    slip_resolution,
     tracks_model,
     tracks_noise,
     tracks_prepare,
@@ -232,8 +233,13 @@ def joseph_update(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R:
 @jitable
 def update_tracks(x: np.ndarray, P: np.ndarray, z: np.ndarray, A: np.ndarray, R: np.ndarray, gate_nis: float,
                   y: np.ndarray) -> tuple[float, bool]:
-    """Track-speed update (``models.tracks_model``); ``y`` receives the per-track innovations [m/s]."""
+    """Track-speed update (``models.tracks_model``, its k column weighted by ``models.slip_resolution``); ``y``
+    receives the per-track innovations [m/s]."""
     h, H = tracks_model(x, A)
+    w = slip_resolution(x, P)
+    if w != 1.0:  # k learned where the rotation is resolved
+        for i in range(H.shape[0]):
+            H[i, SLIP] *= w
     y[:] = z - h
     return joseph_update(x, P, y, H, R, gate_nis)
 

@@ -14,7 +14,10 @@ message's raw numbers and the unit's state held in arrays, so that a compiled ba
   the slope window is a ring buffer (t, y) of fixed capacity with running sums of u = t - t0, y, u^2, u y;
 - the gyro update (h = omega + b_g) and the fused yaw update (h = yaw + psi), each the EKF's Joseph update
   followed by the k clamp as the core's own calls (:func:`update_pair`: the same arithmetic, for that H);
-- the bias walk's accumulators over a rest (n, sum of rates, of squared rates, of variances, of stamps).
+- the bias walk's accumulators over a rest (n, sum of rates, of squared rates, of variances, of stamps);
+- the omega random walk's density measured from the gyro (``sensors/omega_walk.py``, its array ``w``), before
+  the updates on the predicted state: :func:`omega_evidence`, which sets ``q[OMEGA]`` (``q``: the core's
+  densities) and may raise P^-.
 
 Every function edits its arrays in place and returns small codes; what is rare (warnings, the bias walk's grid
 likelihood at the end of a rest, re-anchoring psi, growing the ring) is left to the caller.
@@ -31,6 +34,8 @@ from collections.abc import Callable
 import numpy as np
 
 from omnifuse.estimator.jit import NUMBA_AVAILABLE, invalidate_stale_cache, jitable, jitable_as, njit
+from omnifuse.estimator.sensors import omega_walk
+from omnifuse.estimator.sensors.omega_walk import DENSITY_CHANGED, evidence
 from omnifuse.estimator.state import ANGLES, GYRO_BIAS, IMU_YAW_OFFSET, OMEGA, SLIP, YAW
 
 FUSED, LEVEL_OFF, INCONSISTENT = 0, 1, 2  # the arbitration's outcomes (sensors/imu.py docstring c, d, b)
@@ -38,6 +43,7 @@ OUTCOME = 3           # the outcome's bits in a step's code
 REALIGN = 4           # a level offset consistent for imu_yaw_realign_s: re-anchor psi (the caller does)
 REST_ENDED = 8        # a rest ended: the bias walk's accumulators hold it (the caller evaluates them)
 RING_FULL = 16        # the slope window's ring is full: the caller grows it before the next sample
+OMEGA_CHANGED = 32    # the omega walk's density in use changed (q[OMEGA] holds it)
 
 REBASE_S = 600.0      # the slope window's running sums are re-based this often (keeps them well conditioned)
 _TWO_PI = 2.0 * math.pi
@@ -52,13 +58,15 @@ C_HEAD, C_COUNT = 0, 1                     # the ring's oldest sample and its nu
 C_LAST_FUSED, C_HAS_LAST_FUSED = 2, 3      # the correlation clock: the stamp of the last fused yaw [ns]
 C_GATED_SINCE, C_HAS_GATED = 4, 5          # the re-anchoring clock: held back (level off) since [ns]
 C_REALIGN_NS = 6                           # imu_yaw_realign_s [ns] (0: never)
-NC = 7
+C_OMEGA_LAST, C_HAS_OMEGA_LAST = 7, 8      # the omega walk's previous gyro reading [ns]
+NC = 9
 # parameters
 P_WINDOW, P_VAR_MIN, P_GATE_GYRO, P_GATE_YAW, P_MAX_RATE, P_CORRELATION = 0, 1, 2, 3, 4, 5
 P_SLIP_MIN, P_SLIP_MAX, P_WALK = 6, 7, 8
 P_ROW_Z = 9        # 3: the z row of R_bi
 P_Q_IB = 12        # 4: the mounting's inverse quaternion (x, y, z, w)
-NP_ = 16
+P_OMEGA_WALK = 16  # 1: the omega walk is measured from the gyro (omega_evidence), 0: q[OMEGA] is fixed
+NP_ = 17
 # results of imu_step
 # (O_Y .. O_CONSISTENT: the diagnostics innovation/imu_yaw, nis/imu_yaw, imu_yaw/slope_deg_per_s,
 # imu_yaw/slope_limit_deg_per_s, imu_yaw/consistent)
@@ -302,25 +310,44 @@ def update_pair(x: np.ndarray, P: np.ndarray, a: int, b: int, z: float, var: flo
 
 
 @jitable
-def imu_step(x: np.ndarray, P: np.ndarray, ring: np.ndarray, f: np.ndarray, c: np.ndarray, p: np.ndarray,
-             out: np.ndarray, wx: float, wy: float, wz: float, rate_var: float, qx: float, qy: float, qz: float,
-             qw: float, norm: float, yaw_var: float, stamp: int, at_rest: bool, judge_first: bool) -> int:
-    """One IMU message with a usable gyro rate and orientation, psi aligned: the gyro update and the arbitrated
-    yaw update. ``judge_first``: the yaw is judged on the predicted state and both updates follow (the common
-    case); else the gyro update comes first and the yaw is judged after it. Returns the arbitration's code
-    (with REST_ENDED); ``out`` receives O_RATE, O_NIS_GYRO, O_OK_GYRO, O_BIAS (b_g after the gyro
-    update), O_YAW and what :func:`arbitrate` gives."""
+def omega_evidence(x: np.ndarray, P: np.ndarray, q: np.ndarray, w: np.ndarray, c: np.ndarray, stamp: int,
+                   rate: float, var: float) -> int:
+    """The gyro reading ``rate`` at ``stamp`` [ns] for the omega walk (``omega_walk.evidence``, on the
+    predicted x, P), the time since the previous one from the int clock in ``c``: the ``omega_walk`` bits."""
+    last = c[C_OMEGA_LAST]
+    has_last = c[C_HAS_OMEGA_LAST] != 0
+    c[C_OMEGA_LAST] = stamp
+    c[C_HAS_OMEGA_LAST] = 1
+    dt = (stamp - last) * 1e-9 if has_last and stamp > last else 0.0
+    return evidence(x, P, q, w, dt, stamp * 1e-9, rate, var)
+
+
+@jitable
+def imu_step(x: np.ndarray, P: np.ndarray, q: np.ndarray, ring: np.ndarray, f: np.ndarray, c: np.ndarray,
+             p: np.ndarray, w: np.ndarray, out: np.ndarray, wx: float, wy: float, wz: float, rate_var: float,
+             qx: float, qy: float, qz: float, qw: float, norm: float, yaw_var: float, stamp: int, at_rest: bool,
+             judge_first: bool) -> int:
+    """One IMU message with a usable gyro rate and orientation, psi aligned: the omega walk's evidence (if
+    ``p[P_OMEGA_WALK]``), the gyro update and the arbitrated yaw update. ``judge_first``: the yaw is judged on
+    the predicted state and both updates follow (the common case); else the gyro update comes first and the yaw
+    is judged after it. Returns the arbitration's code (with REST_ENDED, OMEGA_CHANGED); ``out`` receives
+    O_RATE, O_NIS_GYRO, O_OK_GYRO, O_BIAS (b_g after the gyro update), O_YAW and what :func:`arbitrate`
+    gives."""
     rate = p[P_ROW_Z] * wx + p[P_ROW_Z + 1] * wy + p[P_ROW_Z + 2] * wz
+    code = 0
+    if p[P_OMEGA_WALK] != 0.0 and omega_evidence(x, P, q, w, c, stamp, rate, rate_var) & DENSITY_CHANGED:
+        code = OMEGA_CHANGED
     yaw = base_yaw(qx, qy, qz, qw, norm, p)
     t = stamp * 1e-9
-    code = 0
     fused_var = yaw_var
     if judge_first:
-        code, fused_var = arbitrate(x, P, yaw, yaw_var, stamp, t, ring, f, c, p, out)
+        judged, fused_var = arbitrate(x, P, yaw, yaw_var, stamp, t, ring, f, c, p, out)
+        code |= judged
     nis, ok = update_pair(x, P, OMEGA, GYRO_BIAS, rate, rate_var, p[P_GATE_GYRO], False, p)
     out[O_BIAS] = x[GYRO_BIAS]
     if not judge_first:
-        code, fused_var = arbitrate(x, P, yaw, yaw_var, stamp, t, ring, f, c, p, out)
+        judged, fused_var = arbitrate(x, P, yaw, yaw_var, stamp, t, ring, f, c, p, out)
+        code |= judged
     if (code & OUTCOME) == FUSED:
         update_pair(x, P, YAW, IMU_YAW_OFFSET, yaw, fused_var, 0.0, True, p)
     out[O_RATE] = rate
@@ -344,6 +371,7 @@ def imu_step_for(backend: str) -> Callable[..., int]:
     if _NUMBA_STEP is None:
         from omnifuse.estimator import state
 
-        invalidate_stale_cache(__file__, [__file__, state.__file__])  # the state's indices are compiled in
+        # the state's indices and the omega walk are compiled in
+        invalidate_stale_cache(__file__, [__file__, state.__file__, omega_walk.__file__])
         _NUMBA_STEP = njit(imu_step)
     return _NUMBA_STEP

@@ -41,6 +41,9 @@ def _tracks_model_loops(x: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, np.nd
     return h, H
 
 
+SLIP_RESOLUTION_SIGMAS = 3.0  # k is learned from the tracks where |omega| exceeds this many sigma (slip_resolution)
+
+
 @jitable_as(_tracks_model_loops)  # compiled: the same arithmetic without the vector temporaries
 def tracks_model(x: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """h(x) = A @ (v_x, v_y, omega / k) and H (N x 10)."""
@@ -54,6 +57,26 @@ def tracks_model(x: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     H[:, OMEGA] = A[:, 2] / k
     H[:, SLIP] = -A[:, 2] * w_cmd / k
     return h, H
+
+
+@jitable
+def slip_resolution(x: np.ndarray, P: np.ndarray) -> float:
+    """The weight (0..1) of the tracks' k column dh/dk = -A_n2 omega / k^2 in an update: 1 - n^2 P_ww / omega^2
+    while |omega| exceeds n = :data:`SLIP_RESOLUTION_SIGMAS` of its own uncertainty, else 0.
+
+    The column is evaluated at the estimate omega = omega_true + e. Where the body hardly turns, the innovation
+    y = z - omega / k carries the same error (-e / k), so the k update K_k y = P_kk (dh/dk) y / S has the
+    mean P_kk E[e^2] / (k^3 S) > 0 whatever the data: straight driving and rests push k up (measured on the
+    turning fixture of tests/estimator/test_pipeline.py with the omega walk measured from the gyro: +0.03 per
+    straight segment, k 0.431 for a truth of 0.4). With the weight, k is learned where the rotation is resolved
+    (its error then a small part of omega), and the tracks' other columns (and k through its correlation with
+    omega) are untouched. It assumes P_ww is realistic: a density far above the motion's (2 rad/s^2/sqrt(Hz)
+    on a vehicle that turns smoothly) makes P_ww large and k slow to learn."""
+    w2 = x[OMEGA] * x[OMEGA]
+    lim = SLIP_RESOLUTION_SIGMAS * SLIP_RESOLUTION_SIGMAS * P[OMEGA, OMEGA]
+    if not w2 > lim:
+        return 0.0
+    return 1.0 - lim / w2
 
 
 def gyro_jacobian() -> np.ndarray:

@@ -15,7 +15,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 
 from omnifuse.estimator.core import ComposedUpdates
 from omnifuse.estimator.ekf import MAX_SUBSTEPS, NUMPY_KERNELS
-from omnifuse.estimator.models import tracks_model
+from omnifuse.estimator.models import slip_resolution, tracks_model
 from omnifuse.estimator.state import ANGLES, DIM_X, SLIP, process_model, process_noise
 from omnifuse.geometry import wrap_angle
 
@@ -89,6 +89,7 @@ class FilterpyEkfCore(ComposedUpdates):
                       gate_nis: float) -> tuple[float, bool, np.ndarray]:
         """filterpy's update with the tracks model, unless gated."""
         h, H = tracks_model(self.ekf.x, A)
+        H[:, SLIP] *= slip_resolution(self.ekf.x, self.ekf.P)  # as ekf.update_tracks
         y = z - h
         nis, ok = self._gate(y, H, R, gate_nis)
         if ok:

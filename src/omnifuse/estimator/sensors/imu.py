@@ -39,11 +39,12 @@ process noise in the core (``core.q``): the posterior around ``gyro_bias_noise_r
 least ``gyro_bias_noise_min_radps_rthz``. A rest is :meth:`Shared.at_rest` (a recent accepted zero-velocity
 update), not the last track message's diagnostic.
 
-The omega random walk (:class:`omnifuse.estimator.sensors.omega_walk.OmegaWalk`, ``yaw_accel_noise_from_gyro``):
-its density measured from the gyro's consecutive rate changes over ``yaw_accel_noise_window_s``, and raised at
-once (with P^-) by a reading beyond the gyro's gate, before the update (:meth:`ImuUnit._omega_evidence`, on the
-predicted state, outside the compiled step), set as ``core.q[OMEGA]``; the other units predict with the
-configured density while no gyro reading is fresh (``Shared.omega_prior``).
+The omega random walk (:mod:`omnifuse.estimator.sensors.omega_walk`, ``yaw_accel_noise_from_gyro``): its
+density measured from the gyro's consecutive rate changes over ``yaw_accel_noise_window_s``, and raised at once
+(with P^-) by a reading beyond the gyro's gate, before the update on the predicted state
+(``imu_kernel.omega_evidence``: inside the compiled step, or called plain on the generic path), set as
+``core.q[OMEGA]``; the other units predict with the configured density while no gyro reading is fresh
+(``Shared.omega_prior``).
 
 Health (:mod:`omnifuse.estimator.health`): the yaw is "disturbed" while held back (b or d), "faulted" after
 ``health_faulted_s`` of that; the gyro is "disturbed" while gated. Diagnostics: ``imu_yaw/slope_deg_per_s``,
@@ -69,11 +70,12 @@ import math
 import numpy as np
 
 from omnifuse.estimator import imu_kernel as kern
-from omnifuse.estimator.imu_kernel import FUSED, OUTCOME, REALIGN, REST_ENDED, RING_FULL, rest_add
+from omnifuse.estimator.imu_kernel import FUSED, OMEGA_CHANGED, OUTCOME, REALIGN, REST_ENDED, RING_FULL, rest_add
 from omnifuse.estimator.inputs import GravityCheck, ImuDecoder
 from omnifuse.estimator.models import gyro_jacobian, yaw_jacobian
 from omnifuse.estimator.sensors.base import Shared, gate_nis
-from omnifuse.estimator.sensors.omega_walk import OmegaWalk
+from omnifuse.estimator.sensors.omega_walk import DENSITY_CHANGED, P_RAISED, W_DENSITY2, walk_array
+from omnifuse.estimator.sensors.omega_walk import restart as omega_walk_restart
 from omnifuse.estimator.state import GYRO_BIAS, IMU_YAW_OFFSET, OMEGA, YAW
 from omnifuse.geometry import quat_from_rpy, wrap_angle
 from omnifuse.messages import ROLE_IMU, ROLE_TF_STATIC, Imu, Message, TFMessage
@@ -232,12 +234,12 @@ class ImuUnit:
                       if fs.gyro_bias_walk_from_rests and fs.gyro_bias_noise_radps_rthz > 0.0 else None)
         p[kern.P_WALK] = 1.0 if self._walk is not None else 0.0
         # the omega random walk's density from the gyro's readings (omega_walk.py), set as core.q[OMEGA]
-        self._omega = (OmegaWalk(fs.yaw_accel_noise_min_radps2_rthz**2, fs.yaw_accel_noise_max_radps2_rthz**2,
-                                 fs.yaw_accel_noise_window_s, self._gate_gyro)
-                       if fs.yaw_accel_noise_from_gyro else None)
-        self._omega_last: int | None = None  # the stamp of the previous gyro reading it took [ns]
-        if self._omega is not None:
-            self.core.q[OMEGA] = self._omega.density2()
+        self._omega = fs.yaw_accel_noise_from_gyro  # its state: the array self._w, its clock in self._c
+        self._w = walk_array(fs.yaw_accel_noise_min_radps2_rthz**2, fs.yaw_accel_noise_max_radps2_rthz**2,
+                             fs.yaw_accel_noise_window_s, self._gate_gyro)
+        p[kern.P_OMEGA_WALK] = 1.0 if self._omega else 0.0
+        if self._omega:
+            self.core.q[OMEGA] = self._w[W_DENSITY2]
             shared.omega_prior2 = fs.yaw_accel_noise_radps2_rthz**2
         # the EKF core's x and P are arrays the kernels edit in place; the other cores take the generic steps
         self._step = kern.imu_step_for(self.core.backend) if self.core.kind == "ekf" else None
@@ -262,7 +264,6 @@ class ImuUnit:
         """The mounting's numbers for the kernel (after the decoder's mounting changed)."""
         p = self._p
         p[kern.P_ROW_Z:kern.P_ROW_Z + 3] = self.decoder.row_z
-        self._row_z = tuple(float(v) for v in p[kern.P_ROW_Z:kern.P_ROW_Z + 3])
         p[kern.P_Q_IB:kern.P_Q_IB + 4] = self.decoder.q_ib
 
     def summary(self) -> dict[str, object]:
@@ -313,11 +314,10 @@ class ImuUnit:
         walk = self._walk
         at_rest = walk is not None and self.shared.at_rest(stamp)
         core = self.core
-        if self._omega is not None:
-            rz = self._row_z
-            self._omega_evidence(stamp, rz[0] * wx + rz[1] * wy + rz[2] * wz, rate_var)
-        code = self._step(core.x, core.P, self._ring, self._f, self._c, self._p, self._out, wx, wy, wz, rate_var,
-                          qx, qy, qz, qw, norm, yaw_var, stamp, at_rest, judge_first)
+        code = self._step(core.x, core.P, core.q, self._ring, self._f, self._c, self._p, self._w, self._out, wx, wy,
+                          wz, rate_var, qx, qy, qz, qw, norm, yaw_var, stamp, at_rest, judge_first)
+        if code & OMEGA_CHANGED:
+            self.shared.diagnostics["gyro/omega_walk_radps2_rthz"] = math.sqrt(core.q[OMEGA])
         rate, nis, ok, bias, yaw, y, nis_yaw, slope_deg, limit_deg, consistent = self._out.tolist()
         fused = code & OUTCOME == FUSED
         if code & _RARE or ok == 0.0:  # booked step by step
@@ -370,7 +370,7 @@ class ImuUnit:
             return self._yaw(stamp, yaw, yaw_var, yaw_reason, False)
         if rate_var is None or not self._use_message_covariance:
             rate_var = self._variance(rate_var, "imu_gyro", self._gyro_var)
-        if self._omega is not None:
+        if self._omega:
             self._omega_evidence(stamp, rate, rate_var)
         if not yaw_reason and self.aligned and self.gravity.done:
             # the yaw judged on the predicted state; if fused, gyro then yaw in one core call
@@ -401,47 +401,20 @@ class ImuUnit:
         return self._yaw(stamp, yaw, yaw_var, yaw_reason, used)
 
     def _omega_evidence(self, stamp: int, rate: float, var: float) -> None:
-        """Before the gyro update, on the predicted state: its innovation and expected variance for the omega
-        walk's density (omega_walk.py); an onset beyond the gate raises the density at once, and P^- with it by
-        the noise that density adds over the time since the previous reading (the yaw-omega chain of
-        ``state.process_noise``: q dt, q dt^2 / 2, q dt^3 / 3)."""
-        om = self._omega
-        assert om is not None
+        """``imu_kernel.omega_evidence`` (plain) on the core's x, P and q, the diagnostic with it."""
         core = self.core
-        x, P = core.x, core.P
-        last = self._omega_last
-        self._omega_last = stamp
-        dt = (stamp - last) * 1e-9 if last is not None and stamp > last else 0.0
-        if core.q[OMEGA] != om.density2():  # the prior, while there was no gyro reading (Shared.omega_prior)
-            self._set_omega_density()
-        y = rate - (float(x[OMEGA]) + float(x[GYRO_BIAS]))
-        S = float(P[OMEGA, OMEGA] + 2.0 * P[OMEGA, GYRO_BIAS] + P[GYRO_BIAS, GYRO_BIAS]) + var
-        add = om.onset(y, S, dt)
-        if add > 0.0:
-            qd = add * dt
-            P[OMEGA, OMEGA] += qd
-            P[YAW, OMEGA] += qd * dt / 2.0
-            P[OMEGA, YAW] = P[YAW, OMEGA]
-            P[YAW, YAW] += qd * dt * dt / 3.0
+        flags = kern.omega_evidence(core.x, core.P, core.q, self._w, self._c, stamp, rate, var)
+        if flags & P_RAISED:
             core.changed()
-            S += qd
-            self._set_omega_density()
-        if om.add(stamp * 1e-9, rate, var, dt):
-            self._set_omega_density()
-
-    def _set_omega_density(self) -> None:
-        assert self._omega is not None
-        q = self._omega.density2()
-        self.core.q[OMEGA] = q
-        self.shared.diagnostics["gyro/omega_walk_radps2_rthz"] = math.sqrt(q)
+        if flags & DENSITY_CHANGED:
+            self.shared.diagnostics["gyro/omega_walk_radps2_rthz"] = math.sqrt(core.q[OMEGA])
 
     def restart(self) -> None:
         """A restarted clock: the latest gyro reading, the slope window and the correlation clock are of the
         old time base."""
         self.shared.gyro.stamp_ns = None
-        self._omega_last = None
-        if self._omega is not None:
-            self._omega.restart()
+        self._c[kern.C_HAS_OMEGA_LAST] = 0
+        omega_walk_restart(self._w)
         kern.slope_clear(self._f, self._c)
         self._c[kern.C_HAS_LAST_FUSED] = 0
         self._c[kern.C_HAS_GATED] = 0

@@ -13,7 +13,7 @@ shorter than a manoeuvre's phases) the density is::
 
     q_hat = sum_window ((z_k - z_{k-1})^2 - R_k - R_{k-1}) / sum_window dt_k,   bounded [floor, cap]
 
-taken at once when it rises, and when it falls at most by :attr:`OmegaWalk.RELEASE` per window (one quiet
+taken at once when it rises, and when it falls at most by :data:`RELEASE` per window (one quiet
 window does not undo what a manoeuvre showed). The filter's own innovation y = z - (omega + b_g) is not used
 for the window's estimate: the tracks' updates between two gyro readings take part of q dt out of its variance
 S, so matching y^2 against S only moves q by that part per window (measured: a factor 2 per 1 s window on the
@@ -21,107 +21,186 @@ samples), and any error in the configured R would be taken for motion just the s
 
 An onset the density in use cannot explain (the innovation beyond the gyro's gate, y^2 > gate S on P^-) raises
 it at once, before the update, so that the reading is judged on P^- with the raised density (y^2 =
-:attr:`OmegaWalk.ONSET_NIS` S): the gyro is never locked out by its own rate change. The raise is the process
+:data:`ONSET_NIS` S): the gyro is never locked out by its own rate change. The raise is the process
 noise that density adds over dt (q dt on omega, q dt^2 / 2 with the yaw, q dt^3 / 3 on the yaw;
 ``state.process_noise`` of the yaw-omega chain), so it does not depend on how often the filter predicts.
 Without a fresh gyro reading there is no evidence: the other units predict with the configured
 ``yaw_accel_noise_radps2_rthz`` (``Shared.omega_prior``).
 
-The density in use is kept on a log grid (:attr:`OmegaWalk.STEP` between levels, anchored at the floor): the
+The density in use is kept on a log grid (:data:`STEP` between levels, anchored at the floor): the
 RTS smoother records each change (``Recording.qs``), so it changes only when it moves by that factor (to a
-neighbouring level only beyond 3/4 of a step, so an estimate near a boundary does not flip it). Pure
-arithmetic, no I/O.
+neighbouring level only beyond 3/4 of a step, so an estimate near a boundary does not flip it).
+
+The walk's state and parameters are one float array (:data:`W_*` layout) and the functions below edit it in
+place (pure arithmetic, no I/O): the IMU's compiled step (``imu_kernel.imu_step``) calls :func:`evidence`
+inside the same call as its updates, the other paths call it plain; :class:`OmegaWalk` holds such an array.
 """
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
+
+from omnifuse.estimator.jit import jitable
+from omnifuse.estimator.state import GYRO_BIAS, OMEGA, YAW
+
+STEP = math.sqrt(2.0)          # the grid of q (a factor 2^(1/4) in the density q^(1/2))
+RELEASE = 0.5                  # q falls by at most this factor per window
+HYSTERESIS = 0.75 * math.log(STEP)  # a neighbouring level is taken only beyond 3/4 of a step
+ONSET_NIS = 9.0                # an onset beyond the gate is judged at 3 sigma of the raised density
+_LOG_STEP = math.log(STEP)
+
+# the array's layout: the window in progress, the previous reading, the level in use, then the parameters
+W_T0, W_HAS_T0, W_EXCESS, W_DT, W_PREV, W_PREV_VAR, W_HAS_PREV, W_DENSITY2, W_LEVEL, W_ONSETS = range(10)
+W_FLOOR2, W_CAP2, W_WINDOW, W_GATE = 10, 11, 12, 13  # [(rad/s^2)^2/s], [s], the gyro's gate (NIS, 0: none)
+NW = 14
+DENSITY_CHANGED, P_RAISED = 1, 2  # :func:`evidence`'s result bits
+
+
+def walk_array(floor2: float, cap2: float, window_s: float, gate_nis: float) -> np.ndarray:
+    """A walk at the floor (the grid's anchor, and the density until a window or an onset says more)."""
+    w = np.zeros(NW)
+    w[W_FLOOR2] = floor2
+    w[W_CAP2] = max(cap2, floor2)
+    w[W_WINDOW] = window_s
+    w[W_GATE] = gate_nis
+    w[W_DENSITY2] = floor2
+    return w
+
+
+@jitable
+def _value(w: np.ndarray, level: float) -> float:
+    return min(max(w[W_FLOOR2] * STEP**level, w[W_FLOOR2]), w[W_CAP2])
+
+
+@jitable
+def _quantised(w: np.ndarray, q2: float) -> float:
+    q2 = min(max(q2, w[W_FLOOR2]), w[W_CAP2])
+    return float(math.floor(math.log(q2 / w[W_FLOOR2]) / _LOG_STEP + 0.5))
+
+
+@jitable
+def onset(w: np.ndarray, y: float, S: float, dt: float) -> float:
+    """Before the update: the density to add over ``dt`` (0: none) so that a reading beyond the gate
+    (y^2 > gate S) is judged at :data:`ONSET_NIS`; the density in use is raised to at least the sum."""
+    gate = w[W_GATE]
+    if dt <= 0.0 or gate <= 0.0 or not y * y > gate * S:
+        return 0.0
+    density2 = w[W_DENSITY2]
+    cap2 = w[W_CAP2]
+    q_new = min(density2 + (y * y / ONSET_NIS - S) / dt, cap2)
+    add = q_new - density2
+    if add <= 0.0:
+        return 0.0
+    level = _quantised(w, q_new)
+    while _value(w, level) < q_new and _value(w, level) < cap2:
+        level += 1.0
+    w[W_LEVEL] = level
+    w[W_DENSITY2] = _value(w, level)
+    w[W_ONSETS] += 1.0
+    return add
+
+
+@jitable
+def add_reading(w: np.ndarray, t: float, rate: float, var: float, dt: float) -> bool:
+    """A gyro reading at ``t`` [s] (``rate`` with variance ``var``, ``dt`` since the previous reading);
+    True when the window ended and the density in use changed."""
+    has_prev = w[W_HAS_PREV] != 0.0
+    prev = w[W_PREV]
+    prev_var = w[W_PREV_VAR]
+    w[W_PREV] = rate
+    w[W_PREV_VAR] = var
+    w[W_HAS_PREV] = 1.0
+    if w[W_HAS_T0] == 0.0 or t < w[W_T0]:
+        w[W_T0] = t
+        w[W_HAS_T0] = 1.0
+        w[W_EXCESS] = 0.0
+        w[W_DT] = 0.0
+    if dt > 0.0 and has_prev:
+        d = rate - prev
+        w[W_EXCESS] += d * d - var - prev_var
+        w[W_DT] += dt
+    if t - w[W_T0] < w[W_WINDOW] or w[W_DT] <= 0.0:
+        return False
+    q_hat = w[W_EXCESS] / w[W_DT]
+    w[W_T0] = t
+    w[W_EXCESS] = 0.0
+    w[W_DT] = 0.0
+    density2 = w[W_DENSITY2]
+    q_hat = max(q_hat, density2 * RELEASE)
+    level = _quantised(w, q_hat)
+    current = w[W_LEVEL]
+    if level == current or (abs(level - current) == 1.0 and q_hat > w[W_FLOOR2] and q_hat < w[W_CAP2]
+                            and abs(math.log(q_hat / density2)) < HYSTERESIS):
+        return False  # within the hysteresis about the level in use: an estimate near a grid boundary
+    w[W_LEVEL] = level
+    new2 = _value(w, level)
+    w[W_DENSITY2] = new2
+    return new2 != density2
+
+
+@jitable
+def evidence(x: np.ndarray, P: np.ndarray, q: np.ndarray, w: np.ndarray, dt: float, t: float, rate: float,
+             var: float) -> int:
+    """A gyro reading ``rate`` (variance ``var``) at ``t`` [s], ``dt`` after the previous one, before its update
+    on the predicted x, P: the density in use set as ``q[OMEGA]`` (the other units' prior may be there), an onset
+    beyond the gate raises it and P^- with it by the noise it adds over dt (the yaw-omega chain of
+    ``state.process_noise``: q dt, q dt^2 / 2, q dt^3 / 3), then the reading joins the window. Returns
+    :data:`DENSITY_CHANGED` | :data:`P_RAISED` bits."""
+    flags = 0
+    if q[OMEGA] != w[W_DENSITY2]:  # the prior, while there was no gyro reading (Shared.omega_prior)
+        q[OMEGA] = w[W_DENSITY2]
+        flags = DENSITY_CHANGED
+    y = rate - (x[OMEGA] + x[GYRO_BIAS])
+    S = (P[OMEGA, OMEGA] + 2.0 * P[OMEGA, GYRO_BIAS] + P[GYRO_BIAS, GYRO_BIAS]) + var
+    add = onset(w, y, S, dt)
+    if add > 0.0:
+        qd = add * dt
+        P[OMEGA, OMEGA] += qd
+        P[YAW, OMEGA] += qd * dt / 2.0
+        P[OMEGA, YAW] = P[YAW, OMEGA]
+        P[YAW, YAW] += qd * dt * dt / 3.0
+        q[OMEGA] = w[W_DENSITY2]
+        flags |= DENSITY_CHANGED | P_RAISED
+    if add_reading(w, t, rate, var, dt):
+        q[OMEGA] = w[W_DENSITY2]
+        flags |= DENSITY_CHANGED
+    return flags
+
+
+@jitable
+def restart(w: np.ndarray) -> None:
+    """A restarted clock: the window in progress and the previous reading are of the old time base."""
+    w[W_HAS_T0] = 0.0
+    w[W_HAS_PREV] = 0.0
+
 
 class OmegaWalk:
-    """q_omega [(rad/s^2)^2/s] from the gyro's readings; :meth:`density2` is the value in use (the floor
-    until a window or an onset says more)."""
+    """A walk's array (:func:`walk_array`) with the functions as methods (the plain form)."""
 
-    STEP = math.sqrt(2.0)  # the grid of q (a factor 2^(1/4) in the density q^(1/2))
-    RELEASE = 0.5          # q falls by at most this factor per window
-    HYSTERESIS = 0.75 * math.log(STEP)  # a neighbouring level is taken only beyond 3/4 of a step
-    ONSET_NIS = 9.0        # an onset beyond the gate is judged at 3 sigma of the raised density
+    ONSET_NIS = ONSET_NIS
 
     def __init__(self, floor2: float, cap2: float, window_s: float, gate_nis: float) -> None:
-        self.floor2 = floor2
-        self.cap2 = max(cap2, floor2)
-        self.window_s = window_s
-        self.gate_nis = gate_nis
-        self.start2 = floor2  # the grid's anchor, and the density until evidence (an onset raises it at once)
-        self._level = 0
-        self._density2 = self.start2
-        self._t0: float | None = None
-        self._excess = 0.0  # sum of (z_k - z_{k-1})^2 - R_k - R_{k-1} over the window
-        self._dt = 0.0      # sum of dt
-        self.onsets = 0     # readings that raised the density at once
-        self._prev: float | None = None  # the previous reading and its variance
-        self._prev_var = 0.0
+        self.w = walk_array(floor2, cap2, window_s, gate_nis)
 
     def density2(self) -> float:
         """q in use (on the grid, within [floor, cap])."""
-        return self._density2
+        return float(self.w[W_DENSITY2])
 
-    def _quantised(self, q2: float) -> int:
-        q2 = min(max(q2, self.floor2), self.cap2)
-        return round(math.log(q2 / self.start2) / math.log(self.STEP))
-
-    def _value(self, level: int) -> float:
-        return min(max(self.start2 * self.STEP**level, self.floor2), self.cap2)
+    @property
+    def onsets(self) -> int:
+        """Readings that raised the density at once."""
+        return int(self.w[W_ONSETS])
 
     def onset(self, y: float, S: float, dt: float) -> float:
-        """Before the update: the density to add over ``dt`` (0: none) so that a reading beyond the gate
-        (y^2 > gate S) is judged at :attr:`ONSET_NIS`; the density in use is raised to at least the sum."""
-        if dt <= 0.0 or self.gate_nis <= 0.0 or not y * y > self.gate_nis * S:
-            return 0.0
-        add = (y * y / self.ONSET_NIS - S) / dt
-        q_new = min(self._density2 + add, self.cap2)
-        add = q_new - self._density2
-        if add <= 0.0:
-            return 0.0
-        level = self._quantised(q_new)
-        while self._value(level) < q_new and self._value(level) < self.cap2:
-            level += 1
-        self._level = level
-        self._density2 = self._value(level)
-        self.onsets += 1
-        return add
+        """:func:`onset`."""
+        return onset(self.w, y, S, dt)
 
     def add(self, t: float, rate: float, var: float, dt: float) -> bool:
-        """A gyro reading at ``t`` [s] (``rate`` with variance ``var``, ``dt`` since the previous reading);
-        True when the window ended and the density in use changed."""
-        prev, prev_var = self._prev, self._prev_var
-        self._prev, self._prev_var = rate, var
-        if self._t0 is None or t < self._t0:
-            self._t0 = t
-            self._excess = 0.0
-            self._dt = 0.0
-        if dt > 0.0 and prev is not None:
-            d = rate - prev
-            self._excess += d * d - var - prev_var
-            self._dt += dt
-        if t - self._t0 < self.window_s or self._dt <= 0.0:
-            return False
-        q_hat = self._excess / self._dt
-        self._t0 = t
-        self._excess = 0.0
-        self._dt = 0.0
-        q_hat = max(q_hat, self._density2 * self.RELEASE)
-        level = self._quantised(q_hat)
-        if level == self._level or (abs(level - self._level) == 1 and q_hat > self.floor2 and q_hat < self.cap2
-                                    and abs(math.log(q_hat / self._density2)) < self.HYSTERESIS):
-            return False  # within the hysteresis about the level in use: an estimate near a grid boundary
-        self._level = level
-        density2 = self._value(level)
-        changed = density2 != self._density2
-        self._density2 = density2
-        return changed
+        """:func:`add_reading`."""
+        return add_reading(self.w, t, rate, var, dt)
 
     def restart(self) -> None:
-        """A restarted clock: the window in progress is of the old time base."""
-        self._t0 = None
-        self._prev = None
+        """:func:`restart`."""
+        restart(self.w)
