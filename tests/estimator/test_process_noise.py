@@ -140,3 +140,28 @@ def test_an_onset_of_rotation_is_not_gated(paper, run):
     data = generate(SyntheticSpec(paper, plan_turning(), seed=22, gyro_bias_radps=0.002))
     _, pipeline = run(paper, data.inputs())
     assert pipeline.summary()["gated"].get("gyro", 0) == 0
+
+
+@pytest.mark.skipif(not NUMBA_AVAILABLE, reason="numba not installed (the fast extra)")
+def test_the_compiled_sparse_forms_equal_the_dense_formula():
+    """Compiled, Q and F P F^T + Q are sums over the non-zero entries of M = F - I: the dense formula's values
+    to rounding, for a moving, turning state and a random P."""
+    from omnifuse.estimator.jit import njit
+    from omnifuse.estimator.state import covariance_step
+
+    rng = np.random.default_rng(5)
+    x, _ = initial_state(FilterSettings())
+    x[2], x[3], x[4], x[5], x[9] = 0.7, 0.4, -0.2, 0.3, 1e-3
+    q = noise_densities(FilterSettings()) * rng.uniform(0.5, 2.0, DIM_X)
+    G = rng.normal(size=(DIM_X, DIM_X))
+    P = G @ G.T * 1e-3
+    F = process_model(x, 0.013)[1]
+    M = F - np.eye(DIM_X)
+    dense_Q = np.diag(q) * 0.013 + (M @ np.diag(q) + np.diag(q) @ M.T) * 0.013 / 2 + M @ np.diag(q) @ M.T * 0.013 / 3
+    compiled_Q = njit(lambda F, dt, q: process_noise(F, dt, q))(F, 0.013, q)
+    np.testing.assert_allclose(compiled_Q, dense_Q, rtol=1e-13, atol=1e-16 * np.max(np.abs(dense_Q)))
+    np.testing.assert_allclose(process_noise(F, 0.013, q), dense_Q, rtol=1e-13, atol=1e-16 * np.max(np.abs(dense_Q)))
+    compiled_P = P.copy()
+    njit(lambda P, F, dt, q: covariance_step(P, F, dt, q))(compiled_P, F, 0.013, q)
+    dense_P = F @ P @ F.T + dense_Q
+    np.testing.assert_allclose(compiled_P, dense_P, rtol=1e-13, atol=1e-15 * np.max(np.abs(dense_P)))

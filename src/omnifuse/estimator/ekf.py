@@ -43,7 +43,7 @@ from omnifuse.estimator.models import (
     tracks_noise,
     tracks_prepare,
 )
-from omnifuse.estimator.state import ANGLES, EYE, GYRO_BIAS, SLIP, process_model, process_noise
+from omnifuse.estimator.state import ANGLES, EYE, GYRO_BIAS, SLIP, covariance_step, process_model
 
 if TYPE_CHECKING:
     from omnifuse.estimator.core import TracksStep
@@ -63,7 +63,7 @@ def predict(x: np.ndarray, P: np.ndarray, dt: float, q: np.ndarray, max_step: fl
         F_total[:, :] = EYE
     for _ in range(n):
         xn, F = process_model(x, h)
-        P[:, :] = F @ P @ F.T + process_noise(F, h, q)
+        covariance_step(P, F, h, q)
         x[:] = xn
         if jacobian:
             F_total[:, :] = F @ F_total

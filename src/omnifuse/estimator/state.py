@@ -50,7 +50,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from omnifuse.estimator.jit import jitable
+from omnifuse.estimator.jit import jitable, jitable_as
 from omnifuse.estimator.settings import FilterSettings
 
 
@@ -122,18 +122,93 @@ def process_model(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 @jitable
+def _off_identity(F: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """The entries of M = F - I that are not zero (8 of 100 for :func:`process_model`'s F): (rows and
+    columns (nnz, 2), values, nnz)."""
+    n = F.shape[0]
+    idx = np.empty((n * n, 2), dtype=np.int64)
+    val = np.empty(n * n)
+    nz = 0
+    for i in range(n):
+        for k in range(n):
+            m = F[i, k] - 1.0 if i == k else F[i, k]
+            if m != 0.0:
+                idx[nz, 0] = i
+                idx[nz, 1] = k
+                val[nz] = m
+                nz += 1
+    return idx, val, nz
+
+
+@jitable
+def _add_process_noise(Q: np.ndarray, idx: np.ndarray, val: np.ndarray, nz: int, dt: float,
+                       q: np.ndarray) -> None:
+    # Q += diag(q) dt + (M diag(q) + diag(q) M^T) dt / 2 + M diag(q) M^T dt / 3, over M's non-zero entries
+    for i in range(Q.shape[0]):
+        Q[i, i] += q[i] * dt
+    h2 = dt / 2.0
+    h3 = dt / 3.0
+    for e in range(nz):
+        i = idx[e, 0]
+        k = idx[e, 1]
+        v = val[e] * q[k] * h2
+        Q[i, k] += v
+        Q[k, i] += v
+        mq = val[e] * q[k] * h3
+        for e2 in range(nz):
+            if idx[e2, 1] == k:
+                Q[i, idx[e2, 0]] += mq * val[e2]
+
+
+def _process_noise_loops(F: np.ndarray, dt: float, q: np.ndarray) -> np.ndarray:
+    idx, val, nz = _off_identity(F)
+    Q = np.zeros(F.shape)
+    _add_process_noise(Q, idx, val, nz, dt, q)
+    return Q
+
+
+@jitable_as(_process_noise_loops)  # compiled: over M's non-zero entries only
 def process_noise(F: np.ndarray, dt: float, q: np.ndarray) -> np.ndarray:
     """Q (DIM_X x DIM_X) of one step of ``dt`` [s] whose Jacobian is ``F`` (:func:`process_model`): the white
     noise of densities ``q`` integrated through the step's dynamics (module docstring), so that a prediction
-    over dt gives the same covariance whether it is taken in one step or in many."""
-    M = F - np.eye(DIM_X)
+    over dt gives the same covariance whether it is taken in one step or in many. Compiled, the same sums over
+    the non-zero entries of M = F - I (equal to this form to rounding)."""
+    M = F - EYE
     Mq = M * q  # M diag(q): the columns scaled
-    Q = (Mq @ M.T) * (dt / 3.0)
+    Q = Mq @ M.T
+    Q *= dt / 3.0
     half = Mq * (dt / 2.0)
-    Q += half + half.T
-    for i in range(DIM_X):
-        Q[i, i] += q[i] * dt
+    Q += half
+    Q += half.T
+    Q.reshape(DIM_X * DIM_X)[::DIM_X + 1] += q * dt  # the diagonal, in one operation (a view of Q)
     return Q
+
+
+def _covariance_step_loops(P: np.ndarray, F: np.ndarray, dt: float, q: np.ndarray) -> None:
+    # F P F^T = (I + M) P (I + M)^T: P + M P, then + (P + M P) M^T, over M's non-zero entries; then Q
+    idx, val, nz = _off_identity(F)
+    n = P.shape[0]
+    A = P.copy()
+    for e in range(nz):
+        i = idx[e, 0]
+        k = idx[e, 1]
+        m = val[e]
+        for j in range(n):
+            A[i, j] += m * P[k, j]
+    P[:, :] = A
+    for e in range(nz):
+        j = idx[e, 0]
+        k = idx[e, 1]
+        m = val[e]
+        for i in range(n):
+            P[i, j] += A[i, k] * m
+    _add_process_noise(P, idx, val, nz, dt, q)
+
+
+@jitable_as(_covariance_step_loops)  # compiled: over F's entries off the identity only (8 of 100)
+def covariance_step(P: np.ndarray, F: np.ndarray, dt: float, q: np.ndarray) -> None:
+    """P <- F P F^T + Q (:func:`process_noise`) in place, for a step of ``dt`` with Jacobian ``F``."""
+    P[:, :] = F @ P @ F.T + process_noise(F, dt, q)
 
 
 def noise_densities(settings: FilterSettings) -> np.ndarray:
