@@ -43,6 +43,21 @@ def test_gyro_bias_and_rotation_slip_converge(paper, turning, run):
     assert estimates[-1].diagnostics["gyro_bias_sigma"] < first / 5
 
 
+def test_straight_driving_does_not_move_the_learned_rotation_slip(paper, run):
+    """k is learned in a spin and stays through 25 s of straight driving: where the body does not turn, the
+    tracks' k column (dh/dk = -A_n2 omega / k^2 at the estimate's noisy omega) is weighted off
+    (models.slip_resolution). Unweighted, the k update's mean P_kk E[e^2] / (k^3 S) > 0 moved it 0.42 -> 0.46
+    here (seed 31; 0.49 with seed 32)."""
+    plan = (Segment(2.0), Segment(6.0, 0.0, 0.0, 0.8), Segment(1.0), Segment(25.0, 0.3, 0.0), Segment(2.0))
+    data = generate(SyntheticSpec(paper, plan, seed=31, gyro_bias_radps=0.01, rotation_slip_factor=0.4))
+    estimates, _ = run(paper, data.inputs())
+    t0 = estimates[0].stamp_ns
+    after_spin = [e.diagnostics["slip/rotation_factor"] for e in estimates if e.stamp_ns - t0 < 9_000_000_000][-1]
+    end = estimates[-1].diagnostics["slip/rotation_factor"]
+    assert after_spin == pytest.approx(0.4, abs=0.01)
+    assert abs(end - after_spin) < 0.003
+
+
 def test_disturbed_imu_yaw_is_rejected_counted_and_ridden_through(paper, run):
     spec = SyntheticSpec(paper, plan_turning(), seed=12, rotation_slip_factor=0.4,
                          disturbances=(Disturbance(12.0, 6.0, 15.0), Disturbance(30.0, 4.0, -25.0)))
