@@ -123,12 +123,12 @@ class TracksUnit:
                 self.shared.counters.reject(ROLE_JOINT_STATES, reason)
             return False
         shared = self.shared
-        if shared.omega_prior2 is not None:
-            shared.omega_prior(stamp)
-        self._advance(stamp)
         gyro = shared.gyro
         gyro_stamp = gyro.stamp_ns  # GyroReading.fresh, inline
         gyro_fresh = gyro_stamp is not None and stamp - gyro_stamp <= GYRO_FRESH_NS
+        if not gyro_fresh and shared.omega_prior2 is not None:
+            shared.omega_prior(stamp)  # no fresh gyro reading: predict with the omega walk's prior
+        self._advance(stamp)
         # speeds, statistics, noise (see the module docstring) and the update: one call
         (rr, omega, _, moved, var, disagreement, nis, ok), y = self.core.tracks_step(rates, step, gyro_fresh,
                                                                                       gyro.rate)
