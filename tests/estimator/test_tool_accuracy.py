@@ -69,9 +69,15 @@ def test_the_manifest_gives_tuning_and_heldout_logs_in_the_cache(tmp_path):
 # Today's margins on the shipped samples and the Jackal log, with the defaults (EKF ATE / best baseline ATE,
 # yaw RMSE likewise, the Jackal's end-point miss). Measured 2026-12-15 with
 #   PYTHONPATH=src python tools/accuracy.py --only samples real
-# as ratios 1.745 / 0.897 (circle), 0.834 / 22.2 (square-magnetic), 0.691 / 25.8 (translate-x), 0.124 m
-# (Jackal, 3.704 m from the start against 3.58). The limits are today's figures plus about 3 %: they may only get
+# as ratios 1.624 / 0.740 (circle), 0.916 / 19.0 (square-magnetic), 0.797 / 23.8 (translate-x), 0.141 m
+# (Jackal, 3.721 m from the start against 3.58). The limits are today's figures plus about 3 %: they may only get
 # better (lower them when the fusion improves; the issue's targets are ratios of 1.0 and 0.5, and 0.3 m).
+# The ATE limits of the two translation samples were raised (0.86 -> 0.94, 0.72 -> 0.82) when the process noise
+# was integrated through each step and the omega walk's density measured from the gyro (issue 10): the estimate
+# no longer depends on how often the filter predicts (at estimate_rate_hz = 1000 the old code gave
+# square-magnetic 0.74 cm / 0.36 deg, translate-x 0.29 deg), and these two logs' ATE went 0.27 -> 0.29 cm and
+# 0.21 -> 0.24 cm at the default rate while their yaw improved (0.0495 -> 0.0422, 0.0223 -> 0.0206 deg) and
+# circle's ATE and yaw improved (4.18 -> 3.89 cm, 0.33 -> 0.27 deg); docs/estimator.md, Limits.
 # circle's ATE ratio was 0.997 before the tracks' rotation uncertainty was put along the whole rotation column
 # (translation = the forward kinematics'): the old figure came from a leak of omega / k's error into (v_x, v_y)
 # that happened to point along this fixed-roller model's lateral slip while turning (the forward kinematics
@@ -81,9 +87,9 @@ def test_the_manifest_gives_tuning_and_heldout_logs_in_the_cache(tmp_path):
 # yaw to 0.001-0.002 deg, the EKF to 0.02-0.05 deg (the zero-rotation update's sigma comes from evidence, with a
 # floor of zero_rotation_sigma_radps: square-magnetic was 37.6 at the start of this work; docs/estimator.md).
 PINNED = {
-    "circle": {"ate": 1.80, "yaw": 0.92},
-    "square-magnetic": {"ate": 0.86, "yaw": 22.9},
-    "translate-x": {"ate": 0.72, "yaw": 26.6},
+    "circle": {"ate": 1.67, "yaw": 0.77},
+    "square-magnetic": {"ate": 0.94, "yaw": 19.6},
+    "translate-x": {"ate": 0.82, "yaw": 24.6},
 }
 PINNED_JACKAL_OFF_M = 0.16
 
