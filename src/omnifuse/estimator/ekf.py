@@ -3,7 +3,7 @@
 Predict (state model :func:`omnifuse.estimator.state.process_model`), split into ``n`` equal steps of at most
 ``max_step`` so long gaps stay accurate::
 
-    x <- f(x, dt),   P <- F P F^T + Q,   Q = diag(q) dt
+    x <- f(x, dt),   P <- F P F^T + Q,   Q = state.process_noise(F, dt, q) (the densities q integrated)
 
 Update with innovation y = z - h(x) (yaw components wrapped into [-pi, pi)), Joseph form so that P stays
 symmetric positive definite over millions of steps (as filterpy's ExtendedKalmanFilter.update); the angles of
@@ -38,11 +38,12 @@ from omnifuse.estimator.models import (
     TRACKS_SEES_ROTATION,
     TRACKS_SLIP_MAX,
     TRACKS_SLIP_MIN,
+    slip_resolution,
     tracks_model,
     tracks_noise,
     tracks_prepare,
 )
-from omnifuse.estimator.state import ANGLES, DIM_X, EYE, GYRO_BIAS, SLIP, process_model
+from omnifuse.estimator.state import ANGLES, EYE, GYRO_BIAS, SLIP, covariance_step, process_model
 
 if TYPE_CHECKING:
     from omnifuse.estimator.core import TracksStep
@@ -62,9 +63,7 @@ def predict(x: np.ndarray, P: np.ndarray, dt: float, q: np.ndarray, max_step: fl
         F_total[:, :] = EYE
     for _ in range(n):
         xn, F = process_model(x, h)
-        Pn = F @ P @ F.T
-        Pn.reshape(DIM_X * DIM_X)[::DIM_X + 1] += q * h  # the diagonal, in one operation (a view of Pn)
-        P[:, :] = Pn
+        covariance_step(P, F, h, q)
         x[:] = xn
         if jacobian:
             F_total[:, :] = F @ F_total
@@ -234,8 +233,13 @@ def joseph_update(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R:
 @jitable
 def update_tracks(x: np.ndarray, P: np.ndarray, z: np.ndarray, A: np.ndarray, R: np.ndarray, gate_nis: float,
                   y: np.ndarray) -> tuple[float, bool]:
-    """Track-speed update (``models.tracks_model``); ``y`` receives the per-track innovations [m/s]."""
+    """Track-speed update (``models.tracks_model``, its k column weighted by ``models.slip_resolution``); ``y``
+    receives the per-track innovations [m/s]."""
     h, H = tracks_model(x, A)
+    w = slip_resolution(x, P)
+    if w != 1.0:  # k learned where the rotation is resolved
+        for i in range(H.shape[0]):
+            H[i, SLIP] *= w
     y[:] = z - h
     return joseph_update(x, P, y, H, R, gate_nis)
 

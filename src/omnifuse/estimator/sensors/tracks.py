@@ -138,11 +138,13 @@ class TracksUnit:
             if reason != "no_rate_yet":
                 self.shared.counters.reject(ROLE_JOINT_STATES, reason)
             return False
-        self._advance(stamp)
         shared = self.shared
         gyro = shared.gyro
         gyro_stamp = gyro.stamp_ns  # GyroReading.fresh, inline
         gyro_fresh = gyro_stamp is not None and stamp - gyro_stamp <= GYRO_FRESH_NS
+        if not gyro_fresh and shared.omega_prior2 is not None:
+            shared.omega_prior(stamp)  # no fresh gyro reading: predict with the omega walk's prior
+        self._advance(stamp)
         compiled = self._compiled
         if compiled is not None:
             # the same step and bookings as below, from one compiled call and one conversion
