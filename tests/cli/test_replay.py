@@ -146,6 +146,10 @@ def test_bad_inputs_are_one_clear_line(tmp_path, motion_log):
     assert "ROLE=TOPIC" in fails("replay", str(motion_log), "--topic", "nonsense")
     assert "overwrite the input" in fails("replay", str(motion_log), "-o", str(motion_log))
     assert "/omnifuse/odom" in fails("evaluate", str(motion_log))
+    same = tmp_path / "same.toml"  # /tf configured onto the estimate's topic
+    same.write_text('[topics]\ntf = "/omnifuse/odom"\n')
+    assert "topic /omnifuse/odom already carries" in fails("replay", str(motion_log), "--config", str(same), "-o",
+                                                           str(tmp_path / "same.mcap"))
 
 
 def test_smooth_writes_the_smoothed_trajectory_and_keeps_the_filtered_one(tmp_path):

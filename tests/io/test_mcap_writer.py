@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -316,6 +317,53 @@ def test_message_group_refuses_a_closed_log_and_a_third_part(tmp_path):
         group.write(11, odom)
     with open(tmp_path / "x.mcap", "rb") as f:
         assert [m.sequence for _, _, m in make_reader(f).iter_messages()] == [0]
+
+
+def test_a_log_time_mcap_cannot_hold_is_refused_before_anything_is_booked(tmp_path):
+    """write_raw refuses a log time outside 0 .. 2^64 - 1 with one error and books nothing (no index entry,
+    count or sequence number), so the file still closes with everything before it; a group on one topic twice
+    is the writer's own error."""
+    from omnifuse.io.ros2_types import ODOMETRY, TF_MESSAGE
+
+    encoder = cdr.PlanarPoseEncoder("odom", "base_link")
+    odom, _ = _planar_payloads(1)
+    payload = struct.pack(encoder.odometry_format, *odom)
+    log = LogWriter(tmp_path / "t.mcap")
+    log.write_raw("/omnifuse/odom", ODOMETRY, payload, 10)
+    for bad in (-1, 2**64):
+        with pytest.raises(OmnifuseError, match="cannot be stored in MCAP"):
+            log.write_raw("/omnifuse/odom", ODOMETRY, payload, bad)
+    log.write_raw("/omnifuse/odom", ODOMETRY, payload, 2**64 - 1)
+    with pytest.raises(OmnifuseError, match="already carries"):
+        log.group([("/omnifuse/odom", ODOMETRY, encoder.odometry_format),
+                   ("/omnifuse/odom", TF_MESSAGE, encoder.transform_format)])
+    log.close()
+    with open(tmp_path / "t.mcap", "rb") as f:
+        reader = make_reader(f)
+        assert [(m.log_time, m.sequence) for _, _, m in reader.iter_messages()] == [(10, 0), (2**64 - 1, 1)]
+        assert reader.get_summary().statistics.message_count == 2
+
+
+def test_inputs_whose_stamps_mcap_cannot_hold_are_not_copied_but_counted_and_said(tmp_path, cli):
+    """--with-input of a log whose first second is stamped before 1970: the estimator rejects those messages
+    (bad_stamp), the output copies the others, says how many it could not copy, and is complete."""
+    vehicle = paper_vehicle()
+    names = tuple(vehicle.track_names)
+    from omnifuse.messages import JointState
+
+    with LogWriter(tmp_path / "in.mcap", vehicle=vehicle) as w:
+        for i in range(200):
+            stamp = -1_000_000_000 + i * 10_000_000
+            w.write("/joint_states", JointState(stamp, names, velocity=(1.0, -1.0, 1.0, -1.0)),
+                    log_time_ns=max(stamp, 0))
+    done = cli("replay", tmp_path / "in.mcap", "--with-input", "-o", tmp_path / "out.mcap")
+    assert done.returncode == 0, done.stderr
+    assert "100 messages not copied to /joint_states" in done.stderr and "Traceback" not in done.stderr
+    with open(tmp_path / "out.mcap", "rb") as f:
+        counts = {}
+        for _, channel, _ in make_reader(f).iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    assert counts["/joint_states"] == 100 and counts["/omnifuse/odom"] > 0
 
 
 def test_mcap_sink_writes_the_estimates_odometry_and_tf(tmp_path):

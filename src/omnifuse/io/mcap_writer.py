@@ -94,6 +94,10 @@ class _ChannelIndex:
         stream.write(pairs.tobytes())
 
 
+MAX_LOG_TIME_NS = 2**64 - 1
+"""The largest log time an MCAP message record holds (unsigned 64-bit nanoseconds)."""
+
+
 class _Chunk:
     """The chunk being built, in one growing ``bytearray``: what mcap 1.6's ``ChunkBuilder`` is to its ``Writer``
     (``count``, ``end``, ``reset``, ``num_messages``, the message times and ``message_indices``), with messages
@@ -297,8 +301,12 @@ class MessageGroup:
     """
 
     def __init__(self, log: LogWriter, parts: Sequence[tuple[str, str, str]]) -> None:
-        if not 1 <= len(parts) <= 2 or len({topic for topic, _, _ in parts}) != len(parts):
-            raise ValueError("a message group has one or two parts on different topics")
+        if not 1 <= len(parts) <= 2:
+            raise ValueError("a message group has one or two parts")
+        if len(parts) == 2 and parts[0][0] == parts[1][0]:  # a configuration's topics: the writer's own error
+            topic, first, second = parts[0][0], parts[0][1], parts[1][1]
+            raise OmnifuseError(f"topic {topic} already carries {first}, cannot also write {second}" if first != second
+                                else f"topic {topic} is given for two outputs of {first}")
         self._log = log
         self._parts = list(parts)
         self._payloads = [struct.Struct(fmt) for _, _, fmt in parts]
@@ -508,10 +516,13 @@ class LogWriter:
         """Append already serialised CDR bytes of ``ros_type`` (copying a channel without decoding it)."""
         if self._closed:
             raise OmnifuseError(f"{self.path}: log already closed")
+        log_time = int(log_time_ns)
+        if not 0 <= log_time <= MAX_LOG_TIME_NS:  # checked before anything is booked (an index entry, a count)
+            raise OmnifuseError(f"{topic}: log time {log_time} ns cannot be stored in MCAP (0 to 2^64 - 1 ns)")
         channel_id = self.channel(topic, ros_type)
         seq = self._sequence[channel_id]
         self._sequence[channel_id] = seq + 1
-        self._writer.add_message(channel_id, int(log_time_ns), data, int(log_time_ns), seq)
+        self._writer.add_message(channel_id, log_time, data, log_time, seq)
         self.messages_written += 1
         self._after_write()
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import sys
 from array import array
 from typing import TYPE_CHECKING
 
@@ -46,6 +47,10 @@ class McapSink:
         self.copy_roles = copy_roles or {}
         self._encoder = PlanarPoseEncoder("odom", "base_link")  # Estimate.to_odometry's frames
         self._group: MessageGroup | None = None
+        self.inputs_not_copied: dict[str, int] = {}  # topic -> inputs whose stamps MCAP cannot hold (on_input)
+        from omnifuse.io.mcap_writer import MAX_LOG_TIME_NS  # a sink is built with a writer: the module is loaded
+
+        self._max_log_time = MAX_LOG_TIME_NS
 
     @property
     def input_roles(self) -> frozenset[str] | None:
@@ -58,6 +63,12 @@ class McapSink:
     def on_input(self, role: str, msg: Message) -> None:
         topic = self.copy_roles.get(role)
         if topic is not None:
+            stamp = msg.stamp_ns
+            if not isinstance(stamp, int) or not 0 <= stamp <= self._max_log_time:
+                # a stamp MCAP cannot hold as a log time (the pipeline rejects it as bad_stamp): not copied,
+                # counted and said at close, rather than stopping the replay
+                self.inputs_not_copied[topic] = self.inputs_not_copied.get(topic, 0) + 1
+                return
             self.writer.write(topic, msg)
 
     def _make_group(self) -> MessageGroup:
@@ -92,6 +103,9 @@ class McapSink:
                                           qx, qy, qz, qw))
 
     def close(self) -> None:
+        for topic, count in self.inputs_not_copied.items():
+            print(f"omnifuse: warning: {count} messages not copied to {topic}: stamps outside MCAP's log times "
+                  f"(0 to 2^64 - 1 ns)", file=sys.stderr)
         if self.close_writer:
             self.writer.close()
         else:
