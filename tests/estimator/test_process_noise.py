@@ -142,6 +142,70 @@ def test_an_onset_of_rotation_is_not_gated(paper, run):
     assert pipeline.summary()["gated"].get("gyro", 0) == 0
 
 
+def test_an_onset_is_held_then_confirmed_by_a_reading_that_agrees_or_undone_by_one_that_does_not():
+    """evidence(): a reading beyond the gate raises q[OMEGA] and is held (out of the window); the next reading
+    at the new rate confirms it (the raised density stays), one back at the old rate undoes it (a spike)."""
+    from omnifuse.estimator.sensors.omega_walk import W_SPIKES, evidence, walk_array
+
+    dt, var = 0.005, 0.0025**2
+    for after, confirmed in ((0.3, True), (0.0, False)):
+        x, _ = initial_state(FilterSettings())
+        P = np.eye(DIM_X) * 1e-6
+        w = walk_array(0.05**2, 10.0**2, 1.0, 64.0)
+        q = noise_densities(FilterSettings())
+        for k in range(50):  # quiet readings at rate 0
+            evidence(x, P, q, w, dt if k else 0.0, k * dt, 0.0, var)
+        floor = q[OMEGA]
+        assert floor == 0.05**2
+        P_before = P.copy()
+        evidence(x, P, q, w, dt, 50 * dt, 0.3, var)  # beyond the 8-sigma gate
+        assert q[OMEGA] > 100 * floor and np.array_equal(P, P_before)  # raised for the next prediction; P untouched
+        evidence(x, P, q, w, dt, 51 * dt, after, var)
+        assert (q[OMEGA] > 100 * floor) == confirmed and w[W_SPIKES] == (0 if confirmed else 1)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"] if NUMBA_AVAILABLE else ["numpy"])
+def test_a_lone_gyro_spike_is_gated_and_leaves_the_density_as_it_was(paper, backend):
+    """One reading +5 rad/s off (a glitch): held as an onset, not confirmed by the next reading, so it is gated,
+    the density goes back at once and the window never sees it; the yaw stays as without the spike."""
+    import dataclasses
+
+    from omnifuse.config import Config
+    from omnifuse.estimator import Pipeline
+    from omnifuse.estimator.sensors.omega_walk import W_DENSITY2, W_ONSETS, W_SPIKES
+    from omnifuse.messages import ROLE_IMU
+
+    data = generate(SyntheticSpec(paper, plan_turning(), seed=23, gyro_bias_radps=0.002))
+    clean = list(data.inputs())
+    imu = [i for i, (role, _) in enumerate(clean) if role == ROLE_IMU]
+    k = imu[len(imu) // 3]
+    spiked = list(clean)
+    role, msg = spiked[k]
+    w = msg.angular_velocity
+    spiked[k] = (role, dataclasses.replace(msg, angular_velocity=(w[0], w[1], w[2] + 5.0)))
+    stamp = msg.stamp_ns
+    runs = {}
+    for name, messages in (("clean", clean), ("spiked", spiked)):
+        densities: list[float] = []  # the density in use after each message from the spike on
+        out = []
+        pipeline = Pipeline(paper, Config(filter=FilterSettings(backend=backend)))
+        for r, m in messages:
+            out.extend(pipeline.push(r, m))
+            if m.stamp_ns > stamp and len(densities) < 400:
+                densities.append(float(pipeline.imu._w[W_DENSITY2]))
+        out.extend(pipeline.finish())
+        runs[name] = (out, pipeline, densities)
+    (clean_out, clean_p, clean_d), (spiked_out, spiked_p, spiked_d) = runs["clean"], runs["spiked"]
+    walk = spiked_p.imu._w
+    assert walk[W_SPIKES] == 1 and walk[W_ONSETS] == clean_p.imu._w[W_ONSETS] + 1
+    assert spiked_p.summary()["gated"].get("gyro", 0) == clean_p.summary()["gated"].get("gyro", 0) + 1
+    # raised to the cap while held, back by the next reading (the pushes lead the reordering window by 50 ms)
+    assert max(spiked_d) == 10.0**2 and spiked_d[60:] == clean_d[60:]
+    yaw_clean = np.array([e.yaw for e in clean_out])
+    yaw_spiked = np.array([e.yaw for e in spiked_out])
+    assert np.max(np.abs(np.unwrap(yaw_spiked) - np.unwrap(yaw_clean))) < 1e-3  # rad: the spike is not fused
+
+
 @pytest.mark.skipif(not NUMBA_AVAILABLE, reason="numba not installed (the fast extra)")
 def test_the_compiled_sparse_forms_equal_the_dense_formula():
     """Compiled, Q and F P F^T + Q are sums over the non-zero entries of M = F - I: the dense formula's values

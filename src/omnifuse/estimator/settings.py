@@ -144,7 +144,8 @@ _BOUNDS: dict[str, Field] = {
     "imu_yaw_window_s": Field(float, minimum=0.5, maximum=3600.0),
     "imu_yaw_max_rate_deg_per_s": Field(float, minimum=0.0, maximum=360.0),
     "imu_yaw_correlation_s": Field(float, minimum=0.0, maximum=3600.0),
-    "yaw_accel_noise_min_radps2_rthz": Field(float, minimum=0.0, maximum=MAX_NUMBER, positive=True),
+    # the floor anchors the walk's log grid (its square divides): 1e-6 is far below any vehicle's motion
+    "yaw_accel_noise_min_radps2_rthz": Field(float, minimum=1e-6, maximum=MAX_NUMBER),
     "yaw_accel_noise_window_s": Field(float, minimum=0.01, maximum=3600.0, positive=True),
     "yaw_evidence_tau_s": Field(float, minimum=0.01, maximum=3600.0, positive=True),
     "yaw_evidence_correlation_s": Field(float, minimum=0.0, maximum=3600.0),

@@ -19,11 +19,17 @@ for the window's estimate: the tracks' updates between two gyro readings take pa
 S, so matching y^2 against S only moves q by that part per window (measured: a factor 2 per 1 s window on the
 samples), and any error in the configured R would be taken for motion just the same.
 
-An onset the density in use cannot explain (the innovation beyond the gyro's gate, y^2 > gate S on P^-) raises
-it at once, before the update, so that the reading is judged on P^- with the raised density (y^2 =
-:data:`ONSET_NIS` S): the gyro is never locked out by its own rate change. The raise is the process
-noise that density adds over dt (q dt on omega, q dt^2 / 2 with the yaw, q dt^3 / 3 on the yaw;
-``state.process_noise`` of the yaw-omega chain), so it does not depend on how often the filter predicts.
+An onset the density in use cannot explain (the innovation beyond the gyro's gate, y^2 > gate S on P^-) is
+held until the next reading: the density is raised at once (to what judges that innovation at
+:data:`ONSET_NIS`), but the reading itself is gated as any reading beyond the gate, and it stays out of the
+window. The next reading decides. If it agrees with the held one (their difference within the gate of the
+density before the onset: the rate changed and stayed), the onset is confirmed: both differences join the
+window and the raised density stays, so the reading is judged on P^- grown by the raised density over one step
+(about ONSET_NIS sigma): the gyro is never locked out by its own rate change, and at most one reading per onset
+is gated. If not, the held reading was a lone outlier (a spike): the density goes back to its level before the
+onset and the window takes the difference across the spike, so one bad reading neither gets fused nor inflates
+the density for the windows after it. The raise goes into P only through the predictions (q[OMEGA]), which the
+RTS smoother records, so the smoother predicts what the filter predicted.
 Without a fresh gyro reading there is no evidence: the other units predict with the configured
 ``yaw_accel_noise_radps2_rthz`` (``Shared.omega_prior``).
 
@@ -43,7 +49,7 @@ import math
 import numpy as np
 
 from omnifuse.estimator.jit import jitable
-from omnifuse.estimator.state import GYRO_BIAS, OMEGA, YAW
+from omnifuse.estimator.state import GYRO_BIAS, OMEGA
 
 STEP = math.sqrt(2.0)          # the grid of q (a factor 2^(1/4) in the density q^(1/2))
 RELEASE = 0.5                  # q falls by at most this factor per window
@@ -54,8 +60,11 @@ _LOG_STEP = math.log(STEP)
 # the array's layout: the window in progress, the previous reading, the level in use, then the parameters
 W_T0, W_HAS_T0, W_EXCESS, W_DT, W_PREV, W_PREV_VAR, W_HAS_PREV, W_DENSITY2, W_LEVEL, W_ONSETS = range(10)
 W_FLOOR2, W_CAP2, W_WINDOW, W_GATE = 10, 11, 12, 13  # [(rad/s^2)^2/s], [s], the gyro's gate (NIS, 0: none)
-NW = 14
-DENSITY_CHANGED, P_RAISED = 1, 2  # :func:`evidence`'s result bits
+# the onset held until the next reading: held (1/0), its time [s], rate, variance, time since the reading before,
+# and the level and density before it; then the count of held onsets the next reading did not confirm (spikes)
+W_HELD, W_HELD_T, W_HELD_RATE, W_HELD_VAR, W_HELD_DT, W_HELD_LEVEL, W_HELD_DENSITY2, W_SPIKES = range(14, 22)
+NW = 22
+DENSITY_CHANGED, P_RAISED = 1, 2  # :func:`evidence`'s result bits (P_RAISED: no longer set, P is never edited)
 
 
 def walk_array(floor2: float, cap2: float, window_s: float, gate_nis: float) -> np.ndarray:
@@ -144,25 +153,45 @@ def add_reading(w: np.ndarray, t: float, rate: float, var: float, dt: float) -> 
 def evidence(x: np.ndarray, P: np.ndarray, q: np.ndarray, w: np.ndarray, dt: float, t: float, rate: float,
              var: float) -> int:
     """A gyro reading ``rate`` (variance ``var``) at ``t`` [s], ``dt`` after the previous one, before its update
-    on the predicted x, P: the density in use set as ``q[OMEGA]`` (the other units' prior may be there), an onset
-    beyond the gate raises it and P^- with it by the noise it adds over dt (the yaw-omega chain of
-    ``state.process_noise``: q dt, q dt^2 / 2, q dt^3 / 3), then the reading joins the window. Returns
-    :data:`DENSITY_CHANGED` | :data:`P_RAISED` bits."""
+    on the predicted x, P: the density in use set as ``q[OMEGA]`` (the other units' prior may be there); a held
+    onset confirmed or undone by this reading; an onset beyond the gate raises the density and is held (the
+    reading stays out of the window; the gate rejects it); else the reading joins the window (module docstring).
+    P is not edited. Returns :data:`DENSITY_CHANGED` bits."""
     flags = 0
     if q[OMEGA] != w[W_DENSITY2]:  # the prior, while there was no gyro reading (Shared.omega_prior)
         q[OMEGA] = w[W_DENSITY2]
         flags = DENSITY_CHANGED
-    y = rate - (x[OMEGA] + x[GYRO_BIAS])
-    S = (P[OMEGA, OMEGA] + 2.0 * P[OMEGA, GYRO_BIAS] + P[GYRO_BIAS, GYRO_BIAS]) + var
-    add = onset(w, y, S, dt)
-    if add > 0.0:
-        qd = add * dt
-        P[OMEGA, OMEGA] += qd
-        P[YAW, OMEGA] += qd * dt / 2.0
-        P[OMEGA, YAW] = P[YAW, OMEGA]
-        P[YAW, YAW] += qd * dt * dt / 3.0
-        q[OMEGA] = w[W_DENSITY2]
-        flags |= DENSITY_CHANGED | P_RAISED
+    if w[W_HELD] != 0.0:
+        w[W_HELD] = 0.0
+        d = rate - w[W_HELD_RATE]
+        if d * d <= w[W_GATE] * (var + w[W_HELD_VAR] + w[W_HELD_DENSITY2] * dt):
+            # confirmed: the rate changed and stayed; the onset's difference joins the window before this one's
+            if add_reading(w, w[W_HELD_T], w[W_HELD_RATE], w[W_HELD_VAR], w[W_HELD_DT]):
+                q[OMEGA] = w[W_DENSITY2]
+                flags |= DENSITY_CHANGED
+        else:
+            # a lone outlier: the density as before it, and this reading's difference across it
+            w[W_LEVEL] = w[W_HELD_LEVEL]
+            w[W_DENSITY2] = w[W_HELD_DENSITY2]
+            w[W_SPIKES] += 1.0
+            if q[OMEGA] != w[W_DENSITY2]:
+                q[OMEGA] = w[W_DENSITY2]
+                flags |= DENSITY_CHANGED
+            dt += w[W_HELD_DT]
+    else:
+        y = rate - (x[OMEGA] + x[GYRO_BIAS])
+        S = (P[OMEGA, OMEGA] + 2.0 * P[OMEGA, GYRO_BIAS] + P[GYRO_BIAS, GYRO_BIAS]) + var
+        level, density2 = w[W_LEVEL], w[W_DENSITY2]
+        if onset(w, y, S, dt) > 0.0:
+            w[W_HELD] = 1.0
+            w[W_HELD_T] = t
+            w[W_HELD_RATE] = rate
+            w[W_HELD_VAR] = var
+            w[W_HELD_DT] = dt
+            w[W_HELD_LEVEL] = level
+            w[W_HELD_DENSITY2] = density2
+            q[OMEGA] = w[W_DENSITY2]
+            return flags | DENSITY_CHANGED
     if add_reading(w, t, rate, var, dt):
         q[OMEGA] = w[W_DENSITY2]
         flags |= DENSITY_CHANGED
@@ -171,9 +200,11 @@ def evidence(x: np.ndarray, P: np.ndarray, q: np.ndarray, w: np.ndarray, dt: flo
 
 @jitable
 def restart(w: np.ndarray) -> None:
-    """A restarted clock: the window in progress and the previous reading are of the old time base."""
+    """A restarted clock: the window in progress, the previous reading and a held onset are of the old time
+    base (the density stays: it describes the vehicle, not the clock)."""
     w[W_HAS_T0] = 0.0
     w[W_HAS_PREV] = 0.0
+    w[W_HELD] = 0.0
 
 
 class OmegaWalk:
@@ -192,6 +223,11 @@ class OmegaWalk:
     def onsets(self) -> int:
         """Readings that raised the density at once."""
         return int(self.w[W_ONSETS])
+
+    @property
+    def spikes(self) -> int:
+        """Held onsets that the next reading did not confirm (lone outliers: the density went back)."""
+        return int(self.w[W_SPIKES])
 
     def onset(self, y: float, S: float, dt: float) -> float:
         """:func:`onset`."""
