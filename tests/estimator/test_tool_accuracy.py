@@ -69,8 +69,9 @@ def test_the_manifest_gives_tuning_and_heldout_logs_in_the_cache(tmp_path):
 # Today's margins on the shipped samples and the Jackal log, with the defaults (EKF ATE / best baseline ATE,
 # yaw RMSE likewise, the Jackal's end-point miss). Measured 2026-12-15 with
 #   PYTHONPATH=src python tools/accuracy.py --only samples real
-# as ratios 1.624 / 0.740 (circle), 0.916 / 19.0 (square-magnetic), 0.797 / 23.8 (translate-x), 0.141 m
-# (Jackal, 3.721 m from the start against 3.58). The limits are today's figures plus about 3 %: they may only get
+# as ratios 1.624 / 0.740 (circle), 0.916 / 19.0 (square-magnetic), 0.797 / 23.8 (translate-x), 0.157 m
+# (Jackal, 3.737 m from the start against 3.58; 0.141 m while an onset's gyro reading was fused at once, which
+# also fused a lone gyro spike: now it is held until the next reading confirms it, Arbitration rule 7). The limits are today's figures plus about 3 %: they may only get
 # better (lower them when the fusion improves; the issue's targets are ratios of 1.0 and 0.5, and 0.3 m).
 # The ATE limits of the two translation samples were raised (0.86 -> 0.94, 0.72 -> 0.82) when the process noise
 # was integrated through each step and the omega walk's density measured from the gyro (issue 10): the estimate
@@ -91,7 +92,7 @@ PINNED = {
     "square-magnetic": {"ate": 0.94, "yaw": 19.6},
     "translate-x": {"ate": 0.82, "yaw": 24.6},
 }
-PINNED_JACKAL_OFF_M = 0.16
+PINNED_JACKAL_OFF_M = 0.162
 
 
 @pytest.fixture(scope="module")
