@@ -71,8 +71,9 @@ def test_the_manifest_gives_tuning_and_heldout_logs_in_the_cache(tmp_path):
 #   PYTHONPATH=src python tools/accuracy.py --only samples real
 # as ratios 1.624 / 0.740 (circle), 0.916 / 19.0 (square-magnetic), 0.797 / 23.8 (translate-x), 0.157 m
 # (Jackal, 3.737 m from the start against 3.58; 0.141 m while an onset's gyro reading was fused at once, which
-# also fused a lone gyro spike: now it is held until the next reading confirms it, Arbitration rule 7). The limits are today's figures plus about 3 %: they may only get
-# better (lower them when the fusion improves; the issue's targets are ratios of 1.0 and 0.5, and 0.3 m).
+# also fused a lone gyro spike: now it is held until the next reading confirms it, Arbitration rule 7).
+# The limits are today's figures plus about 3 %: they may only get better (lower them when the fusion
+# improves; the issue's targets are ratios of 1.0 and 0.5, and 0.3 m).
 # The ATE limits of the two translation samples were raised (0.86 -> 0.94, 0.72 -> 0.82) when the process noise
 # was integrated through each step and the omega walk's density measured from the gyro (issue 10): the estimate
 # no longer depends on how often the filter predicts (at estimate_rate_hz = 1000 the old code gave
