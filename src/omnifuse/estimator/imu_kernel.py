@@ -33,6 +33,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from omnifuse.estimator import ekf
 from omnifuse.estimator.jit import NUMBA_AVAILABLE, invalidate_stale_cache, jitable, jitable_as, njit
 from omnifuse.estimator.sensors import omega_walk
 from omnifuse.estimator.sensors.omega_walk import DENSITY_CHANGED, evidence
@@ -66,12 +67,19 @@ P_SLIP_MIN, P_SLIP_MAX, P_WALK = 6, 7, 8
 P_ROW_Z = 9        # 3: the z row of R_bi
 P_Q_IB = 12        # 4: the mounting's inverse quaternion (x, y, z, w)
 P_OMEGA_WALK = 16  # 1: the omega walk is measured from the gyro (omega_evidence), 0: q[OMEGA] is fixed
-NP_ = 17
+P_MAX_STEP = 17    # the core's max_step_s (the prediction's sub-steps, :func:`imu_apply`)
+NP_ = 18
 # results of imu_step
 # (O_Y .. O_CONSISTENT: the diagnostics innovation/imu_yaw, nis/imu_yaw, imu_yaw/slope_deg_per_s,
 # imu_yaw/slope_limit_deg_per_s, imu_yaw/consistent)
 O_RATE, O_NIS_GYRO, O_OK_GYRO, O_BIAS, O_YAW, O_Y, O_NIS_YAW, O_SLOPE_DEG, O_LIMIT_DEG, O_CONSISTENT = range(10)
 NO = 10
+# the one work array of :func:`imu_apply`: the float state, the parameters, the omega walk, the results
+W_F = 0
+W_P = W_F + NF
+W_W = W_P + NP_
+W_O = W_W + omega_walk.NW
+NWORK = W_O + NO
 
 
 @jitable
@@ -359,7 +367,34 @@ def imu_step(x: np.ndarray, P: np.ndarray, q: np.ndarray, ring: np.ndarray, f: n
     return code
 
 
+@jitable
+def imu_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, ring: np.ndarray, c: np.ndarray, work: np.ndarray,
+              dt: float, wx: float, wy: float, wz: float, rate_var: float, qx: float, qy: float, qz: float,
+              qw: float, norm: float, yaw_var: float, stamp: int, at_rest: bool, judge_first: bool) -> int:
+    """:func:`imu_step` with fewer, cheaper arguments (a numba call costs about 90 ns per array argument): the
+    float state, the parameters, the omega walk and the results are views of one ``work`` array (layout
+    :data:`W_F`, :data:`W_P`, :data:`W_W`, :data:`W_O`); and the prediction to the message's stamp first when
+    ``dt`` [s] > 0 (``ekf.predict`` with the core's q and ``P_MAX_STEP``, as ``EkfCore.predict``: the
+    pipeline's common step, which it hands over, ``Pipeline._advance_dt``)."""
+    f = work[W_F:W_F + NF]
+    p = work[W_P:W_P + NP_]
+    w = work[W_W:W_W + omega_walk.NW]
+    out = work[W_O:W_O + NO]
+    if dt > 0.0:
+        ekf.predict(x, P, dt, q, p[P_MAX_STEP], np.zeros((0, 0)))
+    return imu_step(x, P, q, ring, f, c, p, w, out, wx, wy, wz, rate_var, qx, qy, qz, qw, norm, yaw_var, stamp,
+                    at_rest, judge_first)
+
+
 _NUMBA_STEP: Callable[..., int] | None = None
+_NUMBA_APPLY: Callable[..., int] | None = None
+
+
+def _sources() -> list[str]:
+    """The sources compiled into this module's kernels (the state's indices, the omega walk, the prediction)."""
+    from omnifuse.estimator import models, state
+
+    return [__file__, state.__file__, omega_walk.__file__, ekf.__file__, models.__file__]
 
 
 def imu_step_for(backend: str) -> Callable[..., int]:
@@ -369,9 +404,17 @@ def imu_step_for(backend: str) -> Callable[..., int]:
     if backend != "numba" or not NUMBA_AVAILABLE:
         return imu_step
     if _NUMBA_STEP is None:
-        from omnifuse.estimator import state
-
-        # the state's indices and the omega walk are compiled in
-        invalidate_stale_cache(__file__, [__file__, state.__file__, omega_walk.__file__])
+        invalidate_stale_cache(__file__, _sources())
         _NUMBA_STEP = njit(imu_step)
     return _NUMBA_STEP
+
+
+def imu_apply_for(backend: str) -> Callable[..., int]:
+    """:func:`imu_apply` compiled for ``backend`` "numba" (cached on disk), else the plain function."""
+    global _NUMBA_APPLY
+    if backend != "numba" or not NUMBA_AVAILABLE:
+        return imu_apply
+    if _NUMBA_APPLY is None:
+        invalidate_stale_cache(__file__, _sources())
+        _NUMBA_APPLY = njit(imu_apply)
+    return _NUMBA_APPLY

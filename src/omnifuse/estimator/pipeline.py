@@ -78,6 +78,7 @@ class Pipeline:
         self._received, self._applied = self.counters.received, self.counters.applied
         self.shared = Shared(self.core, fs, self.counters)
         self.shared.advance = self._advance
+        self.shared.advance_dt = self._advance_dt
         self.at_rest = AtRestUnit(self.shared)
         self.imu = ImuUnit(vehicle, self.shared)
         self.units: dict[str, SensorUnit] = {
@@ -266,6 +267,19 @@ class Pipeline:
                 self._emit(self._next_emit)  # type: ignore[arg-type]
                 self._next_emit += self._period_ns  # type: ignore[operator]
         self._predict_to(stamp)
+
+    def _advance_dt(self, stamp: int) -> float:
+        """:meth:`_advance` for a unit whose compiled step predicts (the IMU's): in the common case (a step
+        forward within the forward jump, no estimate grid, no recording) the clock moves to ``stamp`` and the
+        dt [s] to predict by is returned, the same dt ``core.predict`` would get; otherwise :meth:`_advance`,
+        and 0.0."""
+        t = self._t
+        if (t is not None and stamp > t and not self._period_ns and self._recording is None
+                and stamp - t <= self._forward_jump_ns):
+            self._t = stamp
+            return (stamp - t) * 1e-9
+        self._advance(stamp)
+        return 0.0
 
     def _predict_to(self, stamp: int) -> None:
         """Predict the core to ``stamp``, recording the step."""

@@ -49,7 +49,10 @@ class GyroReading:
 class Shared:
     """The filter core and the state the sensor units share.
 
-    ``advance(stamp)`` (set by the pipeline) emits what is due before ``stamp`` and predicts the core to it.
+    ``advance(stamp)`` (set by the pipeline) emits what is due before ``stamp`` and predicts the core to it;
+    ``advance_dt(stamp)`` the same for a unit whose compiled step predicts itself: in the pipeline's common case
+    (nothing due, no recording) it only moves the clock and returns the dt [s] to predict by, else it advances
+    and returns 0.0.
     """
 
     def __init__(self, core: FilterCore, settings: FilterSettings, counters: Counters) -> None:
@@ -60,6 +63,7 @@ class Shared:
         self.gyro = GyroReading()
         self.health = Health(counters.diagnostics, settings.health_faulted_s)
         self.advance: Callable[[int], None] = lambda stamp: None
+        self.advance_dt: Callable[[int], float] = self._advance_dt
         self.warnings: list[str] = []
         self._warned: set[str] = set()
         # the stamp of the last ACCEPTED zero-velocity update, None once the tracks move, the update is gated
@@ -69,6 +73,10 @@ class Shared:
         # set by the IMU unit), else None: without a fresh gyro reading there is no evidence, and the tracks
         # unit predicts with the prior (omega_prior)
         self.omega_prior2: float | None = None
+
+    def _advance_dt(self, stamp: int) -> float:
+        self.advance(stamp)
+        return 0.0
 
     def omega_prior(self, stamp: int) -> None:
         """Before a prediction to ``stamp`` by a unit other than the gyro's: without a gyro reading within

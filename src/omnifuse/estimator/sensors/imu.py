@@ -215,10 +215,13 @@ class ImuUnit:
         # the state the arbitration and the bias walk carry from message to message (imu_kernel's layouts): the
         # slope window's ring and running sums, the rest in progress, the correlation and re-anchoring clocks
         self._ring = np.zeros((_RING, 2))
-        self._f = np.zeros(kern.NF)
+        # the float state, the parameters, the omega walk and the results: views of one array (the kernel's
+        # one argument for them, imu_kernel.imu_apply)
+        work = self._work = np.zeros(kern.NWORK)
+        self._f = work[kern.W_F:kern.W_F + kern.NF]
         self._c = np.zeros(kern.NC, dtype=np.int64)
         self._c[kern.C_REALIGN_NS] = round(fs.imu_yaw_realign_s * 1e9)
-        p = self._p = np.zeros(kern.NP_)
+        p = self._p = work[kern.W_P:kern.W_P + kern.NP_]
         p[kern.P_WINDOW] = fs.imu_yaw_window_s
         p[kern.P_VAR_MIN] = 0.25 * fs.imu_yaw_window_s**2 / 12.0  # the samples span less than about half of it
         p[kern.P_GATE_GYRO] = self._gate_gyro
@@ -229,21 +232,25 @@ class ImuUnit:
         p[kern.P_SLIP_MIN] = fs.rotation_slip_min
         p[kern.P_SLIP_MAX] = fs.rotation_slip_max
         self._mount_params()
-        self._out = np.zeros(kern.NO)
+        self._out = work[kern.W_O:kern.W_O + kern.NO]
         self._walk = (BiasWalk(fs.gyro_bias_noise_radps_rthz**2, fs.gyro_bias_noise_min_radps_rthz**2, self._f)
                       if fs.gyro_bias_walk_from_rests and fs.gyro_bias_noise_radps_rthz > 0.0 else None)
         p[kern.P_WALK] = 1.0 if self._walk is not None else 0.0
         # the omega random walk's density from the gyro's readings (omega_walk.py), set as core.q[OMEGA]
         self._omega = fs.yaw_accel_noise_from_gyro  # its state: the array self._w, its clock in self._c
-        self._w = walk_array(fs.yaw_accel_noise_min_radps2_rthz**2, fs.yaw_accel_noise_max_radps2_rthz**2,
-                             fs.yaw_accel_noise_window_s, self._gate_gyro)
+        self._w = work[kern.W_W:kern.W_W + kern.omega_walk.NW]
+        self._w[:] = walk_array(fs.yaw_accel_noise_min_radps2_rthz**2, fs.yaw_accel_noise_max_radps2_rthz**2,
+                                fs.yaw_accel_noise_window_s, self._gate_gyro)
         p[kern.P_OMEGA_WALK] = 1.0 if self._omega else 0.0
         if self._omega:
             self.core.q[OMEGA] = self._w[W_DENSITY2]
             shared.omega_prior2 = fs.yaw_accel_noise_radps2_rthz**2
         # the EKF core's x and P are arrays the kernels edit in place; the other cores take the generic steps
-        self._step = kern.imu_step_for(self.core.backend) if self.core.kind == "ekf" else None
+        self._step = kern.imu_apply_for(self.core.backend) if self.core.kind == "ekf" else None
+        if self._step is not None:
+            p[kern.P_MAX_STEP] = self.core.max_step_s  # type: ignore[attr-defined]
         self._advance = shared.advance  # set by the pipeline before the units are built
+        self._advance_dt = shared.advance_dt
         self._H_gyro = gyro_jacobian()
         self._H_yaw = yaw_jacobian()
         self._z1 = np.zeros(1)
@@ -297,7 +304,7 @@ class ImuUnit:
                     qw: float, norm: float, cov8: float) -> bool:
         """:meth:`apply` of a message with a usable gyro rate and orientation, psi aligned, on the EKF core."""
         rate_var = self.decoder.rate_variance(msg.angular_velocity_covariance)
-        self._advance(stamp)
+        dt = self._advance_dt(stamp)  # > 0: the kernel predicts by it
         use_message = self._use_message_covariance  # as _variance: configured where absent (counted) or not used
         if rate_var is None:
             self.counters.replaced("imu_gyro")
@@ -314,8 +321,8 @@ class ImuUnit:
         walk = self._walk
         at_rest = walk is not None and self.shared.at_rest(stamp)
         core = self.core
-        code = self._step(core.x, core.P, core.q, self._ring, self._f, self._c, self._p, self._w, self._out, wx, wy,
-                          wz, rate_var, qx, qy, qz, qw, norm, yaw_var, stamp, at_rest, judge_first)
+        code = self._step(core.x, core.P, core.q, self._ring, self._c, self._work, dt, wx, wy, wz, rate_var, qx, qy,
+                          qz, qw, norm, yaw_var, stamp, at_rest, judge_first)
         if code & OMEGA_CHANGED:
             self.shared.diagnostics["gyro/omega_walk_radps2_rthz"] = math.sqrt(core.q[OMEGA])
         rate, nis, ok, bias, yaw, y, nis_yaw, slope_deg, limit_deg, consistent = self._out.tolist()
