@@ -1,6 +1,9 @@
 """The compiled per-message paths give what the generic ones give, to the bit: the tracks' one-call step
 (:mod:`omnifuse.estimator.tracks_kernel`) against the core's ``tracks_step`` and the unit's own bookings, on
-layouts with and without residual degrees of freedom and rotation."""
+layouts with and without residual degrees of freedom and rotation; the IMU's one-call step
+(``imu_kernel.imu_apply``: the prediction, the omega walk, the gyro and the arbitrated yaw) against the unit's
+generic path through ``core.predict`` and the core's updates, with disturbances, rests, a re-anchoring, gated
+rates and messages without covariances."""
 
 from __future__ import annotations
 
@@ -15,14 +18,16 @@ from omnifuse.synthetic import SyntheticSpec, generate, plan_turning
 pytestmark = pytest.mark.skipif(not NUMBA_AVAILABLE, reason="numba not installed (the fast extra)")
 
 
-def _estimates(vehicle, inputs, generic: bool):
+def _estimates(vehicle, inputs, generic: bool, unit: str = "joint_states", **settings):
     from omnifuse.config import Config
     from omnifuse.estimator import Pipeline
     from omnifuse.estimator.settings import FilterSettings
 
-    pipeline = Pipeline(vehicle, Config(filter=FilterSettings(backend="numba")))
-    if generic:
+    pipeline = Pipeline(vehicle, Config(filter=FilterSettings(backend="numba", **settings)))
+    if generic and unit == "joint_states":
         pipeline.units["joint_states"]._compiled = None
+    elif generic:
+        pipeline.imu._step = None  # every message through _apply_generic
     out = []
     for role, msg in inputs:
         out.extend(pipeline.push(role, msg))
@@ -43,3 +48,61 @@ def test_the_compiled_tracks_step_books_what_the_generic_one_books(paper, tracks
         assert a.diagnostics == b.diagnostics and list(a.diagnostics) == list(b.diagnostics)
         assert np.array_equal(a.pose_covariance, b.pose_covariance)
         assert np.array_equal(a.twist, b.twist) and np.array_equal(a.twist_covariance, b.twist_covariance)
+
+
+def _same(fast, slow, fast_summary, slow_summary):
+    assert fast_summary == slow_summary and len(fast) == len(slow) > 100
+    for a, b in zip(fast, slow, strict=True):
+        assert (a.stamp_ns, a.x, a.y, a.yaw) == (b.stamp_ns, b.x, b.y, b.yaw)
+        assert a.diagnostics == b.diagnostics and list(a.diagnostics) == list(b.diagnostics)
+        assert np.array_equal(a.pose_covariance, b.pose_covariance)
+        assert np.array_equal(a.twist, b.twist) and np.array_equal(a.twist_covariance, b.twist_covariance)
+
+
+def _imu_inputs(paper):
+    from omnifuse.messages import ROLE_IMU
+    from omnifuse.synthetic import Disturbance
+
+    plan = plan_turning()[:5]
+    data = generate(SyntheticSpec(paper, plan, seed=23, gyro_bias_radps=0.008, rotation_slip_factor=0.7,
+                                  disturbances=(Disturbance(4.0, 3.0, 20.0), Disturbance(9.0, 12.0, 40.0))))
+    inputs, imu = [], 0
+    for role, msg in data.inputs():
+        if role == ROLE_IMU:
+            imu += 1
+            if imu % 97 == 0:  # no usable covariances: the configured noise (counted as replaced)
+                msg = dataclasses.replace(msg, angular_velocity_covariance=(0.0,) * 9,
+                                          orientation_covariance=(0.0,) * 9)
+            elif imu % 89 == 0:  # a rate far beyond the gyro's gate: gated, and the omega walk's onset
+                msg = dataclasses.replace(msg, angular_velocity=(0.0, 0.0, 5.0))
+        inputs.append((role, msg))
+    return inputs
+
+
+@pytest.mark.parametrize("settings", [{}, {"imu_yaw_realign_s": 2.0, "use_message_covariance": False,
+                                      "yaw_accel_noise_from_gyro": False}])
+def test_the_compiled_imu_step_books_what_the_generic_one_books(paper, settings):
+    inputs = _imu_inputs(paper)
+    fast, fast_summary = _estimates(paper, inputs, False, "imu", **settings)
+    slow, slow_summary = _estimates(paper, inputs, True, "imu", **settings)
+    _same(fast, slow, fast_summary, slow_summary)
+    assert fast_summary["gated"]["imu_yaw"] > 10 and fast_summary["zero_velocity_updates"] > 0
+    if settings:  # without the omega walk's onset the far rates are gated
+        assert fast_summary["imu"]["yaw_realigned"] > 0 and fast_summary["gated"]["gyro"] > 5
+
+
+def test_the_imu_comparison_sees_a_one_ulp_change(paper, monkeypatch):
+    """The comparison above is to the bit: the compiled step's results one ulp off (the gyro's variance) fail it."""
+    inputs = _imu_inputs(paper)
+    slow, slow_summary = _estimates(paper, inputs, True, "imu")
+    from omnifuse.estimator import imu_kernel
+
+    compiled = imu_kernel.imu_apply_for("numba")
+
+    def off_by_one_ulp(x, P, q, ring, c, work, dt, wx, wy, wz, rate_var, *rest):
+        return compiled(x, P, q, ring, c, work, dt, wx, wy, wz, np.nextafter(rate_var, 1.0), *rest)
+
+    monkeypatch.setattr(imu_kernel, "imu_apply_for", lambda backend: off_by_one_ulp)
+    fast, fast_summary = _estimates(paper, inputs, False, "imu")
+    with pytest.raises(AssertionError):
+        _same(fast, slow, fast_summary, slow_summary)

@@ -73,7 +73,7 @@ from omnifuse.estimator import imu_kernel as kern
 from omnifuse.estimator.imu_kernel import FUSED, OMEGA_CHANGED, OUTCOME, REALIGN, REST_ENDED, RING_FULL, rest_add
 from omnifuse.estimator.inputs import GravityCheck, ImuDecoder
 from omnifuse.estimator.models import gyro_jacobian, yaw_jacobian
-from omnifuse.estimator.sensors.base import Shared, gate_nis
+from omnifuse.estimator.sensors.base import REST_FRESH_NS, Shared, gate_nis
 from omnifuse.estimator.sensors.omega_walk import DENSITY_CHANGED, P_RAISED, W_DENSITY2, walk_array
 from omnifuse.estimator.sensors.omega_walk import restart as omega_walk_restart
 from omnifuse.estimator.state import GYRO_BIAS, IMU_YAW_OFFSET, OMEGA, YAW
@@ -284,25 +284,27 @@ class ImuUnit:
         """The gyro rate, then the yaw (or the first alignment); True when either was used."""
         if msg.frame_id != self._frame_seen:  # the same frame as before needs no check again
             self._frame_check(msg.frame_id)
-        if self._step is not None and self.aligned:
-            # the common case, checked as ImuDecoder.gyro_z / base_yaw check it: one kernel call
-            w = msg.angular_velocity
-            q = msg.orientation
-            cov = msg.orientation_covariance
-            if len(w) == 3 and len(q) == 4 and len(cov) == 9 and cov[0] != -1.0:
-                # as floats: a hand-built message's ints would make numba compile another specialisation in the
-                # middle of a run, or refuse one too large for int64 (TypeError/OverflowError: "malformed")
-                wx, wy, wz = float(w[0]), float(w[1]), float(w[2])
-                qx, qy, qz, qw = float(q[0]), float(q[1]), float(q[2]), float(q[3])
-                if _isfinite(wx + wy + wz) and _isfinite(qx + qy + qz + qw):
-                    norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
-                    if norm >= 1e-6 and abs(norm - 1.0) <= self._norm_tolerance:
-                        return self._apply_step(stamp, msg, wx, wy, wz, qx, qy, qz, qw, norm, cov[8])
-        return self._apply_generic(stamp, msg)
-
-    def _apply_step(self, stamp: int, msg: Imu, wx: float, wy: float, wz: float, qx: float, qy: float, qz: float,
-                    qw: float, norm: float, cov8: float) -> bool:
-        """:meth:`apply` of a message with a usable gyro rate and orientation, psi aligned, on the EKF core."""
+        step = self._step
+        if step is None or not self.aligned:
+            return self._apply_generic(stamp, msg)
+        # the common case (a usable gyro rate and orientation, psi aligned, the EKF core), checked as
+        # ImuDecoder.gyro_z / base_yaw check it: one kernel call, booked here in one function (no further calls
+        # for what is common)
+        w = msg.angular_velocity
+        q = msg.orientation
+        cov = msg.orientation_covariance
+        if len(w) != 3 or len(q) != 4 or len(cov) != 9 or cov[0] == -1.0:
+            return self._apply_generic(stamp, msg)
+        # as floats: a hand-built message's ints would make numba compile another specialisation in the middle of
+        # a run, or refuse one too large for int64 (TypeError/OverflowError: "malformed")
+        wx, wy, wz = float(w[0]), float(w[1]), float(w[2])
+        qx, qy, qz, qw = float(q[0]), float(q[1]), float(q[2]), float(q[3])
+        if not (_isfinite(wx + wy + wz) and _isfinite(qx + qy + qz + qw)):
+            return self._apply_generic(stamp, msg)
+        norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        if norm < 1e-6 or abs(norm - 1.0) > self._norm_tolerance:
+            return self._apply_generic(stamp, msg)
+        cov8 = cov[8]
         rate_var = self.decoder.rate_variance(msg.angular_velocity_covariance)
         dt = self._advance_dt(stamp)  # > 0: the kernel predicts by it
         use_message = self._use_message_covariance  # as _variance: configured where absent (counted) or not used
@@ -318,13 +320,15 @@ class ImuUnit:
                 self.counters.replaced("imu_orientation")
             yaw_var = self._yaw_var
         judge_first = self.gravity.done  # else the gyro's update first: the gravity check takes its bias
-        walk = self._walk
-        at_rest = walk is not None and self.shared.at_rest(stamp)
+        shared = self.shared
+        rest = shared.rest_ns  # Shared.at_rest, inline
+        at_rest = self._walk is not None and rest is not None and 0 <= stamp - rest <= REST_FRESH_NS
         core = self.core
-        code = self._step(core.x, core.P, core.q, self._ring, self._c, self._work, dt, wx, wy, wz, rate_var, qx, qy,
-                          qz, qw, norm, yaw_var, stamp, at_rest, judge_first)
+        code = step(core.x, core.P, core.q, self._ring, self._c, self._work, dt, wx, wy, wz, rate_var, qx, qy, qz, qw,
+                    norm, yaw_var, stamp, at_rest, judge_first)
+        diag = shared.diagnostics
         if code & OMEGA_CHANGED:
-            self.shared.diagnostics["gyro/omega_walk_radps2_rthz"] = math.sqrt(core.q[OMEGA])
+            diag["gyro/omega_walk_radps2_rthz"] = math.sqrt(core.q[OMEGA])
         rate, nis, ok, bias, yaw, y, nis_yaw, slope_deg, limit_deg, consistent = self._out.tolist()
         fused = code & OUTCOME == FUSED
         if code & _RARE or ok == 0.0:  # booked step by step
@@ -338,15 +342,18 @@ class ImuUnit:
                 self._held_back(stamp, yaw, yaw_var, code)
             return fused or ok != 0.0
         # the common outcome, booked as the steps above book it (a fused yaw's counters.result only writes its
-        # NIS, written with the diagnostics here; health in the same order)
-        diag = self.shared.diagnostics
-        diag.update(zip(_ARBITRATION_DIAGNOSTICS, (y, slope_deg, limit_deg, consistent, nis_yaw), strict=True))
+        # NIS, written with the diagnostics here, in _ARBITRATION_DIAGNOSTICS's keys; health in the same order)
+        diag["innovation/imu_yaw"] = y
+        diag["imu_yaw/slope_deg_per_s"] = slope_deg
+        diag["imu_yaw/slope_limit_deg_per_s"] = limit_deg
+        diag["imu_yaw/consistent"] = consistent
+        diag["nis/imu_yaw"] = nis_yaw
         diag["nis/gyro"] = nis
         health = self._health
         if fused and judge_first:
             health.report("imu_yaw", stamp, True)
         health.report("gyro", stamp, True)
-        gyro = self.shared.gyro
+        gyro = shared.gyro
         gyro.stamp_ns = stamp
         gyro.rate = rate
         if not judge_first and not self.gravity.done and abs(rate - bias) <= GravityCheck.QUIET_RADPS:
