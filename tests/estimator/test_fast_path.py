@@ -99,8 +99,8 @@ def test_the_imu_comparison_sees_a_one_ulp_change(paper, monkeypatch):
 
     compiled = imu_kernel.imu_apply_for("numba")
 
-    def off_by_one_ulp(x, P, q, ring, c, work, dt, wx, wy, wz, rate_var, *rest):
-        return compiled(x, P, q, ring, c, work, dt, wx, wy, wz, np.nextafter(rate_var, 1.0), *rest)
+    def off_by_one_ulp(x, P, q, work, dt, wx, wy, wz, rate_var, *rest):
+        return compiled(x, P, q, work, dt, wx, wy, wz, np.nextafter(rate_var, 1.0), *rest)
 
     monkeypatch.setattr(imu_kernel, "imu_apply_for", lambda backend: off_by_one_ulp)
     fast, fast_summary = _estimates(paper, inputs, False, "imu")

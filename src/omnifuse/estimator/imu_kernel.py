@@ -79,7 +79,8 @@ W_F = 0
 W_P = W_F + NF
 W_W = W_P + NP_
 W_O = W_W + omega_walk.NW
-NWORK = W_O + NO
+W_C = W_O + NO       # the int64 state (NC slots, read as int64: ``work[W_C:W_C + NC].view(np.int64)``)
+W_RING = W_C + NC    # the ring, (capacity, 2) row-major, to the end of the array
 
 
 @jitable
@@ -368,20 +369,23 @@ def imu_step(x: np.ndarray, P: np.ndarray, q: np.ndarray, ring: np.ndarray, f: n
 
 
 @jitable
-def imu_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, ring: np.ndarray, c: np.ndarray, work: np.ndarray,
-              dt: float, wx: float, wy: float, wz: float, rate_var: float, qx: float, qy: float, qz: float,
-              qw: float, norm: float, yaw_var: float, stamp: int, at_rest: bool, judge_first: bool) -> int:
-    """:func:`imu_step` with fewer, cheaper arguments (a numba call costs about 90 ns per array argument): the
-    float state, the parameters, the omega walk and the results are views of one ``work`` array (layout
-    :data:`W_F`, :data:`W_P`, :data:`W_W`, :data:`W_O`); and the prediction to the message's stamp first when
-    ``dt`` [s] > 0 (``ekf.predict`` with the core's q and ``P_MAX_STEP``, as ``EkfCore.predict``: the
-    pipeline's common step, which it hands over, ``Pipeline._advance_dt``)."""
+def imu_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, work: np.ndarray, dt: float, wx: float, wy: float,
+              wz: float, rate_var: float, qx: float, qy: float, qz: float, qw: float, norm: float, yaw_var: float,
+              stamp: int, at_rest: bool, judge_first: bool) -> int:
+    """:func:`imu_step` with fewer, cheaper arguments (a numba call costs about 90 ns per array argument, 12 ns
+    per scalar): the float state, the parameters, the omega walk, the results, the int state and the ring are
+    views of one ``work`` array (layout :data:`W_F`, :data:`W_P`, :data:`W_W`, :data:`W_O`, :data:`W_C`,
+    :data:`W_RING`); and the prediction to the message's stamp first when ``dt`` [s] > 0 (``ekf.predict`` with
+    the core's q and ``P_MAX_STEP``, as ``EkfCore.predict``: the pipeline's common step, which it hands over,
+    ``Pipeline._advance_dt``)."""
     f = work[W_F:W_F + NF]
     p = work[W_P:W_P + NP_]
     w = work[W_W:W_W + omega_walk.NW]
     out = work[W_O:W_O + NO]
+    c = work[W_C:W_C + NC].view(np.int64)
+    ring = work[W_RING:].reshape(-1, 2)
     if dt > 0.0:
-        ekf.predict(x, P, dt, q, p[P_MAX_STEP], np.zeros((0, 0)))
+        ekf.predict(x, P, dt, q, p[P_MAX_STEP], np.zeros((0, 0)))  # no Jacobian wanted
     return imu_step(x, P, q, ring, f, c, p, w, out, wx, wy, wz, rate_var, qx, qy, qz, qw, norm, yaw_var, stamp,
                     at_rest, judge_first)
 

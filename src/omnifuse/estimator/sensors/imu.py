@@ -214,14 +214,12 @@ class ImuUnit:
         self._health = shared.health
         # the state the arbitration and the bias walk carry from message to message (imu_kernel's layouts): the
         # slope window's ring and running sums, the rest in progress, the correlation and re-anchoring clocks
-        self._ring = np.zeros((_RING, 2))
-        # the float state, the parameters, the omega walk and the results: views of one array (the kernel's
-        # one argument for them, imu_kernel.imu_apply)
-        work = self._work = np.zeros(kern.NWORK)
-        self._f = work[kern.W_F:kern.W_F + kern.NF]
-        self._c = np.zeros(kern.NC, dtype=np.int64)
+        # the float state, the parameters, the omega walk, the results, the int state and the ring: views of one
+        # array (the kernel's one argument for them, imu_kernel.imu_apply; a numba array argument costs ~90 ns)
+        self._walk: BiasWalk | None = None
+        self._views(np.zeros(kern.W_RING + 2 * _RING))
         self._c[kern.C_REALIGN_NS] = round(fs.imu_yaw_realign_s * 1e9)
-        p = self._p = work[kern.W_P:kern.W_P + kern.NP_]
+        p = self._p
         p[kern.P_WINDOW] = fs.imu_yaw_window_s
         p[kern.P_VAR_MIN] = 0.25 * fs.imu_yaw_window_s**2 / 12.0  # the samples span less than about half of it
         p[kern.P_GATE_GYRO] = self._gate_gyro
@@ -232,13 +230,11 @@ class ImuUnit:
         p[kern.P_SLIP_MIN] = fs.rotation_slip_min
         p[kern.P_SLIP_MAX] = fs.rotation_slip_max
         self._mount_params()
-        self._out = work[kern.W_O:kern.W_O + kern.NO]
         self._walk = (BiasWalk(fs.gyro_bias_noise_radps_rthz**2, fs.gyro_bias_noise_min_radps_rthz**2, self._f)
                       if fs.gyro_bias_walk_from_rests and fs.gyro_bias_noise_radps_rthz > 0.0 else None)
         p[kern.P_WALK] = 1.0 if self._walk is not None else 0.0
         # the omega random walk's density from the gyro's readings (omega_walk.py), set as core.q[OMEGA]
         self._omega = fs.yaw_accel_noise_from_gyro  # its state: the array self._w, its clock in self._c
-        self._w = work[kern.W_W:kern.W_W + kern.omega_walk.NW]
         self._w[:] = walk_array(fs.yaw_accel_noise_min_radps2_rthz**2, fs.yaw_accel_noise_max_radps2_rthz**2,
                                 fs.yaw_accel_noise_window_s, self._gate_gyro)
         p[kern.P_OMEGA_WALK] = 1.0 if self._omega else 0.0
@@ -266,6 +262,18 @@ class ImuUnit:
             shared.diagnostics[name] = 0.0
         shared.diagnostics["gyro/bias_walk_radps_rthz"] = fs.gyro_bias_noise_radps_rthz
         shared.diagnostics["gyro/omega_walk_radps2_rthz"] = math.sqrt(self.core.q[OMEGA])
+
+    def _views(self, work: np.ndarray) -> None:
+        """Point the unit's state arrays (and the bias walk's accumulators) into ``work`` (imu_kernel.W_*)."""
+        self._work = work
+        self._f = work[kern.W_F:kern.W_F + kern.NF]
+        self._p = work[kern.W_P:kern.W_P + kern.NP_]
+        self._w = work[kern.W_W:kern.W_W + kern.omega_walk.NW]
+        self._out = work[kern.W_O:kern.W_O + kern.NO]
+        self._c = work[kern.W_C:kern.W_C + kern.NC].view(np.int64)
+        self._ring = work[kern.W_RING:].reshape(-1, 2)
+        if self._walk is not None:
+            self._walk._acc = self._f
 
     def _mount_params(self) -> None:
         """The mounting's numbers for the kernel (after the decoder's mounting changed)."""
@@ -324,8 +332,8 @@ class ImuUnit:
         rest = shared.rest_ns  # Shared.at_rest, inline
         at_rest = self._walk is not None and rest is not None and 0 <= stamp - rest <= REST_FRESH_NS
         core = self.core
-        code = step(core.x, core.P, core.q, self._ring, self._c, self._work, dt, wx, wy, wz, rate_var, qx, qy, qz, qw,
-                    norm, yaw_var, stamp, at_rest, judge_first)
+        code = step(core.x, core.P, core.q, self._work, dt, wx, wy, wz, rate_var, qx, qy, qz, qw, norm, yaw_var, stamp,
+                    at_rest, judge_first)
         diag = shared.diagnostics
         if code & OMEGA_CHANGED:
             diag["gyro/omega_walk_radps2_rthz"] = math.sqrt(core.q[OMEGA])
@@ -550,13 +558,15 @@ class ImuUnit:
 
     def _grow_ring(self) -> None:
         """Twice the slope window's capacity (a faster IMU than it held so far), its samples oldest first."""
-        ring, c = self._ring, self._c
+        ring, c, work = self._ring, self._c, self._work
         cap = ring.shape[0]
         order = (int(c[kern.C_HEAD]) + np.arange(int(c[kern.C_COUNT]))) % cap
-        grown = np.zeros((2 * cap, 2))
-        grown[:order.size] = ring[order]
-        self._ring = grown
-        c[kern.C_HEAD] = 0
+        grown = np.zeros(kern.W_RING + 4 * cap)
+        grown[:kern.W_C] = work[:kern.W_C]
+        grown[kern.W_C:kern.W_RING].view(np.int64)[:] = c  # the int state copied as ints (bits, not floats)
+        self._views(grown)
+        self._ring[:order.size] = ring[order]
+        self._c[kern.C_HEAD] = 0
 
     def _held_back(self, stamp: int, yaw: float, raw_var: float, code: int) -> None:
         """A yaw not fused (rule d): counted as gated; psi re-anchored after a long consistent level offset
