@@ -18,12 +18,12 @@ from omnifuse.synthetic import SyntheticSpec, generate, plan_turning
 pytestmark = pytest.mark.skipif(not NUMBA_AVAILABLE, reason="numba not installed (the fast extra)")
 
 
-def _estimates(vehicle, inputs, generic: bool, unit: str = "joint_states", **settings):
+def _estimates(vehicle, inputs, generic: bool, unit: str = "joint_states", backend: str = "numba", **settings):
     from omnifuse.config import Config
     from omnifuse.estimator import Pipeline
     from omnifuse.estimator.settings import FilterSettings
 
-    pipeline = Pipeline(vehicle, Config(filter=FilterSettings(backend="numba", **settings)))
+    pipeline = Pipeline(vehicle, Config(filter=FilterSettings(backend=backend, **settings)))
     if generic and unit == "joint_states":
         pipeline.units["joint_states"]._compiled = None
     elif generic:
@@ -79,12 +79,13 @@ def _imu_inputs(paper):
     return inputs
 
 
+@pytest.mark.parametrize("backend", ["numba", "numpy"])  # numpy: imu_apply uncompiled
 @pytest.mark.parametrize("settings", [{}, {"imu_yaw_realign_s": 2.0, "use_message_covariance": False,
                                       "yaw_accel_noise_from_gyro": False}])
-def test_the_compiled_imu_step_books_what_the_generic_one_books(paper, settings):
+def test_the_compiled_imu_step_books_what_the_generic_one_books(paper, settings, backend):
     inputs = _imu_inputs(paper)
-    fast, fast_summary = _estimates(paper, inputs, False, "imu", **settings)
-    slow, slow_summary = _estimates(paper, inputs, True, "imu", **settings)
+    fast, fast_summary = _estimates(paper, inputs, False, "imu", backend, **settings)
+    slow, slow_summary = _estimates(paper, inputs, True, "imu", backend, **settings)
     _same(fast, slow, fast_summary, slow_summary)
     assert fast_summary["gated"]["imu_yaw"] > 10 and fast_summary["zero_velocity_updates"] > 0
     if settings:  # without the omega walk's onset the far rates are gated
