@@ -314,26 +314,35 @@ class ImuUnit:
             return self._apply_generic(stamp, msg)
         cov8 = cov[8]
         rate_var = self.decoder.rate_variance(msg.angular_velocity_covariance)
-        dt = self._advance_dt(stamp)  # > 0: the kernel predicts by it
         use_message = self._use_message_covariance  # as _variance: configured where absent (counted) or not used
         if rate_var is None:
             self.counters.replaced("imu_gyro")
             rate_var = self._gyro_var
         elif not use_message:
             rate_var = self._gyro_var
-        if _isfinite(cov8) and cov8 > 0.0 and use_message:  # inputs.variance(cov, 8)
-            yaw_var = float(cov8)
-        else:
-            if not (_isfinite(cov8) and cov8 > 0.0):
-                self.counters.replaced("imu_orientation")
-            yaw_var = self._yaw_var
+        try:
+            if _isfinite(cov8) and cov8 > 0.0 and use_message:  # inputs.variance(cov, 8)
+                yaw_var = float(cov8)
+            else:
+                if not (_isfinite(cov8) and cov8 > 0.0):
+                    self.counters.replaced("imu_orientation")
+                yaw_var = self._yaw_var
+        except (TypeError, OverflowError):  # a hand-built covariance ("malformed"): predicted first, as before
+            self._advance(stamp)
+            raise
         judge_first = self.gravity.done  # else the gyro's update first: the gravity check takes its bias
         shared = self.shared
         rest = shared.rest_ns  # Shared.at_rest, inline
         at_rest = self._walk is not None and rest is not None and 0 <= stamp - rest <= REST_FRESH_NS
         core = self.core
-        code = step(core.x, core.P, core.q, self._work, dt, wx, wy, wz, rate_var, qx, qy, qz, qw, norm, yaw_var, stamp,
-                    at_rest, judge_first)
+        dt = self._advance_dt(stamp)  # > 0: the kernel predicts by it
+        try:
+            code = step(core.x, core.P, core.q, self._work, dt, wx, wy, wz, rate_var, qx, qy, qz, qw, norm, yaw_var,
+                        stamp, at_rest, judge_first)
+        except (TypeError, OverflowError):  # numba refused an argument (a stamp beyond int64) before running
+            if dt > 0.0 and step is not kern.imu_apply:
+                core.predict(dt)  # the prediction the pipeline handed over, as _advance would have made it
+            raise
         diag = shared.diagnostics
         if code & OMEGA_CHANGED:
             diag["gyro/omega_walk_radps2_rthz"] = math.sqrt(core.q[OMEGA])
