@@ -52,8 +52,9 @@ Health (:mod:`omnifuse.estimator.health`): the yaw is "disturbed" while held bac
 
 How it runs: the arithmetic of a message with a usable gyro rate and orientation once psi is aligned (the
 decoding through the mounting, rules a-d, the gyro and yaw updates, the rest's sums) is one call of
-:func:`omnifuse.estimator.imu_kernel.imu_step` (compiled with numba) on state the unit keeps in arrays: the slope
-window as a ring buffer with running sums, the correlation and re-anchoring clocks, the rest in progress. The
+:func:`omnifuse.estimator.imu_kernel.imu_apply` (compiled with numba; it predicts to the stamp too in the
+pipeline's common case, ``Shared.advance_dt``) on state the unit keeps in one work array: the slope window as a
+ring buffer with running sums, the correlation and re-anchoring clocks, the rest in progress. The
 unit books what the kernel reports (counts, health, diagnostics, warnings) and does what is rare: the gravity
 check, the bias walk's likelihood when a rest ends, re-anchoring psi. Any other message (the first alignment, a
 gyro rate or orientation missing or rejected) and the other filter cores take the same steps through the core's
@@ -180,7 +181,7 @@ class ImuUnit:
     """sensor_msgs/Imu -> the gyro update and the arbitrated IMU yaw update.
 
     The common message (a usable gyro rate and orientation, psi aligned, the EKF core) is one call of
-    :func:`omnifuse.estimator.imu_kernel.imu_step` on the unit's state arrays; every other message, and every
+    :func:`omnifuse.estimator.imu_kernel.imu_apply` on the unit's work array; every other message, and every
     message with another core, takes the same steps through the core's generic updates. The bookkeeping
     (counters, health, diagnostics, warnings) is here in both cases.
     """
