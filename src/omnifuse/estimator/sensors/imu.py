@@ -52,8 +52,9 @@ Health (:mod:`omnifuse.estimator.health`): the yaw is "disturbed" while held bac
 
 How it runs: the arithmetic of a message with a usable gyro rate and orientation once psi is aligned (the
 decoding through the mounting, rules a-d, the gyro and yaw updates, the rest's sums) is one call of
-:func:`omnifuse.estimator.imu_kernel.imu_step` (compiled with numba) on state the unit keeps in arrays: the slope
-window as a ring buffer with running sums, the correlation and re-anchoring clocks, the rest in progress. The
+:func:`omnifuse.estimator.imu_kernel.imu_apply` (compiled with numba; it predicts to the stamp too in the
+pipeline's common case, ``Shared.advance_dt``) on state the unit keeps in one work array: the slope window as a
+ring buffer with running sums, the correlation and re-anchoring clocks, the rest in progress. The
 unit books what the kernel reports (counts, health, diagnostics, warnings) and does what is rare: the gravity
 check, the bias walk's likelihood when a rest ends, re-anchoring psi. Any other message (the first alignment, a
 gyro rate or orientation missing or rejected) and the other filter cores take the same steps through the core's
@@ -73,7 +74,7 @@ from omnifuse.estimator import imu_kernel as kern
 from omnifuse.estimator.imu_kernel import FUSED, OMEGA_CHANGED, OUTCOME, REALIGN, REST_ENDED, RING_FULL, rest_add
 from omnifuse.estimator.inputs import GravityCheck, ImuDecoder
 from omnifuse.estimator.models import gyro_jacobian, yaw_jacobian
-from omnifuse.estimator.sensors.base import Shared, gate_nis
+from omnifuse.estimator.sensors.base import REST_FRESH_NS, Shared, gate_nis
 from omnifuse.estimator.sensors.omega_walk import DENSITY_CHANGED, P_RAISED, W_DENSITY2, walk_array
 from omnifuse.estimator.sensors.omega_walk import restart as omega_walk_restart
 from omnifuse.estimator.state import GYRO_BIAS, IMU_YAW_OFFSET, OMEGA, YAW
@@ -180,7 +181,7 @@ class ImuUnit:
     """sensor_msgs/Imu -> the gyro update and the arbitrated IMU yaw update.
 
     The common message (a usable gyro rate and orientation, psi aligned, the EKF core) is one call of
-    :func:`omnifuse.estimator.imu_kernel.imu_step` on the unit's state arrays; every other message, and every
+    :func:`omnifuse.estimator.imu_kernel.imu_apply` on the unit's work array; every other message, and every
     message with another core, takes the same steps through the core's generic updates. The bookkeeping
     (counters, health, diagnostics, warnings) is here in both cases.
     """
@@ -214,11 +215,12 @@ class ImuUnit:
         self._health = shared.health
         # the state the arbitration and the bias walk carry from message to message (imu_kernel's layouts): the
         # slope window's ring and running sums, the rest in progress, the correlation and re-anchoring clocks
-        self._ring = np.zeros((_RING, 2))
-        self._f = np.zeros(kern.NF)
-        self._c = np.zeros(kern.NC, dtype=np.int64)
+        # the float state, the parameters, the omega walk, the results, the int state and the ring: views of one
+        # array (the kernel's one argument for them, imu_kernel.imu_apply; a numba array argument costs ~90 ns)
+        self._walk: BiasWalk | None = None
+        self._views(np.zeros(kern.W_RING + 2 * _RING))
         self._c[kern.C_REALIGN_NS] = round(fs.imu_yaw_realign_s * 1e9)
-        p = self._p = np.zeros(kern.NP_)
+        p = self._p
         p[kern.P_WINDOW] = fs.imu_yaw_window_s
         p[kern.P_VAR_MIN] = 0.25 * fs.imu_yaw_window_s**2 / 12.0  # the samples span less than about half of it
         p[kern.P_GATE_GYRO] = self._gate_gyro
@@ -229,21 +231,23 @@ class ImuUnit:
         p[kern.P_SLIP_MIN] = fs.rotation_slip_min
         p[kern.P_SLIP_MAX] = fs.rotation_slip_max
         self._mount_params()
-        self._out = np.zeros(kern.NO)
         self._walk = (BiasWalk(fs.gyro_bias_noise_radps_rthz**2, fs.gyro_bias_noise_min_radps_rthz**2, self._f)
                       if fs.gyro_bias_walk_from_rests and fs.gyro_bias_noise_radps_rthz > 0.0 else None)
         p[kern.P_WALK] = 1.0 if self._walk is not None else 0.0
         # the omega random walk's density from the gyro's readings (omega_walk.py), set as core.q[OMEGA]
         self._omega = fs.yaw_accel_noise_from_gyro  # its state: the array self._w, its clock in self._c
-        self._w = walk_array(fs.yaw_accel_noise_min_radps2_rthz**2, fs.yaw_accel_noise_max_radps2_rthz**2,
-                             fs.yaw_accel_noise_window_s, self._gate_gyro)
+        self._w[:] = walk_array(fs.yaw_accel_noise_min_radps2_rthz**2, fs.yaw_accel_noise_max_radps2_rthz**2,
+                                fs.yaw_accel_noise_window_s, self._gate_gyro)
         p[kern.P_OMEGA_WALK] = 1.0 if self._omega else 0.0
         if self._omega:
             self.core.q[OMEGA] = self._w[W_DENSITY2]
             shared.omega_prior2 = fs.yaw_accel_noise_radps2_rthz**2
         # the EKF core's x and P are arrays the kernels edit in place; the other cores take the generic steps
-        self._step = kern.imu_step_for(self.core.backend) if self.core.kind == "ekf" else None
+        self._step = kern.imu_apply_for(self.core.backend) if self.core.kind == "ekf" else None
+        if self._step is not None:
+            p[kern.P_MAX_STEP] = self.core.max_step_s  # type: ignore[attr-defined]
         self._advance = shared.advance  # set by the pipeline before the units are built
+        self._advance_dt = shared.advance_dt
         self._H_gyro = gyro_jacobian()
         self._H_yaw = yaw_jacobian()
         self._z1 = np.zeros(1)
@@ -259,6 +263,18 @@ class ImuUnit:
             shared.diagnostics[name] = 0.0
         shared.diagnostics["gyro/bias_walk_radps_rthz"] = fs.gyro_bias_noise_radps_rthz
         shared.diagnostics["gyro/omega_walk_radps2_rthz"] = math.sqrt(self.core.q[OMEGA])
+
+    def _views(self, work: np.ndarray) -> None:
+        """Point the unit's state arrays (and the bias walk's accumulators) into ``work`` (imu_kernel.W_*)."""
+        self._work = work
+        self._f = work[kern.W_F:kern.W_F + kern.NF]
+        self._p = work[kern.W_P:kern.W_P + kern.NP_]
+        self._w = work[kern.W_W:kern.W_W + kern.omega_walk.NW]
+        self._out = work[kern.W_O:kern.W_O + kern.NO]
+        self._c = work[kern.W_C:kern.W_C + kern.NC].view(np.int64)
+        self._ring = work[kern.W_RING:].reshape(-1, 2)
+        if self._walk is not None:
+            self._walk._acc = self._f
 
     def _mount_params(self) -> None:
         """The mounting's numbers for the kernel (after the decoder's mounting changed)."""
@@ -277,47 +293,60 @@ class ImuUnit:
         """The gyro rate, then the yaw (or the first alignment); True when either was used."""
         if msg.frame_id != self._frame_seen:  # the same frame as before needs no check again
             self._frame_check(msg.frame_id)
-        if self._step is not None and self.aligned:
-            # the common case, checked as ImuDecoder.gyro_z / base_yaw check it: one kernel call
-            w = msg.angular_velocity
-            q = msg.orientation
-            cov = msg.orientation_covariance
-            if len(w) == 3 and len(q) == 4 and len(cov) == 9 and cov[0] != -1.0:
-                # as floats: a hand-built message's ints would make numba compile another specialisation in the
-                # middle of a run, or refuse one too large for int64 (TypeError/OverflowError: "malformed")
-                wx, wy, wz = float(w[0]), float(w[1]), float(w[2])
-                qx, qy, qz, qw = float(q[0]), float(q[1]), float(q[2]), float(q[3])
-                if _isfinite(wx + wy + wz) and _isfinite(qx + qy + qz + qw):
-                    norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
-                    if norm >= 1e-6 and abs(norm - 1.0) <= self._norm_tolerance:
-                        return self._apply_step(stamp, msg, wx, wy, wz, qx, qy, qz, qw, norm, cov[8])
-        return self._apply_generic(stamp, msg)
-
-    def _apply_step(self, stamp: int, msg: Imu, wx: float, wy: float, wz: float, qx: float, qy: float, qz: float,
-                    qw: float, norm: float, cov8: float) -> bool:
-        """:meth:`apply` of a message with a usable gyro rate and orientation, psi aligned, on the EKF core."""
+        step = self._step
+        if step is None or not self.aligned:
+            return self._apply_generic(stamp, msg)
+        # the common case (a usable gyro rate and orientation, psi aligned, the EKF core), checked as
+        # ImuDecoder.gyro_z / base_yaw check it: one kernel call, booked here in one function (no further calls
+        # for what is common)
+        w = msg.angular_velocity
+        q = msg.orientation
+        cov = msg.orientation_covariance
+        if len(w) != 3 or len(q) != 4 or len(cov) != 9 or cov[0] == -1.0:
+            return self._apply_generic(stamp, msg)
+        # as floats: a hand-built message's ints would make numba compile another specialisation in the middle of
+        # a run, or refuse one too large for int64 (TypeError/OverflowError: "malformed")
+        wx, wy, wz = float(w[0]), float(w[1]), float(w[2])
+        qx, qy, qz, qw = float(q[0]), float(q[1]), float(q[2]), float(q[3])
+        if not (_isfinite(wx + wy + wz) and _isfinite(qx + qy + qz + qw)):
+            return self._apply_generic(stamp, msg)
+        norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        if norm < 1e-6 or abs(norm - 1.0) > self._norm_tolerance:
+            return self._apply_generic(stamp, msg)
+        cov8 = cov[8]
         rate_var = self.decoder.rate_variance(msg.angular_velocity_covariance)
-        self._advance(stamp)
         use_message = self._use_message_covariance  # as _variance: configured where absent (counted) or not used
         if rate_var is None:
             self.counters.replaced("imu_gyro")
             rate_var = self._gyro_var
         elif not use_message:
             rate_var = self._gyro_var
-        if _isfinite(cov8) and cov8 > 0.0 and use_message:  # inputs.variance(cov, 8)
-            yaw_var = float(cov8)
-        else:
-            if not (_isfinite(cov8) and cov8 > 0.0):
-                self.counters.replaced("imu_orientation")
-            yaw_var = self._yaw_var
+        try:
+            if _isfinite(cov8) and cov8 > 0.0 and use_message:  # inputs.variance(cov, 8)
+                yaw_var = float(cov8)
+            else:
+                if not (_isfinite(cov8) and cov8 > 0.0):
+                    self.counters.replaced("imu_orientation")
+                yaw_var = self._yaw_var
+        except (TypeError, OverflowError):  # a hand-built covariance ("malformed"): predicted first, as before
+            self._advance(stamp)
+            raise
         judge_first = self.gravity.done  # else the gyro's update first: the gravity check takes its bias
-        walk = self._walk
-        at_rest = walk is not None and self.shared.at_rest(stamp)
+        shared = self.shared
+        rest = shared.rest_ns  # Shared.at_rest, inline
+        at_rest = self._walk is not None and rest is not None and 0 <= stamp - rest <= REST_FRESH_NS
         core = self.core
-        code = self._step(core.x, core.P, core.q, self._ring, self._f, self._c, self._p, self._w, self._out, wx, wy,
-                          wz, rate_var, qx, qy, qz, qw, norm, yaw_var, stamp, at_rest, judge_first)
+        dt = self._advance_dt(stamp)  # > 0: the kernel predicts by it
+        try:
+            code = step(core.x, core.P, core.q, self._work, dt, wx, wy, wz, rate_var, qx, qy, qz, qw, norm, yaw_var,
+                        stamp, at_rest, judge_first)
+        except (TypeError, OverflowError):  # numba refused an argument (a stamp beyond int64) before running
+            if dt > 0.0 and step is not kern.imu_apply:
+                core.predict(dt)  # the prediction the pipeline handed over, as _advance would have made it
+            raise
+        diag = shared.diagnostics
         if code & OMEGA_CHANGED:
-            self.shared.diagnostics["gyro/omega_walk_radps2_rthz"] = math.sqrt(core.q[OMEGA])
+            diag["gyro/omega_walk_radps2_rthz"] = math.sqrt(core.q[OMEGA])
         rate, nis, ok, bias, yaw, y, nis_yaw, slope_deg, limit_deg, consistent = self._out.tolist()
         fused = code & OUTCOME == FUSED
         if code & _RARE or ok == 0.0:  # booked step by step
@@ -331,15 +360,18 @@ class ImuUnit:
                 self._held_back(stamp, yaw, yaw_var, code)
             return fused or ok != 0.0
         # the common outcome, booked as the steps above book it (a fused yaw's counters.result only writes its
-        # NIS, written with the diagnostics here; health in the same order)
-        diag = self.shared.diagnostics
-        diag.update(zip(_ARBITRATION_DIAGNOSTICS, (y, slope_deg, limit_deg, consistent, nis_yaw), strict=True))
+        # NIS, written with the diagnostics here, in _ARBITRATION_DIAGNOSTICS's keys; health in the same order)
+        diag["innovation/imu_yaw"] = y
+        diag["imu_yaw/slope_deg_per_s"] = slope_deg
+        diag["imu_yaw/slope_limit_deg_per_s"] = limit_deg
+        diag["imu_yaw/consistent"] = consistent
+        diag["nis/imu_yaw"] = nis_yaw
         diag["nis/gyro"] = nis
         health = self._health
         if fused and judge_first:
             health.report("imu_yaw", stamp, True)
         health.report("gyro", stamp, True)
-        gyro = self.shared.gyro
+        gyro = shared.gyro
         gyro.stamp_ns = stamp
         gyro.rate = rate
         if not judge_first and not self.gravity.done and abs(rate - bias) <= GravityCheck.QUIET_RADPS:
@@ -536,13 +568,15 @@ class ImuUnit:
 
     def _grow_ring(self) -> None:
         """Twice the slope window's capacity (a faster IMU than it held so far), its samples oldest first."""
-        ring, c = self._ring, self._c
+        ring, c, work = self._ring, self._c, self._work
         cap = ring.shape[0]
         order = (int(c[kern.C_HEAD]) + np.arange(int(c[kern.C_COUNT]))) % cap
-        grown = np.zeros((2 * cap, 2))
-        grown[:order.size] = ring[order]
-        self._ring = grown
-        c[kern.C_HEAD] = 0
+        grown = np.zeros(kern.W_RING + 4 * cap)
+        grown[:kern.W_C] = work[:kern.W_C]
+        grown[kern.W_C:kern.W_RING].view(np.int64)[:] = c  # the int state copied as ints (bits, not floats)
+        self._views(grown)
+        self._ring[:order.size] = ring[order]
+        self._c[kern.C_HEAD] = 0
 
     def _held_back(self, stamp: int, yaw: float, raw_var: float, code: int) -> None:
         """A yaw not fused (rule d): counted as gated; psi re-anchored after a long consistent level offset
