@@ -17,7 +17,7 @@ message's raw numbers and the unit's state held in arrays, so that a compiled ba
 - the bias walk's accumulators over a rest (n, sum of rates, of squared rates, of variances, of stamps);
 - the omega random walk's density measured from the gyro (``sensors/omega_walk.py``, its array ``w``), before
   the updates on the predicted state: :func:`omega_evidence`, which sets ``q[OMEGA]`` (``q``: the core's
-  densities) and may raise P^-.
+  densities; an onset raises it for the next prediction, P itself is not edited).
 
 Every function edits its arrays in place and returns small codes; what is rare (warnings, the bias walk's grid
 likelihood at the end of a rest, re-anchoring psi, growing the ring) is left to the caller.

@@ -75,7 +75,7 @@ from omnifuse.estimator.imu_kernel import FUSED, OMEGA_CHANGED, OUTCOME, REALIGN
 from omnifuse.estimator.inputs import GravityCheck, ImuDecoder
 from omnifuse.estimator.models import gyro_jacobian, yaw_jacobian
 from omnifuse.estimator.sensors.base import REST_FRESH_NS, Shared, gate_nis
-from omnifuse.estimator.sensors.omega_walk import DENSITY_CHANGED, P_RAISED, W_DENSITY2, walk_array
+from omnifuse.estimator.sensors.omega_walk import DENSITY_CHANGED, W_DENSITY2, walk_array
 from omnifuse.estimator.sensors.omega_walk import restart as omega_walk_restart
 from omnifuse.estimator.state import GYRO_BIAS, IMU_YAW_OFFSET, OMEGA, YAW
 from omnifuse.geometry import quat_from_rpy, wrap_angle
@@ -436,8 +436,6 @@ class ImuUnit:
         """``imu_kernel.omega_evidence`` (plain) on the core's x, P and q, the diagnostic with it."""
         core = self.core
         flags = kern.omega_evidence(core.x, core.P, core.q, self._w, self._c, stamp, rate, var)
-        if flags & P_RAISED:
-            core.changed()
         if flags & DENSITY_CHANGED:
             self.shared.diagnostics["gyro/omega_walk_radps2_rthz"] = math.sqrt(core.q[OMEGA])
 

@@ -64,7 +64,7 @@ W_FLOOR2, W_CAP2, W_WINDOW, W_GATE = 10, 11, 12, 13  # [(rad/s^2)^2/s], [s], the
 # and the level and density before it; then the count of held onsets the next reading did not confirm (spikes)
 W_HELD, W_HELD_T, W_HELD_RATE, W_HELD_VAR, W_HELD_DT, W_HELD_LEVEL, W_HELD_DENSITY2, W_SPIKES = range(14, 22)
 NW = 22
-DENSITY_CHANGED, P_RAISED = 1, 2  # :func:`evidence`'s result bits (P_RAISED: no longer set, P is never edited)
+DENSITY_CHANGED = 1  # :func:`evidence`'s result bit (it never edits P: an onset reaches P through the predictions)
 
 
 def walk_array(floor2: float, cap2: float, window_s: float, gate_nis: float) -> np.ndarray:
