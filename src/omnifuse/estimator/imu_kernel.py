@@ -390,8 +390,7 @@ def imu_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, work: np.ndarray, dt:
                     at_rest, judge_first)
 
 
-_NUMBA_STEP: Callable[..., int] | None = None
-_NUMBA_APPLY: Callable[..., int] | None = None
+_COMPILED: dict[str, Callable[..., int]] = {}  # name -> the numba form, compiled (or loaded) once
 
 
 def _sources() -> list[str]:
@@ -401,24 +400,24 @@ def _sources() -> list[str]:
     return [__file__, state.__file__, omega_walk.__file__, ekf.__file__, models.__file__]
 
 
-def imu_step_for(backend: str) -> Callable[..., int]:
-    """:func:`imu_step` compiled for ``backend`` "numba" (cached on disk), else the plain function. The other
-    functions run plain where the unit calls them itself (rare messages: no compilation in the middle of a run)."""
-    global _NUMBA_STEP
+def _compiled(fn: Callable[..., int], backend: str) -> Callable[..., int]:
+    """``fn`` compiled for ``backend`` "numba" (cached on disk; the cache checked against every source it
+    calls), else ``fn`` itself."""
     if backend != "numba" or not NUMBA_AVAILABLE:
-        return imu_step
-    if _NUMBA_STEP is None:
+        return fn
+    compiled = _COMPILED.get(fn.__name__)
+    if compiled is None:
         invalidate_stale_cache(__file__, _sources())
-        _NUMBA_STEP = njit(imu_step)
-    return _NUMBA_STEP
+        compiled = _COMPILED[fn.__name__] = njit(fn)
+    return compiled
+
+
+def imu_step_for(backend: str) -> Callable[..., int]:
+    """:func:`imu_step` for ``backend`` (:func:`_compiled`). The other functions run plain where the unit calls
+    them itself (rare messages: no compilation in the middle of a run)."""
+    return _compiled(imu_step, backend)
 
 
 def imu_apply_for(backend: str) -> Callable[..., int]:
-    """:func:`imu_apply` compiled for ``backend`` "numba" (cached on disk), else the plain function."""
-    global _NUMBA_APPLY
-    if backend != "numba" or not NUMBA_AVAILABLE:
-        return imu_apply
-    if _NUMBA_APPLY is None:
-        invalidate_stale_cache(__file__, _sources())
-        _NUMBA_APPLY = njit(imu_apply)
-    return _NUMBA_APPLY
+    """:func:`imu_apply` for ``backend`` (:func:`_compiled`)."""
+    return _compiled(imu_apply, backend)
