@@ -41,7 +41,8 @@ update), not the last track message's diagnostic.
 
 The omega random walk (:mod:`omnifuse.estimator.sensors.omega_walk`, ``yaw_accel_noise_from_gyro``): its
 density measured from the gyro's consecutive rate changes over ``yaw_accel_noise_window_s``, and raised at once
-(with P^-) by a reading beyond the gyro's gate, before the update on the predicted state
+by a reading beyond the gyro's gate (that reading gated and held until the next confirms the onset or shows it a
+lone spike), before the update on the predicted state
 (``imu_kernel.omega_evidence``: inside the compiled step, or called plain on the generic path), set as
 ``core.q[OMEGA]``; the other units predict with the configured density while no gyro reading is fresh
 (``Shared.omega_prior``).
