@@ -72,6 +72,20 @@ def _run_alone(job: Callable[[T], Result], item: T, failed: Callable[[T, str], R
             return failed(item, f"{type(exc).__name__}: {exc}")
 
 
+LOST_WITH_POOL = ("completed in a worker before the process pool broke; its result went with the pool "
+                  "(the output is complete)")
+"""The note of a run that a batch relabels ``ok`` (see :func:`completed_here`)."""
+
+
+def completed_here(result: Result, existed: bool) -> Result:
+    """A job's result as a batch reports it: "skipped" (the output was complete) for an output that did not
+    exist when the batch started means a worker of this batch completed it, and the pool broke before its result
+    came back (so it was run again, and found done): that is ``ok``, with :data:`LOST_WITH_POOL` as its note."""
+    if result.get("status") == "skipped" and not existed:
+        return {**result, "status": "ok", "note": LOST_WITH_POOL}
+    return result
+
+
 def dask_client(scheduler: str) -> Any:
     """A Dask distributed client of the scheduler at ``scheduler``; one clear error without Dask or a scheduler."""
     try:

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from omnifuse.errors import OmnifuseError
-from omnifuse.parallel import run_jobs
+from omnifuse.parallel import completed_here, run_jobs
 
 SUMMARY_JSON = "summary.json"
 SUMMARY_CSV = "summary.csv"
@@ -132,7 +132,10 @@ def replay_many(jobs: Sequence[ReplayJob], out_dir: str | Path, *, workers: int 
     previous = _previous_summaries(out_dir)
     results: list[dict[str, Any]] = []
 
+    existed = {j.input for j in jobs if Path(j.output).exists()}  # "skipped" means complete before the batch
+
     def collect(result: dict[str, Any]) -> None:
+        result = completed_here(result, result["input"] in existed)
         if result["status"] == "skipped" and result["input"] in previous:
             result = {**previous[result["input"]], "status": "skipped"}
         results.append(result)

@@ -127,3 +127,37 @@ def test_a_worker_that_dies_is_recorded_and_the_other_runs_complete(tmp_path, mo
         assert Path(spec.output).exists() == (spec.name != doomed)
     assert json.loads((out / MANIFEST).read_text())["counts"] == manifest["counts"]
     assert not list(out.glob("*.part"))
+
+
+def test_a_run_completed_just_before_the_pool_broke_is_ok_not_skipped(tmp_path, monkeypatch):
+    """A worker that finishes its run and then dies takes the result with the pool; the run is done again and
+    finds its output complete: this sweep made it, so it is "ok" (with a note), not "skipped" (CI saw the race)."""
+    import multiprocessing
+    import os
+
+    from omnifuse.parallel import LOST_WITH_POOL
+    from omnifuse.sim import sweep as sweep_module
+
+    if multiprocessing.get_start_method() != "fork":
+        pytest.skip("the dying run is injected into forked workers")
+    sweep = _write_sweep(tmp_path, '"sensors.imu.gyro_noise_radps" = [0.001, 0.002]\n', seeds="[1]")
+    out = tmp_path / "out"
+    runs = load_sweep(sweep, out)
+    marked = runs[0].name
+    marker = tmp_path / "died-once"
+    real = sweep_module.run_one
+
+    def completes_then_dies_once(spec):
+        result = real(spec)
+        if spec.name == marked and not marker.exists():
+            marker.touch()
+            os._exit(7)  # after the output was renamed complete: the result is lost with the pool
+        return result
+
+    monkeypatch.setattr(sweep_module, "run_one", completes_then_dies_once)
+    manifest = run_sweep(runs, out, workers=2, report=None)
+    assert marker.exists() and manifest["counts"] == {"ok": 2, "skipped": 0, "failed": 0}
+    by_name = {r["name"]: r for r in manifest["runs"]}
+    assert by_name[marked]["note"] == LOST_WITH_POOL and "note" not in by_name[runs[1].name]
+    again = run_sweep(runs, out, workers=2, report=None)  # complete before this sweep: skipped, as always
+    assert again["counts"] == {"ok": 0, "skipped": 2, "failed": 0}

@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from omnifuse.errors import OmnifuseError
-from omnifuse.parallel import run_jobs
+from omnifuse.parallel import completed_here, run_jobs
 from omnifuse.tomlfile import check_unknown, read_toml_file
 
 MANIFEST = "manifest.json"
@@ -145,8 +145,10 @@ def run_sweep(runs: list[RunSpec], out_dir: str | Path, *, workers: int | None =
     except OSError as exc:
         raise OmnifuseError(f"{out_dir}: cannot create output directory: {exc.strerror or exc}") from None
     results: list[dict[str, Any]] = []
+    existed = {spec.name for spec in runs if Path(spec.output).exists()}  # "skipped" means complete before
 
     def collect(result: dict[str, Any]) -> None:
+        result = completed_here(result, result["name"] in existed)
         results.append(result)
         if report is not None:
             report(len(results), len(runs), result)
