@@ -134,12 +134,27 @@ def test_omega_walk_measures_a_random_walk_and_takes_an_onset_without_gating():
     assert walk.onset(0.001, S, dt) == 0.0  # within the gate: nothing
 
 
-def test_an_onset_of_rotation_is_not_gated(paper, run):
-    """The gyro at the floor density meets the start of a turn: no reading is gated (the 8 sigma gate locked
-    out the Jackal's gyro 506 times at a fixed 0.1)."""
+def test_a_rate_step_is_one_held_onset_not_a_lockout(paper, run):
+    """The gyro at the floor density meets a rate step that stays (+0.5 rad/s from a third of the run on): one
+    onset, held for one reading (gated once) and confirmed, no spike; at a fixed density of the floor the 8 sigma
+    gate locks the gyro out (as 506 times on the Jackal at a fixed 0.1)."""
+    import dataclasses
+
+    from omnifuse.estimator.sensors.omega_walk import W_ONSETS, W_SPIKES
+    from omnifuse.messages import ROLE_IMU
+
     data = generate(SyntheticSpec(paper, plan_turning(), seed=22, gyro_bias_radps=0.002))
-    _, pipeline = run(paper, data.inputs())
-    assert pipeline.summary()["gated"].get("gyro", 0) == 0
+    messages = list(data.inputs())
+    imu = [i for i, (role, _) in enumerate(messages) if role == ROLE_IMU]
+    for i in imu[len(imu) // 3:]:
+        role, msg = messages[i]
+        w = msg.angular_velocity
+        messages[i] = (role, dataclasses.replace(msg, angular_velocity=(w[0], w[1], w[2] + 0.5)))
+    _, pipeline = run(paper, messages)
+    assert pipeline.imu._w[W_ONSETS] == 1 and pipeline.imu._w[W_SPIKES] == 0
+    assert pipeline.summary()["gated"]["gyro"] == 1
+    _, fixed = run(paper, messages, yaw_accel_noise_from_gyro=False, yaw_accel_noise_radps2_rthz=0.05)
+    assert fixed.summary()["gated"]["gyro"] > 1000 and fixed.summary()["health"]["gyro"]["state"] == "faulted"
 
 
 def test_an_onset_is_held_then_confirmed_by_a_reading_that_agrees_or_undone_by_one_that_does_not():
