@@ -51,18 +51,19 @@ def run(source: Iterable[tuple[str, Message]], pipeline: Pipeline, sinks: list[S
     inputs), ``wall_time_s``, ``final_pose`` (``x``, ``y``, ``yaw`` of the last estimate, or None) and the
     pipeline's own ``summary()`` under ``pipeline``.
     """
-    counts: dict[str, int] = {}
     estimates = 0
     last: Estimate | None = None
     first_stamp: int | None = None
-    last_stamp: int | None = None
     start = time.perf_counter()
     n = 0
-    # bound methods, looked up once: the loop below runs per message
+    # per role, made at its first message: [its count, the sinks' on_input (bound, in order), whether it goes to
+    # the pipeline]; one lookup per message (the loop below runs per message)
+    routes: dict[str, list[Any]] = {}
     wants = [(getattr(s, "input_roles", None), s.on_input) for s in sinks]
-    takers: dict[str, tuple[Callable[[str, Message], None], ...]] = {}  # per role: the sinks' on_input, in order
     on_estimate = [s.on_estimate for s in sinks]
     push = pipeline.push
+    report_at = PROGRESS_EVERY if progress is not None else -1
+    msg: Message | None = None
 
     def deliver(batch: list[Estimate]) -> None:
         nonlocal estimates, last
@@ -76,17 +77,18 @@ def run(source: Iterable[tuple[str, Message]], pipeline: Pipeline, sinks: list[S
     try:
         for role, msg in source:
             n += 1
-            counts[role] = counts.get(role, 0) + 1
-            stamp = msg.stamp_ns
+            route = routes.get(role)
+            if route is None:
+                route = routes[role] = [0, tuple(take for roles, take in wants if roles is None or role in roles),
+                                        role != ROLE_GROUND_TRUTH]
+            route[0] += 1
             if first_stamp is None:
-                first_stamp = stamp
-            last_stamp = stamp
-            take_all = takers.get(role)
-            if take_all is None:
-                take_all = takers[role] = tuple(take for roles, take in wants if roles is None or role in roles)
-            for take in take_all:
-                take(role, msg)
-            if role != ROLE_GROUND_TRUTH:
+                first_stamp = msg.stamp_ns
+            takers = route[1]
+            if takers:
+                for take in takers:
+                    take(role, msg)
+            if route[2]:
                 batch = push(role, msg)
                 if batch:
                     for estimate in batch:  # deliver, inline
@@ -94,17 +96,18 @@ def run(source: Iterable[tuple[str, Message]], pipeline: Pipeline, sinks: list[S
                             deliver_one(estimate)
                     estimates += len(batch)
                     last = batch[-1]
-            if progress is not None and n % PROGRESS_EVERY == 0:
-                progress(n, stamp)
+            if n == report_at:
+                report_at += PROGRESS_EVERY
+                progress(n, msg.stamp_ns)  # type: ignore[misc]
         deliver(pipeline.finish())
     finally:
         for sink in sinks:
             sink.close()
     return {
-        "inputs": counts,
+        "inputs": {role: route[0] for role, route in routes.items()},
         "estimates": estimates,
         "first_stamp_ns": first_stamp,
-        "last_stamp_ns": last_stamp,
+        "last_stamp_ns": None if msg is None else msg.stamp_ns,  # the last message's (the loop's variable)
         "wall_time_s": time.perf_counter() - start,
         "final_pose": None if last is None else {"x": last.x, "y": last.y, "yaw": last.yaw},
         "pipeline": pipeline.summary(),

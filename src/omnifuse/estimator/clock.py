@@ -5,7 +5,7 @@ jumping. Pure bookkeeping, no I/O, nothing raises.
 - :class:`CandidatePool`: stamps outside the clock's plausible range wait here; :data:`JUMP_CONFIRM` of them
   linked by gaps of at most ``jump_ns``, from enough distinct streams, confirm a new time base. One or two bad
   stamps never do, and neither does a single stream while others keep to the clock.
-- :class:`StreamClocks`: per stream, the last accepted stamp and the run of off-clock stamps since; a stream
+- :class:`StreamClocks`: which streams were accepted, and per stream the run of off-clock stamps since; a stream
   whose last :data:`MISMATCH_CONFIRM` stamps all sat at one steady offset from the clock while the other streams
   were accepted is on a different clock.
 """
@@ -89,11 +89,14 @@ class CandidatePool:
 
 
 class StreamClocks:
-    """Per stream: the last accepted stamp, and the offsets from the clock of its off-clock stamps since."""
+    """Which streams were accepted, and per stream the offsets from the clock of its off-clock stamps since its
+    last accepted one."""
 
     def __init__(self, jump_ns: int) -> None:
         self.jump_ns = jump_ns
-        self.last: dict[str, int] = {}
+        self.accepted_roles: set[str] = set()  # the streams with a stamp accepted since time (re)started
+        # stamps accepted while a run of off-clock stamps is open: only differences within a run are read
+        # (off_clock), so with no run open nothing needs counting
         self.accepted_total = 0
         self.runs: dict[str, tuple[int, deque[int]]] = {}
         self.mismatch_s: dict[str, float] = {}
@@ -101,12 +104,14 @@ class StreamClocks:
         self.seen_at: dict[str, int] = {}
         self.pushes = 0
 
-    def accepted(self, role: str, stamp_ns: int) -> None:
-        if stamp_ns > self.last.get(role, stamp_ns - 1):
-            self.last[role] = stamp_ns
-        self.accepted_total += 1
-        if role in self.runs:
-            del self.runs[role]
+    def accepted(self, role: str) -> None:
+        """A stamp of ``role`` accepted: it ends the role's run of off-clock stamps."""
+        self.accepted_roles.add(role)
+        runs = self.runs
+        if runs:
+            self.accepted_total += 1
+            if role in runs:
+                del runs[role]
 
     def seen(self, role: str) -> None:
         """Note one message of ``role`` arriving (whatever its stamp)."""
@@ -131,7 +136,8 @@ class StreamClocks:
                 or max(offsets) - min(offsets) > self.jump_ns):
             return False
         self.mismatch_s[role] = statistics.median(offsets) * 1e-9
-        self._reference[role] = tuple(sorted(r for r in self.last if r != role and r not in self.mismatch_s))
+        self._reference[role] = tuple(sorted(r for r in self.accepted_roles
+                                             if r != role and r not in self.mismatch_s))
         return True
 
     def readmit(self, role: str) -> None:
@@ -141,7 +147,7 @@ class StreamClocks:
 
     def restart(self) -> None:
         """Time restarted (a confirmed backward jump): forget the old stamps."""
-        self.last.clear()
+        self.accepted_roles.clear()
         self.runs.clear()
 
     def _describe(self, role: str) -> str:

@@ -40,6 +40,27 @@ _RECENT = 256  # per role: how many released stamps are remembered to spot dupli
 __all__ = ["JUMP_CONFIRM", "MISMATCH_CONFIRM", "TIME_RESET", "ReorderQueue"]
 
 
+class _Lane:
+    """One stream's stamps for spotting duplicates: those held and its last :data:`_RECENT` released (one set),
+    the released ones oldest first (which stamp leaves the set next), and its rank in the tie-break order.
+
+    :meth:`ReorderQueue.push`'s inline path only appends what it releases; :meth:`settle` then takes the oldest
+    out of the set, as each release would have, before the set is next read or grows by a stamp that could be
+    among them (:meth:`ReorderQueue.push` says why its own stamps cannot)."""
+
+    __slots__ = ("known", "rank", "released")
+
+    def __init__(self, rank: int) -> None:
+        self.known: set[int] = set()
+        self.released: deque[int] = deque()
+        self.rank = rank
+
+    def settle(self) -> None:
+        released, known = self.released, self.known
+        while len(released) > _RECENT:
+            known.discard(released.popleft())
+
+
 class ReorderQueue:
     """Holds ``(stamp_ns, role, msg)`` for up to ``window_ns`` of measurement time."""
 
@@ -47,14 +68,13 @@ class ReorderQueue:
         self.window_ns = max(0, int(window_ns))
         self.jump_ns = max(1, int(jump_ns))
         self._ahead_ns = self.jump_ns + self.window_ns  # a stamp further ahead of the newest is implausible
-        # held measurements sorted by (stamp, role rank, arrival): in-order arrivals append, released from the front
-        self._held: deque[tuple[int, int, int, str, Any]] = deque()
+        # held measurements as (stamp, role rank, arrival, role, msg, lane), sorted by the first three (arrival is
+        # unique, so the rest is never compared): in-order arrivals append, released from the front
+        self._held: deque[tuple[int, int, int, str, Any, _Lane]] = deque()
         self._rank = {r: i for i, r in enumerate(role_order)}
         self._seq = 0
-        # per role, to spot duplicates: its stamps held or among its last _RECENT released (one set), and the
-        # released ones oldest first (which stamp leaves the set next)
-        self._known: dict[str, set[int]] = {}
-        self._released_stamps: dict[str, deque[int]] = {}
+        # per role accepted since the clock (re)started: what spots its duplicates (see _Lane)
+        self._lanes: dict[str, _Lane] = {}
         self._pool = CandidatePool(self.jump_ns)
         self._streams = StreamClocks(self.jump_ns)
         self.newest_ns: int | None = None
@@ -80,56 +100,83 @@ class ReorderQueue:
 
         When a backward jump restarts time, the list holds the flushed old measurements, then
         ``(stamp, TIME_RESET, None)``, then anything from the new time base.
+
+        The common case is inline here, as it runs per message: a stream with a lane (accepted since time
+        (re)started), stamped at or after the newest stamp, within the plausible range, not a duplicate. Every
+        stamp a lane knows or released is at most ``newest_ns`` (both restart together), so only a stamp equal
+        to the newest can be a duplicate, and a later one is none of the stamps its lane has yet to settle.
+        What it does is what :meth:`_place` and :meth:`_insert` do, which handle every case and are the
+        reference (tests/estimator/test_ordering.py runs hostile streams through both and compares).
         """
         streams = self._streams
-        pushes = streams.pushes = streams.pushes + 1  # StreamClocks.seen, inline: this runs per message
+        pushes = streams.pushes = streams.pushes + 1  # StreamClocks.seen, inline
         streams.seen_at[role] = pushes
-        known = self._known.get(role)
-        if known is not None and stamp_ns in known:
-            self.counts["duplicates"] += 1
+        newest = self.newest_ns
+        lane = self._lanes.get(role)
+        if lane is None or newest is None or not newest <= stamp_ns <= newest + self._ahead_ns:
+            return self._place(stamp_ns, role, msg, lane)
+        known = lane.known
+        if stamp_ns == newest:
+            if len(lane.released) > _RECENT:
+                lane.settle()
+            if stamp_ns in known:
+                return self._place(stamp_ns, role, msg, lane)
+        mismatch = streams.mismatch_s
+        if mismatch and role in mismatch:
+            streams.readmit(role)
+        runs = streams.runs  # StreamClocks.accepted, inline (the role is among accepted_roles: it has a lane)
+        if runs:
+            streams.accepted_total += 1
+            if role in runs:
+                del runs[role]
+        self.newest_ns = stamp_ns
+        held = self._held
+        seq = self._seq
+        self._seq = seq + 1
+        key = (stamp_ns, lane.rank, seq, role, msg, lane)
+        # every held stamp is at most the newest: a later stamp goes last without comparing
+        if stamp_ns > newest or not held or key > held[-1]:
+            held.append(key)
+        else:
+            insort(held, key)
+        known.add(stamp_ns)
+        if len(lane.released) > 2 * _RECENT:  # bounded: its releases happen between its own pushes
+            lane.settle()
+        limit = stamp_ns - self.window_ns
+        if held[0][0] > limit:
             return []
+        # release: _pop, inline, the lanes settled later; mostly one measurement
+        stamp, _, _, r, m, owner = held.popleft()
+        owner.released.append(stamp)
+        if held and held[0][0] > limit:
+            self.released_ns = stamp
+            return [(stamp, r, m)]
+        out = [(stamp, r, m)]
+        while held and held[0][0] <= limit:
+            stamp, _, _, r, m, owner = held.popleft()
+            owner.released.append(stamp)
+            out.append((stamp, r, m))
+        self.released_ns = stamp
+        return out
+
+    def _push_generic(self, stamp_ns: int, role: str, msg: Any) -> list[tuple[int, str, Any]]:
+        """:meth:`push` without its inline case: every measurement through :meth:`_place` (the reference the
+        tests compare :meth:`push` with)."""
+        self._streams.seen(role)
+        return self._place(stamp_ns, role, msg, self._lanes.get(role))
+
+    def _place(self, stamp_ns: int, role: str, msg: Any, lane: _Lane | None) -> list[tuple[int, str, Any]]:
+        """Every case of :meth:`push` after its arrival is noted: a duplicate, the clock's candidates, too late, or
+        into the window. ``lane``: the role's, if it has one."""
+        streams = self._streams
+        if lane is not None:
+            lane.settle()
+            if stamp_ns in lane.known:
+                self.counts["duplicates"] += 1
+                return []
         newest = self.newest_ns
         if newest is None:
             return self._candidate(stamp_ns, role, msg)
-        if newest <= stamp_ns <= newest + self._ahead_ns and known is not None:
-            # in order (the common case): at or after everything queued and released, within the plausible
-            # range; the same checks and bookkeeping as below and in _insert, inline
-            mismatch = streams.mismatch_s
-            if mismatch and role in mismatch:
-                streams.readmit(role)
-            self.newest_ns = stamp_ns
-            last = streams.last
-            if stamp_ns > last.get(role, stamp_ns - 1):
-                last[role] = stamp_ns
-            streams.accepted_total += 1
-            runs = streams.runs
-            if runs and role in runs:
-                del runs[role]
-            held = self._held
-            seq = self._seq
-            key = (stamp_ns, self._rank.get(role, 99), seq, role, msg)
-            if not held or key > held[-1]:
-                held.append(key)
-            else:
-                insort(held, key)
-            self._seq = seq + 1
-            known.add(stamp_ns)
-            limit = stamp_ns - self.window_ns
-            if held[0][0] > limit:
-                return []
-            # release: _pop, inline
-            out = []
-            popleft = held.popleft
-            released_stamps = self._released_stamps
-            while held and held[0][0] <= limit:
-                stamp, _, _, r, m = popleft()
-                released = released_stamps[r]
-                released.append(stamp)
-                if len(released) > _RECENT:
-                    self._known[r].discard(released.popleft())
-                out.append((stamp, r, m))
-            self.released_ns = stamp
-            return out
         floor = (self.released_ns if self.released_ns is not None else newest - self.window_ns) - self.jump_ns
         # ahead: by more than the jump, plus the window by which the newest stamp can lag behind the stream
         if stamp_ns > newest + self._ahead_ns or stamp_ns < floor:
@@ -174,8 +221,7 @@ class ReorderQueue:
         if newest is not None and stamp_ns < newest:
             self.counts["backward_jumps"] += 1
             out = self._flush()
-            self._known.clear()  # nothing is held after the flush: these are released stamps only
-            self._released_stamps.clear()
+            self._lanes.clear()  # nothing is held after the flush: these are released stamps only
             self.newest_ns = None
             self.released_ns = None
             self._streams.restart()
@@ -194,7 +240,11 @@ class ReorderQueue:
 
     def _is_held(self, role: str, stamp_ns: int) -> bool:
         """``(role, stamp_ns)`` is in the window now (a candidate confirmed twice is a duplicate)."""
-        return stamp_ns in self._known.get(role, ()) and any(h[0] == stamp_ns and h[3] == role for h in self._held)
+        lane = self._lanes.get(role)
+        if lane is None:
+            return False
+        lane.settle()
+        return stamp_ns in lane.known and any(h[0] == stamp_ns and h[3] == role for h in self._held)
 
     def _insert(self, stamp_ns: int, role: str, msg: Any) -> list[tuple[int, str, Any]]:
         out: list[tuple[int, str, Any]] = []
@@ -202,30 +252,28 @@ class ReorderQueue:
             self.newest_ns = stamp_ns
         else:
             self.counts["reordered"] += 1
-        self._streams.accepted(role, stamp_ns)
+        self._streams.accepted(role)
+        lane = self._lanes.get(role)
+        if lane is None:
+            lane = self._lanes[role] = _Lane(self._rank.get(role, 99))
+        lane.settle()
         held = self._held
-        key = (stamp_ns, self._rank.get(role, 99), self._seq, role, msg)
+        key = (stamp_ns, lane.rank, self._seq, role, msg, lane)
         if not held or key > held[-1]:
             held.append(key)
         else:
             insort(held, key)
         self._seq += 1
-        known = self._known.get(role)
-        if known is None:
-            known = self._known[role] = set()
-            self._released_stamps[role] = deque()
-        known.add(stamp_ns)
+        lane.known.add(stamp_ns)
         limit = self.newest_ns - self.window_ns
         while held and held[0][0] <= limit:
             out.append(self._pop())
         return out
 
     def _pop(self) -> tuple[int, str, Any]:
-        stamp, _, _, role, msg = self._held.popleft()
-        released = self._released_stamps[role]
-        released.append(stamp)
-        if len(released) > _RECENT:
-            self._known[role].discard(released.popleft())
+        stamp, _, _, role, msg, lane = self._held.popleft()
+        lane.released.append(stamp)
+        lane.settle()
         self.released_ns = stamp
         return stamp, role, msg
 

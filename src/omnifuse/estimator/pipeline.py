@@ -61,6 +61,16 @@ _EXPECTED = {ROLE_JOINT_STATES: JointState, ROLE_IMU: Imu, ROLE_WHEEL_ODOM: Odom
 _NEVER = -(2**62)
 
 
+class _Admission:
+    """What :meth:`Pipeline.push` keeps per role (one lookup per message)."""
+
+    __slots__ = ("expected", "received")
+
+    def __init__(self, expected: type | None) -> None:
+        self.expected = expected
+        self.received = 0
+
+
 class Pipeline:
     """Orders measurements by stamp, hands each to its sensor unit and emits estimates; see the module
     docstring."""
@@ -75,7 +85,10 @@ class Pipeline:
         self.record = record
         self.core = make_core(fs)
         self.counters = Counters()
-        self._received, self._applied = self.counters.received, self.counters.applied
+        self._applied = self.counters.applied
+        # per role, made at its first message: its received count (summary() writes them into counters.received,
+        # in the order the roles first came) and the message type it must have
+        self._admission: dict[str, _Admission] = {}
         self.shared = Shared(self.core, fs, self.counters)
         self.shared.advance = self._advance
         self.shared.advance_dt = self._advance_dt
@@ -105,9 +118,11 @@ class Pipeline:
 
     def push(self, role: str, msg: Message) -> list[Estimate]:
         """Add one measurement (any order within the reordering window); returns the estimates it completes."""
-        received = self._received
-        received[role] = received.get(role, 0) + 1
-        expected = _EXPECTED.get(role)
+        admission = self._admission.get(role)
+        if admission is None:
+            admission = self._admission[role] = _Admission(_EXPECTED.get(role))
+        admission.received += 1  # into counters.received by summary()
+        expected = admission.expected
         if expected is None:
             if role == ROLE_TF_STATIC:
                 self.imu.tf_static(msg)
@@ -168,6 +183,8 @@ class Pipeline:
     def summary(self) -> dict[str, Any]:
         """JSON-able counts and the final state."""
         c = self.counters
+        for role, admission in self._admission.items():
+            c.received[role] = admission.received
         return {
             "filter": {"kind": self.core.kind, "backend": self.core.backend},
             "received": dict(c.received),

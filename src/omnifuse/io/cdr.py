@@ -272,7 +272,7 @@ def _double_seq_at(f: _Formats, data: bytes | memoryview, pos: int) -> tuple[tup
     return f.double_array(n).unpack_from(data, pos), end
 
 
-def decode_imu(data: bytes | memoryview) -> Imu:
+def _decode_imu_generic(data: bytes | memoryview) -> Imu:
     f = _formats(data)
     stamp_ns, frame_id, pos = _header_at(f, data, 4)
     v = f.imu.unpack_from(data, _align(pos, 8))
@@ -282,7 +282,7 @@ def decode_imu(data: bytes | memoryview) -> Imu:
 _last_names: list = [None, b"", ()]  # byte order, the name block's bytes, the names: joint names rarely change
 
 
-def decode_joint_state(data: bytes | memoryview) -> JointState:
+def _decode_joint_state_generic(data: bytes | memoryview) -> JointState:
     f = _formats(data)
     stamp_ns, frame_id, pos = _header_at(f, data, 4)
     pos = _align(pos, 4)
@@ -305,6 +305,138 @@ def decode_joint_state(data: bytes | memoryview) -> JointState:
     velocity, pos = _double_seq_at(f, data, pos)
     effort, pos = _double_seq_at(f, data, pos)
     return JointState(stamp_ns, names, position, velocity, effort, frame_id)
+
+
+# --- the two hot types: one precompiled struct per layout -----------------------------------------------------
+# A message's layout (where each field sits) depends only on its byte order and the sizes of its variable parts
+# (the frame_id's length; for JointState the joint names and the three sequences' lengths), which stay the same
+# message after message. decode_imu and decode_joint_state keep the layout of the last message as one struct of
+# the whole message (alignment as pad bytes) and unpack it in one call; the sizes it reads back (and for
+# JointState the name block's bytes) must be the ones the layout was made for, else the message goes through the
+# generic decoder above, which is the reference (tests/io/test_cdr.py compares the two on hostile bytes), and its
+# layout is learnt.
+
+_MAX_LAYOUTS = 64  # layouts kept per type (a stream of ever-changing layouts stays bounded)
+_frame_ids: dict[bytes, str] = {}  # frame_id bytes (with the NUL) -> the str the generic decoder makes of them
+
+
+def _frame_id(raw: bytes) -> str:
+    text = _frame_ids.get(raw)
+    if text is None:
+        text = raw[:-1].decode("utf-8", "replace")
+        if len(_frame_ids) < _MAX_LAYOUTS:
+            _frame_ids[raw] = text
+    return text
+
+
+def _pad_to(fmt: list[str], pos: int, size: int) -> int:
+    """Append the pad bytes that align ``pos`` to ``size`` (relative to the end of the encapsulation header)."""
+    aligned = _align(pos, size)
+    if aligned > pos:
+        fmt.append(f"{aligned - pos}x")
+    return aligned
+
+
+class _ImuLayout:
+    __slots__ = ("kind", "n", "whole")
+
+    def __init__(self, kind: int, n: int) -> None:
+        # header, sec, nanosec, frame_id length n, frame_id (n bytes with its NUL), pad, the 37 doubles
+        fmt = ["<" if kind == 1 else ">", f"4xiII{n}s"]
+        _pad_to(fmt, 16 + n, 8)
+        fmt.append("37d")
+        self.kind, self.n, self.whole = kind, n, struct.Struct("".join(fmt))
+
+
+_imu_layouts: dict[tuple[int, int], _ImuLayout] = {}
+_imu_last: list[_ImuLayout | None] = [None]
+
+
+def decode_imu(data: bytes | memoryview) -> Imu:
+    layout = _imu_last[0]
+    if layout is not None and len(data) >= layout.whole.size and data[1] == layout.kind:
+        v = layout.whole.unpack_from(data)
+        if v[2] == layout.n:
+            raw = v[3]
+            frame_id = _frame_ids.get(raw)
+            if frame_id is None:
+                frame_id = _frame_id(raw)
+            return Imu(v[0] * _NS + v[1], frame_id, v[4:8], v[8:17], v[17:20], v[20:29], v[29:32], v[32:41])
+    msg = _decode_imu_generic(data)
+    kind = data[1]
+    (n,) = (_LE if kind == 1 else _BE).u32.unpack_from(data, 12)
+    layout = _imu_layouts.get((kind, n))
+    if layout is None:
+        layout = _ImuLayout(kind, n)
+        if len(_imu_layouts) < _MAX_LAYOUTS:
+            _imu_layouts[(kind, n)] = layout
+    _imu_last[0] = layout
+    return msg
+
+
+class _JointLayout:
+    __slots__ = ("block", "counts", "kind", "n", "names", "whole")
+
+    def __init__(self, kind: int, n: int, block: bytes, names: tuple[str, ...], counts: tuple[int, int, int]) -> None:
+        # header, sec, nanosec, frame_id length n, frame_id, pad, the name block (count and strings, as bytes),
+        # then per sequence: pad, its count, and (if any) pad and the doubles
+        fmt = ["<" if kind == 1 else ">", f"4xiII{n}s"]
+        pos = _pad_to(fmt, 16 + n, 4)
+        fmt.append(f"{len(block)}s")
+        pos += len(block)
+        for count in counts:
+            pos = _pad_to(fmt, pos, 4) + 4
+            fmt.append("I")
+            if count:
+                pos = _pad_to(fmt, pos, 8) + 8 * count
+                fmt.append(f"{count}d")
+        self.kind, self.n, self.block, self.names, self.counts = kind, n, block, names, counts
+        self.whole = struct.Struct("".join(fmt))
+
+
+_joint_layouts: dict[tuple[int, int, bytes, tuple[int, int, int]], _JointLayout] = {}
+_joint_last: list[_JointLayout | None] = [None]
+
+
+def decode_joint_state(data: bytes | memoryview) -> JointState:
+    layout = _joint_last[0]
+    if layout is not None and len(data) >= layout.whole.size and data[1] == layout.kind:
+        v = layout.whole.unpack_from(data)
+        if v[2] == layout.n and v[4] == layout.block:
+            n_pos, n_vel, n_eff = layout.counts
+            at_vel = 6 + n_pos
+            at_eff = at_vel + 1 + n_vel
+            if v[5] == n_pos and v[at_vel] == n_vel and v[at_eff] == n_eff:
+                raw = v[3]
+                frame_id = _frame_ids.get(raw)
+                if frame_id is None:
+                    frame_id = _frame_id(raw)
+                return JointState(v[0] * _NS + v[1], layout.names, v[6:at_vel], v[at_vel + 1:at_eff],
+                                  v[at_eff + 1:at_eff + 1 + n_eff], frame_id)
+    msg = _decode_joint_state_generic(data)
+    _learn_joint_layout(data, msg)
+    return msg
+
+
+def _learn_joint_layout(data: bytes | memoryview, msg: JointState) -> None:
+    """The layout of a message the generic decoder read: its name block found again (as that decoder walks it)."""
+    kind = data[1]
+    f = _LE if kind == 1 else _BE
+    (n,) = f.u32.unpack_from(data, 12)
+    start = pos = _align(16 + n, 4)
+    (count,) = f.u32.unpack_from(data, pos)
+    pos += 4
+    for _ in range(count):
+        _, pos = _string_at(f, data, pos)
+    block = bytes(data[start:pos])
+    counts = (len(msg.position), len(msg.velocity), len(msg.effort))
+    key = (kind, n, block, counts)
+    layout = _joint_layouts.get(key)
+    if layout is None:
+        layout = _JointLayout(kind, n, block, msg.name, counts)
+        if len(_joint_layouts) < _MAX_LAYOUTS:
+            _joint_layouts[key] = layout
+    _joint_last[0] = layout
 
 
 def decode_odometry(data: bytes | memoryview) -> Odometry:

@@ -253,17 +253,21 @@ class LogReader:
         Memory stays bounded (one chunk or two at a time). Afterwards :attr:`loss` says what was lost.
         """
         role_of = self._role_of_channel
-        decoders = {cid: DECODERS[self._type_of_channel[cid]] for cid in role_of}
+        route = {cid: (role, DECODERS[self._type_of_channel[cid]]) for cid, role in role_of.items()}
         undecodable = 0
         read = 0
-        for _log_time, channel_id, data in self._walker.messages(lambda c: c.id in role_of):
-            try:
-                msg = decoders[channel_id](data)
-            except (CdrError, struct.error, ValueError, IndexError):
-                undecodable += 1
-                continue
-            read += 1
-            yield role_of[channel_id], msg
+        # a loop per batch and no generator between the walker and this one: this runs per message
+        for batch in self._walker.batches(lambda c: c.id in role_of):
+            read += len(batch)
+            for _log_time, channel_id, data in batch:
+                role, decode = route[channel_id]
+                try:
+                    msg = decode(data)
+                except (CdrError, struct.error, ValueError, IndexError):
+                    undecodable += 1
+                    read -= 1
+                    continue
+                yield role, msg
         self.messages_read = read
         self.loss = LossReport.from_index(self.index, sum(self.index.message_counts.values()), undecodable)
 

@@ -248,6 +248,13 @@ class McapWalker:
         Walking resets and refills ``index.damage`` and ``index.message_counts`` (all channels, wanted or not),
         and fills the schemas, channels, attachments and metadata a file without summary carries.
         """
+        for batch in self.batches(wanted, with_header):
+            yield from batch
+
+    def batches(self, wanted: Callable[[mr.Channel], bool] | None = None,
+                with_header: bool = False) -> Iterator[list[RawMessage]]:
+        """:meth:`messages` as lists (a chunk's or less): the same messages in the same order, for a reader that
+        handles each message in its own loop rather than through one more generator per message."""
         index = self.index
         index.damage = list(self._summary_damage)
         index.message_counts = {}
@@ -270,7 +277,7 @@ class McapWalker:
         for release_before, batch in self._batches(accept, wanted_ids, thresholds):
             cut = bisect.bisect_left(pending_times, release_before)
             if cut:
-                yield from pending[:cut]
+                yield pending[:cut] if cut < len(pending) else pending
             rest = pending[cut:]
             times = [m[0] for m in batch]
             if not rest and all(map(operator.le, times, times[1:])):
@@ -280,9 +287,10 @@ class McapWalker:
                 pending_times = [m[0] for m in pending]
             if len(pending) > MAX_PENDING:
                 excess = len(pending) - MAX_PENDING
-                yield from pending[:excess]
+                yield pending[:excess]
                 pending, pending_times = pending[excess:], pending_times[excess:]
-        yield from pending
+        if pending:
+            yield pending
         self._estimate_from_sizes()
         index.walked = True
 
