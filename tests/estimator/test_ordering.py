@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import itertools
+import random
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -136,3 +138,83 @@ def test_one_stream_on_another_clock_is_found_and_dropped_with_one_clear_line():
     line = queue.clock_error()
     assert line is not None and "\n" not in line and "joint_states stamps are 25200 s behind imu" in line
     assert len(queue.warnings) == 1
+
+
+class _GenericQueue(ReorderQueue):
+    """The reference: every measurement through ``_place`` (the generic path), none through push's inline one."""
+
+    push = ReorderQueue._push_generic
+
+
+def _hostile(seed: int, window: int, rate: float = 1.0) -> list[tuple[int, str]]:
+    """Joint states, IMU and odometry with equal stamps across streams, reordered within and beyond the window,
+    duplicates (recent and long released), stamps far off, a stream on another clock for a while, and whole
+    jumps of time forward and back; long enough that every lane evicts released stamps many times. ``rate``
+    scales how often something goes wrong (a calm stream keeps long runs on the inline path)."""
+    rng = random.Random(seed)
+    roles = ROLES[:rng.randint(1, 3)]
+    t = 10**18
+    sent: list[tuple[int, str]] = []
+    offset_role, offset_from, offset_to = rng.choice(roles), rng.randint(0, 1500), rng.randint(1500, 2500)
+    for k in range(rng.randint(1500, 2500) * (1 if rate == 1.0 else 3)):
+        t += rng.choice([5_000_000, 5_000_000, 2_500_000, 1, 0] if rate == 1.0 else [5_000_000, 1])
+        role = rng.choice(roles)
+        stamp = t
+        r = rng.random() / rate
+        if r < 0.05:
+            stamp = t - rng.randint(0, window)  # reordered within the window
+        elif r < 0.07:
+            stamp = t - rng.randint(window + 1, window + 3 * JUMP // 2)  # too late, or a candidate behind
+        elif r < 0.10 and sent:
+            sent.append(rng.choice(sent[-700:]))  # a duplicate, maybe of a stamp long released
+            continue
+        elif r < 0.11:
+            stamp = t + rng.choice([1, -1]) * rng.randint(2 * JUMP, 50 * JUMP)  # one stamp far off
+        elif r < 0.113:
+            t += rng.choice([1, -1]) * 3600 * 10**9  # time itself jumps (every stream from here)
+            stamp = t
+        if role == offset_role and offset_from <= k < offset_to and len(roles) > 1:
+            stamp += 7 * 3600 * 10**9  # this stream on another clock for a while
+        sent.append((stamp, role))
+    return sent
+
+
+def _state(queue: ReorderQueue) -> tuple:
+    """Everything the queue decides by, its lanes as the reference keeps them (the inline path's pending
+    evictions applied to copies)."""
+    lanes = {}
+    for role, lane in queue._lanes.items():
+        released, known = list(lane.released), set(lane.known)
+        while len(released) > 256:
+            known.discard(released.pop(0))
+        lanes[role] = (lane.rank, sorted(known), released)
+    s = queue._streams
+    return (queue.newest_ns, queue.released_ns, dict(queue.counts), list(queue.warnings), dict(s.mismatch_s),
+            [h[:5] for h in queue._held], queue._seq, lanes, sorted(s.accepted_roles), s.accepted_total,
+            {r: (start, list(offsets)) for r, (start, offsets) in s.runs.items()}, dict(s.seen_at), s.pushes,
+            list(queue._pool.items), dict(s._reference), queue.clock_error())
+
+
+@pytest.mark.parametrize(("window", "rate"), [(WINDOW, 1.0), (0, 1.0), (WINDOW, 0.03)])
+@pytest.mark.parametrize("seed", range(10))
+def test_the_inline_path_decides_what_the_generic_one_decides(seed, window, rate):
+    """push (with its inline in-order path) against the generic path alone on a hostile stream: the same
+    releases after every message, the same counts, warnings and state (checked every 97 messages and at the
+    end), the same drain."""
+    sent = _hostile(seed, window, rate)
+    fast, generic = ReorderQueue(window, JUMP, ROLES), _GenericQueue(window, JUMP, ROLES)
+    longest = 0  # the most released stamps a lane of the inline path held unsettled
+    for i, (stamp, role) in enumerate(sent):
+        msg = (i, role)
+        assert fast.push(stamp, role, msg) == generic.push(stamp, role, msg), i
+        longest = max(longest, *(len(lane.released) for lane in fast._lanes.values()), 0)
+        if i % 97 == 0:
+            assert _state(fast) == _state(generic), i
+    assert _state(fast) == _state(generic)
+    assert fast.drain() == generic.drain()
+    assert _state(fast) == _state(generic)
+    counts = fast.counts
+    if rate == 1.0:  # the hostile cases happened
+        assert counts["duplicates"] and counts["too_late"] and counts["future_stamps"]
+    else:  # the inline path ran long enough to settle its lanes itself
+        assert longest > 2 * 256

@@ -124,3 +124,58 @@ def test_planar_pose_encoder_gives_the_generic_encoders_bytes(frame, child, stam
 def test_planar_pose_encoder_refuses_a_stamp_beyond_int32_seconds():
     with pytest.raises(cdr.CdrError, match="int32 seconds"):
         cdr.PlanarPoseEncoder("odom", "base_link").transform(2**31 * 10**9, 0.0, 0.0, (0.0, 0.0, 0.0, 1.0))
+
+
+def _outcome(decode, data):
+    """What a decoder makes of ``data``: the message's repr (NaN equal to NaN), or the exception's type."""
+    try:
+        return repr(decode(data))
+    except Exception as exc:  # the type is compared
+        return type(exc).__name__
+
+
+_HOT = {"imu": (cdr.decode_imu, cdr._decode_imu_generic), "joint": (cdr.decode_joint_state,
+                                                                       cdr._decode_joint_state_generic)}
+_ANY_FLOAT = st.floats(width=64)
+_imus = st.builds(Imu, st.integers(0, 2**31 * 10**9 - 1), _FRAME, st.tuples(*[_ANY_FLOAT] * 4),
+                  st.tuples(*[_ANY_FLOAT] * 9), st.tuples(*[_ANY_FLOAT] * 3), st.tuples(*[_ANY_FLOAT] * 9),
+                  st.tuples(*[_ANY_FLOAT] * 3), st.tuples(*[_ANY_FLOAT] * 9))
+_joints = st.builds(JointState, st.integers(0, 2**31 * 10**9 - 1), names,
+                    st.lists(_ANY_FLOAT, max_size=4).map(tuple), st.lists(_ANY_FLOAT, max_size=4).map(tuple),
+                    st.lists(_ANY_FLOAT, max_size=2).map(tuple), _FRAME)
+
+
+@st.composite
+def _hostile(draw: st.DrawFn) -> tuple[str, list[bytes]]:
+    """Messages of one hot type in a row, a few layouts mixed (so the last layout meets another one), some big
+    endian, some cut short, some with a byte changed (a length, a name, the header) or bytes added."""
+    kind = draw(st.sampled_from(sorted(_HOT)))
+    layouts = draw(st.lists(_imus if kind == "imu" else _joints, min_size=1, max_size=3))
+    out = []
+    for _ in range(draw(st.integers(1, 12))):
+        msg = draw(st.sampled_from(layouts))
+        data = bytearray(cdr.encode(msg))
+        if draw(st.integers(0, 4)) == 0:
+            ros_type = "sensor_msgs/msg/Imu" if kind == "imu" else "sensor_msgs/msg/JointState"
+            data = bytearray(TYPESTORE.serialize_cdr(to_rosbags(msg), ros_type, little_endian=False))
+        change = draw(st.integers(0, 5))
+        if change == 1:
+            del data[draw(st.integers(0, len(data))):]
+        elif change == 2:
+            data[draw(st.integers(0, len(data) - 1))] = draw(st.integers(0, 255))
+        elif change == 3:
+            data += bytes(draw(st.integers(1, 9)))
+        out.append(bytes(data))
+    return kind, out
+
+
+@settings(max_examples=300, deadline=None)
+@given(_hostile())
+def test_the_one_struct_decoders_give_what_the_generic_ones_give(case):
+    """decode_imu and decode_joint_state (one struct per learnt layout) against the generic decoders they fall
+    back to, message for message: the same message to the bit, or the same error."""
+    kind, messages = case
+    fast, generic = _HOT[kind]
+    for data in messages:
+        for buffer in (data, memoryview(data)):
+            assert _outcome(fast, buffer) == _outcome(generic, buffer)
