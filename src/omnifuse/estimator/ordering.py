@@ -52,13 +52,17 @@ class _Lane:
 
     def __init__(self, rank: int) -> None:
         self.known: set[int] = set()
-        self.released: deque[int] = deque()
+        self.released: list[int] = []
         self.rank = rank
 
     def settle(self) -> None:
-        released, known = self.released, self.known
-        while len(released) > _RECENT:
-            known.discard(released.popleft())
+        """Take the stamps released before the last :data:`_RECENT` out of the set, in one go: the same set as
+        one at a time, as the stamps added since are none of them."""
+        released = self.released
+        excess = len(released) - _RECENT
+        if excess > 0:
+            self.known.difference_update(released[:excess])
+            del released[:excess]
 
 
 class ReorderQueue:
@@ -133,12 +137,17 @@ class ReorderQueue:
         held = self._held
         seq = self._seq
         self._seq = seq + 1
-        key = (stamp_ns, lane.rank, seq, role, msg, lane)
-        # every held stamp is at most the newest: a later stamp goes last without comparing
-        if stamp_ns > newest or not held or key > held[-1]:
+        rank = lane.rank
+        key = (stamp_ns, rank, seq, role, msg, lane)
+        # every held stamp is at most the newest: a later one goes last; one equal to it goes before the held ones
+        # of that stamp with a higher rank (a suffix: where insort would put it)
+        if stamp_ns > newest or not held:
             held.append(key)
         else:
-            insort(held, key)
+            at = len(held)
+            while at and held[at - 1][0] == stamp_ns and held[at - 1][1] > rank:
+                at -= 1
+            held.insert(at, key)
         known.add(stamp_ns)
         if len(lane.released) > 2 * _RECENT:  # bounded: its releases happen between its own pushes
             lane.settle()

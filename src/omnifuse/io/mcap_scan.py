@@ -505,11 +505,11 @@ class McapWalker:
         """The wanted messages of a chunk's records, how many bytes of complete records it held, how many messages."""
         counts = self.index.message_counts
         rec_unpack, head_unpack = _REC.unpack_from, _MSG_RECORD_HEAD.unpack_from
-        keep: dict[int, bool] = {}
+        seen: dict[int, list] = {}  # per channel in this chunk, in the order first met: [wanted, messages]
         out: list[RawMessage] = []
         append = out.append
         size = len(data)
-        pos = total = 0
+        pos = 0
         skip = self._skip
         while pos + 31 <= size:
             # one unpack for the record header and the message header (most records are messages)
@@ -518,16 +518,19 @@ class McapWalker:
             if end > size:
                 break
             if op == OP_MESSAGE and length >= 22:
-                counts[channel_id] = counts.get(channel_id, 0) + 1
-                total += 1
-                wanted = keep.get(channel_id)
-                if wanted is None:
-                    wanted = keep[channel_id] = channel_id in wanted_ids or accept(channel_id)
-                if wanted:
+                channel = seen.get(channel_id)
+                if channel is None:
+                    channel = seen[channel_id] = [channel_id in wanted_ids or accept(channel_id), 0]
+                channel[1] += 1
+                if channel[0]:
                     append((log_time, channel_id, data[pos + 9 + skip:end]))
             elif op in (OP_SCHEMA, OP_CHANNEL):
                 self._definition(op, data[pos + 9:end])
             pos = end
+        total = 0
+        for channel_id, (_, n) in seen.items():  # counted per chunk, in the order the channels came
+            counts[channel_id] = counts.get(channel_id, 0) + n
+            total += n
         while pos + 9 <= size:   # the last few bytes: records shorter than a message header
             op, length = rec_unpack(data, pos)
             end = pos + 9 + length
