@@ -9,6 +9,7 @@ Sylvester's criterion on each 3x3 block, cheap enough to run on every estimate).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -79,6 +80,7 @@ class Estimate:
 
     @twist.setter
     def twist(self, value: np.ndarray) -> None:
+        self._detach()
         self._twist = value
 
     @property
@@ -91,6 +93,7 @@ class Estimate:
 
     @pose_covariance.setter
     def pose_covariance(self, value: np.ndarray) -> None:
+        self._detach()
         self._pose_covariance = value
 
     @property
@@ -103,16 +106,46 @@ class Estimate:
 
     @twist_covariance.setter
     def twist_covariance(self, value: np.ndarray) -> None:
+        self._detach()
         self._twist_covariance = value
+
+    def _detach(self) -> None:
+        """Before a setter replaces one of the three: the others read from ``_values`` (views of it), and
+        ``_values`` dropped, so that while it is set it always holds the current twist and covariances."""
+        if self._values is not None:
+            _ = self.twist, self.pose_covariance, self.twist_covariance
+            self._values = None
 
     def lists(self) -> tuple[list[float], list[float], list[float]]:
         """(twist, pose covariance, twist covariance) as Python floats, the covariances row-major (9 each): what
         a writer encodes, in one conversion for an estimate of the pipeline's."""
         v = self._values
-        if v is not None and self._twist is None and self._pose_covariance is None and self._twist_covariance is None:
+        if v is not None:  # holds the current values (the setters drop it; the properties are views of it)
             vs = v.tolist()
             return vs[3:6], vs[6:15], vs[15:24]
         return self.twist.tolist(), self.pose_covariance.ravel().tolist(), self.twist_covariance.ravel().tolist()
+
+    @staticmethod
+    def rows(estimates: Sequence[Estimate]) -> np.ndarray:
+        """What a writer encodes of each estimate, in one ``(len(estimates), 24)`` float64 array: x, y, yaw, the
+        twist, the pose covariance and the twist covariance (both row-major), the values :meth:`lists` gives.
+
+        The pipeline's estimates give theirs in one copy of their value arrays (their first 24 values are these);
+        x, y and yaw are then still taken from the attributes, which are what :meth:`to_odometry` encodes."""
+        arrays = [e._values if e._values is not None else e._row31() for e in estimates]
+        rows = np.concatenate(arrays).reshape(len(arrays), ESTIMATE_VALUES)[:, :24]
+        rows[:, 0] = [e.x for e in estimates]
+        rows[:, 1] = [e.y for e in estimates]
+        rows[:, 2] = [e.yaw for e in estimates]
+        return rows
+
+    def _row31(self) -> np.ndarray:
+        """:meth:`rows`' row of an estimate built from arrays, in ``estimate_values``' length (the rest zero)."""
+        row = np.zeros(ESTIMATE_VALUES)
+        row[3:6] = self.twist
+        row[6:15] = np.ravel(self.pose_covariance)
+        row[15:24] = np.ravel(self.twist_covariance)
+        return row
 
     def to_odometry(self, frame_id: str = "odom", child_frame_id: str = "base_link") -> Odometry:
         """The estimate as nav_msgs/Odometry (/omnifuse/odom), 6x6 covariances over (x, y, z, roll, pitch, yaw)."""

@@ -27,11 +27,12 @@ import sys
 import time
 import zlib
 from array import array
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import IO
 
+import numpy as np
 import zstandard
 from mcap._chunk_builder import ChunkBuilder
 from mcap.data_stream import RecordBuilder
@@ -63,6 +64,8 @@ _MESSAGE_HEAD_SIZE = _MESSAGE_HEAD.size
 _INDEX_HEAD = struct.Struct("<BQHI")      # opcode, record length, channel id, length of the (time, offset) pairs
 _CHUNK_HEAD = struct.Struct("<BQQQQII")  # opcode, length, start and end time, size, CRC, compression's length
 _U64 = struct.Struct("<Q")
+_HEAD_DTYPE = np.dtype([("opcode", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
+                        ("log_time", "<u8"), ("publish_time", "<u8")])  # _MESSAGE_HEAD's fields, packed
 _OP_MESSAGE, _OP_CHUNK, _OP_MESSAGE_INDEX = 0x05, 0x06, 0x07
 _MCAP_WRITER_ATTRIBUTES = ("statistics", "chunk_size", "finalize_chunk", "compression", "enable_crcs",
                            "enable_data_crcs", "flush", "stream", "record_builder", "index_types", "chunk_indices")
@@ -326,6 +329,109 @@ class MessageGroup:
     def write(self, log_time: int, *payloads: tuple) -> None:
         """Append the group's messages at ``log_time``, one payload tuple per part."""
 
+    @property
+    def row_size(self) -> int:
+        """The bytes of one group's records (:meth:`write_rows`' row)."""
+        return self._size
+
+    @property
+    def payload_offsets(self) -> tuple[int, ...]:
+        """Where each part's CDR payload starts in a row (after its message record's head)."""
+        return (_MESSAGE_HEAD_SIZE, self._second + _MESSAGE_HEAD_SIZE)[:len(self._parts)]
+
+    @property
+    def started(self) -> bool:
+        """True once the first :meth:`write` registered the channels (:meth:`write_rows` needs them)."""
+        return bool(self._channels)
+
+    def write_rows(self, log_times: np.ndarray, rows: np.ndarray) -> None:
+        """Append ``len(log_times)`` groups at once: row ``i`` of ``rows`` (uint8, ``row_size`` bytes a row) holds
+        group ``i``'s payloads at :attr:`payload_offsets`, its message heads are filled in here; ``log_times``
+        (int64, 0 or more) one log time a group. Requires :attr:`started`.
+
+        The file is byte for byte that of one :meth:`write` a group (what :meth:`_write2` books for one group,
+        booked here for every run of groups that fits in the open chunk: one copy into the chunk, the index
+        entries, statistics and sequence numbers in bulk); a group whose records a chunk closes between goes
+        part by part, as with :meth:`write`."""
+        n = len(log_times)
+        log = self._log
+        writer = log._writer
+        if n == 0:
+            return
+        if (log._closed or writer.chunk is None or not self._channels or log._flush_interval_s is not None
+                or log.deferred is not None or int(log_times.min()) < 0):
+            for i in range(n):  # the part-by-part path, which also says why it cannot write
+                self._write_row_each(int(log_times[i]), rows[i])
+            return
+        seqs = log._sequence
+        channels = self._channels
+        times = log_times.astype(np.uint64)
+        head = np.zeros(n, _HEAD_DTYPE)
+        head["opcode"] = _OP_MESSAGE
+        head["log_time"] = times
+        head["publish_time"] = times
+        at = 0
+        for channel_id, length in zip(channels, self._lengths, strict=False):
+            head["length"] = length
+            head["channel"] = channel_id
+            head["sequence"] = np.arange(seqs[channel_id], seqs[channel_id] + n, dtype=np.uint32)
+            rows[:, at:at + _MESSAGE_HEAD_SIZE] = head.view(np.uint8).reshape(n, _MESSAGE_HEAD_SIZE)
+            at = self._second
+        size = self._size
+        cut = self._cut
+        stats = writer.statistics
+        counts = stats.channel_message_counts
+        parts = len(channels)
+        i = 0
+        while i < n:
+            chunk = writer.chunk
+            room = writer.chunk_size - cut - chunk.used  # a group packs whole while its first record ends in it
+            if room < 0:  # a chunk closes between this group's records: part by part
+                self._write_row_each(int(log_times[i]), rows[i])
+                i += 1
+                continue
+            k = min(n - i, room // size + 1)
+            block = times[i:i + k]
+            start = chunk.used
+            offsets = np.arange(start, start + k * size, size, dtype=np.uint64)
+            chunk.room(k * size)
+            with memoryview(chunk.buffer) as buffer:  # released before the buffer may grow again
+                buffer[start:start + k * size] = memoryview(rows[i:i + k].reshape(-1))
+            chunk.used = end = start + k * size
+            first, last = int(block.min()), int(block.max())
+            if chunk.num_messages == 0 or first < chunk.message_start_time:
+                chunk.message_start_time = first
+            if last > chunk.message_end_time:
+                chunk.message_end_time = last
+            chunk.num_messages += parts * k
+            pairs = np.empty((k, 2), np.uint64)
+            pairs[:, 0] = block
+            for channel_id, entries, shift in zip(channels, self._entries, (0, self._second), strict=False):
+                if not entries:
+                    chunk.order.append(channel_id)
+                pairs[:, 1] = offsets + shift if shift else offsets
+                entries += pairs.ravel().tolist()
+                seqs[channel_id] += k
+                counts[channel_id] += k
+            if stats.message_count == 0 or first < stats.message_start_time:
+                stats.message_start_time = first
+            if last > stats.message_end_time:
+                stats.message_end_time = last
+            stats.message_count += parts * k
+            log.messages_written += parts * k
+            i += k
+            if end > writer.chunk_size:
+                writer.finalize_chunk()
+
+    def _write_row_each(self, log_time: int, row: np.ndarray) -> None:
+        """One row of :meth:`write_rows`, part by part through write_raw."""
+        data = row.tobytes()
+        at = 0
+        for (topic, ros_type, _), payload in zip(self._parts, self._payloads, strict=True):
+            start = at + _MESSAGE_HEAD_SIZE
+            self._log.write_raw(topic, ros_type, data[start:start + payload.size], log_time)
+            at = self._second
+
     def _fits(self) -> _Chunk | None:
         """The chunk to pack into, or None for the part-by-part path (another mcap; a chunk closing between the
         records; a closed log, which that path reports; a flush interval, which write_raw checks after each
@@ -333,7 +439,7 @@ class MessageGroup:
         log = self._log
         chunk = log._writer.chunk
         if (log._closed or chunk is None or chunk.used + self._cut > log._writer.chunk_size
-                or log._flush_interval_s is not None):
+                or log._flush_interval_s is not None or log.deferred is not None):
             return None
         return chunk
 
@@ -369,7 +475,7 @@ class MessageGroup:
         writer = log._writer
         chunk = writer.chunk
         if (log._closed or chunk is None or not self._channels or chunk.used + self._cut > writer.chunk_size
-                or log._flush_interval_s is not None):
+                or log._flush_interval_s is not None or log.deferred is not None):
             self._write_each(log_time, (first, second))
             return
         seqs = log._sequence
@@ -482,6 +588,9 @@ class LogWriter:
         self._last_flush = time.monotonic()
         self.messages_written = 0
         self._closed = False
+        self.deferred: Callable[[], None] | None = None
+        """Writes held back by a writer of this log (McapSink's batch of estimates): called, after being set to
+        None, before anything else is written, so that the file holds everything in the order it was given."""
         if vehicle is not None:
             self.add_attachment(VEHICLE_ATTACHMENT, VEHICLE_MEDIA_TYPE, vehicle_to_toml(vehicle).encode())
         records = {k: dict(v) for k, v in (metadata or {}).items()}
@@ -499,6 +608,7 @@ class LogWriter:
             if known[1] != ros_type:
                 raise OmnifuseError(f"topic {topic} already carries {known[1]}, cannot also write {ros_type}")
             return known[0]
+        self._settle()
         schema_id = self._schemas.get(ros_type)
         if schema_id is None:
             schema_id = self._writer.register_schema(ros_type, SCHEMA_ENCODING, schema_text(ros_type))
@@ -514,6 +624,8 @@ class LogWriter:
 
     def write_raw(self, topic: str, ros_type: str, data: bytes, log_time_ns: int) -> None:
         """Append already serialised CDR bytes of ``ros_type`` (copying a channel without decoding it)."""
+        if self.deferred is not None:
+            self._settle()
         if self._closed:
             raise OmnifuseError(f"{self.path}: log already closed")
         log_time = int(log_time_ns)
@@ -530,6 +642,13 @@ class LogWriter:
         """A :class:`MessageGroup` of ``(topic, ros_type, payload_format)`` parts on this log."""
         return MessageGroup(self, parts)
 
+    def _settle(self) -> None:
+        """Write what :attr:`deferred` holds back, before anything else."""
+        deferred = self.deferred
+        if deferred is not None:
+            self.deferred = None
+            deferred()
+
     def _after_write(self) -> None:
         if self._flush_interval_s is not None:
             now = time.monotonic()
@@ -538,13 +657,16 @@ class LogWriter:
                 self._last_flush = now
 
     def add_attachment(self, name: str, media_type: str, data: bytes, log_time_ns: int = 0) -> None:
+        self._settle()
         self._writer.add_attachment(time.time_ns(), log_time_ns, name, media_type, data)
 
     def add_metadata(self, name: str, values: dict[str, str]) -> None:
+        self._settle()
         self._writer.add_metadata(name, {str(k): str(v) for k, v in values.items()})
 
     def flush(self) -> None:
         """Close the chunk in progress and hand everything written so far to the operating system."""
+        self._settle()
         self._writer.flush()
 
     # ------------------------------------------------------------------------------------------------ lifecycle
@@ -552,13 +674,16 @@ class LogWriter:
         """Finish the file (summary, indexes, footer). Safe to call twice."""
         if self._closed:
             return
-        self._closed = True
         try:
-            self._writer.finish()
-            self._file.flush()
-        finally:
-            if self._owns_file:
-                self._file.close()
+            self._settle()
+        finally:  # finished even when the held-back writes fail (a full disk), as after a failed write
+            self._closed = True
+            try:
+                self._writer.finish()
+                self._file.flush()
+            finally:
+                if self._owns_file:
+                    self._file.close()
 
     def __enter__(self) -> LogWriter:
         return self

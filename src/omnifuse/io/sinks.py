@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import math
+import re
 import sys
 from array import array
 from typing import TYPE_CHECKING
+
+import numpy as np
 
 from omnifuse.estimator import Estimate
 from omnifuse.geometry import yaw_from_quat
@@ -24,6 +27,11 @@ def odometry_to_tf(odom: Odometry) -> TFMessage:
                                        odom.orientation),))
 
 
+BATCH = 256
+"""Estimates a :class:`McapSink` holds back and packs in one go (a replay's -o; about 256 x 0.9 KB of records)."""
+_FEW = 8  # below this many, a batch goes estimate by estimate (numpy's per-call costs outweigh it)
+
+
 class McapSink:
     """Writes each estimate as ``nav_msgs/Odometry`` on ``estimate_topic`` and ``odom -> base_link`` on ``tf_topic``
     (None: no /tf).
@@ -33,9 +41,16 @@ class McapSink:
     False (then it only flushes, and the caller can write more after a run, e.g. the smoothed trajectory).
 
     The bytes are those of ``writer.write(topic, estimate.to_odometry())`` and of its :func:`odometry_to_tf`,
-    packed directly from the estimate: both message records in one ``struct`` call
-    (:class:`~omnifuse.io.cdr.PlanarPoseEncoder`'s layouts in a :class:`~omnifuse.io.mcap_writer.MessageGroup`;
-    no message objects between). The channels are registered at the first estimate, as ``writer.write`` would.
+    packed directly from the estimate into :class:`~omnifuse.io.cdr.PlanarPoseEncoder`'s layouts in a
+    :class:`~omnifuse.io.mcap_writer.MessageGroup` (no message objects between). The channels are registered at
+    the first estimate, as ``writer.write`` would.
+
+    Speed: the estimates are held back, up to :data:`BATCH`, and packed together (:class:`_RowPacker`: numpy on
+    :meth:`Estimate.rows <omnifuse.estimator.Estimate.rows>`, one ``MessageGroup.write_rows``), the same bytes as
+    one by one (:meth:`_write_one`, the reference; tests/io/test_mcap_writer.py compares the two). The writer
+    writes them before anything else it is given (``LogWriter.deferred``), so the file's order is the order of
+    the calls, and ``close`` (or the writer's flush and close) writes the rest. A writer with a flush interval
+    (live recording: what a crash may lose is bounded by time) gets every estimate at once.
     """
 
     def __init__(self, writer: LogWriter, estimate_topic: str = "/omnifuse/odom", tf_topic: str | None = "/tf",
@@ -47,6 +62,10 @@ class McapSink:
         self.copy_roles = copy_roles or {}
         self._encoder = PlanarPoseEncoder("odom", "base_link")  # Estimate.to_odometry's frames
         self._group: MessageGroup | None = None
+        self._packer: _RowPacker | None = None
+        self._pending: list[Estimate] = []
+        self._at_once = getattr(writer, "_flush_interval_s", None) is not None
+        self._drain_ref = self._drain  # the one bound method LogWriter.deferred is compared with
         self.inputs_not_copied: dict[str, int] = {}  # topic -> inputs whose stamps MCAP cannot hold (on_input)
         from omnifuse.io.mcap_writer import MAX_LOG_TIME_NS  # a sink is built with a writer: the module is loaded
 
@@ -69,7 +88,52 @@ class McapSink:
                 # counted and said at close, rather than stopping the replay
                 self.inputs_not_copied[topic] = self.inputs_not_copied.get(topic, 0) + 1
                 return
-            self.writer.write(topic, msg)
+            self.writer.write(topic, msg)  # the writer first writes the estimates held back (deferred)
+
+    def on_estimate(self, estimate: Estimate) -> None:
+        pending = self._pending
+        if not pending:
+            self._hold(estimate)
+            return
+        pending.append(estimate)
+        if len(pending) >= BATCH:
+            self._drain()
+
+    def _hold(self, estimate: Estimate) -> None:
+        """The first estimate of a batch: the writer told to write the batch before anything else (another
+        sink's held-back estimates first); written at once with a flush interval."""
+        if self._at_once:
+            self._write_one(estimate)
+            return
+        writer = self.writer
+        if writer.deferred is not self._drain_ref:
+            writer._settle()
+            writer.deferred = self._drain_ref
+        self._pending.append(estimate)
+
+    def _drain(self) -> None:
+        """Write the estimates held back."""
+        batch = self._pending
+        if not batch:
+            return
+        self._pending = []
+        writer = self.writer
+        if writer.deferred is self._drain_ref:
+            writer.deferred = None
+        group = self._group
+        if group is None or not group.started:
+            self._write_one(batch[0])  # registers the channels, as writer.write would at the first estimate
+            batch = batch[1:]
+            group = self._group
+            assert group is not None
+            if self._packer is None and group.started:
+                self._packer = _RowPacker.of(group, self._encoder, self.tf_topic is not None)
+        packed = self._packer.pack(batch) if self._packer is not None and len(batch) >= _FEW else None
+        if packed is None:  # few, or something only the reference path takes (it also says what is wrong)
+            for estimate in batch:
+                self._write_one(estimate)
+            return
+        group.write_rows(*packed)
 
     def _make_group(self) -> MessageGroup:
         encoder = self._encoder
@@ -79,7 +143,8 @@ class McapSink:
         self._group = self.writer.group(parts)
         return self._group
 
-    def on_estimate(self, estimate: Estimate) -> None:
+    def _write_one(self, estimate: Estimate) -> None:
+        """One estimate's records, packed from Python floats: the reference for :class:`_RowPacker`."""
         group = self._group
         if group is None:
             group = self._make_group()
@@ -103,13 +168,118 @@ class McapSink:
                                           qx, qy, qz, qw))
 
     def close(self) -> None:
-        for topic, count in self.inputs_not_copied.items():
-            print(f"omnifuse: warning: {count} messages not copied to {topic}: stamps outside MCAP's log times "
-                  f"(0 to 2^64 - 1 ns)", file=sys.stderr)
-        if self.close_writer:
-            self.writer.close()
+        try:
+            self._drain()
+        finally:
+            for topic, count in self.inputs_not_copied.items():
+                print(f"omnifuse: warning: {count} messages not copied to {topic}: stamps outside MCAP's log times "
+                      f"(0 to 2^64 - 1 ns)", file=sys.stderr)
+            if self.close_writer:
+                self.writer.close()
+            else:
+                self.writer.flush()
+
+
+_STRUCT_ITEM = re.compile(r"(\d*)([a-zA-Z])")
+_ROW_COLUMNS = 29  # Estimate.rows' 24, the quaternion (x, y, z, w), a zero
+
+
+class _RowPacker:
+    """:meth:`McapSink._write_one`'s records of many estimates at once, as rows of a
+    :meth:`MessageGroup.write_rows <omnifuse.io.mcap_writer.MessageGroup.write_rows>` (numpy, a few calls a
+    batch instead of a few dozen Python operations an estimate).
+
+    A row is a copy of a template (the message heads left to the group, the payloads' constant bytes: CDR
+    headers and frame names; the zeros of z, roll, pitch and their covariances are zero bytes); the stamp's
+    seconds and nanoseconds and the doubles are written into it through views. Every payload's doubles
+    follow its frame names without a gap that is not a whole number of doubles
+    (:class:`~omnifuse.io.cdr.PlanarPoseEncoder`'s layouts), so each payload's doubles are one float64 view,
+    filled with one gather from :meth:`Estimate.rows <omnifuse.estimator.Estimate.rows>` and the quaternion.
+    The quaternion is :meth:`McapSink._write_one`'s, term by term: ``math.cos`` and ``math.sin`` (numpy's may
+    differ in the last bit), then IEEE products and sums, which numpy computes to the same bits."""
+
+    def __init__(self, template: np.ndarray, stamps: list[tuple[int, int]], doubles: list[tuple[int, np.ndarray]]):
+        self.template = template
+        self.stamps = stamps  # the byte offsets of each payload's seconds (int32) and nanoseconds (uint32)
+        self.doubles = doubles  # each payload's first double's offset, and the rows' column of each double
+
+    @classmethod
+    def of(cls, group: MessageGroup, encoder: PlanarPoseEncoder, with_tf: bool) -> _RowPacker | None:
+        """The packer of ``group``'s rows (None when a layout is not the one described above)."""
+        parts = [(encoder.odometry_format, encoder.odometry_head, encoder.odometry_names,
+                  [0, 1, 24, 25, 26, 27, *range(6, 15), 3, 4, 5, *range(15, 24)])]
+        if with_tf:
+            parts.append((encoder.transform_format, encoder.transform_head, encoder.transform_names,
+                          [0, 1, 24, 25, 26, 27]))
+        template = np.zeros(group.row_size, np.uint8)
+        stamps, doubles = [], []
+        for (fmt, head, names, columns), at in zip(parts, group.payload_offsets, strict=True):
+            layout = _payload_layout(fmt, len(head), len(names))
+            if layout is None or len(layout[1]) != len(columns):
+                return None
+            first, slots = layout
+            template[at:at + len(head)] = np.frombuffer(head, np.uint8)
+            template[at + len(head) + 8:at + len(head) + 8 + len(names)] = np.frombuffer(names, np.uint8)
+            stamps.append((at + len(head), at + len(head) + 4))
+            source = np.full(max(slots) + 1, _ROW_COLUMNS - 1)  # the zero column
+            source[slots] = columns
+            doubles.append((at + first, source))
+        return cls(template, stamps, doubles)
+
+    def pack(self, estimates: list[Estimate]) -> tuple[np.ndarray, np.ndarray] | None:
+        """(log times, rows) of ``estimates``, or None for a batch with something :meth:`McapSink._write_one`
+        alone takes (a stamp that is no int64 or outside the log times and the seconds of ROS, an infinite yaw,
+        a value that is no number): written one by one, that path writes the estimates before it and raises
+        its own error."""
+        try:
+            times = np.array([e.stamp_ns for e in estimates])
+            if times.dtype != np.int64 or times.ndim != 1 or int(times.min()) < 0:
+                return None
+            sec, nanosec = np.divmod(times, 1_000_000_000)
+            if int(sec.max()) > 2147483647:
+                return None
+            n = len(estimates)
+            values = np.empty((n, _ROW_COLUMNS))
+            values[:, :24] = Estimate.rows(estimates)
+            halves = (values[:, 2] / 2).tolist()
+            cos, sin = math.cos, math.sin
+            cy = np.array([cos(h) for h in halves])
+            sy = np.array([sin(h) for h in halves])
+        except (TypeError, ValueError, OverflowError):
+            return None
+        values[:, 24] = 0.0 * cy - 0.0 * sy
+        values[:, 25] = 0.0 * cy + 0.0 * sy
+        values[:, 26] = 1.0 * sy - 0.0 * cy
+        values[:, 27] = 1.0 * cy + 0.0 * sy
+        values[:, 28] = 0.0
+        rows = np.tile(self.template, (n, 1))
+        for s, ns in self.stamps:
+            rows[:, s:s + 4].view("<i4")[:, 0] = sec
+            rows[:, ns:ns + 4].view("<u4")[:, 0] = nanosec
+        for first, source in self.doubles:
+            rows[:, first:first + 8 * len(source)].view("<f8")[...] = values[:, source]
+        return times, rows
+
+
+def _payload_layout(fmt: str, head: int, names: int) -> tuple[int, list[int]] | None:
+    """For a payload format ``<{head}siI{names}s`` then doubles and pad bytes: the offset of the first double,
+    and the slot (in doubles from there) of each double; None when it is not of that form or a pad is not a
+    whole number of doubles."""
+    items = [(int(count) if count else 1, code) for count, code in _STRUCT_ITEM.findall(fmt.lstrip("<"))]
+    if items[:4] != [(head, "s"), (1, "i"), (1, "I"), (names, "s")]:
+        return None
+    first = head + 8 + names
+    slots: list[int] = []
+    at = 0
+    for count, code in items[4:]:
+        if code == "d":
+            slots += range(at, at + count)
+            at += count
+        elif code == "x" and count % 8 == 0:
+            at += count // 8
         else:
-            self.writer.flush()
+            return None
+    return first, slots
 
 
 class PoseRecorder:
