@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import struct
@@ -402,3 +403,130 @@ def test_mcap_sink_writes_the_estimates_odometry_and_tf(tmp_path):
     assert decoded[12][1].pose.pose.orientation.z == math.sin(4.0 / 2)  # the 7th estimate: yaw 4.0
     assert math.copysign(1.0, decoded[14][1].pose.pose.orientation.x) == -1.0  # yaw -7.5: quat_from_rpy gives -0.0
     assert decoded[15][1].transforms[0].child_frame_id == "base_link"
+
+
+# ------------------------------------------------------------ McapSink's batches (the -o hot path) against one by one
+def _estimates(n: int, seed: int = 5) -> list:
+    """Estimates as the pipeline makes them (values arrays), some built from arrays (as the smoother's), some
+    with a twist or covariance set afterwards, yaws with signed zeros and beyond pi, stamps in several seconds."""
+    import numpy as np
+
+    from omnifuse.estimator import Estimate
+
+    rng = np.random.default_rng(seed)
+    yaws = [0.0, -0.0, 1.0, -1.0, math.pi, -math.pi, 4.0, -7.5, 1e-300, -1e-300, -4.0, 7.0]  # -4, 7: qy is -0.0
+    out = []
+    for k in range(n):
+        values = rng.normal(size=31)
+        values[2] = yaws[k % len(yaws)] if k % 3 else values[2]
+        stamp = 1_700_000_000_000_000_000 + k * 3_333_333
+        if k % 17 == 5:  # built from arrays
+            est = Estimate(stamp, float(values[0]), float(values[1]), float(values[2]), values[3:6].copy(),
+                           values[6:15].reshape(3, 3).copy(), values[15:24].reshape(3, 3))
+        else:
+            est = Estimate.of_values(stamp, *values[:3].tolist(), values, {})
+            if k % 23 == 7:
+                est.twist = rng.normal(size=3)  # the values array no longer holds the twist
+            elif k % 29 == 8:
+                est.twist_covariance = np.eye(3) * k
+            elif k % 31 == 9:
+                _ = est.pose_covariance  # read (a view of the values), nothing changed
+        out.append(est)
+    return out
+
+
+def _sink_log(path: Path, estimates: list, *, one_by_one: bool, monkeypatch, chunk_size: int = 4096,
+              tf: bool = True, inputs_every: int = 0) -> bytes:
+    """The estimates through McapSink, batched or one by one (BATCH 1: the reference path), with ground-truth
+    copies between them every ``inputs_every`` estimates."""
+    import omnifuse.io.sinks as sinks
+    from omnifuse.io.sinks import McapSink
+    from omnifuse.messages import ROLE_GROUND_TRUTH
+
+    monkeypatch.setattr(sinks, "BATCH", 1 if one_by_one else 256)
+    sink = McapSink(LogWriter(path, chunk_size=chunk_size), tf_topic="/tf" if tf else None,
+                    copy_roles={ROLE_GROUND_TRUTH: "/ground_truth/odom"})
+    for k, estimate in enumerate(estimates):
+        if inputs_every and k % inputs_every == inputs_every - 1:
+            sink.on_input(ROLE_GROUND_TRUTH, estimate.to_odometry())
+        sink.on_estimate(estimate)
+    sink.close()
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize(("chunk_size", "tf", "inputs_every"), [(4096, True, 0), (1 << 20, True, 0),
+                                                                (4096, False, 0), (5000, True, 37), (3000, True, 1)])
+def test_mcap_sink_batches_write_the_bytes_of_one_by_one(tmp_path, monkeypatch, chunk_size, tf, inputs_every):
+    """Held back and packed together (numpy), the estimates give the file of one by one: every byte (chunk
+    boundaries, also between an estimate's two records, indexes, statistics, inputs copied between them)."""
+    estimates = _estimates(1500)
+    batched = _sink_log(tmp_path / "batched.mcap", estimates, one_by_one=False, monkeypatch=monkeypatch,
+                        chunk_size=chunk_size, tf=tf, inputs_every=inputs_every)
+    each = _sink_log(tmp_path / "each.mcap", estimates, one_by_one=True, monkeypatch=monkeypatch,
+                     chunk_size=chunk_size, tf=tf, inputs_every=inputs_every)
+    assert batched == each
+    with open(tmp_path / "batched.mcap", "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary.statistics.message_count == 1500 * (2 if tf else 1) + (1500 // inputs_every if inputs_every
+                                                                               else 0)
+        odom = [m for _, c, m in reader.iter_messages() if c.topic == "/omnifuse/odom"]
+    assert [m.sequence for m in odom] == list(range(1500))
+    assert odom[7].data == cdr.encode(estimates[7].to_odometry())  # a twist set after the values
+    assert odom[5].data == cdr.encode(estimates[5].to_odometry())  # built from arrays
+
+
+def test_two_sinks_on_one_writer_keep_the_order_of_the_calls(tmp_path, monkeypatch):
+    """Each sink's held-back estimates are written before the other's next record: the file of one by one."""
+    import omnifuse.io.sinks as sinks
+    from omnifuse.io.sinks import McapSink
+
+    estimates = _estimates(300)
+    files = []
+    for batch in (sinks.BATCH, 1):
+        monkeypatch.setattr(sinks, "BATCH", batch)
+        path = tmp_path / f"two{batch}.mcap"
+        writer = LogWriter(path, chunk_size=8192)
+        a, b = McapSink(writer, "/a", "/tf_a", close_writer=False), McapSink(writer, "/b", None)
+        for k, estimate in enumerate(estimates):
+            a.on_estimate(estimate)
+            if k % 3 == 0 or k > 200:
+                b.on_estimate(estimate)
+        a.close()
+        b.close()
+        files.append(path.read_bytes())
+    assert files[0] == files[1]
+
+
+def test_a_bad_estimate_in_a_batch_writes_those_before_it_and_says_why(tmp_path, monkeypatch):
+    """An estimate whose stamp ROS cannot hold (seconds beyond int32): the estimates before it are in the
+    file, as one by one, and the error is the one of one by one (at close here, the batch's end)."""
+    import omnifuse.io.sinks as sinks
+    from omnifuse.io.sinks import McapSink
+
+    estimates = _estimates(40)
+    estimates[25].stamp_ns = 2**31 * 10**9  # a second too many
+    for one_by_one in (False, True):
+        monkeypatch.setattr(sinks, "BATCH", 1 if one_by_one else 256)
+        path = tmp_path / f"bad{one_by_one}.mcap"
+        sink = McapSink(LogWriter(path))
+        with pytest.raises(OmnifuseError, match="stamp"):
+            for estimate in estimates:
+                sink.on_estimate(estimate)
+            sink.close()
+        sink.writer.close()
+        with open(path, "rb") as f:
+            odom = [m.data for _, c, m in make_reader(f).iter_messages() if c.topic == "/omnifuse/odom"]
+        assert odom == [cdr.encode(e.to_odometry()) for e in estimates[:25]]
+
+
+def test_a_writer_with_a_flush_interval_gets_every_estimate_at_once(tmp_path):
+    """Live recording: nothing is held back (what a crash may lose stays bounded by the flush interval)."""
+    from omnifuse.io.sinks import McapSink
+
+    writer = LogWriter(tmp_path / "live.mcap", flush_interval_s=1.0)
+    sink = McapSink(writer)
+    for k, estimate in enumerate(_estimates(20), start=1):
+        sink.on_estimate(estimate)
+        assert writer.messages_written == 2 * k and writer.deferred is None
+    sink.close()

@@ -9,6 +9,7 @@ Sylvester's criterion on each 3x3 block, cheap enough to run on every estimate).
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Sequence
 from typing import Any
 
@@ -126,18 +127,24 @@ class Estimate:
         return self.twist.tolist(), self.pose_covariance.ravel().tolist(), self.twist_covariance.ravel().tolist()
 
     @staticmethod
-    def rows(estimates: Sequence[Estimate]) -> np.ndarray:
-        """What a writer encodes of each estimate, in one ``(len(estimates), 24)`` float64 array: x, y, yaw, the
-        twist, the pose covariance and the twist covariance (both row-major), the values :meth:`lists` gives.
+    def rows(estimates: Sequence[Estimate]) -> tuple[tuple[int, ...], np.ndarray]:
+        """The stamps of ``estimates``, and what a writer encodes of each in one ``(len(estimates), 24)`` float64
+        array: x, y, yaw, the twist, the pose covariance and the twist covariance (both row-major), the values
+        :meth:`lists` gives.
 
         The pipeline's estimates give theirs in one copy of their value arrays (their first 24 values are these);
-        x, y and yaw are then still taken from the attributes, which are what :meth:`to_odometry` encodes."""
-        arrays = [e._values if e._values is not None else e._row31() for e in estimates]
-        rows = np.concatenate(arrays).reshape(len(arrays), ESTIMATE_VALUES)[:, :24]
-        rows[:, 0] = [e.x for e in estimates]
-        rows[:, 1] = [e.y for e in estimates]
-        rows[:, 2] = [e.yaw for e in estimates]
-        return rows
+        x, y and yaw are still taken from the attributes, which are what :meth:`to_odometry` encodes."""
+        stamps, xs, ys, yaws, arrays = zip(*map(_ROW_FIELDS, estimates), strict=True)
+        try:
+            values = np.concatenate(arrays)
+        except ValueError:  # an estimate built from arrays (no _values)
+            values = np.concatenate([a if a is not None else e._row31() for a, e in zip(arrays, estimates,
+                                                                                        strict=True)])
+        rows = values.reshape(len(arrays), ESTIMATE_VALUES)[:, :24]
+        rows[:, 0] = xs
+        rows[:, 1] = ys
+        rows[:, 2] = yaws
+        return stamps, rows
 
     def _row31(self) -> np.ndarray:
         """:meth:`rows`' row of an estimate built from arrays, in ``estimate_values``' length (the rest zero)."""
@@ -162,6 +169,9 @@ class Estimate:
         return (f"Estimate(stamp_ns={self.stamp_ns!r}, x={self.x!r}, y={self.y!r}, yaw={self.yaw!r}, "
                 f"twist={self.twist!r}, pose_covariance={self.pose_covariance!r}, "
                 f"twist_covariance={self.twist_covariance!r}, diagnostics={self.diagnostics!r})")
+
+
+_ROW_FIELDS = operator.attrgetter("stamp_ns", "x", "y", "yaw", "_values")  # Estimate.rows' one pass (C)
 
 
 def _planar_to_6x6(cov3: list[float]) -> tuple[float, ...]:

@@ -232,7 +232,8 @@ class _RowPacker:
         a value that is no number): written one by one, that path writes the estimates before it and raises
         its own error."""
         try:
-            times = np.array([e.stamp_ns for e in estimates])
+            stamps, columns = Estimate.rows(estimates)
+            times = np.array(stamps)
             if times.dtype != np.int64 or times.ndim != 1 or int(times.min()) < 0:
                 return None
             sec, nanosec = np.divmod(times, 1_000_000_000)
@@ -240,7 +241,7 @@ class _RowPacker:
                 return None
             n = len(estimates)
             values = np.empty((n, _ROW_COLUMNS))
-            values[:, :24] = Estimate.rows(estimates)
+            values[:, :24] = columns
             halves = (values[:, 2] / 2).tolist()
             cos, sin = math.cos, math.sin
             cy = np.array([cos(h) for h in halves])
