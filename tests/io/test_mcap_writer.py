@@ -530,3 +530,16 @@ def test_a_writer_with_a_flush_interval_gets_every_estimate_at_once(tmp_path):
         sink.on_estimate(estimate)
         assert writer.messages_written == 2 * k and writer.deferred is None
     sink.close()
+
+
+def test_the_chunk_checksum_is_zlibs_crc32():
+    """The writer's CRC-32 (ISA-L's with the [fast] extra) is zlib's, on a memoryview of the chunk as given."""
+    import os
+    import zlib
+
+    from omnifuse.io.mcap_writer import crc32
+
+    for size in (0, 1, 7, 4096, 1 << 20):
+        data = bytearray(os.urandom(size))
+        with memoryview(data) as view:
+            assert crc32(view[:size]) == zlib.crc32(data)

@@ -25,7 +25,6 @@ from __future__ import annotations
 import struct
 import sys
 import time
-import zlib
 from array import array
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -39,6 +38,11 @@ from mcap.data_stream import RecordBuilder
 from mcap.records import Channel, ChunkIndex, Schema
 from mcap.records import Message as McapMessage
 from mcap.writer import CompressionType, IndexType, Writer
+
+try:  # ISA-L's CRC-32 (the same checksum as zlib's, about 10x faster: a chunk's CRC is a tenth of its zstd)
+    from isal.isal_zlib import crc32
+except ImportError:  # the [fast] extra not installed
+    from zlib import crc32
 
 from omnifuse import __version__
 from omnifuse.errors import OmnifuseError
@@ -227,7 +231,7 @@ class LeanMcapWriter(Writer):
         size = chunk.used
         with memoryview(chunk.buffer) as whole, whole[:size] as data:
             compressed = self._compress(data)
-            crc = zlib.crc32(data) if self._Writer__enable_crcs else 0  # type: ignore[attr-defined]
+            crc = crc32(data) if self._Writer__enable_crcs else 0  # type: ignore[attr-defined]
         start_time, end_time = chunk.message_start_time, chunk.message_end_time
         indexes: list[tuple[int, bytes]] = []
         if self._Writer__index_types & IndexType.MESSAGE:  # type: ignore[attr-defined]

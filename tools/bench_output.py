@@ -1,0 +1,155 @@
+"""Output benchmark: what ``omnifuse replay -o`` spends writing the estimates (/omnifuse/odom and /tf into MCAP).
+
+Replays a bench log (:func:`bench_replay.build_log`: IMU 200 Hz, joint states 100 Hz, one estimate per joint-state
+message, i.e. per 3 input messages) once to keep its estimates, then, each in a fresh process on one core, times
+``McapSink(LogWriter(...)).on_estimate`` of every one of them and ``close`` (CPU time, best of ``--repeat``), and
+the part of it no packing can save: zstd level 3 and the CRC-32 of the same chunks (the calls the writer makes,
+on the chunks of the file written). With ``--baseline-src DIR`` (another checkout's ``src``) the same runs on
+those sources, alternating with the current ones; the files' SHA-256 are printed to show they are the same.
+
+    PYTHONPATH=src python tools/bench_output.py --baseline-src /tmp/old-main/src
+    PYTHONPATH=src python tools/bench_output.py --minutes 2 --rounds 1        # quick
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+INPUTS_PER_ESTIMATE = 3  # bench_replay's log: 200 + 100 messages/s, one estimate per joint state
+
+
+def collect(log: Path, out: Path) -> int:
+    """Replay ``log`` and save its estimates' stamps, poses and value arrays to ``out`` (npz)."""
+    import numpy as np
+
+    from omnifuse.replay import replay_log
+
+    class Keep:
+        input_roles: frozenset[str] = frozenset()
+
+        def __init__(self) -> None:
+            self.estimates: list = []
+
+        def on_input(self, role: str, msg: object) -> None:
+            pass
+
+        def on_estimate(self, estimate: object) -> None:
+            self.estimates.append(estimate)
+
+        def close(self) -> None:
+            pass
+
+    keep = Keep()
+    replay_log(log, sinks=[keep])
+    es = keep.estimates
+    np.savez(out, stamps=np.array([e.stamp_ns for e in es], dtype=np.int64),
+             pose=np.array([(e.x, e.y, e.yaw) for e in es]), values=np.stack([e._values for e in es]))
+    return len(es)
+
+
+def child(data: str, repeat: int) -> None:
+    """Time the sink on the saved estimates (fresh ones each repeat: their arrays are read lazily)."""
+    import zlib
+
+    import numpy as np
+    import zstandard
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    from omnifuse.estimator import Estimate
+    from omnifuse.io.mcap_writer import LogWriter
+    from omnifuse.io.sinks import McapSink
+
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})   # one core
+    saved = np.load(data)
+    stamps, pose, values = saved["stamps"].tolist(), saved["pose"].tolist(), saved["values"]
+    out = data + ".out.mcap"
+    best = float("inf")
+    for _ in range(repeat):
+        estimates = [Estimate.of_values(s, x, y, yaw, v.copy(), {})
+                     for s, (x, y, yaw), v in zip(stamps, pose, values, strict=True)]
+        start = time.process_time()
+        sink = McapSink(LogWriter(out))
+        for estimate in estimates:
+            sink.on_estimate(estimate)
+        sink.close()
+        best = min(best, time.process_time() - start)
+    written = Path(out).read_bytes()
+    chunks = []
+    with open(out, "rb") as f:
+        for record in StreamReader(f, emit_chunks=True).records:
+            if isinstance(record, Chunk):
+                chunks.append(zstandard.ZstdDecompressor().decompress(record.data,
+                                                                      max_output_size=record.uncompressed_size))
+    os.unlink(out)
+    compress = zstandard.ZstdCompressor().compress
+    floor = float("inf")
+    for _ in range(repeat):
+        start = time.process_time()
+        for chunk in chunks:
+            compress(chunk)
+            zlib.crc32(chunk)
+        floor = min(floor, time.process_time() - start)
+    print(json.dumps({"estimates": len(stamps), "cpu_s": best, "floor_s": floor, "bytes": len(written),
+                      "sha256": hashlib.sha256(written).hexdigest()}))
+
+
+def run_child(data: Path, src: Path, repeat: int) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(src)}
+    proc = subprocess.run([sys.executable, __file__, "--child", str(data), "--repeat", str(repeat)],
+                          capture_output=True, text=True, env=env, check=False)
+    if proc.returncode != 0:
+        raise SystemExit(f"output benchmark failed: {proc.stderr.strip().splitlines()[-1] if proc.stderr else ''}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--minutes", type=float, default=5.0, help="length of the bench log (default 5)")
+    parser.add_argument("--baseline-src", type=Path, metavar="DIR", help="another checkout's src, side by side")
+    parser.add_argument("--rounds", type=int, default=3, help="alternating processes per source tree (default 3)")
+    parser.add_argument("--repeat", type=int, default=3, help="timed runs per process, best taken (default 3)")
+    parser.add_argument("--child", metavar="NPZ", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        child(args.child, args.repeat)
+        return
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import bench_replay
+
+    trees = {"now": REPO / "src"} | ({"baseline": args.baseline_src} if args.baseline_src else {})
+    with tempfile.TemporaryDirectory(prefix="omnifuse-bench-output-") as tmp:
+        log, data = Path(tmp) / "bench.mcap", Path(tmp) / "estimates.npz"
+        bench_replay.build_log(log, args.minutes)
+        n = collect(log, data)
+        print(f"{args.minutes:g}-minute bench log: {n:,} estimates", file=sys.stderr)
+        best: dict[str, dict] = {}
+        for _ in range(args.rounds):
+            for name, src in trees.items():
+                got = run_child(data, src, args.repeat)
+                if name not in best or got["cpu_s"] < best[name]["cpu_s"]:
+                    best[name] = got
+    print("| source   | us per estimate | us per input message | of it zstd + CRC [us/estimate] | file SHA-256 |")
+    print("|----------|----------------:|---------------------:|-------------------------------:|--------------|")
+    for name, got in best.items():
+        per = got["cpu_s"] / got["estimates"] * 1e6
+        print(f"| {name:<8} | {per:15.2f} | {per / INPUTS_PER_ESTIMATE:20.2f} | "
+              f"{got['floor_s'] / got['estimates'] * 1e6:30.2f} | {got['sha256'][:16]} |")
+    if "baseline" in best:
+        ratio = best["now"]["cpu_s"] / best["baseline"]["cpu_s"]
+        same = "the same file" if best["now"]["sha256"] == best["baseline"]["sha256"] else "DIFFERENT FILES"
+        print(f"\nnow / baseline: {ratio:.2f} ({same})")
+
+
+if __name__ == "__main__":
+    main()
