@@ -455,7 +455,8 @@ def _sink_log(path: Path, estimates: list, *, one_by_one: bool, monkeypatch, chu
 
 
 @pytest.mark.parametrize(("chunk_size", "tf", "inputs_every"), [(4096, True, 0), (1 << 20, True, 0),
-                                                                (4096, False, 0), (5000, True, 37), (3000, True, 1)])
+                                                                (4096, False, 0), (5000, True, 37), (3000, True, 1),
+                                                                (1 << 20, True, 3), (4096, True, 20)])
 def test_mcap_sink_batches_write_the_bytes_of_one_by_one(tmp_path, monkeypatch, chunk_size, tf, inputs_every):
     """Held back and packed together (numpy), the estimates give the file of one by one: every byte (chunk
     boundaries, also between an estimate's two records, indexes, statistics, inputs copied between them)."""

@@ -68,6 +68,7 @@ _MESSAGE_HEAD_SIZE = _MESSAGE_HEAD.size
 _INDEX_HEAD = struct.Struct("<BQHI")      # opcode, record length, channel id, length of the (time, offset) pairs
 _CHUNK_HEAD = struct.Struct("<BQQQQII")  # opcode, length, start and end time, size, CRC, compression's length
 _U64 = struct.Struct("<Q")
+_RUN = 16  # write_rows: rows from this many on in bulk, fewer one by one
 _HEAD_DTYPE = np.dtype([("opcode", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
                         ("log_time", "<u8"), ("publish_time", "<u8")])  # _MESSAGE_HEAD's fields, packed
 _OP_MESSAGE, _OP_CHUNK, _OP_MESSAGE_INDEX = 0x05, 0x06, 0x07
@@ -348,59 +349,71 @@ class MessageGroup:
         """True once the first :meth:`write` registered the channels (:meth:`write_rows` needs them)."""
         return bool(self._channels)
 
-    def write_rows(self, log_times: np.ndarray, rows: np.ndarray) -> None:
+    def write_rows(self, log_times: np.ndarray, rows: np.ndarray,
+                   between: Sequence[tuple[int, str, Message]] = ()) -> None:
         """Append ``len(log_times)`` groups at once: row ``i`` of ``rows`` (uint8, ``row_size`` bytes a row) holds
         group ``i``'s payloads at :attr:`payload_offsets`, its message heads are filled in here; ``log_times``
-        (int64, 0 or more) one log time a group. Requires :attr:`started`.
+        (int64, 0 or more) one log time a group. ``between``: ``(i, topic, message)``, ``i`` ascending, each
+        written with :meth:`LogWriter.write` just before row ``i`` (``len(log_times)``: after the last), on
+        other topics than the group's. Requires :attr:`started`.
 
-        The file is byte for byte that of one :meth:`write` a group (what :meth:`_write2` books for one group,
-        booked here for every run of groups that fits in the open chunk: one copy into the chunk, the index
-        entries, statistics and sequence numbers in bulk); a group whose records a chunk closes between goes
-        part by part, as with :meth:`write`."""
+        The file is byte for byte that of one :meth:`write` a group and the writes between (what :meth:`_write2`
+        books for one group, booked here for every run of groups that fits in the open chunk: one copy into
+        the chunk, the index entries, statistics and sequence numbers in bulk; a short run row by row); a group
+        whose records a chunk closes between goes part by part, as with :meth:`write`."""
         n = len(log_times)
         log = self._log
         writer = log._writer
-        if n == 0:
-            return
         if (log._closed or writer.chunk is None or not self._channels or log._flush_interval_s is not None
-                or log.deferred is not None or int(log_times.min()) < 0):
-            for i in range(n):  # the part-by-part path, which also says why it cannot write
-                self._write_row_each(int(log_times[i]), rows[i])
+                or log.deferred is not None or (n and int(log_times.min()) < 0)):
+            at = 0  # the part-by-part path, which also says why it cannot write
+            for i, topic, message in (*between, (n, None, None)):
+                for k in range(at, i):
+                    self._write_row_each(int(log_times[k]), rows[k])
+                at = max(at, i)
+                if topic is not None:
+                    log.write(topic, message)
             return
         seqs = log._sequence
-        channels = self._channels
         times = log_times.astype(np.uint64)
-        head = np.zeros(n, _HEAD_DTYPE)
+        head = np.zeros(n, _HEAD_DTYPE)  # every row's heads, sequence numbers counted on from the log's
         head["opcode"] = _OP_MESSAGE
         head["log_time"] = times
         head["publish_time"] = times
         at = 0
-        for channel_id, length in zip(channels, self._lengths, strict=False):
+        for channel_id, length in zip(self._channels, self._lengths, strict=False):
             head["length"] = length
             head["channel"] = channel_id
             head["sequence"] = np.arange(seqs[channel_id], seqs[channel_id] + n, dtype=np.uint32)
             rows[:, at:at + _MESSAGE_HEAD_SIZE] = head.view(np.uint8).reshape(n, _MESSAGE_HEAD_SIZE)
             at = self._second
+        self._place(times, log_times.tolist(), rows, memoryview(rows.reshape(-1)), between)
+
+    def _place_run(self, times: np.ndarray, flat: memoryview, a: int, b: int) -> None:
+        """Rows ``a`` to ``b`` (heads filled) into the chunk: each run that fits in one copy, booked in bulk."""
+        log = self._log
+        writer = log._writer
+        seqs = log._sequence
+        channels = self._channels
         size = self._size
         cut = self._cut
         stats = writer.statistics
         counts = stats.channel_message_counts
         parts = len(channels)
-        i = 0
-        while i < n:
+        i = a
+        while i < b:
             chunk = writer.chunk
             room = writer.chunk_size - cut - chunk.used  # a group packs whole while its first record ends in it
             if room < 0:  # a chunk closes between this group's records: part by part
-                self._write_row_each(int(log_times[i]), rows[i])
+                self._write_row_each(int(times[i]), flat[i * size:(i + 1) * size])
                 i += 1
                 continue
-            k = min(n - i, room // size + 1)
+            k = min(b - i, room // size + 1)
             block = times[i:i + k]
             start = chunk.used
             offsets = np.arange(start, start + k * size, size, dtype=np.uint64)
             chunk.room(k * size)
-            with memoryview(chunk.buffer) as buffer:  # released before the buffer may grow again
-                buffer[start:start + k * size] = memoryview(rows[i:i + k].reshape(-1))
+            chunk.buffer[start:start + k * size] = flat[i * size:(i + k) * size]
             chunk.used = end = start + k * size
             first, last = int(block.min()), int(block.max())
             if chunk.num_messages == 0 or first < chunk.message_start_time:
@@ -427,9 +440,65 @@ class MessageGroup:
             if end > writer.chunk_size:
                 writer.finalize_chunk()
 
-    def _write_row_each(self, log_time: int, row: np.ndarray) -> None:
+    def _place(self, times: np.ndarray, log_times: list[int], rows: np.ndarray, flat: memoryview,
+               between: Sequence[tuple[int, str, Message]]) -> None:
+        """The rows (heads filled) into the chunk, with the writes between: a run of many rows in bulk
+        (:meth:`_place_run`), a short one row by row, here inline (a call a row would cost as much as the row);
+        the row by row bookkeeping is :meth:`_write2`'s."""
+        log = self._log
+        writer = log._writer
+        seqs = log._sequence
+        size = self._size
+        cut = self._cut
+        stats = writer.statistics
+        counts = stats.channel_message_counts
+        parts = list(zip(self._channels, self._entries, (0, self._second), strict=False))
+        n_parts = len(parts)
+        n = len(log_times)
+        at = 0
+        for until, topic, message in (*between, (n, None, None)):
+            if until - at >= _RUN:
+                self._place_run(times, flat, at, until)
+                at = until
+            while at < until:
+                log_time = log_times[at]
+                chunk = writer.chunk
+                start = chunk.used
+                if start + cut > writer.chunk_size:
+                    self._write_row_each(log_time, rows[at])
+                    at += 1
+                    continue
+                end = start + size
+                if end > len(chunk.buffer):
+                    chunk.room(size)
+                chunk.buffer[start:end] = flat[at * size:(at + 1) * size]
+                chunk.used = end
+                if chunk.num_messages == 0 or log_time < chunk.message_start_time:
+                    chunk.message_start_time = log_time
+                if log_time > chunk.message_end_time:
+                    chunk.message_end_time = log_time
+                chunk.num_messages += n_parts
+                for channel_id, entries, shift in parts:
+                    if not entries:
+                        chunk.order.append(channel_id)
+                    entries += (log_time, start + shift)
+                    seqs[channel_id] += 1
+                    counts[channel_id] += 1
+                if stats.message_count == 0 or log_time < stats.message_start_time:
+                    stats.message_start_time = log_time
+                if log_time > stats.message_end_time:
+                    stats.message_end_time = log_time
+                stats.message_count += n_parts
+                log.messages_written += n_parts
+                at += 1
+                if end > writer.chunk_size:
+                    writer.finalize_chunk()
+            if topic is not None:
+                log.write(topic, message)
+
+    def _write_row_each(self, log_time: int, row: np.ndarray | memoryview) -> None:
         """One row of :meth:`write_rows`, part by part through write_raw."""
-        data = row.tobytes()
+        data = bytes(row)
         at = 0
         for (topic, ros_type, _), payload in zip(self._parts, self._payloads, strict=True):
             start = at + _MESSAGE_HEAD_SIZE

@@ -64,6 +64,7 @@ class McapSink:
         self._group: MessageGroup | None = None
         self._packer: _RowPacker | None = None
         self._pending: list[Estimate] = []
+        self._inputs: list[tuple[int, str, Message]] = []  # inputs copied after estimates held back: (before which)
         self._at_once = getattr(writer, "_flush_interval_s", None) is not None
         self._drain_ref = self._drain  # the one bound method LogWriter.deferred is compared with
         self.inputs_not_copied: dict[str, int] = {}  # topic -> inputs whose stamps MCAP cannot hold (on_input)
@@ -88,7 +89,13 @@ class McapSink:
                 # counted and said at close, rather than stopping the replay
                 self.inputs_not_copied[topic] = self.inputs_not_copied.get(topic, 0) + 1
                 return
-            self.writer.write(topic, msg)  # the writer first writes the estimates held back (deferred)
+            if self._pending:  # after estimates held back: held back too, in order
+                inputs = self._inputs
+                inputs.append((len(self._pending), topic, msg))
+                if len(inputs) >= BATCH:
+                    self._drain()
+                return
+            self.writer.write(topic, msg)
 
     def on_estimate(self, estimate: Estimate) -> None:
         pending = self._pending
@@ -112,28 +119,44 @@ class McapSink:
         self._pending.append(estimate)
 
     def _drain(self) -> None:
-        """Write the estimates held back."""
-        batch = self._pending
+        """Write the estimates held back, and the inputs copied between them."""
+        batch, inputs = self._pending, self._inputs
         if not batch:
             return
-        self._pending = []
+        self._pending, self._inputs = [], []
         writer = self.writer
         if writer.deferred is self._drain_ref:
             writer.deferred = None
         group = self._group
         if group is None or not group.started:
             self._write_one(batch[0])  # registers the channels, as writer.write would at the first estimate
-            batch = batch[1:]
+            batch = batch[1:]  # (an input is held back only after an estimate: none comes before this one)
+            inputs = [(i - 1, topic, msg) for i, topic, msg in inputs]
             group = self._group
             assert group is not None
             if self._packer is None and group.started:
                 self._packer = _RowPacker.of(group, self._encoder, self.tf_topic is not None)
-        packed = self._packer.pack(batch) if self._packer is not None and len(batch) >= _FEW else None
+        packed = None
+        if (self._packer is not None and len(batch) >= _FEW
+                and not any(topic in (self.estimate_topic, self.tf_topic) for _, topic, _ in inputs)):
+            packed = self._packer.pack(batch)
         if packed is None:  # few, or something only the reference path takes (it also says what is wrong)
-            for estimate in batch:
-                self._write_one(estimate)
+            self._write_in_order(batch, inputs)
             return
-        group.write_rows(*packed)
+        group.write_rows(*packed, inputs)
+
+    def _write_in_order(self, batch: list[Estimate], inputs: list[tuple[int, str, Message]]) -> None:
+        """The estimates one by one (the reference path), each input before the estimate it came before."""
+        pending = iter(inputs)
+        following = next(pending, None)
+        for i, estimate in enumerate(batch):
+            while following is not None and following[0] == i:
+                self.writer.write(following[1], following[2])
+                following = next(pending, None)
+            self._write_one(estimate)
+        while following is not None:
+            self.writer.write(following[1], following[2])
+            following = next(pending, None)
 
     def _make_group(self) -> MessageGroup:
         encoder = self._encoder
