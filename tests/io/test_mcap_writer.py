@@ -440,10 +440,15 @@ def _sink_log(path: Path, estimates: list, *, one_by_one: bool, monkeypatch, chu
     """The estimates through McapSink, batched or one by one (BATCH 1: the reference path), with ground-truth
     copies between them every ``inputs_every`` estimates."""
     import omnifuse.io.sinks as sinks
+    from omnifuse.io.mcap_writer import MessageGroup
     from omnifuse.io.sinks import McapSink
     from omnifuse.messages import ROLE_GROUND_TRUTH
 
     monkeypatch.setattr(sinks, "BATCH", 1 if one_by_one else 256)
+    rows_written = []
+    write_rows = MessageGroup.write_rows
+    monkeypatch.setattr(MessageGroup, "write_rows", lambda self, times, *rest: (rows_written.append(len(times)),
+                                                                              write_rows(self, times, *rest)))
     sink = McapSink(LogWriter(path, chunk_size=chunk_size), tf_topic="/tf" if tf else None,
                     copy_roles={ROLE_GROUND_TRUTH: "/ground_truth/odom"})
     for k, estimate in enumerate(estimates):
@@ -451,6 +456,8 @@ def _sink_log(path: Path, estimates: list, *, one_by_one: bool, monkeypatch, chu
             sink.on_input(ROLE_GROUND_TRUTH, estimate.to_odometry())
         sink.on_estimate(estimate)
     sink.close()
+    # batched: all but the first estimate (it registers the channels) went through write_rows
+    assert sum(rows_written) == (0 if one_by_one else len(estimates) - 1)
     return path.read_bytes()
 
 

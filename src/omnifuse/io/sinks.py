@@ -134,7 +134,7 @@ class McapSink:
             inputs = [(i - 1, topic, msg) for i, topic, msg in inputs]
             group = self._group
             assert group is not None
-            if self._packer is None and group.started:
+            if group.started:  # once (None: a layout the packer does not know; one by one then)
                 self._packer = _RowPacker.of(group, self._encoder, self.tf_topic is not None)
         packed = None
         if (self._packer is not None and len(batch) >= _FEW
