@@ -3,8 +3,9 @@
 Replays a bench log (:func:`bench_replay.build_log`: IMU 200 Hz, joint states 100 Hz, one estimate per joint-state
 message, i.e. per 3 input messages) once to keep its estimates, then, each in a fresh process on one core, times
 ``McapSink(LogWriter(...)).on_estimate`` of every one of them and ``close`` (CPU time, best of ``--repeat``), and
-the part of it no packing can save: zstd level 3 and the CRC-32 of the same chunks (the calls the writer makes,
-on the chunks of the file written). With ``--baseline-src DIR`` (another checkout's ``src``) the same runs on
+the part of it no packing can save: zstd level 3 and the writer's CRC-32 of the same chunks (the calls the writer
+makes, on the chunks of the file written; the baseline's column uses the current writer's CRC-32 too when its
+own sources have none). With ``--baseline-src DIR`` (another checkout's ``src``) the same runs on
 those sources, alternating with the current ones; the files' SHA-256 are printed to show they are the same.
 
     PYTHONPATH=src python tools/bench_output.py --baseline-src /tmp/old-main/src
@@ -92,15 +93,18 @@ def child(data: str, repeat: int) -> None:
                 chunks.append(zstandard.ZstdDecompressor().decompress(record.data,
                                                                       max_output_size=record.uncompressed_size))
     os.unlink(out)
-    compress = zstandard.ZstdCompressor().compress
-    floor = float("inf")
-    for _ in range(repeat):
-        start = time.process_time()
-        for chunk in chunks:
-            compress(chunk)
-            zlib.crc32(chunk)
-        floor = min(floor, time.process_time() - start)
-    print(json.dumps({"estimates": len(stamps), "cpu_s": best, "floor_s": floor, "bytes": len(written),
+    from omnifuse.io import mcap_writer
+
+    floors = {}
+    for name, call in (("zstd_s", zstandard.ZstdCompressor().compress),
+                       ("crc_s", getattr(mcap_writer, "crc32", zlib.crc32))):  # the writer's CRC-32
+        floors[name] = float("inf")
+        for _ in range(3 * repeat):
+            start = time.process_time()
+            for chunk in chunks:
+                call(chunk)
+            floors[name] = min(floors[name], time.process_time() - start)
+    print(json.dumps({"estimates": len(stamps), "cpu_s": best, **floors, "bytes": len(written),
                       "sha256": hashlib.sha256(written).hexdigest()}))
 
 
@@ -139,12 +143,14 @@ def main() -> None:
                 got = run_child(data, src, args.repeat)
                 if name not in best or got["cpu_s"] < best[name]["cpu_s"]:
                     best[name] = got
-    print("| source   | us per estimate | us per input message | of it zstd + CRC [us/estimate] | file SHA-256 |")
-    print("|----------|----------------:|---------------------:|-------------------------------:|--------------|")
+    print("CPU us per estimate (one estimate per 3 input messages); of it zstd level 3 and the writer's CRC-32 of "
+          "the same chunks")
+    print("| source   | per estimate | per input message | of it: zstd | CRC-32 | file SHA-256     |")
+    print("|----------|-------------:|------------------:|------------:|-------:|------------------|")
     for name, got in best.items():
-        per = got["cpu_s"] / got["estimates"] * 1e6
-        print(f"| {name:<8} | {per:15.2f} | {per / INPUTS_PER_ESTIMATE:20.2f} | "
-              f"{got['floor_s'] / got['estimates'] * 1e6:30.2f} | {got['sha256'][:16]} |")
+        per, n = got["cpu_s"] / got["estimates"] * 1e6, got["estimates"]
+        print(f"| {name:<8} | {per:12.2f} | {per / INPUTS_PER_ESTIMATE:17.2f} | {got['zstd_s'] / n * 1e6:11.2f} | "
+              f"{got['crc_s'] / n * 1e6:6.2f} | {got['sha256'][:16]} |")
     if "baseline" in best:
         ratio = best["now"]["cpu_s"] / best["baseline"]["cpu_s"]
         same = "the same file" if best["now"]["sha256"] == best["baseline"]["sha256"] else "DIFFERENT FILES"
