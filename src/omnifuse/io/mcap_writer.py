@@ -12,8 +12,11 @@ self-describing.
 
 Speed (a replay's ``-o``): messages are packed straight into the chunk's buffer (:class:`LeanMcapWriter`), and
 the messages always written together, an estimate's /omnifuse/odom and /tf, with one ``struct`` call for both
-(:meth:`LogWriter.group`, :class:`MessageGroup`); the file stays byte for byte what mcap's own Writer makes of
-the same messages (tests/io/test_mcap_writer.py).
+(:meth:`LogWriter.group`, :class:`MessageGroup`), or many such groups at once from rows a caller packed with
+numpy (:meth:`MessageGroup.write_rows`: one copy and the bookkeeping in bulk; ``omnifuse.io.sinks.McapSink``
+holds estimates back for it, through :attr:`LogWriter.deferred`); the chunks' CRC-32 is ISA-L's when the
+``isal`` package is installed. The file stays byte for byte what mcap's own Writer makes of the same messages
+(tests/io/test_mcap_writer.py). What remains of an estimate's cost is mostly zstd's (tools/bench_output.py).
 
 Crash safety for live recording: with ``flush_interval_s`` set, the chunk in progress is closed and handed to the
 operating system at least that often, so after ``kill -9`` (or a power cut after the OS wrote it) every chunk but
@@ -25,19 +28,24 @@ from __future__ import annotations
 import struct
 import sys
 import time
-import zlib
 from array import array
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import IO
 
+import numpy as np
 import zstandard
 from mcap._chunk_builder import ChunkBuilder
 from mcap.data_stream import RecordBuilder
 from mcap.records import Channel, ChunkIndex, Schema
 from mcap.records import Message as McapMessage
 from mcap.writer import CompressionType, IndexType, Writer
+
+try:  # ISA-L's CRC-32 (the same checksum as zlib's, about 10x faster: a chunk's CRC is a tenth of its zstd)
+    from isal.isal_zlib import crc32
+except ImportError:  # the [fast] extra not installed
+    from zlib import crc32
 
 from omnifuse import __version__
 from omnifuse.errors import OmnifuseError
@@ -63,6 +71,9 @@ _MESSAGE_HEAD_SIZE = _MESSAGE_HEAD.size
 _INDEX_HEAD = struct.Struct("<BQHI")      # opcode, record length, channel id, length of the (time, offset) pairs
 _CHUNK_HEAD = struct.Struct("<BQQQQII")  # opcode, length, start and end time, size, CRC, compression's length
 _U64 = struct.Struct("<Q")
+_RUN = 16  # write_rows: rows from this many on in bulk, fewer one by one
+_HEAD_DTYPE = np.dtype([("opcode", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
+                        ("log_time", "<u8"), ("publish_time", "<u8")])  # _MESSAGE_HEAD's fields, packed
 _OP_MESSAGE, _OP_CHUNK, _OP_MESSAGE_INDEX = 0x05, 0x06, 0x07
 _MCAP_WRITER_ATTRIBUTES = ("statistics", "chunk_size", "finalize_chunk", "compression", "enable_crcs",
                            "enable_data_crcs", "flush", "stream", "record_builder", "index_types", "chunk_indices")
@@ -224,7 +235,7 @@ class LeanMcapWriter(Writer):
         size = chunk.used
         with memoryview(chunk.buffer) as whole, whole[:size] as data:
             compressed = self._compress(data)
-            crc = zlib.crc32(data) if self._Writer__enable_crcs else 0  # type: ignore[attr-defined]
+            crc = crc32(data) if self._Writer__enable_crcs else 0  # type: ignore[attr-defined]
         start_time, end_time = chunk.message_start_time, chunk.message_end_time
         indexes: list[tuple[int, bytes]] = []
         if self._Writer__index_types & IndexType.MESSAGE:  # type: ignore[attr-defined]
@@ -326,6 +337,177 @@ class MessageGroup:
     def write(self, log_time: int, *payloads: tuple) -> None:
         """Append the group's messages at ``log_time``, one payload tuple per part."""
 
+    @property
+    def row_size(self) -> int:
+        """The bytes of one group's records (:meth:`write_rows`' row)."""
+        return self._size
+
+    @property
+    def payload_offsets(self) -> tuple[int, ...]:
+        """Where each part's CDR payload starts in a row (after its message record's head)."""
+        return (_MESSAGE_HEAD_SIZE, self._second + _MESSAGE_HEAD_SIZE)[:len(self._parts)]
+
+    @property
+    def started(self) -> bool:
+        """True once the first :meth:`write` registered the channels (:meth:`write_rows` needs them)."""
+        return bool(self._channels)
+
+    def write_rows(self, log_times: np.ndarray, rows: np.ndarray,
+                   between: Sequence[tuple[int, str, Message]] = ()) -> None:
+        """Append ``len(log_times)`` groups at once: row ``i`` of ``rows`` (uint8, ``row_size`` bytes a row) holds
+        group ``i``'s payloads at :attr:`payload_offsets`, its message heads are filled in here; ``log_times``
+        (int64, 0 or more) one log time a group. ``between``: ``(i, topic, message)``, ``i`` ascending, each
+        written with :meth:`LogWriter.write` just before row ``i`` (``len(log_times)``: after the last), on
+        other topics than the group's. Requires :attr:`started`.
+
+        The file is byte for byte that of one :meth:`write` a group and the writes between (what :meth:`_write2`
+        books for one group, booked here for every run of groups that fits in the open chunk: one copy into
+        the chunk, the index entries, statistics and sequence numbers in bulk; a short run row by row); a group
+        whose records a chunk closes between goes part by part, as with :meth:`write`."""
+        n = len(log_times)
+        log = self._log
+        writer = log._writer
+        if (log._closed or writer.chunk is None or not self._channels or log._flush_interval_s is not None
+                or log.deferred is not None or (n and int(log_times.min()) < 0)):
+            at = 0  # the part-by-part path, which also says why it cannot write
+            for i, topic, message in (*between, (n, None, None)):
+                for k in range(at, i):
+                    self._write_row_each(int(log_times[k]), rows[k])
+                at = max(at, i)
+                if topic is not None:
+                    log.write(topic, message)
+            return
+        seqs = log._sequence
+        times = log_times.astype(np.uint64)
+        head = np.zeros(n, _HEAD_DTYPE)  # every row's heads, sequence numbers counted on from the log's
+        head["opcode"] = _OP_MESSAGE
+        head["log_time"] = times
+        head["publish_time"] = times
+        at = 0
+        for channel_id, length in zip(self._channels, self._lengths, strict=False):
+            head["length"] = length
+            head["channel"] = channel_id
+            head["sequence"] = np.arange(seqs[channel_id], seqs[channel_id] + n, dtype=np.uint32)
+            rows[:, at:at + _MESSAGE_HEAD_SIZE] = head.view(np.uint8).reshape(n, _MESSAGE_HEAD_SIZE)
+            at = self._second
+        self._place(times, log_times.tolist(), rows, memoryview(rows.reshape(-1)), between)
+
+    def _place_run(self, times: np.ndarray, flat: memoryview, a: int, b: int) -> None:
+        """Rows ``a`` to ``b`` (heads filled) into the chunk: each run that fits in one copy, booked in bulk."""
+        log = self._log
+        writer = log._writer
+        seqs = log._sequence
+        channels = self._channels
+        size = self._size
+        cut = self._cut
+        stats = writer.statistics
+        counts = stats.channel_message_counts
+        parts = len(channels)
+        i = a
+        while i < b:
+            chunk = writer.chunk
+            room = writer.chunk_size - cut - chunk.used  # a group packs whole while its first record ends in it
+            if room < 0:  # a chunk closes between this group's records: part by part
+                self._write_row_each(int(times[i]), flat[i * size:(i + 1) * size])
+                i += 1
+                continue
+            k = min(b - i, room // size + 1)
+            block = times[i:i + k]
+            start = chunk.used
+            offsets = np.arange(start, start + k * size, size, dtype=np.uint64)
+            chunk.room(k * size)
+            chunk.buffer[start:start + k * size] = flat[i * size:(i + k) * size]
+            chunk.used = end = start + k * size
+            first, last = int(block.min()), int(block.max())
+            if chunk.num_messages == 0 or first < chunk.message_start_time:
+                chunk.message_start_time = first
+            if last > chunk.message_end_time:
+                chunk.message_end_time = last
+            chunk.num_messages += parts * k
+            pairs = np.empty((k, 2), np.uint64)
+            pairs[:, 0] = block
+            for channel_id, entries, shift in zip(channels, self._entries, (0, self._second), strict=False):
+                if not entries:
+                    chunk.order.append(channel_id)
+                pairs[:, 1] = offsets + shift if shift else offsets
+                entries += pairs.ravel().tolist()
+                seqs[channel_id] += k
+                counts[channel_id] += k
+            if stats.message_count == 0 or first < stats.message_start_time:
+                stats.message_start_time = first
+            if last > stats.message_end_time:
+                stats.message_end_time = last
+            stats.message_count += parts * k
+            log.messages_written += parts * k
+            i += k
+            if end > writer.chunk_size:
+                writer.finalize_chunk()
+
+    def _place(self, times: np.ndarray, log_times: list[int], rows: np.ndarray, flat: memoryview,
+               between: Sequence[tuple[int, str, Message]]) -> None:
+        """The rows (heads filled) into the chunk, with the writes between: a run of many rows in bulk
+        (:meth:`_place_run`), a short one row by row, here inline (a call a row would cost as much as the row);
+        the row by row bookkeeping is :meth:`_write2`'s."""
+        log = self._log
+        writer = log._writer
+        seqs = log._sequence
+        size = self._size
+        cut = self._cut
+        stats = writer.statistics
+        counts = stats.channel_message_counts
+        parts = list(zip(self._channels, self._entries, (0, self._second), strict=False))
+        n_parts = len(parts)
+        n = len(log_times)
+        at = 0
+        for until, topic, message in (*between, (n, None, None)):
+            if until - at >= _RUN:
+                self._place_run(times, flat, at, until)
+                at = until
+            while at < until:
+                log_time = log_times[at]
+                chunk = writer.chunk
+                start = chunk.used
+                if start + cut > writer.chunk_size:
+                    self._write_row_each(log_time, rows[at])
+                    at += 1
+                    continue
+                end = start + size
+                if end > len(chunk.buffer):
+                    chunk.room(size)
+                chunk.buffer[start:end] = flat[at * size:(at + 1) * size]
+                chunk.used = end
+                if chunk.num_messages == 0 or log_time < chunk.message_start_time:
+                    chunk.message_start_time = log_time
+                if log_time > chunk.message_end_time:
+                    chunk.message_end_time = log_time
+                chunk.num_messages += n_parts
+                for channel_id, entries, shift in parts:
+                    if not entries:
+                        chunk.order.append(channel_id)
+                    entries += (log_time, start + shift)
+                    seqs[channel_id] += 1
+                    counts[channel_id] += 1
+                if stats.message_count == 0 or log_time < stats.message_start_time:
+                    stats.message_start_time = log_time
+                if log_time > stats.message_end_time:
+                    stats.message_end_time = log_time
+                stats.message_count += n_parts
+                log.messages_written += n_parts
+                at += 1
+                if end > writer.chunk_size:
+                    writer.finalize_chunk()
+            if topic is not None:
+                log.write(topic, message)
+
+    def _write_row_each(self, log_time: int, row: np.ndarray | memoryview) -> None:
+        """One row of :meth:`write_rows`, part by part through write_raw."""
+        data = bytes(row)
+        at = 0
+        for (topic, ros_type, _), payload in zip(self._parts, self._payloads, strict=True):
+            start = at + _MESSAGE_HEAD_SIZE
+            self._log.write_raw(topic, ros_type, data[start:start + payload.size], log_time)
+            at = self._second
+
     def _fits(self) -> _Chunk | None:
         """The chunk to pack into, or None for the part-by-part path (another mcap; a chunk closing between the
         records; a closed log, which that path reports; a flush interval, which write_raw checks after each
@@ -333,7 +515,7 @@ class MessageGroup:
         log = self._log
         chunk = log._writer.chunk
         if (log._closed or chunk is None or chunk.used + self._cut > log._writer.chunk_size
-                or log._flush_interval_s is not None):
+                or log._flush_interval_s is not None or log.deferred is not None):
             return None
         return chunk
 
@@ -369,7 +551,7 @@ class MessageGroup:
         writer = log._writer
         chunk = writer.chunk
         if (log._closed or chunk is None or not self._channels or chunk.used + self._cut > writer.chunk_size
-                or log._flush_interval_s is not None):
+                or log._flush_interval_s is not None or log.deferred is not None):
             self._write_each(log_time, (first, second))
             return
         seqs = log._sequence
@@ -482,6 +664,9 @@ class LogWriter:
         self._last_flush = time.monotonic()
         self.messages_written = 0
         self._closed = False
+        self.deferred: Callable[[], None] | None = None
+        """Writes held back by a writer of this log (McapSink's batch of estimates): called, after being set to
+        None, before anything else is written, so that the file holds everything in the order it was given."""
         if vehicle is not None:
             self.add_attachment(VEHICLE_ATTACHMENT, VEHICLE_MEDIA_TYPE, vehicle_to_toml(vehicle).encode())
         records = {k: dict(v) for k, v in (metadata or {}).items()}
@@ -499,6 +684,7 @@ class LogWriter:
             if known[1] != ros_type:
                 raise OmnifuseError(f"topic {topic} already carries {known[1]}, cannot also write {ros_type}")
             return known[0]
+        self._settle()
         schema_id = self._schemas.get(ros_type)
         if schema_id is None:
             schema_id = self._writer.register_schema(ros_type, SCHEMA_ENCODING, schema_text(ros_type))
@@ -514,6 +700,8 @@ class LogWriter:
 
     def write_raw(self, topic: str, ros_type: str, data: bytes, log_time_ns: int) -> None:
         """Append already serialised CDR bytes of ``ros_type`` (copying a channel without decoding it)."""
+        if self.deferred is not None:
+            self._settle()
         if self._closed:
             raise OmnifuseError(f"{self.path}: log already closed")
         log_time = int(log_time_ns)
@@ -530,6 +718,13 @@ class LogWriter:
         """A :class:`MessageGroup` of ``(topic, ros_type, payload_format)`` parts on this log."""
         return MessageGroup(self, parts)
 
+    def _settle(self) -> None:
+        """Write what :attr:`deferred` holds back, before anything else."""
+        deferred = self.deferred
+        if deferred is not None:
+            self.deferred = None
+            deferred()
+
     def _after_write(self) -> None:
         if self._flush_interval_s is not None:
             now = time.monotonic()
@@ -538,13 +733,16 @@ class LogWriter:
                 self._last_flush = now
 
     def add_attachment(self, name: str, media_type: str, data: bytes, log_time_ns: int = 0) -> None:
+        self._settle()
         self._writer.add_attachment(time.time_ns(), log_time_ns, name, media_type, data)
 
     def add_metadata(self, name: str, values: dict[str, str]) -> None:
+        self._settle()
         self._writer.add_metadata(name, {str(k): str(v) for k, v in values.items()})
 
     def flush(self) -> None:
         """Close the chunk in progress and hand everything written so far to the operating system."""
+        self._settle()
         self._writer.flush()
 
     # ------------------------------------------------------------------------------------------------ lifecycle
@@ -552,13 +750,16 @@ class LogWriter:
         """Finish the file (summary, indexes, footer). Safe to call twice."""
         if self._closed:
             return
-        self._closed = True
         try:
-            self._writer.finish()
-            self._file.flush()
-        finally:
-            if self._owns_file:
-                self._file.close()
+            self._settle()
+        finally:  # finished even when the held-back writes fail (a full disk), as after a failed write
+            self._closed = True
+            try:
+                self._writer.finish()
+                self._file.flush()
+            finally:
+                if self._owns_file:
+                    self._file.close()
 
     def __enter__(self) -> LogWriter:
         return self
