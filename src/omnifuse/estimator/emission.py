@@ -149,8 +149,9 @@ class Emitter:
     the recorded step index of each estimate when the run is recorded (for smoothing).
 
     Compiled (the numba kernels), one call (:func:`~omnifuse.estimator.validity.estimate_values`) checks the
-    estimate and copies its values and the state's diagnostics into one new array; uncompiled, the same values
-    come from Python floats (cheaper there than a loop over the elements)."""
+    estimate and copies its values and the state's diagnostics into one new array, or the tracks' compiled step
+    did it in its own call (:meth:`prepared`); uncompiled, the same values come from Python floats (cheaper
+    there than a loop over the elements)."""
 
     def __init__(self, shared: Shared, recording: Recording | None) -> None:
         self.core = shared.core
@@ -163,15 +164,29 @@ class Emitter:
         self.count = 0
         self.withheld: dict[str, int] = {}
         self.emitted: list[tuple[int, Estimate]] = []
+        self._ready: np.ndarray | None = None  # values a unit's compiled step computed for the next emit
+        self._ready_problem = OK
+
+    def prepared(self, values: np.ndarray, problem: int) -> None:
+        """The next :meth:`emit`, which comes before any further change of x or P (the unit calls this last, and
+        the pipeline emits right after it), takes ``values`` and ``problem`` as :func:`estimate_values` of the
+        current x, P instead of computing them (the tracks' compiled step computed them in its own call)."""
+        self._ready = values
+        self._ready_problem = problem
 
     def emit(self, stamp: int) -> Estimate | None:
         """The estimate at ``stamp`` (the core already predicted to it), or None when withheld."""
-        kernel = self._values
-        if kernel is None:
-            return self._emit_uncompiled(stamp)
-        core = self.core
-        values = np.empty(ESTIMATE_VALUES)
-        problem = kernel(core.x, core.P, values)
+        values = self._ready
+        if values is not None:
+            self._ready = None
+            problem = self._ready_problem
+        else:
+            kernel = self._values
+            if kernel is None:
+                return self._emit_uncompiled(stamp)
+            core = self.core
+            values = np.empty(ESTIMATE_VALUES)
+            problem = kernel(core.x, core.P, values)
         vs = values.tolist()  # Python floats: one conversion
         diag = self.diagnostics  # validity.STATE_DIAGNOSTICS, one by one (cheaper than an update from a zip)
         diag["slip/rotation_factor"] = vs[24]

@@ -19,6 +19,8 @@ from omnifuse.messages import Imu, JointState, Odometry
 from omnifuse.vehicle import Vehicle
 
 _isfinite = math.isfinite
+_NO_NAMES = tuple(["no message has this names object"])  # JointDecoder.plain_names before any (never None: a
+# message whose name is None must not pass as the last one's names)
 
 
 def variance(cov: Sequence[float], index: int) -> float | None:
@@ -46,8 +48,9 @@ class JointDecoder:
         self._last_angles: tuple[int, list[float]] | None = None
         self._identity = tuple(range(len(self.track_names)))
         # the names tuple of the last message whose joints were the tracks alone, in the vehicle's order (a
-        # decoder hands the same tuple object while the names stay the same: then nothing needs looking up)
-        self._plain_names: tuple[str, ...] | None = None
+        # decoder hands the same tuple object while the names stay the same: then nothing needs looking up;
+        # the tracks unit's compiled path checks it too)
+        self.plain_names: tuple[str, ...] = _NO_NAMES
 
     def _indices(self, names: tuple[str, ...]) -> tuple[int, ...] | None:
         idx = self._index.get(names, False)
@@ -71,7 +74,7 @@ class JointDecoder:
         or None and the reason."""
         vel = msg.velocity
         names = msg.name
-        if names is self._plain_names and len(vel) == len(names):
+        if names is self.plain_names and len(vel) == len(names):
             # the same (immutable) names as the last message, the tracks alone in order: the common case
             if not _isfinite(sum(vel)):
                 return None, "not_finite"
@@ -82,7 +85,7 @@ class JointDecoder:
             return None, "unknown_names"
         n = len(names)
         plain = n == len(idx) and idx == self._identity
-        self._plain_names = names if plain and type(msg.name) is tuple else None
+        self.plain_names = names if plain and type(msg.name) is tuple else _NO_NAMES
         if len(vel) == n:
             # the tracks alone, in the vehicle's order (the common case): no reordering
             rates = vel if plain else [vel[i] for i in idx]

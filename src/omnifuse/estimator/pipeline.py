@@ -81,8 +81,9 @@ class Pipeline:
         self.shared.advance_dt = self._advance_dt
         self.at_rest = AtRestUnit(self.shared)
         self.imu = ImuUnit(vehicle, self.shared)
+        tracks = TracksUnit(vehicle, self.shared, self.at_rest)
         self.units: dict[str, SensorUnit] = {
-            ROLE_JOINT_STATES: TracksUnit(vehicle, self.shared, self.at_rest),
+            ROLE_JOINT_STATES: tracks,
             ROLE_IMU: self.imu,
             ROLE_WHEEL_ODOM: TwistUnit(self.shared),
         }
@@ -98,6 +99,8 @@ class Pipeline:
         self._out: list[Estimate] = []  # where the estimates of the measurement being applied go
         self._recording = Recording(len(self.core.x)) if record else None
         self.emitter = Emitter(self.shared, self._recording)
+        if self.primary_role == ROLE_JOINT_STATES and not self._period_ns:
+            tracks.hand_estimates_to(self.emitter)  # an estimate follows every applied joint-state message
         self.warnings: list[str] = self.shared.warnings
         self._on_error: Callable[[Exception], None] | None = None  # see contain_errors
 

@@ -1,16 +1,24 @@
-"""The track-encoder message in one compiled call with few arguments (the compiled EKF core only).
+"""The track-encoder message in one compiled call: prediction, step, bookings and the estimate (the compiled EKF
+core only).
 
-A numba call costs about 50 ns per argument before any work: :func:`ekf.tracks_step <omnifuse.estimator.ekf.
-tracks_step>` takes thirteen. Here its constant arrays travel packed in one array (:func:`pack_constants`) and its
-buffers in one work array (:data:`WORK` layout below); the kernel unpacks them into C-contiguous views (numba types
-them as the separate arrays, so :func:`~omnifuse.estimator.ekf.tracks_step` runs the same machine code on them),
-runs it and writes what the unit books into the work array, read back with one ``tolist()``::
+A numba call costs about 50-90 ns per argument before any work, and each call from Python its own dispatch. One
+joint-state message used to take three (``ekf.predict``, the tracks' step, ``validity.estimate_values`` for its
+estimate); :func:`tracks_apply` does all three in one, with the layout's constants packed in one array
+(:func:`pack_constants`) and its buffers and results in one work array::
 
-    work = [out (8: ekf.tracks_step's) | y (N innovations) | residual [m/s], |omega disagreement|, noise scale,
-            healthy (1/0) | s (N speeds)]
+    work = [y (N innovations), residual [m/s], |omega disagreement|, noise scale, NIS, omega_tracks, healthy (1/0)
+            (the results: RESULTS + N floats, read back with one ``tolist()`` of a view) | out (8: ekf.tracks_step's)
+            | s (N speeds) | the rates (N)]
 
-The unit (:class:`~omnifuse.estimator.sensors.tracks.TracksUnit`) books them as before: the same floats, the same
-order.
+It predicts when the pipeline hands it the step (``dt`` > 0: ``Pipeline._advance_dt``, as the IMU's
+``imu_kernel.imu_apply`` does), takes the motor rates as the message's tuple (no array built per message), runs
+:func:`~omnifuse.estimator.ekf.tracks_step` on C-contiguous views of the packed arrays (numba types them as the
+separate arrays, so it runs the same machine code as the generic path's call) and, when no other update follows
+in this message (the tracks moved, their update passed its gate, and no zero-rotation update is due: |omega_tracks|
+below ``zero_rotation_threshold_radps`` on a layout that sees rotation), the estimate's values into ``values``
+(:func:`~omnifuse.estimator.validity.estimate_values`: the same function as the emitter's call, on the same x, P).
+The unit (:class:`~omnifuse.estimator.sensors.tracks.TracksUnit`) books the results as its generic path does: the
+same floats, in the same order (``tests/estimator/test_fast_path.py`` checks it to the bit).
 """
 
 from __future__ import annotations
@@ -20,36 +28,50 @@ from typing import Any
 
 import numpy as np
 
+from omnifuse.estimator import ekf
 from omnifuse.estimator.ekf import tracks_step
 from omnifuse.estimator.jit import jitable
-from omnifuse.estimator.models import TRACKS_DOF, TRACKS_PARAMS
+from omnifuse.estimator.models import TRACKS_DOF, TRACKS_PARAMS, TRACKS_SEES_ROTATION
+from omnifuse.estimator.validity import estimate_values
 
 OUT = 8  # ekf.tracks_step's out
-BOOKED = 4  # the residual, the disagreement, the noise scale, healthy
-_EXTRA = 2  # after the parameters: sigma_s, the "disturbed" residual bound
+RESULTS = 6  # after the N innovations: residual, disagreement, noise scale, NIS, omega_tracks, healthy
+R_NIS, R_OMEGA, R_HEALTHY = 3, 4, 5  # offsets after the N innovations
+_EXTRA = 4  # after the parameters: sigma_s, the "disturbed" residual bound, max_step_s, the zero-rotation threshold
+
+# tracks_apply's code: 0 = every track at rest (the at-rest update is the caller's); else these bits
+MOVED = 1  # the track-speed update was tried (the results hold its bookings)
+APPLIED = 2  # ... and passed its gate
+ZERO_ROTATION = 4  # the tracks command no rotation: the zero-rotation update follows (the caller's)
+VALUES = 8  # ``values`` holds the estimate after this message (estimate_values), its problem code in the bits above
+PROBLEM_SHIFT = 4
 
 
 def pack_constants(scale: np.ndarray, RO: np.ndarray, A: np.ndarray, outer: np.ndarray, prm: np.ndarray,
-                   sigma: float, disturbed_rr: float) -> np.ndarray:
+                   sigma: float, disturbed_rr: float, max_step_s: float, zero_rotation_radps: float) -> np.ndarray:
     """The constants of one layout in one array: scale (N), RO ((N + 1) x N), A (N x 3), a a^T (N x N), the
-    ``models.TRACKS_*`` parameters, sigma_s [m/s] and the squared residual per degree of freedom above which the
-    tracks are "disturbed"."""
+    ``models.TRACKS_*`` parameters, sigma_s [m/s], the squared residual per degree of freedom above which the
+    tracks are "disturbed", the core's ``max_predict_step_s`` and ``zero_rotation_threshold_radps``."""
     return np.ascontiguousarray(np.concatenate([np.ravel(scale), np.ravel(RO), np.ravel(A), np.ravel(outer),
-                                                np.ravel(prm), [sigma, disturbed_rr]]), dtype=float)
+                                                np.ravel(prm), [sigma, disturbed_rr, max_step_s,
+                                                                zero_rotation_radps]]), dtype=float)
 
 
 def work_size(n_tracks: int) -> int:
     """The length of the work array for ``n_tracks`` tracks."""
-    return OUT + n_tracks + BOOKED + n_tracks
+    return n_tracks + RESULTS + OUT + 2 * n_tracks
 
 
 @jitable
-def tracks_apply(x: np.ndarray, P: np.ndarray, rates: np.ndarray, constants: np.ndarray, work: np.ndarray,
-                 gyro_fresh: bool, gyro_rate: float) -> None:
-    """:func:`~omnifuse.estimator.ekf.tracks_step` of the motor ``rates`` on the packed ``constants``, then what
-    the unit books (module docstring): sqrt(rr) (0 without residual degrees of freedom), the disagreement,
-    sqrt(var) / sigma_s, and healthy = applied and rr within the bound."""
-    n = rates.shape[0]
+def tracks_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, rates: Any, constants: np.ndarray, work: np.ndarray,
+                 values: np.ndarray, dt: float, gyro_fresh: bool, gyro_rate: float) -> int:
+    """One joint-state message whose motor ``rates`` (a tuple, the vehicle's track order) passed the unit's
+    checks: the prediction by ``dt`` [s] when > 0 (``ekf.predict`` with the core's q, as ``EkfCore.predict``),
+    :func:`~omnifuse.estimator.ekf.tracks_step` on the packed ``constants``, what the unit books into ``work``
+    (module docstring: sqrt(rr) (0 without residual degrees of freedom), the disagreement, sqrt(var) / sigma_s,
+    NIS, omega_tracks, healthy = applied and rr within the bound) and, when nothing else updates the state in
+    this message, the estimate into ``values``. Returns the code (:data:`MOVED` ...)."""
+    n = len(rates)
     scale = constants[0:n]
     o = n
     RO = constants[o:o + (n + 1) * n].reshape(n + 1, n)
@@ -62,29 +84,61 @@ def tracks_apply(x: np.ndarray, P: np.ndarray, rates: np.ndarray, constants: np.
     o += TRACKS_PARAMS
     sigma = constants[o]
     disturbed_rr = constants[o + 1]
-    out = work[0:OUT]
-    y = work[OUT:OUT + n]
-    booked = OUT + n
-    s = work[booked + BOOKED:booked + BOOKED + n]
-    tracks_step(x, P, rates, scale, RO, A, outer, prm, gyro_fresh, gyro_rate, s, y, out)
+    max_step = constants[o + 2]
+    zero_rotation = constants[o + 3]
+    y = work[0:n]
+    r = n
+    o = n + RESULTS
+    out = work[o:o + OUT]
+    o += OUT
+    s = work[o:o + n]
+    o += n
+    r_in = work[o:o + n]
+    for i in range(n):
+        r_in[i] = rates[i]
+    if dt > 0.0:
+        ekf.predict(x, P, dt, q, max_step, np.zeros((0, 0)))  # no Jacobian wanted
+    tracks_step(x, P, r_in, scale, RO, A, outer, prm, gyro_fresh, gyro_rate, s, y, out)
     if out[3] == 0.0:
-        return
+        return 0
     rr = out[0]
-    work[booked] = math.sqrt(rr) if prm[TRACKS_DOF] > 0.0 else 0.0
-    work[booked + 1] = out[5]
-    work[booked + 2] = math.sqrt(out[4]) / sigma
-    work[booked + 3] = 1.0 if (out[7] != 0.0 and rr <= disturbed_rr) else 0.0
+    ok = out[7] != 0.0
+    omega = out[1]
+    work[r] = math.sqrt(rr) if prm[TRACKS_DOF] > 0.0 else 0.0
+    work[r + 1] = out[5]
+    work[r + 2] = math.sqrt(out[4]) / sigma
+    work[r + R_NIS] = out[6]
+    work[r + R_OMEGA] = omega
+    work[r + R_HEALTHY] = 1.0 if (ok and rr <= disturbed_rr) else 0.0
+    code = MOVED
+    if ok:
+        code |= APPLIED
+    if prm[TRACKS_SEES_ROTATION] != 0.0 and abs(omega) < zero_rotation:
+        code |= ZERO_ROTATION
+    elif ok and values.shape[0] > 0:
+        code |= VALUES | (estimate_values(x, P, values) << PROBLEM_SHIFT)
+    return code
 
 
-_COMPILED: list[Any] = []
+_COMPILED: dict[int, Any] = {}  # number of tracks -> the kernel compiled for a tuple of that many rates
 
 
-def compiled_tracks_apply() -> Any:
-    """:func:`tracks_apply`, numba-compiled on first use (cached on disk; stale when a source it runs changed)."""
-    if not _COMPILED:
-        from omnifuse.estimator import ekf, models, state
+def compiled_tracks_apply(n_tracks: int) -> Any:
+    """:func:`tracks_apply` numba-compiled for ``n_tracks`` rates (cached on disk; stale when a source it runs
+    changed). Compiled for that one signature: a tuple of other numbers (ints) is converted, never compiled
+    anew in the middle of a run."""
+    fn = _COMPILED.get(n_tracks)
+    if fn is None:
+        from numba import types
+
+        from omnifuse.estimator import models, state, validity
         from omnifuse.estimator.jit import invalidate_stale_cache, njit
 
-        invalidate_stale_cache(__file__, [__file__, ekf.__file__, models.__file__, state.__file__])
-        _COMPILED.append(njit(tracks_apply))
-    return _COMPILED[0]
+        invalidate_stale_cache(__file__, [__file__, ekf.__file__, models.__file__, state.__file__,
+                                          validity.__file__])
+        vec, mat, f64 = types.float64[::1], types.float64[:, ::1], types.float64
+        fn = njit(tracks_apply)
+        fn.compile((vec, mat, vec, types.UniTuple(f64, n_tracks), vec, vec, vec, f64, types.boolean, f64))
+        fn.disable_compile()
+        _COMPILED[n_tracks] = fn
+    return fn

@@ -115,6 +115,13 @@ class AtRestUnit:
             # the evidence is averaged only over stretches without commanded rotation
             self.evidence.pause()
 
+    def tracks_turning(self) -> None:
+        """:meth:`tracks_moving` when no zero-rotation update is due (the tracks command rotation, or cannot see
+        it), as the tracks' compiled path decides it: the same bookings."""
+        self.shared.diagnostics["zero_velocity"] = 0.0
+        self.gyro_noise.pause()
+        self.evidence.pause()
+
     @property
     def gyro_var(self) -> float:
         """The gyro's white-noise variance as measured (the configured one until measured)."""

@@ -20,7 +20,7 @@ other: slip) or they are gated; their expected rotation slip, learned in k, does
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -41,9 +41,16 @@ from omnifuse.estimator.models import (
 )
 from omnifuse.estimator.sensors.at_rest import AtRestUnit
 from omnifuse.estimator.sensors.base import GYRO_FRESH_NS, Shared, gate_nis
+from omnifuse.estimator.tracks_kernel import APPLIED, PROBLEM_SHIFT, VALUES, ZERO_ROTATION
+from omnifuse.estimator.validity import ESTIMATE_VALUES
 from omnifuse.kinematics import constraint_matrix
 from omnifuse.messages import ROLE_JOINT_STATES, JointState
 from omnifuse.vehicle import Vehicle
+
+if TYPE_CHECKING:
+    from omnifuse.estimator.emission import Emitter
+
+_isfinite = math.isfinite
 
 
 class TrackGeometry:
@@ -86,7 +93,8 @@ class TracksUnit:
         self._innovation_names = [f"innovation/{name}" for name in vehicle.track_names]
         self._gate = gate_nis(shared.settings.tracks_gate_mahalanobis)
         self._var = shared.settings.track_speed_sigma_mps**2  # the speed noise of tracks that agree
-        self._advance = shared.advance  # set by the pipeline before the units are built
+        self._advance = shared.advance  # both set by the pipeline before the units are built
+        self._advance_dt = shared.advance_dt
         # the tracks' squared residual per degree of freedom above which they are "disturbed" (see health)
         self._disturbed_rr = (shared.settings.health_noise_factor**2 - 1.0) * self._var / max(
             shared.settings.track_residual_gain, 1e-12) + self._var
@@ -111,24 +119,82 @@ class TracksUnit:
             prm[TRACKS_SLIP_MIN] = fs.rotation_slip_min
             prm[TRACKS_SLIP_MAX] = fs.rotation_slip_max
             self.step = TracksStep(self.joints.scale, g.residual_and_omega, g.A, g.rotation_outer, prm)
-        # the compiled core runs the whole step in one call with packed arguments (:mod:`..tracks_kernel`)
+        # the compiled core runs the whole message in one call with packed arguments (:mod:`..tracks_kernel`)
         self._compiled: Any = None
+        self._emitter: Emitter | None = None  # set by hand_estimates_to
+        self._no_values = np.zeros(0)
         if self.step is not None and getattr(self.core, "kind", "") == "ekf" and self.core.backend == "numba":
             from omnifuse.estimator import tracks_kernel
 
             step = self.step
-            self._compiled = tracks_kernel.compiled_tracks_apply()
-            self._constants = tracks_kernel.pack_constants(step.scale, step.RO, step.A, step.outer, step.prm,
-                                                           self._sigma, self._disturbed_rr)
             n = len(vehicle.tracks)
+            self._n = n
+            self._compiled = tracks_kernel.compiled_tracks_apply(n)
+            self._constants = tracks_kernel.pack_constants(step.scale, step.RO, step.A, step.outer, step.prm,
+                                                           self._sigma, self._disturbed_rr, fs.max_predict_step_s,
+                                                           fs.zero_rotation_threshold_radps)
             self._work = np.zeros(tracks_kernel.work_size(n))
-            self._booked = slice(tracks_kernel.OUT, tracks_kernel.OUT + n + tracks_kernel.BOOKED - 1)
-            self._healthy = tracks_kernel.OUT + n + tracks_kernel.BOOKED - 1
+            self._results = self._work[:n + tracks_kernel.RESULTS]  # a view: one tolist() per message
+            self._nis = n + tracks_kernel.R_NIS
+            self._omega = n + tracks_kernel.R_OMEGA
+            self._healthy = n + tracks_kernel.R_HEALTHY
             self._booked_names = (*self._innovation_names, "slip/track_residual_mps", "slip/gyro_disagreement_radps",
                                   "slip/track_noise_scale")
 
+    def hand_estimates_to(self, emitter: Emitter) -> None:
+        """The pipeline emits an estimate after every applied joint-state message (no estimate grid, the tracks
+        are the velocity source): the compiled step then computes the estimate's values too and hands them to
+        ``emitter`` (:meth:`Emitter.prepared <omnifuse.estimator.emission.Emitter.prepared>`), whose emission
+        right after this message then needs no compiled call of its own."""
+        self._emitter = emitter
+
     def apply(self, stamp: int, msg: JointState) -> bool:
         """Track speeds from the motors (paper Eqs. 1-2), then the at-rest update or the track-speed update."""
+        compiled = self._compiled
+        if compiled is not None:
+            # the compiled core: the same checks, step and bookings as the generic path below, the prediction
+            # and (when an estimate follows) the estimate's values in one compiled call; inline, since at 100 Hz
+            # every Python call and attribute look-up here counts (test_fast_path.py: the two agree to the bit)
+            joints = self.joints
+            vel = msg.velocity
+            if msg.name is joints.plain_names and type(vel) is tuple and len(vel) == self._n and _isfinite(sum(vel)):
+                rates = vel  # JointDecoder.motor_rates' common case, inline: the tuple goes to the kernel as it is
+            else:
+                decoded, reason = joints.motor_rates(msg)  # type: ignore[union-attr]
+                if decoded is None:
+                    if reason != "no_rate_yet":
+                        self.shared.counters.reject(ROLE_JOINT_STATES, reason)
+                    return False
+                rates = tuple(decoded.tolist())
+            shared = self.shared
+            gyro = shared.gyro
+            gyro_stamp = gyro.stamp_ns  # GyroReading.fresh, inline
+            gyro_fresh = gyro_stamp is not None and stamp - gyro_stamp <= GYRO_FRESH_NS
+            if not gyro_fresh and shared.omega_prior2 is not None:
+                shared.omega_prior(stamp)  # no fresh gyro reading: predict with the omega walk's prior
+            dt = self._advance_dt(stamp)  # > 0: the kernel predicts (the pipeline's common step)
+            core = self.core
+            emitter = self._emitter
+            values = self._no_values if emitter is None else np.empty(ESTIMATE_VALUES)
+            code = compiled(core.x, core.P, core.q, rates, self._constants, self._work, values, dt, gyro_fresh,
+                            gyro.rate)
+            if code == 0:  # every track at rest
+                still = self.at_rest.tracks_still(stamp)
+                shared.rest_ns = stamp if still else None  # a gated update (pushed): not at rest
+                return still
+            v = self._results.tolist()
+            shared.rest_ns = None
+            if code & ZERO_ROTATION:
+                self.at_rest.tracks_moving(stamp, v[self._omega])
+            else:
+                self.at_rest.tracks_turning()
+            # zip stops at the names: the innovations, the residual, the disagreement, the noise scale
+            shared.diagnostics.update(zip(self._booked_names, v, strict=False))
+            shared.health.report("tracks", stamp, v[self._healthy] != 0.0)
+            ok = shared.counters.result("tracks", v[self._nis], (code & APPLIED) != 0)
+            if code & VALUES:
+                emitter.prepared(values, code >> PROBLEM_SHIFT)  # type: ignore[union-attr]
+            return ok
         geometry, joints, step = self.geometry, self.joints, self.step
         if geometry is None or joints is None or step is None:
             self.shared.counters.reject(ROLE_JOINT_STATES, "no_tracks_in_vehicle")
@@ -145,24 +211,6 @@ class TracksUnit:
         if not gyro_fresh and shared.omega_prior2 is not None:
             shared.omega_prior(stamp)  # no fresh gyro reading: predict with the omega walk's prior
         self._advance(stamp)
-        compiled = self._compiled
-        if compiled is not None:
-            # the same step and bookings as below, from one compiled call and one conversion
-            core = self.core
-            work = self._work
-            compiled(core.x, core.P, rates, self._constants, work, gyro_fresh, gyro.rate)
-            v = work.tolist()
-            if v[3] == 0.0:
-                still = self.at_rest.tracks_still(stamp)
-                shared.rest_ns = stamp if still else None
-                return still
-            ok = v[7] != 0.0
-            shared.rest_ns = None
-            self.at_rest.tracks_moving(stamp, v[1] if geometry.sees_rotation else None)
-            # strict=False: the lengths are equal by construction, and the strict check costs a third of the update
-            shared.diagnostics.update(zip(self._booked_names, v[self._booked], strict=False))
-            shared.health.report("tracks", stamp, v[self._healthy] != 0.0)
-            return shared.counters.result("tracks", v[6], ok)
         # speeds, statistics, noise (see the module docstring) and the update: one call
         (rr, omega, _, moved, var, disagreement, nis, ok), y = self.core.tracks_step(rates, step, gyro_fresh,
                                                                                       gyro.rate)
