@@ -1,9 +1,12 @@
-"""The compiled per-message paths give what the generic ones give, to the bit: the tracks' one-call step
-(:mod:`omnifuse.estimator.tracks_kernel`) against the core's ``tracks_step`` and the unit's own bookings, on
-layouts with and without residual degrees of freedom and rotation; the IMU's one-call step
-(``imu_kernel.imu_apply``: the prediction, the omega walk, the gyro and the arbitrated yaw) against the unit's
-generic path through ``core.predict`` and the core's updates, with disturbances, rests, a re-anchoring, gated
-rates and messages without covariances."""
+"""The compiled per-message paths give what the generic ones give, to the bit: the tracks' one-call message
+(:mod:`omnifuse.estimator.tracks_kernel`: the prediction, the step, the bookings and the estimate's values handed
+to the emitter) against the unit's generic path through ``core.predict``, the core's ``tracks_step``, its own
+bookings and the emitter's own call, on layouts with and without residual degrees of freedom and rotation, with
+rests, straight driving (zero-rotation updates), gated updates, non-finite, reordered, integer and positions-only
+messages, the estimate grid and a recorded (smoothed) run; the IMU's one-call step (``imu_kernel.imu_apply``: the
+prediction, the omega walk, the gyro and the arbitrated yaw) against the unit's generic path through
+``core.predict`` and the core's updates, with disturbances, rests, a re-anchoring, gated rates and messages without
+covariances."""
 
 from __future__ import annotations
 
@@ -18,12 +21,13 @@ from omnifuse.synthetic import SyntheticSpec, generate, plan_turning
 pytestmark = pytest.mark.skipif(not NUMBA_AVAILABLE, reason="numba not installed (the fast extra)")
 
 
-def _estimates(vehicle, inputs, generic: bool, unit: str = "joint_states", backend: str = "numba", **settings):
+def _estimates(vehicle, inputs, generic: bool, unit: str = "joint_states", backend: str = "numba",
+               record: bool = False, **settings):
     from omnifuse.config import Config
     from omnifuse.estimator import Pipeline
     from omnifuse.estimator.settings import FilterSettings
 
-    pipeline = Pipeline(vehicle, Config(filter=FilterSettings(backend=backend, **settings)))
+    pipeline = Pipeline(vehicle, Config(filter=FilterSettings(backend=backend, **settings)), record=record)
     if generic and unit == "joint_states":
         pipeline.units["joint_states"]._compiled = None
     elif generic:
@@ -32,22 +36,72 @@ def _estimates(vehicle, inputs, generic: bool, unit: str = "joint_states", backe
     for role, msg in inputs:
         out.extend(pipeline.push(role, msg))
     out.extend(pipeline.finish())
+    if record:
+        out.extend(pipeline.smoothed())
     return out, pipeline.summary()
 
 
+def _tracks_inputs(vehicle):
+    """A turning plan (rests, straight driving, spins) whose joint states also come non-finite, reordered, as
+    integers, positions only, and with a jump that the gate rejects."""
+    from omnifuse.messages import ROLE_JOINT_STATES
+
+    data = generate(SyntheticSpec(vehicle, plan_turning()[:5], seed=7, rotation_slip_factor=0.6))
+    inputs, k = [], 0
+    for role, msg in data.inputs():
+        if role == ROLE_JOINT_STATES:
+            k += 1
+            if k % 53 == 0:  # not finite: rejected before anything is predicted
+                msg = dataclasses.replace(msg, velocity=(np.nan, *msg.velocity[1:]))
+            elif k % 41 == 0:  # the joints in another order (and a list): the decoder reorders them
+                msg = dataclasses.replace(msg, name=list(msg.name[::-1]), velocity=msg.velocity[::-1])
+            elif k % 37 == 0:  # integers (a hand-built message): converted, as the decoder's array converts them
+                msg = dataclasses.replace(msg, velocity=tuple(round(v) for v in msg.velocity))
+            elif k % 31 == 0:  # far off the state: gated
+                msg = dataclasses.replace(msg, velocity=tuple(40.0 * v + 300.0 for v in msg.velocity))
+            elif 300 <= k < 340:  # positions only: rates from the change of the motor angles
+                msg = dataclasses.replace(msg, velocity=())
+        inputs.append((role, msg))
+    return inputs
+
+
 @pytest.mark.parametrize("tracks", [4, 3, 2])  # residual dof 1 / 0 (sees rotation) / 0 (cannot see rotation)
-def test_the_compiled_tracks_step_books_what_the_generic_one_books(paper, tracks):
+@pytest.mark.parametrize("settings", [{"tracks_gate_mahalanobis": 3.0}, {"estimate_rate_hz": 20.0}, {"record": True}])
+def test_the_compiled_tracks_step_books_what_the_generic_one_books(paper, tracks, settings):
     vehicle = dataclasses.replace(paper, tracks=paper.tracks[:tracks])
-    inputs = generate(SyntheticSpec(vehicle, plan_turning()[:4], seed=7, rotation_slip_factor=0.6)).inputs()
-    fast, fast_summary = _estimates(vehicle, inputs, generic=False)
-    slow, slow_summary = _estimates(vehicle, inputs, generic=True)
-    assert fast_summary == slow_summary and len(fast) == len(slow) > 100
+    inputs = _tracks_inputs(vehicle)
+    fast, fast_summary = _estimates(vehicle, inputs, False, **settings)
+    slow, slow_summary = _estimates(vehicle, inputs, True, **settings)
+    _same(fast, slow, fast_summary, slow_summary)
     assert fast_summary["zero_velocity_updates"] > 0 and fast_summary["applied"]["joint_states"] > 100
-    for a, b in zip(fast, slow, strict=True):
-        assert (a.stamp_ns, a.x, a.y, a.yaw) == (b.stamp_ns, b.x, b.y, b.yaw)
-        assert a.diagnostics == b.diagnostics and list(a.diagnostics) == list(b.diagnostics)
-        assert np.array_equal(a.pose_covariance, b.pose_covariance)
-        assert np.array_equal(a.twist, b.twist) and np.array_equal(a.twist_covariance, b.twist_covariance)
+    assert fast_summary["rejected"]["joint_states"]["not_finite"] > 5
+    assert fast_summary["gated"]["tracks"] > 5 or "tracks_gate_mahalanobis" not in settings
+    if tracks > 2:  # a layout that sees rotation: straight driving makes zero-rotation updates
+        assert fast_summary["zero_rotation_updates"] > 50
+
+
+def test_the_tracks_comparison_sees_a_one_ulp_change(paper, monkeypatch):
+    """The comparison above is to the bit, and the emitted estimates are the values the compiled step hands the
+    emitter: those values one ulp off (x) fail it."""
+    inputs = _tracks_inputs(paper)
+    slow, slow_summary = _estimates(paper, inputs, True, tracks_gate_mahalanobis=3.0)
+    from omnifuse.estimator import tracks_kernel
+
+    compiled = tracks_kernel.compiled_tracks_apply(len(paper.tracks))
+    handed = []
+
+    def off_by_one_ulp(x, P, q, rates, constants, work, values, *rest):
+        code = compiled(x, P, q, rates, constants, work, values, *rest)
+        if code & tracks_kernel.VALUES:
+            values[0] = np.nextafter(values[0], np.inf)
+            handed.append(code)
+        return code
+
+    monkeypatch.setattr(tracks_kernel, "compiled_tracks_apply", lambda n: off_by_one_ulp)
+    fast, fast_summary = _estimates(paper, inputs, False, tracks_gate_mahalanobis=3.0)
+    assert len(handed) > 100
+    with pytest.raises(AssertionError):
+        _same(fast, slow, fast_summary, slow_summary)
 
 
 def _same(fast, slow, fast_summary, slow_summary):
