@@ -41,9 +41,10 @@ def _estimates(vehicle, inputs, generic: bool, unit: str = "joint_states", backe
     return out, pipeline.summary()
 
 
-def _tracks_inputs(vehicle):
+def _tracks_inputs(vehicle, huge: bool = False):
     """A turning plan (rests, straight driving, spins) whose joint states also come non-finite, reordered, as
-    integers, positions only, and with a jump that the gate rejects."""
+    integers, positions only, and with a jump that the gate rejects (``huge``: also an int beyond int64 among
+    the floats, which numba's call does not take)."""
     from omnifuse.messages import ROLE_JOINT_STATES
 
     data = generate(SyntheticSpec(vehicle, plan_turning()[:5], seed=7, rotation_slip_factor=0.6))
@@ -51,7 +52,9 @@ def _tracks_inputs(vehicle):
     for role, msg in data.inputs():
         if role == ROLE_JOINT_STATES:
             k += 1
-            if k % 53 == 0:  # not finite: rejected before anything is predicted
+            if huge and k % 59 == 0:
+                msg = dataclasses.replace(msg, velocity=(msg.velocity[0], 2**63 - 1, *msg.velocity[2:]))
+            elif k % 53 == 0:  # not finite: rejected before anything is predicted
                 msg = dataclasses.replace(msg, velocity=(np.nan, *msg.velocity[1:]))
             elif k % 41 == 0:  # the joints in another order (and a list): the decoder reorders them
                 msg = dataclasses.replace(msg, name=list(msg.name[::-1]), velocity=msg.velocity[::-1])
@@ -69,7 +72,7 @@ def _tracks_inputs(vehicle):
 @pytest.mark.parametrize("settings", [{"tracks_gate_mahalanobis": 3.0}, {"estimate_rate_hz": 20.0}, {"record": True}])
 def test_the_compiled_tracks_step_books_what_the_generic_one_books(paper, tracks, settings):
     vehicle = dataclasses.replace(paper, tracks=paper.tracks[:tracks])
-    inputs = _tracks_inputs(vehicle)
+    inputs = _tracks_inputs(vehicle, huge="tracks_gate_mahalanobis" in settings)
     fast, fast_summary = _estimates(vehicle, inputs, False, **settings)
     slow, slow_summary = _estimates(vehicle, inputs, True, **settings)
     _same(fast, slow, fast_summary, slow_summary)

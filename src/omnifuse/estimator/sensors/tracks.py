@@ -176,8 +176,14 @@ class TracksUnit:
             core = self.core
             emitter = self._emitter
             values = self._no_values if emitter is None else np.empty(ESTIMATE_VALUES)
-            code = compiled(core.x, core.P, core.q, rates, self._constants, self._work, values, dt, gyro_fresh,
-                            gyro.rate)
+            try:
+                code = compiled(core.x, core.P, core.q, rates, self._constants, self._work, values, dt, gyro_fresh,
+                                gyro.rate)
+            except TypeError:  # numba did not take the tuple as floats (an int beyond int64 among floats): the
+                # decoder's conversion, and the same call (it did not start, the clock has moved: dt stands)
+                rates = tuple(np.array(rates, dtype=float).tolist())
+                code = compiled(core.x, core.P, core.q, rates, self._constants, self._work, values, dt, gyro_fresh,
+                                gyro.rate)
             if code == 0:  # every track at rest
                 still = self.at_rest.tracks_still(stamp)
                 shared.rest_ns = stamp if still else None  # a gated update (pushed): not at rest
