@@ -43,17 +43,19 @@ def _estimates(vehicle, inputs, generic: bool, unit: str = "joint_states", backe
 
 def _tracks_inputs(vehicle, huge: bool = False):
     """A turning plan (rests, straight driving, spins) whose joint states also come non-finite, reordered, as
-    integers, positions only, and with a jump that the gate rejects (``huge``: also an int beyond int64 among
+    integers, positions only, and with a jump that the gate rejects (``huge``: also an int beyond 64 bits among
     the floats, which numba's call does not take)."""
     from omnifuse.messages import ROLE_JOINT_STATES
 
     data = generate(SyntheticSpec(vehicle, plan_turning()[:5], seed=7, rotation_slip_factor=0.6))
+    names = vehicle.track_names  # one tuple object, as a decoder hands it (the unit's path without a name lookup)
     inputs, k = [], 0
     for role, msg in data.inputs():
         if role == ROLE_JOINT_STATES:
             k += 1
+            msg = dataclasses.replace(msg, name=names)
             if huge and k % 59 == 0:
-                msg = dataclasses.replace(msg, velocity=(msg.velocity[0], 2**63 - 1, *msg.velocity[2:]))
+                msg = dataclasses.replace(msg, velocity=(msg.velocity[0], 2**64, *msg.velocity[2:]))
             elif k % 53 == 0:  # not finite: rejected before anything is predicted
                 msg = dataclasses.replace(msg, velocity=(np.nan, *msg.velocity[1:]))
             elif k % 41 == 0:  # the joints in another order (and a list): the decoder reorders them

@@ -179,7 +179,7 @@ class TracksUnit:
             try:
                 code = compiled(core.x, core.P, core.q, rates, self._constants, self._work, values, dt, gyro_fresh,
                                 gyro.rate)
-            except TypeError:  # numba did not take the tuple as floats (an int beyond int64 among floats): the
+            except TypeError:  # numba did not take the tuple as floats (an int beyond 64 bits among floats): the
                 # decoder's conversion, and the same call (it did not start, the clock has moved: dt stands)
                 rates = tuple(np.array(rates, dtype=float).tolist())
                 code = compiled(core.x, core.P, core.q, rates, self._constants, self._work, values, dt, gyro_fresh,
