@@ -95,8 +95,8 @@ def test_the_tracks_comparison_sees_a_one_ulp_change(paper, monkeypatch):
     compiled = tracks_kernel.compiled_tracks_apply(len(paper.tracks))
     handed = []
 
-    def off_by_one_ulp(x, P, q, rates, constants, work, values, *rest):
-        code = compiled(x, P, q, rates, constants, work, values, *rest)
+    def off_by_one_ulp(x, P, q, rates, work, values, *rest):
+        code = compiled(x, P, q, rates, work, values, *rest)
         if code & tracks_kernel.VALUES:
             values[0] = np.nextafter(values[0], np.inf)
             handed.append(code)

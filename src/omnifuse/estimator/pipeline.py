@@ -272,9 +272,9 @@ class Pipeline:
         self._predict_to(stamp)
 
     def _advance_dt(self, stamp: int) -> float:
-        """:meth:`_advance` for a unit whose compiled step predicts (the IMU's): in the common case (a step
-        forward within the forward jump, no estimate grid, no recording) the clock moves to ``stamp`` and the
-        dt [s] to predict by is returned, the same dt ``core.predict`` would get; otherwise :meth:`_advance`,
+        """:meth:`_advance` for a unit whose compiled step predicts (the IMU's, the tracks'): in the common case
+        (a step forward within the forward jump, no estimate grid, no recording) the clock moves to ``stamp`` and
+        the dt [s] to predict by is returned, the same dt ``core.predict`` would get; otherwise :meth:`_advance`,
         and 0.0."""
         t = self._t
         if (t is not None and stamp > t and not self._period_ns and self._recording is None

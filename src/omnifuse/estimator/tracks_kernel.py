@@ -3,12 +3,12 @@ core only).
 
 A numba call costs about 50-90 ns per argument before any work, and each call from Python its own dispatch. One
 joint-state message used to take three (``ekf.predict``, the tracks' step, ``validity.estimate_values`` for its
-estimate); :func:`tracks_apply` does all three in one, with the layout's constants packed in one array
-(:func:`pack_constants`) and its buffers and results in one work array::
+estimate); :func:`tracks_apply` does all three in one, with the layout's constants, its buffers and its results in
+one work array (:func:`make_work`)::
 
     work = [y (N innovations), residual [m/s], |omega disagreement|, noise scale, NIS, omega_tracks, healthy (1/0)
-            (the results: RESULTS + N floats, read back with one ``tolist()`` of a view) | out (8: ekf.tracks_step's)
-            | s (N speeds) | the rates (N)]
+            (the results: N + RESULTS floats, read back with one ``tolist()`` of a view) | out (8: ekf.tracks_step's)
+            | s (N speeds) | the rates (N) | the constants (:func:`pack_constants`)]
 
 It predicts when the pipeline hands it the step (``dt`` > 0: ``Pipeline._advance_dt``, as the IMU's
 ``imu_kernel.imu_apply`` does), takes the motor rates as the message's tuple (no array built per message), runs
@@ -57,21 +57,28 @@ def pack_constants(scale: np.ndarray, RO: np.ndarray, A: np.ndarray, outer: np.n
                                                                 zero_rotation_radps]]), dtype=float)
 
 
-def work_size(n_tracks: int) -> int:
-    """The length of the work array for ``n_tracks`` tracks."""
+@jitable
+def constants_at(n_tracks: int) -> int:
+    """Where the constants start in the work array of ``n_tracks`` tracks (after the results and buffers)."""
     return n_tracks + RESULTS + OUT + 2 * n_tracks
 
 
+def make_work(n_tracks: int, constants: np.ndarray) -> np.ndarray:
+    """The work array of ``n_tracks`` tracks: zeroed results and buffers, then ``constants``."""
+    return np.concatenate([np.zeros(constants_at(n_tracks)), constants])
+
+
 @jitable
-def tracks_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, rates: Any, constants: np.ndarray, work: np.ndarray,
-                 values: np.ndarray, dt: float, gyro_fresh: bool, gyro_rate: float) -> int:
+def tracks_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, rates: Any, work: np.ndarray, values: np.ndarray,
+                 dt: float, gyro_fresh: bool, gyro_rate: float) -> int:
     """One joint-state message whose motor ``rates`` (a tuple, the vehicle's track order) passed the unit's
     checks: the prediction by ``dt`` [s] when > 0 (``ekf.predict`` with the core's q, as ``EkfCore.predict``),
-    :func:`~omnifuse.estimator.ekf.tracks_step` on the packed ``constants``, what the unit books into ``work``
+    :func:`~omnifuse.estimator.ekf.tracks_step` on the constants packed in ``work``, what the unit books into it
     (module docstring: sqrt(rr) (0 without residual degrees of freedom), the disagreement, sqrt(var) / sigma_s,
     NIS, omega_tracks, healthy = applied and rr within the bound) and, when nothing else updates the state in
     this message, the estimate into ``values``. Returns the code (:data:`MOVED` ...)."""
     n = len(rates)
+    constants = work[constants_at(n):]
     scale = constants[0:n]
     o = n
     RO = constants[o:o + (n + 1) * n].reshape(n + 1, n)
@@ -138,7 +145,7 @@ def compiled_tracks_apply(n_tracks: int) -> Any:
                                           validity.__file__])
         vec, mat, f64 = types.float64[::1], types.float64[:, ::1], types.float64
         fn = njit(tracks_apply)
-        fn.compile((vec, mat, vec, types.UniTuple(f64, n_tracks), vec, vec, vec, f64, types.boolean, f64))
+        fn.compile((vec, mat, vec, types.UniTuple(f64, n_tracks), vec, vec, f64, types.boolean, f64))
         fn.disable_compile()
         _COMPILED[n_tracks] = fn
     return fn

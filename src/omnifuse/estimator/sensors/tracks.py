@@ -130,10 +130,10 @@ class TracksUnit:
             n = len(vehicle.tracks)
             self._n = n
             self._compiled = tracks_kernel.compiled_tracks_apply(n)
-            self._constants = tracks_kernel.pack_constants(step.scale, step.RO, step.A, step.outer, step.prm,
-                                                           self._sigma, self._disturbed_rr, fs.max_predict_step_s,
-                                                           fs.zero_rotation_threshold_radps)
-            self._work = np.zeros(tracks_kernel.work_size(n))
+            constants = tracks_kernel.pack_constants(step.scale, step.RO, step.A, step.outer, step.prm, self._sigma,
+                                                     self._disturbed_rr, fs.max_predict_step_s,
+                                                     fs.zero_rotation_threshold_radps)
+            self._work = tracks_kernel.make_work(n, constants)
             self._results = self._work[:n + tracks_kernel.RESULTS]  # a view: one tolist() per message
             self._nis = n + tracks_kernel.R_NIS
             self._omega = n + tracks_kernel.R_OMEGA
@@ -177,13 +177,11 @@ class TracksUnit:
             emitter = self._emitter
             values = self._no_values if emitter is None else np.empty(ESTIMATE_VALUES)
             try:
-                code = compiled(core.x, core.P, core.q, rates, self._constants, self._work, values, dt, gyro_fresh,
-                                gyro.rate)
+                code = compiled(core.x, core.P, core.q, rates, self._work, values, dt, gyro_fresh, gyro.rate)
             except TypeError:  # numba did not take the tuple as floats (an int beyond 64 bits among floats): the
                 # decoder's conversion, and the same call (it did not start, the clock has moved: dt stands)
                 rates = tuple(np.array(rates, dtype=float).tolist())
-                code = compiled(core.x, core.P, core.q, rates, self._constants, self._work, values, dt, gyro_fresh,
-                                gyro.rate)
+                code = compiled(core.x, core.P, core.q, rates, self._work, values, dt, gyro_fresh, gyro.rate)
             if code == 0:  # every track at rest
                 still = self.at_rest.tracks_still(stamp)
                 shared.rest_ns = stamp if still else None  # a gated update (pushed): not at rest
