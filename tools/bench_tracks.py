@@ -2,9 +2,9 @@
 
 Reads a log's IMU and joint-state messages into memory, then hands them to a ``Pipeline`` one by one in stamp
 order (``Pipeline._apply_all``, past the reorder queue) and sums, per joint-state message, the time of its
-``apply`` and of its estimate's ``Emitter.emit`` (each timed by a wrapper on the performance counter; the
-wrappers' own cost is in both trees' figures alike), and the CPU time of the whole ``_apply_all`` of every
-message (wrappers included). Each figure is the best of ``--rounds`` fresh pipelines. With ``--baseline-src
+``apply`` and of its estimate's ``Emitter.emit`` (CPU time of the thread, each timed by a wrapper; the cost of
+the two clock reads, measured, is taken off), and the CPU time of the whole ``_apply_all`` of every message
+(wrappers included). Each figure is the best of ``--rounds`` fresh pipelines. With ``--baseline-src
 DIR`` (another checkout's ``src``) the same runs in child processes on both trees, alternating, and the table
 shows their ratio. Without a log, ``build_log`` of tools/bench_replay.py (turning at 0.1 rad/s: no
 zero-rotation updates) of ``--minutes`` is measured; the samples' ``translate-x.mcap`` shows a straight drive
@@ -36,7 +36,12 @@ def measure(path: str, rounds: int) -> dict[str, float]:
     log = read_log(path)
     items = [(m.stamp_ns, r, m) for r, m in log.messages() if r in ("imu", "joint_states")]
     vehicle = log.vehicle()
-    clock = time.perf_counter_ns  # the wrappers' short spans (a CPU-time clock costs a system call per read)
+    clock = time.thread_time_ns  # CPU time (the machine is shared: wall time would count other processes)
+    reads = 100_000  # what a span's two clock reads cost, measured, is taken off each span
+    t0 = clock()
+    for _ in range(reads):
+        clock() - clock()
+    read_cost = (clock() - t0) / reads
     best = {"apply": float("inf"), "emit": float("inf"), "message": float("inf")}
     for _ in range(rounds):
         pipeline = Pipeline(vehicle)
@@ -64,13 +69,13 @@ def measure(path: str, rounds: int) -> dict[str, float]:
         pipeline.emitter.emit = timed_emit  # _apply_all looks it up per call
         rest = items[200:]
         n_joint = sum(1 for _, r, _ in rest if r == "joint_states")
-        t0 = time.process_time_ns()  # the whole run in CPU time (the machine is shared)
+        t0 = time.process_time_ns()
         for item in rest:
             pipeline._out = []
             apply_all((item,))
         total = time.process_time_ns() - t0
-        best["apply"] = min(best["apply"], spent["apply"] / n_joint / 1e3)
-        best["emit"] = min(best["emit"], spent["emit"] / n_joint / 1e3)
+        best["apply"] = min(best["apply"], (spent["apply"] / n_joint - read_cost) / 1e3)
+        best["emit"] = min(best["emit"], (spent["emit"] / n_joint - read_cost) / 1e3)
         best["message"] = min(best["message"], total / len(rest) / 1e3)
     return best
 
