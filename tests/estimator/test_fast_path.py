@@ -166,3 +166,21 @@ def test_the_imu_comparison_sees_a_one_ulp_change(paper, monkeypatch):
     fast, fast_summary = _estimates(paper, inputs, False, "imu")
     with pytest.raises(AssertionError):
         _same(fast, slow, fast_summary, slow_summary)
+
+
+def test_values_handed_over_for_another_stamp_are_not_emitted(paper):
+    """The emitter takes handed-over values only for the stamp they were computed at."""
+    from omnifuse.estimator import Pipeline
+    from omnifuse.estimator.validity import ESTIMATE_VALUES, OK
+
+    pipeline = Pipeline(paper)
+    for role, msg in _tracks_inputs(paper)[:50]:
+        pipeline.push(role, msg)
+    fresh = pipeline.emitter.emit(10)
+    pipeline.emitter.prepared(np.full(ESTIMATE_VALUES, 7.0), OK, 10)
+    assert pipeline.emitter.emit(10).x == 7.0  # the handed-over values, at their stamp
+    pipeline.emitter.prepared(np.full(ESTIMATE_VALUES, 7.0), OK, 10)
+    later = pipeline.emitter.emit(11)
+    assert (later.x, later.y, later.yaw) == (fresh.x, fresh.y, fresh.yaw)
+    assert np.array_equal(later.pose_covariance, fresh.pose_covariance)
+    assert pipeline.emitter.emit(10).x == fresh.x  # and only once

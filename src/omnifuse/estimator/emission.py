@@ -166,21 +166,25 @@ class Emitter:
         self.emitted: list[tuple[int, Estimate]] = []
         self._ready: np.ndarray | None = None  # values a unit's compiled step computed for the next emit
         self._ready_problem = OK
+        self._ready_stamp = 0
 
-    def prepared(self, values: np.ndarray, problem: int) -> None:
-        """The next :meth:`emit`, which comes before any further change of x or P (the unit calls this last, and
-        the pipeline emits right after it), takes ``values`` and ``problem`` as :func:`estimate_values` of the
-        current x, P instead of computing them (the tracks' compiled step computed them in its own call)."""
+    def prepared(self, values: np.ndarray, problem: int, stamp: int) -> None:
+        """The next :meth:`emit`, if at ``stamp``, takes ``values`` and ``problem`` as :func:`estimate_values` of
+        the current x, P instead of computing them (the tracks' compiled step computed them in its own call). It
+        must come before any further change of x or P: the unit calls this last, and the pipeline emits right
+        after it (an emit at another stamp computes its own)."""
         self._ready = values
         self._ready_problem = problem
+        self._ready_stamp = stamp
 
     def emit(self, stamp: int) -> Estimate | None:
         """The estimate at ``stamp`` (the core already predicted to it), or None when withheld."""
         values = self._ready
-        if values is not None:
+        if values is not None and self._ready_stamp == stamp:
             self._ready = None
             problem = self._ready_problem
         else:
+            self._ready = None
             kernel = self._values
             if kernel is None:
                 return self._emit_uncompiled(stamp)

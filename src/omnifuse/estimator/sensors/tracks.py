@@ -197,7 +197,7 @@ class TracksUnit:
             shared.health.report("tracks", stamp, v[self._healthy] != 0.0)
             ok = shared.counters.result("tracks", v[self._nis], (code & APPLIED) != 0)
             if code & VALUES:
-                emitter.prepared(values, code >> PROBLEM_SHIFT)  # type: ignore[union-attr]
+                emitter.prepared(values, code >> PROBLEM_SHIFT, stamp)  # type: ignore[union-attr]
             return ok
         geometry, joints, step = self.geometry, self.joints, self.step
         if geometry is None or joints is None or step is None:
