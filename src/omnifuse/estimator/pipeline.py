@@ -94,8 +94,9 @@ class Pipeline:
         self.shared.advance_dt = self._advance_dt
         self.at_rest = AtRestUnit(self.shared)
         self.imu = ImuUnit(vehicle, self.shared)
+        tracks = TracksUnit(vehicle, self.shared, self.at_rest)
         self.units: dict[str, SensorUnit] = {
-            ROLE_JOINT_STATES: TracksUnit(vehicle, self.shared, self.at_rest),
+            ROLE_JOINT_STATES: tracks,
             ROLE_IMU: self.imu,
             ROLE_WHEEL_ODOM: TwistUnit(self.shared),
         }
@@ -111,6 +112,8 @@ class Pipeline:
         self._out: list[Estimate] = []  # where the estimates of the measurement being applied go
         self._recording = Recording(len(self.core.x)) if record else None
         self.emitter = Emitter(self.shared, self._recording)
+        if self.primary_role == ROLE_JOINT_STATES and not self._period_ns:
+            tracks.hand_estimates_to(self.emitter)  # an estimate follows every applied joint-state message
         self.warnings: list[str] = self.shared.warnings
         self._on_error: Callable[[Exception], None] | None = None  # see contain_errors
 
@@ -286,9 +289,9 @@ class Pipeline:
         self._predict_to(stamp)
 
     def _advance_dt(self, stamp: int) -> float:
-        """:meth:`_advance` for a unit whose compiled step predicts (the IMU's): in the common case (a step
-        forward within the forward jump, no estimate grid, no recording) the clock moves to ``stamp`` and the
-        dt [s] to predict by is returned, the same dt ``core.predict`` would get; otherwise :meth:`_advance`,
+        """:meth:`_advance` for a unit whose compiled step predicts (the IMU's, the tracks'): in the common case
+        (a step forward within the forward jump, no estimate grid, no recording) the clock moves to ``stamp`` and
+        the dt [s] to predict by is returned, the same dt ``core.predict`` would get; otherwise :meth:`_advance`,
         and 0.0."""
         t = self._t
         if (t is not None and stamp > t and not self._period_ns and self._recording is None
