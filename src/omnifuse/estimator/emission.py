@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from omnifuse.estimator.counters import NS_DIAGNOSTICS, slot_values
 from omnifuse.estimator.sensors.base import Shared
 from omnifuse.estimator.smoother import Recording
 from omnifuse.estimator.state import GYRO_BIAS, IMU_YAW_DRIFT, IMU_YAW_OFFSET, SLIP, YAW
@@ -35,11 +36,13 @@ class Estimate:
 
     The pipeline's estimates hold their values in one array (:func:`~omnifuse.estimator.validity.estimate_values`'
     layout) and build ``twist`` and the covariances from it when first read (views of it): a consumer that
-    reads only the pose (a trajectory) pays for no arrays.
+    reads only the pose (a trajectory) pays for no arrays. Their ``diagnostics`` too: a copy of the state's
+    dict whose slotted diagnostics (``counters.SLOT_DIAGNOSTICS``, snapshot in the array) are put in when first
+    read.
     """
 
-    __slots__ = ("_pose_covariance", "_twist", "_twist_covariance", "_values", "diagnostics", "stamp_ns", "x",
-                 "y", "yaw")
+    __slots__ = ("_diagnostics", "_pending", "_pose_covariance", "_twist", "_twist_covariance", "_values",
+                 "stamp_ns", "x", "y", "yaw")
 
     def __init__(self, stamp_ns: int, x: float, y: float, yaw: float, twist: np.ndarray,
                  pose_covariance: np.ndarray, twist_covariance: np.ndarray,
@@ -52,13 +55,15 @@ class Estimate:
         self._pose_covariance: np.ndarray | None = pose_covariance
         self._twist_covariance: np.ndarray | None = twist_covariance
         self._values: np.ndarray | None = None
-        self.diagnostics = {} if diagnostics is None else diagnostics
+        self._pending = False
+        self._diagnostics = {} if diagnostics is None else diagnostics
 
     @classmethod
     def of_values(cls, stamp_ns: int, x: float, y: float, yaw: float, values: np.ndarray,
                   diagnostics: dict[str, float]) -> Estimate:
         """An estimate whose twist and covariances are read from ``values`` (``estimate_values``' layout: x[0:6],
-        the pose block, the twist block, row-major) when first asked for."""
+        the pose block, the twist block, row-major) when first asked for, and whose ``diagnostics`` are
+        ``diagnostics`` with the slotted diagnostics of ``values`` put in."""
         est = cls.__new__(cls)
         est.stamp_ns = stamp_ns
         est.x = x
@@ -66,8 +71,23 @@ class Estimate:
         est.yaw = yaw
         est._twist = est._pose_covariance = est._twist_covariance = None
         est._values = values
-        est.diagnostics = diagnostics
+        est._diagnostics = diagnostics
+        est._pending = True
         return est
+
+    @property
+    def diagnostics(self) -> dict[str, float]:
+        """Named scalars at ``stamp_ns`` (innovations, slip indicators, gating events, health)."""
+        d = self._diagnostics
+        if self._pending:
+            self._pending = False
+            slot_values(d, self._values[_SLOTTED].tolist())  # type: ignore[index]
+        return d
+
+    @diagnostics.setter
+    def diagnostics(self, value: dict[str, float]) -> None:
+        self._diagnostics = value
+        self._pending = False
 
     @property
     def twist(self) -> np.ndarray:
@@ -155,6 +175,8 @@ class Emitter:
     def __init__(self, shared: Shared, recording: Recording | None) -> None:
         self.core = shared.core
         self.diagnostics = shared.diagnostics
+        self._counters = shared.counters
+        self._slots = shared.slots
         self._compiled_check = shared.core.kernels.estimate_problem
         self._values = _values_kernel() if self._compiled_check is not None else None
         n = shared.core.P.shape[1]  # flat indices of P's pose block (rows, columns 0-2) and twist block (3-5)
@@ -171,7 +193,7 @@ class Emitter:
             return self._emit_uncompiled(stamp)
         core = self.core
         values = np.empty(ESTIMATE_VALUES)
-        problem = kernel(core.x, core.P, values)
+        problem = kernel(core.x, core.P, values, self._slots)
         vs = values.tolist()  # Python floats: one conversion
         diag = self.diagnostics  # validity.STATE_DIAGNOSTICS, one by one (cheaper than an update from a zip)
         diag["slip/rotation_factor"] = vs[24]
@@ -214,22 +236,24 @@ class Emitter:
             reason = REASONS[problem]
             self.withheld[reason] = self.withheld.get(reason, 0) + 1
             return None
-        est = Estimate(stamp, xs[0], xs[1], xs[2], x[3:6].copy(), pose_covariance, twist_covariance, dict(diag))
+        est = Estimate(stamp, xs[0], xs[1], xs[2], x[3:6].copy(), pose_covariance, twist_covariance,
+                       self._counters.diagnostics_now())
         self.count += 1
         if self.recording is not None:
             self.emitted.append((len(self.recording), est))
         return est
 
 
+_SLOTTED = slice(31, 31 + NS_DIAGNOSTICS)  # the slotted diagnostics in estimate_values' out
 _VALUES_KERNEL: list[Any] = []  # the compiled estimate_values, once built
 
 
 def _values_kernel() -> Any:
     """:func:`estimate_values`, compiled on first use (cached on disk; stale when validity or state changed)."""
     if not _VALUES_KERNEL:
-        from omnifuse.estimator import state, validity
+        from omnifuse.estimator import counters, state, validity
         from omnifuse.estimator.jit import invalidate_stale_cache, njit
 
-        invalidate_stale_cache(validity.__file__, [validity.__file__, state.__file__])
+        invalidate_stale_cache(validity.__file__, [validity.__file__, state.__file__, counters.__file__])
         _VALUES_KERNEL.append(njit(estimate_values))
     return _VALUES_KERNEL[0]

@@ -13,13 +13,27 @@ No state is final: the next measurement used as it is makes the sensor healthy a
 every measurement; the IMU yaw re-anchors after ``imu_yaw_realign_s``, see :mod:`.sensors.imu`). The state is in
 the diagnostics as ``health/<sensor>`` (0 healthy, 1 disturbed, 2 faulted) and in ``summary()["health"]``:
 per sensor its state, the seconds spent in each state (measurement time) and the number of transitions.
+
+A sensor's state may live in a block of a float array (``Health(..., slots=..., slotted=...)``, layout
+:data:`H_*`; the int fields read through the array's int64 view) instead of a Python object: a compiled step
+then books the common report itself (:func:`report_ok_slots`, a healthy sensor staying healthy) and leaves every
+other report to :meth:`Health.report`, which reads and writes the same block (:class:`SlotSensorHealth`). The
+IMU's gyro and yaw are kept so (``counters.SLOT_HEALTH``); the summary is the same either way.
 """
 
 from __future__ import annotations
 
+import numpy as np
+
+from omnifuse.estimator.jit import jitable
+
 HEALTHY, DISTURBED, FAULTED = 0, 1, 2
 STATES = ("healthy", "disturbed", "faulted")
 SENSORS = ("tracks", "gyro", "imu_yaw", "wheel_odom")
+# a sensor's block in a slot array: int64 fields (exists: reported once; since and bad_since with their "is set"
+# flags; the state; the transitions), then the seconds per state (floats)
+H_EXISTS, H_STATE, H_HAS_SINCE, H_SINCE, H_HAS_BAD, H_BAD_SINCE, H_TRANSITIONS, H_SECONDS = range(8)
+NH = H_SECONDS + 3
 
 
 class SensorHealth:
@@ -35,14 +49,93 @@ class SensorHealth:
         self.transitions = 0
 
 
+class SlotSensorHealth:
+    """:class:`SensorHealth` whose fields live in the block at ``o`` of a slot array (``f``, its int64 view
+    ``i``): the same attributes, read and written through the block (``seconds`` is a view of it)."""
+
+    __slots__ = ("_f", "_i", "_o")
+
+    def __init__(self, f: np.ndarray, o: int) -> None:
+        self._f = f
+        self._i = f.view(np.int64)
+        self._o = o
+        self._i[o:o + H_SECONDS] = 0
+        self._f[o + H_SECONDS:o + NH] = 0.0
+        self._i[o + H_EXISTS] = 1
+
+    @property
+    def state(self) -> int:
+        return int(self._i[self._o + H_STATE])
+
+    @state.setter
+    def state(self, value: int) -> None:
+        self._i[self._o + H_STATE] = value
+
+    def _stamp(self, has: int) -> int | None:
+        i = self._i
+        return int(i[self._o + has + 1]) if i[self._o + has] else None
+
+    def _set_stamp(self, has: int, value: int | None) -> None:
+        i, o = self._i, self._o
+        i[o + has] = 0 if value is None else 1
+        if value is not None:
+            i[o + has + 1] = value
+
+    @property
+    def since(self) -> int | None:
+        return self._stamp(H_HAS_SINCE)
+
+    @since.setter
+    def since(self, value: int | None) -> None:
+        self._set_stamp(H_HAS_SINCE, value)
+
+    @property
+    def bad_since(self) -> int | None:
+        return self._stamp(H_HAS_BAD)
+
+    @bad_since.setter
+    def bad_since(self, value: int | None) -> None:
+        self._set_stamp(H_HAS_BAD, value)
+
+    @property
+    def seconds(self) -> np.ndarray:
+        return self._f[self._o + H_SECONDS:self._o + NH]
+
+    @property
+    def transitions(self) -> int:
+        return int(self._i[self._o + H_TRANSITIONS])
+
+    @transitions.setter
+    def transitions(self, value: int) -> None:
+        self._i[self._o + H_TRANSITIONS] = value
+
+
+@jitable
+def report_ok_slots(f: np.ndarray, i: np.ndarray, o: int, stamp: int) -> bool:
+    """:meth:`Health.report` (ok) of the sensor in the block at ``o`` (``f``, its int64 view ``i``) in its common
+    case, a healthy sensor staying healthy (the seconds accrue): True when booked so, False (nothing touched)
+    when :meth:`Health.report` has to book it."""
+    if i[o + H_EXISTS] == 0 or i[o + H_STATE] != HEALTHY or i[o + H_HAS_SINCE] == 0:
+        return False
+    since = i[o + H_SINCE]
+    if stamp < since:
+        return False
+    f[o + H_SECONDS + HEALTHY] += (stamp - since) * 1e-9
+    i[o + H_SINCE] = stamp
+    return True
+
+
 class Health:
     """The health of every sensor; writes ``health/<sensor>`` into ``diagnostics``."""
 
-    def __init__(self, diagnostics: dict[str, float], faulted_s: float) -> None:
+    def __init__(self, diagnostics: dict[str, float], faulted_s: float, slots: np.ndarray | None = None,
+                 slotted: dict[str, int] | None = None) -> None:
         self.diagnostics = diagnostics
         self._faulted_ns = round(faulted_s * 1e9)
-        self.sensors: dict[str, SensorHealth] = {}
+        self.sensors: dict[str, SensorHealth | SlotSensorHealth] = {}
         self._names: dict[str, str] = {}
+        self._slots = slots
+        self._slotted = slotted if slots is not None and slotted else {}  # sensor -> its block in ``slots``
 
     def report(self, sensor: str, stamp: int, ok: bool) -> int:
         """One measurement of ``sensor`` at ``stamp``: used as it is (``ok``), or down-weighted, held back or
@@ -55,7 +148,8 @@ class Health:
                 h.since = stamp
                 return HEALTHY
         if h is None:
-            h = self.sensors[sensor] = SensorHealth()
+            o = self._slotted.get(sensor)
+            h = self.sensors[sensor] = SensorHealth() if o is None else SlotSensorHealth(self._slots, o)
             self._names[sensor] = "health/" + sensor
         if h.since is not None and stamp > h.since:
             h.seconds[h.state] += (stamp - h.since) * 1e-9
@@ -84,6 +178,6 @@ class Health:
     def summary(self) -> dict[str, dict[str, object]]:
         """``summary()["health"]``: per sensor seen, its state, seconds per state and transitions."""
         return {name: {"state": STATES[h.state],
-                       "seconds": {s: round(v, 6) for s, v in zip(STATES, h.seconds, strict=True)},
+                       "seconds": {s: round(float(v), 6) for s, v in zip(STATES, h.seconds, strict=True)},
                        "transitions": h.transitions}
                 for name, h in self.sensors.items()}

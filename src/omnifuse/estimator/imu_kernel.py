@@ -33,7 +33,21 @@ from collections.abc import Callable
 
 import numpy as np
 
-from omnifuse.estimator import ekf
+from omnifuse.estimator import counters, ekf, health
+from omnifuse.estimator.counters import (
+    S_CONSISTENT_IMU_YAW,
+    S_HEALTH_GYRO,
+    S_HEALTH_IMU_YAW,
+    S_INNOVATION_IMU_YAW,
+    S_LIMIT_IMU_YAW,
+    S_NIS_GYRO,
+    S_NIS_IMU_YAW,
+    S_OMEGA_WALK,
+    S_REPLACED_GYRO,
+    S_REPLACED_ORIENTATION,
+    S_SLOPE_IMU_YAW,
+)
+from omnifuse.estimator.health import report_ok_slots
 from omnifuse.estimator.jit import NUMBA_AVAILABLE, invalidate_stale_cache, jitable, jitable_as, njit
 from omnifuse.estimator.sensors import omega_walk
 from omnifuse.estimator.sensors.omega_walk import DENSITY_CHANGED, evidence
@@ -45,6 +59,13 @@ REALIGN = 4           # a level offset consistent for imu_yaw_realign_s: re-anch
 REST_ENDED = 8        # a rest ended: the bias walk's accumulators hold it (the caller evaluates them)
 RING_FULL = 16        # the slope window's ring is full: the caller grows it before the next sample
 OMEGA_CHANGED = 32    # the omega walk's density in use changed (q[OMEGA] holds it)
+# :func:`imu_apply`'s bookings left to the caller (anything else it booked in the slots itself)
+HEALTH_YAW = 64       # the IMU yaw's health report (used as it is) for ``Health.report``
+HEALTH_GYRO = 128     # the gyro's health report (used as it is) for ``Health.report``
+FIRST_REPLACED_GYRO = 256         # the first imu_gyro covariance replaced: its place in the summary's order
+FIRST_REPLACED_ORIENTATION = 512  # the same for imu_orientation
+BOOK = 1024           # not the common outcome: the caller books the message (counts, health, rare steps)
+GRAVITY = 2048        # the gravity check is not done and the rate is quiet: the caller gives it the reading
 
 REBASE_S = 600.0      # the slope window's running sums are re-based this often (keeps them well conditioned)
 _TWO_PI = 2.0 * math.pi
@@ -68,12 +89,16 @@ P_ROW_Z = 9        # 3: the z row of R_bi
 P_Q_IB = 12        # 4: the mounting's inverse quaternion (x, y, z, w)
 P_OMEGA_WALK = 16  # 1: the omega walk is measured from the gyro (omega_evidence), 0: q[OMEGA] is fixed
 P_MAX_STEP = 17    # the core's max_step_s (the prediction's sub-steps, :func:`imu_apply`)
-NP_ = 18
+P_GYRO_VAR, P_YAW_VAR = 18, 19  # the configured variances (where a message has none usable, or not used)
+P_USE_MESSAGE = 20  # use_message_covariance (1/0)
+P_QUIET = 21       # inputs.GravityCheck.QUIET_RADPS: a reading quiet enough for the gravity check [rad/s]
+NP_ = 22
 # results of imu_step
 # (O_Y .. O_CONSISTENT: the diagnostics innovation/imu_yaw, nis/imu_yaw, imu_yaw/slope_deg_per_s,
 # imu_yaw/slope_limit_deg_per_s, imu_yaw/consistent)
 O_RATE, O_NIS_GYRO, O_OK_GYRO, O_BIAS, O_YAW, O_Y, O_NIS_YAW, O_SLOPE_DEG, O_LIMIT_DEG, O_CONSISTENT = range(10)
-NO = 10
+O_RATE_VAR, O_YAW_VAR = 10, 11  # the variances :func:`imu_apply` used (its covariance policy's)
+NO = 12
 # the one work array of :func:`imu_apply`: the float state, the parameters, the omega walk, the results
 W_F = 0
 W_P = W_F + NF
@@ -370,24 +395,76 @@ def imu_step(x: np.ndarray, P: np.ndarray, q: np.ndarray, ring: np.ndarray, f: n
 
 @jitable
 def imu_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, work: np.ndarray, dt: float, wx: float, wy: float,
-              wz: float, rate_var: float, qx: float, qy: float, qz: float, qw: float, norm: float, yaw_var: float,
-              stamp: int, at_rest: bool, judge_first: bool) -> int:
-    """:func:`imu_step` with fewer, cheaper arguments (a numba call costs about 90 ns per array argument, 12 ns
-    per scalar): the float state, the parameters, the omega walk, the results, the int state and the ring are
-    views of one ``work`` array (layout :data:`W_F`, :data:`W_P`, :data:`W_W`, :data:`W_O`, :data:`W_C`,
-    :data:`W_RING`); and the prediction to the message's stamp first when ``dt`` [s] > 0 (``ekf.predict`` with
-    the core's q and ``P_MAX_STEP``, as ``EkfCore.predict``: the pipeline's common step, which it hands over,
-    ``Pipeline._advance_dt``)."""
+              wz: float, rate_var: float, qx: float, qy: float, qz: float, qw: float, norm: float, cov8: float,
+              stamp: int, at_rest: bool, judge_first: bool, slots: np.ndarray) -> int:
+    """One IMU message (a usable gyro rate and orientation of norm ``norm``, psi aligned) in one call: its
+    covariance policy, the prediction, :func:`imu_step` and the message's bookings in ``slots``
+    (``counters.S_*``).
+
+    Fewer, cheaper arguments (a numba call costs about 90 ns per array argument, 12 ns per scalar): the float
+    state, the parameters, the omega walk, the results, the int state and the ring are views of one ``work``
+    array (layout :data:`W_F`, :data:`W_P`, :data:`W_W`, :data:`W_O`, :data:`W_C`, :data:`W_RING`).
+
+    - the variances (``ImuUnit._variance``): ``rate_var`` the message's rate variance, < 0 when it has none
+      usable, ``cov8`` its orientation covariance's yaw entry; the configured ones where the message has none
+      (counted in the slots as replaced; the first time flagged FIRST_REPLACED_*) or they are not to be used
+      (``P_USE_MESSAGE``); ``out`` receives O_RATE_VAR and O_YAW_VAR;
+    - the prediction to the message's stamp first when ``dt`` [s] > 0 (``ekf.predict`` with the core's q and
+      ``P_MAX_STEP``, as ``EkfCore.predict``: the pipeline's common step, which it hands over,
+      ``Pipeline._advance_dt``);
+    - the bookings: the NIS of the gyro, the arbitration's diagnostics and the omega walk's density as their
+      slotted diagnostics, always; in the common outcome (the yaw fused, the gyro used, nothing rare) the health
+      of both (``health.report_ok_slots``; a report that is not its common case flagged HEALTH_YAW /
+      HEALTH_GYRO for ``Health.report``), and GRAVITY when the yaw was judged after the gyro (the gravity check
+      is not done) and the rate less the bias is quiet; any other outcome flagged BOOK (the caller books it)."""
     f = work[W_F:W_F + NF]
     p = work[W_P:W_P + NP_]
     w = work[W_W:W_W + omega_walk.NW]
     out = work[W_O:W_O + NO]
     c = work[W_C:W_C + NC].view(np.int64)
     ring = work[W_RING:].reshape(-1, 2)
+    code = 0
+    use_message = p[P_USE_MESSAGE] != 0.0
+    if rate_var < 0.0:
+        if slots[S_REPLACED_GYRO] == 0.0:
+            code = FIRST_REPLACED_GYRO
+        slots[S_REPLACED_GYRO] += 1.0
+        rate_var = p[P_GYRO_VAR]
+    elif not use_message:
+        rate_var = p[P_GYRO_VAR]
+    usable = math.isfinite(cov8) and cov8 > 0.0
+    if usable and use_message:
+        yaw_var = cov8
+    else:
+        if not usable:
+            if slots[S_REPLACED_ORIENTATION] == 0.0:
+                code |= FIRST_REPLACED_ORIENTATION
+            slots[S_REPLACED_ORIENTATION] += 1.0
+        yaw_var = p[P_YAW_VAR]
+    out[O_RATE_VAR] = rate_var
+    out[O_YAW_VAR] = yaw_var
     if dt > 0.0:
         ekf.predict(x, P, dt, q, p[P_MAX_STEP], np.zeros((0, 0)))  # no Jacobian wanted
-    return imu_step(x, P, q, ring, f, c, p, w, out, wx, wy, wz, rate_var, qx, qy, qz, qw, norm, yaw_var, stamp,
-                    at_rest, judge_first)
+    code |= imu_step(x, P, q, ring, f, c, p, w, out, wx, wy, wz, rate_var, qx, qy, qz, qw, norm, yaw_var, stamp,
+                     at_rest, judge_first)
+    slots[S_NIS_GYRO] = out[O_NIS_GYRO]
+    slots[S_INNOVATION_IMU_YAW] = out[O_Y]
+    slots[S_SLOPE_IMU_YAW] = out[O_SLOPE_DEG]
+    slots[S_LIMIT_IMU_YAW] = out[O_LIMIT_DEG]
+    slots[S_CONSISTENT_IMU_YAW] = out[O_CONSISTENT]
+    slots[S_NIS_IMU_YAW] = out[O_NIS_YAW]
+    if code & OMEGA_CHANGED:
+        slots[S_OMEGA_WALK] = math.sqrt(q[OMEGA])
+    if out[O_OK_GYRO] == 0.0 or (code & OUTCOME) != FUSED or code & (RING_FULL | REALIGN | REST_ENDED):
+        return code | BOOK
+    if not judge_first and abs(out[O_RATE] - out[O_BIAS]) <= p[P_QUIET]:
+        code |= GRAVITY
+    ints = slots.view(np.int64)
+    if not report_ok_slots(slots, ints, S_HEALTH_IMU_YAW, stamp):  # the yaw's report first, as the unit's
+        code |= HEALTH_YAW
+    if not report_ok_slots(slots, ints, S_HEALTH_GYRO, stamp):
+        code |= HEALTH_GYRO
+    return code
 
 
 _COMPILED: dict[str, Callable[..., int]] = {}  # name -> the numba form, compiled (or loaded) once
@@ -397,7 +474,8 @@ def _sources() -> list[str]:
     """The sources compiled into this module's kernels (the state's indices, the omega walk, the prediction)."""
     from omnifuse.estimator import models, state
 
-    return [__file__, state.__file__, omega_walk.__file__, ekf.__file__, models.__file__]
+    return [__file__, state.__file__, omega_walk.__file__, ekf.__file__, models.__file__, counters.__file__,
+            health.__file__]
 
 
 def _compiled(fn: Callable[..., int], backend: str) -> Callable[..., int]:

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from omnifuse.estimator.counters import NS_DIAGNOSTICS
 from omnifuse.estimator.jit import jitable
 from omnifuse.estimator.state import GYRO_BIAS, IMU_YAW_DRIFT, IMU_YAW_OFFSET, SLIP, YAW
 
@@ -53,9 +54,9 @@ def estimate_problem_of_lists(values: list[float], pose_covariance: list[float],
     return OK
 
 
-ESTIMATE_VALUES = 31
-"""Length of :func:`estimate_values`' ``out``: x[0:6], the pose block (9, row-major), the twist block (9), then
-the :data:`STATE_DIAGNOSTICS` (7)."""
+ESTIMATE_VALUES = 31 + NS_DIAGNOSTICS
+"""Length of :func:`estimate_values`' ``out``: x[0:6], the pose block (9, row-major), the twist block (9), the
+:data:`STATE_DIAGNOSTICS` (7), then the slotted diagnostics (``counters.SLOT_DIAGNOSTICS``)."""
 STATE_DIAGNOSTICS = ("slip/rotation_factor", "slip/rotation_factor_sigma", "gyro_bias", "gyro_bias_sigma",
                      "sigma/yaw_deg", "imu_yaw_offset_deg", "imu_yaw_drift_deg_per_min")
 """The diagnostics every estimate reads off the state, in the order of :func:`estimate_values`' ``out[24:]``."""
@@ -68,10 +69,12 @@ def _sigma(var: float) -> float:
 
 
 @jitable
-def estimate_values(x: np.ndarray, P: np.ndarray, out: np.ndarray) -> int:
+def estimate_values(x: np.ndarray, P: np.ndarray, out: np.ndarray, slots: np.ndarray) -> int:
     """:func:`estimate_problem` of x, P, and everything an estimate holds into ``out`` (:data:`ESTIMATE_VALUES`
-    floats): x[0:6], P[0:3, 0:3] and P[3:6, 3:6] row-major, then the :data:`STATE_DIAGNOSTICS` (k and its sigma,
-    b_g and its sigma, the yaw's sigma [deg], psi [deg], d_psi [deg/min]). One compiled call per estimate."""
+    floats): x[0:6], P[0:3, 0:3] and P[3:6, 3:6] row-major, the :data:`STATE_DIAGNOSTICS` (k and its sigma,
+    b_g and its sigma, the yaw's sigma [deg], psi [deg], d_psi [deg/min]), then a copy of the slotted
+    diagnostics (``slots[:counters.NS_DIAGNOSTICS]``, the estimate's snapshot of them). One compiled call per
+    estimate."""
     for i in range(6):
         out[i] = x[i]
     for r in range(3):
@@ -85,4 +88,6 @@ def estimate_values(x: np.ndarray, P: np.ndarray, out: np.ndarray) -> int:
     out[28] = math.degrees(_sigma(P[YAW, YAW]))
     out[29] = math.degrees(x[IMU_YAW_OFFSET])
     out[30] = math.degrees(x[IMU_YAW_DRIFT]) * 60.0
+    for i in range(NS_DIAGNOSTICS):
+        out[31 + i] = slots[i]
     return estimate_problem(x, P)

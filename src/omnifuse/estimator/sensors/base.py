@@ -6,7 +6,7 @@ from collections.abc import Callable
 from typing import Any, Protocol
 
 from omnifuse.estimator.core import FilterCore
-from omnifuse.estimator.counters import Counters
+from omnifuse.estimator.counters import SLOT_HEALTH, Counters
 from omnifuse.estimator.health import Health
 from omnifuse.estimator.settings import FilterSettings
 from omnifuse.estimator.state import GYRO_BIAS, OMEGA
@@ -59,9 +59,10 @@ class Shared:
         self.core = core
         self.settings = settings
         self.counters = counters
-        self.diagnostics = counters.diagnostics
+        self.diagnostics = counters.diagnostics  # the slotted ones (counters.SLOT_DIAGNOSTICS) in counters.slots
+        self.slots = counters.slots
         self.gyro = GyroReading()
-        self.health = Health(counters.diagnostics, settings.health_faulted_s)
+        self.health = Health(counters.diagnostics, settings.health_faulted_s, counters.slots, SLOT_HEALTH)
         self.advance: Callable[[int], None] = lambda stamp: None
         self.advance_dt: Callable[[int], float] = self._advance_dt
         self.warnings: list[str] = []

@@ -72,7 +72,22 @@ import math
 import numpy as np
 
 from omnifuse.estimator import imu_kernel as kern
-from omnifuse.estimator.imu_kernel import FUSED, OMEGA_CHANGED, OUTCOME, REALIGN, REST_ENDED, RING_FULL, rest_add
+from omnifuse.estimator.counters import NS_DIAGNOSTICS, S_INNOVATION_IMU_YAW, S_NIS_IMU_YAW, S_OMEGA_WALK
+from omnifuse.estimator.imu_kernel import (
+    BOOK,
+    FIRST_REPLACED_GYRO,
+    FIRST_REPLACED_ORIENTATION,
+    FUSED,
+    GRAVITY,
+    HEALTH_GYRO,
+    HEALTH_YAW,
+    O_RATE,
+    OUTCOME,
+    REALIGN,
+    REST_ENDED,
+    RING_FULL,
+    rest_add,
+)
 from omnifuse.estimator.inputs import GravityCheck, ImuDecoder
 from omnifuse.estimator.models import gyro_jacobian, yaw_jacobian
 from omnifuse.estimator.sensors.base import REST_FRESH_NS, Shared, gate_nis
@@ -84,11 +99,9 @@ from omnifuse.messages import ROLE_IMU, ROLE_TF_STATIC, Imu, Message, TFMessage
 from omnifuse.vehicle import Vehicle
 
 _isfinite = math.isfinite
-_RARE = RING_FULL | REALIGN | REST_ENDED  # what the kernel leaves to the unit, besides a gated gyro rate
+_sqrt = math.sqrt
+_BOOKINGS = BOOK | HEALTH_YAW | HEALTH_GYRO | FIRST_REPLACED_GYRO | FIRST_REPLACED_ORIENTATION | GRAVITY  # _book
 _RING = 256  # the slope window's first capacity (doubled whenever it fills)
-# an arbitration's diagnostics, in the order :meth:`ImuUnit._judged` and the common booking give their values
-_ARBITRATION_DIAGNOSTICS = ("innovation/imu_yaw", "imu_yaw/slope_deg_per_s", "imu_yaw/slope_limit_deg_per_s",
-                            "imu_yaw/consistent", "nis/imu_yaw")
 
 
 class BiasWalk:
@@ -226,6 +239,10 @@ class ImuUnit:
         p[kern.P_VAR_MIN] = 0.25 * fs.imu_yaw_window_s**2 / 12.0  # the samples span less than about half of it
         p[kern.P_GATE_GYRO] = self._gate_gyro
         p[kern.P_GATE_YAW] = gate_nis(fs.imu_yaw_gate_mahalanobis)
+        p[kern.P_GYRO_VAR] = self._gyro_var
+        p[kern.P_YAW_VAR] = self._yaw_var
+        p[kern.P_USE_MESSAGE] = 1.0 if self._use_message_covariance else 0.0
+        p[kern.P_QUIET] = GravityCheck.QUIET_RADPS
         p[kern.P_MAX_RATE] = (math.radians(fs.imu_yaw_max_rate_deg_per_s) if fs.imu_yaw_max_rate_deg_per_s > 0
                               else math.inf)
         p[kern.P_CORRELATION] = fs.imu_yaw_correlation_s
@@ -263,7 +280,14 @@ class ImuUnit:
                      "gyro/bias_walk_radps_rthz", "gyro/omega_walk_radps2_rthz"):
             shared.diagnostics[name] = 0.0
         shared.diagnostics["gyro/bias_walk_radps_rthz"] = fs.gyro_bias_noise_radps_rthz
-        shared.diagnostics["gyro/omega_walk_radps2_rthz"] = math.sqrt(self.core.q[OMEGA])
+        # the diagnostics the kernel writes are slotted (counters.SLOT_DIAGNOSTICS): their keys above keep their
+        # place in the dict, their values are in the slots
+        self._slots = shared.slots
+        self._slots[:NS_DIAGNOSTICS] = 0.0
+        self._slots[S_OMEGA_WALK] = math.sqrt(self.core.q[OMEGA])
+        # the message's rate covariance last converted, and its variance (< 0: none usable)
+        self._rate_cov: object = None
+        self._rate_var = -1.0
 
     def _views(self, work: np.ndarray) -> None:
         """Point the unit's state arrays (and the bias walk's accumulators) into ``work`` (imu_kernel.W_*)."""
@@ -298,8 +322,9 @@ class ImuUnit:
         if step is None or not self.aligned:
             return self._apply_generic(stamp, msg)
         # the common case (a usable gyro rate and orientation, psi aligned, the EKF core), checked as
-        # ImuDecoder.gyro_z / base_yaw check it: one kernel call, booked here in one function (no further calls
-        # for what is common)
+        # ImuDecoder.gyro_z / base_yaw check it: one kernel call that also books the message in the shared slots
+        # (counters.py: its diagnostics, covariance replacements, health); inline here, so what is common costs
+        # no further Python calls
         w = msg.angular_velocity
         q = msg.orientation
         cov = msg.orientation_covariance
@@ -309,80 +334,81 @@ class ImuUnit:
         # a run, or refuse one too large for int64 (TypeError/OverflowError: "malformed")
         wx, wy, wz = float(w[0]), float(w[1]), float(w[2])
         qx, qy, qz, qw = float(q[0]), float(q[1]), float(q[2]), float(q[3])
-        if not (_isfinite(wx + wy + wz) and _isfinite(qx + qy + qz + qw)):
+        if not _isfinite(wx + wy + wz + qx + qy + qz + qw):  # NaN and inf propagate (an overflow: generic too)
             return self._apply_generic(stamp, msg)
-        norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        norm = _sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
         if norm < 1e-6 or abs(norm - 1.0) > self._norm_tolerance:
             return self._apply_generic(stamp, msg)
         cov8 = cov[8]
-        rate_var = self.decoder.rate_variance(msg.angular_velocity_covariance)
-        use_message = self._use_message_covariance  # as _variance: configured where absent (counted) or not used
-        if rate_var is None:
-            self.counters.replaced("imu_gyro")
-            rate_var = self._gyro_var
-        elif not use_message:
-            rate_var = self._gyro_var
-        try:
-            if _isfinite(cov8) and cov8 > 0.0 and use_message:  # inputs.variance(cov, 8)
-                yaw_var = float(cov8)
-            else:
-                if not (_isfinite(cov8) and cov8 > 0.0):
-                    self.counters.replaced("imu_orientation")
-                yaw_var = self._yaw_var
-        except (TypeError, OverflowError):  # a hand-built covariance ("malformed"): predicted first, as before
-            self._advance(stamp)
-            raise
+        if cov8.__class__ is not float:
+            cov8 = self._float_covariance(stamp, cov8)
+        rate_cov = msg.angular_velocity_covariance
+        if rate_cov != self._rate_cov:  # drivers repeat the same covariance: converted once (< 0: none usable)
+            var = self.decoder.rate_variance(rate_cov)
+            self._rate_cov, self._rate_var = rate_cov, -1.0 if var is None else var
         judge_first = self.gravity.done  # else the gyro's update first: the gravity check takes its bias
         shared = self.shared
-        rest = shared.rest_ns  # Shared.at_rest, inline
-        at_rest = self._walk is not None and rest is not None and 0 <= stamp - rest <= REST_FRESH_NS
+        rest = shared.rest_ns  # Shared.at_rest, inline (the kernel uses it only with the bias walk)
+        at_rest = rest is not None and 0 <= stamp - rest <= REST_FRESH_NS
         core = self.core
         dt = self._advance_dt(stamp)  # > 0: the kernel predicts by it
         try:
-            code = step(core.x, core.P, core.q, self._work, dt, wx, wy, wz, rate_var, qx, qy, qz, qw, norm, yaw_var,
-                        stamp, at_rest, judge_first)
+            code = step(core.x, core.P, core.q, self._work, dt, wx, wy, wz, self._rate_var, qx, qy, qz, qw, norm,
+                        cov8, stamp, at_rest, judge_first, self._slots)
         except (TypeError, OverflowError):  # numba refused an argument (a stamp beyond int64) before running
             if dt > 0.0 and step is not kern.imu_apply:
                 core.predict(dt)  # the prediction the pipeline handed over, as _advance would have made it
             raise
-        diag = shared.diagnostics
-        if code & OMEGA_CHANGED:
-            diag["gyro/omega_walk_radps2_rthz"] = math.sqrt(core.q[OMEGA])
-        rate, nis, ok, bias, yaw, y, nis_yaw, slope_deg, limit_deg, consistent = self._out.tolist()
-        fused = code & OUTCOME == FUSED
-        if code & _RARE or ok == 0.0:  # booked step by step
-            if judge_first:
-                self._judged(stamp, code, y, nis_yaw, slope_deg, limit_deg, consistent)
-            self._gyro_result(stamp, rate, nis, ok != 0.0, rate_var, code & REST_ENDED)
-            if not judge_first:
-                self._gravity(msg, rate - bias)
-                self._judged(stamp, code, y, nis_yaw, slope_deg, limit_deg, consistent)
-            if not fused:
-                self._held_back(stamp, yaw, yaw_var, code)
-            return fused or ok != 0.0
-        # the common outcome, booked as the steps above book it (a fused yaw's counters.result only writes its
-        # NIS, written with the diagnostics here, in _ARBITRATION_DIAGNOSTICS's keys; health in the same order)
-        diag["innovation/imu_yaw"] = y
-        diag["imu_yaw/slope_deg_per_s"] = slope_deg
-        diag["imu_yaw/slope_limit_deg_per_s"] = limit_deg
-        diag["imu_yaw/consistent"] = consistent
-        diag["nis/imu_yaw"] = nis_yaw
-        diag["nis/gyro"] = nis
-        health = self._health
-        if fused and judge_first:
-            health.report("imu_yaw", stamp, True)
-        health.report("gyro", stamp, True)
+        if code & _BOOKINGS:
+            return self._book(stamp, msg, code, judge_first)
         gyro = shared.gyro
         gyro.stamp_ns = stamp
-        gyro.rate = rate
-        if not judge_first and not self.gravity.done and abs(rate - bias) <= GravityCheck.QUIET_RADPS:
-            self._gravity(msg, rate - bias)
-        if not fused:
-            self.counters.gate("imu_yaw")
-            health.report("imu_yaw", stamp, False)
-        elif not judge_first:
-            health.report("imu_yaw", stamp, True)
+        gyro.rate = self._out.item(O_RATE)
         return True
+
+    def _float_covariance(self, stamp: int, cov8: object) -> float:
+        """A hand-built orientation covariance's yaw entry as a float; one that is not a number ("malformed"):
+        predicted first, as before."""
+        try:
+            _isfinite(cov8)  # type: ignore[arg-type]
+        except (TypeError, OverflowError):
+            self._advance(stamp)
+            raise
+        return float(cov8)  # type: ignore[arg-type]
+
+    def _book(self, stamp: int, msg: Imu, code: int, judge_first: bool) -> bool:
+        """What :func:`imu_kernel.imu_apply` left to the unit (its code's bits): a covariance's first
+        replacement's place in the summary, a health report that is not its common case, or the whole booking
+        of any outcome but the common one, step by step as :meth:`_apply_generic` books it (the kernel already
+        wrote the diagnostics and the covariance counts)."""
+        if code & FIRST_REPLACED_GYRO:
+            self.counters.replaced_first("imu_gyro")
+        if code & FIRST_REPLACED_ORIENTATION:
+            self.counters.replaced_first("imu_orientation")
+        rate, nis, ok, bias, yaw = self._out[:kern.O_Y].tolist()
+        if not code & BOOK:  # the common outcome: a health report left to Health.report, the gravity check
+            if code & HEALTH_YAW:
+                self._health.report("imu_yaw", stamp, True)
+            if code & HEALTH_GYRO:
+                self._health.report("gyro", stamp, True)
+            gyro = self.shared.gyro
+            gyro.stamp_ns = stamp
+            gyro.rate = rate
+            if code & GRAVITY:
+                self._gravity(msg, rate - bias)
+            return True
+        rate_var, yaw_var = self._out[kern.O_RATE_VAR:kern.O_YAW_VAR + 1].tolist()
+        nis_yaw = self._out.item(kern.O_NIS_YAW)
+        fused = code & OUTCOME == FUSED
+        if judge_first:
+            self._decided(stamp, code, nis_yaw)
+        self._gyro_result(stamp, rate, nis, ok != 0.0, rate_var, code & REST_ENDED)
+        if not judge_first:
+            self._gravity(msg, rate - bias)
+            self._decided(stamp, code, nis_yaw)
+        if not fused:
+            self._held_back(stamp, yaw, yaw_var, code)
+        return fused or ok != 0.0
 
     def _apply_generic(self, stamp: int, msg: Imu) -> bool:
         """:meth:`apply` through the core's generic updates: the first alignment, a gyro rate or an orientation
@@ -438,7 +464,7 @@ class ImuUnit:
         core = self.core
         flags = kern.omega_evidence(core.x, core.P, core.q, self._w, self._c, stamp, rate, var)
         if flags & DENSITY_CHANGED:
-            self.shared.diagnostics["gyro/omega_walk_radps2_rthz"] = math.sqrt(core.q[OMEGA])
+            self._slots[S_OMEGA_WALK] = math.sqrt(core.q[OMEGA])
 
     def restart(self) -> None:
         """A restarted clock: the latest gyro reading, the slope window and the correlation clock are of the
@@ -475,6 +501,7 @@ class ImuUnit:
             return
         if self.mount_source != "vehicle" and frame in self._tf_mounts:
             self.decoder.set_mount(self._tf_mounts[frame])
+            self._rate_cov = None  # the rate's variance depends on the mounting
             self._mount_params()
             self.mount_source = "tf_static"
             self._frame = frame
@@ -555,10 +582,13 @@ class ImuUnit:
 
     def _judged(self, stamp: int, code: int, y: float, nis: float, slope_deg: float, limit_deg: float,
                 consistent: float) -> None:
-        """An arbitration's diagnostics; a fused outcome booked (counts, health), :meth:`_held_back` books the
-        others; a full slope window's ring grown."""
-        self.shared.diagnostics.update(zip(_ARBITRATION_DIAGNOSTICS, (y, slope_deg, limit_deg, consistent, nis),
-                                           strict=True))
+        """An arbitration's diagnostics (slotted: counters.SLOT_DIAGNOSTICS), then :meth:`_decided`."""
+        self._slots[S_INNOVATION_IMU_YAW:S_NIS_IMU_YAW + 1] = (y, slope_deg, limit_deg, consistent, nis)
+        self._decided(stamp, code, nis)
+
+    def _decided(self, stamp: int, code: int, nis: float) -> None:
+        """An arbitration's outcome: a fused one booked (counts, health), :meth:`_held_back` books the others; a
+        full slope window's ring grown."""
         if code & RING_FULL:
             self._grow_ring()
         if code & OUTCOME == FUSED:
