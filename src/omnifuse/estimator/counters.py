@@ -8,7 +8,8 @@ Slots: what the IMU's compiled step books on every message lives in one float ar
 (layout :data:`S_*`), which the step writes in the same call as its arithmetic: the diagnostics
 :data:`SLOT_DIAGNOSTICS` (their keys stay in :attr:`Counters.diagnostics`, in their place, with a stale value:
 read them with :meth:`Counters.diagnostics_now`, or an estimate's ``diagnostics``), the covariance replacements
-of ``imu_gyro`` and ``imu_orientation`` (:data:`SLOT_REPLACED`; :attr:`Counters.covariance_replaced` adds them)
+of ``imu_gyro`` and ``imu_orientation`` (:data:`SLOT_REPLACED`; :attr:`Counters.covariance_replaced` adds them),
+the gated IMU yaws (:data:`SLOT_GATED`, :attr:`Counters.gated`)
 and the health of the gyro and of the IMU yaw (:data:`SLOT_HEALTH`, ``health.H_*`` blocks). Python code writes
 them through the same methods as any other (:meth:`Counters.result`, :meth:`Counters.replaced`,
 ``Health.report``) or into :attr:`Counters.slots` (a slotted diagnostic, never into the dict).
@@ -23,13 +24,15 @@ from omnifuse.estimator.health import NH
 # the slots (float64; the health blocks' int fields through the int64 view)
 S_NIS_GYRO, S_INNOVATION_IMU_YAW, S_SLOPE_IMU_YAW, S_LIMIT_IMU_YAW, S_CONSISTENT_IMU_YAW, S_NIS_IMU_YAW = range(6)
 S_OMEGA_WALK = 6
-NS_DIAGNOSTICS = 7
+S_GATED_IMU_YAW = 7  # the count of gated IMU yaws: the diagnostic gated/imu_yaw and summary()["gated"]["imu_yaw"]
+NS_DIAGNOSTICS = 8
 SLOT_DIAGNOSTICS = ("nis/gyro", "innovation/imu_yaw", "imu_yaw/slope_deg_per_s", "imu_yaw/slope_limit_deg_per_s",
-                    "imu_yaw/consistent", "nis/imu_yaw", "gyro/omega_walk_radps2_rthz")
+                    "imu_yaw/consistent", "nis/imu_yaw", "gyro/omega_walk_radps2_rthz", "gated/imu_yaw")
 """The diagnostics kept in the slots 0 .. :data:`NS_DIAGNOSTICS` - 1, in this order."""
-S_REPLACED_GYRO, S_REPLACED_ORIENTATION = 7, 8
+S_REPLACED_GYRO, S_REPLACED_ORIENTATION = 8, 9
 SLOT_REPLACED = {"imu_gyro": S_REPLACED_GYRO, "imu_orientation": S_REPLACED_ORIENTATION}
-S_HEALTH_GYRO = 9
+SLOT_GATED = {"imu_yaw": S_GATED_IMU_YAW}
+S_HEALTH_GYRO = 10
 S_HEALTH_IMU_YAW = S_HEALTH_GYRO + NH
 SLOT_HEALTH = {"gyro": S_HEALTH_GYRO, "imu_yaw": S_HEALTH_IMU_YAW}
 NSLOTS = S_HEALTH_IMU_YAW + NH
@@ -51,7 +54,7 @@ class Counters:
         self.received: dict[str, int] = {}
         self.applied: dict[str, int] = {}
         self.rejected: dict[str, dict[str, int]] = {}
-        self.gated = dict.fromkeys(GATED, 0)
+        self._gated = dict.fromkeys(GATED, 0)  # a slotted sensor's count is in the slots (0 here)
         # counts by sensor in the order first replaced; a slotted sensor's count is in the slots (0 here)
         self._replaced: dict[str, int] = {}
         self.ignored = 0
@@ -62,6 +65,16 @@ class Counters:
         replaced."""
         slots = self.slots
         return {k: n + int(slots[SLOT_REPLACED[k]]) if k in SLOT_REPLACED else n for k, n in self._replaced.items()}
+
+    @property
+    def gated(self) -> dict[str, int]:
+        """Measurements rejected by their gate, per :data:`GATED` name."""
+        slots = self.slots
+        return {k: n + int(slots[SLOT_GATED[k]]) if k in SLOT_GATED else n for k, n in self._gated.items()}
+
+    def gated_first(self, sensor: str) -> None:
+        """The first gate of a slotted ``sensor`` happened (counted in the slots): its diagnostic's place."""
+        self.diagnostics.setdefault(_GATED[sensor], 0.0)
 
     def replaced_first(self, sensor: str) -> None:
         """The first replacement of a slotted ``sensor`` happened (its count is in the slots): its place in
@@ -90,9 +103,14 @@ class Counters:
 
     def gate(self, sensor: str) -> None:
         """One measurement of ``sensor`` rejected by its gate (counted, and shown as ``gated/<sensor>``)."""
-        n = self.gated[sensor] + 1
-        self.gated[sensor] = n
-        self.diagnostics[_GATED[sensor]] = float(n)
+        slot = SLOT_GATED.get(sensor)
+        if slot is None:
+            n = self._gated[sensor] + 1
+            self._gated[sensor] = n
+            self.diagnostics[_GATED[sensor]] = float(n)
+        else:
+            self.diagnostics.setdefault(_GATED[sensor], 0.0)
+            self.slots[slot] += 1.0
 
     def result(self, sensor: str, nis: float, ok: bool) -> bool:
         """An update's outcome: its NIS as ``nis/<sensor>``, counted as gated unless ``ok``; returns ``ok``."""

@@ -16,8 +16,8 @@ per sensor its state, the seconds spent in each state (measurement time) and the
 
 A sensor's state may live in a block of a float array (``Health(..., slots=..., slotted=...)``, layout
 :data:`H_*`; the int fields read through the array's int64 view) instead of a Python object: a compiled step
-then books the common report itself (:func:`report_ok_slots`, a healthy sensor staying healthy) and leaves every
-other report to :meth:`Health.report`, which reads and writes the same block (:class:`SlotSensorHealth`). The
+then books the reports itself (:func:`report_slots`, the same steps) and leaves a sensor's first report and a
+changed state's diagnostic to :class:`Health`, which reads and writes the same block (:class:`SlotSensorHealth`). The
 IMU's gyro and yaw are kept so (``counters.SLOT_HEALTH``); the summary is the same either way.
 """
 
@@ -31,9 +31,11 @@ HEALTHY, DISTURBED, FAULTED = 0, 1, 2
 STATES = ("healthy", "disturbed", "faulted")
 SENSORS = ("tracks", "gyro", "imu_yaw", "wheel_odom")
 # a sensor's block in a slot array: int64 fields (exists: reported once; since and bad_since with their "is set"
-# flags; the state; the transitions), then the seconds per state (floats)
-H_EXISTS, H_STATE, H_HAS_SINCE, H_SINCE, H_HAS_BAD, H_BAD_SINCE, H_TRANSITIONS, H_SECONDS = range(8)
+# flags; the state; the transitions; health_faulted_s [ns]), then the seconds per state (floats)
+H_EXISTS, H_STATE, H_HAS_SINCE, H_SINCE, H_HAS_BAD, H_BAD_SINCE, H_TRANSITIONS, H_FAULTED_NS, H_SECONDS = range(9)
 NH = H_SECONDS + 3
+UNBOOKED = -1  # :func:`report_slots`: the sensor was never reported (Health.report books it)
+CHANGED = 1    # :func:`report_slots`: the state changed (``health/<sensor>`` is for Health.state_changed)
 
 
 class SensorHealth:
@@ -55,12 +57,13 @@ class SlotSensorHealth:
 
     __slots__ = ("_f", "_i", "_o")
 
-    def __init__(self, f: np.ndarray, o: int) -> None:
+    def __init__(self, f: np.ndarray, o: int, faulted_ns: int) -> None:
         self._f = f
         self._i = f.view(np.int64)
         self._o = o
         self._i[o:o + H_SECONDS] = 0
         self._f[o + H_SECONDS:o + NH] = 0.0
+        self._i[o + H_FAULTED_NS] = faulted_ns
         self._i[o + H_EXISTS] = 1
 
     @property
@@ -111,18 +114,32 @@ class SlotSensorHealth:
 
 
 @jitable
-def report_ok_slots(f: np.ndarray, i: np.ndarray, o: int, stamp: int) -> bool:
-    """:meth:`Health.report` (ok) of the sensor in the block at ``o`` (``f``, its int64 view ``i``) in its common
-    case, a healthy sensor staying healthy (the seconds accrue): True when booked so, False (nothing touched)
-    when :meth:`Health.report` has to book it."""
-    if i[o + H_EXISTS] == 0 or i[o + H_STATE] != HEALTHY or i[o + H_HAS_SINCE] == 0:
-        return False
+def report_slots(f: np.ndarray, i: np.ndarray, o: int, stamp: int, ok: bool) -> int:
+    """:meth:`Health.report` of the sensor in the block at ``o`` (``f``, its int64 view ``i``), the same steps:
+    0, or :data:`CHANGED` when the state changed (its diagnostic for :meth:`Health.state_changed`), or
+    :data:`UNBOOKED` (nothing touched) for a sensor never reported (:meth:`Health.report` books it)."""
+    if i[o + H_EXISTS] == 0:
+        return UNBOOKED
+    state = i[o + H_STATE]
+    has_since = i[o + H_HAS_SINCE] != 0
     since = i[o + H_SINCE]
-    if stamp < since:
-        return False
-    f[o + H_SECONDS + HEALTHY] += (stamp - since) * 1e-9
+    if has_since and stamp > since:
+        f[o + H_SECONDS + state] += (stamp - since) * 1e-9
     i[o + H_SINCE] = stamp
-    return True
+    i[o + H_HAS_SINCE] = 1
+    if ok:
+        i[o + H_HAS_BAD] = 0
+        new = HEALTHY
+    else:
+        if i[o + H_HAS_BAD] == 0 or stamp < i[o + H_BAD_SINCE]:
+            i[o + H_BAD_SINCE] = stamp
+            i[o + H_HAS_BAD] = 1
+        new = FAULTED if stamp - i[o + H_BAD_SINCE] >= i[o + H_FAULTED_NS] else DISTURBED
+    if new != state:
+        i[o + H_STATE] = new
+        i[o + H_TRANSITIONS] += 1
+        return CHANGED
+    return 0
 
 
 class Health:
@@ -149,7 +166,8 @@ class Health:
                 return HEALTHY
         if h is None:
             o = self._slotted.get(sensor)
-            h = self.sensors[sensor] = SensorHealth() if o is None else SlotSensorHealth(self._slots, o)
+            h = self.sensors[sensor] = (SensorHealth() if o is None
+                                        else SlotSensorHealth(self._slots, o, self._faulted_ns))
             self._names[sensor] = "health/" + sensor
         if h.since is not None and stamp > h.since:
             h.seconds[h.state] += (stamp - h.since) * 1e-9
@@ -168,6 +186,10 @@ class Health:
         elif self._names[sensor] not in self.diagnostics:
             self.diagnostics[self._names[sensor]] = float(state)
         return state
+
+    def state_changed(self, sensor: str) -> None:
+        """A compiled step changed the state of the (slotted) ``sensor`` (:func:`report_slots`): its diagnostic."""
+        self.diagnostics[self._names[sensor]] = float(self.sensors[sensor].state)
 
     def restart(self) -> None:
         """A restarted clock: time in a state and unbroken runs start again."""

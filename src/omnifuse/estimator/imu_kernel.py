@@ -36,6 +36,7 @@ import numpy as np
 from omnifuse.estimator import counters, ekf, health
 from omnifuse.estimator.counters import (
     S_CONSISTENT_IMU_YAW,
+    S_GATED_IMU_YAW,
     S_HEALTH_GYRO,
     S_HEALTH_IMU_YAW,
     S_INNOVATION_IMU_YAW,
@@ -47,7 +48,7 @@ from omnifuse.estimator.counters import (
     S_REPLACED_ORIENTATION,
     S_SLOPE_IMU_YAW,
 )
-from omnifuse.estimator.health import report_ok_slots
+from omnifuse.estimator.health import CHANGED, UNBOOKED, report_slots
 from omnifuse.estimator.jit import NUMBA_AVAILABLE, invalidate_stale_cache, jitable, jitable_as, njit
 from omnifuse.estimator.sensors import omega_walk
 from omnifuse.estimator.sensors.omega_walk import DENSITY_CHANGED, evidence
@@ -60,12 +61,15 @@ REST_ENDED = 8        # a rest ended: the bias walk's accumulators hold it (the 
 RING_FULL = 16        # the slope window's ring is full: the caller grows it before the next sample
 OMEGA_CHANGED = 32    # the omega walk's density in use changed (q[OMEGA] holds it)
 # :func:`imu_apply`'s bookings left to the caller (anything else it booked in the slots itself)
-HEALTH_YAW = 64       # the IMU yaw's health report (used as it is) for ``Health.report``
-HEALTH_GYRO = 128     # the gyro's health report (used as it is) for ``Health.report``
+HEALTH_YAW = 64       # the IMU yaw's health: its first report, for ``Health.report``
+HEALTH_GYRO = 128     # the gyro's health: its first report, for ``Health.report``
 FIRST_REPLACED_GYRO = 256         # the first imu_gyro covariance replaced: its place in the summary's order
 FIRST_REPLACED_ORIENTATION = 512  # the same for imu_orientation
 BOOK = 1024           # not the common outcome: the caller books the message (counts, health, rare steps)
 GRAVITY = 2048        # the gravity check is not done and the rate is quiet: the caller gives it the reading
+FIRST_GATED_YAW = 4096     # the first IMU yaw held back: the place of its diagnostic gated/imu_yaw
+YAW_STATE_CHANGED = 8192   # the IMU yaw's health state changed (its diagnostic, ``Health.state_changed``)
+GYRO_STATE_CHANGED = 16384  # the same for the gyro
 
 REBASE_S = 600.0      # the slope window's running sums are re-based this often (keeps them well conditioned)
 _TWO_PI = 2.0 * math.pi
@@ -413,10 +417,12 @@ def imu_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, work: np.ndarray, dt:
       ``P_MAX_STEP``, as ``EkfCore.predict``: the pipeline's common step, which it hands over,
       ``Pipeline._advance_dt``);
     - the bookings: the NIS of the gyro, the arbitration's diagnostics and the omega walk's density as their
-      slotted diagnostics, always; in the common outcome (the yaw fused, the gyro used, nothing rare) the health
-      of both (``health.report_ok_slots``; a report that is not its common case flagged HEALTH_YAW /
-      HEALTH_GYRO for ``Health.report``), and GRAVITY when the yaw was judged after the gyro (the gravity check
-      is not done) and the rate less the bias is quiet; any other outcome flagged BOOK (the caller books it)."""
+      slotted diagnostics, always; with the gyro used and nothing rare (no re-anchoring, no rest ended, room in
+      the ring), the rest as ``ImuUnit._book`` books it: the health reports (``health.report_slots``: a
+      sensor's first report flagged HEALTH_YAW / HEALTH_GYRO for ``Health.report``, a changed state
+      *_STATE_CHANGED for its diagnostic), a held-back yaw counted as gated (the first time flagged
+      FIRST_GATED_YAW), and GRAVITY when the yaw was judged after the gyro (the gravity check is not done) and
+      the rate less the bias is quiet; anything else flagged BOOK (the caller books the message)."""
     f = work[W_F:W_F + NF]
     p = work[W_P:W_P + NP_]
     w = work[W_W:W_W + omega_walk.NW]
@@ -455,15 +461,32 @@ def imu_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, work: np.ndarray, dt:
     slots[S_NIS_IMU_YAW] = out[O_NIS_YAW]
     if code & OMEGA_CHANGED:
         slots[S_OMEGA_WALK] = math.sqrt(q[OMEGA])
-    if out[O_OK_GYRO] == 0.0 or (code & OUTCOME) != FUSED or code & (RING_FULL | REALIGN | REST_ENDED):
+    if out[O_OK_GYRO] == 0.0 or code & (RING_FULL | REALIGN | REST_ENDED):
         return code | BOOK
     if not judge_first and abs(out[O_RATE] - out[O_BIAS]) <= p[P_QUIET]:
         code |= GRAVITY
     ints = slots.view(np.int64)
-    if not report_ok_slots(slots, ints, S_HEALTH_IMU_YAW, stamp):  # the yaw's report first, as the unit's
-        code |= HEALTH_YAW
-    if not report_ok_slots(slots, ints, S_HEALTH_GYRO, stamp):
+    fused = (code & OUTCOME) == FUSED
+    if fused:  # the reports in the unit's order (a sensor's first report and its diagnostics are the unit's)
+        r = report_slots(slots, ints, S_HEALTH_IMU_YAW, stamp, True)
+        if r == UNBOOKED:
+            code |= HEALTH_YAW
+        elif r == CHANGED:
+            code |= YAW_STATE_CHANGED
+    r = report_slots(slots, ints, S_HEALTH_GYRO, stamp, True)
+    if r == UNBOOKED:
         code |= HEALTH_GYRO
+    elif r == CHANGED:
+        code |= GYRO_STATE_CHANGED
+    if not fused:  # held back: counted as gated (ImuUnit._held_back)
+        if slots[S_GATED_IMU_YAW] == 0.0:
+            code |= FIRST_GATED_YAW
+        slots[S_GATED_IMU_YAW] += 1.0
+        r = report_slots(slots, ints, S_HEALTH_IMU_YAW, stamp, False)
+        if r == UNBOOKED:
+            code |= HEALTH_YAW
+        elif r == CHANGED:
+            code |= YAW_STATE_CHANGED
     return code
 
 

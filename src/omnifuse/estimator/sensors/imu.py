@@ -75,10 +75,12 @@ from omnifuse.estimator import imu_kernel as kern
 from omnifuse.estimator.counters import NS_DIAGNOSTICS, S_INNOVATION_IMU_YAW, S_NIS_IMU_YAW, S_OMEGA_WALK
 from omnifuse.estimator.imu_kernel import (
     BOOK,
+    FIRST_GATED_YAW,
     FIRST_REPLACED_GYRO,
     FIRST_REPLACED_ORIENTATION,
     FUSED,
     GRAVITY,
+    GYRO_STATE_CHANGED,
     HEALTH_GYRO,
     HEALTH_YAW,
     O_RATE,
@@ -86,6 +88,7 @@ from omnifuse.estimator.imu_kernel import (
     REALIGN,
     REST_ENDED,
     RING_FULL,
+    YAW_STATE_CHANGED,
     rest_add,
 )
 from omnifuse.estimator.inputs import GravityCheck, ImuDecoder
@@ -100,7 +103,8 @@ from omnifuse.vehicle import Vehicle
 
 _isfinite = math.isfinite
 _sqrt = math.sqrt
-_BOOKINGS = BOOK | HEALTH_YAW | HEALTH_GYRO | FIRST_REPLACED_GYRO | FIRST_REPLACED_ORIENTATION | GRAVITY  # _book
+_BOOKINGS = (BOOK | HEALTH_YAW | HEALTH_GYRO | FIRST_REPLACED_GYRO | FIRST_REPLACED_ORIENTATION | GRAVITY
+             | FIRST_GATED_YAW | YAW_STATE_CHANGED | GYRO_STATE_CHANGED)  # what ImuUnit._book books
 _RING = 256  # the slope window's first capacity (doubled whenever it fills)
 
 
@@ -377,20 +381,31 @@ class ImuUnit:
         return float(cov8)  # type: ignore[arg-type]
 
     def _book(self, stamp: int, msg: Imu, code: int, judge_first: bool) -> bool:
-        """What :func:`imu_kernel.imu_apply` left to the unit (its code's bits): a covariance's first
-        replacement's place in the summary, a health report that is not its common case, or the whole booking
-        of any outcome but the common one, step by step as :meth:`_apply_generic` books it (the kernel already
-        wrote the diagnostics and the covariance counts)."""
+        """What :func:`imu_kernel.imu_apply` left to the unit (its code's bits): the place of a first covariance
+        replacement in the summary, of a first gated yaw's diagnostic, a sensor's first health report and a
+        changed state's diagnostic (in the order :meth:`_apply_generic` books them), the gravity check; or
+        (BOOK) the whole booking, step by step as :meth:`_apply_generic` books it (the kernel already wrote the
+        diagnostics and the covariance counts)."""
         if code & FIRST_REPLACED_GYRO:
             self.counters.replaced_first("imu_gyro")
         if code & FIRST_REPLACED_ORIENTATION:
             self.counters.replaced_first("imu_orientation")
         rate, nis, ok, bias, yaw = self._out[:kern.O_Y].tolist()
-        if not code & BOOK:  # the common outcome: a health report left to Health.report, the gravity check
-            if code & HEALTH_YAW:
-                self._health.report("imu_yaw", stamp, True)
+        if not code & BOOK:  # booked by the kernel but for the steps its bits name
+            health = self._health
+            fused = code & OUTCOME == FUSED
+            if fused and code & HEALTH_YAW:
+                health.report("imu_yaw", stamp, True)
             if code & HEALTH_GYRO:
-                self._health.report("gyro", stamp, True)
+                health.report("gyro", stamp, True)
+            if code & GYRO_STATE_CHANGED:
+                health.state_changed("gyro")
+            if code & FIRST_GATED_YAW:
+                self.counters.gated_first("imu_yaw")
+            if not fused and code & HEALTH_YAW:
+                health.report("imu_yaw", stamp, False)
+            if code & YAW_STATE_CHANGED:
+                health.state_changed("imu_yaw")
             gyro = self.shared.gyro
             gyro.stamp_ns = stamp
             gyro.rate = rate
