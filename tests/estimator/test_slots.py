@@ -19,6 +19,7 @@ from omnifuse.estimator.counters import (
 )
 from omnifuse.estimator.health import CHANGED, UNBOOKED, Health, report_slots
 from omnifuse.estimator.jit import NUMBA_AVAILABLE
+from omnifuse.estimator.validity import STATE_DIAGNOSTICS
 
 
 def _reports(seed: int, n: int = 3000) -> list[tuple[int, bool]]:
@@ -124,8 +125,10 @@ def test_an_estimates_diagnostics_are_its_snapshot_of_the_slots(paper):
     assert len(estimates) > 50 and len(now) >= len(estimates)
     looked = [(est, d) for est, d in now if est is not None]
     assert looked[-20][0].diagnostics["nis/gyro"] != looked[-1][0].diagnostics["nis/gyro"]  # each its own
-    for est, d in looked:
-        assert est.diagnostics == d and list(est.diagnostics) == list(d)
+    for est, d in looked:  # the state's diagnostics are the estimate's own (test_emission), the rest the slots'
+        assert list(est.diagnostics) == list(d)
+        assert {k: v for k, v in est.diagnostics.items() if k not in STATE_DIAGNOSTICS} == {
+            k: v for k, v in d.items() if k not in STATE_DIAGNOSTICS}
     b = estimates[-1]
     assert all(name in b.diagnostics for name in SLOT_DIAGNOSTICS if name != "gated/imu_yaw")
     b.diagnostics = {"x": 1.0}  # assignment replaces them (the slots are not put in again)

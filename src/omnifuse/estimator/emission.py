@@ -21,6 +21,7 @@ from omnifuse.estimator.validity import (
     ESTIMATE_VALUES,
     OK,
     REASONS,
+    STATE_DIAGNOSTICS,
     estimate_problem_of_lists,
     estimate_values,
 )
@@ -37,8 +38,8 @@ class Estimate:
     The pipeline's estimates hold their values in one array (:func:`~omnifuse.estimator.validity.estimate_values`'
     layout) and build ``twist`` and the covariances from it when first read (views of it): a consumer that
     reads only the pose (a trajectory) pays for no arrays. Their ``diagnostics`` too: a copy of the state's
-    dict whose slotted diagnostics (``counters.SLOT_DIAGNOSTICS``, snapshot in the array) are put in when first
-    read.
+    dict into which the diagnostics held in the array (the state's, ``validity.STATE_DIAGNOSTICS``, and the
+    slotted ones, ``counters.SLOT_DIAGNOSTICS``) are put when first read.
     """
 
     __slots__ = ("_diagnostics", "_pending", "_pose_covariance", "_twist", "_twist_covariance", "_values",
@@ -81,7 +82,9 @@ class Estimate:
         d = self._diagnostics
         if self._pending:
             self._pending = False
-            slot_values(d, self._values[_SLOTTED].tolist())  # type: ignore[index]
+            values = self._values[_STATE_AND_SLOTTED].tolist()  # type: ignore[index]
+            d.update(zip(STATE_DIAGNOSTICS, values[:_NSTATE], strict=True))
+            slot_values(d, values[_NSTATE:])
         return d
 
     @diagnostics.setter
@@ -169,8 +172,12 @@ class Emitter:
     the recorded step index of each estimate when the run is recorded (for smoothing).
 
     Compiled (the numba kernels), one call (:func:`~omnifuse.estimator.validity.estimate_values`) checks the
-    estimate and copies its values and the state's diagnostics into one new array; uncompiled, the same values
-    come from Python floats (cheaper there than a loop over the elements)."""
+    estimate and copies into one new array its values, the diagnostics read off the state
+    (:data:`~omnifuse.estimator.validity.STATE_DIAGNOSTICS`) and the slotted ones (``counters.slots``); the
+    estimate's ``diagnostics`` are a copy of the state's dict (the diagnostics written as Python values) with
+    those put in when first read (:meth:`Estimate.diagnostics`). So the state's dict holds the state
+    diagnostics' keys, in their place from the first estimate, not their values. Uncompiled, the same values
+    come from Python floats (cheaper there than a loop over the elements) and are written into the dict."""
 
     def __init__(self, shared: Shared, recording: Recording | None) -> None:
         self.core = shared.core
@@ -185,6 +192,7 @@ class Emitter:
         self.count = 0
         self.withheld: dict[str, int] = {}
         self.emitted: list[tuple[int, Estimate]] = []
+        self._placed = False  # the state diagnostics' keys are in the dict (from the first compiled estimate on)
 
     def emit(self, stamp: int) -> Estimate | None:
         """The estimate at ``stamp`` (the core already predicted to it), or None when withheld."""
@@ -194,20 +202,15 @@ class Emitter:
         core = self.core
         values = np.empty(ESTIMATE_VALUES)
         problem = kernel(core.x, core.P, values, self._slots)
-        vs = values.tolist()  # Python floats: one conversion
-        diag = self.diagnostics  # validity.STATE_DIAGNOSTICS, one by one (cheaper than an update from a zip)
-        diag["slip/rotation_factor"] = vs[24]
-        diag["slip/rotation_factor_sigma"] = vs[25]
-        diag["gyro_bias"] = vs[26]
-        diag["gyro_bias_sigma"] = vs[27]
-        diag["sigma/yaw_deg"] = vs[28]
-        diag["imu_yaw_offset_deg"] = vs[29]
-        diag["imu_yaw_drift_deg_per_min"] = vs[30]
+        diag = self.diagnostics
+        if not self._placed:  # the first estimate: validity.STATE_DIAGNOSTICS take their place in the dict
+            self._placed = True
+            diag.update(zip(STATE_DIAGNOSTICS, values[_STATE].tolist(), strict=True))
         if problem != OK:
             reason = REASONS[problem]
             self.withheld[reason] = self.withheld.get(reason, 0) + 1
             return None
-        est = Estimate.of_values(stamp, vs[0], vs[1], vs[2], values, dict(diag))
+        est = Estimate.of_values(stamp, values.item(0), values.item(1), values.item(2), values, dict(diag))
         self.count += 1
         if self.recording is not None:
             self.emitted.append((len(self.recording), est))
@@ -244,7 +247,9 @@ class Emitter:
         return est
 
 
-_SLOTTED = slice(31, 31 + NS_DIAGNOSTICS)  # the slotted diagnostics in estimate_values' out
+_STATE = slice(24, 31)  # the state diagnostics in estimate_values' out
+_STATE_AND_SLOTTED = slice(24, 31 + NS_DIAGNOSTICS)  # the state's and the slotted diagnostics in its out
+_NSTATE = len(STATE_DIAGNOSTICS)
 _VALUES_KERNEL: list[Any] = []  # the compiled estimate_values, once built
 
 

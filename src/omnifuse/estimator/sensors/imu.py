@@ -343,13 +343,13 @@ class ImuUnit:
         norm = _sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
         if norm < 1e-6 or abs(norm - 1.0) > self._norm_tolerance:
             return self._apply_generic(stamp, msg)
-        cov8 = cov[8]
-        if cov8.__class__ is not float:
-            cov8 = self._float_covariance(stamp, cov8)
         rate_cov = msg.angular_velocity_covariance
         if rate_cov != self._rate_cov:  # drivers repeat the same covariance: converted once (< 0: none usable)
             var = self.decoder.rate_variance(rate_cov)
             self._rate_cov, self._rate_var = rate_cov, -1.0 if var is None else var
+        cov8 = cov[8]  # the kernel's covariance policy takes it as it is (a float)
+        if cov8.__class__ is not float:
+            cov8 = self._float_covariance(stamp, cov8)
         judge_first = self.gravity.done  # else the gyro's update first: the gravity check takes its bias
         shared = self.shared
         rest = shared.rest_ns  # Shared.at_rest, inline (the kernel uses it only with the bias walk)
