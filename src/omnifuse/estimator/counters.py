@@ -46,7 +46,8 @@ _GATED = {name: "gated/" + name for name in GATED}
 
 class Counters:
     """Counts per role or sensor (received, applied, rejected by reason, gated, covariance replaced) and the
-    diagnostics of the latest updates (``Estimate.diagnostics`` is a copy of :attr:`diagnostics`)."""
+    diagnostics of the latest updates (an ``Estimate``'s ``diagnostics`` are a copy of :attr:`diagnostics` with
+    the slotted ones' values, :meth:`diagnostics_now`)."""
 
     def __init__(self) -> None:
         self.diagnostics: dict[str, float] = {}

@@ -19,8 +19,12 @@ message's raw numbers and the unit's state held in arrays, so that a compiled ba
   the updates on the predicted state: :func:`omega_evidence`, which sets ``q[OMEGA]`` (``q``: the core's
   densities; an onset raises it for the next prediction, P itself is not edited).
 
+- the message's bookings (:func:`imu_apply`): its diagnostics, counts and health in the shared slots
+  (``counters.S_*``, ``health.report_slots``), which ``Counters``, ``Health`` and the estimates read.
+
 Every function edits its arrays in place and returns small codes; what is rare (warnings, the bias walk's grid
-likelihood at the end of a rest, re-anchoring psi, growing the ring) is left to the caller.
+likelihood at the end of a rest, re-anchoring psi, growing the ring, a first report's place in a dict) is left
+to the caller.
 
 Layouts: :data:`F_*` (float state), :data:`C_*` (int64 state: ring indices and clocks in ns), :data:`P_*`
 (parameters), :data:`O_*` (results of :func:`imu_step`); ``ring`` is (capacity, 2).

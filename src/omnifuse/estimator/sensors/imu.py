@@ -55,11 +55,15 @@ How it runs: the arithmetic of a message with a usable gyro rate and orientation
 decoding through the mounting, rules a-d, the gyro and yaw updates, the rest's sums) is one call of
 :func:`omnifuse.estimator.imu_kernel.imu_apply` (compiled with numba; it predicts to the stamp too in the
 pipeline's common case, ``Shared.advance_dt``) on state the unit keeps in one work array: the slope window as a
-ring buffer with running sums, the correlation and re-anchoring clocks, the rest in progress. The
-unit books what the kernel reports (counts, health, diagnostics, warnings) and does what is rare: the gravity
-check, the bias walk's likelihood when a rest ends, re-anchoring psi. Any other message (the first alignment, a
-gyro rate or orientation missing or rejected) and the other filter cores take the same steps through the core's
-generic updates.
+ring buffer with running sums, the correlation and re-anchoring clocks, the rest in progress. The same call
+applies the covariance policy and books the message in the shared slots (``counters.slots``): its diagnostics,
+the covariance replacements, a held-back yaw's gate count, the gyro's and the yaw's health
+(``health.report_slots``). The unit books what the kernel's code leaves to it (a first replacement's or first
+gate's place, a sensor's first health report, a changed state's diagnostic, warnings) and does what is rare:
+the gravity check, a gated gyro rate, the bias walk's likelihood when a rest ends, re-anchoring psi. Any other
+message (the first alignment, a gyro rate or orientation missing or rejected) and the other filter cores take
+the same steps through the core's generic updates, booked by the same ``Counters`` and ``Health`` methods (they
+write the same slots).
 
 The IMU's policy (noise, gates, alignment) lives here and in the arithmetic of its kernel alone: changing how
 the absolute yaw is arbitrated against the gyro is a change to this module and ``estimator/imu_kernel.py``.
