@@ -100,7 +100,8 @@ P_MAX_STEP = 17    # the core's max_step_s (the prediction's sub-steps, :func:`i
 P_GYRO_VAR, P_YAW_VAR = 18, 19  # the configured variances (where a message has none usable, or not used)
 P_USE_MESSAGE = 20  # use_message_covariance (1/0)
 P_QUIET = 21       # inputs.GravityCheck.QUIET_RADPS: a reading quiet enough for the gravity check [rad/s]
-NP_ = 22
+P_JUDGE_FIRST = 22  # the gravity check is done: the yaw is judged on the predicted state (1), else after the gyro
+NP_ = 23
 # results of imu_step
 # (O_Y .. O_CONSISTENT: the diagnostics innovation/imu_yaw, nis/imu_yaw, imu_yaw/slope_deg_per_s,
 # imu_yaw/slope_limit_deg_per_s, imu_yaw/consistent)
@@ -403,11 +404,12 @@ def imu_step(x: np.ndarray, P: np.ndarray, q: np.ndarray, ring: np.ndarray, f: n
 
 @jitable
 def imu_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, work: np.ndarray, dt: float, wx: float, wy: float,
-              wz: float, rate_var: float, qx: float, qy: float, qz: float, qw: float, norm: float, cov8: float,
-              stamp: int, at_rest: bool, judge_first: bool, slots: np.ndarray) -> int:
-    """One IMU message (a usable gyro rate and orientation of norm ``norm``, psi aligned) in one call: its
-    covariance policy, the prediction, :func:`imu_step` and the message's bookings in ``slots``
-    (``counters.S_*``).
+              wz: float, rate_var: float, qx: float, qy: float, qz: float, qw: float, cov8: float, stamp: int,
+              at_rest: bool, slots: np.ndarray) -> int:
+    """One IMU message (a usable gyro rate and orientation, psi aligned) in one call: its covariance policy,
+    the prediction, :func:`imu_step` (the orientation's norm computed here, as the unit's check computes it;
+    the yaw judged first once the gravity check is done, ``P_JUDGE_FIRST``) and the message's bookings in
+    ``slots`` (``counters.S_*``).
 
     Fewer, cheaper arguments (a numba call costs about 90 ns per array argument, 12 ns per scalar): the float
     state, the parameters, the omega walk, the results, the int state and the ring are views of one ``work``
@@ -455,6 +457,8 @@ def imu_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, work: np.ndarray, dt:
     out[O_YAW_VAR] = yaw_var
     if dt > 0.0:
         ekf.predict(x, P, dt, q, p[P_MAX_STEP], np.zeros((0, 0)))  # no Jacobian wanted
+    norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    judge_first = p[P_JUDGE_FIRST] != 0.0
     code |= imu_step(x, P, q, ring, f, c, p, w, out, wx, wy, wz, rate_var, qx, qy, qz, qw, norm, yaw_var, stamp,
                      at_rest, judge_first)
     slots[S_NIS_GYRO] = out[O_NIS_GYRO]

@@ -354,21 +354,20 @@ class ImuUnit:
         cov8 = cov[8]  # the kernel's covariance policy takes it as it is (a float)
         if cov8.__class__ is not float:
             cov8 = self._float_covariance(stamp, cov8)
-        judge_first = self.gravity.done  # else the gyro's update first: the gravity check takes its bias
         shared = self.shared
         rest = shared.rest_ns  # Shared.at_rest, inline (the kernel uses it only with the bias walk)
         at_rest = rest is not None and 0 <= stamp - rest <= REST_FRESH_NS
         core = self.core
         dt = self._advance_dt(stamp)  # > 0: the kernel predicts by it
         try:
-            code = step(core.x, core.P, core.q, self._work, dt, wx, wy, wz, self._rate_var, qx, qy, qz, qw, norm,
-                        cov8, stamp, at_rest, judge_first, self._slots)
+            code = step(core.x, core.P, core.q, self._work, dt, wx, wy, wz, self._rate_var, qx, qy, qz, qw, cov8,
+                        stamp, at_rest, self._slots)
         except (TypeError, OverflowError):  # numba refused an argument (a stamp beyond int64) before running
             if dt > 0.0 and step is not kern.imu_apply:
                 core.predict(dt)  # the prediction the pipeline handed over, as _advance would have made it
             raise
         if code & _BOOKINGS:
-            return self._book(stamp, msg, code, judge_first)
+            return self._book(stamp, msg, code)
         gyro = shared.gyro
         gyro.stamp_ns = stamp
         gyro.rate = self._out.item(O_RATE)
@@ -384,7 +383,7 @@ class ImuUnit:
             raise
         return float(cov8)  # type: ignore[arg-type]
 
-    def _book(self, stamp: int, msg: Imu, code: int, judge_first: bool) -> bool:
+    def _book(self, stamp: int, msg: Imu, code: int) -> bool:
         """What :func:`imu_kernel.imu_apply` left to the unit (its code's bits): the place of a first covariance
         replacement in the summary, of a first gated yaw's diagnostic, a sensor's first health report and a
         changed state's diagnostic (in the order :meth:`_apply_generic` books them), the gravity check; or
@@ -419,6 +418,7 @@ class ImuUnit:
         rate_var, yaw_var = self._out[kern.O_RATE_VAR:kern.O_YAW_VAR + 1].tolist()
         nis_yaw = self._out.item(kern.O_NIS_YAW)
         fused = code & OUTCOME == FUSED
+        judge_first = self._p[kern.P_JUDGE_FIRST] != 0.0  # as the kernel judged (the gravity check was done)
         if judge_first:
             self._decided(stamp, code, nis_yaw)
         self._gyro_result(stamp, rate, nis, ok != 0.0, rate_var, code & REST_ENDED)
@@ -549,6 +549,8 @@ class ImuUnit:
             text = gravity.add(accel, omega)
             if text:
                 self.shared.warn("gravity", text)
+            if gravity.done:  # from now on the kernel judges the yaw on the predicted state, before the gyro's update
+                self._p[kern.P_JUDGE_FIRST] = 1.0
 
     def _gyro_result(self, stamp: int, rate: float, nis: float, ok: bool, var: float,
                      rest_ended: int = -1) -> bool:
