@@ -4,7 +4,8 @@ On a ``build_log`` log of ``--minutes`` (tools/bench_replay.py: IMU 200 Hz, join
 decoded once into memory, each tree in a fresh process (alternating, best of the rounds), CPU us:
 
 - ``push``: ``Pipeline.push`` of every message, per message (the estimation share without decoding);
-- ``ImuUnit.apply``: per IMU message, timed by a wrapper during the same run (the compiled call included);
+- ``ImuUnit.apply``: per IMU message, timed by a wrapper (thread CPU time, less the clock's own cost) during the
+  same run (the compiled call included);
 - ``apply, Python only``: per IMU message on the run's final state, the kernel and the pipeline's clock
   replaced by stubs (what ``apply`` costs around its compiled call);
 - ``Emitter.emit``: per estimate, on the run's final state (timeit).
@@ -45,7 +46,7 @@ def child(log: Path) -> dict[str, float]:
         warm.push(role, msg)
     plain = imu_module.ImuUnit.apply
     spent = [0]
-    clock = time.perf_counter_ns
+    clock = time.thread_time_ns  # CPU time: a wall clock would count the other jobs of a shared machine
 
     def timed(self, stamp, msg):
         t = clock()
