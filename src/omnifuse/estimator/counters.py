@@ -9,10 +9,12 @@ Slots: what the IMU's compiled step books on every message lives in one float ar
 :data:`SLOT_DIAGNOSTICS` (their keys stay in :attr:`Counters.diagnostics`, in their place, with a stale value:
 read them with :meth:`Counters.diagnostics_now`, or an estimate's ``diagnostics``), the covariance replacements
 of ``imu_gyro`` and ``imu_orientation`` (:data:`SLOT_REPLACED`; :attr:`Counters.covariance_replaced` adds them),
-the gated IMU yaws (:data:`SLOT_GATED`, :attr:`Counters.gated`)
-and the health of the gyro and of the IMU yaw (:data:`SLOT_HEALTH`, ``health.H_*`` blocks). Python code writes
-them through the same methods as any other (:meth:`Counters.result`, :meth:`Counters.replaced`,
-``Health.report``) or into :attr:`Counters.slots` (a slotted diagnostic, never into the dict).
+the gated IMU yaws (:data:`SLOT_GATED`, :attr:`Counters.gated`) and the health of the gyro and of the IMU yaw
+(:data:`SLOT_HEALTH`, ``health.H_*`` blocks). Python code writes them through the same methods as any other
+(:meth:`Counters.result`, :meth:`Counters.replaced`, :meth:`Counters.gate`, ``Health.report``) or into
+:attr:`Counters.slots` (a slotted diagnostic's value, never into the dict). The first count of a slotted
+sensor takes its place in a dict's order from Python (:meth:`Counters.replaced_first`,
+:meth:`Counters.gated_first`; a compiled step flags it), so summaries and diagnostics keep the order they had.
 """
 
 from __future__ import annotations
