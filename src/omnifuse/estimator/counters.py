@@ -42,7 +42,8 @@ _SLOT_NIS = {"gyro": S_NIS_GYRO, "imu_yaw": S_NIS_IMU_YAW}
 
 GATED = ("tracks", "gyro", "imu_yaw", "wheel_odom", "zero_velocity", "zero_rotation")
 """Every gated measurement's name: ``summary()["gated"]`` keys, ``nis/<name>`` and ``gated/<name>`` diagnostics."""
-_NIS = {name: "nis/" + name for name in GATED}  # built once: the names are written on every update
+# built once: the names are written on every update (None: the NIS is slotted, _SLOT_NIS)
+_NIS = {name: None if name in _SLOT_NIS else "nis/" + name for name in GATED}
 _GATED = {name: "gated/" + name for name in GATED}
 
 
@@ -117,11 +118,11 @@ class Counters:
 
     def result(self, sensor: str, nis: float, ok: bool) -> bool:
         """An update's outcome: its NIS as ``nis/<sensor>``, counted as gated unless ``ok``; returns ``ok``."""
-        slot = _SLOT_NIS.get(sensor)
-        if slot is None:
-            self.diagnostics[_NIS[sensor]] = nis
+        key = _NIS[sensor]
+        if key is not None:
+            self.diagnostics[key] = nis
         else:
-            self.slots[slot] = nis
+            self.slots[_SLOT_NIS[sensor]] = nis
         if not ok:
             self.gate(sensor)
         return ok
