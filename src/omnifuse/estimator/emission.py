@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from omnifuse.estimator.counters import NS_DIAGNOSTICS, slot_values
 from omnifuse.estimator.sensors.base import Shared
 from omnifuse.estimator.smoother import Recording
 from omnifuse.estimator.state import GYRO_BIAS, IMU_YAW_DRIFT, IMU_YAW_OFFSET, SLIP, YAW
@@ -22,6 +23,7 @@ from omnifuse.estimator.validity import (
     ESTIMATE_VALUES,
     OK,
     REASONS,
+    STATE_DIAGNOSTICS,
     estimate_problem_of_lists,
     estimate_values,
 )
@@ -37,11 +39,13 @@ class Estimate:
 
     The pipeline's estimates hold their values in one array (:func:`~omnifuse.estimator.validity.estimate_values`'
     layout) and build ``twist`` and the covariances from it when first read (views of it): a consumer that
-    reads only the pose (a trajectory) pays for no arrays.
+    reads only the pose (a trajectory) pays for no arrays. Their ``diagnostics`` too: a copy of the state's
+    dict into which the diagnostics held in the array (the state's, ``validity.STATE_DIAGNOSTICS``, and the
+    slotted ones, ``counters.SLOT_DIAGNOSTICS``) are put when first read.
     """
 
-    __slots__ = ("_pose_covariance", "_twist", "_twist_covariance", "_values", "diagnostics", "stamp_ns", "x",
-                 "y", "yaw")
+    __slots__ = ("_diagnostics", "_pending", "_pose_covariance", "_twist", "_twist_covariance", "_values",
+                 "stamp_ns", "x", "y", "yaw")
 
     def __init__(self, stamp_ns: int, x: float, y: float, yaw: float, twist: np.ndarray,
                  pose_covariance: np.ndarray, twist_covariance: np.ndarray,
@@ -54,13 +58,15 @@ class Estimate:
         self._pose_covariance: np.ndarray | None = pose_covariance
         self._twist_covariance: np.ndarray | None = twist_covariance
         self._values: np.ndarray | None = None
-        self.diagnostics = {} if diagnostics is None else diagnostics
+        self._pending = False
+        self._diagnostics = {} if diagnostics is None else diagnostics
 
     @classmethod
     def of_values(cls, stamp_ns: int, x: float, y: float, yaw: float, values: np.ndarray,
                   diagnostics: dict[str, float]) -> Estimate:
         """An estimate whose twist and covariances are read from ``values`` (``estimate_values``' layout: x[0:6],
-        the pose block, the twist block, row-major) when first asked for."""
+        the pose block, the twist block, row-major) when first asked for, and whose ``diagnostics`` are
+        ``diagnostics`` with the slotted diagnostics of ``values`` put in."""
         est = cls.__new__(cls)
         est.stamp_ns = stamp_ns
         est.x = x
@@ -68,8 +74,25 @@ class Estimate:
         est.yaw = yaw
         est._twist = est._pose_covariance = est._twist_covariance = None
         est._values = values
-        est.diagnostics = diagnostics
+        est._diagnostics = diagnostics
+        est._pending = True
         return est
+
+    @property
+    def diagnostics(self) -> dict[str, float]:
+        """Named scalars at ``stamp_ns`` (innovations, slip indicators, gating events, health)."""
+        d = self._diagnostics
+        if self._pending:
+            self._pending = False
+            values = self._values[_STATE_AND_SLOTTED].tolist()  # type: ignore[index]
+            d.update(zip(STATE_DIAGNOSTICS, values[:_NSTATE], strict=True))
+            slot_values(d, values[_NSTATE:])
+        return d
+
+    @diagnostics.setter
+    def diagnostics(self, value: dict[str, float]) -> None:
+        self._diagnostics = value
+        self._pending = False
 
     @property
     def twist(self) -> np.ndarray:
@@ -192,13 +215,19 @@ class Emitter:
     the recorded step index of each estimate when the run is recorded (for smoothing).
 
     Compiled (the numba kernels), one call (:func:`~omnifuse.estimator.validity.estimate_values`) checks the
-    estimate and copies its values and the state's diagnostics into one new array, or the tracks' compiled step
-    did it in its own call (:meth:`prepared`); uncompiled, the same values come from Python floats (cheaper
-    there than a loop over the elements)."""
+    estimate and copies into one new array its values, the diagnostics read off the state
+    (:data:`~omnifuse.estimator.validity.STATE_DIAGNOSTICS`) and the slotted ones (``counters.slots``), or the
+    tracks' compiled step did it in its own call (:meth:`prepared`); the estimate's ``diagnostics`` are a copy
+    of the state's dict (the diagnostics written as Python values) with those put in when first read
+    (:meth:`Estimate.diagnostics`). So the state's dict holds the state diagnostics' keys, in their place from
+    the first estimate, not their values. Uncompiled, the same values come from Python floats (cheaper there
+    than a loop over the elements) and are written into the dict."""
 
     def __init__(self, shared: Shared, recording: Recording | None) -> None:
         self.core = shared.core
         self.diagnostics = shared.diagnostics
+        self._counters = shared.counters
+        self._slots = shared.slots
         self._compiled_check = shared.core.kernels.estimate_problem
         self._values = _values_kernel() if self._compiled_check is not None else None
         n = shared.core.P.shape[1]  # flat indices of P's pose block (rows, columns 0-2) and twist block (3-5)
@@ -207,15 +236,16 @@ class Emitter:
         self.count = 0
         self.withheld: dict[str, int] = {}
         self.emitted: list[tuple[int, Estimate]] = []
+        self._placed = False  # the state diagnostics' keys are in the dict (from the first compiled estimate on)
         self._ready: np.ndarray | None = None  # values a unit's compiled step computed for the next emit
         self._ready_problem = OK
         self._ready_stamp = 0
 
     def prepared(self, values: np.ndarray, problem: int, stamp: int) -> None:
         """The next :meth:`emit`, if at ``stamp``, takes ``values`` and ``problem`` as :func:`estimate_values` of
-        the current x, P instead of computing them (the tracks' compiled step computed them in its own call). It
-        must come before any further change of x or P: the unit calls this last, and the pipeline emits right
-        after it (an emit at another stamp computes its own)."""
+        the current x, P and slots instead of computing them (the tracks' compiled step computed them in its own
+        call). It must come before any further change of x, P or the slots: the unit calls this last, and the
+        pipeline emits right after it (an emit at another stamp computes its own)."""
         self._ready = values
         self._ready_problem = problem
         self._ready_stamp = stamp
@@ -233,21 +263,16 @@ class Emitter:
                 return self._emit_uncompiled(stamp)
             core = self.core
             values = np.empty(ESTIMATE_VALUES)
-            problem = kernel(core.x, core.P, values)
-        vs = values.tolist()  # Python floats: one conversion
-        diag = self.diagnostics  # validity.STATE_DIAGNOSTICS, one by one (cheaper than an update from a zip)
-        diag["slip/rotation_factor"] = vs[24]
-        diag["slip/rotation_factor_sigma"] = vs[25]
-        diag["gyro_bias"] = vs[26]
-        diag["gyro_bias_sigma"] = vs[27]
-        diag["sigma/yaw_deg"] = vs[28]
-        diag["imu_yaw_offset_deg"] = vs[29]
-        diag["imu_yaw_drift_deg_per_min"] = vs[30]
+            problem = kernel(core.x, core.P, values, self._slots)
+        diag = self.diagnostics
+        if not self._placed:  # the first estimate: validity.STATE_DIAGNOSTICS take their place in the dict
+            self._placed = True
+            diag.update(zip(STATE_DIAGNOSTICS, values[_STATE].tolist(), strict=True))
         if problem != OK:
             reason = REASONS[problem]
             self.withheld[reason] = self.withheld.get(reason, 0) + 1
             return None
-        est = Estimate.of_values(stamp, vs[0], vs[1], vs[2], values, dict(diag))
+        est = Estimate.of_values(stamp, values.item(0), values.item(1), values.item(2), values, dict(diag))
         self.count += 1
         if self.recording is not None:
             self.emitted.append((len(self.recording), est))
@@ -276,22 +301,26 @@ class Emitter:
             reason = REASONS[problem]
             self.withheld[reason] = self.withheld.get(reason, 0) + 1
             return None
-        est = Estimate(stamp, xs[0], xs[1], xs[2], x[3:6].copy(), pose_covariance, twist_covariance, dict(diag))
+        est = Estimate(stamp, xs[0], xs[1], xs[2], x[3:6].copy(), pose_covariance, twist_covariance,
+                       self._counters.diagnostics_now())
         self.count += 1
         if self.recording is not None:
             self.emitted.append((len(self.recording), est))
         return est
 
 
+_STATE = slice(24, 31)  # the state diagnostics in estimate_values' out
+_STATE_AND_SLOTTED = slice(24, 31 + NS_DIAGNOSTICS)  # the state's and the slotted diagnostics in its out
+_NSTATE = len(STATE_DIAGNOSTICS)
 _VALUES_KERNEL: list[Any] = []  # the compiled estimate_values, once built
 
 
 def _values_kernel() -> Any:
     """:func:`estimate_values`, compiled on first use (cached on disk; stale when validity or state changed)."""
     if not _VALUES_KERNEL:
-        from omnifuse.estimator import state, validity
+        from omnifuse.estimator import counters, state, validity
         from omnifuse.estimator.jit import invalidate_stale_cache, njit
 
-        invalidate_stale_cache(validity.__file__, [validity.__file__, state.__file__])
+        invalidate_stale_cache(validity.__file__, [validity.__file__, state.__file__, counters.__file__])
         _VALUES_KERNEL.append(njit(estimate_values))
     return _VALUES_KERNEL[0]

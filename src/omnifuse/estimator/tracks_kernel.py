@@ -70,13 +70,15 @@ def make_work(n_tracks: int, constants: np.ndarray) -> np.ndarray:
 
 @jitable
 def tracks_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, rates: Any, work: np.ndarray, values: np.ndarray,
-                 dt: float, gyro_fresh: bool, gyro_rate: float) -> int:
+                 slots: np.ndarray, dt: float, gyro_fresh: bool, gyro_rate: float) -> int:
     """One joint-state message whose motor ``rates`` (a tuple, the vehicle's track order) passed the unit's
     checks: the prediction by ``dt`` [s] when > 0 (``ekf.predict`` with the core's q, as ``EkfCore.predict``),
     :func:`~omnifuse.estimator.ekf.tracks_step` on the constants packed in ``work``, what the unit books into it
     (module docstring: sqrt(rr) (0 without residual degrees of freedom), the disagreement, sqrt(var) / sigma_s,
     NIS, omega_tracks, healthy = applied and rr within the bound) and, when nothing else updates the state in
-    this message, the estimate into ``values``. Returns the code (:data:`MOVED` ...)."""
+    this message, the estimate into ``values`` (with its copy of the slotted diagnostics, ``slots``: the shared
+    ``counters.slots``, which only the IMU's bookings change, so they are the emitter's). Returns the code
+    (:data:`MOVED` ...)."""
     n = len(rates)
     constants = work[constants_at(n):]
     scale = constants[0:n]
@@ -123,7 +125,7 @@ def tracks_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, rates: Any, work: 
     if prm[TRACKS_SEES_ROTATION] != 0.0 and abs(omega) < zero_rotation:
         code |= ZERO_ROTATION
     elif ok and values.shape[0] > 0:
-        code |= VALUES | (estimate_values(x, P, values) << PROBLEM_SHIFT)
+        code |= VALUES | (estimate_values(x, P, values, slots) << PROBLEM_SHIFT)
     return code
 
 
@@ -138,14 +140,14 @@ def compiled_tracks_apply(n_tracks: int) -> Any:
     if fn is None:
         from numba import types
 
-        from omnifuse.estimator import models, state, validity
+        from omnifuse.estimator import counters, models, state, validity
         from omnifuse.estimator.jit import invalidate_stale_cache, njit
 
         invalidate_stale_cache(__file__, [__file__, ekf.__file__, models.__file__, state.__file__,
-                                          validity.__file__])
+                                          validity.__file__, counters.__file__])
         vec, mat, f64 = types.float64[::1], types.float64[:, ::1], types.float64
         fn = njit(tracks_apply)
-        fn.compile((vec, mat, vec, types.UniTuple(f64, n_tracks), vec, vec, f64, types.boolean, f64))
+        fn.compile((vec, mat, vec, types.UniTuple(f64, n_tracks), vec, vec, vec, f64, types.boolean, f64))
         fn.disable_compile()
         _COMPILED[n_tracks] = fn
     return fn
