@@ -412,12 +412,13 @@ def _estimates(n: int, seed: int = 5) -> list:
     import numpy as np
 
     from omnifuse.estimator import Estimate
+    from omnifuse.estimator.validity import ESTIMATE_VALUES
 
     rng = np.random.default_rng(seed)
     yaws = [0.0, -0.0, 1.0, -1.0, math.pi, -math.pi, 4.0, -7.5, 1e-300, -1e-300, -4.0, 7.0]  # -4, 7: qy is -0.0
     out = []
     for k in range(n):
-        values = rng.normal(size=31)
+        values = rng.normal(size=ESTIMATE_VALUES)  # the emitter's layout (validity.estimate_values)
         values[2] = yaws[k % len(yaws)] if k % 3 else values[2]
         stamp = 1_700_000_000_000_000_000 + k * 3_333_333
         if k % 17 == 5:  # built from arrays

@@ -161,7 +161,7 @@ class Estimate:
         try:
             values = np.concatenate(arrays)
         except ValueError:  # an estimate built from arrays (no _values)
-            values = np.concatenate([a if a is not None else e._row31() for a, e in zip(arrays, estimates,
+            values = np.concatenate([a if a is not None else e._row_of_arrays() for a, e in zip(arrays, estimates,
                                                                                         strict=True)])
         rows = values.reshape(len(arrays), ESTIMATE_VALUES)[:, :24]
         rows[:, 0] = xs
@@ -169,7 +169,7 @@ class Estimate:
         rows[:, 2] = yaws
         return stamps, rows
 
-    def _row31(self) -> np.ndarray:
+    def _row_of_arrays(self) -> np.ndarray:
         """:meth:`rows`' row of an estimate built from arrays, in ``estimate_values``' length (the rest zero)."""
         row = np.zeros(ESTIMATE_VALUES)
         row[3:6] = self.twist
