@@ -133,3 +133,26 @@ def test_an_estimates_diagnostics_are_its_snapshot_of_the_slots(paper):
     assert all(name in b.diagnostics for name in SLOT_DIAGNOSTICS if name != "gated/imu_yaw")
     b.diagnostics = {"x": 1.0}  # assignment replaces them (the slots are not put in again)
     assert b.diagnostics == {"x": 1.0}
+
+
+def test_a_setter_keeps_the_estimates_diagnostics(paper):
+    """A twist or covariance set on a pipeline's estimate drops its values array; its diagnostics (held in that
+    array until first read) are put into its dict first, the same as if they had been read before."""
+    from omnifuse.config import Config
+    from omnifuse.estimator import Pipeline
+    from omnifuse.synthetic import SyntheticSpec, generate, plan_turning
+
+    def run():
+        pipeline, out = Pipeline(paper, Config()), []
+        for role, msg in generate(SyntheticSpec(paper, plan_turning()[:2], seed=3)).inputs():
+            out.extend(pipeline.push(role, msg))
+        return out
+
+    read_first, set_first = run()[-3:], run()[-3:]
+    for a, b in zip(read_first, set_first, strict=True):
+        expected = dict(a.diagnostics)
+        b.twist = np.zeros(3)
+        b.pose_covariance = np.eye(3)
+        assert b.diagnostics == expected and list(b.diagnostics) == list(expected)
+        assert "nis/gyro" in b.diagnostics and "gyro_bias" in b.diagnostics
+        assert repr(b).startswith("Estimate(")

@@ -50,7 +50,9 @@ _GATED = {name: "gated/" + name for name in GATED}
 class Counters:
     """Counts per role or sensor (received, applied, rejected by reason, gated, covariance replaced) and the
     diagnostics of the latest updates (an ``Estimate``'s ``diagnostics`` are a copy of :attr:`diagnostics` with
-    the slotted ones' values, :meth:`diagnostics_now`)."""
+    the slotted ones' values, :meth:`diagnostics_now`). ``received`` is brought up to date by
+    ``Pipeline.summary()`` (the pipeline counts arrivals per role in its admission records, one look-up per
+    message); read it through the summary."""
 
     def __init__(self) -> None:
         self.diagnostics: dict[str, float] = {}

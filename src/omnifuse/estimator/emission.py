@@ -135,9 +135,10 @@ class Estimate:
 
     def _detach(self) -> None:
         """Before a setter replaces one of the three: the others read from ``_values`` (views of it), and
-        ``_values`` dropped, so that while it is set it always holds the current twist and covariances."""
+        ``_values`` dropped, so that while it is set it always holds the current twist and covariances (the
+        diagnostics it holds are put into the dict first)."""
         if self._values is not None:
-            _ = self.twist, self.pose_covariance, self.twist_covariance
+            _ = self.twist, self.pose_covariance, self.twist_covariance, self.diagnostics
             self._values = None
 
     def lists(self) -> tuple[list[float], list[float], list[float]]:
