@@ -85,6 +85,55 @@ def test_the_compiled_tracks_step_books_what_the_generic_one_books(paper, tracks
         assert fast_summary["zero_rotation_updates"] > 50
 
 
+def _straight_inputs(vehicle):
+    """Straight driving (the zero-rotation update inside the tracks' compiled step, with the at-rest state in the
+    slots): rests (the gyro's noise), long straight legs that fill the evidence's window, slow turns below and
+    above the zero-rotation threshold (onsets), gyro outages (a stale gyro, gaps in the window), pushes the gyro
+    sees while the tracks run straight, a creep (k != 1 on a slow turn) and a backward time jump (a restarted
+    clock: b_rest re-anchored, the windows restart)."""
+    from omnifuse.messages import ROLE_IMU
+    from omnifuse.synthetic import Outage, Segment
+
+    v = 0.3
+    plan = (Segment(2.0), Segment(9.0, v, 0.0), Segment(1.5, v, 0.0, 0.004), Segment(2.0, v, 0.0, 0.3),
+            Segment(6.0, 0.0, v), Segment(1.0), Segment(7.0, v * 0.7, v * 0.7), Segment(2.0),
+            Segment(8.0, -v, 0.0), Segment(1.0))
+    data = generate(SyntheticSpec(vehicle, plan, seed=11, rotation_slip_factor=0.8, gyro_bias_radps=0.004,
+                                  track_speed_sigma_mps=0.001,
+                                  outages=(Outage(ROLE_IMU, 5.0, 0.5), Outage(ROLE_IMU, 20.0, 0.3))))
+    names = vehicle.track_names
+    inputs, jump_at = [], None
+    for role, msg in data.inputs():
+        stamp = msg.stamp_ns
+        # pushes while the tracks drive straight (the first before the window has filled)
+        if role == ROLE_IMU and (2.5e9 < stamp - 1e9 < 2.7e9 or 8.0e9 < stamp - 1e9 < 8.4e9):
+            msg = dataclasses.replace(msg, angular_velocity=(0.0, 0.0, 0.1))
+        if stamp - 1e9 > 30.0e9:  # the clock jumps back 25 s (a restarted recorder)
+            jump_at = jump_at or len(inputs)
+            msg = dataclasses.replace(msg, stamp_ns=stamp - 25_000_000_000)
+        if hasattr(msg, "name"):
+            msg = dataclasses.replace(msg, name=names)
+        inputs.append((role, msg))
+    assert jump_at is not None
+    return inputs
+
+
+@pytest.mark.parametrize("settings", [{}, {"zero_rotation_gate_mahalanobis": 1.0, "yaw_evidence_tau_s": 2.0},
+                                      {"estimate_rate_hz": 20.0, "yaw_evidence_correlation_s": 0.0}])
+def test_the_compiled_zero_rotation_update_books_what_the_generic_one_books(paper, settings):
+    """The zero-rotation update and the evidence's bookkeeping inside the tracks' compiled step
+    (``at_rest.zero_rotation_slots``) against the at-rest unit's generic methods, to the bit."""
+    inputs = _straight_inputs(paper)
+    fast, fast_summary = _estimates(paper, inputs, False, **settings)
+    slow, slow_summary = _estimates(paper, inputs, True, **settings)
+    _same(fast, slow, fast_summary, slow_summary)
+    assert fast_summary["zero_rotation_updates"] > 500 and fast_summary["zero_velocity_updates"] > 50
+    assert fast_summary["gated"]["zero_rotation"] > 5  # the pushes the gyro sees (and the tight gate)
+    creeps = {e.diagnostics["slip/yaw_creep_radps"] for e in fast}
+    sigmas = {e.diagnostics["slip/zero_rotation_sigma_radps"] for e in fast}
+    assert len(creeps) > 100 and len(sigmas) > 100  # the window filled: sigma from the evidence, not a constant
+
+
 def test_the_tracks_comparison_sees_a_one_ulp_change(paper, monkeypatch):
     """The comparison above is to the bit, and the emitted estimates are the values the compiled step hands the
     emitter: those values one ulp off (x) fail it."""

@@ -29,22 +29,27 @@ from typing import Any
 import numpy as np
 
 from omnifuse.estimator import ekf
+from omnifuse.estimator.counters import S_REST
 from omnifuse.estimator.ekf import tracks_step
 from omnifuse.estimator.jit import jitable
-from omnifuse.estimator.models import TRACKS_DOF, TRACKS_PARAMS, TRACKS_SEES_ROTATION
+from omnifuse.estimator.models import TRACKS_DOF, TRACKS_PARAMS, TRACKS_SEES_ROTATION, TRACKS_SLIP_MAX, TRACKS_SLIP_MIN
+from omnifuse.estimator.sensors.at_rest import zero_rotation_slots
+from omnifuse.estimator.sensors.yaw_evidence import EV_HAS_T, GN_HAS_T
 from omnifuse.estimator.validity import estimate_values
 
 OUT = 8  # ekf.tracks_step's out
-RESULTS = 6  # after the N innovations: residual, disagreement, noise scale, NIS, omega_tracks, healthy
-R_NIS, R_OMEGA, R_HEALTHY = 3, 4, 5  # offsets after the N innovations
+RESULTS = 9  # after the N innovations: residual, disagreement, noise scale, NIS, omega_tracks, healthy, and the
+# zero-rotation update's evidence mean, sigma and NIS (at_rest.zero_rotation_slots' out)
+R_NIS, R_OMEGA, R_HEALTHY, R_CREEP, R_SIGMA, R_ROTATION_NIS = 3, 4, 5, 6, 7, 8  # offsets after the N innovations
 _EXTRA = 4  # after the parameters: sigma_s, the "disturbed" residual bound, max_step_s, the zero-rotation threshold
 
 # tracks_apply's code: 0 = every track at rest (the at-rest update is the caller's); else these bits
 MOVED = 1  # the track-speed update was tried (the results hold its bookings)
 APPLIED = 2  # ... and passed its gate
-ZERO_ROTATION = 4  # the tracks command no rotation: the zero-rotation update follows (the caller's)
+ZERO_ROTATION = 4  # the tracks command no rotation: the zero-rotation update was made (its bookings the caller's)
 VALUES = 8  # ``values`` holds the estimate after this message (estimate_values), its problem code in the bits above
-PROBLEM_SHIFT = 4
+ROTATION_SHIFT = 4  # at_rest.zero_rotation_slots' code (3 bits) from this bit
+PROBLEM_SHIFT = 7
 
 
 def pack_constants(scale: np.ndarray, RO: np.ndarray, A: np.ndarray, outer: np.ndarray, prm: np.ndarray,
@@ -70,7 +75,7 @@ def make_work(n_tracks: int, constants: np.ndarray) -> np.ndarray:
 
 @jitable
 def tracks_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, rates: Any, work: np.ndarray, values: np.ndarray,
-                 slots: np.ndarray, dt: float, gyro_fresh: bool, gyro_rate: float) -> int:
+                 slots: np.ndarray, dt: float, gyro_fresh: bool, gyro_rate: float, stamp: int, gyro_stamp: int) -> int:
     """One joint-state message whose motor ``rates`` (a tuple, the vehicle's track order) passed the unit's
     checks: the prediction by ``dt`` [s] when > 0 (``ekf.predict`` with the core's q, as ``EkfCore.predict``),
     :func:`~omnifuse.estimator.ekf.tracks_step` on the constants packed in ``work``, what the unit books into it
@@ -123,8 +128,14 @@ def tracks_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, rates: Any, work: 
     if ok:
         code |= APPLIED
     if prm[TRACKS_SEES_ROTATION] != 0.0 and abs(omega) < zero_rotation:
-        code |= ZERO_ROTATION
-    elif ok and values.shape[0] > 0:
+        code |= ZERO_ROTATION | (zero_rotation_slots(x, P, q, slots, stamp, gyro_stamp, gyro_fresh, gyro_rate,
+                                                     prm[TRACKS_SLIP_MIN], prm[TRACKS_SLIP_MAX],
+                                                     work[r + R_CREEP:r + R_ROTATION_NIS + 1]) << ROTATION_SHIFT)
+    else:  # AtRestUnit.tracks_moving without a zero-rotation update: the gyro noise and the evidence pause
+        ints = slots.view(np.int64)
+        ints[S_REST + GN_HAS_T] = 0
+        ints[S_REST + EV_HAS_T] = 0
+    if ok and values.shape[0] > 0:
         code |= VALUES | (estimate_values(x, P, values, slots) << PROBLEM_SHIFT)
     return code
 
@@ -142,12 +153,15 @@ def compiled_tracks_apply(n_tracks: int) -> Any:
 
         from omnifuse.estimator import counters, models, state, validity
         from omnifuse.estimator.jit import invalidate_stale_cache, njit
+        from omnifuse.estimator.sensors import at_rest, yaw_evidence
 
         invalidate_stale_cache(__file__, [__file__, ekf.__file__, models.__file__, state.__file__,
-                                          validity.__file__, counters.__file__])
-        vec, mat, f64 = types.float64[::1], types.float64[:, ::1], types.float64
+                                          validity.__file__, counters.__file__, at_rest.__file__,
+                                          yaw_evidence.__file__])
+        vec, mat, f64, i64 = types.float64[::1], types.float64[:, ::1], types.float64, types.int64
         fn = njit(tracks_apply)
-        fn.compile((vec, mat, vec, types.UniTuple(f64, n_tracks), vec, vec, vec, f64, types.boolean, f64))
+        fn.compile((vec, mat, vec, types.UniTuple(f64, n_tracks), vec, vec, vec, f64, types.boolean, f64, i64,
+                    i64))
         fn.disable_compile()
         _COMPILED[n_tracks] = fn
     return fn

@@ -31,22 +31,76 @@
 
 Both are gated twice: first against the latest fresh gyro reading (a rotation the gyro sees, i.e. the body
 pushed or carried while its tracks stand still or run straight, wins), then by their own Mahalanobis gate.
+
+With the compiled EKF core the unit keeps its state (b_rest, the evidence, the gyro's noise) in a block of the
+shared slots (``counters.S_REST``, layout ``yaw_evidence.EV_*``, ``GN_*`` and :data:`AR_*`; :class:`SlotAtRestUnit`,
+the same methods on the block), and the tracks' compiled step (``tracks_kernel.tracks_apply``) makes the
+zero-rotation update itself (:func:`zero_rotation_slots`: :meth:`AtRestUnit.tracks_moving`'s steps on the block,
+the bookings left to :meth:`AtRestUnit.book_zero_rotation`); ``tests/estimator/test_fast_path.py`` checks the two
+to the bit.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
+from omnifuse.estimator.counters import S_REST
+from omnifuse.estimator.ekf import update_linear
+from omnifuse.estimator.jit import jitable
 from omnifuse.estimator.models import twist_jacobian
 from omnifuse.estimator.sensors.base import GYRO_FRESH_NS, Shared, gate_nis
-from omnifuse.estimator.sensors.yaw_evidence import GyroNoise, YawRateEvidence
-from omnifuse.estimator.state import GYRO_BIAS
+from omnifuse.estimator.sensors.yaw_evidence import (
+    AR_BIAS,
+    AR_FLOOR2,
+    AR_GATE,
+    AR_GYRO_SIGMA2,
+    AR_GYRO_VAR,
+    AR_H,
+    AR_HAS_BIAS,
+    AR_HAS_NS,
+    AR_LAST,
+    AR_NS,
+    AR_R,
+    AR_TWO,
+    AR_UNKNOWN_SIGMA,
+    AR_UPDATES,
+    AR_VAR,
+    AR_Y,
+    AR_Z,
+    GN_HAS_T,
+    NREST,
+    GyroNoise,
+    SlotGyroNoise,
+    SlotYawRateEvidence,
+    YawRateEvidence,
+    _float_field,
+    _stamp_field,
+    evidence_add_slots,
+    evidence_mean_slots,
+    evidence_ready_slots,
+    evidence_variance_slots,
+    gyro_noise_variance_slots,
+)
+from omnifuse.estimator.state import DIM_X, GYRO_BIAS, SLIP
+
+# zero_rotation_slots' code
+ZR_SEEN = 1  # the fresh gyro sees a rotation: gated before the update
+ZR_APPLIED = 2  # the update passed its gate
+ZR_READY = 4  # the evidence's window is filled: its mean (the creep) is booked
 
 
 class AtRestUnit:
-    """Zero-velocity and zero-rotation updates (driven by :class:`~.tracks.TracksUnit`)."""
+    """Zero-velocity and zero-rotation updates (driven by :class:`~.tracks.TracksUnit`). Made for the compiled
+    EKF core, it is a :class:`SlotAtRestUnit` (its state in the shared slots, where the tracks' compiled step
+    reads and writes it)."""
+
+    def __new__(cls, shared: Shared) -> Any:
+        if cls is AtRestUnit and getattr(shared.core, "kind", "") == "ekf" and shared.core.backend == "numba":
+            cls = SlotAtRestUnit
+        return super().__new__(cls)
 
     def __init__(self, shared: Shared) -> None:
         fs = shared.settings
@@ -115,12 +169,24 @@ class AtRestUnit:
             # the evidence is averaged only over stretches without commanded rotation
             self.evidence.pause()
 
-    def tracks_turning(self) -> None:
-        """:meth:`tracks_moving` when no zero-rotation update is due (the tracks command rotation, or cannot see
-        it), as the tracks' compiled path decides it: the same bookings."""
+    def book_turning(self) -> None:
+        """:meth:`tracks_moving`'s booking when no zero-rotation update is due (the tracks command rotation, or
+        cannot see it) and the tracks' compiled step took its steps (the gyro noise and the evidence paused)."""
         self.shared.diagnostics["zero_velocity"] = 0.0
-        self.gyro_noise.pause()
-        self.evidence.pause()
+
+    def book_zero_rotation(self, code: int, creep: float, sigma: float, nis: float) -> None:
+        """:meth:`tracks_moving`'s bookings of a zero-rotation update the tracks' compiled step made
+        (:func:`zero_rotation_slots`: its ``code``, the evidence's mean, the update's sigma and NIS), in the same
+        order (a first gate's diagnostic takes its place where the generic path puts it)."""
+        diag = self.shared.diagnostics
+        diag["zero_velocity"] = 0.0
+        if code & ZR_READY:
+            diag["slip/yaw_creep_radps"] = creep
+        diag["slip/zero_rotation_sigma_radps"] = sigma
+        if code & ZR_SEEN:
+            self.counters.gate("zero_rotation")
+        else:
+            self.counters.result("zero_rotation", nis, (code & ZR_APPLIED) != 0)
 
     @property
     def gyro_var(self) -> float:
@@ -178,3 +244,131 @@ class AtRestUnit:
             return False
         nis, ok, _ = self.core.update_linear(z, H, R, gate)
         return self.counters.result(name, nis, ok)
+
+
+def _optional_float(has: int) -> property:
+    """A ``float | None`` attribute at offsets ``has`` (set: 1/0, int64) and ``has + 1`` (the float)."""
+
+    def get(self: Any) -> float | None:
+        o = self._o
+        return self._f.item(o + has + 1) if self._i.item(o + has) else None  # type: ignore[no-any-return]
+
+    def put(self: Any, value: float | None) -> None:
+        o = self._o
+        if value is None:
+            self._i[o + has] = 0
+        else:
+            self._i[o + has] = 1
+            self._f[o + has + 1] = value
+
+    return property(get, put)
+
+
+def _int_field(k: int) -> property:
+    """An int attribute at offset ``k`` (int64)."""
+
+    def get(self: Any) -> int:
+        return self._i.item(self._o + k)  # type: ignore[no-any-return]
+
+    def put(self: Any, value: int) -> None:
+        self._i[self._o + k] = value
+
+    return property(get, put)
+
+
+class SlotAtRestUnit(AtRestUnit):
+    """:class:`AtRestUnit` whose state lives in the shared slots' at-rest block (``counters.S_REST``: b_rest, its
+    variance and stamps, the zero-rotation count, the evidence, the gyro's noise), with the constants the tracks'
+    compiled step needs for :func:`zero_rotation_slots`. The same methods, on the block."""
+
+    def __init__(self, shared: Shared) -> None:
+        f = shared.slots
+        self._f = f
+        self._i = f.view(np.int64)
+        self._o = o = S_REST
+        f[o:o + NREST] = 0.0
+        super().__init__(shared)
+        fs = shared.settings
+        self.evidence = SlotYawRateEvidence(f, o, fs.yaw_evidence_tau_s, fs.yaw_evidence_correlation_s)
+        self.gyro_noise = SlotGyroNoise(f, o, fs.yaw_evidence_tau_s)
+        f[o + AR_FLOOR2] = self._floor2
+        f[o + AR_GYRO_VAR] = self._gyro_var
+        f[o + AR_UNKNOWN_SIGMA] = max(fs.zero_rotation_sigma_radps, fs.yaw_evidence_unknown_sigma_radps)
+        f[o + AR_GATE] = self._gate_rotation
+        f[o + AR_GYRO_SIGMA2] = fs.gyro_sigma_radps**2  # as Shared.sees_rotation computes it
+        f[o + AR_TWO] = 2.0
+        f[o + AR_H:o + AR_H + DIM_X] = self._H_omega[0]
+
+    bias_at_rest = _optional_float(AR_HAS_BIAS)  # type: ignore[assignment]
+    _rest_var = _float_field(AR_VAR)
+    _rest_ns = _stamp_field(AR_HAS_NS)
+    _last_ns = _int_field(AR_LAST)
+
+    @property
+    def zero_rotation_updates(self) -> int:  # type: ignore[override]
+        return int(self._f.item(self._o + AR_UPDATES))
+
+    @zero_rotation_updates.setter
+    def zero_rotation_updates(self, value: int) -> None:
+        self._f[self._o + AR_UPDATES] = value
+
+
+@jitable
+def zero_rotation_slots(x: np.ndarray, P: np.ndarray, q: np.ndarray, slots: np.ndarray, stamp: int,
+                        gyro_stamp: int, gyro_fresh: bool, gyro_rate: float, slip_min: float, slip_max: float,
+                        out: np.ndarray) -> int:
+    """:meth:`AtRestUnit.tracks_moving` of tracks that command no rotation, on the at-rest block of ``slots``
+    (``counters.S_REST``) with the compiled core's x, P, q: the gyro noise paused, b_ref (:meth:`AtRestUnit.reference`),
+    the fresh gyro reading (taken at ``gyro_stamp``, ``gyro_rate``) into the evidence, the sigma
+    (:meth:`AtRestUnit._rotation_sigma`), the gyro's check and the gated update z = omega = 0 (``ekf.update_linear``
+    as ``EkfCore.update_linear`` calls it, then its k clamp), the count of applied updates. ``out`` receives
+    (the evidence's mean when its window is filled, sigma, NIS); returns :data:`ZR_SEEN` | :data:`ZR_APPLIED` |
+    :data:`ZR_READY` for :meth:`AtRestUnit.book_zero_rotation`."""
+    f = slots
+    i = slots.view(np.int64)
+    o = S_REST
+    i[o + GN_HAS_T] = 0
+    if i[o + AR_HAS_NS] == 0:  # _tick
+        i[o + AR_HAS_NS] = 1
+        i[o + AR_NS] = stamp
+    i[o + AR_LAST] = stamp
+    if i[o + AR_HAS_BIAS] != 0:
+        age = stamp - i[o + AR_NS]
+        age = age if age > 0 else 0
+        b_ref = f[o + AR_BIAS]
+        ref_var = f[o + AR_VAR] + q[GYRO_BIAS] * 1e-9 * age
+    else:
+        b_ref = x[GYRO_BIAS]
+        ref_var = P[GYRO_BIAS, GYRO_BIAS]
+    if gyro_fresh:
+        evidence_add_slots(f, i, o, gyro_stamp, gyro_rate - b_ref, GYRO_FRESH_NS)
+    code = 0
+    if not evidence_ready_slots(f, o):
+        sigma = f[o + AR_UNKNOWN_SIGMA]
+    else:
+        out[0] = evidence_mean_slots(f, o)
+        code |= ZR_READY
+        v = evidence_variance_slots(f, o, gyro_noise_variance_slots(f, o, f[o + AR_GYRO_VAR]), ref_var)
+        floor2 = f[o + AR_FLOOR2]
+        sigma = math.sqrt(v if v > floor2 else floor2)
+    out[1] = sigma
+    gate = f[o + AR_GATE]
+    if gyro_fresh and gate > 0.0:  # Shared.fresh_gyro_sees_rotation
+        omega = gyro_rate - x[GYRO_BIAS]
+        var = f[o + AR_GYRO_SIGMA2] + P[GYRO_BIAS, GYRO_BIAS] + sigma ** f[o + AR_TWO]
+        if omega * omega > gate * var:
+            return code | ZR_SEEN
+    f[o + AR_R] = sigma * sigma
+    H = f[o + AR_H:o + AR_H + DIM_X].reshape(1, DIM_X)
+    nis, ok = update_linear(x, P, f[o + AR_Z:o + AR_Z + 1], H, f[o + AR_R:o + AR_R + 1].reshape(1, 1), gate,
+                            False, f[o + AR_Y:o + AR_Y + 1])
+    out[2] = nis
+    if ok:
+        k = x[SLIP]
+        if k < slip_min:
+            x[SLIP] = slip_min
+        elif k > slip_max:
+            x[SLIP] = slip_max
+        f[o + AR_UPDATES] += 1.0
+        code |= ZR_APPLIED
+    return code

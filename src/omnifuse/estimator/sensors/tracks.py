@@ -41,7 +41,7 @@ from omnifuse.estimator.models import (
 )
 from omnifuse.estimator.sensors.at_rest import AtRestUnit
 from omnifuse.estimator.sensors.base import GYRO_FRESH_NS, Shared, gate_nis
-from omnifuse.estimator.tracks_kernel import APPLIED, PROBLEM_SHIFT, VALUES, ZERO_ROTATION
+from omnifuse.estimator.tracks_kernel import APPLIED, PROBLEM_SHIFT, ROTATION_SHIFT, VALUES, ZERO_ROTATION
 from omnifuse.estimator.validity import ESTIMATE_VALUES
 from omnifuse.kinematics import constraint_matrix
 from omnifuse.messages import ROLE_JOINT_STATES, JointState
@@ -138,6 +138,7 @@ class TracksUnit:
             self._nis = n + tracks_kernel.R_NIS
             self._omega = n + tracks_kernel.R_OMEGA
             self._healthy = n + tracks_kernel.R_HEALTHY
+            self._creep = n + tracks_kernel.R_CREEP  # then the zero-rotation update's sigma and NIS
             self._booked_names = (*self._innovation_names, "slip/track_residual_mps", "slip/gyro_disagreement_radps",
                                   "slip/track_noise_scale")
 
@@ -176,24 +177,26 @@ class TracksUnit:
             core = self.core
             emitter = self._emitter
             values = self._no_values if emitter is None else np.empty(ESTIMATE_VALUES)
+            gyro_at = gyro_stamp if gyro_fresh else 0
             try:
                 code = compiled(core.x, core.P, core.q, rates, self._work, values, shared.slots, dt, gyro_fresh,
-                                gyro.rate)
+                                gyro.rate, stamp, gyro_at)
             except TypeError:  # numba did not take the tuple as floats (an int beyond 64 bits among floats): the
                 # decoder's conversion, and the same call (it did not start, the clock has moved: dt stands)
                 rates = tuple(np.array(rates, dtype=float).tolist())
                 code = compiled(core.x, core.P, core.q, rates, self._work, values, shared.slots, dt, gyro_fresh,
-                                gyro.rate)
+                                gyro.rate, stamp, gyro_at)
             if code == 0:  # every track at rest
                 still = self.at_rest.tracks_still(stamp)
                 shared.rest_ns = stamp if still else None  # a gated update (pushed): not at rest
                 return still
             v = self._results.tolist()
             shared.rest_ns = None
-            if code & ZERO_ROTATION:
-                self.at_rest.tracks_moving(stamp, v[self._omega])
+            if code & ZERO_ROTATION:  # the kernel made the update (at_rest.zero_rotation_slots): its bookings
+                self.at_rest.book_zero_rotation(code >> ROTATION_SHIFT, v[self._creep], v[self._creep + 1],
+                                                v[self._creep + 2])
             else:
-                self.at_rest.tracks_turning()
+                self.at_rest.book_turning()
             # zip stops at the names: the innovations, the residual, the disagreement, the noise scale
             shared.diagnostics.update(zip(self._booked_names, v, strict=False))
             shared.health.report("tracks", stamp, v[self._healthy] != 0.0)
