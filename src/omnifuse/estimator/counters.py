@@ -7,15 +7,16 @@ a measurement it gated before updating (:meth:`Counters.gate`); the summary read
 Slots: what the IMU's compiled step books on every message lives in one float array, :attr:`Counters.slots`
 (layout :data:`S_*`), which the step writes in the same call as its arithmetic: the diagnostics
 :data:`SLOT_DIAGNOSTICS` (their keys stay in :attr:`Counters.diagnostics`, in their place, with a stale value:
-read them with :meth:`Counters.diagnostics_now`, or an estimate's ``diagnostics``), the covariance replacements
-of ``imu_gyro`` and ``imu_orientation`` (:data:`SLOT_REPLACED`; :attr:`Counters.covariance_replaced` adds them),
-the gated IMU yaws (:data:`SLOT_GATED`, :attr:`Counters.gated`) and the health of the gyro and of the IMU yaw
-(:data:`SLOT_HEALTH`, ``health.H_*`` blocks), and with the compiled core the at-rest unit's state (:data:`S_REST`:
-b_rest, the yaw evidence, the gyro's noise; ``sensors.at_rest.SlotAtRestUnit``). Python code writes them through the
-same methods as any other (:meth:`Counters.result`, :meth:`Counters.replaced`, :meth:`Counters.gate`, ``Health.report``)
-or into :attr:`Counters.slots` (a slotted diagnostic's value, never into the dict). The first count of a slotted sensor
-takes its place in a dict's order from Python (:meth:`Counters.replaced_first`, :meth:`Counters.gated_first`; a compiled
-step flags it), so summaries and diagnostics keep the order they had.
+read them with :meth:`Counters.diagnostics_now`, or an estimate's ``diagnostics``), the covariance replacements of
+``imu_gyro`` and ``imu_orientation`` (:data:`SLOT_REPLACED`; :attr:`Counters.covariance_replaced` adds them), the
+gated IMU yaws (:data:`SLOT_GATED`, :attr:`Counters.gated`) and the health of the gyro and of the IMU yaw
+(:data:`SLOT_HEALTH`, ``health.H_*`` blocks), and with the compiled core the tracks' health
+(:data:`S_HEALTH_TRACKS`) and the at-rest unit's state (:data:`S_REST`: b_rest, the yaw evidence, the gyro's
+noise; ``sensors.at_rest.SlotAtRestUnit``). Python code writes them through the same methods as any other
+(:meth:`Counters.result`, :meth:`Counters.replaced`, :meth:`Counters.gate`, ``Health.report``) or into
+:attr:`Counters.slots` (a slotted diagnostic's value, never into the dict). The first count of a slotted sensor
+takes its place in a dict's order from Python (:meth:`Counters.replaced_first`, :meth:`Counters.gated_first`; a
+compiled step flags it), so summaries and diagnostics keep the order they had.
 """
 
 from __future__ import annotations
@@ -39,7 +40,8 @@ SLOT_GATED = {"imu_yaw": S_GATED_IMU_YAW}
 S_HEALTH_GYRO = 10
 S_HEALTH_IMU_YAW = S_HEALTH_GYRO + NH
 SLOT_HEALTH = {"gyro": S_HEALTH_GYRO, "imu_yaw": S_HEALTH_IMU_YAW}
-S_REST = S_HEALTH_IMU_YAW + NH  # the at-rest unit's block (sensors/yaw_evidence.py: EV_*, GN_*, AR_*)
+S_HEALTH_TRACKS = S_HEALTH_IMU_YAW + NH  # the tracks' health with the compiled core (TracksUnit: Health.slot)
+S_REST = S_HEALTH_TRACKS + NH  # the at-rest unit's block (sensors/yaw_evidence.py: EV_*, GN_*, AR_*)
 NSLOTS = S_REST + NREST
 _SLOT_NIS = {"gyro": S_NIS_GYRO, "imu_yaw": S_NIS_IMU_YAW}
 

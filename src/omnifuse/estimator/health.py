@@ -18,7 +18,8 @@ A sensor's state may live in a block of a float array (``Health(..., slots=..., 
 :data:`H_*`; the int fields read through the array's int64 view) instead of a Python object: a compiled step
 then books the reports itself (:func:`report_slots`, the same steps) and leaves a sensor's first report and a
 changed state's diagnostic to :class:`Health`, which reads and writes the same block (:class:`SlotSensorHealth`). The
-IMU's gyro and yaw are kept so (``counters.SLOT_HEALTH``); the summary is the same either way.
+IMU's gyro and yaw are kept so (``counters.SLOT_HEALTH``), and with the compiled core the tracks' (:meth:`Health.slot`);
+the summary is the same either way.
 """
 
 from __future__ import annotations
@@ -186,6 +187,13 @@ class Health:
         elif self._names[sensor] not in self.diagnostics:
             self.diagnostics[self._names[sensor]] = float(state)
         return state
+
+    def slot(self, sensor: str, o: int) -> None:
+        """Keep ``sensor``'s state in the block at ``o`` of the slots from its first report on (a unit whose
+        compiled step books its reports: ``counters.S_HEALTH_TRACKS``); before that report."""
+        if self._slots is None or sensor in self.sensors:
+            raise ValueError(f"health of {sensor!r}: no slots, or already reported")
+        self._slotted = {**self._slotted, sensor: o}  # a copy: the mapping given may be shared
 
     def state_changed(self, sensor: str) -> None:
         """A compiled step changed the state of the (slotted) ``sensor`` (:func:`report_slots`): its diagnostic."""

@@ -29,8 +29,9 @@ from typing import Any
 import numpy as np
 
 from omnifuse.estimator import ekf
-from omnifuse.estimator.counters import S_REST
+from omnifuse.estimator.counters import S_HEALTH_TRACKS, S_REST
 from omnifuse.estimator.ekf import tracks_step
+from omnifuse.estimator.health import CHANGED, UNBOOKED, report_slots
 from omnifuse.estimator.jit import jitable
 from omnifuse.estimator.models import TRACKS_DOF, TRACKS_PARAMS, TRACKS_SEES_ROTATION, TRACKS_SLIP_MAX, TRACKS_SLIP_MIN
 from omnifuse.estimator.sensors.at_rest import zero_rotation_slots
@@ -49,7 +50,9 @@ APPLIED = 2  # ... and passed its gate
 ZERO_ROTATION = 4  # the tracks command no rotation: the zero-rotation update was made (its bookings the caller's)
 VALUES = 8  # ``values`` holds the estimate after this message (estimate_values), its problem code in the bits above
 ROTATION_SHIFT = 4  # at_rest.zero_rotation_slots' code (3 bits) from this bit
-PROBLEM_SHIFT = 7
+HEALTH_FIRST = 128  # the tracks' first health report: not booked (Health.report books it)
+HEALTH_CHANGED = 256  # the tracks' health changed (its diagnostic: Health.state_changed)
+PROBLEM_SHIFT = 9
 
 
 def pack_constants(scale: np.ndarray, RO: np.ndarray, A: np.ndarray, outer: np.ndarray, prm: np.ndarray,
@@ -123,8 +126,15 @@ def tracks_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, rates: Any, work: 
     work[r + 2] = math.sqrt(out[4]) / sigma
     work[r + R_NIS] = out[6]
     work[r + R_OMEGA] = omega
-    work[r + R_HEALTHY] = 1.0 if (ok and rr <= disturbed_rr) else 0.0
+    healthy = ok and rr <= disturbed_rr
+    work[r + R_HEALTHY] = 1.0 if healthy else 0.0
     code = MOVED
+    ints = slots.view(np.int64)
+    booked = report_slots(slots, ints, S_HEALTH_TRACKS, stamp, healthy)  # Health.report("tracks", ...)
+    if booked == UNBOOKED:
+        code |= HEALTH_FIRST
+    elif booked == CHANGED:
+        code |= HEALTH_CHANGED
     if ok:
         code |= APPLIED
     if prm[TRACKS_SEES_ROTATION] != 0.0 and abs(omega) < zero_rotation:
@@ -132,7 +142,6 @@ def tracks_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, rates: Any, work: 
                                                      prm[TRACKS_SLIP_MIN], prm[TRACKS_SLIP_MAX],
                                                      work[r + R_CREEP:r + R_ROTATION_NIS + 1]) << ROTATION_SHIFT)
     else:  # AtRestUnit.tracks_moving without a zero-rotation update: the gyro noise and the evidence pause
-        ints = slots.view(np.int64)
         ints[S_REST + GN_HAS_T] = 0
         ints[S_REST + EV_HAS_T] = 0
     if ok and values.shape[0] > 0:
@@ -151,12 +160,12 @@ def compiled_tracks_apply(n_tracks: int) -> Any:
     if fn is None:
         from numba import types
 
-        from omnifuse.estimator import counters, models, state, validity
+        from omnifuse.estimator import counters, health, models, state, validity
         from omnifuse.estimator.jit import invalidate_stale_cache, njit
         from omnifuse.estimator.sensors import at_rest, yaw_evidence
 
         invalidate_stale_cache(__file__, [__file__, ekf.__file__, models.__file__, state.__file__,
-                                          validity.__file__, counters.__file__, at_rest.__file__,
+                                          validity.__file__, counters.__file__, health.__file__, at_rest.__file__,
                                           yaw_evidence.__file__])
         vec, mat, f64, i64 = types.float64[::1], types.float64[:, ::1], types.float64, types.int64
         fn = njit(tracks_apply)

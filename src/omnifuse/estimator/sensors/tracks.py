@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from omnifuse.estimator.core import TracksStep
+from omnifuse.estimator.counters import S_HEALTH_TRACKS
 from omnifuse.estimator.inputs import JointDecoder
 from omnifuse.estimator.models import (
     TRACKS_DOF,
@@ -41,7 +42,15 @@ from omnifuse.estimator.models import (
 )
 from omnifuse.estimator.sensors.at_rest import AtRestUnit
 from omnifuse.estimator.sensors.base import GYRO_FRESH_NS, Shared, gate_nis
-from omnifuse.estimator.tracks_kernel import APPLIED, PROBLEM_SHIFT, ROTATION_SHIFT, VALUES, ZERO_ROTATION
+from omnifuse.estimator.tracks_kernel import (
+    APPLIED,
+    HEALTH_CHANGED,
+    HEALTH_FIRST,
+    PROBLEM_SHIFT,
+    ROTATION_SHIFT,
+    VALUES,
+    ZERO_ROTATION,
+)
 from omnifuse.estimator.validity import ESTIMATE_VALUES
 from omnifuse.kinematics import constraint_matrix
 from omnifuse.messages import ROLE_JOINT_STATES, JointState
@@ -130,6 +139,7 @@ class TracksUnit:
             n = len(vehicle.tracks)
             self._n = n
             self._compiled = tracks_kernel.compiled_tracks_apply(n)
+            shared.health.slot("tracks", S_HEALTH_TRACKS)  # the kernel books the tracks' health reports
             constants = tracks_kernel.pack_constants(step.scale, step.RO, step.A, step.outer, step.prm, self._sigma,
                                                      self._disturbed_rr, fs.max_predict_step_s,
                                                      fs.zero_rotation_threshold_radps)
@@ -198,12 +208,19 @@ class TracksUnit:
             else:
                 self.at_rest.book_turning()
             # zip stops at the names: the innovations, the residual, the disagreement, the noise scale
-            shared.diagnostics.update(zip(self._booked_names, v, strict=False))
-            shared.health.report("tracks", stamp, v[self._healthy] != 0.0)
-            ok = shared.counters.result("tracks", v[self._nis], (code & APPLIED) != 0)
+            diag = shared.diagnostics
+            diag.update(zip(self._booked_names, v, strict=False))
+            if code & HEALTH_FIRST:  # the kernel books the health reports but the first (Health.report)
+                shared.health.report("tracks", stamp, v[self._healthy] != 0.0)
+            elif code & HEALTH_CHANGED:
+                shared.health.state_changed("tracks")
+            diag["nis/tracks"] = v[self._nis]  # Counters.result("tracks", ...), inline
+            if not code & APPLIED:
+                shared.counters.gate("tracks")
+                return False
             if code & VALUES:
                 emitter.prepared(values, code >> PROBLEM_SHIFT, stamp)  # type: ignore[union-attr]
-            return ok
+            return True
         geometry, joints, step = self.geometry, self.joints, self.step
         if geometry is None or joints is None or step is None:
             self.shared.counters.reject(ROLE_JOINT_STATES, "no_tracks_in_vehicle")
