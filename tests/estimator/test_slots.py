@@ -156,3 +156,30 @@ def test_a_setter_keeps_the_estimates_diagnostics(paper):
         assert b.diagnostics == expected and list(b.diagnostics) == list(expected)
         assert "nis/gyro" in b.diagnostics and "gyro_bias" in b.diagnostics
         assert repr(b).startswith("Estimate(")
+
+
+def test_estimates_share_one_copy_of_the_dict_until_it_is_written(paper):
+    """The compiled core's units keep their per-message diagnostics in the slots: the estimates share one copy of
+    the dict (made again only after a write: a gate, a health state, the twist source's every message), and each
+    estimate's own diagnostics are a copy of it with its slots put in, independent of the others'."""
+    from omnifuse.config import Config
+    from omnifuse.estimator import Pipeline
+    from omnifuse.synthetic import SyntheticSpec, generate, plan_translation
+
+    def run(**spec):
+        pipeline, out = Pipeline(paper, Config()), []
+        for role, msg in generate(SyntheticSpec(paper, plan_translation()[:3], seed=5, **spec)).inputs():
+            out.extend(pipeline.push(role, msg))
+        return pipeline, out
+
+    pipeline, estimates = run()
+    assert len(estimates) > 500 and pipeline.summary()["zero_rotation_updates"] > 50
+    snapshots = {id(e._diagnostics) for e in estimates}  # before any is read
+    assert len(snapshots) < len(estimates) / 20
+    a, b = estimates[-2], estimates[-1]
+    assert a._diagnostics is b._diagnostics
+    assert a.diagnostics["innovation/" + paper.track_names[0]] != b.diagnostics["innovation/" + paper.track_names[0]]
+    a.diagnostics["zero_velocity"] = 7.0
+    assert b.diagnostics["zero_velocity"] == 0.0 and a.diagnostics is not b.diagnostics
+    _, with_twist = run(wheel_odom=True)  # a unit that writes the dict on every message: a copy per estimate
+    assert len({id(e._diagnostics) for e in with_twist}) > len(with_twist) / 2

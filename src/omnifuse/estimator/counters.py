@@ -30,14 +30,27 @@ from omnifuse.estimator.sensors.yaw_evidence import NREST
 S_NIS_GYRO, S_INNOVATION_IMU_YAW, S_SLOPE_IMU_YAW, S_LIMIT_IMU_YAW, S_CONSISTENT_IMU_YAW, S_NIS_IMU_YAW = range(6)
 S_OMEGA_WALK = 6
 S_GATED_IMU_YAW = 7  # the count of gated IMU yaws: the diagnostic gated/imu_yaw and summary()["gated"]["imu_yaw"]
-NS_DIAGNOSTICS = 8
 SLOT_DIAGNOSTICS = ("nis/gyro", "innovation/imu_yaw", "imu_yaw/slope_deg_per_s", "imu_yaw/slope_limit_deg_per_s",
                     "imu_yaw/consistent", "nis/imu_yaw", "gyro/omega_walk_radps2_rthz", "gated/imu_yaw")
-"""The diagnostics kept in the slots 0 .. :data:`NS_DIAGNOSTICS` - 1, in this order."""
-S_REPLACED_GYRO, S_REPLACED_ORIENTATION = 8, 9
+"""The IMU's diagnostics kept in the slots 0 .. 7, in this order (every pipeline's)."""
+# with the compiled core (Counters.use_slots), the at-rest unit's and the tracks' too (registered by the units:
+# Counters.slot_diagnostics), the tracks' innovations only for a layout of at most MAX_SLOTTED_TRACKS tracks
+S_ZERO_VELOCITY, S_NIS_ZERO_VELOCITY, S_NIS_ZERO_ROTATION, S_YAW_CREEP, S_ZERO_ROTATION_SIGMA = range(8, 13)
+AT_REST_DIAGNOSTICS = ("zero_velocity", "nis/zero_velocity", "nis/zero_rotation", "slip/yaw_creep_radps",
+                       "slip/zero_rotation_sigma_radps")
+"""The at-rest unit's diagnostics in the slots from :data:`S_ZERO_VELOCITY` on, in this order."""
+S_TRACK_RESIDUAL, S_TRACK_DISAGREEMENT, S_TRACK_NOISE_SCALE, S_NIS_TRACKS = range(13, 17)
+TRACKS_DIAGNOSTICS = ("slip/track_residual_mps", "slip/gyro_disagreement_radps", "slip/track_noise_scale",
+                      "nis/tracks")
+"""The tracks' diagnostics in the slots from :data:`S_TRACK_RESIDUAL` on (then the innovations), in this order."""
+S_INNOVATIONS = 17
+MAX_SLOTTED_TRACKS = 8
+NS_DIAGNOSTICS = S_INNOVATIONS + MAX_SLOTTED_TRACKS
+"""The slotted diagnostics' capacity: an estimate's values hold slots 0 .. NS_DIAGNOSTICS - 1."""
+S_REPLACED_GYRO, S_REPLACED_ORIENTATION = NS_DIAGNOSTICS, NS_DIAGNOSTICS + 1
 SLOT_REPLACED = {"imu_gyro": S_REPLACED_GYRO, "imu_orientation": S_REPLACED_ORIENTATION}
 SLOT_GATED = {"imu_yaw": S_GATED_IMU_YAW}
-S_HEALTH_GYRO = 10
+S_HEALTH_GYRO = NS_DIAGNOSTICS + 2
 S_HEALTH_IMU_YAW = S_HEALTH_GYRO + NH
 SLOT_HEALTH = {"gyro": S_HEALTH_GYRO, "imu_yaw": S_HEALTH_IMU_YAW}
 S_HEALTH_TRACKS = S_HEALTH_IMU_YAW + NH  # the tracks' health with the compiled core (TracksUnit: Health.slot)
@@ -52,6 +65,53 @@ _NIS = {name: None if name in _SLOT_NIS else "nis/" + name for name in GATED}
 _GATED = {name: "gated/" + name for name in GATED}
 
 
+class TrackedDict(dict):  # type: ignore[type-arg]
+    """The diagnostics dict of a pipeline whose units keep their per-message diagnostics in the slots
+    (:meth:`Counters.use_slots`): a dict that counts its changes (:attr:`version`), so that the emitter copies it
+    only when something was written since its last copy (a rare write: a gate's count, a health state, a new key;
+    or every message, with a unit that writes the dict on every message: the twist source)."""
+
+    __slots__ = ("version",)
+
+    def __init__(self, *args: object) -> None:
+        super().__init__(*args)  # type: ignore[arg-type]
+        self.version = 0
+
+    def __setitem__(self, key: str, value: float) -> None:
+        self.version += 1
+        dict.__setitem__(self, key, value)
+
+    def __delitem__(self, key: str) -> None:
+        self.version += 1
+        dict.__delitem__(self, key)
+
+    def update(self, *args: object, **kwargs: float) -> None:  # type: ignore[override]
+        self.version += 1
+        dict.update(self, *args, **kwargs)  # type: ignore[arg-type]
+
+    def setdefault(self, key: str, default: float = 0.0) -> float:  # type: ignore[override]
+        if key not in self:
+            self.version += 1
+        return dict.setdefault(self, key, default)
+
+    def pop(self, *args: object) -> float:  # type: ignore[override]
+        self.version += 1
+        return dict.pop(self, *args)  # type: ignore[arg-type,no-any-return]
+
+    def popitem(self) -> tuple[str, float]:
+        self.version += 1
+        return dict.popitem(self)
+
+    def clear(self) -> None:
+        self.version += 1
+        dict.clear(self)
+
+    def __ior__(self, other: object) -> TrackedDict:  # type: ignore[override,misc]
+        self.version += 1
+        dict.update(self, other)  # type: ignore[call-overload]
+        return self
+
+
 class Counters:
     """Counts per role or sensor (received, applied, rejected by reason, gated, covariance replaced) and the
     diagnostics of the latest updates (an ``Estimate``'s ``diagnostics`` are a copy of :attr:`diagnostics` with
@@ -62,6 +122,10 @@ class Counters:
     def __init__(self) -> None:
         self.diagnostics: dict[str, float] = {}
         self.slots = np.zeros(NSLOTS)
+        # the slotted diagnostics' names by slot (trailing unregistered slots left off; None: unregistered)
+        self.slot_names: tuple[str | None, ...] = SLOT_DIAGNOSTICS
+        self._nis_key = dict(_NIS)  # per sensor: its NIS diagnostic's key, None when slotted (then _nis_slot)
+        self._nis_slot = dict(_SLOT_NIS)
         self.received: dict[str, int] = {}
         self.applied: dict[str, int] = {}
         self.rejected: dict[str, dict[str, int]] = {}
@@ -69,6 +133,30 @@ class Counters:
         # counts by sensor in the order first replaced; a slotted sensor's count is in the slots (0 here)
         self._replaced: dict[str, int] = {}
         self.ignored = 0
+
+    def use_slots(self) -> None:
+        """The units keep their per-message diagnostics in the slots (the compiled core): :attr:`diagnostics`
+        becomes a :class:`TrackedDict`. Before any unit holds the dict."""
+        if not isinstance(self.diagnostics, TrackedDict):
+            self.diagnostics = TrackedDict(self.diagnostics)
+
+    @property
+    def slotted(self) -> bool:
+        """:meth:`use_slots` was called."""
+        return isinstance(self.diagnostics, TrackedDict)
+
+    def slot_diagnostics(self, start: int, names: tuple[str, ...]) -> None:
+        """The diagnostics ``names`` live in the slots from ``start`` on (a unit's, after :meth:`use_slots`;
+        their keys stay in the dict where the unit placed them): their values are read from the slots, a
+        ``nis/<sensor>`` of :meth:`result` written there."""
+        table = list(self.slot_names) + [None] * max(0, start + len(names) - len(self.slot_names))
+        for k, name in enumerate(names):
+            table[start + k] = name
+            sensor = name[4:] if name.startswith("nis/") else None
+            if sensor in self._nis_key:
+                self._nis_key[sensor] = None  # type: ignore[index]
+                self._nis_slot[sensor] = start + k  # type: ignore[index]
+        self.slot_names = tuple(table)
 
     @property
     def covariance_replaced(self) -> dict[str, int]:
@@ -95,7 +183,8 @@ class Counters:
     def diagnostics_now(self) -> dict[str, float]:
         """A copy of :attr:`diagnostics` with the slotted diagnostics' current values."""
         d = dict(self.diagnostics)
-        slot_values(d, self.slots[:NS_DIAGNOSTICS].tolist())
+        names = self.slot_names
+        slot_values(d, self.slots[:len(names)].tolist(), names)
         return d
 
     def reject(self, sensor: str, reason: str) -> None:
@@ -125,11 +214,11 @@ class Counters:
 
     def result(self, sensor: str, nis: float, ok: bool) -> bool:
         """An update's outcome: its NIS as ``nis/<sensor>``, counted as gated unless ``ok``; returns ``ok``."""
-        key = _NIS[sensor]
+        key = self._nis_key[sensor]
         if key is not None:
             self.diagnostics[key] = nis
         else:
-            self.slots[_SLOT_NIS[sensor]] = nis
+            self.slots[self._nis_slot[sensor]] = nis
         if not ok:
             self.gate(sensor)
         return ok
@@ -139,9 +228,11 @@ class Counters:
         return sum(sum(v.values()) for v in self.rejected.values())
 
 
-def slot_values(diagnostics: dict[str, float], values: list[float]) -> None:
-    """Put the slotted diagnostics' ``values`` (:data:`SLOT_DIAGNOSTICS` order) into ``diagnostics``, those
-    whose key it has (a key takes its place in the dict when first written, by the unit that owns it)."""
-    for name, value in zip(SLOT_DIAGNOSTICS, values, strict=True):
+def slot_values(diagnostics: dict[str, float], values: list[float],
+                names: tuple[str | None, ...] = SLOT_DIAGNOSTICS) -> None:
+    """Put the slotted diagnostics' ``values`` (by slot; ``names``: :attr:`Counters.slot_names`) into
+    ``diagnostics``, those whose key it has (a key takes its place in the dict when first written, by the unit
+    that owns it)."""
+    for name, value in zip(names, values, strict=False):
         if name in diagnostics:
             diagnostics[name] = value

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from omnifuse.estimator.counters import NS_DIAGNOSTICS, slot_values
+from omnifuse.estimator.counters import NS_DIAGNOSTICS, SLOT_DIAGNOSTICS, TrackedDict, slot_values
 from omnifuse.estimator.sensors.base import Shared
 from omnifuse.estimator.smoother import Recording
 from omnifuse.estimator.state import GYRO_BIAS, IMU_YAW_DRIFT, IMU_YAW_OFFSET, SLIP, YAW
@@ -44,7 +44,7 @@ class Estimate:
     slotted ones, ``counters.SLOT_DIAGNOSTICS``) are put when first read.
     """
 
-    __slots__ = ("_diagnostics", "_pending", "_pose_covariance", "_twist", "_twist_covariance", "_values",
+    __slots__ = ("_diagnostics", "_names", "_pending", "_pose_covariance", "_twist", "_twist_covariance", "_values",
                  "stamp_ns", "x", "y", "yaw")
 
     def __init__(self, stamp_ns: int, x: float, y: float, yaw: float, twist: np.ndarray,
@@ -58,15 +58,19 @@ class Estimate:
         self._pose_covariance: np.ndarray | None = pose_covariance
         self._twist_covariance: np.ndarray | None = twist_covariance
         self._values: np.ndarray | None = None
-        self._pending = False
+        self._pending = _DONE
+        self._names = SLOT_DIAGNOSTICS
         self._diagnostics = {} if diagnostics is None else diagnostics
 
     @classmethod
     def of_values(cls, stamp_ns: int, x: float, y: float, yaw: float, values: np.ndarray,
-                  diagnostics: dict[str, float]) -> Estimate:
+                  diagnostics: dict[str, float], names: tuple[str | None, ...] = SLOT_DIAGNOSTICS,
+                  shared: bool = False) -> Estimate:
         """An estimate whose twist and covariances are read from ``values`` (``estimate_values``' layout: x[0:6],
         the pose block, the twist block, row-major) when first asked for, and whose ``diagnostics`` are
-        ``diagnostics`` with the slotted diagnostics of ``values`` put in."""
+        ``diagnostics`` with the slotted diagnostics of ``values`` (named by slot: ``names``,
+        ``Counters.slot_names``) put in; ``shared``: ``diagnostics`` is shared with other estimates (a snapshot
+        never written again), copied when first read."""
         est = cls.__new__(cls)
         est.stamp_ns = stamp_ns
         est.x = x
@@ -75,24 +79,28 @@ class Estimate:
         est._twist = est._pose_covariance = est._twist_covariance = None
         est._values = values
         est._diagnostics = diagnostics
-        est._pending = True
+        est._names = names
+        est._pending = _SHARED if shared else _OWN
         return est
 
     @property
     def diagnostics(self) -> dict[str, float]:
         """Named scalars at ``stamp_ns`` (innovations, slip indicators, gating events, health)."""
         d = self._diagnostics
-        if self._pending:
-            self._pending = False
+        pending = self._pending
+        if pending:
+            if pending == _SHARED:
+                d = self._diagnostics = dict(d)
+            self._pending = _DONE
             values = self._values[_STATE_AND_SLOTTED].tolist()  # type: ignore[index]
             d.update(zip(STATE_DIAGNOSTICS, values[:_NSTATE], strict=True))
-            slot_values(d, values[_NSTATE:])
+            slot_values(d, values[_NSTATE:], self._names)
         return d
 
     @diagnostics.setter
     def diagnostics(self, value: dict[str, float]) -> None:
         self._diagnostics = value
-        self._pending = False
+        self._pending = _DONE
 
     @property
     def twist(self) -> np.ndarray:
@@ -195,6 +203,7 @@ class Estimate:
                 f"twist_covariance={self.twist_covariance!r}, diagnostics={self.diagnostics!r})")
 
 
+_DONE, _OWN, _SHARED = 0, 1, 2  # Estimate._pending: diagnostics complete; to complete in the own dict; in a copy
 _ROW_FIELDS = operator.attrgetter("stamp_ns", "x", "y", "yaw", "_values")  # Estimate.rows' one pass (C)
 
 
@@ -221,8 +230,11 @@ class Emitter:
     tracks' compiled step did it in its own call (:meth:`prepared`); the estimate's ``diagnostics`` are a copy
     of the state's dict (the diagnostics written as Python values) with those put in when first read
     (:meth:`Estimate.diagnostics`). So the state's dict holds the state diagnostics' keys, in their place from
-    the first estimate, not their values. Uncompiled, the same values come from Python floats (cheaper there
-    than a loop over the elements) and are written into the dict."""
+    the first estimate, not their values. Where the units keep their per-message diagnostics in the slots (the
+    compiled core: the dict is a ``counters.TrackedDict``), the estimates share one copy of the dict, made again
+    only when it was written since (a gate's count, a health state, a unit that writes the dict: the twist
+    source), and each estimate copies it when its diagnostics are first read. Uncompiled, the same values come
+    from Python floats (cheaper there than a loop over the elements) and are written into the dict."""
 
     def __init__(self, shared: Shared, recording: Recording | None) -> None:
         self.core = shared.core
@@ -241,6 +253,11 @@ class Emitter:
         self._ready: np.ndarray | None = None  # values a unit's compiled step computed for the next emit
         self._ready_problem = OK
         self._ready_stamp = 0
+        # with the units' per-message diagnostics in the slots (a TrackedDict), the estimates share one copy of the
+        # dict until it changes (its version): no copy per estimate
+        self._tracked = isinstance(self.diagnostics, TrackedDict)
+        self._snapshot: dict[str, float] = {}
+        self._snapshot_version = -1
 
     def prepared(self, values: np.ndarray, problem: int, stamp: int) -> None:
         """The next :meth:`emit`, if at ``stamp``, takes ``values`` and ``problem`` as :func:`estimate_values` of
@@ -273,7 +290,15 @@ class Emitter:
             reason = REASONS[problem]
             self.withheld[reason] = self.withheld.get(reason, 0) + 1
             return None
-        est = Estimate.of_values(stamp, values.item(0), values.item(1), values.item(2), values, dict(diag))
+        if self._tracked:
+            if diag.version != self._snapshot_version:  # type: ignore[attr-defined]
+                self._snapshot = dict(diag)
+                self._snapshot_version = diag.version  # type: ignore[attr-defined]
+            est = Estimate.of_values(stamp, values.item(0), values.item(1), values.item(2), values, self._snapshot,
+                                     self._counters.slot_names, True)
+        else:
+            est = Estimate.of_values(stamp, values.item(0), values.item(1), values.item(2), values, dict(diag),
+                                     self._counters.slot_names)
         self.count += 1
         if self.recording is not None:
             self.emitted.append((len(self.recording), est))

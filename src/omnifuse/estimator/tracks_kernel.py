@@ -13,12 +13,16 @@ one work array (:func:`make_work`)::
 It predicts when the pipeline hands it the step (``dt`` > 0: ``Pipeline._advance_dt``, as the IMU's
 ``imu_kernel.imu_apply`` does), takes the motor rates as the message's tuple (no array built per message), runs
 :func:`~omnifuse.estimator.ekf.tracks_step` on C-contiguous views of the packed arrays (numba types them as the
-separate arrays, so it runs the same machine code as the generic path's call) and, when no other update follows
-in this message (the tracks moved, their update passed its gate, and no zero-rotation update is due: |omega_tracks|
-below ``zero_rotation_threshold_radps`` on a layout that sees rotation), the estimate's values into ``values``
+separate arrays, so it runs the same machine code as the generic path's call), books what the unit's generic path
+books on every message into the shared slots (``counters.slots``: the diagnostics ``counters.TRACKS_DIAGNOSTICS``
+and the innovations, for a layout of at most ``counters.MAX_SLOTTED_TRACKS`` tracks; their health report,
+``health.report_slots``), makes the zero-rotation update when the tracks command no rotation (|omega_tracks| below
+``zero_rotation_threshold_radps`` on a layout that sees rotation: ``at_rest.zero_rotation_slots`` on the at-rest
+unit's state in the slots) and, when the tracks' update passed its gate, the estimate's values into ``values``
 (:func:`~omnifuse.estimator.validity.estimate_values`: the same function as the emitter's call, on the same x, P).
-The unit (:class:`~omnifuse.estimator.sensors.tracks.TracksUnit`) books the results as its generic path does: the
-same floats, in the same order (``tests/estimator/test_fast_path.py`` checks it to the bit).
+The unit (:class:`~omnifuse.estimator.sensors.tracks.TracksUnit`) books what the code leaves to it (a gate's count,
+the first health report, a changed health state's diagnostic) as its generic path does, in the same order
+(``tests/estimator/test_fast_path.py`` checks the two to the bit).
 """
 
 from __future__ import annotations
@@ -29,7 +33,16 @@ from typing import Any
 import numpy as np
 
 from omnifuse.estimator import ekf
-from omnifuse.estimator.counters import S_HEALTH_TRACKS, S_REST
+from omnifuse.estimator.counters import (
+    S_HEALTH_TRACKS,
+    S_INNOVATIONS,
+    S_NIS_TRACKS,
+    S_REST,
+    S_TRACK_DISAGREEMENT,
+    S_TRACK_NOISE_SCALE,
+    S_TRACK_RESIDUAL,
+    S_ZERO_VELOCITY,
+)
 from omnifuse.estimator.ekf import tracks_step
 from omnifuse.estimator.health import CHANGED, UNBOOKED, report_slots
 from omnifuse.estimator.jit import jitable
@@ -39,10 +52,10 @@ from omnifuse.estimator.sensors.yaw_evidence import EV_HAS_T, GN_HAS_T
 from omnifuse.estimator.validity import estimate_values
 
 OUT = 8  # ekf.tracks_step's out
-RESULTS = 9  # after the N innovations: residual, disagreement, noise scale, NIS, omega_tracks, healthy, and the
-# zero-rotation update's evidence mean, sigma and NIS (at_rest.zero_rotation_slots' out)
-R_NIS, R_OMEGA, R_HEALTHY, R_CREEP, R_SIGMA, R_ROTATION_NIS = 3, 4, 5, 6, 7, 8  # offsets after the N innovations
-_EXTRA = 4  # after the parameters: sigma_s, the "disturbed" residual bound, max_step_s, the zero-rotation threshold
+RESULTS = 6  # after the N innovations: residual, disagreement, noise scale, NIS, omega_tracks, healthy
+R_NIS, R_OMEGA, R_HEALTHY = 3, 4, 5  # offsets after the N innovations
+_EXTRA = 5  # after the parameters: sigma_s, the "disturbed" residual bound, max_step_s, the zero-rotation threshold,
+# whether the tracks' diagnostics are slotted (1/0: counters.TRACKS_DIAGNOSTICS and the innovations)
 
 # tracks_apply's code: 0 = every track at rest (the at-rest update is the caller's); else these bits
 MOVED = 1  # the track-speed update was tried (the results hold its bookings)
@@ -56,13 +69,15 @@ PROBLEM_SHIFT = 9
 
 
 def pack_constants(scale: np.ndarray, RO: np.ndarray, A: np.ndarray, outer: np.ndarray, prm: np.ndarray,
-                   sigma: float, disturbed_rr: float, max_step_s: float, zero_rotation_radps: float) -> np.ndarray:
+                   sigma: float, disturbed_rr: float, max_step_s: float, zero_rotation_radps: float,
+                   slotted: bool = False) -> np.ndarray:
     """The constants of one layout in one array: scale (N), RO ((N + 1) x N), A (N x 3), a a^T (N x N), the
     ``models.TRACKS_*`` parameters, sigma_s [m/s], the squared residual per degree of freedom above which the
     tracks are "disturbed", the core's ``max_predict_step_s`` and ``zero_rotation_threshold_radps``."""
     return np.ascontiguousarray(np.concatenate([np.ravel(scale), np.ravel(RO), np.ravel(A), np.ravel(outer),
                                                 np.ravel(prm), [sigma, disturbed_rr, max_step_s,
-                                                                zero_rotation_radps]]), dtype=float)
+                                                                zero_rotation_radps, 1.0 if slotted else 0.0]]),
+                                dtype=float)
 
 
 @jitable
@@ -103,6 +118,7 @@ def tracks_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, rates: Any, work: 
     disturbed_rr = constants[o + 1]
     max_step = constants[o + 2]
     zero_rotation = constants[o + 3]
+    slotted = constants[o + 4] != 0.0
     y = work[0:n]
     r = n
     o = n + RESULTS
@@ -129,6 +145,14 @@ def tracks_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, rates: Any, work: 
     healthy = ok and rr <= disturbed_rr
     work[r + R_HEALTHY] = 1.0 if healthy else 0.0
     code = MOVED
+    slots[S_ZERO_VELOCITY] = 0.0  # AtRestUnit.tracks_moving's first booking
+    if slotted:  # the unit's bookings of the results (TracksUnit.apply's generic path, the same values)
+        for i in range(n):
+            slots[S_INNOVATIONS + i] = y[i]
+        slots[S_TRACK_RESIDUAL] = work[r]
+        slots[S_TRACK_DISAGREEMENT] = work[r + 1]
+        slots[S_TRACK_NOISE_SCALE] = work[r + 2]
+        slots[S_NIS_TRACKS] = work[r + R_NIS]
     ints = slots.view(np.int64)
     booked = report_slots(slots, ints, S_HEALTH_TRACKS, stamp, healthy)  # Health.report("tracks", ...)
     if booked == UNBOOKED:
@@ -139,8 +163,7 @@ def tracks_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, rates: Any, work: 
         code |= APPLIED
     if prm[TRACKS_SEES_ROTATION] != 0.0 and abs(omega) < zero_rotation:
         code |= ZERO_ROTATION | (zero_rotation_slots(x, P, q, slots, stamp, gyro_stamp, gyro_fresh, gyro_rate,
-                                                     prm[TRACKS_SLIP_MIN], prm[TRACKS_SLIP_MAX],
-                                                     work[r + R_CREEP:r + R_ROTATION_NIS + 1]) << ROTATION_SHIFT)
+                                                     prm[TRACKS_SLIP_MIN], prm[TRACKS_SLIP_MAX]) << ROTATION_SHIFT)
     else:  # AtRestUnit.tracks_moving without a zero-rotation update: the gyro noise and the evidence pause
         ints[S_REST + GN_HAS_T] = 0
         ints[S_REST + EV_HAS_T] = 0

@@ -47,7 +47,14 @@ from typing import Any
 
 import numpy as np
 
-from omnifuse.estimator.counters import S_REST
+from omnifuse.estimator.counters import (
+    AT_REST_DIAGNOSTICS,
+    S_NIS_ZERO_ROTATION,
+    S_REST,
+    S_YAW_CREEP,
+    S_ZERO_ROTATION_SIGMA,
+    S_ZERO_VELOCITY,
+)
 from omnifuse.estimator.ekf import update_linear
 from omnifuse.estimator.jit import jitable
 from omnifuse.estimator.models import twist_jacobian
@@ -98,7 +105,7 @@ class AtRestUnit:
     reads and writes it)."""
 
     def __new__(cls, shared: Shared) -> Any:
-        if cls is AtRestUnit and getattr(shared.core, "kind", "") == "ekf" and shared.core.backend == "numba":
+        if cls is AtRestUnit and shared.compiled:
             cls = SlotAtRestUnit
         return super().__new__(cls)
 
@@ -132,6 +139,7 @@ class AtRestUnit:
         for name in ("nis/zero_velocity", "nis/zero_rotation", "zero_velocity", "slip/yaw_creep_radps",
                      "slip/zero_rotation_sigma_radps"):
             shared.diagnostics[name] = 0.0
+        self._diag: Any = shared.diagnostics  # where its diagnostics are written (SlotAtRestUnit: the slots)
 
     def tracks_still(self, stamp: int) -> bool:
         """Every track at rest: the zero-velocity update (True when applied).
@@ -147,7 +155,7 @@ class AtRestUnit:
         self.evidence.pause()  # rest samples stay out of the creep's window (module docstring)
         if ok:
             self.zero_velocity_updates += 1
-            self.shared.diagnostics["zero_velocity"] = 1.0
+            self._diag["zero_velocity"] = 1.0
             self.bias_at_rest = float(self.core.x[GYRO_BIAS])
             self._rest_var = float(self.core.P[GYRO_BIAS, GYRO_BIAS])
             self._rest_ns = stamp
@@ -156,11 +164,11 @@ class AtRestUnit:
     def tracks_moving(self, stamp: int, omega_tracks: float | None) -> None:
         """The tracks moved (their update done): the zero-rotation update when they command no rotation
         (``omega_tracks`` None: a layout that cannot see rotation)."""
-        self.shared.diagnostics["zero_velocity"] = 0.0
+        self._diag["zero_velocity"] = 0.0
         self.gyro_noise.pause()  # the gyro's noise is measured at rest only
         if omega_tracks is not None and abs(omega_tracks) < self.shared.settings.zero_rotation_threshold_radps:
             sigma = self._rotation_sigma(stamp)
-            self.shared.diagnostics["slip/zero_rotation_sigma_radps"] = sigma
+            self._diag["slip/zero_rotation_sigma_radps"] = sigma
             self._R_rotation[0, 0] = sigma * sigma
             ok = self._update("zero_rotation", stamp, self._zero1, self._H_omega, self._R_rotation,
                               self._gate_rotation, sigma)
@@ -169,24 +177,12 @@ class AtRestUnit:
             # the evidence is averaged only over stretches without commanded rotation
             self.evidence.pause()
 
-    def book_turning(self) -> None:
-        """:meth:`tracks_moving`'s booking when no zero-rotation update is due (the tracks command rotation, or
-        cannot see it) and the tracks' compiled step took its steps (the gyro noise and the evidence paused)."""
-        self.shared.diagnostics["zero_velocity"] = 0.0
-
-    def book_zero_rotation(self, code: int, creep: float, sigma: float, nis: float) -> None:
+    def book_zero_rotation(self, code: int) -> None:
         """:meth:`tracks_moving`'s bookings of a zero-rotation update the tracks' compiled step made
-        (:func:`zero_rotation_slots`: its ``code``, the evidence's mean, the update's sigma and NIS), in the same
-        order (a first gate's diagnostic takes its place where the generic path puts it)."""
-        diag = self.shared.diagnostics
-        diag["zero_velocity"] = 0.0
-        if code & ZR_READY:
-            diag["slip/yaw_creep_radps"] = creep
-        diag["slip/zero_rotation_sigma_radps"] = sigma
-        if code & ZR_SEEN:
+        (:func:`zero_rotation_slots`, whose ``code`` this is; it wrote the diagnostics into the slots): the gate's
+        count when the gyro saw a rotation or the update's own gate held it back."""
+        if not code & ZR_APPLIED:
             self.counters.gate("zero_rotation")
-        else:
-            self.counters.result("zero_rotation", nis, (code & ZR_APPLIED) != 0)
 
     @property
     def gyro_var(self) -> float:
@@ -233,7 +229,7 @@ class AtRestUnit:
         if not ev.ready:
             return max(fs.zero_rotation_sigma_radps, fs.yaw_evidence_unknown_sigma_radps)
         mean, _ = ev.moments()
-        self.shared.diagnostics["slip/yaw_creep_radps"] = mean
+        self._diag["slip/yaw_creep_radps"] = mean
         return math.sqrt(max(self._floor2, ev.variance(self.gyro_var, ref_var)))
 
     def _update(self, name: str, stamp: int, z: np.ndarray, H: np.ndarray, R: np.ndarray, gate: float,
@@ -276,6 +272,19 @@ def _int_field(k: int) -> property:
     return property(get, put)
 
 
+class SlotDiagnostics:
+    """Writes diagnostics by name into their slots (``names`` from slot ``start`` on of ``f``)."""
+
+    __slots__ = ("_f", "_index")
+
+    def __init__(self, f: np.ndarray, start: int, names: tuple[str, ...]) -> None:
+        self._f = f
+        self._index = {name: start + k for k, name in enumerate(names)}
+
+    def __setitem__(self, name: str, value: float) -> None:
+        self._f[self._index[name]] = value
+
+
 class SlotAtRestUnit(AtRestUnit):
     """:class:`AtRestUnit` whose state lives in the shared slots' at-rest block (``counters.S_REST``: b_rest, its
     variance and stamps, the zero-rotation count, the evidence, the gyro's noise), with the constants the tracks'
@@ -298,6 +307,9 @@ class SlotAtRestUnit(AtRestUnit):
         f[o + AR_GYRO_SIGMA2] = fs.gyro_sigma_radps**2  # as Shared.sees_rotation computes it
         f[o + AR_TWO] = 2.0
         f[o + AR_H:o + AR_H + DIM_X] = self._H_omega[0]
+        # the diagnostics in the slots (their keys placed above, in the dict's order)
+        shared.counters.slot_diagnostics(S_ZERO_VELOCITY, AT_REST_DIAGNOSTICS)
+        self._diag = SlotDiagnostics(f, S_ZERO_VELOCITY, AT_REST_DIAGNOSTICS)
 
     bias_at_rest = _optional_float(AR_HAS_BIAS)  # type: ignore[assignment]
     _rest_var = _float_field(AR_VAR)
@@ -315,15 +327,15 @@ class SlotAtRestUnit(AtRestUnit):
 
 @jitable
 def zero_rotation_slots(x: np.ndarray, P: np.ndarray, q: np.ndarray, slots: np.ndarray, stamp: int,
-                        gyro_stamp: int, gyro_fresh: bool, gyro_rate: float, slip_min: float, slip_max: float,
-                        out: np.ndarray) -> int:
+                        gyro_stamp: int, gyro_fresh: bool, gyro_rate: float, slip_min: float, slip_max: float) -> int:
     """:meth:`AtRestUnit.tracks_moving` of tracks that command no rotation, on the at-rest block of ``slots``
     (``counters.S_REST``) with the compiled core's x, P, q: the gyro noise paused, b_ref (:meth:`AtRestUnit.reference`),
     the fresh gyro reading (taken at ``gyro_stamp``, ``gyro_rate``) into the evidence, the sigma
     (:meth:`AtRestUnit._rotation_sigma`), the gyro's check and the gated update z = omega = 0 (``ekf.update_linear``
-    as ``EkfCore.update_linear`` calls it, then its k clamp), the count of applied updates. ``out`` receives
-    (the evidence's mean when its window is filled, sigma, NIS); returns :data:`ZR_SEEN` | :data:`ZR_APPLIED` |
-    :data:`ZR_READY` for :meth:`AtRestUnit.book_zero_rotation`."""
+    as ``EkfCore.update_linear`` calls it, then its k clamp), the count of applied updates, and the diagnostics into
+    their slots (the evidence's mean when its window is filled, sigma, the NIS when updated; ``zero_velocity``
+    is the caller's); returns :data:`ZR_SEEN` | :data:`ZR_APPLIED` | :data:`ZR_READY` for
+    :meth:`AtRestUnit.book_zero_rotation`."""
     f = slots
     i = slots.view(np.int64)
     o = S_REST
@@ -346,12 +358,12 @@ def zero_rotation_slots(x: np.ndarray, P: np.ndarray, q: np.ndarray, slots: np.n
     if not evidence_ready_slots(f, o):
         sigma = f[o + AR_UNKNOWN_SIGMA]
     else:
-        out[0] = evidence_mean_slots(f, o)
+        f[S_YAW_CREEP] = evidence_mean_slots(f, o)
         code |= ZR_READY
         v = evidence_variance_slots(f, o, gyro_noise_variance_slots(f, o, f[o + AR_GYRO_VAR]), ref_var)
         floor2 = f[o + AR_FLOOR2]
         sigma = math.sqrt(v if v > floor2 else floor2)
-    out[1] = sigma
+    f[S_ZERO_ROTATION_SIGMA] = sigma
     gate = f[o + AR_GATE]
     if gyro_fresh and gate > 0.0:  # Shared.fresh_gyro_sees_rotation
         omega = gyro_rate - x[GYRO_BIAS]
@@ -362,7 +374,7 @@ def zero_rotation_slots(x: np.ndarray, P: np.ndarray, q: np.ndarray, slots: np.n
     H = f[o + AR_H:o + AR_H + DIM_X].reshape(1, DIM_X)
     nis, ok = update_linear(x, P, f[o + AR_Z:o + AR_Z + 1], H, f[o + AR_R:o + AR_R + 1].reshape(1, 1), gate,
                             False, f[o + AR_Y:o + AR_Y + 1])
-    out[2] = nis
+    f[S_NIS_ZERO_ROTATION] = nis
     if ok:
         k = x[SLIP]
         if k < slip_min:

@@ -59,7 +59,11 @@ class Shared:
         self.core = core
         self.settings = settings
         self.counters = counters
-        self.diagnostics = counters.diagnostics  # the slotted ones (counters.SLOT_DIAGNOSTICS) in counters.slots
+        # the compiled core: the units keep their per-message diagnostics in counters.slots (Counters.use_slots)
+        self.compiled = getattr(core, "kind", "") == "ekf" and core.backend == "numba"  # type: ignore[attr-defined]
+        if self.compiled:
+            counters.use_slots()
+        self.diagnostics = counters.diagnostics  # the slotted ones (Counters.slot_names) in counters.slots
         self.slots = counters.slots
         self.gyro = GyroReading()
         self.health = Health(counters.diagnostics, settings.health_faulted_s, counters.slots, SLOT_HEALTH)

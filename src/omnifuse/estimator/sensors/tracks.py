@@ -25,7 +25,15 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from omnifuse.estimator.core import TracksStep
-from omnifuse.estimator.counters import S_HEALTH_TRACKS
+from omnifuse.estimator.counters import (
+    MAX_SLOTTED_TRACKS,
+    S_HEALTH_TRACKS,
+    S_INNOVATIONS,
+    S_NIS_TRACKS,
+    S_TRACK_NOISE_SCALE,
+    S_TRACK_RESIDUAL,
+    TRACKS_DIAGNOSTICS,
+)
 from omnifuse.estimator.inputs import JointDecoder
 from omnifuse.estimator.models import (
     TRACKS_DOF,
@@ -132,6 +140,7 @@ class TracksUnit:
         self._compiled: Any = None
         self._emitter: Emitter | None = None  # set by hand_estimates_to
         self._no_values = np.zeros(0)
+        self._slotted = False  # the tracks' diagnostics in the slots (counters.TRACKS_DIAGNOSTICS, innovations)
         if self.step is not None and getattr(self.core, "kind", "") == "ekf" and self.core.backend == "numba":
             from omnifuse.estimator import tracks_kernel
 
@@ -140,15 +149,23 @@ class TracksUnit:
             self._n = n
             self._compiled = tracks_kernel.compiled_tracks_apply(n)
             shared.health.slot("tracks", S_HEALTH_TRACKS)  # the kernel books the tracks' health reports
+            if n <= MAX_SLOTTED_TRACKS:  # their diagnostics into the slots too (keys placed above)
+                self._slotted = True
+                counters = shared.counters
+                counters.slot_diagnostics(S_TRACK_RESIDUAL, TRACKS_DIAGNOSTICS)
+                counters.slot_diagnostics(S_INNOVATIONS, tuple(self._innovation_names))
+                slots = shared.slots
+                slots[S_INNOVATIONS:S_INNOVATIONS + n] = 0.0
+                slots[S_TRACK_RESIDUAL:S_NIS_TRACKS + 1] = 0.0
+                slots[S_TRACK_NOISE_SCALE] = 1.0
             constants = tracks_kernel.pack_constants(step.scale, step.RO, step.A, step.outer, step.prm, self._sigma,
                                                      self._disturbed_rr, fs.max_predict_step_s,
-                                                     fs.zero_rotation_threshold_radps)
+                                                     fs.zero_rotation_threshold_radps, n <= MAX_SLOTTED_TRACKS)
             self._work = tracks_kernel.make_work(n, constants)
             self._results = self._work[:n + tracks_kernel.RESULTS]  # a view: one tolist() per message
             self._nis = n + tracks_kernel.R_NIS
             self._omega = n + tracks_kernel.R_OMEGA
             self._healthy = n + tracks_kernel.R_HEALTHY
-            self._creep = n + tracks_kernel.R_CREEP  # then the zero-rotation update's sigma and NIS
             self._booked_names = (*self._innovation_names, "slip/track_residual_mps", "slip/gyro_disagreement_radps",
                                   "slip/track_noise_scale")
 
@@ -202,19 +219,22 @@ class TracksUnit:
                 return still
             v = self._results.tolist()
             shared.rest_ns = None
-            if code & ZERO_ROTATION:  # the kernel made the update (at_rest.zero_rotation_slots): its bookings
-                self.at_rest.book_zero_rotation(code >> ROTATION_SHIFT, v[self._creep], v[self._creep + 1],
-                                                v[self._creep + 2])
+            if code & ZERO_ROTATION:  # the kernel made the update (at_rest.zero_rotation_slots): its gate's count
+                self.at_rest.book_zero_rotation(code >> ROTATION_SHIFT)
+            if self._slotted:  # the kernel wrote the diagnostics into the slots and booked the health report
+                if code & HEALTH_FIRST:  # ... but the first (Health.report)
+                    shared.health.report("tracks", stamp, self._work.item(self._healthy) != 0.0)
+                elif code & HEALTH_CHANGED:
+                    shared.health.state_changed("tracks")
             else:
-                self.at_rest.book_turning()
-            # zip stops at the names: the innovations, the residual, the disagreement, the noise scale
-            diag = shared.diagnostics
-            diag.update(zip(self._booked_names, v, strict=False))
-            if code & HEALTH_FIRST:  # the kernel books the health reports but the first (Health.report)
-                shared.health.report("tracks", stamp, v[self._healthy] != 0.0)
-            elif code & HEALTH_CHANGED:
-                shared.health.state_changed("tracks")
-            diag["nis/tracks"] = v[self._nis]  # Counters.result("tracks", ...), inline
+                v = self._results.tolist()
+                # zip stops at the names: the innovations, the residual, the disagreement, the noise scale
+                shared.diagnostics.update(zip(self._booked_names, v, strict=False))
+                if code & HEALTH_FIRST:
+                    shared.health.report("tracks", stamp, v[self._healthy] != 0.0)
+                elif code & HEALTH_CHANGED:
+                    shared.health.state_changed("tracks")
+                shared.diagnostics["nis/tracks"] = v[self._nis]  # Counters.result("tracks", ...), inline
             if not code & APPLIED:
                 shared.counters.gate("tracks")
                 return False
@@ -249,11 +269,18 @@ class TracksUnit:
         shared.rest_ns = None
         sees_rotation = geometry.sees_rotation
         self.at_rest.tracks_moving(stamp, omega if sees_rotation else None)
-        diag = shared.diagnostics
-        diag.update(zip(self._innovation_names, innovations, strict=True))
-        diag["slip/track_residual_mps"] = math.sqrt(rr) if geometry.residual_dof > 0 else 0.0
-        diag["slip/gyro_disagreement_radps"] = disagreement
-        diag["slip/track_noise_scale"] = math.sqrt(var) / self._sigma
+        residual = math.sqrt(rr) if geometry.residual_dof > 0 else 0.0
+        scale = math.sqrt(var) / self._sigma
+        if self._slotted:  # the compiled core's layout (the kernel writes the same values there)
+            slots = shared.slots
+            slots[S_INNOVATIONS:S_INNOVATIONS + len(innovations)] = innovations
+            slots[S_TRACK_RESIDUAL:S_TRACK_NOISE_SCALE + 1] = (residual, disagreement, scale)
+        else:
+            diag = shared.diagnostics
+            diag.update(zip(self._innovation_names, innovations, strict=True))
+            diag["slip/track_residual_mps"] = residual
+            diag["slip/gyro_disagreement_radps"] = disagreement
+            diag["slip/track_noise_scale"] = scale
         # health: disturbed while the tracks disagree with each other (slip beyond encoder noise: their
         # residual inflates the noise beyond health_noise_factor) or are gated; the expected rotation slip
         # (learned in k) does not count
