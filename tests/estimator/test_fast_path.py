@@ -134,6 +134,21 @@ def test_the_compiled_zero_rotation_update_books_what_the_generic_one_books(pape
     assert len(creeps) > 100 and len(sigmas) > 100  # the window filled: sigma from the evidence, not a constant
 
 
+def test_a_layout_of_more_tracks_than_the_slots_hold_books_into_the_dict(paper, monkeypatch):
+    """Beyond ``counters.MAX_SLOTTED_TRACKS`` tracks the compiled step leaves the tracks' diagnostics to the dict
+    (the at-rest unit's stay slotted): the same estimates and diagnostics as the generic path, a copy of the dict
+    per estimate."""
+    from omnifuse.estimator.sensors import tracks
+
+    monkeypatch.setattr(tracks, "MAX_SLOTTED_TRACKS", 2)
+    inputs = _straight_inputs(paper)
+    fast, fast_summary = _estimates(paper, inputs, False)
+    slow, slow_summary = _estimates(paper, inputs, True)
+    _same(fast, slow, fast_summary, slow_summary)
+    assert fast_summary["zero_rotation_updates"] > 500
+    assert len({id(e._diagnostics) for e in fast}) > len(fast) / 2
+
+
 def test_the_tracks_comparison_sees_a_one_ulp_change(paper, monkeypatch):
     """The comparison above is to the bit, and the emitted estimates are the values the compiled step hands the
     emitter: those values one ulp off (x) fail it."""

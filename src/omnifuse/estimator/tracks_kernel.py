@@ -18,7 +18,8 @@ books on every message into the shared slots (``counters.slots``: the diagnostic
 and the innovations, for a layout of at most ``counters.MAX_SLOTTED_TRACKS`` tracks; their health report,
 ``health.report_slots``), makes the zero-rotation update when the tracks command no rotation (|omega_tracks| below
 ``zero_rotation_threshold_radps`` on a layout that sees rotation: ``at_rest.zero_rotation_slots`` on the at-rest
-unit's state in the slots) and, when the tracks' update passed its gate, the estimate's values into ``values``
+unit's state in the slots; at rest the zero-velocity update, ``at_rest.zero_velocity_slots``) and, when the
+tracks' update passed its gate, the estimate's values into ``values``
 (:func:`~omnifuse.estimator.validity.estimate_values`: the same function as the emitter's call, on the same x, P).
 The unit (:class:`~omnifuse.estimator.sensors.tracks.TracksUnit`) books what the code leaves to it (a gate's count,
 the first health report, a changed health state's diagnostic) as its generic path does, in the same order
@@ -47,7 +48,7 @@ from omnifuse.estimator.ekf import tracks_step
 from omnifuse.estimator.health import CHANGED, UNBOOKED, report_slots
 from omnifuse.estimator.jit import jitable
 from omnifuse.estimator.models import TRACKS_DOF, TRACKS_PARAMS, TRACKS_SEES_ROTATION, TRACKS_SLIP_MAX, TRACKS_SLIP_MIN
-from omnifuse.estimator.sensors.at_rest import zero_rotation_slots
+from omnifuse.estimator.sensors.at_rest import zero_rotation_slots, zero_velocity_slots
 from omnifuse.estimator.sensors.yaw_evidence import EV_HAS_T, GN_HAS_T
 from omnifuse.estimator.validity import estimate_values
 
@@ -57,7 +58,7 @@ R_NIS, R_OMEGA, R_HEALTHY = 3, 4, 5  # offsets after the N innovations
 _EXTRA = 5  # after the parameters: sigma_s, the "disturbed" residual bound, max_step_s, the zero-rotation threshold,
 # whether the tracks' diagnostics are slotted (1/0: counters.TRACKS_DIAGNOSTICS and the innovations)
 
-# tracks_apply's code: 0 = every track at rest (the at-rest update is the caller's); else these bits
+# tracks_apply's code: these bits
 MOVED = 1  # the track-speed update was tried (the results hold its bookings)
 APPLIED = 2  # ... and passed its gate
 ZERO_ROTATION = 4  # the tracks command no rotation: the zero-rotation update was made (its bookings the caller's)
@@ -65,7 +66,9 @@ VALUES = 8  # ``values`` holds the estimate after this message (estimate_values)
 ROTATION_SHIFT = 4  # at_rest.zero_rotation_slots' code (3 bits) from this bit
 HEALTH_FIRST = 128  # the tracks' first health report: not booked (Health.report books it)
 HEALTH_CHANGED = 256  # the tracks' health changed (its diagnostic: Health.state_changed)
-PROBLEM_SHIFT = 9
+AT_REST = 512  # every track at rest: the zero-velocity update was made (at_rest.zero_velocity_slots' code from
+# ROTATION_SHIFT on), nothing else
+PROBLEM_SHIFT = 10
 
 
 def pack_constants(scale: np.ndarray, RO: np.ndarray, A: np.ndarray, outer: np.ndarray, prm: np.ndarray,
@@ -132,8 +135,9 @@ def tracks_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, rates: Any, work: 
     if dt > 0.0:
         ekf.predict(x, P, dt, q, max_step, np.zeros((0, 0)))  # no Jacobian wanted
     tracks_step(x, P, r_in, scale, RO, A, outer, prm, gyro_fresh, gyro_rate, s, y, out)
-    if out[3] == 0.0:
-        return 0
+    if out[3] == 0.0:  # every track at rest: AtRestUnit.tracks_still (its bookings the caller's)
+        return AT_REST | (zero_velocity_slots(x, P, slots, stamp, gyro_stamp, gyro_fresh, gyro_rate,
+                                              prm[TRACKS_SLIP_MIN], prm[TRACKS_SLIP_MAX]) << ROTATION_SHIFT)
     rr = out[0]
     ok = out[7] != 0.0
     omega = out[1]

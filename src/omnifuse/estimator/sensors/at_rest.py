@@ -50,6 +50,7 @@ import numpy as np
 from omnifuse.estimator.counters import (
     AT_REST_DIAGNOSTICS,
     S_NIS_ZERO_ROTATION,
+    S_NIS_ZERO_VELOCITY,
     S_REST,
     S_YAW_CREEP,
     S_ZERO_ROTATION_SIGMA,
@@ -77,6 +78,14 @@ from omnifuse.estimator.sensors.yaw_evidence import (
     AR_VAR,
     AR_Y,
     AR_Z,
+    AR_ZV_GATE,
+    AR_ZV_H,
+    AR_ZV_R,
+    AR_ZV_SIGMA2,
+    AR_ZV_UPDATES,
+    AR_ZV_Y,
+    AR_ZV_Z,
+    EV_HAS_T,
     GN_HAS_T,
     NREST,
     GyroNoise,
@@ -89,6 +98,7 @@ from omnifuse.estimator.sensors.yaw_evidence import (
     evidence_mean_slots,
     evidence_ready_slots,
     evidence_variance_slots,
+    gyro_noise_add_slots,
     gyro_noise_variance_slots,
 )
 from omnifuse.estimator.state import DIM_X, GYRO_BIAS, SLIP
@@ -176,6 +186,15 @@ class AtRestUnit:
         else:
             # the evidence is averaged only over stretches without commanded rotation
             self.evidence.pause()
+
+    def book_zero_velocity(self, code: int) -> bool:
+        """:meth:`tracks_still`'s bookings of a zero-velocity update the tracks' compiled step made
+        (:func:`zero_velocity_slots`, whose ``code`` this is; it wrote the rest into the slots): the gate's count
+        unless applied. True when applied."""
+        if code & ZR_APPLIED:
+            return True
+        self.counters.gate("zero_velocity")
+        return False
 
     def book_zero_rotation(self, code: int) -> None:
         """:meth:`tracks_moving`'s bookings of a zero-rotation update the tracks' compiled step made
@@ -307,6 +326,10 @@ class SlotAtRestUnit(AtRestUnit):
         f[o + AR_GYRO_SIGMA2] = fs.gyro_sigma_radps**2  # as Shared.sees_rotation computes it
         f[o + AR_TWO] = 2.0
         f[o + AR_H:o + AR_H + DIM_X] = self._H_omega[0]
+        f[o + AR_ZV_GATE] = self._gate_velocity
+        f[o + AR_ZV_SIGMA2] = fs.zero_velocity_sigma_radps**2  # as Shared.sees_rotation computes it
+        f[o + AR_ZV_H:o + AR_ZV_H + 3 * DIM_X] = self._H_twist.ravel()
+        f[o + AR_ZV_R:o + AR_ZV_R + 9] = self._R_velocity.ravel()
         # the diagnostics in the slots (their keys placed above, in the dict's order)
         shared.counters.slot_diagnostics(S_ZERO_VELOCITY, AT_REST_DIAGNOSTICS)
         self._diag = SlotDiagnostics(f, S_ZERO_VELOCITY, AT_REST_DIAGNOSTICS)
@@ -315,6 +338,14 @@ class SlotAtRestUnit(AtRestUnit):
     _rest_var = _float_field(AR_VAR)
     _rest_ns = _stamp_field(AR_HAS_NS)
     _last_ns = _int_field(AR_LAST)
+
+    @property
+    def zero_velocity_updates(self) -> int:  # type: ignore[override]
+        return int(self._f.item(self._o + AR_ZV_UPDATES))
+
+    @zero_velocity_updates.setter
+    def zero_velocity_updates(self, value: int) -> None:
+        self._f[self._o + AR_ZV_UPDATES] = value
 
     @property
     def zero_rotation_updates(self) -> int:  # type: ignore[override]
@@ -382,5 +413,58 @@ def zero_rotation_slots(x: np.ndarray, P: np.ndarray, q: np.ndarray, slots: np.n
         elif k > slip_max:
             x[SLIP] = slip_max
         f[o + AR_UPDATES] += 1.0
+        code |= ZR_APPLIED
+    return code
+
+
+@jitable
+def zero_velocity_slots(x: np.ndarray, P: np.ndarray, slots: np.ndarray, stamp: int, gyro_stamp: int,
+                        gyro_fresh: bool, gyro_rate: float, slip_min: float, slip_max: float) -> int:
+    """:meth:`AtRestUnit.tracks_still` on the at-rest block of ``slots`` (``counters.S_REST``) with the compiled
+    core's x, P: the stamp (``_tick``), the gyro's check and the gated update z = (v_x, v_y, omega) = 0
+    (``ekf.update_linear`` as ``EkfCore.update_linear`` calls it, then its k clamp; its NIS into its slot), the
+    fresh gyro reading into the gyro's noise, the evidence paused and, when applied, the count, the diagnostic
+    ``zero_velocity`` and b_rest (the bias, its variance, the stamp). Returns :data:`ZR_SEEN` | :data:`ZR_APPLIED`
+    for :meth:`AtRestUnit.book_zero_velocity`."""
+    f = slots
+    i = slots.view(np.int64)
+    o = S_REST
+    if i[o + AR_HAS_NS] == 0:  # _tick
+        i[o + AR_HAS_NS] = 1
+        i[o + AR_NS] = stamp
+    i[o + AR_LAST] = stamp
+    code = 0
+    gate = f[o + AR_ZV_GATE]
+    seen = False
+    if gyro_fresh and gate > 0.0:  # Shared.fresh_gyro_sees_rotation
+        omega = gyro_rate - x[GYRO_BIAS]
+        var = f[o + AR_GYRO_SIGMA2] + P[GYRO_BIAS, GYRO_BIAS] + f[o + AR_ZV_SIGMA2]
+        seen = omega * omega > gate * var
+    ok = False
+    if seen:
+        code = ZR_SEEN
+    else:
+        H = f[o + AR_ZV_H:o + AR_ZV_H + 3 * DIM_X].reshape(3, DIM_X)
+        R = f[o + AR_ZV_R:o + AR_ZV_R + 9].reshape(3, 3)
+        nis, ok = update_linear(x, P, f[o + AR_ZV_Z:o + AR_ZV_Z + 3], H, R, gate, False,
+                                f[o + AR_ZV_Y:o + AR_ZV_Y + 3])
+        f[S_NIS_ZERO_VELOCITY] = nis
+        if ok:
+            k = x[SLIP]
+            if k < slip_min:
+                x[SLIP] = slip_min
+            elif k > slip_max:
+                x[SLIP] = slip_max
+    if gyro_fresh:  # at rest the gyro reads its own noise only
+        gyro_noise_add_slots(f, i, o, gyro_stamp, gyro_rate, GYRO_FRESH_NS)
+    i[o + EV_HAS_T] = 0  # the evidence pauses
+    if ok:
+        f[o + AR_ZV_UPDATES] += 1.0
+        f[S_ZERO_VELOCITY] = 1.0
+        i[o + AR_HAS_BIAS] = 1
+        f[o + AR_BIAS] = x[GYRO_BIAS]
+        f[o + AR_VAR] = P[GYRO_BIAS, GYRO_BIAS]
+        i[o + AR_HAS_NS] = 1
+        i[o + AR_NS] = stamp
         code |= ZR_APPLIED
     return code

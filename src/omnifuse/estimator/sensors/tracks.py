@@ -52,6 +52,7 @@ from omnifuse.estimator.sensors.at_rest import AtRestUnit
 from omnifuse.estimator.sensors.base import GYRO_FRESH_NS, Shared, gate_nis
 from omnifuse.estimator.tracks_kernel import (
     APPLIED,
+    AT_REST,
     HEALTH_CHANGED,
     HEALTH_FIRST,
     PROBLEM_SHIFT,
@@ -213,11 +214,10 @@ class TracksUnit:
                 rates = tuple(np.array(rates, dtype=float).tolist())
                 code = compiled(core.x, core.P, core.q, rates, self._work, values, shared.slots, dt, gyro_fresh,
                                 gyro.rate, stamp, gyro_at)
-            if code == 0:  # every track at rest
-                still = self.at_rest.tracks_still(stamp)
+            if code & AT_REST:  # every track at rest: the kernel made the zero-velocity update
+                still = self.at_rest.book_zero_velocity(code >> ROTATION_SHIFT)
                 shared.rest_ns = stamp if still else None  # a gated update (pushed): not at rest
                 return still
-            v = self._results.tolist()
             shared.rest_ns = None
             if code & ZERO_ROTATION:  # the kernel made the update (at_rest.zero_rotation_slots): its gate's count
                 self.at_rest.book_zero_rotation(code >> ROTATION_SHIFT)

@@ -163,7 +163,14 @@ AR_H = AR_TWO + 1
 AR_Z = AR_H + DIM_X
 AR_R = AR_Z + 1
 AR_Y = AR_R + 1
-NREST = AR_Y + 1
+# the zero-velocity update's: the count of applied updates, its gate (NIS), its sigma_omega^2 (as Python's
+# ``sigma ** 2``, computed there), H (3 x DIM_X), R (3 x 3), and scratch for z, y (3 each)
+AR_ZV_UPDATES, AR_ZV_GATE, AR_ZV_SIGMA2 = AR_Y + 1, AR_Y + 2, AR_Y + 3
+AR_ZV_H = AR_ZV_SIGMA2 + 1
+AR_ZV_R = AR_ZV_H + 3 * DIM_X
+AR_ZV_Z = AR_ZV_R + 9
+AR_ZV_Y = AR_ZV_Z + 3
+NREST = AR_ZV_Y + 3
 """The block's length (``counters.S_REST`` reserves it)."""
 
 
@@ -299,3 +306,22 @@ def gyro_noise_variance_slots(f: np.ndarray, o: int, fallback: float) -> float:
     """:meth:`GyroNoise.variance` of the gyro noise in the block at ``o``."""
     w = f[o + GN_WEIGHT]
     return f[o + GN_SECOND] / w if w >= _READY else fallback
+
+
+@jitable
+def gyro_noise_add_slots(f: np.ndarray, i: np.ndarray, o: int, stamp: int, rate: float, max_gap_ns: int) -> None:
+    """:meth:`GyroNoise.add` of the gyro noise in the block at ``o`` (``f``, its int64 view ``i``)."""
+    has_t = i[o + GN_HAS_T] != 0
+    t = i[o + GN_T]
+    if has_t and stamp <= t:
+        return
+    last = f[o + GN_LAST]
+    i[o + GN_HAS_T] = 1
+    i[o + GN_T] = stamp
+    f[o + GN_LAST] = rate
+    if not has_t or stamp - t > max_gap_ns:
+        return
+    diff = rate - last
+    a = 1.0 - math.exp(-(stamp - t) * 1e-9 * f[o + GN_RATE])
+    f[o + GN_SECOND] += a * (0.5 * diff * diff - f[o + GN_SECOND])
+    f[o + GN_WEIGHT] += a * (1.0 - f[o + GN_WEIGHT])
