@@ -7,8 +7,9 @@ the two clock reads, measured, is taken off), and the CPU time of the whole ``_a
 (wrappers included). Each figure is the best of ``--rounds`` fresh pipelines. With ``--baseline-src
 DIR`` (another checkout's ``src``) the same runs in child processes on both trees, alternating, and the table
 shows their ratio. Without a log, ``build_log`` of tools/bench_replay.py (turning at 0.1 rad/s: no
-zero-rotation updates) of ``--minutes`` is measured; the samples' ``translate-x.mcap`` shows a straight drive
-(a zero-rotation update per message)::
+zero-rotation updates) of ``--minutes`` is measured; the samples' ``translate-x.mcap`` and the accuracy logs
+``fixed-square-stops``, ``fixed-zigzag-nostop`` (``tools/accuracy.py``) show straight drives (a zero-rotation
+update per message while driving, zero-velocity updates at the stops)::
 
     PYTHONPATH=src python tools/bench_tracks.py --baseline-src /tmp/old-main/src
     PYTHONPATH=src python tools/bench_tracks.py datasets/samples/translate-x.mcap --baseline-src /tmp/old-main/src
