@@ -3,6 +3,8 @@ textbook form (I - K H) P (I - K H)^T + K R K^T, and its S^-1 by Cholesky agains
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -110,3 +112,163 @@ def test_an_indefinite_s_takes_lapacks_inverse_and_a_singular_one_raises(backend
     np.testing.assert_allclose(P, 0.5 * (P_ref + P_ref.T), rtol=0, atol=1e-15)
     with pytest.raises(np.linalg.LinAlgError):
         update(np.zeros(DIM_X), np.eye(DIM_X) * 1e-2, np.zeros(2), H, -np.eye(2) * 1e-2, 0.0, False, np.zeros(2))
+
+
+def _joseph_before(x, P, y, H, R, gate_nis):
+    # the compiled form before its symmetric pairs (the general form: H P computed, six sums per pair)
+    # :func:`joseph_update` element by element, every sum over its index in ascending order; the products with
+    # H skip its all-zero columns (adding a product with 0 changes no finite sum; a non-finite P outside H's
+    # columns then stays out of S and K, where the vector form would spread it)
+    n = P.shape[0]
+    m = H.shape[0]
+    cols = np.empty(n, dtype=np.int64)
+    nc = 0
+    for k in range(n):
+        for r in range(m):
+            if H[r, k] != 0.0:
+                cols[nc] = k
+                nc += 1
+                break
+    work = np.zeros((4, m, n))  # one allocation for (P H^T)^T, H P, K^T and (K S)^T
+    PHT_T = work[0]
+    HP = work[1]
+    K_T = work[2]  # K = P H^T S^-1
+    KS_T = work[3]
+    for r in range(m):
+        for c in range(nc):
+            k = cols[c]
+            h = H[r, k]
+            for i in range(n):
+                PHT_T[r, i] += P[i, k] * h
+                HP[r, i] += h * P[k, i]
+    SS = np.empty((2, m, m))
+    S = SS[0]
+    SI = SS[1]
+    for r in range(m):
+        for c in range(m):
+            a = 0.0
+            for t in range(nc):
+                k = cols[t]
+                a += H[r, k] * PHT_T[c, k]
+            S[r, c] = a + R[r, c]
+    if not ekf._inverse_spd(S, SI):
+        SI[:, :] = np.linalg.inv(S)  # singular or not finite: inv (compiled, it raises on NaN where numpy's propagates)
+    nis = 0.0
+    for c in range(m):
+        a = 0.0
+        for r in range(m):
+            a += y[r] * SI[r, c]
+        nis += a * y[c]
+    if gate_nis > 0.0 and not nis <= gate_nis:
+        return nis, False
+    for c in range(m):
+        for r in range(m):
+            si = SI[r, c]
+            for i in range(n):
+                K_T[c, i] += PHT_T[r, i] * si
+    for i in range(n):
+        a = 0.0
+        for r in range(m):
+            a += K_T[r, i] * y[r]
+        x[i] += a
+    for i in ANGLES:
+        x[i] = (x[i] + math.pi) % (2.0 * math.pi) - math.pi
+    for c in range(m):
+        for r in range(m):
+            sv = S[r, c]
+            for i in range(n):
+                KS_T[c, i] += K_T[r, i] * sv
+    for i in range(n):  # P_ij and P_ji from the same products, each pair once (P is read before written)
+        for j in range(i, n):
+            a = 0.0
+            b = 0.0
+            d = 0.0
+            a2 = 0.0
+            b2 = 0.0
+            d2 = 0.0
+            for r in range(m):
+                a += K_T[r, i] * HP[r, j]
+                b += PHT_T[r, i] * K_T[r, j]
+                d += KS_T[r, i] * K_T[r, j]
+                a2 += K_T[r, j] * HP[r, i]
+                b2 += PHT_T[r, j] * K_T[r, i]
+                d2 += KS_T[r, j] * K_T[r, i]
+            v = 0.5 * ((P[i, j] - a - b + d) + (P[j, i] - a2 - b2 + d2))
+            P[i, j] = v
+            P[j, i] = v
+    return nis, True
+
+
+def _tracks_noise_before(x, P, z, A, var, c, outer, gate_nis, y):
+    # update_tracks_noise as compiled before: R, h, H built by their own loops, then the update above
+    R = ekf.tracks_noise_matrix(z.shape[0], var, c, outer)
+    h, H = ekf.tracks_model(x, A)
+    w = ekf.slip_resolution(x, P)
+    if w != 1.0:
+        for i in range(H.shape[0]):
+            H[i, SLIP] *= w
+    y[:] = z - h
+    return _joseph_before(x, P, y, H, R, gate_nis)
+
+
+def _bits(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a).view(np.int64)
+
+
+@pytest.mark.skipif(not NUMBA_AVAILABLE, reason="numba not installed (the fast extra)")
+def test_the_compiled_update_and_prediction_give_the_bits_of_their_general_loops():
+    """The update's shared sums where P is symmetric to the bit on H's columns, and the prediction in place over
+    F's entries, are the general loops' arithmetic (the compiled forms before them): the same bits, with P
+    symmetric to the bit and not, the velocities' entries of F zero and not, one step and many."""
+    from omnifuse.estimator.jit import jitable
+
+    jitable(_joseph_before)
+    before = njit(_joseph_before)
+    tracks_before = njit(_tracks_noise_before)
+    predict_before = njit(ekf.predict)  # its plain body: process_model and covariance_step's loops
+    k = ekf.kernels("numba")
+    g = np.random.default_rng(11)
+    A = np.array([[1.0, 1.0, -0.25], [1.0, -1.0, -0.25], [1.0, 1.0, 0.25], [1.0, -1.0, 0.25]])
+    outer = A[:, 2:3] @ A[:, 2:3].T
+    for t in range(300):
+        P = _spd(g, DIM_X, 1e-3)
+        P = 0.5 * (P + P.T)  # symmetric to the bit
+        if t % 2:  # not symmetric to the bit on the tracks' columns (a prediction's rounding)
+            P[VX, 0] = np.nextafter(P[VX, 0], 1.0)
+            P[2, SLIP] = np.nextafter(P[2, SLIP], -1.0)
+        x = g.normal(size=DIM_X) * 0.3
+        x[SLIP] = 0.5
+        if t % 5 == 0:
+            x[VX] = x[VY] = 0.0  # F's entries with the velocities vanish (skipped)
+        m = 1 + t % 4
+        H = np.zeros((m, DIM_X))
+        H[:, [VX, VY, OMEGA, SLIP]] = g.normal(size=(m, 4))
+        R = _spd(g, m, 1e-4)
+        y = np.zeros(m)
+        runs = []
+        for update in (k.update_linear, before):
+            x2, P2 = x.copy(), P.copy()
+            if update is before:
+                r = before(x2, P2, y, H, R, 0.0)  # the innovation update_linear used
+            else:
+                r = update(x2, P2, H @ x2 + g.normal(size=m) * 0.01, H, R, 0.0, False, y)
+            runs.append((r, _bits(x2), _bits(P2)))
+        assert runs[0][0] == runs[1][0]
+        assert np.array_equal(runs[0][1], runs[1][1]) and np.array_equal(runs[0][2], runs[1][2])
+        z = A @ np.array([x[VX], x[VY], x[OMEGA] / x[SLIP]]) + g.normal(size=4) * 0.01
+        c = 0.0 if t % 3 == 0 else 1e-4
+        got = []
+        for update in (tracks_before, k.update_tracks_noise):
+            x2, P2, y2 = x.copy(), P.copy(), np.zeros(4)
+            r = update(x2, P2, z, A, 1e-4, c, outer, 0.0, y2)
+            got.append((r, _bits(x2), _bits(P2), _bits(y2)))
+        assert got[0][0] == got[1][0]
+        assert all(np.array_equal(a, b) for a, b in zip(got[0][1:], got[1][1:], strict=True))
+        q = g.uniform(0.0, 1e-2, DIM_X)
+        dt = (0.005, 0.01, 0.3, 0.0)[t % 4]
+        states = []
+        for pred in (predict_before, k.predict):
+            x2, P2 = x.copy(), P.copy()
+            pred(x2, P2, dt, q, 0.05, np.zeros((0, 0)))
+            states.append((_bits(x2), _bits(P2)))
+        assert np.array_equal(states[0][0], states[1][0]) and np.array_equal(states[0][1], states[1][1])

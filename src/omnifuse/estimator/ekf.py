@@ -43,7 +43,22 @@ from omnifuse.estimator.models import (
     tracks_noise,
     tracks_prepare,
 )
-from omnifuse.estimator.state import ANGLES, EYE, GYRO_BIAS, SLIP, covariance_step, process_model
+from omnifuse.estimator.state import (
+    ANGLES,
+    EYE,
+    GYRO_BIAS,
+    IMU_YAW_DRIFT,
+    IMU_YAW_OFFSET,
+    OMEGA,
+    SLIP,
+    VX,
+    VY,
+    YAW,
+    X,
+    Y,
+    covariance_step,
+    process_model,
+)
 
 if TYPE_CHECKING:
     from omnifuse.estimator.core import TracksStep
@@ -51,7 +66,81 @@ if TYPE_CHECKING:
 MAX_SUBSTEPS = 200
 
 
-@jitable
+# the entries of process_model's F off the identity, in the row-major order in which state._off_identity finds them
+_F_ROWS = (X, X, X, Y, Y, Y, YAW, IMU_YAW_OFFSET)
+_F_COLS = (YAW, VX, VY, YAW, VX, VY, OMEGA, IMU_YAW_DRIFT)
+
+
+def _predict_loops(x: np.ndarray, P: np.ndarray, dt: float, q: np.ndarray, max_step: float,
+                   F_total: np.ndarray) -> None:
+    # :func:`predict` as compiled before, without its temporaries (f(x), F, F's entries, the copy of P): the
+    # arithmetic of state.process_model and state._covariance_step_loops over F's 8 entries off the identity,
+    # in the same order, in place on x and P. In place is the same arithmetic because no entry reads a row (a
+    # column) of P that an earlier entry wrote: rows X, Y read rows YAW, VX, VY before the YAW row is written,
+    # YAW reads OMEGA, IMU_YAW_OFFSET reads IMU_YAW_DRIFT (tests/estimator/test_joseph.py checks it to the bit
+    # against the plain process_model and the loops of covariance_step). With a Jacobian wanted: predict's own
+    # arithmetic.
+    n = math.ceil(dt / max_step) if dt > max_step else 1
+    n = min(n, MAX_SUBSTEPS)
+    h = dt / n
+    if F_total.shape[0] > 0:
+        F_total[:, :] = EYE
+        for _ in range(n):
+            xn, F = process_model(x, h)
+            covariance_step(P, F, h, q)
+            x[:] = xn
+            F_total[:, :] = F @ F_total
+        return
+    dim = P.shape[0]
+    for _ in range(n):
+        c = math.cos(x[YAW])
+        s = math.sin(x[YAW])
+        vx = x[VX]
+        vy = x[VY]
+        xn_x = x[X] + h * (c * vx - s * vy)
+        xn_y = x[Y] + h * (s * vx + c * vy)
+        xn_yaw = (x[YAW] + h * x[OMEGA] + math.pi) % (2.0 * math.pi) - math.pi
+        xn_psi = (x[IMU_YAW_OFFSET] + h * x[IMU_YAW_DRIFT] + math.pi) % (2.0 * math.pi) - math.pi
+        m = (h * (-s * vx - c * vy), h * c, -h * s, h * (c * vx - s * vy), h * s, h * c, h, h)
+        for e in range(8):  # A = P + M P (rows)
+            v = m[e]
+            if v != 0.0:
+                i = _F_ROWS[e]
+                k = _F_COLS[e]
+                for j in range(dim):
+                    P[i, j] += v * P[k, j]
+        for e in range(8):  # A + A M^T (columns)
+            v = m[e]
+            if v != 0.0:
+                j = _F_ROWS[e]
+                k = _F_COLS[e]
+                for i in range(dim):
+                    P[i, j] += P[i, k] * v
+        # + Q (state._add_process_noise over the same entries)
+        for i in range(dim):
+            P[i, i] += q[i] * h
+        h2 = h / 2.0
+        h3 = h / 3.0
+        for e in range(8):
+            v = m[e]
+            if v != 0.0:
+                i = _F_ROWS[e]
+                k = _F_COLS[e]
+                w = v * q[k] * h2
+                P[i, k] += w
+                P[k, i] += w
+                mq = v * q[k] * h3
+                for e2 in range(8):
+                    v2 = m[e2]
+                    if v2 != 0.0 and _F_COLS[e2] == k:
+                        P[i, _F_ROWS[e2]] += mq * v2
+        x[X] = xn_x
+        x[Y] = xn_y
+        x[YAW] = xn_yaw
+        x[IMU_YAW_OFFSET] = xn_psi
+
+
+@jitable_as(_predict_loops)
 def predict(x: np.ndarray, P: np.ndarray, dt: float, q: np.ndarray, max_step: float, F_total: np.ndarray) -> None:
     """Propagate x, P by ``dt`` [s] in place; ``F_total`` receives the product of the steps' Jacobians (the RTS
     smoother's; a 0 x 0 array: not wanted, as by the filter itself)."""
@@ -89,13 +178,28 @@ def _joseph_update_loops(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndar
     HP = work[1]
     K_T = work[2]  # K = P H^T S^-1
     KS_T = work[3]
+    # P's rows and columns of H's columns the same to the bit (P is kept symmetric; a prediction's rounding breaks
+    # that only off the tracks' columns): then H P = (P H^T)^T to the bit (the same products in the same order):
+    # not computed, and of a pair (i, j)'s six sums below two are the other two's (a2 = b, b2 = a)
+    sym = True
+    for t in range(nc):
+        k = cols[t]
+        for i in range(n):
+            if P[k, i] != P[i, k]:
+                sym = False
     for r in range(m):
         for c in range(nc):
             k = cols[c]
             h = H[r, k]
             for i in range(n):
                 PHT_T[r, i] += P[i, k] * h
-                HP[r, i] += h * P[k, i]
+    if not sym:
+        for r in range(m):
+            for c in range(nc):
+                k = cols[c]
+                h = H[r, k]
+                for i in range(n):
+                    HP[r, i] += h * P[k, i]
     SS = np.empty((2, m, m))
     S = SS[0]
     SI = SS[1]
@@ -133,6 +237,22 @@ def _joseph_update_loops(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndar
             sv = S[r, c]
             for i in range(n):
                 KS_T[c, i] += K_T[r, i] * sv
+    if sym:
+        for i in range(n):
+            for j in range(i, n):
+                a = 0.0
+                b = 0.0
+                d = 0.0
+                d2 = 0.0
+                for r in range(m):
+                    a += K_T[r, i] * PHT_T[r, j]
+                    b += PHT_T[r, i] * K_T[r, j]
+                    d += KS_T[r, i] * K_T[r, j]
+                    d2 += KS_T[r, j] * K_T[r, i]
+                v = 0.5 * ((P[i, j] - a - b + d) + (P[j, i] - b - a + d2))
+                P[i, j] = v
+                P[j, i] = v
+        return nis, True
     for i in range(n):  # P_ij and P_ji from the same products, each pair once (P is read before written)
         for j in range(i, n):
             a = 0.0
@@ -339,7 +459,7 @@ def kernels(backend: str = "auto") -> Kernels:
         from omnifuse.estimator import models, state, validity
 
         invalidate_stale_cache(__file__, [__file__, state.__file__, models.__file__, validity.__file__])
-        _NUMBA_KERNELS = Kernels("numba", njit(predict), njit(update_tracks), njit(update_linear),
+        _NUMBA_KERNELS = Kernels("numba", njit(_predict_loops), njit(update_tracks), njit(update_linear),
                                  njit(update_two_linear), njit(track_statistics), njit(update_tracks_noise),
                                  njit(validity.estimate_problem))
     return _NUMBA_KERNELS
