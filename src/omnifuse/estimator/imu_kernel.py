@@ -528,5 +528,25 @@ def imu_step_for(backend: str) -> Callable[..., int]:
 
 
 def imu_apply_for(backend: str) -> Callable[..., int]:
-    """:func:`imu_apply` for ``backend`` (:func:`_compiled`)."""
-    return _compiled(imu_apply, backend)
+    """:func:`imu_apply` for ``backend`` (:func:`_compiled`); compiled, for its one signature (the types
+    ``ImuUnit.apply`` passes: C-contiguous float64 arrays, floats, an int stamp, a bool) and called through that
+    compilation's own entry point, past the dispatcher's typing of its 17 arguments (about 250 ns per call).
+    The entry point converts its scalars to the signature's types (a stamp beyond int64 raises OverflowError, a
+    non-number TypeError, before the kernel runs, as the dispatcher's call; but a float stamp would be truncated
+    where the dispatcher compiles anew) and does not check the arrays' types: the caller passes its own C-contiguous
+    float64 arrays and the message's int stamp."""
+    fn = _compiled(imu_apply, backend)
+    if fn is imu_apply:
+        return fn
+    entry = _ENTRY.get("imu_apply")
+    if entry is None:
+        from numba import types
+
+        vec, mat, f64 = types.float64[::1], types.float64[:, ::1], types.float64
+        sig = (vec, mat, vec, vec, f64, f64, f64, f64, f64, f64, f64, f64, f64, f64, types.int64, types.boolean, vec)
+        fn.compile(sig)
+        entry = _ENTRY["imu_apply"] = fn.overloads[sig].entry_point
+    return entry
+
+
+_ENTRY: dict[str, Callable[..., int]] = {}  # name -> the compiled kernel's entry point (imu_apply_for)
