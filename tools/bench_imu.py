@@ -8,6 +8,9 @@ decoded once into memory, each tree in a fresh process (alternating, best of the
   same run (the compiled call included);
 - ``apply, Python only``: per IMU message on the run's final state, the kernel and the pipeline's clock
   replaced by stubs (what ``apply`` costs around its compiled call);
+- ``compiled call``: per IMU message that takes the kernel (``imu_kernel.imu_apply`` through ``ImuUnit._step``:
+  the prediction, the updates, the bookings and passing its arguments), timed by a wrapper in a third run (the
+  wrapper's own call, about 0.1 us, included on both sides);
 - ``Emitter.emit``: per estimate, on the run's final state (timeit).
 
     PYTHONPATH=src python tools/bench_imu.py --baseline-src /tmp/old-main/src
@@ -26,7 +29,7 @@ import timeit
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-MEASURES = ("push", "ImuUnit.apply", "apply, Python only", "Emitter.emit")
+MEASURES = ("push", "ImuUnit.apply", "apply, Python only", "compiled call", "Emitter.emit")
 
 
 def child(log: Path) -> dict[str, float]:
@@ -71,6 +74,21 @@ def child(log: Path) -> dict[str, float]:
         overhead += clock() - t
     overhead /= 100_000
     out["ImuUnit.apply"] = (spent[0] / len(imu) - overhead) / 1e3
+    kernel_run = Pipeline(vehicle, Config())
+    step = kernel_run.imu._step
+    calls = [0, 0]
+
+    def timed_step(*args):
+        t = clock()
+        code = step(*args)
+        calls[0] += clock() - t
+        calls[1] += 1
+        return code
+
+    kernel_run.imu._step = timed_step
+    for role, msg in messages:
+        kernel_run.push(role, msg)
+    out["compiled call"] = (calls[0] / max(calls[1], 1) - overhead) / 1e3
     unit = pipeline.imu
     unit._step = lambda *args: 0  # the common outcome's code, nothing computed
     unit._advance_dt = lambda stamp: 0.0
