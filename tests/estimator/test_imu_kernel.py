@@ -205,3 +205,44 @@ def test_hand_built_integer_fields_are_measurements_not_a_crash(backend, paper):
     assert summary["received"] == reference.summary()["received"]
     assert summary["gated"] == reference.summary()["gated"]
     assert [(e.stamp_ns, e.x, e.y, e.yaw) for e in estimates] == [(e.stamp_ns, e.x, e.y, e.yaw) for e in floats]
+
+
+@pytest.mark.skipif(not NUMBA_AVAILABLE, reason="numba not installed (the fast extra)")
+def test_the_compiled_entry_point_is_the_dispatchers_kernel_and_refuses_what_it_refuses():
+    """``imu_apply_for("numba")`` (the compilation's entry point, past the dispatcher's typing) gives the
+    dispatcher's results to the bit, and refuses a stamp beyond int64 (OverflowError) or a non-number (TypeError)
+    before running: x, P, the work array and the slots untouched (``ImuUnit.apply`` catches both)."""
+    from omnifuse.estimator.counters import NSLOTS
+    from omnifuse.estimator.sensors import omega_walk
+
+    entry = k.imu_apply_for("numba")
+    dispatcher = k._compiled(k.imu_apply, "numba")
+    assert entry is not dispatcher
+    g = np.random.default_rng(5)
+    x, P = _random_state(g)
+    work = np.zeros(k.W_RING + 2 * 64)
+    work[k.W_P:k.W_P + k.NP_] = _params()
+    work[k.W_P + k.P_MAX_STEP] = 0.05
+    work[k.W_P + k.P_JUDGE_FIRST] = work[k.W_P + k.P_OMEGA_WALK] = 1.0
+    work[k.W_W:k.W_W + omega_walk.NW] = omega_walk.walk_array(1e-4, 1.0, 2.0, 9.0)
+    q = np.full(DIM_X, 1e-6)
+    slots = np.zeros(NSLOTS)
+    stamp = 1_700_000_000_000_000_000
+    states = []
+    for fn in (entry, dispatcher):
+        xs, Ps, qs, ws, ss = x.copy(), P.copy(), q.copy(), work.copy(), slots.copy()
+        codes = []
+        for i in range(50):
+            yaw = 0.01 * i
+            qz, qw = math.sin(yaw / 2), math.cos(yaw / 2)
+            codes.append(fn(xs, Ps, qs, ws, 0.005, 0.0, 0.0, 0.02, 1e-5, 0.0, 0.0, qz, qw, 1e-4,
+                            stamp + i * 5_000_000, False, ss))
+        for bad in ((2**64, 1e-4), (stamp, None)) if fn is entry else ():
+            before = [a.copy() for a in (xs, Ps, ws, ss)]
+            with pytest.raises((OverflowError, TypeError)):
+                fn(xs, Ps, qs, ws, 0.005, 0.0, 0.0, 0.02, 1e-5, 0.0, 0.0, 0.0, 1.0, bad[1], bad[0], False, ss)
+            assert all(np.array_equal(a, b) for a, b in zip(before, (xs, Ps, ws, ss), strict=True))
+        states.append((codes, xs.view(np.int64).copy(), Ps.view(np.int64).copy(), ws.view(np.int64).copy(),
+                       ss.view(np.int64).copy()))
+    assert states[0][0] == states[1][0]
+    assert all(np.array_equal(a, b) for a, b in zip(states[0][1:], states[1][1:], strict=True))

@@ -532,9 +532,10 @@ def imu_apply_for(backend: str) -> Callable[..., int]:
     ``ImuUnit.apply`` passes: C-contiguous float64 arrays, floats, an int stamp, a bool) and called through that
     compilation's own entry point, past the dispatcher's typing of its 17 arguments (about 250 ns per call).
     The entry point converts its scalars to the signature's types (a stamp beyond int64 raises OverflowError, a
-    non-number TypeError, before the kernel runs, as the dispatcher's call; but a float stamp would be truncated
-    where the dispatcher compiles anew) and does not check the arrays' types: the caller passes its own C-contiguous
-    float64 arrays and the message's int stamp."""
+    non-number TypeError, before the kernel runs; but a float stamp would be truncated and a numeric string
+    converted, where the dispatcher compiles anew or refuses) and does not check the arrays' types: the caller
+    passes its own C-contiguous float64 arrays, floats and the message's int stamp (``Pipeline.push`` admits int
+    stamps only)."""
     fn = _compiled(imu_apply, backend)
     if fn is imu_apply:
         return fn
