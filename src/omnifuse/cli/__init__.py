@@ -2,7 +2,14 @@
 
 Each command module defines ``register(subparsers)``, which adds its parser and sets ``run=`` to a function
 taking the parsed arguments and returning the exit code. Heavy imports (MuJoCo, Rerun, Dask) stay inside the
-command functions, so ``omnifuse --help`` is fast and the core install runs without the extras.
+command functions, so ``omnifuse --help`` is fast and the core install runs without the extras. A command line
+that names a command loads only that command's module (``omnifuse replay`` does not build nine other parsers),
+and ``--version`` none; ``--help`` before the command, or a word that is no command, loads them all.
+
+Start-up: OpenBLAS (numpy's BLAS) starts one thread per core at ``import numpy``, which costs a short run more
+than it could ever save: every matrix here is 10 x 10 or smaller, below OpenBLAS's threading threshold, so one
+thread computes exactly what several would. The command line sets ``OPENBLAS_NUM_THREADS=1`` before anything
+imports numpy, unless the environment already says otherwise (``tools/bench_startup.py`` measures it).
 
 Errors: an :class:`~omnifuse.errors.OmnifuseError` (bad input) prints one line ``omnifuse: error: ...`` and
 exits 2; any other exception prints one line ``omnifuse: internal error: ...`` and exits 70
@@ -11,11 +18,13 @@ exits 2; any other exception prints one line ``omnifuse: internal error: ...`` a
 
 from __future__ import annotations
 
-import argparse
-import difflib
-import importlib
 import os
-import pkgutil
+
+# before numpy is imported (by any command): see the module docstring
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse
+import importlib
 import sys
 from collections.abc import Sequence
 
@@ -55,6 +64,8 @@ class _Parser(argparse.ArgumentParser):
             word = args[i + 1]
             if action is None or word.startswith("-") or word in action.choices:  # type: ignore[operator]
                 continue
+            import difflib  # only here: an option of optional value before a word
+
             path_like = os.path.exists(word) or any(c in word for c in "./\\")  # start.mcap is a file name
             choices = [str(c).lower() for c in action.choices]  # type: ignore[union-attr]
             if path_like or not difflib.get_close_matches(word.lower(), choices, n=1, cutoff=0.6):
@@ -62,23 +73,49 @@ class _Parser(argparse.ArgumentParser):
         return out
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(commands: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The ``omnifuse`` parser with the commands named (their modules ``cmd_<name>``), or all of them (None)."""
     parser = _Parser(
         prog="omnifuse",
         description="State estimation for omnidirectional tracked vehicles (Fieden 2025 kinematics + EKF).",
     )
     parser.add_argument("--version", action="version", version=f"omnifuse {__version__}")
     subparsers = parser.add_subparsers(title="commands", metavar="COMMAND", parser_class=_Parser)
-    package = sys.modules[__name__]
-    for info in sorted(pkgutil.iter_modules(package.__path__), key=lambda m: m.name):
-        if info.name.startswith("cmd_"):
-            importlib.import_module(f"{__name__}.{info.name}").register(subparsers)
+    for name in all_commands() if commands is None else commands:
+        importlib.import_module(f"{__name__}.cmd_{name}").register(subparsers)
     return parser
 
 
+def all_commands() -> list[str]:
+    """Every command's name, in order (a module ``cmd_<name>.py`` of this package each)."""
+    import pkgutil
+
+    package = sys.modules[__name__]
+    return sorted(info.name[4:] for info in pkgutil.iter_modules(package.__path__) if info.name.startswith("cmd_"))
+
+
+def commands_needed(args: Sequence[str]) -> list[str] | None:
+    """The commands the parser needs for ``args``: the one they name, none for ``--version``, or all (None) for
+    ``--help`` before the command or a first word that is no command (the error then lists them)."""
+    import importlib.util
+
+    for token in args:
+        if token in ("-h", "--help") or token == "--":
+            return None
+        if token == "--version":
+            return []
+        if token.startswith("-"):
+            continue
+        if token.isidentifier() and importlib.util.find_spec(f"{__name__}.cmd_{token}") is not None:
+            return [token]
+        return None
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    args_list = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(commands_needed(args_list))
+    args = parser.parse_args(args_list)
     run = getattr(args, "run", None)
     if run is None:
         parser.print_help(sys.stderr)

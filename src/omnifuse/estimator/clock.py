@@ -12,7 +12,6 @@ jumping. Pure bookkeeping, no I/O, nothing raises.
 
 from __future__ import annotations
 
-import statistics
 from collections import deque
 from typing import Any
 
@@ -129,6 +128,8 @@ class StreamClocks:
             run = self.runs[role] = (self.accepted_total, deque(maxlen=MISMATCH_CONFIRM))
         start, offsets = run
         offsets.append(offset_ns)
+        import statistics  # here: only a stream on another clock needs it (start-up)
+
         if role in self.mismatch_s:
             self.mismatch_s[role] = statistics.median(offsets) * 1e-9
             return False

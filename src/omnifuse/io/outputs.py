@@ -27,9 +27,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
-import shutil
 import stat
-import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 from types import TracebackType
@@ -136,6 +134,8 @@ class OutputFile:
         self.given = Path(path)
         self.target = target
         self.special = is_special(target)
+        import tempfile  # here: a replay without -o never needs it (start-up)
+
         directory = tempfile.gettempdir() if self.special else str(target.parent)
         try:
             fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp" + suffix, dir=directory)
@@ -149,6 +149,8 @@ class OutputFile:
         """Put the complete output in place: rename it over a regular target, copy it into a device or FIFO."""
         try:
             if self.special:
+                import shutil
+
                 with open(self.path, "rb") as src, open(self.target, "wb") as dst:
                     shutil.copyfileobj(src, dst, _COPY_BLOCK)
                 self.path.unlink(missing_ok=True)
