@@ -1,4 +1,4 @@
-"""Start-up benchmark: wall and CPU time of short ``omnifuse`` commands, each a fresh process, beside ``python -c pass``.
+"""Start-up benchmark: wall and CPU time of short ``omnifuse`` commands (fresh processes) beside ``python -c pass``.
 
 Measures, best of ``--rounds`` (each round runs every command once, in turn, so that a busy moment hits all alike):
 
@@ -92,7 +92,7 @@ def main() -> None:
         log, config = Path(tmp) / "bench.mcap", Path(tmp) / "numba.toml"
         messages = build(log, args.seconds, config)
         rows = commands(log, config, args)
-        for name, argv, extra, _ in rows:  # a warm-up round: .pyc files and numba's cache written, disk cache warm
+        for _name, argv, extra, _ in rows:  # a warm-up round: .pyc files and numba's cache written, disk cache warm
             for src in trees.values():
                 timed(argv, src, extra)
         best: dict[tuple[str, str], tuple[float, float]] = {}

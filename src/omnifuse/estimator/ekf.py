@@ -212,22 +212,45 @@ def joseph_update(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R:
     over 10 x 10 cost less than its small BLAS calls), and S^-1 by Cholesky (S is symmetric positive
     definite; LAPACK's inverse when it is not); for h = x_a + x_b (every product a single
     term) both forms are the same arithmetic to the bit."""
+    # (uncompiled, numpy's per-call cost dominates at 10 states: scalars as Python floats, S^-1 without
+    # np.linalg.inv's checks, the same products and sums in the same order)
     PHT = P @ H.T
     HP = H @ P
     S = H @ PHT + R
-    s00 = S[0, 0]
+    s00 = S.item(0)
     scalar = S.shape[0] == 1 and s00 != 0.0 and math.isfinite(s00)
-    SI = np.array([[1.0 / s00]]) if scalar else np.linalg.inv(S)  # LAPACK's inverse of a 1 x 1 is 1 / s
+    SI = np.array([[1.0 / s00]]) if scalar else _inverse(S)  # LAPACK's inverse of a 1 x 1 is 1 / s
     nis = float(y @ SI @ y)
     if gate_nis > 0.0 and not nis <= gate_nis:
         return nis, False
     K = PHT @ SI
     x += K @ y
     for i in ANGLES:
-        x[i] = (x[i] + math.pi) % (2.0 * math.pi) - math.pi
-    Pn = P - K @ HP - PHT @ K.T + (K @ S) @ K.T
-    P[:, :] = 0.5 * (Pn + Pn.T)
+        x[i] = (x.item(i) + math.pi) % (2.0 * math.pi) - math.pi
+    KT = K.T
+    Pn = P - K @ HP
+    Pn -= PHT @ KT
+    Pn += (K @ S) @ KT
+    Pn = Pn + Pn.T
+    Pn *= 0.5
+    P[:, :] = Pn
     return nis, True
+
+
+try:  # np.linalg.inv's own parts (numpy 2: numpy.linalg._linalg)
+    from numpy.linalg._linalg import _raise_linalgerror_singular, _umath_linalg
+except ImportError:  # pragma: no cover - another numpy: np.linalg.inv itself
+    _umath_linalg = None
+
+
+def _inverse(S: np.ndarray) -> np.ndarray:
+    """np.linalg.inv(S) of a 2-D float64 S: the same LAPACK call and the same error on a singular S, without
+    the wrapper's checks and conversions (a third of an update's time uncompiled)."""
+    if _umath_linalg is None or S.dtype != np.float64 or S.ndim != 2:
+        return np.linalg.inv(S)
+    with np.errstate(call=_raise_linalgerror_singular, invalid="call", over="ignore", divide="ignore",
+                     under="ignore"):
+        return _umath_linalg.inv(S, signature="d->d")
 
 
 @jitable
@@ -269,10 +292,17 @@ def _tracks_noise_matrix_loops(n: int, var: float, c: float, outer: np.ndarray) 
 @jitable_as(_tracks_noise_matrix_loops)  # compiled: the same arithmetic without the vector temporaries
 def tracks_noise_matrix(n: int, var: float, c: float, outer: np.ndarray) -> np.ndarray:
     """R = var I + c ``outer`` (n x n; the c term only when c != 0)."""
-    R = np.eye(n) * var
+    eye = _EYES.get(n)
+    if eye is None:
+        eye = _EYES[n] = np.eye(n)  # the identity of each size made once (np.eye costs more than the product)
+        eye.flags.writeable = False
+    R = eye * var
     if c != 0.0:
-        R = R + c * outer
+        R += c * outer
     return R
+
+
+_EYES: dict[int, np.ndarray] = {}
 
 
 @jitable

@@ -129,12 +129,9 @@ def slope_clear(f: np.ndarray, c: np.ndarray) -> None:
     f[F_SUY] = 0.0
 
 
-@jitable
-def slope_add(ring: np.ndarray, f: np.ndarray, c: np.ndarray, t: float, y: float, window_s: float,
-              var_min: float) -> tuple[float, bool]:
-    """Add (t [s], y) to the window of the last ``window_s``: (the least-squares slope [1/s], valid). Not valid
-    until the window holds more than 10 samples whose variance in t exceeds ``var_min`` (samples spread over at
-    least about half the window). The ring must have room for one more sample."""
+def _slope_add_loops(ring: np.ndarray, f: np.ndarray, c: np.ndarray, t: float, y: float, window_s: float,
+                     var_min: float) -> tuple[float, bool]:
+    # :func:`slope_add` as numba compiles it; uncompiled, the rare steps (a re-basing, an empty window)
     cap = ring.shape[0]
     head = c[C_HEAD]
     count = c[C_COUNT]
@@ -199,13 +196,60 @@ def slope_add(ring: np.ndarray, f: np.ndarray, c: np.ndarray, t: float, y: float
     return (f[F_SUY] / n - mu * f[F_SY] / n) / var_t, True
 
 
-@jitable
-def arbitrate(x: np.ndarray, P: np.ndarray, yaw: float, raw_var: float, stamp: int, t: float, ring: np.ndarray,
-              f: np.ndarray, c: np.ndarray, p: np.ndarray, out: np.ndarray) -> tuple[int, float]:
-    """Rules a-d on the current x, P: (code, the variance to fuse with). The code holds the outcome (FUSED,
-    LEVEL_OFF, INCONSISTENT), REALIGN (the window and the re-anchoring clock are then already reset) and
-    RING_FULL; ``out`` receives O_Y .. O_CONSISTENT (the slope and its limit in deg/s, 0 when none or
-    unbounded). The clocks are booked here."""
+@jitable_as(_slope_add_loops)
+def slope_add(ring: np.ndarray, f: np.ndarray, c: np.ndarray, t: float, y: float, window_s: float,
+              var_min: float) -> tuple[float, bool]:
+    """Add (t [s], y) to the window of the last ``window_s``: (the least-squares slope [1/s], valid). Not valid
+    until the window holds more than 10 samples whose variance in t exceeds ``var_min`` (samples spread over at
+    least about half the window). The ring must have room for one more sample.
+
+    Uncompiled, the common step on Python floats (numpy's scalars cost more per operation), each sum's
+    operations as the compiled form's; a re-basing or an empty window is the compiled form's code, run plain."""
+    cap = ring.shape[0]
+    head = c.item(C_HEAD)
+    count = c.item(C_COUNT)
+    if count == 0:
+        return _slope_add_loops(ring, f, c, t, y, window_s, var_min)
+    t0, n, su, sy, suu, suy = f[F_T0:F_SUY + 1].tolist()
+    if t - t0 > REBASE_S or t < ring.item((head + count - 1) % cap, 0):
+        return _slope_add_loops(ring, f, c, t, y, window_s, var_min)
+    i = (head + count) % cap
+    ring[i, 0] = t
+    ring[i, 1] = y
+    count += 1
+    u = t - t0
+    n += 1.0
+    su += u
+    sy += y
+    suu += u * u
+    suy += u * y
+    start = t - window_s
+    while ring.item(head, 0) < start:
+        u = ring.item(head, 0) - t0
+        y_old = ring.item(head, 1)
+        n -= 1.0
+        su -= u
+        sy -= y_old
+        suu -= u * u
+        suy -= u * y_old
+        head = (head + 1) % cap
+        count -= 1
+    f[F_N:F_SUY + 1] = (n, su, sy, suu, suy)
+    c[C_HEAD] = head
+    c[C_COUNT] = count
+    if n <= 10.0:
+        return 0.0, False
+    mu = su / n
+    var_t = suu / n - mu * mu
+    if var_t <= var_min:
+        return 0.0, False
+    return (suy / n - mu * sy / n) / var_t, True
+
+
+def _arbitrate_loops(x: np.ndarray, P: np.ndarray, yaw: float, raw_var: float, stamp: int, t: float,
+                     ring: np.ndarray, f: np.ndarray, c: np.ndarray, p: np.ndarray, out: np.ndarray
+                     ) -> tuple[int, float]:
+    # :func:`arbitrate` as numba compiles it (on the arrays' elements)
     y = (yaw - x[YAW] - x[IMU_YAW_OFFSET] + math.pi) % _TWO_PI - math.pi
     nis = y * y / (P[YAW, YAW] + 2.0 * P[YAW, IMU_YAW_OFFSET] + P[IMU_YAW_OFFSET, IMU_YAW_OFFSET] + raw_var)
     slope, valid = slope_add(ring, f, c, t, y, p[P_WINDOW], p[P_VAR_MIN])
@@ -241,6 +285,50 @@ def arbitrate(x: np.ndarray, P: np.ndarray, yaw: float, raw_var: float, stamp: i
         if tau > 0.0 and has_last and stamp > last:
             var *= max(1.0, tau / ((stamp - last) * 1e-9))
     if c[C_COUNT] >= ring.shape[0]:
+        code |= RING_FULL
+    return code, var
+
+
+@jitable_as(_arbitrate_loops)
+def arbitrate(x: np.ndarray, P: np.ndarray, yaw: float, raw_var: float, stamp: int, t: float, ring: np.ndarray,
+              f: np.ndarray, c: np.ndarray, p: np.ndarray, out: np.ndarray) -> tuple[int, float]:
+    """Rules a-d on the current x, P: (code, the variance to fuse with). The code holds the outcome (FUSED,
+    LEVEL_OFF, INCONSISTENT), REALIGN (the window and the re-anchoring clock are then already reset) and
+    RING_FULL; ``out`` receives O_Y .. O_CONSISTENT (the slope and its limit in deg/s, 0 when none or
+    unbounded). The clocks are booked here. (Uncompiled, on Python floats and ints: the same arithmetic.)"""
+    y = (yaw - x.item(YAW) - x.item(IMU_YAW_OFFSET) + math.pi) % _TWO_PI - math.pi
+    nis = y * y / (P.item(YAW, YAW) + 2.0 * P.item(YAW, IMU_YAW_OFFSET)
+                   + P.item(IMU_YAW_OFFSET, IMU_YAW_OFFSET) + raw_var)
+    slope, valid = slope_add(ring, f, c, t, y, p.item(P_WINDOW), p.item(P_VAR_MIN))
+    limit = 3.0 * math.sqrt(max(P.item(GYRO_BIAS, GYRO_BIAS), 0.0)) + p.item(P_MAX_RATE)
+    consistent = not valid or abs(slope) <= limit
+    out[O_Y:O_CONSISTENT + 1] = (y, nis, slope * _DEG if valid else 0.0,
+                                 limit * _DEG if math.isfinite(limit) else 0.0, 1.0 if consistent else 0.0)
+    code = 0
+    var = raw_var
+    gate = p.item(P_GATE_YAW)
+    if not consistent:
+        code = INCONSISTENT
+        c[C_HAS_GATED] = 0  # a disturbance in progress: never re-anchor onto it
+    elif not (gate <= 0.0 or nis <= gate):
+        code = LEVEL_OFF
+        if c.item(C_HAS_GATED) == 0:
+            c[C_GATED_SINCE] = stamp
+            c[C_HAS_GATED] = 1
+        elif c.item(C_REALIGN_NS) != 0 and stamp - c.item(C_GATED_SINCE) > c.item(C_REALIGN_NS):
+            code |= REALIGN
+            c[C_HAS_GATED] = 0
+            slope_clear(f, c)
+    else:
+        c[C_HAS_GATED] = 0
+        has_last = c.item(C_HAS_LAST_FUSED) != 0
+        last = c.item(C_LAST_FUSED)
+        c[C_LAST_FUSED] = stamp
+        c[C_HAS_LAST_FUSED] = 1
+        tau = p.item(P_CORRELATION)
+        if tau > 0.0 and has_last and stamp > last:
+            var *= max(1.0, tau / ((stamp - last) * 1e-9))
+    if c.item(C_COUNT) >= ring.shape[0]:
         code |= RING_FULL
     return code, var
 
@@ -327,13 +415,15 @@ def update_pair(x: np.ndarray, P: np.ndarray, a: int, b: int, z: float, var: flo
                                             out; symmetrised: (P + P^T) / 2)
 
     Every written-out product has a single non-zero term (S^-1 of a 1 x 1 S is 1 / S), so the result is that of
-    the general kernel to the bit, in O(n^2) (compiled: loops over the upper triangle)."""
-    y = z - (x[a] + x[b])
+    the general kernel to the bit, in O(n^2) (compiled: loops over the upper triangle). Uncompiled, the scalars
+    are Python floats (numpy's scalars cost more per operation) and the matrix sums are taken in place, each
+    element's operations in the same order."""
+    y = z - (x.item(a) + x.item(b))
     if wrap:
         y = (y + math.pi) % _TWO_PI - math.pi
     PH = P[:, a] + P[:, b]
     HP = P[a] + P[b]
-    S = (PH[a] + PH[b]) + var
+    S = (PH.item(a) + PH.item(b)) + var
     si = 1.0 / S
     nis = y * si * y
     if gate > 0.0 and not nis <= gate:
@@ -341,14 +431,19 @@ def update_pair(x: np.ndarray, P: np.ndarray, a: int, b: int, z: float, var: flo
     K = PH * si
     x += K * y
     for i in ANGLES:
-        x[i] = (x[i] + math.pi) % _TWO_PI - math.pi
+        x[i] = (x.item(i) + math.pi) % _TWO_PI - math.pi
     Kc = K[:, None]  # outer products by broadcasting (np.outer's products, without its calls)
-    Pn = P - Kc * HP - PH[:, None] * K + (Kc * S) * K
-    P[:, :] = 0.5 * (Pn + Pn.T)
-    if x[SLIP] < p[P_SLIP_MIN]:
-        x[SLIP] = p[P_SLIP_MIN]
-    elif x[SLIP] > p[P_SLIP_MAX]:
-        x[SLIP] = p[P_SLIP_MAX]
+    Pn = P - Kc * HP
+    Pn -= PH[:, None] * K
+    Pn += (Kc * S) * K
+    Pn = Pn + Pn.T
+    Pn *= 0.5
+    P[:, :] = Pn
+    k = x.item(SLIP)
+    if k < p.item(P_SLIP_MIN):
+        x[SLIP] = p.item(P_SLIP_MIN)
+    elif k > p.item(P_SLIP_MAX):
+        x[SLIP] = p.item(P_SLIP_MAX)
     return nis, True
 
 

@@ -97,9 +97,8 @@ GYRO_BIAS, SLIP = _INDEX["gyro_bias"], _INDEX["rotation_slip"]
 IMU_YAW_OFFSET, IMU_YAW_DRIFT = _INDEX["imu_yaw_offset"], _INDEX["imu_yaw_drift"]
 
 
-@jitable
-def process_model(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """f(x, dt) and its Jacobian F (DIM_X x DIM_X) for a step of ``dt`` [s]; yaw wrapped into [-pi, pi)."""
+def _process_model_loops(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    # :func:`process_model` as numba compiles it (the same arithmetic on the array's elements)
     c = math.cos(x[YAW])
     s = math.sin(x[YAW])
     vx = x[VX]
@@ -109,6 +108,35 @@ def process_model(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     xn[Y] = x[Y] + dt * (s * vx + c * vy)
     xn[YAW] = (x[YAW] + dt * x[OMEGA] + math.pi) % (2.0 * math.pi) - math.pi
     xn[IMU_YAW_OFFSET] = (x[IMU_YAW_OFFSET] + dt * x[IMU_YAW_DRIFT] + math.pi) % (2.0 * math.pi) - math.pi
+    F = EYE.copy()
+    F[X, YAW] = dt * (-s * vx - c * vy)
+    F[X, VX] = dt * c
+    F[X, VY] = -dt * s
+    F[Y, YAW] = dt * (c * vx - s * vy)
+    F[Y, VX] = dt * s
+    F[Y, VY] = dt * c
+    F[YAW, OMEGA] = dt
+    F[IMU_YAW_OFFSET, IMU_YAW_DRIFT] = dt
+    return xn, F
+
+
+@jitable_as(_process_model_loops)
+def process_model(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """f(x, dt) and its Jacobian F (DIM_X x DIM_X) for a step of ``dt`` [s]; yaw wrapped into [-pi, pi).
+
+    Uncompiled, the state's entries are read once as Python floats (numpy's scalars cost more per operation);
+    every entry is the same arithmetic as the compiled form's."""
+    v = x.tolist()
+    yaw = v[YAW]
+    c = math.cos(yaw)
+    s = math.sin(yaw)
+    vx = v[VX]
+    vy = v[VY]
+    xn = x.copy()
+    xn[X] = v[X] + dt * (c * vx - s * vy)
+    xn[Y] = v[Y] + dt * (s * vx + c * vy)
+    xn[YAW] = (yaw + dt * v[OMEGA] + math.pi) % (2.0 * math.pi) - math.pi
+    xn[IMU_YAW_OFFSET] = (v[IMU_YAW_OFFSET] + dt * v[IMU_YAW_DRIFT] + math.pi) % (2.0 * math.pi) - math.pi
     F = EYE.copy()
     F[X, YAW] = dt * (-s * vx - c * vy)
     F[X, VX] = dt * c
@@ -208,7 +236,7 @@ def _covariance_step_loops(P: np.ndarray, F: np.ndarray, dt: float, q: np.ndarra
 @jitable_as(_covariance_step_loops)  # compiled: over F's entries off the identity only (8 of 100)
 def covariance_step(P: np.ndarray, F: np.ndarray, dt: float, q: np.ndarray) -> None:
     """P <- F P F^T + Q (:func:`process_noise`) in place, for a step of ``dt`` with Jacobian ``F``."""
-    P[:, :] = F @ P @ F.T + process_noise(F, dt, q)
+    np.add(F @ P @ F.T, process_noise(F, dt, q), out=P)  # the sum written into P (no temporary to copy)
 
 
 def noise_densities(settings: FilterSettings) -> np.ndarray:
