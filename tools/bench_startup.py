@@ -10,8 +10,13 @@ Measures, best of ``--rounds`` (each round runs every command once, in turn, so 
   ``[filter] backend = "numba"`` forced (numba's start-up: loading the cached kernels).
 
 ``omnifuse`` runs as its console script does (``omnifuse.cli.main``) with ``PYTHONPATH`` set to the sources
-measured. With ``--baseline-src DIR`` (another checkout's ``src``, e.g. the code before a change) every omnifuse
-command also runs on those sources, alternating with the current ones, and the table gives both and their ratio.
+measured. Python's bytecode cache is warm, as after a user's first run: every child writes and reads its ``.pyc``
+files under one temporary ``PYTHONPYCACHEPREFIX`` (so a read-only baseline tree is cached too), whatever
+``PYTHONDONTWRITEBYTECODE`` says; ``--no-bytecode`` measures without (every module compiled from source at every
+start, which costs ``omnifuse replay`` about 70 ms more).
+
+With ``--baseline-src DIR`` (another checkout's ``src``, e.g. the code before a change) every omnifuse command
+also runs on those sources, alternating with the current ones, and the table gives both and their ratio.
 ``--imports`` adds the import time of the replay's modules alone (``import omnifuse.cli, omnifuse.replay``, and
 numpy alone), measured the same way.
 
@@ -47,6 +52,8 @@ def timed(argv: list[str], src: Path | None, env_extra: dict[str, str]) -> tuple
     """(wall, CPU) seconds of one run of ``argv`` (its output discarded; it must succeed)."""
     env = dict(os.environ, **env_extra)
     env.pop("PYTHONPATH", None)
+    if "PYTHONPYCACHEPREFIX" in env_extra:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
     if src is not None:
         env["PYTHONPATH"] = str(src)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -84,6 +91,8 @@ def main() -> None:
     parser.add_argument("--baseline-src", type=Path, metavar="DIR", help="another checkout's src, measured alike")
     parser.add_argument("--numba", action="store_true", help="also the replay with the numba backend forced")
     parser.add_argument("--imports", action="store_true", help="also the import time of numpy and the replay")
+    parser.add_argument("--no-bytecode", action="store_true",
+                        help="no .pyc cache (PYTHONDONTWRITEBYTECODE=1): every module compiled at every start")
     args = parser.parse_args()
     trees: dict[str, Path] = {"now": REPO / "src"}
     if args.baseline_src is not None:
@@ -92,6 +101,9 @@ def main() -> None:
         log, config = Path(tmp) / "bench.mcap", Path(tmp) / "numba.toml"
         messages = build(log, args.seconds, config)
         rows = commands(log, config, args)
+        pyc = str(Path(tmp) / "pyc")
+        cache = {"PYTHONDONTWRITEBYTECODE": "1"} if args.no_bytecode else {"PYTHONPYCACHEPREFIX": pyc}
+        rows = [(name, argv, {**extra, **cache}, ours) for name, argv, extra, ours in rows]
         for _name, argv, extra, _ in rows:  # a warm-up round: .pyc files and numba's cache written, disk cache warm
             for src in trees.values():
                 timed(argv, src, extra)
@@ -105,7 +117,7 @@ def main() -> None:
                     old = best.get((name, tree), (float("inf"), float("inf")))
                     best[(name, tree)] = (min(old[0], wall), min(old[1], cpu))
     print(f"start-up: a {args.seconds:g} s log ({messages:,} messages), best of {args.rounds} rounds; wall and CPU "
-          "[s] of each command in a fresh process")
+          f"[s] of each command in a fresh process; {'no' if args.no_bytecode else 'a warm'} bytecode cache")
     head = f"| {'command':<30} | {'wall':>6} | {'CPU':>6} |"
     if "baseline" in trees:
         head += f" {'base wall':>9} | {'base CPU':>8} | {'wall now/base':>13} |"

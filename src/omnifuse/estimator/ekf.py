@@ -231,9 +231,8 @@ def joseph_update(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R:
     Pn = P - K @ HP
     Pn -= PHT @ KT
     Pn += (K @ S) @ KT
-    Pn = Pn + Pn.T
-    Pn *= 0.5
-    P[:, :] = Pn
+    np.add(Pn, Pn.T, out=P)  # (P + P^T) / 2 written into P: the same sum, then the same product
+    P *= 0.5
     return nis, True
 
 

@@ -436,9 +436,8 @@ def update_pair(x: np.ndarray, P: np.ndarray, a: int, b: int, z: float, var: flo
     Pn = P - Kc * HP
     Pn -= PH[:, None] * K
     Pn += (Kc * S) * K
-    Pn = Pn + Pn.T
-    Pn *= 0.5
-    P[:, :] = Pn
+    np.add(Pn, Pn.T, out=P)  # (P + P^T) / 2 written into P: the same sum, then the same product
+    P *= 0.5
     k = x.item(SLIP)
     if k < p.item(P_SLIP_MIN):
         x[SLIP] = p.item(P_SLIP_MIN)
@@ -447,13 +446,25 @@ def update_pair(x: np.ndarray, P: np.ndarray, a: int, b: int, z: float, var: flo
     return nis, True
 
 
-@jitable
+def _omega_evidence_loops(x: np.ndarray, P: np.ndarray, q: np.ndarray, w: np.ndarray, c: np.ndarray, stamp: int,
+                          rate: float, var: float) -> int:
+    # :func:`omega_evidence` as numba compiles it (the int clock as int64)
+    last = c[C_OMEGA_LAST]
+    has_last = c[C_HAS_OMEGA_LAST] != 0
+    c[C_OMEGA_LAST] = stamp
+    c[C_HAS_OMEGA_LAST] = 1
+    dt = (stamp - last) * 1e-9 if has_last and stamp > last else 0.0
+    return evidence(x, P, q, w, dt, stamp * 1e-9, rate, var)
+
+
+@jitable_as(_omega_evidence_loops)
 def omega_evidence(x: np.ndarray, P: np.ndarray, q: np.ndarray, w: np.ndarray, c: np.ndarray, stamp: int,
                    rate: float, var: float) -> int:
     """The gyro reading ``rate`` at ``stamp`` [ns] for the omega walk (``omega_walk.evidence``, on the
-    predicted x, P), the time since the previous one from the int clock in ``c``: the ``omega_walk`` bits."""
-    last = c[C_OMEGA_LAST]
-    has_last = c[C_HAS_OMEGA_LAST] != 0
+    predicted x, P), the time since the previous one from the int clock in ``c``: the ``omega_walk`` bits.
+    (Uncompiled, the clock read as Python ints.)"""
+    last = c.item(C_OMEGA_LAST)
+    has_last = c.item(C_HAS_OMEGA_LAST) != 0
     c[C_OMEGA_LAST] = stamp
     c[C_HAS_OMEGA_LAST] = 1
     dt = (stamp - last) * 1e-9 if has_last and stamp > last else 0.0

@@ -48,7 +48,7 @@ import math
 
 import numpy as np
 
-from omnifuse.estimator.jit import jitable
+from omnifuse.estimator.jit import jitable, jitable_as
 from omnifuse.estimator.state import GYRO_BIAS, OMEGA
 
 STEP = math.sqrt(2.0)          # the grid of q (a factor 2^(1/4) in the density q^(1/2))
@@ -149,14 +149,9 @@ def add_reading(w: np.ndarray, t: float, rate: float, var: float, dt: float) -> 
     return new2 != density2
 
 
-@jitable
-def evidence(x: np.ndarray, P: np.ndarray, q: np.ndarray, w: np.ndarray, dt: float, t: float, rate: float,
-             var: float) -> int:
-    """A gyro reading ``rate`` (variance ``var``) at ``t`` [s], ``dt`` after the previous one, before its update
-    on the predicted x, P: the density in use set as ``q[OMEGA]`` (the other units' prior may be there); a held
-    onset confirmed or undone by this reading; an onset beyond the gate raises the density and is held (the
-    reading stays out of the window; the gate rejects it); else the reading joins the window (module docstring).
-    P is not edited. Returns :data:`DENSITY_CHANGED` bits."""
+def _evidence_loops(x: np.ndarray, P: np.ndarray, q: np.ndarray, w: np.ndarray, dt: float, t: float, rate: float,
+                    var: float) -> int:
+    # :func:`evidence` as numba compiles it; uncompiled, every reading but the common one
     flags = 0
     if q[OMEGA] != w[W_DENSITY2]:  # the prior, while there was no gyro reading (Shared.omega_prior)
         q[OMEGA] = w[W_DENSITY2]
@@ -195,6 +190,50 @@ def evidence(x: np.ndarray, P: np.ndarray, q: np.ndarray, w: np.ndarray, dt: flo
     if add_reading(w, t, rate, var, dt):
         q[OMEGA] = w[W_DENSITY2]
         flags |= DENSITY_CHANGED
+    return flags
+
+
+@jitable_as(_evidence_loops)
+def evidence(x: np.ndarray, P: np.ndarray, q: np.ndarray, w: np.ndarray, dt: float, t: float, rate: float,
+             var: float) -> int:
+    """A gyro reading ``rate`` (variance ``var``) at ``t`` [s], ``dt`` after the previous one, before its update
+    on the predicted x, P: the density in use set as ``q[OMEGA]`` (the other units' prior may be there); a held
+    onset confirmed or undone by this reading; an onset beyond the gate raises the density and is held (the
+    reading stays out of the window; the gate rejects it); else the reading joins the window (module docstring).
+    P is not edited. Returns :data:`DENSITY_CHANGED` bits.
+
+    Uncompiled, the common reading (no onset held nor beginning, the window neither starting nor ending) is
+    judged on Python floats before anything is written (numpy's scalars cost more per operation), with the
+    compiled form's arithmetic; any other reading runs the compiled form's code plain."""
+    v = w.tolist()
+    if v[W_HELD] != 0.0:
+        return _evidence_loops(x, P, q, w, dt, t, rate, var)
+    y = rate - (x.item(OMEGA) + x.item(GYRO_BIAS))
+    S = (P.item(OMEGA, OMEGA) + 2.0 * P.item(OMEGA, GYRO_BIAS) + P.item(GYRO_BIAS, GYRO_BIAS)) + var
+    gate = v[W_GATE]
+    if not (dt <= 0.0 or gate <= 0.0 or not y * y > gate * S):  # an onset may begin (onset())
+        return _evidence_loops(x, P, q, w, dt, t, rate, var)
+    t0 = v[W_T0]
+    if v[W_HAS_T0] == 0.0 or t < t0:  # a window starts (add_reading())
+        return _evidence_loops(x, P, q, w, dt, t, rate, var)
+    excess = v[W_EXCESS]
+    dts = v[W_DT]
+    if dt > 0.0 and v[W_HAS_PREV] != 0.0:
+        d = rate - v[W_PREV]
+        excess += d * d - var - v[W_PREV_VAR]
+        dts += dt
+    if not (t - t0 < v[W_WINDOW] or dts <= 0.0):  # the window ends
+        return _evidence_loops(x, P, q, w, dt, t, rate, var)
+    flags = 0
+    density2 = v[W_DENSITY2]
+    if q.item(OMEGA) != density2:  # the prior, while there was no gyro reading (Shared.omega_prior)
+        q[OMEGA] = density2
+        flags = DENSITY_CHANGED
+    w[W_EXCESS] = excess
+    w[W_DT] = dts
+    w[W_PREV] = rate
+    w[W_PREV_VAR] = var
+    w[W_HAS_PREV] = 1.0
     return flags
 
 
