@@ -13,7 +13,7 @@ Measures, best of ``--rounds`` (each round runs every command once, in turn, so 
 measured. Python's bytecode cache is warm, as after a user's first run: every child writes and reads its ``.pyc``
 files under one temporary ``PYTHONPYCACHEPREFIX`` (so a read-only baseline tree is cached too), whatever
 ``PYTHONDONTWRITEBYTECODE`` says; ``--no-bytecode`` measures without (every module compiled from source at every
-start, which costs ``omnifuse replay`` about 70 ms more).
+start, which costs ``omnifuse replay`` about 80 ms more).
 
 With ``--baseline-src DIR`` (another checkout's ``src``, e.g. the code before a change) every omnifuse command
 also runs on those sources, alternating with the current ones, and the table gives both and their ratio.
