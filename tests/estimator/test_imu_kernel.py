@@ -18,8 +18,18 @@ BACKENDS = ["numpy", pytest.param("numba", marks=pytest.mark.skipif(not NUMBA_AV
                                                                     reason="numba not installed (the fast extra)"))]
 
 
+# a function with a loop form (jit.jitable_as) runs that form inside compiled code: compile a call of it there,
+# as the kernels call it (tests/estimator/test_process_noise.py does the same)
+_CALLS = {
+    "update_pair": lambda x, P, a, b, z, var, gate, wrap, p: k.update_pair(x, P, a, b, z, var, gate, wrap, p),
+    "slope_add": lambda ring, f, c, t, y, window_s, var_min: k.slope_add(ring, f, c, t, y, window_s, var_min),
+    "arbitrate": lambda x, P, yaw, raw_var, stamp, t, ring, f, c, p, out: k.arbitrate(x, P, yaw, raw_var, stamp, t,
+                                                                                      ring, f, c, p, out),
+}
+
+
 def _compiled(fn, backend):
-    return njit(fn) if backend == "numba" else fn
+    return njit(_CALLS.get(fn.__name__, fn)) if backend == "numba" else fn
 
 
 def _params(window_s: float = 5.0) -> np.ndarray:
