@@ -74,6 +74,13 @@ def run(source: Iterable[tuple[str, Message]], pipeline: Pipeline, sinks: list[S
             estimates += len(batch)
             last = batch[-1]
 
+    batches = getattr(source, "batches", None)
+    if callable(batches) and isinstance(pipeline, Pipeline):
+        try:
+            return _run_batches(batches(), pipeline, sinks, progress, start)
+        finally:
+            for sink in sinks:
+                sink.close()
     try:
         for role, msg in source:
             n += 1
@@ -108,6 +115,96 @@ def run(source: Iterable[tuple[str, Message]], pipeline: Pipeline, sinks: list[S
         "estimates": estimates,
         "first_stamp_ns": first_stamp,
         "last_stamp_ns": None if msg is None else msg.stamp_ns,  # the last message's (the loop's variable)
+        "wall_time_s": time.perf_counter() - start,
+        "final_pose": None if last is None else {"x": last.x, "y": last.y, "yaw": last.yaw},
+        "pipeline": pipeline.summary(),
+    }
+
+
+def _run_batches(batches: Iterable[list[tuple[str, Message]]], pipeline: Pipeline, sinks: list[Sink],
+                 progress: Progress | None, start: float) -> dict[str, Any]:
+    """:func:`run`'s loop for a source that hands out lists of ``(role, message)`` (a log's): the same calls to the
+    sinks, the pipeline and ``progress``, in the same order, and the same summary.
+
+    The messages of a role that goes to the pipeline and to no sink's ``on_input`` go in runs through
+    :meth:`Pipeline.push_run <omnifuse.estimator.Pipeline.push_run>` (their estimates delivered after the run: no
+    sink call lies between); the others one by one, as :func:`run` does (estimates made before a sink's
+    ``on_input`` are delivered before it). A role's count is the pipeline's received count for a role that goes
+    to the pipeline (every message of it is pushed once, one way or the other), else the messages seen here.
+    Runs end at the progress marks, so ``progress`` sees what it would see from :func:`run`."""
+    estimates = 0
+    last: Estimate | None = None
+    first_stamp: int | None = None
+    last_msg: Message | None = None
+    n = 0
+    routes: dict[str, list[Any]] = {}
+    wants = [(getattr(s, "input_roles", None), s.on_input) for s in sinks]
+    on_estimate = [s.on_estimate for s in sinks]
+    fast: set[str] = set()  # roles routed to the pipeline only: these go in runs
+    base = pipeline.received_counts()
+    push_run = pipeline.push_run
+    push = pipeline.push
+    every = PROGRESS_EVERY if progress is not None else 0
+    report_at = every or -1
+
+    def deliver(batch: list[Estimate]) -> None:
+        nonlocal estimates, last
+        for estimate in batch:
+            for deliver_one in on_estimate:
+                deliver_one(estimate)
+        estimates += len(batch)
+        last = batch[-1]
+
+    for batch in batches:
+        size = len(batch)
+        if not size:
+            continue
+        if first_stamp is None:
+            first_stamp = batch[0][1].stamp_ns
+        i = 0
+        while i < size:
+            stop = min(size, i + report_at - n) if every else size
+            if batch[i][0] in fast:
+                try:
+                    made, j = push_run(batch, i, stop, fast)
+                except BaseException:
+                    if pipeline._out:  # what was made before the failure or the interruption is not lost
+                        deliver(pipeline._out)
+                    raise
+                n += j - i
+                i = j
+                if made:
+                    deliver(made)
+            if i < stop:  # a role that is not in the runs: one message, as run() does
+                role, msg = batch[i]
+                i += 1
+                n += 1
+                route = routes.get(role)
+                if route is None:
+                    route = routes[role] = [0, tuple(take for roles, take in wants if roles is None or role in roles),
+                                            role != ROLE_GROUND_TRUTH]
+                    if route[2] and not route[1]:
+                        fast.add(role)
+                route[0] += 1
+                for take in route[1]:
+                    take(role, msg)
+                if route[2]:
+                    made = push(role, msg)
+                    if made:
+                        deliver(made)
+            if n == report_at:
+                report_at += every
+                progress(n, batch[i - 1][1].stamp_ns)  # type: ignore[misc]
+        last_msg = batch[-1][1]
+    made = pipeline.finish()
+    if made:
+        deliver(made)
+    pushed = pipeline.received_counts()
+    return {
+        "inputs": {role: pushed[role] - base.get(role, 0) if route[2] else route[0] for role, route in routes.items()},
+        "estimates": estimates,
+        "first_stamp_ns": first_stamp,
+        "last_stamp_ns": None if last_msg is None else last_msg.stamp_ns,
         "wall_time_s": time.perf_counter() - start,
         "final_pose": None if last is None else {"x": last.x, "y": last.y, "yaw": last.yaw},
         "pipeline": pipeline.summary(),

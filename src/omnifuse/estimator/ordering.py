@@ -30,6 +30,7 @@ from __future__ import annotations
 
 from bisect import insort
 from collections import deque
+from collections.abc import Sequence
 from typing import Any
 
 from omnifuse.estimator.clock import JUMP_CONFIRM, MISMATCH_CONFIRM, Candidate, CandidatePool, StreamClocks
@@ -167,6 +168,94 @@ class ReorderQueue:
             out.append((stamp, r, m))
         self.released_ns = stamp
         return out
+
+    def push_run(self, items: Sequence[tuple[str, Any]], start: int, stop: int,
+                 admit: dict[str, Any]) -> tuple[list[tuple[int, str, Any]], int]:
+        """:meth:`push` of ``items[start:stop]`` (``(role, msg)`` pairs, the stamp read from ``msg.stamp_ns``) for as
+        long as each is :meth:`push`'s inline case and passes admission; returns what the window released (in
+        order) and the index of the first item not taken (``stop`` when all were).
+
+        ``admit`` maps a role to its admission (:class:`omnifuse.estimator.pipeline.Pipeline`'s): an object with
+        ``expected`` (the type its messages must have: exactly, a subclass is left to the caller) and ``received``
+        (counted up for every item taken). An item is taken when its role is in ``admit``, its message of that type,
+        its stamp an ``int`` (not a bool) at or after the newest stamp, at least 0 and within the plausible range,
+        its role has a lane and it is no duplicate: exactly the arrivals :meth:`push` handles inline, with the
+        same effect, so pushing the items taken one by one would leave the queue in the same state and release the
+        same. The first item that is anything else stops the run: the caller hands it to the generic path (one
+        :meth:`push`) and may go on from the next. The queue's state stays in locals over the run (the replay's
+        per-message cost); tests/estimator/test_ordering.py compares it with :meth:`push` on hostile streams.
+        """
+        newest = self.newest_ns
+        if newest is None or newest < 0 or start >= stop:
+            return [], start
+        streams = self._streams
+        seen_at = streams.seen_at
+        pushes = streams.pushes
+        lanes = self._lanes
+        held = self._held
+        top = newest + self._ahead_ns
+        window = self.window_ns
+        seq = self._seq
+        released_ns = self.released_ns
+        out: list[tuple[int, str, Any]] = []
+        i = start
+        while i < stop:
+            role, msg = items[i]
+            admission = admit.get(role)
+            if admission is None or type(msg) is not admission.expected:
+                break
+            stamp = msg.stamp_ns
+            if type(stamp) is not int or not newest <= stamp <= top:
+                break
+            lane = lanes.get(role)
+            if lane is None:
+                break
+            known = lane.known
+            if stamp == newest:
+                if len(lane.released) > _RECENT:
+                    lane.settle()
+                if stamp in known:
+                    break
+            # taken: Pipeline.push's count, then push's inline path
+            admission.received += 1
+            pushes += 1
+            seen_at[role] = pushes
+            mismatch = streams.mismatch_s
+            if mismatch and role in mismatch:
+                streams.readmit(role)
+            runs = streams.runs
+            if runs:
+                streams.accepted_total += 1
+                if role in runs:
+                    del runs[role]
+            rank = lane.rank
+            key = (stamp, rank, seq, role, msg, lane)
+            seq += 1
+            if stamp > newest or not held:
+                held.append(key)
+                if stamp > newest:
+                    newest = stamp
+                    top = stamp + self._ahead_ns
+            else:
+                at = len(held)
+                while at and held[at - 1][0] == stamp and held[at - 1][1] > rank:
+                    at -= 1
+                held.insert(at, key)
+            known.add(stamp)
+            if len(lane.released) > 2 * _RECENT:
+                lane.settle()
+            limit = stamp - window
+            while held and held[0][0] <= limit:
+                s, _, _, r, m, owner = held.popleft()
+                owner.released.append(s)
+                out.append((s, r, m))
+                released_ns = s
+            i += 1
+        streams.pushes = pushes
+        self.newest_ns = newest
+        self._seq = seq
+        self.released_ns = released_ns
+        return out, i
 
     def _push_generic(self, stamp_ns: int, role: str, msg: Any) -> list[tuple[int, str, Any]]:
         """:meth:`push` without its inline case: every measurement through :meth:`_place` (the reference the

@@ -22,7 +22,7 @@ and counted (:mod:`omnifuse.estimator.emission`). Diagnostics names: docs/estima
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Container, Iterable, Sequence, Sized
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -116,11 +116,77 @@ class Pipeline:
             tracks.hand_estimates_to(self.emitter)  # an estimate follows every applied joint-state message
         self.warnings: list[str] = self.shared.warnings
         self._on_error: Callable[[Exception], None] | None = None  # see contain_errors
+        self._fast_admit: tuple[Any, ...] | None = None  # see _admit_fast
 
     # --- public API ------------------------------------------------------------------------------------
 
     def push(self, role: str, msg: Message) -> list[Estimate]:
         """Add one measurement (any order within the reordering window); returns the estimates it completes."""
+        out = self._out = []
+        self._admit(role, msg)
+        return out
+
+    def push_many(self, items: Sequence[tuple[str, Message]]) -> list[Estimate]:
+        """:meth:`push` each ``(role, msg)`` of ``items`` in order; returns the estimates they complete, in order.
+
+        The same as pushing them one by one (the same estimates, counts, warnings and state), and faster for the
+        common replay case: runs of messages in stamp order go through the reordering window's in-order lane
+        in one call (:meth:`push_run`)."""
+        return self.push_run(items, 0, len(items))[0]
+
+    def push_run(self, items: Sequence[tuple[str, Message]], start: int, stop: int,
+                 roles: Container[str] | None = None) -> tuple[list[Estimate], int]:
+        """:meth:`push_many` of ``items[start:stop]``, stopping before the first item whose role is not in ``roles``
+        (None: every role goes); returns the estimates of the items pushed and the index where it stopped.
+
+        Where the stamps are in order (:meth:`ReorderQueue.push_run <omnifuse.estimator.ordering.ReorderQueue.
+        push_run>` takes them) the measurements the window releases are applied after the run; anything else
+        (out of order, a duplicate, a bad stamp, a wrong type, a time jump, a new role) goes through :meth:`push`'s
+        own path, one item, and the run goes on after it. Applying a run's releases after its admission is the
+        same as applying them after each push: the queue never reads what applying changes, and the run admits
+        without a count, warning or rejection (those stop it). :func:`omnifuse.runner.run` uses it for a source
+        that hands out lists (a log's :meth:`~omnifuse.io.mcap_reader.LogReader.messages`)."""
+        out = self._out = []
+        admissions = self._admission
+        known = len(admissions)
+        admit = self._admit_fast(roles)
+        queue_run = self.queue.push_run
+        i = start
+        while i < stop:
+            released, i = queue_run(items, i, stop, admit)
+            if released:
+                self._apply_all(released)
+            if i < stop:
+                role, msg = items[i]
+                if roles is not None and role not in roles:
+                    break
+                self._admit(role, msg)
+                i += 1
+                if len(admissions) != known:  # a role's first message: it can take the in-order lane from now on
+                    known = len(admissions)
+                    admit = self._admit_fast(roles)
+        return out, i
+
+    def received_counts(self) -> dict[str, int]:
+        """Messages pushed so far per role (whatever became of them), in the order the roles first came."""
+        return {role: admission.received for role, admission in self._admission.items()}
+
+    # --- admission -------------------------------------------------------------------------------------
+
+    def _admit_fast(self, roles: Container[str] | None) -> dict[str, _Admission]:
+        """The admissions :meth:`ReorderQueue.push_run` may count into: measurement roles only (in ``roles``); kept
+        while neither the roles admitted nor ``roles`` (a set that may grow) change."""
+        key = (roles, len(roles) if isinstance(roles, Sized) else -1, len(self._admission))
+        cached = self._fast_admit
+        if cached is not None and cached[0] is key[0] and cached[1:3] == key[1:]:
+            return cached[3]
+        admit = {role: admission for role, admission in self._admission.items()
+                 if admission.expected is not None and (roles is None or role in roles)}
+        self._fast_admit = (*key, admit)
+        return admit
+
+    def _admit(self, role: str, msg: Message) -> None:
+        """One measurement through admission and the window; its estimates go to ``self._out``."""
         admission = self._admission.get(role)
         if admission is None:
             admission = self._admission[role] = _Admission(_EXPECTED.get(role))
@@ -131,20 +197,17 @@ class Pipeline:
                 self.imu.tf_static(msg)
             else:
                 self.counters.ignored += 1
-            return []
+            return
         if not isinstance(msg, expected):
             self.counters.reject(role, "wrong_type")
-            return []
+            return
         stamp = msg.stamp_ns
         if not isinstance(stamp, int) or stamp < 0:
             self.counters.reject(role, "bad_stamp")
-            return []
+            return
         released = self.queue.push(stamp, role, msg)
-        if not released:
-            return []
-        out = self._out = []
-        self._apply_all(released)
-        return out
+        if released:
+            self._apply_all(released)
 
     def finish(self) -> list[Estimate]:
         """Apply everything still held in the reordering window; the last estimate is at the last stamp."""

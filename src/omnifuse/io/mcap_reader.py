@@ -19,6 +19,7 @@ from __future__ import annotations
 import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
+from itertools import chain
 from pathlib import Path
 from typing import Any
 
@@ -247,27 +248,40 @@ class LogReader:
         return list(self.index.attachments)
 
     # ------------------------------------------------------------------------------------------------ messages
-    def messages(self) -> Iterator[tuple[str, Message]]:
+    def messages(self) -> MessageStream:
         """``(role, message)`` for every readable message of a mapped topic, in log-time order.
 
-        Memory stays bounded (one chunk or two at a time). Afterwards :attr:`loss` says what was lost.
+        Memory stays bounded (one chunk or two at a time). Afterwards :attr:`loss` says what was lost. The
+        stream iterates message by message, or list by list with its ``batches()`` (:func:`omnifuse.runner.run`
+        takes them so).
         """
+        return MessageStream(self._batches())
+
+    def _batches(self) -> Iterator[list[tuple[str, Message]]]:
         role_of = self._role_of_channel
         route = {cid: (role, DECODERS[self._type_of_channel[cid]]) for cid, role in role_of.items()}
+        roles = {cid: role for cid, (role, _) in route.items()}
+        decoders = {cid: decode for cid, (_, decode) in route.items()}
         undecodable = 0
         read = 0
-        # a loop per batch and no generator between the walker and this one: this runs per message
         for batch in self._walker.batches(lambda c: c.id in role_of):
             read += len(batch)
-            for _log_time, channel_id, data in batch:
-                role, decode = route[channel_id]
-                try:
-                    msg = decode(data)
-                except (CdrError, struct.error, ValueError, IndexError):
-                    undecodable += 1
-                    read -= 1
-                    continue
-                yield role, msg
+            try:  # the common case: every message of the batch decodes, in one comprehension
+                out = [(roles[channel_id], decoders[channel_id](data)) for _log_time, channel_id, data in batch]
+            except (CdrError, struct.error, ValueError, IndexError):
+                # one does not: again one by one, dropping those that do not (the decoders are pure)
+                out = []
+                for _log_time, channel_id, data in batch:
+                    role, decode = route[channel_id]
+                    try:
+                        msg = decode(data)
+                    except (CdrError, struct.error, ValueError, IndexError):
+                        undecodable += 1
+                        read -= 1
+                        continue
+                    out.append((role, msg))
+            if out:
+                yield out
         self.messages_read = read
         self.loss = LossReport.from_index(self.index, sum(self.index.message_counts.values()), undecodable)
 
@@ -279,6 +293,30 @@ class LogReader:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class MessageStream:
+    """:meth:`LogReader.messages`: an iterator of ``(role, message)``, read list by list underneath.
+
+    Iterating it (or ``next``) gives the messages one by one; :meth:`batches` gives the same messages as lists
+    (a chunk's or less), for a consumer that loops over each list itself (no iterator step per message). Use one
+    or the other: both draw on the same reading."""
+
+    __slots__ = ("_batches", "_messages")
+
+    def __init__(self, batches: Iterator[list[tuple[str, Message]]]) -> None:
+        self._batches = batches
+        self._messages = chain.from_iterable(batches)
+
+    def __iter__(self) -> Iterator[tuple[str, Message]]:
+        return self._messages
+
+    def __next__(self) -> tuple[str, Message]:
+        return next(self._messages)
+
+    def batches(self) -> Iterator[list[tuple[str, Message]]]:
+        """The messages not yet taken, list by list (a list is never empty)."""
+        return self._batches
 
 
 def read_log(path: str | Path, topics: Topics | None = None, roles: Iterable[str] = INPUT_ROLES) -> LogReader:
