@@ -4,8 +4,11 @@ Builds the log of tools/bench_replay.py (IMU 200 Hz + joint states 100 Hz), deco
 its messages through :func:`omnifuse.runner.run` into a :class:`~omnifuse.estimator.Pipeline` whose sensor units
 are replaced by a no-op that accepts every measurement and whose emitter emits nothing: what remains is the
 runner's loop, ``Pipeline.push`` (counts, type and stamp checks), the reordering window (``ReorderQueue.push``) and
-``Pipeline._apply_all``. Also measured: ``ReorderQueue.push`` alone on the same stamps, and decoding
-(``read_log(...).messages()``). A measuring aid only (the no-op units change nothing in the code measured); CPU
+``Pipeline._apply_all``, one message at a time (live's way, and any source without lists). Then the same with the
+messages in the lists the log's reader hands out (``read_log(...).messages().batches()``, replay's way: the runner
+takes in-order runs through ``Pipeline.push_run``), and ``Pipeline.push_run`` alone on those lists (on sources
+without it: ``Pipeline.push`` per message). Also measured: ``ReorderQueue.push`` alone on the same stamps, and
+decoding (``read_log(...).messages()``). A measuring aid only (the no-op units change nothing in the code measured); CPU
 time per message, best of the rounds, each in a fresh process, with ``--baseline-src`` alternating with another
 checkout's sources.
 
@@ -26,7 +29,7 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-MEASURES = ("decoding", "admission", "ordering")
+MEASURES = ("decoding", "admission", "ordering", "batches", "push_run")
 
 
 def child(path: str) -> None:
@@ -41,24 +44,52 @@ def child(path: str) -> None:
     out["decoding"] = time.process_time() - start
     log = read_log(path)
     vehicle = log.vehicle()
-    messages = list(log.messages())
+    stream = log.messages()
+    lists = list(stream.batches()) if hasattr(stream, "batches") else [list(stream)]
+    messages = [m for batch in lists for m in batch]
     log.close()
+
+    class Batches:
+        """The log's messages as its reader hands them out in lists (a replay's source)."""
+
+        def __iter__(self):
+            return iter(messages)
+
+        def batches(self):
+            return iter(lists)
     gc.freeze()  # the decoded log stays: keep it out of the collector's way in both measures
 
     class Accept:
         def apply(self, stamp: int, msg: object) -> bool:
             return True
 
-    pipeline = Pipeline(vehicle)
-    for role in pipeline.units:
-        pipeline.units[role] = Accept()
-    pipeline.emitter.emit = lambda stamp: None
+    def accepting() -> Pipeline:
+        pipeline = Pipeline(vehicle)
+        for role in pipeline.units:
+            pipeline.units[role] = Accept()
+        pipeline.emitter.emit = lambda stamp: None
+        return pipeline
+
+    for name, source in (("admission", lambda: iter(messages)), ("batches", Batches)):
+        pipeline = accepting()
+        made = source()
+        start = time.process_time()
+        summary = run(made, pipeline, [])
+        out[name] = time.process_time() - start
+        applied = summary["pipeline"]["applied"]
+        if sum(applied.values()) != n:
+            raise SystemExit(f"not every message applied: {applied}")
+    pipeline = accepting()
+    push_run = getattr(pipeline, "push_run", None)
     start = time.process_time()
-    summary = run(iter(messages), pipeline, [])
-    out["admission"] = time.process_time() - start
-    applied = summary["pipeline"]["applied"]
-    if sum(applied.values()) != n:
-        raise SystemExit(f"not every message applied: {applied}")
+    if push_run is not None:
+        for batch in lists:
+            push_run(batch, 0, len(batch))
+    else:
+        push = pipeline.push
+        for role, msg in messages:
+            push(role, msg)
+    out["push_run"] = time.process_time() - start
     stamped = [(msg.stamp_ns, role, msg) for role, msg in messages]
     queue = ReorderQueue(round(pipeline.settings.reorder_window_s * 1e9), round(pipeline.settings.time_jump_s * 1e9),
                          tuple(pipeline.units))
@@ -107,7 +138,8 @@ def main() -> None:
     print(f"| {'measure':<40} | {'now':>8} |" + (f" {'baseline':>8} | {'now / baseline':>14} |" if both else ""))
     print(f"|{'-' * 42}|{'-' * 10}|" + (f"{'-' * 10}|{'-' * 16}|" if both else ""))
     labels = {"decoding": "decoding (read_log().messages())", "admission": "runner + Pipeline.push, no-op units",
-              "ordering": "  of it: ReorderQueue.push alone"}
+              "ordering": "  of it: ReorderQueue.push alone",
+              "batches": "runner, the log's lists, no-op units", "push_run": "  of it: Pipeline.push_run alone"}
     for name in MEASURES:
         now = best["now"][name] / messages * 1e6
         row = f"| {labels[name]:<40} | {now:8.3f} |"

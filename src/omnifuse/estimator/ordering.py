@@ -197,6 +197,8 @@ class ReorderQueue:
         window = self.window_ns
         seq = self._seq
         released_ns = self.released_ns
+        mismatch = streams.mismatch_s  # the same dicts over the run (readmit pops, restart clears: never replaced)
+        runs = streams.runs
         out: list[tuple[int, str, Any]] = []
         i = start
         while i < stop:
@@ -220,10 +222,8 @@ class ReorderQueue:
             admission.received += 1
             pushes += 1
             seen_at[role] = pushes
-            mismatch = streams.mismatch_s
             if mismatch and role in mismatch:
                 streams.readmit(role)
-            runs = streams.runs
             if runs:
                 streams.accepted_total += 1
                 if role in runs:

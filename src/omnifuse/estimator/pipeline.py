@@ -59,6 +59,7 @@ __all__ = ["MEASUREMENT_ROLES", "Estimate", "Pipeline"]
 MEASUREMENT_ROLES = (ROLE_JOINT_STATES, ROLE_IMU, ROLE_WHEEL_ODOM)  # also the tie-break order of equal stamps
 _EXPECTED = {ROLE_JOINT_STATES: JointState, ROLE_IMU: Imu, ROLE_WHEEL_ODOM: Odometry}
 _NEVER = -(2**62)
+_RUN = 128  # messages per ReorderQueue.push_run call at most
 
 
 class _Admission:
@@ -153,10 +154,12 @@ class Pipeline:
         queue_run = self.queue.push_run
         i = start
         while i < stop:
-            released, i = queue_run(items, i, stop, admit)
+            # runs of at most _RUN: the releases of a long one would live long enough to be collected in vain
+            end = min(stop, i + _RUN)
+            released, i = queue_run(items, i, end, admit)
             if released:
                 self._apply_all(released)
-            if i < stop:
+            if i < end:  # the lane stopped before the end of its run: a message it does not take
                 role, msg = items[i]
                 if roles is not None and role not in roles:
                     break

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Callable
+from typing import Any
 
 from omnifuse.errors import OmnifuseError
 from omnifuse.io.ros2_types import IMU, JOINT_STATE, NAV_SAT_FIX, ODOMETRY, TF_MESSAGE
@@ -337,15 +338,44 @@ def _pad_to(fmt: list[str], pos: int, size: int) -> int:
     return aligned
 
 
+_SHARED_MISSES = 256  # covariance blocks not found in a layout's cache before it stops looking them up
+
+
 class _ImuLayout:
-    __slots__ = ("kind", "n", "whole")
+    """One Imu layout: ``whole`` unpacks the message with its three covariances as raw bytes (``covs`` maps those
+    to the tuples of floats, shared by every message that carries the same bytes: covariances rarely change, and
+    the same bytes are the same floats, bit for bit), ``plain`` with every float (once the covariances are seen
+    to change too often for the sharing to pay)."""
+
+    __slots__ = ("covs", "frame", "kind", "last", "misses", "n", "nine", "plain", "whole")
 
     def __init__(self, kind: int, n: int) -> None:
         # header, sec, nanosec, frame_id length n, frame_id (n bytes with its NUL), pad, the 37 doubles
-        fmt = ["<" if kind == 1 else ">", f"4xiII{n}s"]
+        order = "<" if kind == 1 else ">"
+        fmt = [order, f"4xiII{n}s"]
         _pad_to(fmt, 16 + n, 8)
-        fmt.append("37d")
-        self.kind, self.n, self.whole = kind, n, struct.Struct("".join(fmt))
+        head = "".join(fmt)
+        self.kind, self.n = kind, n
+        self.plain = struct.Struct(head + "37d")
+        self.whole = struct.Struct(head + "4d72s3d72s3d72s")
+        self.nine = struct.Struct(order + "9d")
+        self.covs: dict[bytes, tuple[float, ...]] = {}
+        self.misses = 0
+        # the last message's frame_id and covariances, bytes and values: compared before any lookup (hashing
+        # the bytes of every message would cost more)
+        self.frame: tuple[bytes | None, str] = (None, "")
+        self.last: list[Any] = [None, (), None, (), None, ()]
+
+    def covariance(self, slot: int, raw: bytes) -> tuple[float, ...]:
+        """The nine floats of ``raw``, a covariance's bytes unlike the last message's in its ``slot`` (0, 2, 4)."""
+        values = self.covs.get(raw)
+        if values is None:
+            values = self.nine.unpack(raw)
+            self.misses += 1
+            if len(self.covs) < _MAX_LAYOUTS:
+                self.covs[raw] = values
+        self.last[slot:slot + 2] = raw, values
+        return values
 
 
 _imu_layouts: dict[tuple[int, int], _ImuLayout] = {}
@@ -354,14 +384,33 @@ _imu_last: list[_ImuLayout | None] = [None]
 
 def decode_imu(data: bytes | memoryview) -> Imu:
     layout = _imu_last[0]
-    if layout is not None and len(data) >= layout.whole.size and data[1] == layout.kind:
-        v = layout.whole.unpack_from(data)
-        if v[2] == layout.n:
-            raw = v[3]
-            frame_id = _frame_ids.get(raw)
-            if frame_id is None:
-                frame_id = _frame_id(raw)
-            return Imu(v[0] * _NS + v[1], frame_id, v[4:8], v[8:17], v[17:20], v[20:29], v[29:32], v[32:41])
+    if layout is not None and len(data) >= layout.plain.size and data[1] == layout.kind:
+        if layout.misses < _SHARED_MISSES:
+            v = layout.whole.unpack_from(data)
+            if v[2] == layout.n:
+                raw = v[3]
+                last_raw, frame_id = layout.frame
+                if raw != last_raw:
+                    frame_id = _frame_ids.get(raw)
+                    if frame_id is None:
+                        frame_id = _frame_id(raw)
+                    layout.frame = (raw, frame_id)
+                b1, c1, b2, c2, b3, c3 = layout.last
+                if v[8] != b1:
+                    c1 = layout.covariance(0, v[8])
+                if v[12] != b2:
+                    c2 = layout.covariance(2, v[12])
+                if v[16] != b3:
+                    c3 = layout.covariance(4, v[16])
+                return Imu(v[0] * _NS + v[1], frame_id, v[4:8], c1, v[9:12], c2, v[13:16], c3)
+        else:
+            v = layout.plain.unpack_from(data)
+            if v[2] == layout.n:
+                raw = v[3]
+                frame_id = _frame_ids.get(raw)
+                if frame_id is None:
+                    frame_id = _frame_id(raw)
+                return Imu(v[0] * _NS + v[1], frame_id, v[4:8], v[8:17], v[17:20], v[20:29], v[29:32], v[32:41])
     msg = _decode_imu_generic(data)
     kind = data[1]
     (n,) = (_LE if kind == 1 else _BE).u32.unpack_from(data, 12)
@@ -375,7 +424,7 @@ def decode_imu(data: bytes | memoryview) -> Imu:
 
 
 class _JointLayout:
-    __slots__ = ("block", "counts", "kind", "n", "names", "whole")
+    __slots__ = ("block", "counts", "frame", "kind", "n", "names", "whole")
 
     def __init__(self, kind: int, n: int, block: bytes, names: tuple[str, ...], counts: tuple[int, int, int]) -> None:
         # header, sec, nanosec, frame_id length n, frame_id, pad, the name block (count and strings, as bytes),
@@ -392,6 +441,7 @@ class _JointLayout:
                 fmt.append(f"{count}d")
         self.kind, self.n, self.block, self.names, self.counts = kind, n, block, names, counts
         self.whole = struct.Struct("".join(fmt))
+        self.frame: tuple[bytes | None, str] = (None, "")  # the last message's frame_id: bytes, str
 
 
 _joint_layouts: dict[tuple[int, int, bytes, tuple[int, int, int]], _JointLayout] = {}
@@ -408,9 +458,12 @@ def decode_joint_state(data: bytes | memoryview) -> JointState:
             at_eff = at_vel + 1 + n_vel
             if v[5] == n_pos and v[at_vel] == n_vel and v[at_eff] == n_eff:
                 raw = v[3]
-                frame_id = _frame_ids.get(raw)
-                if frame_id is None:
-                    frame_id = _frame_id(raw)
+                last_raw, frame_id = layout.frame
+                if raw != last_raw:
+                    frame_id = _frame_ids.get(raw)
+                    if frame_id is None:
+                        frame_id = _frame_id(raw)
+                    layout.frame = (raw, frame_id)
                 return JointState(v[0] * _NS + v[1], layout.names, v[6:at_vel], v[at_vel + 1:at_eff],
                                   v[at_eff + 1:at_eff + 1 + n_eff], frame_id)
     msg = _decode_joint_state_generic(data)
