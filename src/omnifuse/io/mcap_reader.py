@@ -17,9 +17,10 @@ that lists the topics it has.
 from __future__ import annotations
 
 import struct
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
-from itertools import chain
+from itertools import chain, repeat
+from operator import itemgetter
 from pathlib import Path
 from typing import Any
 
@@ -53,7 +54,7 @@ from omnifuse.messages import (
 from omnifuse.text import printable
 from omnifuse.vehicle import Vehicle, load_vehicle, parse_vehicle
 
-BATCH = 128
+BATCH = 512
 """Messages per list of :meth:`LogReader.messages`' ``batches()`` at most: a chunk's messages decoded all at once
 would stay alive together long enough for the garbage collector to walk them again and again (measured: 1.6x
 the decoding time per message for a whole chunk of 3500, none for 128)."""
@@ -267,14 +268,15 @@ class LogReader:
         route = {cid: (role, DECODERS[self._type_of_channel[cid]]) for cid, role in role_of.items()}
         roles = {cid: role for cid, (role, _) in route.items()}
         decoders = {cid: decode for cid, (_, decode) in route.items()}
+        decode_batch = _BatchDecoder(roles, decoders, self._type_of_channel)
         undecodable = 0
         read = 0
         for whole in self._walker.batches(lambda c: c.id in role_of):
             for at in range(0, len(whole), BATCH):
                 batch = whole[at:at + BATCH] if len(whole) > BATCH else whole
                 read += len(batch)
-                try:  # the common case: every message of the batch decodes, in one comprehension
-                    out = [(roles[channel_id], decoders[channel_id](data)) for _log_time, channel_id, data in batch]
+                try:  # the common case: every message of the batch decodes, many at once where they can
+                    out = decode_batch(batch)
                 except (CdrError, struct.error, ValueError, IndexError):
                     # one does not: again one by one, dropping those that do not (the decoders are pure)
                     out = []
@@ -300,6 +302,52 @@ class LogReader:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class _BatchDecoder:
+    """``[(role, message)]`` of a list of raw messages, in its order: the IMU's and joint states' of each channel
+    many at once (:mod:`omnifuse.io.cdr_bulk`), where their layout repeats; the rest, and any whose bytes the bulk
+    decoder does not take, one by one."""
+
+    def __init__(self, roles: dict[int, str], decoders: dict[int, Callable[[Any], Message]],
+                 types: dict[int, str]) -> None:
+        self.roles, self.decoders = roles, decoders
+        self.bulk: dict[int, Callable[[Any], Any]] = {}
+        if any(types[cid] in (IMU, JOINT_STATE) for cid in roles):
+            from omnifuse.io import cdr_bulk  # numpy: only for a log that has them
+
+            self.bulk = {cid: cdr_bulk.decode_imus if types[cid] == IMU else cdr_bulk.decode_joint_states
+                         for cid in roles if types[cid] in (IMU, JOINT_STATE)}
+            self.np = cdr_bulk.np
+
+    def __call__(self, batch: list[tuple[int, int, Any]]) -> list[tuple[str, Message]]:
+        roles, decoders = self.roles, self.decoders
+        channels = list(map(_CHANNEL, batch))
+        kinds = set(channels)
+        if len(batch) < 16 or not any(cid in self.bulk for cid in kinds):
+            return [(roles[cid], decoders[cid](data)) for _t, cid, data in batch]
+        if len(kinds) == 1:
+            (cid,) = kinds
+            datas = list(map(_DATA, batch))
+            msgs = self.bulk[cid](datas) if cid in self.bulk else None
+            if msgs is None:
+                msgs = list(map(decoders[cid], datas))
+            return list(zip(repeat(roles[cid]), msgs, strict=False))
+        np = self.np
+        ids = np.array(channels)
+        out = np.empty(len(batch), dtype=object)
+        for cid in kinds:
+            at = np.flatnonzero(ids == cid)
+            datas = [batch[i][2] for i in at.tolist()]
+            msgs = self.bulk[cid](datas) if cid in self.bulk else None
+            if msgs is None:
+                msgs = list(map(decoders[cid], datas))
+            out[at] = msgs
+        return list(zip(map(roles.__getitem__, channels), out.tolist(), strict=True))
+
+
+_CHANNEL = itemgetter(1)
+_DATA = itemgetter(2)
 
 
 class MessageStream:

@@ -471,7 +471,7 @@ class McapWalker:
             index.damage.append(damage)
             return
         data, problem = _decompress(compression, body, usize, complete=not truncated)
-        if problem is None and not truncated and crc and zlib.crc32(data) != crc:
+        if problem is None and not truncated and crc and _chunk_crc(data) != crc:
             problem = "CRC mismatch"
         if problem is not None and not truncated:
             damage.what = f"chunk at offset {pos}: {problem}; dropped"
@@ -603,6 +603,21 @@ class McapWalker:
         except Exception:
             return False
         return self._next_record_plausible(pos + 9 + length)
+
+
+_crc32: list[Callable[[bytes], int]] = []  # the CRC-32 of the chunks read, chosen at the first (see _chunk_crc)
+
+
+def _chunk_crc(data: bytes) -> int:
+    """CRC-32 of a chunk's records: ISA-L's where the [fast] extra is installed (the same checksum as zlib's,
+    about 10x faster: zlib's cost an eighth of walking a chunk), imported at the first chunk."""
+    if not _crc32:
+        try:
+            from isal.isal_zlib import crc32
+        except ImportError:  # the [fast] extra not installed
+            crc32 = zlib.crc32
+        _crc32.append(crc32)
+    return _crc32[0](data)
 
 
 def resolve_log_path(path: str | Path) -> Path:
