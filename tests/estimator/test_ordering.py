@@ -218,3 +218,59 @@ def test_the_inline_path_decides_what_the_generic_one_decides(seed, window, rate
         assert counts["duplicates"] and counts["too_late"] and counts["future_stamps"]
     else:  # the inline path ran long enough to settle its lanes itself
         assert longest > 2 * 256
+
+
+class _Admission:
+    def __init__(self) -> None:
+        self.expected, self.received = _Stamped, 0
+
+
+class _Stamped:
+    __slots__ = ("i", "stamp_ns")
+
+    def __init__(self, stamp_ns: object, i: int) -> None:
+        self.stamp_ns, self.i = stamp_ns, i
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, _Stamped) and (self.stamp_ns, self.i) == (other.stamp_ns, other.i)
+
+
+@pytest.mark.parametrize(("window", "rate"), [(WINDOW, 1.0), (0, 1.0), (WINDOW, 0.03)])
+@pytest.mark.parametrize("seed", range(6))
+def test_push_run_decides_what_push_decides(seed, window, rate):
+    """push_run (runs of in-order arrivals, the state in locals) against push one at a time on a hostile stream,
+    with stamps that are not ints and messages of another type among them (admission's to refuse): what it
+    takes is exactly what push would take inline, with the same releases, counts and state after every run."""
+    rng = random.Random(seed)
+    items: list[tuple[str, object]] = []
+    for i, (stamp, role) in enumerate(_hostile(seed, window, rate)):
+        items.append((role, _Stamped(stamp, i)))
+        if rng.random() < 0.01:
+            items.append((role, _Stamped(rng.choice([True, float(stamp), -1]), -i)))
+        elif rng.random() < 0.01:
+            items.append((role, ("not", "stamped", i)))
+    fast, reference = ReorderQueue(window, JUMP, ROLES), ReorderQueue(window, JUMP, ROLES)
+    admit = {role: _Admission() for role in ROLES}
+    received = dict.fromkeys(ROLES, 0)
+    taken = i = 0
+    while i < len(items):
+        stop = min(len(items), i + rng.randint(1, 300))
+        released, j = fast.push_run(items, i, stop, admit)
+        expected = []
+        for role, msg in items[i:j]:
+            expected += reference.push(msg.stamp_ns, role, msg)
+            received[role] += 1
+        assert released == expected, i
+        assert {r: a.received for r, a in admit.items()} == received
+        taken += j - i
+        if j < stop:  # what the lane does not take goes the generic way (if admission lets it)
+            role, msg = items[j]
+            stamp = getattr(msg, "stamp_ns", None)
+            if type(stamp) is int and stamp >= 0:
+                assert fast.push(stamp, role, msg) == reference.push(stamp, role, msg)
+            j += 1
+        i = j
+        assert _state(fast) == _state(reference), i
+    assert fast.drain() == reference.drain()
+    assert _state(fast) == _state(reference)
+    assert taken > len(items) // 3

@@ -179,3 +179,80 @@ def test_the_one_struct_decoders_give_what_the_generic_ones_give(case):
     for data in messages:
         for buffer in (data, memoryview(data)):
             assert _outcome(fast, buffer) == _outcome(generic, buffer)
+
+
+def _bits(msg) -> tuple:
+    """A message field for field, floats as their bytes (NaN payloads and signed zeros count)."""
+    import dataclasses
+    import struct
+
+    def one(v):
+        if isinstance(v, float):
+            return struct.pack("<d", v)
+        if isinstance(v, tuple):
+            return tuple(one(x) for x in v)
+        return v
+
+    return tuple(one(getattr(msg, f.name)) for f in dataclasses.fields(msg))
+
+
+@st.composite
+def _runs(draw: st.DrawFn) -> tuple[str, list[bytes], bool]:
+    """A run of one hot type that repeats one layout (what a log's chunk holds), some with a float field the same
+    in every message, and maybe a few hostile ones among them (another layout, big endian, cut, a byte changed,
+    bytes added); whether the run is clean."""
+    kind = draw(st.sampled_from(sorted(_HOT)))
+    first = draw(_imus if kind == "imu" else _joints)
+    hostile = draw(st.booleans())
+    out = []
+    for k in range(draw(st.integers(8, 24))):
+        if kind == "imu":
+            same = draw(st.booleans())
+            msg = Imu(first.stamp_ns // 2 + k, first.frame_id, draw(st.tuples(*[_ANY_FLOAT] * 4)),
+                      first.orientation_covariance if same else draw(st.tuples(*[_ANY_FLOAT] * 9)),
+                      draw(st.tuples(*[_ANY_FLOAT] * 3)), first.angular_velocity_covariance,
+                      first.linear_acceleration, first.linear_acceleration_covariance)
+        else:
+            msg = JointState(first.stamp_ns // 2 + 7 * k, first.name,
+                             tuple(draw(_ANY_FLOAT) for _ in first.position), first.velocity,
+                             tuple(draw(_ANY_FLOAT) for _ in first.effort), first.frame_id)
+        data = bytearray(cdr.encode(msg))
+        if hostile and k and draw(st.integers(0, 5)) == 0:
+            change = draw(st.integers(0, 4))
+            if change == 0:
+                data = bytearray(cdr.encode(draw(_imus if kind == "imu" else _joints)))
+            elif change == 1:
+                del data[draw(st.integers(0, len(data) - 1)):]
+            elif change == 2:
+                data[draw(st.integers(0, len(data) - 1))] = draw(st.integers(0, 255))
+            elif change == 3:
+                data += bytes(draw(st.integers(1, 9)))
+            else:
+                ros_type = "sensor_msgs/msg/Imu" if kind == "imu" else "sensor_msgs/msg/JointState"
+                data = bytearray(TYPESTORE.serialize_cdr(to_rosbags(msg), ros_type, little_endian=False))
+        out.append(bytes(data))
+    return kind, out, not hostile
+
+
+@settings(max_examples=200, deadline=None)
+@given(_runs())
+def test_the_bulk_decoders_give_what_one_by_one_gives(case):
+    """cdr_bulk's decode_imus and decode_joint_states (many messages of the last layout at once) against
+    decoding the same bytes one by one: where they take a run, the same messages to the bit; a clean run they
+    take; one with a message that is not of the layout (or does not decode) they leave to the caller."""
+    from omnifuse.io import cdr_bulk
+
+    kind, messages, clean = case
+    fast, generic = _HOT[kind]
+    bulk = cdr_bulk.decode_imus if kind == "imu" else cdr_bulk.decode_joint_states
+    fast(messages[0])  # the layout learnt, as the reader has it from the messages before
+    for datas in (messages, [memoryview(d) for d in messages]):
+        got = bulk(datas)
+        one = [_outcome(generic, d) for d in datas]
+        if clean:
+            assert got is not None
+        if got is not None:
+            assert [repr(m) for m in got] == one
+            assert [_bits(m) for m in got] == [_bits(generic(d)) for d in datas]
+        else:
+            assert not clean

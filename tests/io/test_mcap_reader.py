@@ -212,3 +212,64 @@ def test_other_channels_are_skipped_and_listed(tmp_path):
     assert roles == {ROLE_IMU, ROLE_JOINT_STATES, ROLE_GROUND_TRUTH}
     counts = {c.topic: c.count for c in reader.channels()}
     assert counts["/diagnostics_text"] == 1 and counts["/imu"] == 101
+
+
+def test_batches_decode_what_one_by_one_decodes(tmp_path):
+    """The reader decodes a list of messages at once (the IMU's and joint states' in bulk where their layout
+    repeats): the same messages, in the same order, as walking the file and decoding each message alone, on a
+    log whose layouts change now and then (another frame, other joints, big endian) and where some messages do
+    not decode (cut short, a length broken); the same count of undecodable ones. Iterating the stream and
+    taking its lists give the same too."""
+    import struct
+
+    from logs_rosbags import TYPESTORE, to_rosbags
+
+    from omnifuse.io.cdr import CdrError, decode, encode
+    from omnifuse.io.mcap_scan import McapWalker
+    from omnifuse.io.ros2_types import IMU, JOINT_STATE
+    from omnifuse.messages import ZERO9, Imu, JointState
+
+    rng = random.Random(5)
+    path = tmp_path / "mixed.mcap"
+    t0 = 1_700_000_000_000_000_000
+    with LogWriter(path, chunk_size=64 * 1024) as writer:
+        for k in range(6000):
+            stamp = t0 + k * 5_000_000
+            frame = "imu_link" if (k // 700) % 3 else "imu"
+            imu = Imu(stamp, frame, (0.0, 0.0, rng.random(), 1.0), (1e-4,) + (0.0,) * 8,
+                      (0.0, 0.0, rng.gauss(0, 1)), ZERO9 if k % 1000 < 900 else (rng.random(),) * 9,
+                      (0.0, 0.0, 9.81), ZERO9)
+            data = bytearray(encode(imu))
+            if k % 1500 == 1400:
+                data = bytearray(TYPESTORE.serialize_cdr(to_rosbags(imu), IMU, little_endian=False))
+            if k % 997 == 13:
+                del data[rng.randrange(len(data)):]  # cut short: does not decode
+            writer.write_raw("/imu", IMU, bytes(data), stamp)
+            if k % 2 == 0:
+                names = ("a", "b", "c", "d") if (k // 900) % 2 else ("left", "right")
+                js = JointState(stamp, names, tuple(rng.random() for _ in names), tuple(rng.random() for _ in names))
+                data = bytearray(encode(js))
+                if k % 1201 == 100:
+                    data[16:20] = struct.pack("<I", 10**6)  # a broken name count
+                writer.write_raw("/joint_states", JOINT_STATE, bytes(data), stamp)
+
+    walker = McapWalker(path)
+    types = {c.id: (c.topic, walker.index.schema_name(c.id)) for c in walker.index.channels.values()}
+    expected, undecodable = [], 0
+    for _t, cid, data in walker.messages():
+        topic, ros_type = types[cid]
+        try:
+            msg = decode(ros_type, bytes(data))
+        except (CdrError, struct.error, ValueError, IndexError):
+            undecodable += 1
+            continue
+        expected.append((ROLE_IMU if topic == "/imu" else ROLE_JOINT_STATES, repr(msg)))
+    assert undecodable > 3
+
+    reader = read_log(path)
+    got = [(role, repr(msg)) for role, msg in reader.messages()]
+    assert got == expected
+    assert reader.loss.undecodable == undecodable
+    lists = list(read_log(path).messages().batches())
+    assert len(lists) > 10 and all(lists)
+    assert [(role, repr(msg)) for batch in lists for role, msg in batch] == expected
