@@ -11,6 +11,11 @@ reach the estimate). Each estimate the pipeline returns goes to every sink's ``o
 pipeline is drained with ``finish()`` and the sinks are closed, also when the source fails or the user
 interrupts, so nothing recorded is lost. :func:`emit_estimates` does the same for
 estimates made after the run (the RTS smoother's).
+
+A source that hands out lists (a log's :meth:`~omnifuse.io.mcap_reader.LogReader.messages`, or a list) goes
+through the same calls list by list: runs of messages that only the pipeline takes enter it in one call
+(:meth:`Pipeline.push_run <omnifuse.estimator.Pipeline.push_run>`), which is what makes replay cheaper per
+message than live's one at a time; the result is the same (tests/estimator/test_push_run.py).
 """
 
 from __future__ import annotations
@@ -74,10 +79,10 @@ def run(source: Iterable[tuple[str, Message]], pipeline: Pipeline, sinks: list[S
             estimates += len(batch)
             last = batch[-1]
 
-    batches = getattr(source, "batches", None)
-    if callable(batches) and isinstance(pipeline, Pipeline):
+    lists = _lists_of(source) if isinstance(pipeline, Pipeline) else None
+    if lists is not None:
         try:
-            return _run_batches(batches(), pipeline, sinks, progress, start)
+            return _run_batches(lists, pipeline, sinks, progress, start)
         finally:
             for sink in sinks:
                 sink.close()
@@ -119,6 +124,21 @@ def run(source: Iterable[tuple[str, Message]], pipeline: Pipeline, sinks: list[S
         "final_pose": None if last is None else {"x": last.x, "y": last.y, "yaw": last.yaw},
         "pipeline": pipeline.summary(),
     }
+
+
+LIST_SLICE = 512
+"""Messages per run of a source that is a list (decoded once, replayed many times): taken in slices of this many."""
+
+
+def _lists_of(source: Iterable[tuple[str, Message]]) -> Iterable[list[tuple[str, Message]]] | None:
+    """The messages of ``source`` as lists, where it has them: a log's stream (its ``batches()``) or a list (in
+    slices); None for any other source (live's queue), which goes one message at a time."""
+    batches = getattr(source, "batches", None)
+    if callable(batches):
+        return batches()
+    if type(source) is list:
+        return (source[at:at + LIST_SLICE] for at in range(0, len(source), LIST_SLICE))
+    return None
 
 
 def _run_batches(batches: Iterable[list[tuple[str, Message]]], pipeline: Pipeline, sinks: list[Sink],

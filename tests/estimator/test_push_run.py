@@ -145,7 +145,8 @@ class _Lists:
 @pytest.mark.parametrize("copy", [frozenset(), frozenset({ROLE_IMU})])
 def test_the_runner_on_lists_makes_the_calls_it_makes_one_by_one(paper, inputs, copy, monkeypatch):
     """With ground truth (to a sink only) among the messages, sinks that take some inputs or none, and progress
-    every 97 messages: the same calls in the same order, and the same summary."""
+    every 97 messages: from a list (taken in slices) and from a source with lists of its own, the same calls in
+    the same order, and the same summary, as from an iterator (one message at a time)."""
     monkeypatch.setattr(runner, "PROGRESS_EVERY", 97)
     measurements, truth = inputs
     stream = _hostile(measurements, 5, 1.0)
@@ -154,7 +155,7 @@ def test_the_runner_on_lists_makes_the_calls_it_makes_one_by_one(paper, inputs, 
         stream.insert(rng.randrange(len(stream)), msg)
     stream.insert(0, truth[0])
     results = []
-    for source in (iter(stream), None):
+    for source in (iter(stream), stream, None):
         if source is None:
             cuts = sorted(rng.sample(range(1, len(stream)), 40))
             source = _Lists([stream[a:b] for a, b in zip([0, *cuts], [*cuts, len(stream)], strict=True)])
@@ -165,4 +166,5 @@ def test_the_runner_on_lists_makes_the_calls_it_makes_one_by_one(paper, inputs, 
         summary.pop("wall_time_s")
         results.append((calls, json.dumps(summary, default=repr)))
     assert results[1] == results[0]
+    assert results[2] == results[0]
     assert sum(1 for c in results[0][0] if c[1] == "estimate") > 1000

@@ -10,6 +10,8 @@
 
     Pipeline(vehicle, config, record=True) ... pipeline.smoothed()   # RTS-smoothed estimates (offline replay)
 
+    pipeline.push_many(pairs)                     # push of each (role, msg), in one call (replay's lane)
+
 The pipeline does admission (role and type checks), time ordering (a
 :class:`~omnifuse.estimator.ordering.ReorderQueue`), prediction, emission and the order of the updates; each
 sensor's model, noise, gate and counts live in its unit (:mod:`omnifuse.estimator.sensors`), the predict/update
