@@ -338,7 +338,7 @@ class _BatchDecoder:
         out = np.empty(len(batch), dtype=object)
         for cid in kinds:
             at = np.flatnonzero(ids == cid)
-            datas = [batch[i][2] for i in at.tolist()]
+            datas = list(map(_DATA, map(batch.__getitem__, at.tolist())))
             msgs = self.bulk[cid](datas) if cid in self.bulk else None
             if msgs is None:
                 msgs = list(map(decoders[cid], datas))

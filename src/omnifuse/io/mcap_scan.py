@@ -2,7 +2,7 @@
 
 Why not only ``mcap.reader``: its seeking reader yields nothing from a truncated file, and its non-seeking reader
 stops at the first damaged record and builds a Python object per message. This walker reads the data section in
-file order, decompresses one chunk at a time (bounded memory), hands out raw message bytes as memoryviews of the
+file order, decompresses one chunk at a time (bounded memory), hands out the raw message bytes of the
 wanted channels only, and on damage
 
 - truncated file: decompresses the cut chunk as far as its bytes go and keeps every complete message in it;
@@ -61,8 +61,8 @@ SIZE_ESTIMATE_DISCOUNT = 0.75
 """Losses no index counts are estimated from the lost bytes and the file's bytes per message, and reported as
 "at least": the estimate is discounted by a quarter so that the spread of message sizes keeps it below the truth."""
 
-RawMessage = tuple[int, int, memoryview]
-"""(log time [ns], channel id, CDR bytes)."""
+RawMessage = tuple[int, int, bytes | memoryview]
+"""(log time [ns], channel id, CDR bytes): bytes from a chunk, a memoryview for a message outside chunks."""
 
 
 @dataclass(slots=True)
@@ -479,7 +479,7 @@ class McapWalker:
             damage.messages_lost_estimate = 0
             index.damage.append(damage)
             return
-        batch, parsed_bytes, total = self._chunk_records(memoryview(data), accept, wanted_ids)
+        batch, parsed_bytes, total = self._chunk_records(data, accept, wanted_ids)
         if truncated:
             # Only estimates are possible: the cut chunk's message index went with the rest of the file.
             per_message = parsed_bytes / total if total else 0.0
@@ -500,9 +500,13 @@ class McapWalker:
         if batch:
             yield release_before, batch
 
-    def _chunk_records(self, data: memoryview, accept: Callable[[int], bool],
+    def _chunk_records(self, data: bytes, accept: Callable[[int], bool],
                        wanted_ids: set[int]) -> tuple[list[RawMessage], int, int]:
-        """The wanted messages of a chunk's records, how many bytes of complete records it held, how many messages."""
+        """The wanted messages of a chunk's records, how many bytes of complete records it held, how many messages.
+
+        A message's bytes are a copy (a slice of ``data``, the decompressed chunk), not a memoryview of it: bytes
+        are no work for the garbage collector, which walks every memoryview (and the tuple holding it) of a chunk
+        again and again while they wait to be read (measured: an eighth of walking a chunk)."""
         counts = self.index.message_counts
         rec_unpack, head_unpack = _REC.unpack_from, _MSG_RECORD_HEAD.unpack_from
         seen: dict[int, list] = {}  # per channel in this chunk, in the order first met: [wanted, messages]
