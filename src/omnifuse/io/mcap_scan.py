@@ -2,7 +2,7 @@
 
 Why not only ``mcap.reader``: its seeking reader yields nothing from a truncated file, and its non-seeking reader
 stops at the first damaged record and builds a Python object per message. This walker reads the data section in
-file order, decompresses one chunk at a time (bounded memory), hands out raw message bytes as memoryviews of the
+file order, decompresses one chunk at a time (bounded memory), hands out the raw message bytes of the
 wanted channels only, and on damage
 
 - truncated file: decompresses the cut chunk as far as its bytes go and keeps every complete message in it;
@@ -61,8 +61,8 @@ SIZE_ESTIMATE_DISCOUNT = 0.75
 """Losses no index counts are estimated from the lost bytes and the file's bytes per message, and reported as
 "at least": the estimate is discounted by a quarter so that the spread of message sizes keeps it below the truth."""
 
-RawMessage = tuple[int, int, memoryview]
-"""(log time [ns], channel id, CDR bytes)."""
+RawMessage = tuple[int, int, bytes | memoryview]
+"""(log time [ns], channel id, CDR bytes): bytes from a chunk, a memoryview for a message outside chunks."""
 
 
 @dataclass(slots=True)
@@ -471,7 +471,7 @@ class McapWalker:
             index.damage.append(damage)
             return
         data, problem = _decompress(compression, body, usize, complete=not truncated)
-        if problem is None and not truncated and crc and zlib.crc32(data) != crc:
+        if problem is None and not truncated and crc and _chunk_crc(data) != crc:
             problem = "CRC mismatch"
         if problem is not None and not truncated:
             damage.what = f"chunk at offset {pos}: {problem}; dropped"
@@ -479,7 +479,7 @@ class McapWalker:
             damage.messages_lost_estimate = 0
             index.damage.append(damage)
             return
-        batch, parsed_bytes, total = self._chunk_records(memoryview(data), accept, wanted_ids)
+        batch, parsed_bytes, total = self._chunk_records(data, accept, wanted_ids)
         if truncated:
             # Only estimates are possible: the cut chunk's message index went with the rest of the file.
             per_message = parsed_bytes / total if total else 0.0
@@ -500,9 +500,13 @@ class McapWalker:
         if batch:
             yield release_before, batch
 
-    def _chunk_records(self, data: memoryview, accept: Callable[[int], bool],
+    def _chunk_records(self, data: bytes, accept: Callable[[int], bool],
                        wanted_ids: set[int]) -> tuple[list[RawMessage], int, int]:
-        """The wanted messages of a chunk's records, how many bytes of complete records it held, how many messages."""
+        """The wanted messages of a chunk's records, how many bytes of complete records it held, how many messages.
+
+        A message's bytes are a copy (a slice of ``data``, the decompressed chunk), not a memoryview of it: bytes
+        are no work for the garbage collector, which walks every memoryview (and the tuple holding it) of a chunk
+        again and again while they wait to be read (measured: an eighth of walking a chunk)."""
         counts = self.index.message_counts
         rec_unpack, head_unpack = _REC.unpack_from, _MSG_RECORD_HEAD.unpack_from
         seen: dict[int, list] = {}  # per channel in this chunk, in the order first met: [wanted, messages]
@@ -603,6 +607,21 @@ class McapWalker:
         except Exception:
             return False
         return self._next_record_plausible(pos + 9 + length)
+
+
+_crc32: list[Callable[[bytes], int]] = []  # the CRC-32 of the chunks read, chosen at the first (see _chunk_crc)
+
+
+def _chunk_crc(data: bytes) -> int:
+    """CRC-32 of a chunk's records: ISA-L's where the [fast] extra is installed (the same checksum as zlib's,
+    about 10x faster: zlib's cost an eighth of walking a chunk), imported at the first chunk."""
+    if not _crc32:
+        try:
+            from isal.isal_zlib import crc32
+        except ImportError:  # the [fast] extra not installed
+            crc32 = zlib.crc32
+        _crc32.append(crc32)
+    return _crc32[0](data)
 
 
 def resolve_log_path(path: str | Path) -> Path:
