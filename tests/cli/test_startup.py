@@ -28,7 +28,8 @@ print(json.dumps({"commands": sorted(m for m in sys.modules if m.startswith("omn
 
 
 def probe(*args: str, env: dict[str, str] | None = None) -> dict:
-    environ = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    environ = {k: v for k, v in os.environ.items()
+               if k not in ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")}
     environ.update(env or {}, PYTHONPATH=str(SRC))
     done = subprocess.run([sys.executable, "-c", PROBE, *args], env=environ, capture_output=True, text=True,
                           timeout=60, check=True)
@@ -72,3 +73,4 @@ def test_a_command_loads_its_own_module_only():
 def test_openblas_is_held_to_one_thread_unless_the_environment_says_otherwise():
     assert probe("--version")["openblas"] == "1"
     assert probe("--version", env={"OPENBLAS_NUM_THREADS": "3"})["openblas"] == "3"
+    assert probe("--version", env={"OMP_NUM_THREADS": "2"})["openblas"] is None  # the user's choice stands

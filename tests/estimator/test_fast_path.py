@@ -226,7 +226,7 @@ def test_the_imu_comparison_sees_a_one_ulp_change(paper, monkeypatch):
     def off_by_one_ulp(x, P, q, work, dt, wx, wy, wz, rate_var, *rest):
         return compiled(x, P, q, work, dt, wx, wy, wz, np.nextafter(rate_var, 1.0), *rest)
 
-    monkeypatch.setattr(imu_kernel, "imu_apply_for", lambda backend: off_by_one_ulp)
+    monkeypatch.setattr(imu_kernel, "imu_apply_for", lambda backend, *arrays: off_by_one_ulp)
     fast, fast_summary = _estimates(paper, inputs, False, "imu")
     with pytest.raises(AssertionError):
         _same(fast, slow, fast_summary, slow_summary)

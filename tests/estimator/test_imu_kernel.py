@@ -256,3 +256,7 @@ def test_the_compiled_entry_point_is_the_dispatchers_kernel_and_refuses_what_it_
                        ss.view(np.int64).copy()))
     assert states[0][0] == states[1][0]
     assert all(np.array_equal(a, b) for a, b in zip(states[0][1:], states[1][1:], strict=True))
+    # arrays the entry point would take unchecked: a strided view or another dtype gets the dispatcher
+    assert k.imu_apply_for("numba", x, P, q, work, slots) is entry
+    assert k.imu_apply_for("numba", np.zeros(2 * DIM_X)[::2], P, q, work, slots) is dispatcher
+    assert k.imu_apply_for("numba", x, P, q, work, slots.astype(np.float32)) is dispatcher

@@ -142,12 +142,22 @@ class _Lists:
         return iter(self.lists)
 
 
-@pytest.mark.parametrize("copy", [frozenset(), frozenset({ROLE_IMU})])
-def test_the_runner_on_lists_makes_the_calls_it_makes_one_by_one(paper, inputs, copy, monkeypatch):
+@pytest.mark.parametrize(("copy", "with_all"), [(frozenset(), True), (frozenset({ROLE_IMU}), True),
+                                               (frozenset(), False), (frozenset({ROLE_IMU}), False)])
+def test_the_runner_on_lists_makes_the_calls_it_makes_one_by_one(paper, inputs, copy, with_all, monkeypatch):
     """With ground truth (to a sink only) among the messages, sinks that take some inputs or none, and progress
     every 97 messages: from a list (taken in slices) and from a source with lists of its own, the same calls in
-    the same order, and the same summary, as from an iterator (one message at a time)."""
+    the same order, and the same summary, as from an iterator (one message at a time). Without a sink that
+    takes every input, the measurements no sink takes go in runs (``push_run``, counted)."""
     monkeypatch.setattr(runner, "PROGRESS_EVERY", 97)
+    runs = [0]
+    push_run = Pipeline.push_run
+
+    def counted(self, *args, **kwargs):
+        runs[0] += 1
+        return push_run(self, *args, **kwargs)
+
+    monkeypatch.setattr(Pipeline, "push_run", counted)
     measurements, truth = inputs
     stream = _hostile(measurements, 5, 1.0)
     rng = random.Random(5)
@@ -160,11 +170,14 @@ def test_the_runner_on_lists_makes_the_calls_it_makes_one_by_one(paper, inputs, 
             cuts = sorted(rng.sample(range(1, len(stream)), 40))
             source = _Lists([stream[a:b] for a, b in zip([0, *cuts], [*cuts, len(stream)], strict=True)])
         calls: list = []
-        sinks = [_Recorder(calls, "all"), _Recorder(calls, "truth", frozenset({ROLE_GROUND_TRUTH})),
-                 _Recorder(calls, "copy", copy)]
+        sinks = [_Recorder(calls, "truth", frozenset({ROLE_GROUND_TRUTH})), _Recorder(calls, "copy", copy)]
+        if with_all:
+            sinks.insert(0, _Recorder(calls, "all"))
         summary = runner.run(source, Pipeline(paper), sinks, lambda n, stamp, calls=calls: calls.append((n, stamp)))
         summary.pop("wall_time_s")
         results.append((calls, json.dumps(summary, default=repr)))
     assert results[1] == results[0]
     assert results[2] == results[0]
     assert sum(1 for c in results[0][0] if c[1] == "estimate") > 1000
+    if not with_all:
+        assert runs[0] > 20  # the lists took the lane (the iterator never does)

@@ -273,3 +273,9 @@ def test_batches_decode_what_one_by_one_decodes(tmp_path):
     lists = list(read_log(path).messages().batches())
     assert len(lists) > 10 and all(lists)
     assert [(role, repr(msg)) for batch in lists for role, msg in batch] == expected
+
+    # a stream peeked at and then handed on (to the runner, which takes its lists) loses nothing
+    stream = read_log(path).messages()
+    first = [next(stream) for _ in range(3)]
+    rest = [pair for batch in stream.batches() for pair in batch]
+    assert [(role, repr(msg)) for role, msg in first + rest] == expected

@@ -8,8 +8,8 @@ and ``--version`` none; ``--help`` before the command, or a word that is no comm
 
 Start-up: OpenBLAS (numpy's BLAS) starts one thread per core at ``import numpy``, which costs a short run more
 than it could ever save: every matrix here is 10 x 10 or smaller, below OpenBLAS's threading threshold, so one
-thread computes exactly what several would. The command line sets ``OPENBLAS_NUM_THREADS=1`` before anything
-imports numpy, unless the environment already says otherwise (``tools/bench_startup.py`` measures it).
+thread computes exactly what several would. :func:`main` sets ``OPENBLAS_NUM_THREADS=1`` before the command's
+modules import numpy, unless the environment already sets a thread count (``tools/bench_startup.py`` measures it).
 
 Errors: an :class:`~omnifuse.errors.OmnifuseError` (bad input) prints one line ``omnifuse: error: ...`` and
 exits 2; any other exception prints one line ``omnifuse: internal error: ...`` and exits 70
@@ -18,13 +18,9 @@ exits 2; any other exception prints one line ``omnifuse: internal error: ...`` a
 
 from __future__ import annotations
 
-import os
-
-# before numpy is imported (by any command): see the module docstring
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -112,7 +108,20 @@ def commands_needed(args: Sequence[str]) -> list[str] | None:
     return None
 
 
+_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")
+
+
+def _one_blas_thread() -> None:
+    """OpenBLAS on one thread (see the module docstring), unless the environment sets any of its thread counts
+    (OpenBLAS reads its own variable before OMP_NUM_THREADS, so setting it would override a user's choice). Done
+    by :func:`main`, before the command's modules import numpy, so importing this package as a library leaves
+    the process's environment alone."""
+    if not any(name in os.environ for name in _THREAD_VARIABLES):
+        os.environ["OPENBLAS_NUM_THREADS"] = "1"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    _one_blas_thread()
     args_list = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser(commands_needed(args_list))
     args = parser.parse_args(args_list)

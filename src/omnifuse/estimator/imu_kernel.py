@@ -633,7 +633,7 @@ def imu_step_for(backend: str) -> Callable[..., int]:
     return _compiled(imu_step, backend)
 
 
-def imu_apply_for(backend: str) -> Callable[..., int]:
+def imu_apply_for(backend: str, *arrays: np.ndarray) -> Callable[..., int]:
     """:func:`imu_apply` for ``backend`` (:func:`_compiled`); compiled, for its one signature (the types
     ``ImuUnit.apply`` passes: C-contiguous float64 arrays, floats, an int stamp, a bool) and called through that
     compilation's own entry point, past the dispatcher's typing of its 17 arguments (about 250 ns per call).
@@ -641,9 +641,10 @@ def imu_apply_for(backend: str) -> Callable[..., int]:
     non-number TypeError, before the kernel runs; but a float stamp would be truncated and a numeric string
     converted, where the dispatcher compiles anew or refuses) and does not check the arrays' types: the caller
     passes its own C-contiguous float64 arrays, floats and the message's int stamp (``Pipeline.push`` admits int
-    stamps only)."""
+    stamps only). ``arrays``, the arrays the caller will pass, are checked once here: any that is not C-contiguous
+    float64 gets the dispatcher, which checks every call."""
     fn = _compiled(imu_apply, backend)
-    if fn is imu_apply:
+    if fn is imu_apply or not all(a.dtype == np.float64 and a.flags.c_contiguous for a in arrays):
         return fn
     entry = _ENTRY.get("imu_apply")
     if entry is None:

@@ -30,7 +30,7 @@ MIN_MESSAGES = 8
 class _Plan:
     """Where the fields of one layout sit: byte offsets of the frame_id, the checked block and the float runs."""
 
-    __slots__ = ("check", "floats", "frame", "size", "stamp")
+    __slots__ = ("big_endian", "check", "floats", "frame", "size", "stamp")
 
     def __init__(self, size: int, frame: tuple[int, int], floats: list[tuple[int, int]],
                  check: list[tuple[int, int]], big_endian: bool) -> None:
@@ -38,6 +38,8 @@ class _Plan:
         self.frame = frame                       # (start, end) of the frame_id's bytes, NUL included
         self.floats = floats                     # (offset, count) of each run of float64
         self.check = check                       # (start, end) byte ranges that must equal the first message's
+        # kept, not read back from the dtype: numpy calls the machine's own order "=", not "<" or ">"
+        self.big_endian = big_endian
         order = ">" if big_endian else "<"
         self.stamp = np.dtype({"names": ["sec", "nanosec"], "formats": [order + "i4", order + "u4"],
                                "offsets": [4, 8], "itemsize": size})
@@ -99,7 +101,7 @@ def _records(plan: _Plan, datas: Sequence[bytes | memoryview]) -> tuple[bytes, n
 
 def _columns(plan: _Plan, joined: bytes, rows: np.ndarray, count: int) -> list[list[tuple[float, ...]] | repeat]:
     """Per float run: the tuples of every message, or one tuple repeated where all messages carry the same bytes."""
-    big = plan.stamp["sec"].byteorder == ">"
+    big = plan.big_endian
     out: list[list[tuple[float, ...]] | repeat] = []
     for offset, n in plan.floats:
         if n == 0:

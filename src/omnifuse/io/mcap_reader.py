@@ -354,14 +354,21 @@ class MessageStream:
     """:meth:`LogReader.messages`: an iterator of ``(role, message)``, read list by list underneath.
 
     Iterating it (or ``next``) gives the messages one by one; :meth:`batches` gives the same messages as lists
-    (a chunk's or less), for a consumer that loops over each list itself (no iterator step per message). Use one
-    or the other: both draw on the same reading."""
+    (a chunk's or less), for a consumer that loops over each list itself (no iterator step per message). Both
+    draw on the same reading: :meth:`batches` after some ``next`` calls starts with the rest of the list those
+    took from, so a stream that was peeked at and then handed on loses nothing."""
 
-    __slots__ = ("_batches", "_messages")
+    __slots__ = ("_batches", "_it", "_messages")
 
     def __init__(self, batches: Iterator[list[tuple[str, Message]]]) -> None:
         self._batches = batches
-        self._messages = chain.from_iterable(batches)
+        self._it: Iterator[tuple[str, Message]] = iter(())  # the current list's iterator: where iterating stands
+        self._messages = self._walk()
+
+    def _walk(self) -> Iterator[tuple[str, Message]]:
+        for current in self._batches:
+            self._it = it = iter(current)
+            yield from it
 
     def __iter__(self) -> Iterator[tuple[str, Message]]:
         return self._messages
@@ -371,7 +378,9 @@ class MessageStream:
 
     def batches(self) -> Iterator[list[tuple[str, Message]]]:
         """The messages not yet taken, list by list (a list is never empty)."""
-        return self._batches
+        rest = list(self._it)  # what ``next`` left of its list
+        self._it = iter(())
+        return chain((rest,), self._batches) if rest else self._batches
 
 
 def read_log(path: str | Path, topics: Topics | None = None, roles: Iterable[str] = INPUT_ROLES) -> LogReader:

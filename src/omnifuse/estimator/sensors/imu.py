@@ -270,7 +270,8 @@ class ImuUnit:
             shared.omega_prior2 = fs.yaw_accel_noise_radps2_rthz**2
         # the EKF core's x and P are arrays the kernels edit in place; the other cores take the generic steps (the
         # compiled kernel is its entry point for the types passed below: the core's and this unit's float64 arrays)
-        self._step = kern.imu_apply_for(self.core.backend) if self.core.kind == "ekf" else None
+        self._step = (kern.imu_apply_for(self.core.backend, self.core.x, self.core.P, self.core.q, self._work,
+                                         shared.slots) if self.core.kind == "ekf" else None)
         if self._step is not None:
             p[kern.P_MAX_STEP] = self.core.max_step_s  # type: ignore[attr-defined]
         self._advance = shared.advance  # set by the pipeline before the units are built
