@@ -7,8 +7,8 @@ estimate after each. The guard has the pipeline contain a failure per measuremen
 (:meth:`~omnifuse.estimator.Pipeline.contain_errors`): only the failing measurement is lost, those released
 with it are applied and their estimates handed on. A failure outside the measurements (in admission or the
 reordering window) fails the whole call; the estimates emitted before it are still handed on: the pipeline
-collects a call's estimates in ``Pipeline._out``, a new list at the start of each ``push``/``finish`` that
-applies anything, so a list that is not the one of the previous call holds exactly this call's estimates."""
+collects a call's estimates in ``Pipeline._out``, a new list at the start of each ``push``/``finish``, so a
+list that is not the one of the previous call holds exactly this call's estimates."""
 
 from __future__ import annotations
 
