@@ -120,6 +120,7 @@ class Pipeline:
         self.warnings: list[str] = self.shared.warnings
         self._on_error: Callable[[Exception], None] | None = None  # see contain_errors
         self._fast_admit: tuple[Any, ...] | None = None  # see _admit_fast
+        self._run_loop: Any = None  # push_run's compiled loop (runloop.RunLoop; False: not for this pipeline)
 
     # --- public API ------------------------------------------------------------------------------------
 
@@ -154,8 +155,18 @@ class Pipeline:
         known = len(admissions)
         admit = self._admit_fast(roles)
         queue_run = self.queue.push_run
+        loop = self._run_loop
+        if loop is None and getattr(items, "columns", None) is not None:  # a log's batch: the compiled run loop
+            from omnifuse.estimator.runloop import run_loop_for
+
+            loop = self._run_loop = run_loop_for(self) or False
         i = start
         while i < stop:
+            if loop:  # as much as it takes of a run of bulk-decoded messages (runloop.py), in one go
+                j = loop.run(items, i, stop, admit)
+                if j > i:
+                    i = j
+                    continue
             # runs of at most _RUN: the releases of a long one would live long enough to be collected in vain
             end = min(stop, i + _RUN)
             released, i = queue_run(items, i, end, admit)

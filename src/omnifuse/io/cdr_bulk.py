@@ -124,8 +124,21 @@ def _stamps_and_frame(plan: _Plan, joined: bytes, rows: np.ndarray, count: int) 
     return stamps, cdr._frame_id(rows[0, start:end].tobytes())
 
 
-def decode_imus(datas: Sequence[bytes | memoryview]) -> list[Imu] | None:
-    """The Imu messages of ``datas`` (CDR bytes), or None when they are not all of the last layout seen."""
+def _floats(plan: _Plan, joined: bytes, count: int, offset: int, n: int) -> np.ndarray:
+    """The run of ``n`` float64 at ``offset`` of every message, as a (count, n) array in the machine's order (the
+    same bits)."""
+    values = np.ndarray((count, n), dtype=">f8" if plan.big_endian else "<f8", buffer=joined, offset=offset,
+                        strides=(plan.size, 8))
+    return values.astype(np.float64)
+
+
+def decode_imus(datas: Sequence[bytes | memoryview], columns: dict[str, Any] | None = None) -> list[Imu] | None:
+    """The Imu messages of ``datas`` (CDR bytes), or None when they are not all of the last layout seen.
+
+    ``columns`` (a dict), when given, gets what the replay's compiled run loop reads of them
+    (:mod:`omnifuse.estimator.runloop`): ``stamps`` (int64), ``fields`` ((count, 8) float64: angular_velocity,
+    orientation, orientation_covariance[8]), ``cov0`` (orientation_covariance[0]), ``rate_cov`` (the
+    angular_velocity_covariance tuple when every message has the same, else None) and ``frame_id``."""
     layout = cdr._imu_last[0]
     if layout is None or len(datas) < MIN_MESSAGES:
         return None
@@ -138,11 +151,24 @@ def decode_imus(datas: Sequence[bytes | memoryview]) -> list[Imu] | None:
     count = len(datas)
     stamps, frame_id = _stamps_and_frame(plan, joined, rows, count)
     o, oc, av, avc, la, lac = _columns(plan, joined, rows, count)
+    if columns is not None:
+        at = plan.floats[0][0]
+        fields = np.empty((count, 8))
+        fields[:, 0:3] = _floats(plan, joined, count, at + 104, 3)
+        fields[:, 3:7] = _floats(plan, joined, count, at, 4)
+        cov = _floats(plan, joined, count, at + 32, 9)
+        fields[:, 7] = cov[:, 8]
+        columns.update(stamps=np.array(stamps, dtype=np.int64), fields=fields, cov0=cov[:, 0],
+                       rate_cov=next(avc) if isinstance(avc, repeat) else None, frame_id=frame_id)
     return list(map(Imu, stamps, repeat(frame_id), o, oc, av, avc, la, lac))
 
 
-def decode_joint_states(datas: Sequence[bytes | memoryview]) -> list[JointState] | None:
-    """The JointState messages of ``datas`` (CDR bytes), or None when they are not all of the last layout seen."""
+def decode_joint_states(datas: Sequence[bytes | memoryview],
+                        columns: dict[str, Any] | None = None) -> list[JointState] | None:
+    """The JointState messages of ``datas`` (CDR bytes), or None when they are not all of the last layout seen.
+
+    ``columns`` (a dict), when given, gets ``stamps`` (int64), ``velocity`` ((count, n) float64, n the velocity
+    sequence's length), ``names`` (the names tuple every message shares) and ``frame_id``."""
     layout = cdr._joint_last[0]
     if layout is None or len(datas) < MIN_MESSAGES:
         return None
@@ -157,4 +183,66 @@ def decode_joint_states(datas: Sequence[bytes | memoryview]) -> list[JointState]
     count = len(datas)
     stamps, frame_id = _stamps_and_frame(plan, joined, rows, count)
     position, velocity, effort = _columns(plan, joined, rows, count)
+    if columns is not None:
+        offset, n = plan.floats[1]
+        columns.update(stamps=np.array(stamps, dtype=np.int64), names=layout.names, frame_id=frame_id,
+                       velocity=_floats(plan, joined, count, offset, n) if n else np.zeros((count, 0)))
     return list(map(JointState, stamps, repeat(layout.names), position, velocity, effort, repeat(frame_id)))
+
+
+KIND_JOINT, KIND_IMU, KIND_OTHER = 0, 1, -1
+
+
+class Columns:
+    """The bulk-decoded fields of one batch's IMU and joint-state messages, per position in the batch (what
+    :mod:`omnifuse.estimator.runloop` walks): ``kind`` (int8: :data:`KIND_JOINT`, :data:`KIND_IMU`, or
+    :data:`KIND_OTHER` for any other message, or one not bulk-decoded), ``stamps`` (int64), ``data`` ((n, 8)
+    float64: an IMU's angular velocity, orientation and orientation_covariance[8]; a joint state's first velocities),
+    ``cov0`` (an IMU's orientation_covariance[0]), and what every message of a kind shares: ``roles`` (kind ->
+    role), the IMU's ``imu_frame`` and ``imu_rate_cov`` (None where it varies), the joint states' ``joint_names``
+    and ``joint_width`` (their velocity's length). ``cache`` is for the reader of the columns (the checks it made of
+    them)."""
+
+    __slots__ = ("cache", "cov0", "data", "imu_frame", "imu_rate_cov", "joint_names", "joint_width", "kind",
+                 "roles", "stamps")
+
+    def __init__(self, size: int) -> None:
+        self.kind = np.full(size, KIND_OTHER, dtype=np.int8)
+        self.stamps = np.zeros(size, dtype=np.int64)
+        self.data = np.zeros((size, 8))
+        self.cov0 = np.zeros(size)
+        self.roles: dict[int, str] = {}
+        self.imu_frame: str | None = None
+        self.imu_rate_cov: tuple[float, ...] | None = None
+        self.joint_names: object = None
+        self.joint_width = 0
+        self.cache: dict[Any, Any] = {}
+
+    def put(self, role: str, at: np.ndarray | slice, columns: dict[str, Any]) -> None:
+        """One channel's ``columns`` (:func:`decode_imus`' or :func:`decode_joint_states`') at the positions
+        ``at``; a second channel of the same kind leaves that kind out (its messages go as any other)."""
+        kind = KIND_IMU if "fields" in columns else KIND_JOINT
+        if kind in self.roles:
+            self.kind[self.kind == kind] = KIND_OTHER
+            self.roles[kind] = ""
+            return
+        self.roles[kind] = role
+        self.kind[at] = kind
+        self.stamps[at] = columns["stamps"]
+        if kind == KIND_IMU:
+            self.data[at] = columns["fields"]
+            self.cov0[at] = columns["cov0"]
+            self.imu_frame = columns["frame_id"]
+            self.imu_rate_cov = columns["rate_cov"]
+        else:
+            velocity = columns["velocity"]
+            width = min(velocity.shape[1], 8)
+            self.data[at, :width] = velocity[:, :width]
+            self.joint_names = columns["names"]
+            self.joint_width = velocity.shape[1]
+
+
+class Batch(list):  # type: ignore[type-arg]
+    """A list of ``(role, message)`` with its :class:`Columns` (``columns``, None when there are none)."""
+
+    __slots__ = ("columns",)

@@ -312,13 +312,14 @@ class _BatchDecoder:
     def __init__(self, roles: dict[int, str], decoders: dict[int, Callable[[Any], Message]],
                  types: dict[int, str]) -> None:
         self.roles, self.decoders = roles, decoders
-        self.bulk: dict[int, Callable[[Any], Any]] = {}
+        self.bulk: dict[int, Callable[..., Any]] = {}
         if any(types[cid] in (IMU, JOINT_STATE) for cid in roles):
             from omnifuse.io import cdr_bulk  # numpy: only for a log that has them
 
             self.bulk = {cid: cdr_bulk.decode_imus if types[cid] == IMU else cdr_bulk.decode_joint_states
                          for cid in roles if types[cid] in (IMU, JOINT_STATE)}
             self.np = cdr_bulk.np
+            self.cdr_bulk = cdr_bulk
 
     def __call__(self, batch: list[tuple[int, int, Any]]) -> list[tuple[str, Message]]:
         roles, decoders = self.roles, self.decoders
@@ -326,24 +327,36 @@ class _BatchDecoder:
         kinds = set(channels)
         if len(batch) < 16 or not any(cid in self.bulk for cid in kinds):
             return [(roles[cid], decoders[cid](data)) for _t, cid, data in batch]
+        cdr_bulk = self.cdr_bulk
+        columns = cdr_bulk.Columns(len(batch))
         if len(kinds) == 1:
             (cid,) = kinds
             datas = list(map(_DATA, batch))
-            msgs = self.bulk[cid](datas) if cid in self.bulk else None
+            got: dict[str, Any] = {}
+            msgs = self.bulk[cid](datas, got) if cid in self.bulk else None
             if msgs is None:
                 msgs = list(map(decoders[cid], datas))
-            return list(zip(repeat(roles[cid]), msgs, strict=False))
+            else:
+                columns.put(roles[cid], slice(None), got)
+            out = cdr_bulk.Batch(zip(repeat(roles[cid]), msgs, strict=False))
+            out.columns = columns
+            return out
         np = self.np
         ids = np.array(channels)
-        out = np.empty(len(batch), dtype=object)
+        objects = np.empty(len(batch), dtype=object)
         for cid in kinds:
             at = np.flatnonzero(ids == cid)
             datas = list(map(_DATA, map(batch.__getitem__, at.tolist())))
-            msgs = self.bulk[cid](datas) if cid in self.bulk else None
+            got = {}
+            msgs = self.bulk[cid](datas, got) if cid in self.bulk else None
             if msgs is None:
                 msgs = list(map(decoders[cid], datas))
-            out[at] = msgs
-        return list(zip(map(roles.__getitem__, channels), out.tolist(), strict=True))
+            else:
+                columns.put(roles[cid], at, got)
+            objects[at] = msgs
+        out = cdr_bulk.Batch(zip(map(roles.__getitem__, channels), objects.tolist(), strict=True))
+        out.columns = columns
+        return out
 
 
 _CHANNEL = itemgetter(1)

@@ -170,6 +170,41 @@ class TracksUnit:
             self._booked_names = (*self._innovation_names, "slip/track_residual_mps", "slip/gyro_disagreement_radps",
                                   "slip/track_noise_scale")
 
+    def _after_step(self, stamp: int, code: int, values: np.ndarray) -> bool:
+        """The compiled step's bookings left to the unit (its ``code``): the rest, the zero-rotation gate's count,
+        the health report it did not book, the gate's count, the estimate's values handed to the emitter; True
+        when the message was used. Also what :mod:`omnifuse.estimator.runloop` calls after a step whose code it
+        leaves to the unit."""
+        shared = self.shared
+        emitter = self._emitter
+        if code & AT_REST:  # every track at rest: the kernel made the zero-velocity update
+            still = self.at_rest.book_zero_velocity(code >> ROTATION_SHIFT)
+            shared.rest_ns = stamp if still else None  # a gated update (pushed): not at rest
+            return still
+        shared.rest_ns = None
+        if code & ZERO_ROTATION:  # the kernel made the update (at_rest.zero_rotation_slots): its gate's count
+            self.at_rest.book_zero_rotation(code >> ROTATION_SHIFT)
+        if self._slotted:  # the kernel wrote the diagnostics into the slots and booked the health report
+            if code & HEALTH_FIRST:  # ... but the first (Health.report)
+                shared.health.report("tracks", stamp, self._work.item(self._healthy) != 0.0)
+            elif code & HEALTH_CHANGED:
+                shared.health.state_changed("tracks")
+        else:
+            v = self._results.tolist()
+            # zip stops at the names: the innovations, the residual, the disagreement, the noise scale
+            shared.diagnostics.update(zip(self._booked_names, v, strict=False))
+            if code & HEALTH_FIRST:
+                shared.health.report("tracks", stamp, v[self._healthy] != 0.0)
+            elif code & HEALTH_CHANGED:
+                shared.health.state_changed("tracks")
+            shared.diagnostics["nis/tracks"] = v[self._nis]  # Counters.result("tracks", ...), inline
+        if not code & APPLIED:
+            shared.counters.gate("tracks")
+            return False
+        if code & VALUES:
+            emitter.prepared(values, code >> PROBLEM_SHIFT, stamp)  # type: ignore[union-attr]
+        return True
+
     def hand_estimates_to(self, emitter: Emitter) -> None:
         """The pipeline emits an estimate after every applied joint-state message (no estimate grid, the tracks
         are the velocity source): the compiled step then computes the estimate's values too and hands them to
@@ -214,33 +249,7 @@ class TracksUnit:
                 rates = tuple(np.array(rates, dtype=float).tolist())
                 code = compiled(core.x, core.P, core.q, rates, self._work, values, shared.slots, dt, gyro_fresh,
                                 gyro.rate, stamp, gyro_at)
-            if code & AT_REST:  # every track at rest: the kernel made the zero-velocity update
-                still = self.at_rest.book_zero_velocity(code >> ROTATION_SHIFT)
-                shared.rest_ns = stamp if still else None  # a gated update (pushed): not at rest
-                return still
-            shared.rest_ns = None
-            if code & ZERO_ROTATION:  # the kernel made the update (at_rest.zero_rotation_slots): its gate's count
-                self.at_rest.book_zero_rotation(code >> ROTATION_SHIFT)
-            if self._slotted:  # the kernel wrote the diagnostics into the slots and booked the health report
-                if code & HEALTH_FIRST:  # ... but the first (Health.report)
-                    shared.health.report("tracks", stamp, self._work.item(self._healthy) != 0.0)
-                elif code & HEALTH_CHANGED:
-                    shared.health.state_changed("tracks")
-            else:
-                v = self._results.tolist()
-                # zip stops at the names: the innovations, the residual, the disagreement, the noise scale
-                shared.diagnostics.update(zip(self._booked_names, v, strict=False))
-                if code & HEALTH_FIRST:
-                    shared.health.report("tracks", stamp, v[self._healthy] != 0.0)
-                elif code & HEALTH_CHANGED:
-                    shared.health.state_changed("tracks")
-                shared.diagnostics["nis/tracks"] = v[self._nis]  # Counters.result("tracks", ...), inline
-            if not code & APPLIED:
-                shared.counters.gate("tracks")
-                return False
-            if code & VALUES:
-                emitter.prepared(values, code >> PROBLEM_SHIFT, stamp)  # type: ignore[union-attr]
-            return True
+            return self._after_step(stamp, code, values)
         geometry, joints, step = self.geometry, self.joints, self.step
         if geometry is None or joints is None or step is None:
             self.shared.counters.reject(ROLE_JOINT_STATES, "no_tracks_in_vehicle")

@@ -1,0 +1,528 @@
+"""Replay's compiled run loop: an in-order run of bulk-decoded IMU and joint-state messages through the reordering
+window, the units' common cases and the estimates, with one compiled call instead of Python per message.
+
+:meth:`Pipeline.push_run <omnifuse.estimator.pipeline.Pipeline.push_run>` hands a list that carries the bulk
+decoder's columns (:class:`omnifuse.io.cdr_bulk.Columns`: a log's batches) to :meth:`RunLoop.run` first. It takes
+the longest prefix that :meth:`ReorderQueue.push_run <omnifuse.estimator.ordering.ReorderQueue.push_run>` would take
+(stamps in order from the newest, within the plausible range, of roles with a lane, no duplicate), works out in
+numpy what the window releases over it (the held measurements and the run's, in the window's order: stamp, role
+rank, arrival) and what it still holds after it, and updates the queue as those pushes would have. The released
+measurements then go through :func:`_walk` (numba): for each, while it is the plain common case that the units'
+inline paths handle (``ImuUnit.apply``, ``TracksUnit.apply``'s compiled branch: the same checks, from the same
+floats), it calls the same compiled kernels with the same arguments (``imu_kernel.imu_apply``,
+``tracks_kernel.tracks_apply``, ``validity.estimate_values``), keeps the pipeline's clock, the latest gyro reading,
+the rest, the counts and the estimates' values, and writes each estimate's values into a block. It stops at the
+first measurement that is anything else: before its unit changed anything (the measurement goes through
+``Pipeline._apply_all``, the generic path), or after its kernel returned a code that leaves bookings to the unit
+(the unit's own booking of that code, then the pipeline's count and emission), or when an estimate needs the
+emitter (a withheld one, the IMU's gap estimate). The Python state is brought up to date before that measurement
+and read again after it, so each measurement has the effect it has through the per-message path: the outputs are
+the same to the bit (tests/estimator/test_runloop.py compares them on hostile streams; the digests and
+tests/estimator/test_push_run.py pin the rest).
+
+Only the EKF core with numba, 4 tracks with slotted diagnostics, an estimate after every joint-state message (no
+estimate grid, no recording, no error containment) take it; anything else goes message by message as before.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from omnifuse.estimator.emission import Estimate
+from omnifuse.estimator.imu_kernel import O_RATE, W_O
+from omnifuse.estimator.ordering import _RECENT
+from omnifuse.estimator.sensors.at_rest import ZR_APPLIED
+from omnifuse.estimator.sensors.base import GYRO_FRESH_NS, REST_FRESH_NS
+from omnifuse.estimator.sensors.imu import _BOOKINGS
+from omnifuse.estimator.state import OMEGA
+from omnifuse.estimator.tracks_kernel import (
+    APPLIED,
+    AT_REST,
+    HEALTH_CHANGED,
+    HEALTH_FIRST,
+    PROBLEM_SHIFT,
+    ROTATION_SHIFT,
+    VALUES,
+    ZERO_ROTATION,
+)
+from omnifuse.estimator.validity import ESTIMATE_VALUES
+from omnifuse.messages import ROLE_IMU, ROLE_JOINT_STATES, Imu, JointState
+
+if TYPE_CHECKING:
+    from omnifuse.estimator.pipeline import Pipeline
+
+__all__ = ["RunLoop", "run_loop_for"]
+
+KIND_JOINT, KIND_IMU, KIND_OTHER = 0, 1, -1  # omnifuse.io.cdr_bulk's kinds
+TRACKS = 4  # the number of tracks the loop is compiled for (every tracked vehicle in datasets/vehicles)
+MIN_RUN = 16  # a shorter run is not worth the numpy calls: it goes message by message
+
+# _walk's int64 state (si) and float state (sf)
+(S_T, S_HAS_T, S_GYRO_T, S_HAS_GYRO, S_REST, S_HAS_REST, S_LAST_EMIT, S_ROW, S_N_EST, S_N_IMU, S_N_JOINT,
+ S_FORWARD_JUMP, S_MAX_GAP, S_IMU_READY, S_JOINT_READY, S_PRIOR, S_STATUS, S_CODE, NSI) = range(19)
+F_GYRO_RATE, F_RATE_VAR, F_PRIOR2, NSF = range(4)
+# why _walk stopped: the end; before the measurement (nothing changed); after its kernel (the unit books the code);
+# after its unit (the pipeline counts it and emits)
+DONE, PRE, POST, EMIT = range(4)
+_TRACKS_STOP = HEALTH_FIRST | HEALTH_CHANGED
+
+
+def _walk(kind: np.ndarray, ok: np.ndarray, stamps: np.ndarray, data: np.ndarray, e: int, stop: int,
+          x: np.ndarray, P: np.ndarray, q: np.ndarray, imu_work: np.ndarray, tracks_work: np.ndarray,
+          slots: np.ndarray, block: np.ndarray, emitted: np.ndarray, si: np.ndarray, sf: np.ndarray) -> int:
+    """The released measurements ``e .. stop-1`` (``kind``, ``ok``: plain by the checks of their fields, ``stamps``,
+    ``data``: :class:`omnifuse.io.cdr_bulk.Columns`' fields) for as long as each is the plain common case; returns
+    the index where it stopped (``si[S_STATUS]`` says why, ``si[S_CODE]`` holds the last kernel's code). The
+    pipeline's state in ``si``/``sf`` (see :class:`RunLoop`); each estimate's values in the next row of ``block``,
+    its (measurement, row) in ``emitted``."""
+    t = si[S_T]
+    has_t = si[S_HAS_T] != 0
+    gyro_t = si[S_GYRO_T]
+    has_gyro = si[S_HAS_GYRO] != 0
+    rest = si[S_REST]
+    has_rest = si[S_HAS_REST] != 0
+    last_emit = si[S_LAST_EMIT]
+    row = si[S_ROW]
+    n_est = si[S_N_EST]
+    n_imu = si[S_N_IMU]
+    n_joint = si[S_N_JOINT]
+    forward_jump = si[S_FORWARD_JUMP]
+    max_gap = si[S_MAX_GAP]
+    imu_ready = si[S_IMU_READY] != 0
+    joint_ready = si[S_JOINT_READY] != 0
+    prior = si[S_PRIOR] != 0
+    gyro_rate = sf[F_GYRO_RATE]
+    rate_var = sf[F_RATE_VAR]
+    prior2 = sf[F_PRIOR2]
+    status = DONE
+    code = 0
+    while e < stop:
+        s = stamps[e]
+        # Pipeline._advance_dt's common case (or its no-op: a stamp not after the clock); else the generic path
+        if not ok[e] or not has_t or s - t > forward_jump:
+            status = PRE
+            break
+        dt = (s - t) * 1e-9 if s > t else 0.0
+        d = data[e]
+        if kind[e] == KIND_IMU:
+            if not imu_ready:
+                status = PRE
+                break
+            at_rest = has_rest and 0 <= s - rest <= REST_FRESH_NS
+            if s > t:
+                t = s
+            code = _IMU_APPLY(x, P, q, imu_work, dt, d[0], d[1], d[2], rate_var, d[3], d[4], d[5], d[6], d[7], s,
+                              at_rest, slots)
+            if code & _BOOKINGS:
+                status = POST
+                break
+            has_gyro = True
+            gyro_t = s
+            gyro_rate = imu_work[W_O + O_RATE]
+            if s - last_emit > max_gap:
+                status = EMIT
+                break
+            n_imu += 1
+        else:
+            if not joint_ready:
+                status = PRE
+                break
+            fresh = has_gyro and s - gyro_t <= GYRO_FRESH_NS
+            if not fresh and prior and q[OMEGA] != prior2:  # Shared.omega_prior
+                q[OMEGA] = prior2
+            if s > t:
+                t = s
+            values = block[row]
+            row += 1
+            code = _TRACKS_APPLY(x, P, q, (d[0], d[1], d[2], d[3]), tracks_work, values, slots, dt, fresh,
+                                 gyro_rate, s, gyro_t if fresh else 0)
+            if code & AT_REST:
+                if not (code >> ROTATION_SHIFT) & ZR_APPLIED:
+                    status = POST
+                    break
+                has_rest = True
+                rest = s
+                if _ESTIMATE_VALUES(x, P, values, slots) != 0:  # withheld: the emitter counts it
+                    status = EMIT
+                    break
+            else:
+                if (code & _TRACKS_STOP or not code & APPLIED or not code & VALUES or code >> PROBLEM_SHIFT != 0
+                        or (code & ZERO_ROTATION and not (code >> ROTATION_SHIFT) & ZR_APPLIED)):
+                    status = POST
+                    break
+                has_rest = False
+            n_joint += 1
+            last_emit = s
+            emitted[n_est, 0] = e
+            emitted[n_est, 1] = row - 1
+            n_est += 1
+        e += 1
+    si[S_T] = t
+    si[S_GYRO_T] = gyro_t
+    si[S_HAS_GYRO] = 1 if has_gyro else 0
+    si[S_REST] = rest
+    si[S_HAS_REST] = 1 if has_rest else 0
+    si[S_LAST_EMIT] = last_emit
+    si[S_ROW] = row
+    si[S_N_EST] = n_est
+    si[S_N_IMU] = n_imu
+    si[S_N_JOINT] = n_joint
+    si[S_STATUS] = status
+    si[S_CODE] = code
+    sf[F_GYRO_RATE] = gyro_rate
+    return e
+
+
+_IMU_APPLY: Any = None  # the compiled kernels _walk calls (set before it is compiled)
+_TRACKS_APPLY: Any = None
+_ESTIMATE_VALUES: Any = None
+_COMPILED: list[Any] = []
+
+
+def _compiled_walk() -> Any:
+    """:func:`_walk` compiled (cached on disk; stale when any estimator source changed: it compiles the kernels
+    in)."""
+    if not _COMPILED:
+        global _IMU_APPLY, _TRACKS_APPLY, _ESTIMATE_VALUES
+        from omnifuse.estimator import emission, imu_kernel, tracks_kernel
+        from omnifuse.estimator.jit import invalidate_stale_cache, njit
+
+        _IMU_APPLY = imu_kernel._compiled(imu_kernel.imu_apply, "numba")
+        _TRACKS_APPLY = tracks_kernel.compiled_tracks_apply(TRACKS)
+        _ESTIMATE_VALUES = emission._values_kernel()
+        here = Path(__file__).parent
+        invalidate_stale_cache(__file__, sorted(str(p) for p in [*here.glob("*.py"), *here.glob("sensors/*.py")]))
+        _COMPILED.append(njit(_walk))
+    return _COMPILED[0]
+
+
+def run_loop_for(pipeline: Pipeline) -> RunLoop | None:
+    """The pipeline's run loop, or None where it does not apply (see the module docstring)."""
+    from omnifuse.estimator.jit import NUMBA_AVAILABLE
+
+    core = pipeline.core
+    tracks = pipeline.units[ROLE_JOINT_STATES]
+    if (not NUMBA_AVAILABLE or core.kind != "ekf" or core.backend != "numba" or pipeline.imu._step is None
+            or pipeline.primary_role != ROLE_JOINT_STATES or pipeline._period_ns or pipeline.record
+            or getattr(tracks, "_compiled", None) is None or not tracks._slotted or tracks._n != TRACKS
+            or tracks._emitter is not pipeline.emitter or not pipeline.emitter._tracked
+            or pipeline.queue.window_ns <= 0):
+        return None
+    return RunLoop(pipeline)
+
+
+class _Checked:
+    """What :class:`RunLoop` checked once of a batch's columns: per position, whether its fields pass the unit's
+    checks (``ok``), the data as C-contiguous rows."""
+
+    __slots__ = ("ok",)
+
+    def __init__(self, columns: Any, norm_tolerance: float) -> None:
+        kind, data = columns.kind, columns.data
+        imu = kind == KIND_IMU
+        with np.errstate(all="ignore"):
+            w0, w1, w2, q0, q1, q2, q3 = (data[:, i] for i in range(7))
+            # ImuUnit.apply's checks, in its order of operations (the same floats: the same outcome)
+            finite = np.isfinite(w0 + w1 + w2 + q0 + q1 + q2 + q3)
+            norm = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+            imu_ok = imu & finite & ~(norm < 1e-6) & ~(np.abs(norm - 1.0) > norm_tolerance) & (columns.cov0 != -1.0)
+            # TracksUnit.apply's: 4 velocities whose sum is finite
+            joint_ok = (kind == KIND_JOINT) & (columns.joint_width == TRACKS) & np.isfinite(
+                data[:, 0] + data[:, 1] + data[:, 2] + data[:, 3])
+        self.ok = imu_ok | joint_ok
+
+
+class RunLoop:
+    """:meth:`run`: a run of a batch with columns through the window and :func:`_walk` (see the module docstring)."""
+
+    def __init__(self, pipeline: Pipeline) -> None:
+        self.pipeline = pipeline
+        self.walk = _compiled_walk()
+        self.si = np.zeros(NSI, dtype=np.int64)
+        self.sf = np.zeros(NSF)
+        self.si[S_FORWARD_JUMP] = pipeline._forward_jump_ns
+        self.si[S_MAX_GAP] = pipeline._max_gap_ns
+        prior2 = pipeline.shared.omega_prior2
+        self.si[S_PRIOR] = 0 if prior2 is None else 1
+        self.sf[F_PRIOR2] = 0.0 if prior2 is None else prior2
+        self.emitted = np.zeros((0, 2), dtype=np.int64)
+        # held measurements this loop put into the window: their arrival number -> (kind, ok, data row, columns)
+        self._stash: dict[int, tuple[int, bool, np.ndarray, Any]] = {}
+        self._columns: Any = None  # the batch being applied
+
+    def run(self, items: Any, start: int, stop: int, admit: dict[str, Any]) -> int:
+        """Push ``items[start:stop]`` for as long as :meth:`ReorderQueue.push_run` would take them, and apply what
+        the window releases; returns the index of the first item not taken (``start``: none, the caller goes on
+        message by message)."""
+        columns = getattr(items, "columns", None)
+        if columns is None or stop - start < MIN_RUN:
+            return start
+        p = self.pipeline
+        queue = p.queue
+        newest = queue.newest_ns
+        streams = queue._streams
+        if newest is None or newest < 0 or streams.mismatch_s or streams.runs or p._on_error is not None:
+            return start
+        lanes = queue._lanes
+        roles = columns.roles
+        allowed = np.zeros(2, dtype=bool)
+        expected = (JointState, Imu)
+        for kind in (KIND_JOINT, KIND_IMU):
+            role = roles.get(kind)
+            admission = admit.get(role) if role else None
+            allowed[kind] = admission is not None and admission.expected is expected[kind] and role in lanes
+        kinds = columns.kind[start:stop]
+        stamps = columns.stamps[start:stop]
+        bad = kinds < 0
+        bad[~bad] = ~allowed[kinds[~bad]]
+        prev = np.empty_like(stamps)
+        prev[0] = newest
+        prev[1:] = stamps[:-1]
+        bad |= (stamps < prev) | (stamps - prev > queue._ahead_ns)
+        for kind in (KIND_JOINT, KIND_IMU):  # duplicates: a role's stamp equal to its previous one (the newest)
+            if not allowed[kind]:
+                continue
+            at = np.flatnonzero(kinds == kind)
+            if not at.size:
+                continue
+            s = stamps[at]
+            bad[at[1:][s[1:] == s[:-1]]] = True
+            if s[0] == newest:
+                lane = lanes[roles[kind]]
+                if len(lane.released) > _RECENT:
+                    lane.settle()
+                if newest in lane.known:
+                    bad[at[0]] = True
+        n = int(np.argmax(bad)) if bad.any() else len(bad)
+        if n < MIN_RUN:
+            return start
+        self._take(items, columns, start, n, kinds[:n], stamps[:n], admit)
+        return start + n
+
+    def _take(self, items: Any, columns: Any, start: int, n: int, kinds: np.ndarray, stamps: np.ndarray,
+              admit: dict[str, Any]) -> None:
+        """The run ``items[start:start + n]`` (taken) into the window, what it releases applied."""
+        p = self.pipeline
+        queue = p.queue
+        lanes = queue._lanes
+        roles = columns.roles
+        checked = columns.cache.get(self)
+        if checked is None:
+            checked = columns.cache[self] = _Checked(columns, p.imu._norm_tolerance)
+        # the window: the held measurements, then the run's, in its order (stamp, role rank, arrival)
+        held = list(queue._held)
+        h = len(held)
+        seq0 = queue._seq
+        rank_of = {kind: lanes[roles[kind]].rank for kind in (KIND_JOINT, KIND_IMU) if roles.get(kind) in lanes}
+        all_stamps = np.empty(h + n, dtype=np.int64)
+        all_ranks = np.empty(h + n, dtype=np.int64)
+        all_seq = np.empty(h + n, dtype=np.int64)
+        all_kind = np.empty(h + n, dtype=np.int8)
+        all_ok = np.zeros(h + n, dtype=bool)
+        all_data = np.zeros((h + n, 8))
+        stash = self._stash
+        for j, entry in enumerate(held):
+            all_stamps[j], all_ranks[j], all_seq[j] = entry[0], entry[1], entry[2]
+            got = stash.get(entry[2])
+            if got is not None:
+                kind, ok, data, source = got
+                all_kind[j] = kind
+                all_ok[j] = ok and self._same(source, columns, kind)
+                all_data[j] = data
+            else:  # put there by the per-message path: it goes that way again (not ok)
+                all_kind[j] = KIND_IMU if entry[3] == roles.get(KIND_IMU) else (
+                    KIND_JOINT if entry[3] == roles.get(KIND_JOINT) else KIND_OTHER)
+        all_stamps[h:] = stamps
+        ranks = np.array([rank_of.get(KIND_JOINT, 0), rank_of.get(KIND_IMU, 0)], dtype=np.int64)
+        all_ranks[h:] = ranks[kinds]
+        all_seq[h:] = np.arange(seq0, seq0 + n)
+        all_kind[h:] = kinds
+        all_ok[h:] = checked.ok[start:start + n]
+        all_data[h:] = columns.data[start:start + n]
+        order = np.lexsort((all_seq, all_ranks, all_stamps))
+        limit = int(stamps[-1]) - queue.window_ns
+        released = int(np.searchsorted(all_stamps[order], limit, side="right"))
+        # the queue as the n pushes leave it (ReorderQueue.push_run's inline path, message by message)
+        role_of = (roles.get(KIND_JOINT), roles.get(KIND_IMU))
+        lane_of = (lanes.get(role_of[0]), lanes.get(role_of[1]))
+
+        def entry_of(j: int) -> tuple[int, int, int, str, Any, Any]:
+            if j < h:
+                return held[j]
+            kind = int(all_kind[j])
+            return (int(all_stamps[j]), int(all_ranks[j]), int(all_seq[j]), role_of[kind], items[start + j - h][1],
+                    lane_of[kind])
+
+        order_list = order.tolist()
+        keep = order_list[released:]
+        queue._held = deque(map(entry_of, keep))
+        new_stash = {}
+        for j in keep:
+            seq = int(all_seq[j])
+            if j < h:
+                if seq in stash:
+                    new_stash[seq] = stash[seq]
+            else:
+                new_stash[seq] = (int(all_kind[j]), bool(all_ok[j]), all_data[j].copy(), columns)
+        self._stash = new_stash
+        queue._seq = seq0 + n
+        queue.newest_ns = int(stamps[-1])
+        out_order = order[:released]
+        if released:
+            queue.released_ns = int(all_stamps[out_order[-1]])
+        streams = queue._streams
+        pushes = streams.pushes
+        rel_kinds = all_kind[out_order]
+        rel_stamps = all_stamps[out_order]
+        for kind in (KIND_JOINT, KIND_IMU):
+            mine = np.flatnonzero(kinds == kind)
+            if mine.size:
+                role = role_of[kind]
+                admit[role].received += int(mine.size)
+                streams.seen_at[role] = pushes + int(mine[-1]) + 1
+                lane_of[kind].known.update(stamps[mine].tolist())
+            gone = rel_stamps[rel_kinds == kind]
+            if gone.size:  # what the window released of the role (held before the run, or pushed in it)
+                lane_of[kind].released.extend(gone.tolist())
+            lane = lane_of[kind]
+            if lane is not None and len(lane.released) > 2 * _RECENT:
+                lane.settle()
+        for j in out_order[rel_kinds == KIND_OTHER].tolist():  # another role's, held before the run
+            held[j][5].released.append(held[j][0])
+        streams.pushes = pushes + n
+        self._columns = columns
+        if released:
+            self._apply(out_order, entry_of, all_kind[out_order], all_ok[out_order], rel_stamps,
+                        np.ascontiguousarray(all_data[out_order]))
+
+    @staticmethod
+    def _same(source: Any, columns: Any, kind: int) -> bool:
+        """A held measurement's batch shares what the checks of this one's assume (the IMU's frame and rate
+        covariance, the joint states' names)."""
+        if source is columns:
+            return True
+        if kind == KIND_IMU:
+            return source.imu_frame == columns.imu_frame and source.imu_rate_cov == columns.imu_rate_cov
+        return source.joint_names is columns.joint_names
+
+    def _apply(self, order: np.ndarray, entry_of: Any, kinds: np.ndarray, ok: np.ndarray, stamps: np.ndarray,
+               data: np.ndarray) -> None:
+        """The released measurements (in order) through :func:`_walk`, with the generic path at each stop."""
+        p = self.pipeline
+        si, sf = self.si, self.sf
+        m = len(order)
+        block = np.empty((int((kinds == KIND_JOINT).sum()) + 1, ESTIMATE_VALUES))
+        if self.emitted.shape[0] < m:
+            self.emitted = np.zeros((m, 2), dtype=np.int64)
+        emitted = self.emitted
+        si[S_ROW] = 0
+        e = 0
+        core = p.core
+        tracks = p.units[ROLE_JOINT_STATES]
+        while e < m:
+            self._load()
+            e0 = e
+            e = self.walk(kinds, ok, stamps, data, e, m, core.x, core.P, core.q, p.imu._work, tracks._work,
+                          p.shared.slots, block, emitted, si, sf)
+            self._store(block, stamps, e0)
+            if e >= m:
+                break
+            status = si[S_STATUS]
+            stamp, _, _, role, msg, _ = entry_of(int(order[e]))
+            if status == PRE:
+                p._apply_all(((stamp, role, msg),))
+            elif status == POST:
+                code = int(si[S_CODE])
+                if role == ROLE_IMU:
+                    ok_ = p.imu._book(stamp, msg, code)
+                else:
+                    ok_ = tracks._after_step(stamp, code, block[si[S_ROW] - 1])
+                self._tail(stamp, role, ok_)
+            else:
+                self._tail(stamp, role, True)
+            e += 1
+
+    def _tail(self, stamp: int, role: str, ok: bool) -> None:
+        """``Pipeline._apply_all`` after the unit: the count and the estimate."""
+        p = self.pipeline
+        if ok:
+            applied = p._applied
+            applied[role] = applied.get(role, 0) + 1
+            if role == p.primary_role or stamp - p._last_emit_ns > p._max_gap_ns:
+                est = p.emitter.emit(stamp)
+                if est is not None:
+                    p._last_emit_ns = stamp
+                    p._out.append(est)
+
+    def _load(self) -> None:
+        """The Python state into ``si``/``sf`` (and whether each unit's common case applies now)."""
+        p = self.pipeline
+        si, sf = self.si, self.sf
+        t = p._t
+        si[S_HAS_T] = 0 if t is None else 1
+        si[S_T] = 0 if t is None else t
+        gyro = p.shared.gyro
+        si[S_HAS_GYRO] = 0 if gyro.stamp_ns is None else 1
+        si[S_GYRO_T] = 0 if gyro.stamp_ns is None else gyro.stamp_ns
+        sf[F_GYRO_RATE] = gyro.rate
+        rest = p.shared.rest_ns
+        si[S_HAS_REST] = 0 if rest is None else 1
+        si[S_REST] = 0 if rest is None else rest
+        si[S_LAST_EMIT] = p._last_emit_ns
+        si[S_N_EST] = si[S_N_IMU] = si[S_N_JOINT] = 0
+        applied = p._applied
+        emitter = p.emitter
+        imu = p.imu
+        columns = self._columns
+        imu_ready = (imu._step is not None and imu.aligned and ROLE_IMU in applied
+                     and columns.imu_rate_cov is not None and columns.imu_frame == imu._frame_seen)
+        if imu_ready:
+            rate_cov = columns.imu_rate_cov
+            if rate_cov != imu._rate_cov:  # ImuUnit.apply's conversion, once
+                var = imu.decoder.rate_variance(rate_cov)
+                imu._rate_cov, imu._rate_var = rate_cov, -1.0 if var is None else var
+            sf[F_RATE_VAR] = imu._rate_var
+        si[S_IMU_READY] = 1 if imu_ready else 0
+        tracks = p.units[ROLE_JOINT_STATES]
+        si[S_JOINT_READY] = 1 if (ROLE_JOINT_STATES in applied and emitter._placed
+                                  and columns.joint_names is tracks.joints.plain_names) else 0
+
+    def _store(self, block: np.ndarray, stamps: np.ndarray, e0: int) -> None:
+        """What :func:`_walk` changed, into the Python state; its estimates into the pipeline's output."""
+        p = self.pipeline
+        si, sf = self.si, self.sf
+        if si[S_HAS_T]:
+            p._t = int(si[S_T])
+        gyro = p.shared.gyro
+        if si[S_HAS_GYRO]:
+            gyro.stamp_ns = int(si[S_GYRO_T])
+            gyro.rate = float(sf[F_GYRO_RATE])
+        p.shared.rest_ns = int(si[S_REST]) if si[S_HAS_REST] else None
+        applied = p._applied
+        if si[S_N_IMU]:
+            applied[ROLE_IMU] += int(si[S_N_IMU])
+        if si[S_N_JOINT]:
+            applied[ROLE_JOINT_STATES] += int(si[S_N_JOINT])
+        n_est = int(si[S_N_EST])
+        if not n_est:
+            return
+        p._last_emit_ns = int(si[S_LAST_EMIT])
+        emitter = p.emitter
+        emitter._ready = None
+        diag = emitter.diagnostics
+        if diag.version != emitter._snapshot_version:  # type: ignore[attr-defined]
+            emitter._snapshot = dict(diag)
+            emitter._snapshot_version = diag.version  # type: ignore[attr-defined]
+        snapshot, names = emitter._snapshot, emitter._counters.slot_names
+        pairs = self.emitted[:n_est]
+        at = pairs[:, 1].tolist()
+        firsts = block[pairs[:, 1], :3].tolist()
+        out = p._out
+        of_values = Estimate.of_values
+        for (x, y, yaw), stamp, r in zip(firsts, stamps[pairs[:, 0]].tolist(), at, strict=True):
+            out.append(of_values(stamp, x, y, yaw, block[r], snapshot, names, True))
+        emitter.count += n_est
