@@ -253,6 +253,7 @@ class RunLoop:
         # held measurements this loop put into the window: their arrival number -> (kind, ok, data row, columns)
         self._stash: dict[int, tuple[int, bool, np.ndarray, Any]] = {}
         self._columns: Any = None  # the batch being applied
+        self.walked = 0  # measurements applied in the compiled loop (the rest went the per-message way)
 
     def run(self, items: Any, start: int, stop: int, admit: dict[str, Any]) -> int:
         """Push ``items[start:stop]`` for as long as :meth:`ReorderQueue.push_run` would take them, and apply what
@@ -429,6 +430,7 @@ class RunLoop:
             e = self.walk(kinds, ok, stamps, data, e, m, core.x, core.P, core.q, p.imu._work, tracks._work,
                           p.shared.slots, block, emitted, si, sf)
             self._store(block, stamps, e0)
+            self.walked += e - e0
             if e >= m:
                 break
             status = si[S_STATUS]

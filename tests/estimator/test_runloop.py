@@ -1,0 +1,144 @@
+"""The replay's compiled run loop (estimator/runloop.py) against the per-message path, on real MCAP logs with hostile
+content: ``runner.run`` on a log's stream (batches with the bulk decoder's columns: the loop) against the same
+messages pushed one by one (``Pipeline.push``). Every estimate (values and diagnostics, to the bit), the summary
+(in its order), the warnings and the sink calls must be the same, and the loop must have done most of the work."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import pytest
+
+from omnifuse import runner
+from omnifuse.estimator import Pipeline
+from omnifuse.io.mcap_reader import read_log
+from omnifuse.io.mcap_writer import LogWriter
+from omnifuse.messages import ROLE_IMU, ROLE_JOINT_STATES
+from omnifuse.synthetic import SyntheticSpec, generate, plan_turning
+
+BASE = 7200 * 10**9  # stamps two hours in: room to jump back
+
+
+@pytest.fixture(scope="module")
+def inputs(paper):
+    data = generate(SyntheticSpec(paper, plan_turning(), seed=5, gyro_bias_radps=0.01))
+    return [(role, dataclasses.replace(msg, stamp_ns=msg.stamp_ns + BASE)) for role, msg in data.inputs()[:2400]]
+
+
+def _shift(msg, ns):
+    return dataclasses.replace(msg, stamp_ns=msg.stamp_ns + ns)
+
+
+def _hostile(inputs: list, kind: str) -> list:
+    """The stream with one kind of trouble, in its middle third (k: where)."""
+    out = list(inputs)
+    n = len(out)
+    k = n // 3
+    role, msg = out[k]
+    if kind == "clean":
+        pass
+    elif kind == "out_of_order":  # a stamp inside a run earlier than its neighbours (within the window)
+        out[k] = (role, _shift(msg, -25_000_000))
+    elif kind == "late":  # older than what the window released
+        out[k] = (role, _shift(msg, -300_000_000))
+    elif kind == "nan":
+        for j in range(k, k + 40):
+            role, msg = out[j]
+            if role == ROLE_IMU:
+                out[j] = (role, dataclasses.replace(msg, angular_velocity=(0.0, math.nan, msg.angular_velocity[2])))
+            elif role == ROLE_JOINT_STATES and j % 3 == 0:
+                out[j] = (role, dataclasses.replace(msg, velocity=(math.nan, *msg.velocity[1:])))
+    elif kind == "frame":  # the IMU's frame changes (another layout: one by one) and changes back
+        for j in range(k, k + 30):
+            role, msg = out[j]
+            if role == ROLE_IMU:
+                out[j] = (role, dataclasses.replace(msg, frame_id="imu_link"))
+    elif kind == "quaternion":
+        for j in range(k, k + 30, 2):
+            role, msg = out[j]
+            if role == ROLE_IMU:
+                q = msg.orientation
+                out[j] = (role, dataclasses.replace(msg, orientation=(q[0], q[1], q[2], q[3] * 1.5),
+                                                    orientation_covariance=(-1.0, *msg.orientation_covariance[1:])
+                                                    if j % 4 == 0 else msg.orientation_covariance))
+    elif kind == "gap":  # silence beyond the forward jump
+        out = out[:k] + [(r, _shift(m, 12 * 10**9)) for r, m in out[k:]]
+    elif kind == "back":  # the clock jumps back 5 s for good
+        out = out[:k] + [(r, _shift(m, -5 * 10**9)) for r, m in out[k:]]
+    elif kind == "duplicate":
+        out = [*out[:k], out[k], out[k], *out[k + 1:2 * k], out[2 * k], *out[2 * k:]]
+    elif kind == "rest":  # the tracks stand still for 3 s, then drive straight (zero-rotation updates)
+        for j in range(k, min(n, k + 1200)):
+            role, msg = out[j]
+            if role == ROLE_JOINT_STATES:
+                v = (0.0,) * 4 if j < k + 900 else (2.0, 2.0, 2.0, 2.0)
+                out[j] = (role, dataclasses.replace(msg, velocity=v))
+            elif role == ROLE_IMU:
+                w = msg.angular_velocity
+                out[j] = (role, dataclasses.replace(msg, angular_velocity=(w[0], w[1], 1e-4)))
+    elif kind == "huge":  # finite tracks far beyond any plausible speed
+        for j in range(k, k + 60):
+            role, msg = out[j]
+            if role == ROLE_JOINT_STATES:
+                out[j] = (role, dataclasses.replace(msg, velocity=(1e155, -1e155, 1e155, -1e155)))
+    elif kind == "imu_only":  # the joint states stop: the IMU's gap estimates
+        out = out[:k] + [(r, m) for r, m in out[k:2 * k] if r == ROLE_IMU] + out[2 * k:]
+    return out
+
+
+def _write(path, stream, vehicle) -> None:
+    with LogWriter(path, vehicle=vehicle) as log:
+        for j, (role, msg) in enumerate(stream):
+            log.write("/imu" if role == ROLE_IMU else "/joint_states", msg, BASE + j * 1000)  # arrival order
+
+
+class _Sink:
+    def __init__(self) -> None:
+        self.calls: list[str] = []
+
+    def on_input(self, role, msg) -> None:  # pragma: no cover - not called: input_roles is empty
+        self.calls.append(role)
+
+    def on_estimate(self, estimate) -> None:
+        self.calls.append(repr([estimate.stamp_ns, estimate.x, estimate.y, estimate.yaw, *estimate.twist.tolist(),
+                                *estimate.pose_covariance.ravel().tolist(),
+                                *estimate.twist_covariance.ravel().tolist()])
+                          + repr(sorted(dict(estimate.diagnostics).items())))
+
+    def close(self) -> None:
+        self.calls.append("close")
+
+
+def _replay(source, vehicle, progress: bool) -> tuple:
+    pipeline = Pipeline(vehicle)
+    sink = _Sink()
+    sink.input_roles = set()
+    marks: list = []
+    summary = runner.run(source, pipeline, [sink], (lambda n, s: marks.append((n, s))) if progress else None)
+    summary.pop("wall_time_s")
+    return (sink.calls, json.dumps(summary, default=repr), list(pipeline.warnings), marks), pipeline
+
+
+KINDS = ["clean", "out_of_order", "late", "nan", "frame", "quaternion", "gap", "back", "duplicate", "rest",
+         "huge", "imu_only"]
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_run_loop_gives_what_push_gives(paper, inputs, tmp_path, monkeypatch, kind):
+    monkeypatch.setattr(runner, "PROGRESS_EVERY", 700)  # runs end at the progress marks, mid-batch
+    stream = _hostile(inputs, kind)
+    path = tmp_path / f"{kind}.mcap"
+    _write(path, stream, paper)
+    with read_log(path) as log:
+        fast, pipeline = _replay(log.messages(), paper, progress=True)
+    with read_log(path) as log:
+        one_by_one = list(log.messages())
+    reference, _ = _replay(iter(one_by_one), paper, progress=True)
+    assert fast == reference
+    loop = pipeline._run_loop
+    assert loop, "the log took the compiled run loop"
+    assert loop.walked > len(stream) // 2  # most messages went through the compiled loop
+    if kind == "rest":
+        assert json.loads(fast[1])["pipeline"]["zero_velocity_updates"] > 50
