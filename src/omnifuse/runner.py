@@ -148,7 +148,8 @@ def _run_batches(batches: Iterable[list[tuple[str, Message]]], pipeline: Pipelin
 
     The messages of a role that goes to the pipeline and to no sink's ``on_input`` go in runs through
     :meth:`Pipeline.push_run <omnifuse.estimator.Pipeline.push_run>` (their estimates delivered after the run: no
-    sink call lies between); the others one by one, as :func:`run` does (estimates made before a sink's
+    sink call lies between), which passes over (and counts) those of a role that goes nowhere (the ground truth
+    without a sink that takes it); the others one by one, as :func:`run` does (estimates made before a sink's
     ``on_input`` are delivered before it). A role's count is the pipeline's received count for a role that goes
     to the pipeline (every message of it is pushed once, one way or the other), else the messages seen here.
     Runs end at the progress marks, so ``progress`` sees what it would see from :func:`run`."""
@@ -161,6 +162,7 @@ def _run_batches(batches: Iterable[list[tuple[str, Message]]], pipeline: Pipelin
     wants = [(getattr(s, "input_roles", None), s.on_input) for s in sinks]
     on_estimate = [s.on_estimate for s in sinks]
     fast: set[str] = set()  # roles routed to the pipeline only: these go in runs
+    inert: dict[str, list[Any]] = {}  # roles routed nowhere (the ground truth without a sink): runs pass over them
     base = pipeline.received_counts()
     push_run = pipeline.push_run
     push = pipeline.push
@@ -184,9 +186,9 @@ def _run_batches(batches: Iterable[list[tuple[str, Message]]], pipeline: Pipelin
         i = 0
         while i < size:
             stop = min(size, i + report_at - n) if every else size
-            if batch[i][0] in fast:
+            if batch[i][0] in fast or batch[i][0] in inert:
                 try:
-                    made, j = push_run(batch, i, stop, fast)
+                    made, j = push_run(batch, i, stop, fast, inert)
                 except BaseException:
                     if pipeline._out:  # what was made before the failure or the interruption is not lost
                         deliver(pipeline._out)
@@ -205,6 +207,8 @@ def _run_batches(batches: Iterable[list[tuple[str, Message]]], pipeline: Pipelin
                                             role != ROLE_GROUND_TRUTH]
                     if route[2] and not route[1]:
                         fast.add(role)
+                    elif not route[2] and not route[1]:
+                        inert[role] = route
                 route[0] += 1
                 for take in route[1]:
                     take(role, msg)

@@ -24,7 +24,8 @@ BASE = 7200 * 10**9  # stamps two hours in: room to jump back
 @pytest.fixture(scope="module")
 def inputs(paper):
     data = generate(SyntheticSpec(paper, plan_turning(), seed=5, gyro_bias_radps=0.01))
-    return [(role, dataclasses.replace(msg, stamp_ns=msg.stamp_ns + BASE)) for role, msg in data.inputs()[:2400]]
+    # with the ground truth: no sink takes it here, so the runs pass over it (runner.run counts it)
+    return [(role, dataclasses.replace(msg, stamp_ns=msg.stamp_ns + BASE)) for role, msg in data.messages[:3000]]
 
 
 def _shift(msg, ns):
@@ -91,7 +92,8 @@ def _hostile(inputs: list, kind: str) -> list:
 def _write(path, stream, vehicle) -> None:
     with LogWriter(path, vehicle=vehicle) as log:
         for j, (role, msg) in enumerate(stream):
-            log.write("/imu" if role == ROLE_IMU else "/joint_states", msg, BASE + j * 1000)  # arrival order
+            topic = {ROLE_IMU: "/imu", ROLE_JOINT_STATES: "/joint_states"}.get(role, "/ground_truth/odom")
+            log.write(topic, msg, BASE + j * 1000)  # in arrival order
 
 
 class _Sink:
@@ -139,6 +141,7 @@ def test_run_loop_gives_what_push_gives(paper, inputs, tmp_path, monkeypatch, ki
     assert fast == reference
     loop = pipeline._run_loop
     assert loop, "the log took the compiled run loop"
-    assert loop.walked > len(stream) // 2  # most messages went through the compiled loop
+    assert loop.walked > len(stream) // 3  # most measurements went through the compiled loop
+    assert json.loads(fast[1])["inputs"]["ground_truth"] >= 400
     if kind == "rest":
         assert json.loads(fast[1])["pipeline"]["zero_velocity_updates"] > 50

@@ -139,9 +139,12 @@ class Pipeline:
         return self.push_run(items, 0, len(items))[0]
 
     def push_run(self, items: Sequence[tuple[str, Message]], start: int, stop: int,
-                 roles: Container[str] | None = None) -> tuple[list[Estimate], int]:
+                 roles: Container[str] | None = None,
+                 skip: dict[str, list[int]] | None = None) -> tuple[list[Estimate], int]:
         """:meth:`push_many` of ``items[start:stop]``, stopping before the first item whose role is not in ``roles``
-        (None: every role goes); returns the estimates of the items pushed and the index where it stopped.
+        (None: every role goes); returns the estimates of the items pushed and the index where it stopped. An item
+        whose role is in ``skip`` (not in ``roles``) is passed over, not pushed: only counted, in the first element
+        of its list (the runner's count of a role that goes nowhere).
 
         Where the stamps are in order (:meth:`ReorderQueue.push_run <omnifuse.estimator.ordering.ReorderQueue.
         push_run>` takes them) the measurements the window releases are applied after the run; anything else
@@ -163,7 +166,7 @@ class Pipeline:
         i = start
         while i < stop:
             if loop:  # as much as it takes of a run of bulk-decoded messages (runloop.py), in one go
-                j = loop.run(items, i, stop, admit)
+                j = loop.run(items, i, stop, admit, skip)
                 if j > i:
                     i = j
                     continue
@@ -175,7 +178,11 @@ class Pipeline:
             if i < end:  # the lane stopped before the end of its run: a message it does not take
                 role, msg = items[i]
                 if roles is not None and role not in roles:
-                    break
+                    if skip is None or role not in skip:
+                        break
+                    skip[role][0] += 1
+                    i += 1
+                    continue
                 self._admit(role, msg)
                 i += 1
                 if len(admissions) != known:  # a role's first message: it can take the in-order lane from now on

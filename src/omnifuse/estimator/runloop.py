@@ -255,10 +255,11 @@ class RunLoop:
         self._columns: Any = None  # the batch being applied
         self.walked = 0  # measurements applied in the compiled loop (the rest went the per-message way)
 
-    def run(self, items: Any, start: int, stop: int, admit: dict[str, Any]) -> int:
-        """Push ``items[start:stop]`` for as long as :meth:`ReorderQueue.push_run` would take them, and apply what
-        the window releases; returns the index of the first item not taken (``start``: none, the caller goes on
-        message by message)."""
+    def run(self, items: Any, start: int, stop: int, admit: dict[str, Any],
+            skip: dict[str, list[int]] | None = None) -> int:
+        """Push ``items[start:stop]`` for as long as :meth:`ReorderQueue.push_run` would take them (passing over, and
+        counting, those of a role in ``skip``: see :meth:`Pipeline.push_run`), and apply what the window releases;
+        returns the index of the first item not taken (``start``: none, the caller goes on message by message)."""
         columns = getattr(items, "columns", None)
         if columns is None or stop - start < MIN_RUN:
             return start
@@ -277,9 +278,26 @@ class RunLoop:
             admission = admit.get(role) if role else None
             allowed[kind] = admission is not None and admission.expected is expected[kind] and role in lanes
         kinds = columns.kind[start:stop]
-        stamps = columns.stamps[start:stop]
-        bad = kinds < 0
-        bad[~bad] = ~allowed[kinds[~bad]]
+        size = len(kinds)
+        limit = size  # the first position neither of the columns nor passed over
+        passed: list[int] = []
+        others = np.flatnonzero(kinds < 0).tolist()
+        for j in others:
+            if skip is None or items[start + j][0] not in skip:
+                limit = j
+                break
+            passed.append(j)
+        if passed:
+            at = np.ones(limit, dtype=bool)
+            at[passed] = False
+            at = np.flatnonzero(at)
+        else:
+            at = np.arange(limit)
+        kinds = kinds[at]
+        if len(kinds) < MIN_RUN:
+            return start
+        stamps = columns.stamps[start + at]
+        bad = ~allowed[kinds]
         prev = np.empty_like(stamps)
         prev[0] = newest
         prev[1:] = stamps[:-1]
@@ -287,26 +305,33 @@ class RunLoop:
         for kind in (KIND_JOINT, KIND_IMU):  # duplicates: a role's stamp equal to its previous one (the newest)
             if not allowed[kind]:
                 continue
-            at = np.flatnonzero(kinds == kind)
-            if not at.size:
+            mine = np.flatnonzero(kinds == kind)
+            if not mine.size:
                 continue
-            s = stamps[at]
-            bad[at[1:][s[1:] == s[:-1]]] = True
+            s = stamps[mine]
+            bad[mine[1:][s[1:] == s[:-1]]] = True
             if s[0] == newest:
                 lane = lanes[roles[kind]]
                 if len(lane.released) > _RECENT:
                     lane.settle()
                 if newest in lane.known:
-                    bad[at[0]] = True
+                    bad[mine[0]] = True
         n = int(np.argmax(bad)) if bad.any() else len(bad)
         if n < MIN_RUN:
             return start
-        self._take(items, columns, start, n, kinds[:n], stamps[:n], admit)
-        return start + n
+        end = int(at[n]) if n < len(at) else limit  # the items before it are taken or passed over
+        for j in passed:
+            if j >= end:
+                break
+            skip[items[start + j][0]][0] += 1  # type: ignore[index]
+        self._take(items, columns, (start + at[:n]).tolist(), kinds[:n], stamps[:n], admit)
+        return start + end
 
-    def _take(self, items: Any, columns: Any, start: int, n: int, kinds: np.ndarray, stamps: np.ndarray,
+    def _take(self, items: Any, columns: Any, positions: list[int], kinds: np.ndarray, stamps: np.ndarray,
               admit: dict[str, Any]) -> None:
-        """The run ``items[start:start + n]`` (taken) into the window, what it releases applied."""
+        """The items at ``positions`` (taken: a run, but for what was passed over) into the window, what it
+        releases applied."""
+        n = len(positions)
         p = self.pipeline
         queue = p.queue
         lanes = queue._lanes
@@ -342,8 +367,8 @@ class RunLoop:
         all_ranks[h:] = ranks[kinds]
         all_seq[h:] = np.arange(seq0, seq0 + n)
         all_kind[h:] = kinds
-        all_ok[h:] = checked.ok[start:start + n]
-        all_data[h:] = columns.data[start:start + n]
+        all_ok[h:] = checked.ok[positions]
+        all_data[h:] = columns.data[positions]
         order = np.lexsort((all_seq, all_ranks, all_stamps))
         limit = int(stamps[-1]) - queue.window_ns
         released = int(np.searchsorted(all_stamps[order], limit, side="right"))
@@ -355,7 +380,7 @@ class RunLoop:
             if j < h:
                 return held[j]
             kind = int(all_kind[j])
-            return (int(all_stamps[j]), int(all_ranks[j]), int(all_seq[j]), role_of[kind], items[start + j - h][1],
+            return (int(all_stamps[j]), int(all_ranks[j]), int(all_seq[j]), role_of[kind], items[positions[j - h]][1],
                     lane_of[kind])
 
         order_list = order.tolist()
