@@ -261,14 +261,15 @@ class LogReader:
         stream iterates message by message, or list by list with its ``batches()`` (:func:`omnifuse.runner.run`
         takes them so).
         """
-        return MessageStream(self._batches())
+        wanted = [False]  # set by MessageStream.batches: the lists carry the bulk decoder's columns from then on
+        return MessageStream(self._batches(wanted), wanted)
 
-    def _batches(self) -> Iterator[list[tuple[str, Message]]]:
+    def _batches(self, wanted: list[bool] | None = None) -> Iterator[list[tuple[str, Message]]]:
         role_of = self._role_of_channel
         route = {cid: (role, DECODERS[self._type_of_channel[cid]]) for cid, role in role_of.items()}
         roles = {cid: role for cid, (role, _) in route.items()}
         decoders = {cid: decode for cid, (_, decode) in route.items()}
-        decode_batch = _BatchDecoder(roles, decoders, self._type_of_channel)
+        decode_batch = _BatchDecoder(roles, decoders, self._type_of_channel, wanted)
         undecodable = 0
         read = 0
         for whole in self._walker.batches(lambda c: c.id in role_of):
@@ -310,8 +311,9 @@ class _BatchDecoder:
     decoder does not take, one by one."""
 
     def __init__(self, roles: dict[int, str], decoders: dict[int, Callable[[Any], Message]],
-                 types: dict[int, str]) -> None:
+                 types: dict[int, str], wanted: list[bool] | None = None) -> None:
         self.roles, self.decoders = roles, decoders
+        self.wanted = wanted if wanted is not None else [False]  # [True]: with columns (cdr_bulk.Columns)
         self.bulk: dict[int, Callable[..., Any]] = {}
         if any(types[cid] in (IMU, JOINT_STATE) for cid in roles):
             from omnifuse.io import cdr_bulk  # numpy: only for a log that has them
@@ -327,6 +329,8 @@ class _BatchDecoder:
         kinds = set(channels)
         if len(batch) < 16 or not any(cid in self.bulk for cid in kinds):
             return [(roles[cid], decoders[cid](data)) for _t, cid, data in batch]
+        if not self.wanted[0]:
+            return self._plain(batch, channels, kinds)
         cdr_bulk = self.cdr_bulk
         columns = cdr_bulk.Columns(len(batch))
         if len(kinds) == 1:
@@ -359,6 +363,30 @@ class _BatchDecoder:
         return out
 
 
+    def _plain(self, batch: list[tuple[int, int, Any]], channels: list[int], kinds: set[int]) -> list[
+            tuple[str, Message]]:
+        """:meth:`__call__` without the columns (a stream read message by message)."""
+        roles, decoders = self.roles, self.decoders
+        if len(kinds) == 1:
+            (cid,) = kinds
+            datas = list(map(_DATA, batch))
+            msgs = self.bulk[cid](datas) if cid in self.bulk else None
+            if msgs is None:
+                msgs = list(map(decoders[cid], datas))
+            return list(zip(repeat(roles[cid]), msgs, strict=False))
+        np = self.np
+        ids = np.array(channels)
+        out = np.empty(len(batch), dtype=object)
+        for cid in kinds:
+            at = np.flatnonzero(ids == cid)
+            datas = list(map(_DATA, map(batch.__getitem__, at.tolist())))
+            msgs = self.bulk[cid](datas) if cid in self.bulk else None
+            if msgs is None:
+                msgs = list(map(decoders[cid], datas))
+            out[at] = msgs
+        return list(zip(map(roles.__getitem__, channels), out.tolist(), strict=True))
+
+
 _CHANNEL = itemgetter(1)
 _DATA = itemgetter(2)
 
@@ -371,10 +399,11 @@ class MessageStream:
     draw on the same reading: :meth:`batches` after some ``next`` calls starts with the rest of the list those
     took from, so a stream that was peeked at and then handed on loses nothing."""
 
-    __slots__ = ("_batches", "_it", "_messages")
+    __slots__ = ("_batches", "_it", "_messages", "_wanted")
 
-    def __init__(self, batches: Iterator[list[tuple[str, Message]]]) -> None:
+    def __init__(self, batches: Iterator[list[tuple[str, Message]]], wanted: list[bool] | None = None) -> None:
         self._batches = batches
+        self._wanted = wanted
         self._it: Iterator[tuple[str, Message]] = iter(())  # the current list's iterator: where iterating stands
         self._messages = self._walk()
 
@@ -390,7 +419,10 @@ class MessageStream:
         return next(self._messages)
 
     def batches(self) -> Iterator[list[tuple[str, Message]]]:
-        """The messages not yet taken, list by list (a list is never empty)."""
+        """The messages not yet taken, list by list (a list is never empty); decoded in bulk, a list also carries
+        the decoder's columns (``columns``: :class:`omnifuse.io.cdr_bulk.Columns`, for the replay's run loop)."""
+        if self._wanted is not None:
+            self._wanted[0] = True
         rest = list(self._it)  # what ``next`` left of its list
         self._it = iter(())
         return chain((rest,), self._batches) if rest else self._batches
