@@ -14,8 +14,9 @@ estimates made after the run (the RTS smoother's).
 
 A source that hands out lists (a log's :meth:`~omnifuse.io.mcap_reader.LogReader.messages`, or a list) goes
 through the same calls list by list: runs of messages that only the pipeline takes enter it in one call
-(:meth:`Pipeline.push_run <omnifuse.estimator.Pipeline.push_run>`), which is what makes replay cheaper per
-message than live's one at a time; the result is the same (tests/estimator/test_push_run.py).
+(:meth:`Pipeline.push_run <omnifuse.estimator.Pipeline.push_run>`; a log's lists, which carry the bulk decoder's
+columns, through the compiled run loop, :mod:`omnifuse.estimator.runloop`), which is what makes replay cheaper per
+message than live's one at a time; the result is the same (tests/estimator/test_push_run.py, test_runloop.py).
 """
 
 from __future__ import annotations
