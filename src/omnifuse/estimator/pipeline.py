@@ -120,6 +120,7 @@ class Pipeline:
         self.warnings: list[str] = self.shared.warnings
         self._on_error: Callable[[Exception], None] | None = None  # see contain_errors
         self._fast_admit: tuple[Any, ...] | None = None  # see _admit_fast
+        self._run_loop: Any = None  # push_run's compiled loop (runloop.RunLoop; False: not for this pipeline)
 
     # --- public API ------------------------------------------------------------------------------------
 
@@ -138,9 +139,12 @@ class Pipeline:
         return self.push_run(items, 0, len(items))[0]
 
     def push_run(self, items: Sequence[tuple[str, Message]], start: int, stop: int,
-                 roles: Container[str] | None = None) -> tuple[list[Estimate], int]:
+                 roles: Container[str] | None = None,
+                 skip: dict[str, list[int]] | None = None) -> tuple[list[Estimate], int]:
         """:meth:`push_many` of ``items[start:stop]``, stopping before the first item whose role is not in ``roles``
-        (None: every role goes); returns the estimates of the items pushed and the index where it stopped.
+        (None: every role goes); returns the estimates of the items pushed and the index where it stopped. An item
+        whose role is in ``skip`` (not in ``roles``) is passed over, not pushed: only counted, in the first element
+        of its list (the runner's count of a role that goes nowhere).
 
         Where the stamps are in order (:meth:`ReorderQueue.push_run <omnifuse.estimator.ordering.ReorderQueue.
         push_run>` takes them) the measurements the window releases are applied after the run; anything else
@@ -154,8 +158,18 @@ class Pipeline:
         known = len(admissions)
         admit = self._admit_fast(roles)
         queue_run = self.queue.push_run
+        loop = self._run_loop
+        if loop is None and getattr(items, "columns", None) is not None:  # a log's batch: the compiled run loop
+            from omnifuse.estimator.runloop import run_loop_for
+
+            loop = self._run_loop = run_loop_for(self) or False
         i = start
         while i < stop:
+            if loop:  # as much as it takes of a run of bulk-decoded messages (runloop.py), in one go
+                j = loop.run(items, i, stop, admit, skip)
+                if j > i:
+                    i = j
+                    continue
             # runs of at most _RUN: the releases of a long one would live long enough to be collected in vain
             end = min(stop, i + _RUN)
             released, i = queue_run(items, i, end, admit)
@@ -164,7 +178,11 @@ class Pipeline:
             if i < end:  # the lane stopped before the end of its run: a message it does not take
                 role, msg = items[i]
                 if roles is not None and role not in roles:
-                    break
+                    if skip is None or role not in skip:
+                        break
+                    skip[role][0] += 1
+                    i += 1
+                    continue
                 self._admit(role, msg)
                 i += 1
                 if len(admissions) != known:  # a role's first message: it can take the in-order lane from now on
