@@ -160,22 +160,24 @@ class Estimate:
 
     @staticmethod
     def rows(estimates: Sequence[Estimate]) -> tuple[tuple[int, ...], np.ndarray]:
-        """The stamps of ``estimates``, and what a writer encodes of each in one ``(len(estimates), 24)`` float64
-        array: x, y, yaw, the twist, the pose covariance and the twist covariance (both row-major), the values
-        :meth:`lists` gives.
+        """The stamps of ``estimates``, and what a writer encodes of each in one ``(len(estimates),
+        ESTIMATE_VALUES)`` float64 array (a new one, the caller's): in its first 24 columns x, y, yaw, the twist,
+        the pose covariance and the twist covariance (both row-major), the values :meth:`lists` gives; the other
+        columns are scratch for the caller.
 
         The pipeline's estimates give theirs in one copy of their value arrays (their first 24 values are these);
         x, y and yaw are still taken from the attributes, which are what :meth:`to_odometry` encodes."""
         stamps, xs, ys, yaws, arrays = zip(*map(_ROW_FIELDS, estimates), strict=True)
+        n = len(arrays)
         try:
             values = np.concatenate(arrays)
         except ValueError:  # an estimate built from arrays (no _values)
             values = np.concatenate([a if a is not None else e._row_of_arrays() for a, e in zip(arrays, estimates,
                                                                                         strict=True)])
-        rows = values.reshape(len(arrays), ESTIMATE_VALUES)[:, :24]
-        rows[:, 0] = xs
-        rows[:, 1] = ys
-        rows[:, 2] = yaws
+        rows = values.reshape(n, ESTIMATE_VALUES)
+        rows[:, 0] = np.fromiter(xs, float, n)  # (np.fromiter: the float conversions without np.array's discovery)
+        rows[:, 1] = np.fromiter(ys, float, n)
+        rows[:, 2] = np.fromiter(yaws, float, n)
         return stamps, rows
 
     def _row_of_arrays(self) -> np.ndarray:

@@ -72,8 +72,7 @@ _INDEX_HEAD = struct.Struct("<BQHI")      # opcode, record length, channel id, l
 _CHUNK_HEAD = struct.Struct("<BQQQQII")  # opcode, length, start and end time, size, CRC, compression's length
 _U64 = struct.Struct("<Q")
 _RUN = 16  # write_rows: rows from this many on in bulk, fewer one by one
-_HEAD_DTYPE = np.dtype([("opcode", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
-                        ("log_time", "<u8"), ("publish_time", "<u8")])  # _MESSAGE_HEAD's fields, packed
+_HEAD_CONSTANTS = struct.Struct("<BQH")  # _MESSAGE_HEAD's first fields (a group's are the same in every row)
 _OP_MESSAGE, _OP_CHUNK, _OP_MESSAGE_INDEX = 0x05, 0x06, 0x07
 _MCAP_WRITER_ATTRIBUTES = ("statistics", "chunk_size", "finalize_chunk", "compression", "enable_crcs",
                            "enable_data_crcs", "flush", "stream", "record_builder", "index_types", "chunk_indices")
@@ -83,26 +82,53 @@ _BIG_ENDIAN = sys.byteorder == "big"
 
 class _ChannelIndex:
     """A chunk's message index of one channel, packed in one piece (mcap's ``MessageIndex.write`` packs every
-    entry with two calls): the same bytes."""
+    entry with two calls): the same bytes.
 
-    __slots__ = ("channel_id", "entries")
+    ``entries`` are Python ints (log time, offset, log time, offset, ...), ``blocks`` runs of pairs booked in bulk
+    (:meth:`MessageGroup.write_rows`): ``(i, pairs)``, little-endian uint64 pairs that come after ``entries[:i]``
+    (``i`` ascending)."""
 
-    def __init__(self, channel_id: int, entries: list[int]) -> None:
+    __slots__ = ("blocks", "channel_id", "entries")
+
+    def __init__(self, channel_id: int, entries: list[int], blocks: Sequence[tuple[int, np.ndarray]] = ()) -> None:
         self.channel_id = channel_id
-        self.entries = entries  # log time, offset, log time, offset, ...
+        self.entries = entries
+        self.blocks = blocks
+
+    def _flat(self) -> list[int]:
+        """Every log time and offset, in order, as Python ints."""
+        if not self.blocks:
+            return self.entries
+        out: list[int] = []
+        at = 0
+        for i, pairs in self.blocks:
+            out += self.entries[at:i]
+            out += pairs.tolist()
+            at = i
+        return out + self.entries[at:]
 
     @property
     def records(self) -> list[tuple[int, int]]:
         """(log time, offset) pairs, as mcap's ``MessageIndex.records``."""
-        return list(zip(self.entries[0::2], self.entries[1::2], strict=True))
+        flat = self._flat()
+        return list(zip(flat[0::2], flat[1::2], strict=True))
 
     def write(self, stream: RecordBuilder) -> None:
-        pairs = array("Q", self.entries)
-        if _BIG_ENDIAN:
-            pairs.byteswap()
-        size = len(pairs) * 8
+        pieces: list[bytes] = []
+        at = 0
+        for i, pairs in (*self.blocks, (len(self.entries), None)):
+            if i > at:
+                ints = array("Q", self.entries[at:i])
+                if _BIG_ENDIAN:
+                    ints.byteswap()
+                pieces.append(ints.tobytes())
+                at = i
+            if pairs is not None:
+                pieces.append(pairs.tobytes())  # little-endian already
+        data = b"".join(pieces)
+        size = len(data)
         stream.write(_INDEX_HEAD.pack(_OP_MESSAGE_INDEX, 6 + size, self.channel_id, size))
-        stream.write(pairs.tobytes())
+        stream.write(data)
 
 
 MAX_LOG_TIME_NS = 2**64 - 1
@@ -114,10 +140,13 @@ class _Chunk:
     (``count``, ``end``, ``reset``, ``num_messages``, the message times and ``message_indices``), with messages
     packed straight into the buffer.
 
-    ``entries`` keeps one list per channel for the whole file (cleared per chunk, so a writer may hold on to it);
+    ``entries`` keeps one list per channel for the whole file (cleared per chunk, so a writer may hold on to it),
+    ``blocks`` one list of runs booked in bulk per channel (:class:`_ChannelIndex`; a channel's first entry in a
+    chunk is always in ``entries``, so that ``entries`` is empty exactly while the channel has none);
     ``order`` is the channels in the order of their first message in this chunk (mcap's index order)."""
 
-    __slots__ = ("buffer", "entries", "message_end_time", "message_start_time", "num_messages", "order", "used")
+    __slots__ = ("blocks", "buffer", "entries", "message_end_time", "message_start_time", "num_messages", "order",
+                 "used")
 
     def __init__(self) -> None:
         self.buffer = bytearray(64 * 1024)
@@ -126,6 +155,7 @@ class _Chunk:
         self.message_start_time = 0
         self.message_end_time = 0
         self.entries: dict[int, list[int]] = {}
+        self.blocks: dict[int, list[tuple[int, np.ndarray]]] = {}
         self.order: list[int] = []
 
     @property
@@ -134,13 +164,19 @@ class _Chunk:
 
     @property
     def message_indices(self) -> dict[int, _ChannelIndex]:
-        return {c: _ChannelIndex(c, self.entries[c]) for c in self.order}
+        return {c: _ChannelIndex(c, self.entries[c], self.blocks.get(c, ())) for c in self.order}
 
     def channel_entries(self, channel_id: int) -> list[int]:
         entries = self.entries.get(channel_id)
         if entries is None:
             entries = self.entries[channel_id] = []
         return entries
+
+    def channel_blocks(self, channel_id: int) -> list[tuple[int, np.ndarray]]:
+        blocks = self.blocks.get(channel_id)
+        if blocks is None:
+            blocks = self.blocks[channel_id] = []
+        return blocks
 
     def room(self, size: int) -> int:
         """The offset at which ``size`` more bytes fit (the buffer grown if needed)."""
@@ -187,8 +223,11 @@ class _Chunk:
         self.num_messages = 0
         self.message_start_time = 0
         self.message_end_time = 0
+        blocks = self.blocks
         for channel_id in self.order:
             self.entries[channel_id].clear()
+            if channel_id in blocks:
+                blocks[channel_id].clear()
         self.order.clear()
 
 
@@ -323,6 +362,7 @@ class MessageGroup:
         self._payloads = [struct.Struct(fmt) for _, _, fmt in parts]
         self._channels: list[int] = []  # registered by the first write, part by part, as write_raw would
         self._entries: list[list[int]] = []  # the chunk's index entries of each channel (lists kept per file)
+        self._blocks: list[list[tuple[int, np.ndarray]]] = []  # and its runs booked in bulk (_Chunk.blocks)
         self._lengths = [22 + p.size for p in self._payloads]  # each message record's length field
         record = "BQHIQQ"  # a message record's head; "<": no alignment, so the formats concatenate
         self._struct = struct.Struct("<" + "".join(record + fmt.lstrip("<") for _, _, fmt in parts))
@@ -379,16 +419,15 @@ class MessageGroup:
             return
         seqs = log._sequence
         times = log_times.astype(np.uint64)
-        head = np.zeros(n, _HEAD_DTYPE)  # every row's heads, sequence numbers counted on from the log's
-        head["opcode"] = _OP_MESSAGE
-        head["log_time"] = times
-        head["publish_time"] = times
         at = 0
         for channel_id, length in zip(self._channels, self._lengths, strict=False):
-            head["length"] = length
-            head["channel"] = channel_id
-            head["sequence"] = np.arange(seqs[channel_id], seqs[channel_id] + n, dtype=np.uint32)
-            rows[:, at:at + _MESSAGE_HEAD_SIZE] = head.view(np.uint8).reshape(n, _MESSAGE_HEAD_SIZE)
+            # every row's heads: opcode, length, channel, sequence numbers counted on from the log's, log and
+            # publish time (each field a one-dimensional view: numpy copies it in one loop, not one a row)
+            rows[:, at:at + 11] = np.frombuffer(_HEAD_CONSTANTS.pack(_OP_MESSAGE, length, channel_id), np.uint8)
+            seq = seqs[channel_id]
+            rows[:, at + 11:at + 15].view("<u4")[:, 0] = np.arange(seq, seq + n, dtype=np.uint32)
+            rows[:, at + 15:at + 23].view("<u8")[:, 0] = times
+            rows[:, at + 23:at + 31].view("<u8")[:, 0] = times
             at = self._second
         self._place(times, log_times.tolist(), rows, memoryview(rows.reshape(-1)), between)
 
@@ -416,21 +455,26 @@ class MessageGroup:
             start = chunk.used
             offsets = np.arange(start, start + k * size, size, dtype=np.uint64)
             chunk.room(k * size)
-            chunk.buffer[start:start + k * size] = flat[i * size:(i + k) * size]
+            with memoryview(chunk.buffer) as whole:  # (a bytearray's slice assignment from another object
+                whole[start:start + k * size] = flat[i * size:(i + k) * size]  # copies it twice)
             chunk.used = end = start + k * size
             first, last = int(block.min()), int(block.max())
+            first_time = int(block[0])
             if chunk.num_messages == 0 or first < chunk.message_start_time:
                 chunk.message_start_time = first
             if last > chunk.message_end_time:
                 chunk.message_end_time = last
             chunk.num_messages += parts * k
-            pairs = np.empty((k, 2), np.uint64)
-            pairs[:, 0] = block
-            for channel_id, entries, shift in zip(channels, self._entries, (0, self._second), strict=False):
+            for channel_id, entries, blocks, shift in zip(channels, self._entries, self._blocks, (0, self._second),
+                                                          strict=False):
                 if not entries:
                     chunk.order.append(channel_id)
-                pairs[:, 1] = offsets + shift if shift else offsets
-                entries += pairs.ravel().tolist()
+                entries += (first_time, start + shift)  # the first in the list (_Chunk), the rest in bulk
+                if k > 1:
+                    pairs = np.empty((k - 1, 2), "<u8")
+                    pairs[:, 0] = block[1:]
+                    pairs[:, 1] = offsets[1:] + shift if shift else offsets[1:]
+                    blocks.append((len(entries), pairs))
                 seqs[channel_id] += k
                 counts[channel_id] += k
             if stats.message_count == 0 or first < stats.message_start_time:
@@ -529,6 +573,7 @@ class MessageGroup:
             chunk = self._log._writer.chunk
             if chunk is not None:
                 self._entries = [chunk.channel_entries(c) for c in self._channels]
+                self._blocks = [chunk.channel_blocks(c) for c in self._channels]
 
     def _write1(self, log_time: int, first: tuple) -> None:
         chunk = self._fits() if self._channels else None

@@ -204,7 +204,7 @@ class McapSink:
 
 
 _STRUCT_ITEM = re.compile(r"(\d*)([a-zA-Z])")
-_ROW_COLUMNS = 29  # Estimate.rows' 24, the quaternion (x, y, z, w), a zero
+_ROW_COLUMNS = 29  # Estimate.rows' 24, the quaternion (x, y, z, w), a zero (in its scratch columns)
 
 
 class _RowPacker:
@@ -255,7 +255,7 @@ class _RowPacker:
         a value that is no number): written one by one, that path writes the estimates before it and raises
         its own error."""
         try:
-            stamps, columns = Estimate.rows(estimates)
+            stamps, values = Estimate.rows(estimates)  # columns 24 on are scratch: the quaternion, a zero
             times = np.array(stamps)
             if times.dtype != np.int64 or times.ndim != 1 or int(times.min()) < 0:
                 return None
@@ -263,20 +263,20 @@ class _RowPacker:
             if int(sec.max()) > 2147483647:
                 return None
             n = len(estimates)
-            values = np.empty((n, _ROW_COLUMNS))
-            values[:, :24] = columns
             halves = (values[:, 2] / 2).tolist()
-            cos, sin = math.cos, math.sin
-            cy = np.array([cos(h) for h in halves])
-            sy = np.array([sin(h) for h in halves])
+            cy = np.fromiter(map(math.cos, halves), float, n)
+            sy = np.fromiter(map(math.sin, halves), float, n)
         except (TypeError, ValueError, OverflowError):
             return None
-        values[:, 24] = 0.0 * cy - 0.0 * sy
-        values[:, 25] = 0.0 * cy + 0.0 * sy
-        values[:, 26] = 1.0 * sy - 0.0 * cy
-        values[:, 27] = 1.0 * cy + 0.0 * sy
+        zc = 0.0 * cy
+        zs = 0.0 * sy
+        np.subtract(zc, zs, out=values[:, 24])
+        np.add(zc, zs, out=values[:, 25])
+        np.subtract(sy, zc, out=values[:, 26])  # 1.0 * sy is sy, bit for bit
+        np.add(cy, zs, out=values[:, 27])
         values[:, 28] = 0.0
-        rows = np.tile(self.template, (n, 1))
+        rows = np.empty((n, self.template.size), np.uint8)
+        rows[...] = self.template
         for s, ns in self.stamps:
             rows[:, s:s + 4].view("<i4")[:, 0] = sec
             rows[:, ns:ns + 4].view("<u4")[:, 0] = nanosec
