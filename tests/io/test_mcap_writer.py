@@ -485,6 +485,60 @@ def test_mcap_sink_batches_write_the_bytes_of_one_by_one(tmp_path, monkeypatch, 
     assert odom[5].data == cdr.encode(estimates[5].to_odometry())  # built from arrays
 
 
+@pytest.mark.parametrize("tf", [True, False])
+def test_rows_packed_in_the_chunk_give_the_bytes_of_one_by_one(tmp_path, monkeypatch, tf):
+    """Batches packed straight into the open chunk (MessageGroup.rows: where the whole batch fits) and those
+    packed aside (the rest, with a chunk closing inside) together give the file of one by one."""
+    from omnifuse.io.mcap_writer import MessageGroup
+
+    in_place = []
+    write_rows = MessageGroup.write_rows
+    monkeypatch.setattr(MessageGroup, "write_rows", lambda self, times, rows, *rest: (
+        in_place.append(self._in_place is not None and self._in_place[0] is rows), write_rows(self, times, rows,
+                                                                                                *rest)))
+    estimates = _estimates(1200)
+    batched = _sink_log(tmp_path / "batched.mcap", estimates, one_by_one=False, monkeypatch=monkeypatch,
+                        chunk_size=400_000, tf=tf)
+    assert True in in_place and False in in_place
+    each = _sink_log(tmp_path / "each.mcap", estimates, one_by_one=True, monkeypatch=monkeypatch,
+                     chunk_size=400_000, tf=tf)
+    assert batched == each
+
+
+def test_a_batch_that_cannot_be_packed_in_the_chunk_leaves_the_writer_working(tmp_path, monkeypatch):
+    """A batch given rows in the chunk and then written one by one (an estimate only that path takes): the
+    chunk's buffer can still grow for a record bigger than it (the rows' view of it held no longer matters),
+    and the file holds everything in order."""
+    import omnifuse.io.sinks as sinks
+    from omnifuse.io.ros2_types import TF_MESSAGE
+    from omnifuse.io.sinks import McapSink
+
+    estimates = _estimates(40)
+    estimates[30].stamp_ns = 2**31 * 10**9  # seconds beyond int32: the reference path's error
+    monkeypatch.setattr(sinks, "BATCH", 256)
+    path = tmp_path / "grow.mcap"
+    writer = LogWriter(path, chunk_size=8 << 20)
+    sink = McapSink(writer, close_writer=False)
+    for estimate in estimates[:30]:
+        sink.on_estimate(estimate)
+    sink._drain()  # the first batch (channels registered), then one packed in the chunk
+    for estimate in estimates[1:30]:
+        sink.on_estimate(estimate)
+    assert sink._group is not None
+    with pytest.raises(OmnifuseError, match="stamp"):
+        for estimate in estimates[30:]:
+            sink.on_estimate(estimate)
+        sink._drain()
+    big = os.urandom(3 << 20)  # more than the chunk's buffer holds
+    writer.write_raw("/big", TF_MESSAGE, big, 5)
+    writer.close()
+    with open(path, "rb") as f:
+        got = [(c.topic, m.data) for _, c, m in make_reader(f).iter_messages(log_time_order=False)]
+    odom = [data for topic, data in got if topic == "/omnifuse/odom"]
+    assert odom == [cdr.encode(e.to_odometry()) for e in estimates[:30] + estimates[1:30]]
+    assert got[-1] == ("/big", big)
+
+
 def test_two_sinks_on_one_writer_keep_the_order_of_the_calls(tmp_path, monkeypatch):
     """Each sink's held-back estimates are written before the other's next record: the file of one by one."""
     import omnifuse.io.sinks as sinks

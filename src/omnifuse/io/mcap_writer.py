@@ -182,7 +182,11 @@ class _Chunk:
         """The offset at which ``size`` more bytes fit (the buffer grown if needed)."""
         end = self.used + size
         if end > len(self.buffer):
-            self.buffer.extend(bytes(max(end, 2 * len(self.buffer)) - len(self.buffer)))
+            grown = bytes(max(end, 2 * len(self.buffer)) - len(self.buffer))
+            try:
+                self.buffer.extend(grown)
+            except BufferError:  # a view of it still held (MessageGroup.rows' after a failure): a new buffer
+                self.buffer = self.buffer + grown
         return self.used
 
     def write(self, data: bytes | bytearray | memoryview) -> None:
@@ -363,6 +367,7 @@ class MessageGroup:
         self._channels: list[int] = []  # registered by the first write, part by part, as write_raw would
         self._entries: list[list[int]] = []  # the chunk's index entries of each channel (lists kept per file)
         self._blocks: list[list[tuple[int, np.ndarray]]] = []  # and its runs booked in bulk (_Chunk.blocks)
+        self._in_place: tuple[np.ndarray, _Chunk, int] | None = None  # rows(): the rows in the chunk, where
         self._lengths = [22 + p.size for p in self._payloads]  # each message record's length field
         record = "BQHIQQ"  # a message record's head; "<": no alignment, so the formats concatenate
         self._struct = struct.Struct("<" + "".join(record + fmt.lstrip("<") for _, _, fmt in parts))
@@ -392,6 +397,24 @@ class MessageGroup:
         """True once the first :meth:`write` registered the channels (:meth:`write_rows` needs them)."""
         return bool(self._channels)
 
+    def rows(self, n: int) -> np.ndarray:
+        """An ``(n, row_size)`` uint8 array for :meth:`write_rows`' rows, of undefined content: in the open chunk's
+        buffer, where the next ``n`` groups go, when they will all pack there whole (then :meth:`write_rows` of
+        it, with nothing written in between, books them without copying them), else a new one. Requires
+        :attr:`started`."""
+        self._in_place = None
+        log = self._log
+        writer = log._writer
+        chunk = writer.chunk
+        size = self._size
+        if (n <= 0 or chunk is None or log._closed or log._flush_interval_s is not None
+                or chunk.used + (n - 1) * size + self._cut > writer.chunk_size):
+            return np.empty((n, size), np.uint8)
+        start = chunk.room(n * size)
+        rows = np.frombuffer(chunk.buffer, np.uint8, n * size, start).reshape(n, size)
+        self._in_place = (rows, chunk, start)
+        return rows
+
     def write_rows(self, log_times: np.ndarray, rows: np.ndarray,
                    between: Sequence[tuple[int, str, Message]] = ()) -> None:
         """Append ``len(log_times)`` groups at once: row ``i`` of ``rows`` (uint8, ``row_size`` bytes a row) holds
@@ -403,10 +426,20 @@ class MessageGroup:
         The file is byte for byte that of one :meth:`write` a group and the writes between (what :meth:`_write2`
         books for one group, booked here for every run of groups that fits in the open chunk: one copy into
         the chunk, the index entries, statistics and sequence numbers in bulk; a short run row by row); a group
-        whose records a chunk closes between goes part by part, as with :meth:`write`."""
+        whose records a chunk closes between goes part by part, as with :meth:`write`. Rows from :meth:`rows` in
+        the chunk are booked where they are (a copy of them is written otherwise)."""
         n = len(log_times)
         log = self._log
         writer = log._writer
+        in_place, self._in_place = self._in_place, None
+        if in_place is not None and in_place[0] is rows:
+            if (not between and writer.chunk is in_place[1] and in_place[1].used == in_place[2] and n
+                    and len(rows) == n and log.deferred is None and not log._closed and int(log_times.min()) >= 0):
+                times = log_times.astype(np.uint64)
+                self._heads(times, rows)
+                self._place_run(times, memoryview(b""), 0, n, in_place=True)
+                return
+            rows = rows.copy()  # (the writes below go where it lies)
         if (log._closed or writer.chunk is None or not self._channels or log._flush_interval_s is not None
                 or log.deferred is not None or (n and int(log_times.min()) < 0)):
             at = 0  # the part-by-part path, which also says why it cannot write
@@ -417,8 +450,14 @@ class MessageGroup:
                 if topic is not None:
                     log.write(topic, message)
             return
-        seqs = log._sequence
         times = log_times.astype(np.uint64)
+        self._heads(times, rows)
+        self._place(times, log_times.tolist(), rows, memoryview(rows.reshape(-1)), between)
+
+    def _heads(self, times: np.ndarray, rows: np.ndarray) -> None:
+        """The message heads of rows at ``times`` (uint64), the sequence numbers counted on from the log's."""
+        seqs = self._log._sequence
+        n = len(times)
         at = 0
         for channel_id, length in zip(self._channels, self._lengths, strict=False):
             # every row's heads: opcode, length, channel, sequence numbers counted on from the log's, log and
@@ -429,10 +468,10 @@ class MessageGroup:
             rows[:, at + 15:at + 23].view("<u8")[:, 0] = times
             rows[:, at + 23:at + 31].view("<u8")[:, 0] = times
             at = self._second
-        self._place(times, log_times.tolist(), rows, memoryview(rows.reshape(-1)), between)
 
-    def _place_run(self, times: np.ndarray, flat: memoryview, a: int, b: int) -> None:
-        """Rows ``a`` to ``b`` (heads filled) into the chunk: each run that fits in one copy, booked in bulk."""
+    def _place_run(self, times: np.ndarray, flat: memoryview, a: int, b: int, in_place: bool = False) -> None:
+        """Rows ``a`` to ``b`` (heads filled) into the chunk: each run that fits in one copy, booked in bulk
+        (``in_place``: rows already where they go in the chunk, :meth:`rows`', all in one run)."""
         log = self._log
         writer = log._writer
         seqs = log._sequence
@@ -454,9 +493,10 @@ class MessageGroup:
             block = times[i:i + k]
             start = chunk.used
             offsets = np.arange(start, start + k * size, size, dtype=np.uint64)
-            chunk.room(k * size)
-            with memoryview(chunk.buffer) as whole:  # (a bytearray's slice assignment from another object
-                whole[start:start + k * size] = flat[i * size:(i + k) * size]  # copies it twice)
+            if not in_place:
+                chunk.room(k * size)
+                with memoryview(chunk.buffer) as whole:  # (a bytearray's slice assignment from another object
+                    whole[start:start + k * size] = flat[i * size:(i + k) * size]  # copies it twice)
             chunk.used = end = start + k * size
             first, last = int(block.min()), int(block.max())
             first_time = int(block[0])
@@ -605,9 +645,9 @@ class MessageGroup:
         s2 = seqs[c2]
         offset = chunk.used
         end = offset + self._size
-        buffer = chunk.buffer
-        if end > len(buffer):
+        if end > len(chunk.buffer):
             chunk.room(self._size)
+        buffer = chunk.buffer
         self._struct.pack_into(buffer, offset, _OP_MESSAGE, self._l1, c1, s1, log_time, log_time, *first,
                                _OP_MESSAGE, self._l2, c2, s2, log_time, log_time, *second)
         seqs[c1] = s1 + 1

@@ -136,14 +136,16 @@ class McapSink:
             assert group is not None
             if group.started:  # once (None: a layout the packer does not know; one by one then)
                 self._packer = _RowPacker.of(group, self._encoder, self.tf_topic is not None)
-        packed = None
+        times = None
         if (self._packer is not None and len(batch) >= _FEW
                 and not any(topic in (self.estimate_topic, self.tf_topic) for _, topic, _ in inputs)):
-            packed = self._packer.pack(batch)
-        if packed is None:  # few, or something only the reference path takes (it also says what is wrong)
+            # packed straight into the open chunk where nothing comes between (MessageGroup.rows)
+            rows = group.rows(len(batch)) if not inputs else np.empty((len(batch), group.row_size), np.uint8)
+            times = self._packer.pack(batch, rows)
+        if times is None:  # few, or something only the reference path takes (it also says what is wrong)
             self._write_in_order(batch, inputs)
             return
-        group.write_rows(*packed, inputs)
+        group.write_rows(times, rows, inputs)
 
     def _write_in_order(self, batch: list[Estimate], inputs: list[tuple[int, str, Message]]) -> None:
         """The estimates one by one (the reference path), each input before the estimate it came before."""
@@ -249,11 +251,12 @@ class _RowPacker:
             doubles.append((at + first, source))
         return cls(template, stamps, doubles)
 
-    def pack(self, estimates: list[Estimate]) -> tuple[np.ndarray, np.ndarray] | None:
-        """(log times, rows) of ``estimates``, or None for a batch with something :meth:`McapSink._write_one`
-        alone takes (a stamp that is no int64 or outside the log times and the seconds of ROS, an infinite yaw,
-        a value that is no number): written one by one, that path writes the estimates before it and raises
-        its own error."""
+    def pack(self, estimates: list[Estimate], rows: np.ndarray) -> np.ndarray | None:
+        """The log times of ``estimates``, their records' payloads packed into ``rows`` (uint8, one row an
+        estimate; the message heads are zeros, left to the group), or None for a batch with something
+        :meth:`McapSink._write_one` alone takes (a stamp that is no int64 or outside the log times and the
+        seconds of ROS, an infinite yaw, a value that is no number): written one by one, that path writes the
+        estimates before it and raises its own error."""
         try:
             stamps, values = Estimate.rows(estimates)  # columns 24 on are scratch: the quaternion, a zero
             times = np.array(stamps)
@@ -275,14 +278,13 @@ class _RowPacker:
         np.subtract(sy, zc, out=values[:, 26])  # 1.0 * sy is sy, bit for bit
         np.add(cy, zs, out=values[:, 27])
         values[:, 28] = 0.0
-        rows = np.empty((n, self.template.size), np.uint8)
         rows[...] = self.template
         for s, ns in self.stamps:
             rows[:, s:s + 4].view("<i4")[:, 0] = sec
             rows[:, ns:ns + 4].view("<u4")[:, 0] = nanosec
         for first, source in self.doubles:
             rows[:, first:first + 8 * len(source)].view("<f8")[...] = values[:, source]
-        return times, rows
+        return times
 
 
 def _payload_layout(fmt: str, head: int, names: int) -> tuple[int, list[int]] | None:
