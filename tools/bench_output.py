@@ -8,8 +8,13 @@ makes, on the chunks of the file written; the baseline's column uses the current
 own sources have none). With ``--baseline-src DIR`` (another checkout's ``src``) the same runs on
 those sources, alternating with the current ones; the files' SHA-256 are printed to show they are the same.
 
+``--callgrind`` counts instructions instead (valgrind's callgrind, which does not mind a busy machine: the same
+count every run): per estimate, the sink's run minus the same process without the sink (importing, loading and
+building the estimates), once per source tree; of it, zstd's (the functions of the zstandard extension).
+
     PYTHONPATH=src python tools/bench_output.py --baseline-src /tmp/old-main/src
     PYTHONPATH=src python tools/bench_output.py --minutes 2 --rounds 1        # quick
+    PYTHONPATH=src python tools/bench_output.py --callgrind --baseline-src /tmp/old-main/src   # about a minute
 """
 
 from __future__ import annotations
@@ -57,8 +62,9 @@ def collect(log: Path, out: Path) -> int:
     return len(es)
 
 
-def child(data: str, repeat: int) -> None:
-    """Time the sink on the saved estimates (fresh ones each repeat: their arrays are read lazily)."""
+def child(data: str, repeat: int, sink_off: bool = False) -> None:
+    """Time the sink on the saved estimates (fresh ones each repeat: their arrays are read lazily); ``sink_off``:
+    the same process without the sink's calls (callgrind's reference)."""
     import zlib
 
     import numpy as np
@@ -81,10 +87,13 @@ def child(data: str, repeat: int) -> None:
                      for s, (x, y, yaw), v in zip(stamps, pose, values, strict=True)]
         start = time.process_time()
         sink = McapSink(LogWriter(out))
-        for estimate in estimates:
+        for estimate in () if sink_off else estimates:
             sink.on_estimate(estimate)
         sink.close()
         best = min(best, time.process_time() - start)
+    if sink_off:
+        os.unlink(out)
+        return
     written = Path(out).read_bytes()
     chunks = []
     with open(out, "rb") as f:
@@ -117,16 +126,61 @@ def run_child(data: Path, src: Path, repeat: int) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+def callgrind_costs(text: str) -> tuple[int, int]:
+    """(instructions in all, of them in the zstandard extension) of a callgrind output file's text: the self
+    costs (a cost line right after a ``calls=`` line is the call's inclusive cost, left out), by object
+    (``ob=``; an object is named in full at its first mention, by ``ob=`` or ``cob=``)."""
+    total = zstd = 0
+    ob = ""
+    names: dict[str, str] = {}
+    after_calls = False
+    for line in text.splitlines():
+        if line.startswith(("ob=", "cob=")):
+            key, _, name = line.partition("=")[2].partition(" ")
+            if name:
+                names[key] = name
+            if line.startswith("ob="):
+                ob = names.get(key, key)
+        elif line.startswith("calls="):
+            after_calls = True
+        elif line[:1].isdigit() or line[:1] in "+-*":
+            if after_calls:
+                after_calls = False
+                continue
+            parts = line.split()
+            if len(parts) >= 2:
+                total += int(parts[1])
+                if "zstandard" in ob:
+                    zstd += int(parts[1])
+    return total, zstd
+
+
+def callgrind_child(data: Path, src: Path, sink_off: bool) -> tuple[int, int]:
+    """(instructions in all, of them in the zstandard extension) of one child run under callgrind."""
+    env = {**os.environ, "PYTHONPATH": str(src)}
+    with tempfile.TemporaryDirectory(prefix="omnifuse-callgrind-") as tmp:
+        out = Path(tmp) / "callgrind.out"
+        cmd = ["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", sys.executable, __file__, "--child",
+               str(data), "--repeat", "1"] + (["--sink-off"] if sink_off else [])
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
+        if proc.returncode != 0:
+            raise SystemExit(f"callgrind run failed: {proc.stderr.strip().splitlines()[-1] if proc.stderr else ''}")
+        return callgrind_costs(out.read_text())
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--minutes", type=float, default=5.0, help="length of the bench log (default 5)")
     parser.add_argument("--baseline-src", type=Path, metavar="DIR", help="another checkout's src, side by side")
     parser.add_argument("--rounds", type=int, default=3, help="alternating processes per source tree (default 3)")
     parser.add_argument("--repeat", type=int, default=3, help="timed runs per process, best taken (default 3)")
+    parser.add_argument("--callgrind", action="store_true",
+                        help="count instructions under valgrind's callgrind instead of timing (one run per tree)")
     parser.add_argument("--child", metavar="NPZ", help=argparse.SUPPRESS)
+    parser.add_argument("--sink-off", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
-        child(args.child, args.repeat)
+        child(args.child, args.repeat, args.sink_off)
         return
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import bench_replay
@@ -137,6 +191,20 @@ def main() -> None:
         bench_replay.build_log(log, args.minutes)
         n = collect(log, data)
         print(f"{args.minutes:g}-minute bench log: {n:,} estimates", file=sys.stderr)
+        if args.callgrind:
+            counts = {}
+            for name, src in trees.items():
+                with_sink, without = callgrind_child(data, src, False), callgrind_child(data, src, True)
+                counts[name] = ((with_sink[0] - without[0]) / n, (with_sink[1] - without[1]) / n)
+            print("instructions per estimate (callgrind: the sink's run minus the same process without it)")
+            print("| source   | per estimate | of it: zstandard |")
+            print("|----------|-------------:|-----------------:|")
+            for name, (per, zstd) in counts.items():
+                print(f"| {name:<8} | {per:12,.0f} | {zstd:16,.0f} |")
+            if "baseline" in counts:
+                print(f"\nnow / baseline: {counts['now'][0] / counts['baseline'][0]:.3f}; without zstandard's: "
+                      f"{(counts['now'][0] - counts['now'][1]) / (counts['baseline'][0] - counts['baseline'][1]):.3f}")
+            return
         best: dict[str, dict] = {}
         for _ in range(args.rounds):
             for name, src in trees.items():
