@@ -13,10 +13,12 @@ self-describing.
 Speed (a replay's ``-o``): messages are packed straight into the chunk's buffer (:class:`LeanMcapWriter`), and
 the messages always written together, an estimate's /omnifuse/odom and /tf, with one ``struct`` call for both
 (:meth:`LogWriter.group`, :class:`MessageGroup`), or many such groups at once from rows a caller packed with
-numpy (:meth:`MessageGroup.write_rows`: one copy and the bookkeeping in bulk; ``omnifuse.io.sinks.McapSink``
-holds estimates back for it, through :attr:`LogWriter.deferred`); the chunks' CRC-32 is ISA-L's when the
-``isal`` package is installed. The file stays byte for byte what mcap's own Writer makes of the same messages
-(tests/io/test_mcap_writer.py). What remains of an estimate's cost is mostly zstd's (tools/bench_output.py).
+numpy (:meth:`MessageGroup.write_rows`: the bookkeeping in bulk, the index entries as uint64 runs; rows from
+:meth:`MessageGroup.rows` are packed where they go in the open chunk, other rows copied there once;
+``omnifuse.io.sinks.McapSink`` holds estimates back for it, through :attr:`LogWriter.deferred`); the chunks'
+CRC-32 is ISA-L's when the ``isal`` package is installed. The file stays byte for byte what mcap's own Writer
+makes of the same messages (tests/io/test_mcap_writer.py). More than half of what an estimate still costs is
+zstd's (tools/bench_output.py).
 
 Crash safety for live recording: with ``flush_interval_s`` set, the chunk in progress is closed and handed to the
 operating system at least that often, so after ``kill -9`` (or a power cut after the OS wrote it) every chunk but

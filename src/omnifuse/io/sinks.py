@@ -46,11 +46,12 @@ class McapSink:
     the first estimate, as ``writer.write`` would.
 
     Speed: the estimates are held back, up to :data:`BATCH`, and packed together (:class:`_RowPacker`: numpy on
-    :meth:`Estimate.rows <omnifuse.estimator.Estimate.rows>`, one ``MessageGroup.write_rows``), the same bytes as
-    one by one (:meth:`_write_one`, the reference; tests/io/test_mcap_writer.py compares the two). The writer
-    writes them before anything else it is given (``LogWriter.deferred``), so the file's order is the order of
-    the calls, and ``close`` (or the writer's flush and close) writes the rest. A writer with a flush interval
-    (live recording: what a crash may lose is bounded by time) gets every estimate at once.
+    :meth:`Estimate.rows <omnifuse.estimator.Estimate.rows>`, into ``MessageGroup.rows``: in the open chunk
+    itself when the batch fits there whole and no input comes between; one ``MessageGroup.write_rows``), the
+    same bytes as one by one (:meth:`_write_one`, the reference; tests/io/test_mcap_writer.py compares the two).
+    The writer writes them before anything else it is given (``LogWriter.deferred``), so the file's order is the
+    order of the calls, and ``close`` (or the writer's flush and close) writes the rest. A writer with a flush
+    interval (live recording: what a crash may lose is bounded by time) gets every estimate at once.
     """
 
     def __init__(self, writer: LogWriter, estimate_topic: str = "/omnifuse/odom", tf_topic: str | None = "/tf",
