@@ -62,9 +62,10 @@ def collect(log: Path, out: Path) -> int:
     return len(es)
 
 
-def child(data: str, repeat: int, sink_off: bool = False) -> None:
-    """Time the sink on the saved estimates (fresh ones each repeat: their arrays are read lazily); ``sink_off``:
-    the same process without the sink's calls (callgrind's reference)."""
+def child(data: str, repeat: int, counted: str = "") -> None:
+    """Time the sink on the saved estimates (fresh ones each repeat: their arrays are read lazily). ``counted``
+    (under callgrind): ``"sink"`` only the sink's run, ``"reference"`` the same process without the sink's
+    calls."""
     import zlib
 
     import numpy as np
@@ -87,11 +88,11 @@ def child(data: str, repeat: int, sink_off: bool = False) -> None:
                      for s, (x, y, yaw), v in zip(stamps, pose, values, strict=True)]
         start = time.process_time()
         sink = McapSink(LogWriter(out))
-        for estimate in () if sink_off else estimates:
+        for estimate in () if counted == "reference" else estimates:
             sink.on_estimate(estimate)
         sink.close()
         best = min(best, time.process_time() - start)
-    if sink_off:
+    if counted:
         os.unlink(out)
         return
     written = Path(out).read_bytes()
@@ -155,13 +156,13 @@ def callgrind_costs(text: str) -> tuple[int, int]:
     return total, zstd
 
 
-def callgrind_child(data: Path, src: Path, sink_off: bool) -> tuple[int, int]:
+def callgrind_child(data: Path, src: Path, counted: str) -> tuple[int, int]:
     """(instructions in all, of them in the zstandard extension) of one child run under callgrind."""
     env = {**os.environ, "PYTHONPATH": str(src)}
     with tempfile.TemporaryDirectory(prefix="omnifuse-callgrind-") as tmp:
         out = Path(tmp) / "callgrind.out"
         cmd = ["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", sys.executable, __file__, "--child",
-               str(data), "--repeat", "1"] + (["--sink-off"] if sink_off else [])
+               str(data), "--repeat", "1", "--counted", counted]
         proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
         if proc.returncode != 0:
             raise SystemExit(f"callgrind run failed: {proc.stderr.strip().splitlines()[-1] if proc.stderr else ''}")
@@ -177,10 +178,10 @@ def main() -> None:
     parser.add_argument("--callgrind", action="store_true",
                         help="count instructions under valgrind's callgrind instead of timing (one run per tree)")
     parser.add_argument("--child", metavar="NPZ", help=argparse.SUPPRESS)
-    parser.add_argument("--sink-off", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--counted", choices=("sink", "reference"), default="", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
-        child(args.child, args.repeat, args.sink_off)
+        child(args.child, args.repeat, args.counted)
         return
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import bench_replay
@@ -194,7 +195,7 @@ def main() -> None:
         if args.callgrind:
             counts = {}
             for name, src in trees.items():
-                with_sink, without = callgrind_child(data, src, False), callgrind_child(data, src, True)
+                with_sink, without = callgrind_child(data, src, "sink"), callgrind_child(data, src, "reference")
                 counts[name] = ((with_sink[0] - without[0]) / n, (with_sink[1] - without[1]) / n)
             print("instructions per estimate (callgrind: the sink's run minus the same process without it)")
             print("| source   | per estimate | of it: zstandard |")
