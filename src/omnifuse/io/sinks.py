@@ -46,11 +46,12 @@ class McapSink:
     the first estimate, as ``writer.write`` would.
 
     Speed: the estimates are held back, up to :data:`BATCH`, and packed together (:class:`_RowPacker`: numpy on
-    :meth:`Estimate.rows <omnifuse.estimator.Estimate.rows>`, one ``MessageGroup.write_rows``), the same bytes as
-    one by one (:meth:`_write_one`, the reference; tests/io/test_mcap_writer.py compares the two). The writer
-    writes them before anything else it is given (``LogWriter.deferred``), so the file's order is the order of
-    the calls, and ``close`` (or the writer's flush and close) writes the rest. A writer with a flush interval
-    (live recording: what a crash may lose is bounded by time) gets every estimate at once.
+    :meth:`Estimate.rows <omnifuse.estimator.Estimate.rows>`, into ``MessageGroup.rows``: in the open chunk
+    itself when the batch fits there whole and no input comes between; one ``MessageGroup.write_rows``), the
+    same bytes as one by one (:meth:`_write_one`, the reference; tests/io/test_mcap_writer.py compares the two).
+    The writer writes them before anything else it is given (``LogWriter.deferred``), so the file's order is the
+    order of the calls, and ``close`` (or the writer's flush and close) writes the rest. A writer with a flush
+    interval (live recording: what a crash may lose is bounded by time) gets every estimate at once.
     """
 
     def __init__(self, writer: LogWriter, estimate_topic: str = "/omnifuse/odom", tf_topic: str | None = "/tf",
@@ -136,14 +137,16 @@ class McapSink:
             assert group is not None
             if group.started:  # once (None: a layout the packer does not know; one by one then)
                 self._packer = _RowPacker.of(group, self._encoder, self.tf_topic is not None)
-        packed = None
+        times = None
         if (self._packer is not None and len(batch) >= _FEW
                 and not any(topic in (self.estimate_topic, self.tf_topic) for _, topic, _ in inputs)):
-            packed = self._packer.pack(batch)
-        if packed is None:  # few, or something only the reference path takes (it also says what is wrong)
+            # packed straight into the open chunk where nothing comes between (MessageGroup.rows)
+            rows = group.rows(len(batch)) if not inputs else np.empty((len(batch), group.row_size), np.uint8)
+            times = self._packer.pack(batch, rows)
+        if times is None:  # few, or something only the reference path takes (it also says what is wrong)
             self._write_in_order(batch, inputs)
             return
-        group.write_rows(*packed, inputs)
+        group.write_rows(times, rows, inputs)
 
     def _write_in_order(self, batch: list[Estimate], inputs: list[tuple[int, str, Message]]) -> None:
         """The estimates one by one (the reference path), each input before the estimate it came before."""
@@ -204,7 +207,7 @@ class McapSink:
 
 
 _STRUCT_ITEM = re.compile(r"(\d*)([a-zA-Z])")
-_ROW_COLUMNS = 29  # Estimate.rows' 24, the quaternion (x, y, z, w), a zero
+_ROW_COLUMNS = 29  # Estimate.rows' 24, the quaternion (x, y, z, w), a zero (in its scratch columns)
 
 
 class _RowPacker:
@@ -249,13 +252,14 @@ class _RowPacker:
             doubles.append((at + first, source))
         return cls(template, stamps, doubles)
 
-    def pack(self, estimates: list[Estimate]) -> tuple[np.ndarray, np.ndarray] | None:
-        """(log times, rows) of ``estimates``, or None for a batch with something :meth:`McapSink._write_one`
-        alone takes (a stamp that is no int64 or outside the log times and the seconds of ROS, an infinite yaw,
-        a value that is no number): written one by one, that path writes the estimates before it and raises
-        its own error."""
+    def pack(self, estimates: list[Estimate], rows: np.ndarray) -> np.ndarray | None:
+        """The log times of ``estimates``, their records' payloads packed into ``rows`` (uint8, one row an
+        estimate; the message heads are zeros, left to the group), or None for a batch with something
+        :meth:`McapSink._write_one` alone takes (a stamp that is no int64 or outside the log times and the
+        seconds of ROS, an infinite yaw, a value that is no number): written one by one, that path writes the
+        estimates before it and raises its own error."""
         try:
-            stamps, columns = Estimate.rows(estimates)
+            stamps, values = Estimate.rows(estimates)  # columns 24 on are scratch: the quaternion, a zero
             times = np.array(stamps)
             if times.dtype != np.int64 or times.ndim != 1 or int(times.min()) < 0:
                 return None
@@ -263,26 +267,25 @@ class _RowPacker:
             if int(sec.max()) > 2147483647:
                 return None
             n = len(estimates)
-            values = np.empty((n, _ROW_COLUMNS))
-            values[:, :24] = columns
             halves = (values[:, 2] / 2).tolist()
-            cos, sin = math.cos, math.sin
-            cy = np.array([cos(h) for h in halves])
-            sy = np.array([sin(h) for h in halves])
+            cy = np.fromiter(map(math.cos, halves), float, n)
+            sy = np.fromiter(map(math.sin, halves), float, n)
         except (TypeError, ValueError, OverflowError):
             return None
-        values[:, 24] = 0.0 * cy - 0.0 * sy
-        values[:, 25] = 0.0 * cy + 0.0 * sy
-        values[:, 26] = 1.0 * sy - 0.0 * cy
-        values[:, 27] = 1.0 * cy + 0.0 * sy
+        zc = 0.0 * cy
+        zs = 0.0 * sy
+        np.subtract(zc, zs, out=values[:, 24])
+        np.add(zc, zs, out=values[:, 25])
+        np.subtract(sy, zc, out=values[:, 26])  # 1.0 * sy is sy, bit for bit
+        np.add(cy, zs, out=values[:, 27])
         values[:, 28] = 0.0
-        rows = np.tile(self.template, (n, 1))
+        rows[...] = self.template
         for s, ns in self.stamps:
             rows[:, s:s + 4].view("<i4")[:, 0] = sec
             rows[:, ns:ns + 4].view("<u4")[:, 0] = nanosec
         for first, source in self.doubles:
             rows[:, first:first + 8 * len(source)].view("<f8")[...] = values[:, source]
-        return times, rows
+        return times
 
 
 def _payload_layout(fmt: str, head: int, names: int) -> tuple[int, list[int]] | None:
