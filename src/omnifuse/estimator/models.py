@@ -113,7 +113,39 @@ def twist_jacobian() -> np.ndarray:
 TRACKS_PARAMS = 10
 
 
-@jitable
+def _tracks_prepare_loops(rates: np.ndarray, scale: np.ndarray, RO: np.ndarray, prm: np.ndarray, s: np.ndarray,
+                          out: np.ndarray) -> bool:
+    # compiled: the products with RO as loops (each sum over the tracks in ascending order) instead of numba's
+    # BLAS calls and their temporaries; equal to the vector form to rounding (not to the bit: BLAS orders its sums
+    # its own way)
+    n_tracks = s.shape[0]
+    for j in range(n_tracks):
+        s[j] = rates[j] * scale[j]
+    n = RO.shape[0] - 1
+    rr = 0.0
+    omega = 0.0
+    for i in range(n + 1):
+        a = 0.0
+        for j in range(n_tracks):
+            a += RO[i, j] * s[j]
+        if i < n:
+            rr += a * a
+        else:
+            omega = a
+    dof = prm[TRACKS_DOF]
+    out[0] = rr / dof if dof > 0.0 else 0.0
+    out[1] = omega
+    s_max = abs(s[0])
+    for j in range(1, n_tracks):
+        v = abs(s[j])
+        if v > s_max or v != v:  # as np.max: a NaN stays
+            s_max = v
+    out[2] = s_max
+    rest = prm[TRACKS_REST_MPS]
+    return rest > 0.0 and s_max < rest
+
+
+@jitable_as(_tracks_prepare_loops)
 def tracks_prepare(rates: np.ndarray, scale: np.ndarray, RO: np.ndarray, prm: np.ndarray, s: np.ndarray,
                    out: np.ndarray) -> bool:
     """Track speeds s = motor rates times ``scale`` (paper Eqs. 1-2) into ``s``, and what the noise policy
