@@ -272,3 +272,82 @@ def test_the_compiled_update_and_prediction_give_the_bits_of_their_general_loops
             pred(x2, P2, dt, q, 0.05, np.zeros((0, 0)))
             states.append((_bits(x2), _bits(P2)))
         assert np.array_equal(states[0][0], states[1][0]) and np.array_equal(states[0][1], states[1][1])
+
+
+def _tracks_before(x, P, z, A, R, gate_nis, y):
+    # update_tracks as compiled before: h, H by models.tracks_model's loops, then the general update above
+    h, H = ekf.tracks_model(x, A)
+    w = ekf.slip_resolution(x, P)
+    if w != 1.0:
+        for i in range(H.shape[0]):
+            H[i, SLIP] *= w
+    y[:] = z - h
+    return _joseph_before(x, P, y, H, R, gate_nis)
+
+
+@pytest.mark.skipif(not NUMBA_AVAILABLE, reason="numba not installed (the fast extra)")
+def test_the_update_of_any_number_of_tracks_and_rows_gives_the_bits_of_the_general_loops():
+    """The Joseph update's pair loops written out for 1 and 4 rows, its general loops for the others, and the
+    tracks' update with its noise given (H and y without arrays of their own, one scratch): the bits of the
+    general loops before them, for 1 to 6 tracks, P symmetric to the bit or not, a gate passed or not."""
+    from omnifuse.estimator.jit import jitable
+
+    jitable(_joseph_before)
+    jitable(_tracks_before)
+    before = njit(_tracks_before)
+    k = ekf.kernels("numba")
+    g = np.random.default_rng(5)
+    for t in range(120):
+        n = 1 + t % 6
+        A = np.column_stack([np.ones(n), g.normal(size=n), g.normal(size=n) * 0.3])
+        if t % 7 == 0:
+            A[:, 1] = 0.0  # a column of H all zero (skipped)
+        P = _spd(g, DIM_X, 1e-3)
+        P = 0.5 * (P + P.T)
+        if t % 2:
+            P[VY, 3] = np.nextafter(P[VY, 3], 1.0)
+        x = g.normal(size=DIM_X) * 0.3
+        x[SLIP] = 0.6
+        z = A @ np.array([x[VX], x[VY], x[OMEGA] / x[SLIP]]) + g.normal(size=n) * 0.01
+        R = _spd(g, n, 1e-4)
+        gate = 0.0 if t % 3 else 2.0
+        got = []
+        for update in (before, k.update_tracks):
+            x2, P2, y2 = x.copy(), P.copy(), np.zeros(n)
+            r = update(x2, P2, z, A, R, gate, y2)
+            got.append((r, _bits(x2), _bits(P2), _bits(y2)))
+        assert got[0][0] == got[1][0]
+        assert all(np.array_equal(a, b) for a, b in zip(got[0][1:], got[1][1:], strict=True))
+
+
+@pytest.mark.skipif(not NUMBA_AVAILABLE, reason="numba not installed (the fast extra)")
+def test_the_compiled_track_statistics_are_the_vector_forms_to_rounding():
+    """models.tracks_prepare compiled (its loops: RO s and r.r summed in ascending order) against its numpy form:
+    the speeds and max |s| to the bit, the residual and the yaw rate to rounding (BLAS orders its sums its own
+    way), the at-rest answer the same."""
+    from omnifuse.estimator import models
+    from omnifuse.estimator.jit import jitable
+
+    def call(rates, scale, RO, prm, s, out):
+        return models.tracks_prepare(rates, scale, RO, prm, s, out)
+
+    jitable(call)
+    compiled = njit(call)
+    g = np.random.default_rng(9)
+    for t in range(60):
+        n = 2 + t % 5
+        A = np.column_stack([np.ones(n), g.normal(size=n), g.normal(size=n) * 0.3])
+        pinv = np.linalg.pinv(A)
+        RO = np.vstack([np.eye(n) - A @ pinv, pinv[2:3]])
+        scale = g.uniform(0.01, 0.1, n)
+        rates = g.normal(size=n) * (1e-3 if t % 4 == 0 else 5.0)
+        prm = np.zeros(models.TRACKS_PARAMS)
+        prm[models.TRACKS_DOF] = float(n - 3 if n > 3 else 0)
+        prm[models.TRACKS_REST_MPS] = 1e-3
+        res = []
+        for fn in (models.tracks_prepare, compiled):
+            s, out = np.zeros(n), np.zeros(3)
+            res.append((fn(rates, scale, RO, prm, s, out), s, out))
+        assert res[0][0] == res[1][0]
+        assert np.array_equal(res[0][1], res[1][1]) and res[0][2][2] == res[1][2][2]
+        np.testing.assert_allclose(res[1][2][:2], res[0][2][:2], rtol=1e-12, atol=1e-15)

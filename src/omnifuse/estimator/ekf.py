@@ -158,102 +158,131 @@ def predict(x: np.ndarray, P: np.ndarray, dt: float, q: np.ndarray, max_step: fl
             F_total[:, :] = F @ F_total
 
 
-def _joseph_update_loops(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R: np.ndarray,
-                         gate_nis: float) -> tuple[float, bool]:
-    # :func:`joseph_update` element by element, every sum over its index in ascending order; the products with
-    # H skip its all-zero columns (adding a product with 0 changes no finite sum; a non-finite P outside H's
-    # columns then stays out of S and K, where the vector form would spread it)
+def joseph_scratch(m: int, n: int) -> int:
+    """The floats :func:`_joseph_core` needs for an m-row H over n states: (P H^T)^T, H P, K^T, (K S)^T (m x n
+    each), S, S^-1 and the Cholesky factor with its inverse (m x m each)."""
+    return 4 * m * n + 4 * m * m
+
+
+jitable(joseph_scratch)
+
+
+@jitable
+def _joseph_core(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R: np.ndarray, gate_nis: float,
+                 buf: np.ndarray) -> tuple[float, bool]:
+    # :func:`joseph_update` element by element in the zeroed scratch ``buf`` (:func:`joseph_scratch` floats: one
+    # allocation, the caller's; indexed by hand, as numba's reshape of a slice costs a call), every sum over its
+    # index in ascending order from 0.0; the products with H skip its all-zero columns (adding a product with 0
+    # changes no finite sum; a non-finite P outside H's columns then stays out of S and K, where the vector form
+    # would spread it)
     n = P.shape[0]
     m = H.shape[0]
-    cols = np.empty(n, dtype=np.int64)
     nc = 0
+    cols = 0  # H's columns with a non-zero entry, 6 bits each in ascending order (n <= 10 states)
     for k in range(n):
         for r in range(m):
             if H[r, k] != 0.0:
-                cols[nc] = k
+                cols |= k << (6 * nc)
                 nc += 1
                 break
-    work = np.zeros((4, m, n))  # one allocation for (P H^T)^T, H P, K^T and (K S)^T
-    PHT_T = work[0]
-    HP = work[1]
-    K_T = work[2]  # K = P H^T S^-1
-    KS_T = work[3]
+    mn = m * n
+    PHT_T = 0  # (P H^T)^T: m rows of n
+    HP = mn  # H P
+    K_T = 2 * mn  # K^T, K = P H^T S^-1
+    KS_T = 3 * mn  # (K S)^T
+    mm = m * m
+    o = 4 * mn
+    S = buf[o:o + mm]  # m x m, row-major
+    SI = buf[o + mm:o + 2 * mm]
+    L = buf[o + 2 * mm:o + 3 * mm]
+    W = buf[o + 3 * mm:o + 4 * mm]
     # P's rows and columns of H's columns the same to the bit (P is kept symmetric; a prediction's rounding breaks
-    # that only off the tracks' columns): then H P = (P H^T)^T to the bit (the same products in the same order):
-    # not computed, and of a pair (i, j)'s six sums below two are the other two's (a2 = b, b2 = a)
+    # that only off the tracks' columns): then P H^T reads P's rows (contiguous) and H P = (P H^T)^T to the bit
+    # (the same products in the same order: not computed), and of a pair (i, j)'s six sums below two are the
+    # other two's (a2 = b, b2 = a). A zero equal to a zero of the other sign changes no sum: every sum starts
+    # from +0.0, which adding a zero of either sign keeps.
     sym = True
     for t in range(nc):
-        k = cols[t]
+        k = cols >> (6 * t) & 63
         for i in range(n):
             if P[k, i] != P[i, k]:
                 sym = False
     for r in range(m):
-        for c in range(nc):
-            k = cols[c]
+        o = PHT_T + r * n
+        for t in range(nc):
+            k = cols >> (6 * t) & 63
             h = H[r, k]
-            for i in range(n):
-                PHT_T[r, i] += P[i, k] * h
-    if not sym:
+            if sym:
+                for i in range(n):
+                    buf[o + i] += P[k, i] * h
+            else:
+                for i in range(n):
+                    buf[o + i] += P[i, k] * h
+    if sym:
+        HP = PHT_T
+    else:
         for r in range(m):
-            for c in range(nc):
-                k = cols[c]
+            o = HP + r * n
+            for t in range(nc):
+                k = cols >> (6 * t) & 63
                 h = H[r, k]
                 for i in range(n):
-                    HP[r, i] += h * P[k, i]
-    SS = np.empty((2, m, m))
-    S = SS[0]
-    SI = SS[1]
+                    buf[o + i] += h * P[k, i]
     for r in range(m):
         for c in range(m):
             a = 0.0
             for t in range(nc):
-                k = cols[t]
-                a += H[r, k] * PHT_T[c, k]
-            S[r, c] = a + R[r, c]
-    if not _inverse_spd(S, SI):
-        SI[:, :] = np.linalg.inv(S)  # singular or not finite: inv (compiled, it raises on NaN where numpy's propagates)
+                k = cols >> (6 * t) & 63
+                a += H[r, k] * buf[PHT_T + c * n + k]
+            S[r * m + c] = a + R[r, c]
+    if not _inverse_spd_into(S, SI, L, W, m):
+        SI[:] = np.linalg.inv(S.reshape(m, m)).ravel()  # singular or not finite: inv (compiled, it raises on
+        # NaN where numpy's propagates)
     nis = 0.0
     for c in range(m):
         a = 0.0
         for r in range(m):
-            a += y[r] * SI[r, c]
+            a += y[r] * SI[r * m + c]
         nis += a * y[c]
     if gate_nis > 0.0 and not nis <= gate_nis:
         return nis, False
     for c in range(m):
+        o = K_T + c * n
         for r in range(m):
-            si = SI[r, c]
+            si = SI[r * m + c]
+            p = PHT_T + r * n
             for i in range(n):
-                K_T[c, i] += PHT_T[r, i] * si
+                buf[o + i] += buf[p + i] * si
     for i in range(n):
         a = 0.0
         for r in range(m):
-            a += K_T[r, i] * y[r]
+            a += buf[K_T + r * n + i] * y[r]
         x[i] += a
     for i in ANGLES:
         x[i] = (x[i] + math.pi) % (2.0 * math.pi) - math.pi
     for c in range(m):
+        o = KS_T + c * n
         for r in range(m):
-            sv = S[r, c]
+            sv = S[r * m + c]
+            p = K_T + r * n
             for i in range(n):
-                KS_T[c, i] += K_T[r, i] * sv
-    if sym:
-        for i in range(n):
-            for j in range(i, n):
-                a = 0.0
-                b = 0.0
-                d = 0.0
-                d2 = 0.0
-                for r in range(m):
-                    a += K_T[r, i] * PHT_T[r, j]
-                    b += PHT_T[r, i] * K_T[r, j]
-                    d += KS_T[r, i] * K_T[r, j]
-                    d2 += KS_T[r, j] * K_T[r, i]
-                v = 0.5 * ((P[i, j] - a - b + d) + (P[j, i] - b - a + d2))
-                P[i, j] = v
-                P[j, i] = v
-        return nis, True
-    for i in range(n):  # P_ij and P_ji from the same products, each pair once (P is read before written)
+                buf[o + i] += buf[p + i] * sv
+    if m == 4:
+        _joseph_pairs4(P, buf[K_T:K_T + mn], buf[PHT_T:PHT_T + mn], buf[HP:HP + mn], buf[KS_T:KS_T + mn], n, sym)
+    elif m == 1:
+        _joseph_pairs1(P, buf[K_T:K_T + n], buf[PHT_T:PHT_T + n], buf[HP:HP + n], buf[KS_T:KS_T + n], n, sym)
+    else:
+        _joseph_pairs(P, buf[K_T:K_T + mn], buf[PHT_T:PHT_T + mn], buf[HP:HP + mn], buf[KS_T:KS_T + mn], n, m,
+                      sym)
+    return nis, True
+
+
+@jitable
+def _joseph_pairs(P: np.ndarray, K_T: np.ndarray, PHT_T: np.ndarray, HP: np.ndarray, KS_T: np.ndarray, n: int,
+                  m: int, sym: bool) -> None:
+    # P <- (E + E^T) / 2, E = P - K (H P) - (P H^T) K^T + (K S) K^T, for an m-row H: P_ij and P_ji from the same
+    # products, each pair once (P is read before written); the m x n factors row-major in vectors
+    for i in range(n):
         for j in range(i, n):
             a = 0.0
             b = 0.0
@@ -262,61 +291,152 @@ def _joseph_update_loops(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndar
             b2 = 0.0
             d2 = 0.0
             for r in range(m):
-                a += K_T[r, i] * HP[r, j]
-                b += PHT_T[r, i] * K_T[r, j]
-                d += KS_T[r, i] * K_T[r, j]
-                a2 += K_T[r, j] * HP[r, i]
-                b2 += PHT_T[r, j] * K_T[r, i]
-                d2 += KS_T[r, j] * K_T[r, i]
+                a += K_T[r * n + i] * HP[r * n + j]
+                b += PHT_T[r * n + i] * K_T[r * n + j]
+                d += KS_T[r * n + i] * K_T[r * n + j]
+                if not sym:
+                    a2 += K_T[r * n + j] * HP[r * n + i]
+                    b2 += PHT_T[r * n + j] * K_T[r * n + i]
+                d2 += KS_T[r * n + j] * K_T[r * n + i]
+            if sym:
+                a2 = b
+                b2 = a
             v = 0.5 * ((P[i, j] - a - b + d) + (P[j, i] - a2 - b2 + d2))
             P[i, j] = v
             P[j, i] = v
-    return nis, True
 
 
 @jitable
-def _inverse_spd(S: np.ndarray, SI: np.ndarray) -> bool:
-    """SI <- S^-1 of a symmetric positive definite S (its lower triangle) by Cholesky, S = L L^T,
-    S^-1 = L^-T L^-1 (a 1 x 1 S: 1 / s, as LAPACK's inverse); False (SI undefined) when S is not positive
-    definite or not finite."""
-    m = S.shape[0]
+def _joseph_pairs4(P: np.ndarray, K_T: np.ndarray, PHT_T: np.ndarray, HP: np.ndarray, KS_T: np.ndarray, n: int,
+                   sym: bool) -> None:
+    # :func:`_joseph_pairs` of a 4-row H (the four tracks) written out: each sum's four products in the same
+    # order from 0.0, row i's factors held across the pairs (i, j)
+    for i in range(n):
+        k0 = K_T[i]
+        k1 = K_T[n + i]
+        k2 = K_T[2 * n + i]
+        k3 = K_T[3 * n + i]
+        p0 = PHT_T[i]
+        p1 = PHT_T[n + i]
+        p2 = PHT_T[2 * n + i]
+        p3 = PHT_T[3 * n + i]
+        s0 = KS_T[i]
+        s1 = KS_T[n + i]
+        s2 = KS_T[2 * n + i]
+        s3 = KS_T[3 * n + i]
+        h0 = HP[i]
+        h1 = HP[n + i]
+        h2 = HP[2 * n + i]
+        h3 = HP[3 * n + i]
+        for j in range(i, n):
+            q0 = K_T[j]
+            q1 = K_T[n + j]
+            q2 = K_T[2 * n + j]
+            q3 = K_T[3 * n + j]
+            a = (((0.0 + k0 * HP[j]) + k1 * HP[n + j]) + k2 * HP[2 * n + j]) + k3 * HP[3 * n + j]
+            b = (((0.0 + p0 * q0) + p1 * q1) + p2 * q2) + p3 * q3
+            d = (((0.0 + s0 * q0) + s1 * q1) + s2 * q2) + s3 * q3
+            d2 = ((((0.0 + KS_T[j] * k0) + KS_T[n + j] * k1) + KS_T[2 * n + j] * k2) + KS_T[3 * n + j] * k3)
+            if sym:
+                a2 = b
+                b2 = a
+            else:
+                a2 = (((0.0 + q0 * h0) + q1 * h1) + q2 * h2) + q3 * h3
+                b2 = ((((0.0 + PHT_T[j] * k0) + PHT_T[n + j] * k1) + PHT_T[2 * n + j] * k2)
+                      + PHT_T[3 * n + j] * k3)
+            v = 0.5 * ((P[i, j] - a - b + d) + (P[j, i] - a2 - b2 + d2))
+            P[i, j] = v
+            P[j, i] = v
+
+
+@jitable
+def _joseph_pairs1(P: np.ndarray, K_T: np.ndarray, PHT_T: np.ndarray, HP: np.ndarray, KS_T: np.ndarray, n: int,
+                   sym: bool) -> None:
+    # :func:`_joseph_pairs` of a 1-row H (a zero-rotation update, a gyro or yaw update): each sum one product
+    # added to 0.0
+    for i in range(n):
+        k = K_T[i]
+        p = PHT_T[i]
+        s = KS_T[i]
+        h = HP[i]
+        for j in range(i, n):
+            q = K_T[j]
+            a = 0.0 + k * HP[j]
+            b = 0.0 + p * q
+            d = 0.0 + s * q
+            d2 = 0.0 + KS_T[j] * k
+            if sym:
+                a2 = b
+                b2 = a
+            else:
+                a2 = 0.0 + q * h
+                b2 = 0.0 + PHT_T[j] * k
+            v = 0.5 * ((P[i, j] - a - b + d) + (P[j, i] - a2 - b2 + d2))
+            P[i, j] = v
+            P[j, i] = v
+
+
+def _joseph_update_loops(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R: np.ndarray,
+                         gate_nis: float) -> tuple[float, bool]:
+    # compiled: :func:`_joseph_core` in one scratch allocation
+    return _joseph_core(x, P, y, H, R, gate_nis, np.zeros(joseph_scratch(H.shape[0], P.shape[0])))
+
+
+@jitable
+def _inverse_spd_into(S: np.ndarray, SI: np.ndarray, L: np.ndarray, W: np.ndarray, m: int) -> bool:
+    """SI <- S^-1 of a symmetric positive definite S (m x m, row-major in a vector; its lower triangle) by
+    Cholesky, S = L L^T, S^-1 = L^-T L^-1 (a 1 x 1 S: 1 / s, as LAPACK's inverse), with L and W = L^-1 (m x m
+    scratch; each entry written before it is read); False (SI undefined) when S is not positive definite or not
+    finite."""
     if m == 1:
-        s = S[0, 0]
+        s = S[0]
         if s != 0.0 and math.isfinite(s):
-            SI[0, 0] = 1.0 / s
+            SI[0] = 1.0 / s
             return True
         return False
-    LW = np.zeros((2, m, m))
-    L = LW[0]
-    W = LW[1]  # L^-1 (lower triangular), by forward substitution
     for j in range(m):
-        d = S[j, j]
+        d = S[j * m + j]
         for k in range(j):
-            d -= L[j, k] * L[j, k]
+            d -= L[j * m + k] * L[j * m + k]
         if not (d > 0.0 and math.isfinite(d)):
             return False
         ljj = math.sqrt(d)
-        L[j, j] = ljj
+        L[j * m + j] = ljj
         for i in range(j + 1, m):
-            a = S[i, j]
+            a = S[i * m + j]
             for k in range(j):
-                a -= L[i, k] * L[j, k]
-            L[i, j] = a / ljj
+                a -= L[i * m + k] * L[j * m + k]
+            L[i * m + j] = a / ljj
     for j in range(m):
-        W[j, j] = 1.0 / L[j, j]
+        W[j * m + j] = 1.0 / L[j * m + j]
         for i in range(j + 1, m):
             a = 0.0
             for k in range(j, i):
-                a += L[i, k] * W[k, j]
-            W[i, j] = -a / L[i, i]
+                a += L[i * m + k] * W[k * m + j]
+            W[i * m + j] = -a / L[i * m + i]
     for r in range(m):
         for c in range(r, m):
             a = 0.0
             for k in range(c, m):
-                a += W[k, r] * W[k, c]
-            SI[r, c] = a
-            SI[c, r] = a
+                a += W[k * m + r] * W[k * m + c]
+            SI[r * m + c] = a
+            SI[c * m + r] = a
     return True
+
+
+@jitable
+def _inverse_spd(S: np.ndarray, SI: np.ndarray) -> bool:
+    """:func:`_inverse_spd_into` of a 2-D S into a 2-D SI, with its own scratch."""
+    m = S.shape[0]
+    LW = np.zeros((4, m * m))
+    for r in range(m):
+        for c in range(m):
+            LW[0, r * m + c] = S[r, c]
+    ok = _inverse_spd_into(LW[0], LW[1], LW[2], LW[3], m)
+    for r in range(m):
+        for c in range(m):
+            SI[r, c] = LW[1, r * m + c]
+    return ok
 
 
 @jitable_as(_joseph_update_loops)
@@ -373,6 +493,35 @@ def _inverse(S: np.ndarray) -> np.ndarray:
 
 
 @jitable
+def _tracks_innovation_into(x: np.ndarray, P: np.ndarray, z: np.ndarray, A: np.ndarray, H: np.ndarray,
+                            y: np.ndarray) -> None:
+    # update_tracks' H (into a zeroed ``H``) and y = z - h: models.tracks_model's loops and the slip weight, the
+    # same expressions, without h, H and z - h as arrays of their own
+    k = x[SLIP]
+    w_cmd = x[OMEGA] / k
+    w = slip_resolution(x, P)
+    for i in range(A.shape[0]):
+        y[i] = z[i] - (A[i, 0] * x[VX] + A[i, 1] * x[VY] + A[i, 2] * w_cmd)
+        H[i, VX] = A[i, 0]
+        H[i, VY] = A[i, 1]
+        H[i, OMEGA] = A[i, 2] / k
+        H[i, SLIP] = -A[i, 2] * w_cmd / k
+        if w != 1.0:
+            H[i, SLIP] *= w
+
+
+def _update_tracks_loops(x: np.ndarray, P: np.ndarray, z: np.ndarray, A: np.ndarray, R: np.ndarray,
+                         gate_nis: float, y: np.ndarray) -> tuple[float, bool]:
+    # compiled: H and the Joseph update's scratch in one allocation
+    m = z.shape[0]
+    n = P.shape[0]
+    buf = np.zeros(m * n + joseph_scratch(m, n))
+    H = buf[0:m * n].reshape(m, n)
+    _tracks_innovation_into(x, P, z, A, H, y)
+    return _joseph_core(x, P, y, H, R, gate_nis, buf[m * n:])
+
+
+@jitable_as(_update_tracks_loops)
 def update_tracks(x: np.ndarray, P: np.ndarray, z: np.ndarray, A: np.ndarray, R: np.ndarray, gate_nis: float,
                   y: np.ndarray) -> tuple[float, bool]:
     """Track-speed update (``models.tracks_model``, its k column weighted by ``models.slip_resolution``); ``y``
@@ -424,14 +573,47 @@ def tracks_noise_matrix(n: int, var: float, c: float, outer: np.ndarray) -> np.n
 _EYES: dict[int, np.ndarray] = {}
 
 
-@jitable
+def _update_tracks_noise_loops(x: np.ndarray, P: np.ndarray, z: np.ndarray, A: np.ndarray, var: float, c: float,
+                               outer: np.ndarray, gate_nis: float, y: np.ndarray) -> tuple[float, bool]:
+    # compiled: R (as _tracks_noise_matrix_loops), H and the Joseph update's scratch in one allocation
+    m = z.shape[0]
+    n = P.shape[0]
+    buf = np.zeros(m * m + m * n + joseph_scratch(m, n))
+    R = buf[0:m * m].reshape(m, m)
+    for i in range(m):
+        for j in range(m):
+            r = var if i == j else 0.0 * var
+            R[i, j] = r + c * outer[i, j] if c != 0.0 else r
+    H = buf[m * m:m * m + m * n].reshape(m, n)
+    _tracks_innovation_into(x, P, z, A, H, y)
+    return _joseph_core(x, P, y, H, R, gate_nis, buf[m * m + m * n:])
+
+
+@jitable_as(_update_tracks_noise_loops)
 def update_tracks_noise(x: np.ndarray, P: np.ndarray, z: np.ndarray, A: np.ndarray, var: float, c: float,
                         outer: np.ndarray, gate_nis: float, y: np.ndarray) -> tuple[float, bool]:
     """:func:`update_tracks` with R = var I + c ``outer`` built here (:func:`tracks_noise_matrix`)."""
     return update_tracks(x, P, z, A, tracks_noise_matrix(z.shape[0], var, c, outer), gate_nis, y)
 
 
-@jitable
+def _update_linear_loops(x: np.ndarray, P: np.ndarray, z: np.ndarray, H: np.ndarray, R: np.ndarray,
+                         gate_nis: float, wrap_yaw: bool, y: np.ndarray) -> tuple[float, bool]:
+    # compiled: H x as a loop over H's non-zero entries (in place of numba's BLAS call and two temporaries); the
+    # same bits for the H of every linear update (rows of one or two unit entries: h = x_a or x_a + x_b, exact
+    # in any order)
+    for r in range(H.shape[0]):
+        a = 0.0
+        for k in range(H.shape[1]):
+            hk = H[r, k]
+            if hk != 0.0:
+                a += hk * x[k]
+        y[r] = z[r] - a
+    if wrap_yaw:
+        y[0] = (y[0] + math.pi) % (2.0 * math.pi) - math.pi
+    return _joseph_core(x, P, y, H, R, gate_nis, np.zeros(joseph_scratch(H.shape[0], P.shape[0])))
+
+
+@jitable_as(_update_linear_loops)
 def update_linear(x: np.ndarray, P: np.ndarray, z: np.ndarray, H: np.ndarray, R: np.ndarray, gate_nis: float,
                   wrap_yaw: bool, y: np.ndarray) -> tuple[float, bool]:
     """Update with a linear model h = H x (gyro, IMU yaw, body twist); ``wrap_yaw``: y is an angle."""
@@ -488,8 +670,9 @@ def kernels(backend: str = "auto") -> Kernels:
         from omnifuse.estimator import models, state, validity
 
         invalidate_stale_cache(__file__, [__file__, state.__file__, models.__file__, validity.__file__])
-        _NUMBA_KERNELS = Kernels("numba", njit(_predict_loops), njit(update_tracks), njit(update_linear),
-                                 njit(update_two_linear), njit(track_statistics), njit(update_tracks_noise),
+        _NUMBA_KERNELS = Kernels("numba", njit(_predict_loops), njit(_update_tracks_loops),
+                                 njit(_update_linear_loops), njit(update_two_linear), njit(track_statistics),
+                                 njit(_update_tracks_noise_loops),
                                  njit(validity.estimate_problem))
     return _NUMBA_KERNELS
 

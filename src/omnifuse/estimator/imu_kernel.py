@@ -562,7 +562,7 @@ def imu_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, work: np.ndarray, dt:
     out[O_RATE_VAR] = rate_var
     out[O_YAW_VAR] = yaw_var
     if dt > 0.0:
-        ekf.predict(x, P, dt, q, p[P_MAX_STEP], np.zeros((0, 0)))  # no Jacobian wanted
+        ekf.predict(x, P, dt, q, p[P_MAX_STEP], P[0:0])  # no Jacobian wanted (an empty view: no allocation)
     norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
     judge_first = p[P_JUDGE_FIRST] != 0.0
     code |= imu_step(x, P, q, ring, f, c, p, w, out, wx, wy, wz, rate_var, qx, qy, qz, qw, norm, yaw_var, stamp,

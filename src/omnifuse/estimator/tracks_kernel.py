@@ -133,7 +133,7 @@ def tracks_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, rates: Any, work: 
     for i in range(n):
         r_in[i] = rates[i]
     if dt > 0.0:
-        ekf.predict(x, P, dt, q, max_step, np.zeros((0, 0)))  # no Jacobian wanted
+        ekf.predict(x, P, dt, q, max_step, P[0:0])  # no Jacobian wanted (an empty view: no allocation)
     tracks_step(x, P, r_in, scale, RO, A, outer, prm, gyro_fresh, gyro_rate, s, y, out)
     if out[3] == 0.0:  # every track at rest: AtRestUnit.tracks_still (its bookings the caller's)
         return AT_REST | (zero_velocity_slots(x, P, slots, stamp, gyro_stamp, gyro_fresh, gyro_rate,
