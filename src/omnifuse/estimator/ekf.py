@@ -45,6 +45,7 @@ from omnifuse.estimator.models import (
 )
 from omnifuse.estimator.state import (
     ANGLES,
+    DIM_X,
     EYE,
     GYRO_BIAS,
     IMU_YAW_DRIFT,
@@ -267,8 +268,10 @@ def _joseph_core(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R: 
             p = K_T + r * n
             for i in range(n):
                 buf[o + i] += buf[p + i] * sv
-    if m == 4:
-        _joseph_pairs4(P, buf[K_T:K_T + mn], buf[PHT_T:PHT_T + mn], buf[HP:HP + mn], buf[KS_T:KS_T + mn], n, sym)
+    if m == 4 and sym and n == DIM_X:
+        _joseph_pairs4(P, buf[K_T:K_T + mn], buf[PHT_T:PHT_T + mn], buf[KS_T:KS_T + mn])
+    elif m == 4:
+        _joseph_pairs4_general(P, buf[K_T:K_T + mn], buf[PHT_T:PHT_T + mn], buf[HP:HP + mn], buf[KS_T:KS_T + mn], n)
     elif m == 1:
         _joseph_pairs1(P, buf[K_T:K_T + n], buf[PHT_T:PHT_T + n], buf[HP:HP + n], buf[KS_T:KS_T + n], n, sym)
     else:
@@ -281,7 +284,24 @@ def _joseph_core(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R: 
 def _joseph_pairs(P: np.ndarray, K_T: np.ndarray, PHT_T: np.ndarray, HP: np.ndarray, KS_T: np.ndarray, n: int,
                   m: int, sym: bool) -> None:
     # P <- (E + E^T) / 2, E = P - K (H P) - (P H^T) K^T + (K S) K^T, for an m-row H: P_ij and P_ji from the same
-    # products, each pair once (P is read before written); the m x n factors row-major in vectors
+    # products, each pair once (P is read before written); the m x n factors row-major in vectors. Symmetric to
+    # the bit, four sums per pair (a2 = b, b2 = a), in a loop of its own.
+    if sym:
+        for i in range(n):
+            for j in range(i, n):
+                a = 0.0
+                b = 0.0
+                d = 0.0
+                d2 = 0.0
+                for r in range(m):
+                    a += K_T[r * n + i] * PHT_T[r * n + j]
+                    b += PHT_T[r * n + i] * K_T[r * n + j]
+                    d += KS_T[r * n + i] * K_T[r * n + j]
+                    d2 += KS_T[r * n + j] * K_T[r * n + i]
+                v = 0.5 * ((P[i, j] - a - b + d) + (P[j, i] - b - a + d2))
+                P[i, j] = v
+                P[j, i] = v
+        return
     for i in range(n):
         for j in range(i, n):
             a = 0.0
@@ -294,23 +314,52 @@ def _joseph_pairs(P: np.ndarray, K_T: np.ndarray, PHT_T: np.ndarray, HP: np.ndar
                 a += K_T[r * n + i] * HP[r * n + j]
                 b += PHT_T[r * n + i] * K_T[r * n + j]
                 d += KS_T[r * n + i] * K_T[r * n + j]
-                if not sym:
-                    a2 += K_T[r * n + j] * HP[r * n + i]
-                    b2 += PHT_T[r * n + j] * K_T[r * n + i]
+                a2 += K_T[r * n + j] * HP[r * n + i]
+                b2 += PHT_T[r * n + j] * K_T[r * n + i]
                 d2 += KS_T[r * n + j] * K_T[r * n + i]
-            if sym:
-                a2 = b
-                b2 = a
             v = 0.5 * ((P[i, j] - a - b + d) + (P[j, i] - a2 - b2 + d2))
             P[i, j] = v
             P[j, i] = v
 
 
 @jitable
-def _joseph_pairs4(P: np.ndarray, K_T: np.ndarray, PHT_T: np.ndarray, HP: np.ndarray, KS_T: np.ndarray, n: int,
-                   sym: bool) -> None:
-    # :func:`_joseph_pairs` of a 4-row H (the four tracks) written out: each sum's four products in the same
-    # order from 0.0, row i's factors held across the pairs (i, j)
+def _joseph_pairs4(P: np.ndarray, K_T: np.ndarray, PHT_T: np.ndarray, KS_T: np.ndarray) -> None:
+    # :func:`_joseph_pairs` of a 4-row H (the four tracks) over the DIM_X states, P symmetric to the bit on H's
+    # columns, written out: each sum's four products in the same order from 0.0, row i's factors held across the
+    # pairs (i, j); the loops' bounds the constant DIM_X (the compiler then schedules them: a third less time than
+    # with the size read from P, and a test of ``sym`` inside them cost twice the time)
+    n = DIM_X
+    for i in range(DIM_X):
+        k0 = K_T[i]
+        k1 = K_T[n + i]
+        k2 = K_T[2 * n + i]
+        k3 = K_T[3 * n + i]
+        p0 = PHT_T[i]
+        p1 = PHT_T[n + i]
+        p2 = PHT_T[2 * n + i]
+        p3 = PHT_T[3 * n + i]
+        s0 = KS_T[i]
+        s1 = KS_T[n + i]
+        s2 = KS_T[2 * n + i]
+        s3 = KS_T[3 * n + i]
+        for j in range(i, DIM_X):
+            q0 = K_T[j]
+            q1 = K_T[n + j]
+            q2 = K_T[2 * n + j]
+            q3 = K_T[3 * n + j]
+            a = (((0.0 + k0 * PHT_T[j]) + k1 * PHT_T[n + j]) + k2 * PHT_T[2 * n + j]) + k3 * PHT_T[3 * n + j]
+            b = (((0.0 + p0 * q0) + p1 * q1) + p2 * q2) + p3 * q3
+            d = (((0.0 + s0 * q0) + s1 * q1) + s2 * q2) + s3 * q3
+            d2 = (((0.0 + KS_T[j] * k0) + KS_T[n + j] * k1) + KS_T[2 * n + j] * k2) + KS_T[3 * n + j] * k3
+            v = 0.5 * ((P[i, j] - a - b + d) + (P[j, i] - b - a + d2))
+            P[i, j] = v
+            P[j, i] = v
+
+
+@jitable
+def _joseph_pairs4_general(P: np.ndarray, K_T: np.ndarray, PHT_T: np.ndarray, HP: np.ndarray, KS_T: np.ndarray,
+                           n: int) -> None:
+    # :func:`_joseph_pairs4` where P is not symmetric to the bit on H's columns (or of another size): all six sums
     for i in range(n):
         k0 = K_T[i]
         k1 = K_T[n + i]
@@ -336,14 +385,9 @@ def _joseph_pairs4(P: np.ndarray, K_T: np.ndarray, PHT_T: np.ndarray, HP: np.nda
             a = (((0.0 + k0 * HP[j]) + k1 * HP[n + j]) + k2 * HP[2 * n + j]) + k3 * HP[3 * n + j]
             b = (((0.0 + p0 * q0) + p1 * q1) + p2 * q2) + p3 * q3
             d = (((0.0 + s0 * q0) + s1 * q1) + s2 * q2) + s3 * q3
-            d2 = ((((0.0 + KS_T[j] * k0) + KS_T[n + j] * k1) + KS_T[2 * n + j] * k2) + KS_T[3 * n + j] * k3)
-            if sym:
-                a2 = b
-                b2 = a
-            else:
-                a2 = (((0.0 + q0 * h0) + q1 * h1) + q2 * h2) + q3 * h3
-                b2 = ((((0.0 + PHT_T[j] * k0) + PHT_T[n + j] * k1) + PHT_T[2 * n + j] * k2)
-                      + PHT_T[3 * n + j] * k3)
+            a2 = (((0.0 + q0 * h0) + q1 * h1) + q2 * h2) + q3 * h3
+            b2 = (((0.0 + PHT_T[j] * k0) + PHT_T[n + j] * k1) + PHT_T[2 * n + j] * k2) + PHT_T[3 * n + j] * k3
+            d2 = (((0.0 + KS_T[j] * k0) + KS_T[n + j] * k1) + KS_T[2 * n + j] * k2) + KS_T[3 * n + j] * k3
             v = 0.5 * ((P[i, j] - a - b + d) + (P[j, i] - a2 - b2 + d2))
             P[i, j] = v
             P[j, i] = v
@@ -353,7 +397,22 @@ def _joseph_pairs4(P: np.ndarray, K_T: np.ndarray, PHT_T: np.ndarray, HP: np.nda
 def _joseph_pairs1(P: np.ndarray, K_T: np.ndarray, PHT_T: np.ndarray, HP: np.ndarray, KS_T: np.ndarray, n: int,
                    sym: bool) -> None:
     # :func:`_joseph_pairs` of a 1-row H (a zero-rotation update, a gyro or yaw update): each sum one product
-    # added to 0.0
+    # added to 0.0; symmetric to the bit (over the DIM_X states), a loop of its own with constant bounds
+    if sym and n == DIM_X:
+        for i in range(DIM_X):
+            k = K_T[i]
+            p = PHT_T[i]
+            s = KS_T[i]
+            for j in range(i, DIM_X):
+                q = K_T[j]
+                a = 0.0 + k * PHT_T[j]
+                b = 0.0 + p * q
+                d = 0.0 + s * q
+                d2 = 0.0 + KS_T[j] * k
+                v = 0.5 * ((P[i, j] - a - b + d) + (P[j, i] - b - a + d2))
+                P[i, j] = v
+                P[j, i] = v
+        return
     for i in range(n):
         k = K_T[i]
         p = PHT_T[i]
@@ -364,13 +423,9 @@ def _joseph_pairs1(P: np.ndarray, K_T: np.ndarray, PHT_T: np.ndarray, HP: np.nda
             a = 0.0 + k * HP[j]
             b = 0.0 + p * q
             d = 0.0 + s * q
+            a2 = 0.0 + q * h
+            b2 = 0.0 + PHT_T[j] * k
             d2 = 0.0 + KS_T[j] * k
-            if sym:
-                a2 = b
-                b2 = a
-            else:
-                a2 = 0.0 + q * h
-                b2 = 0.0 + PHT_T[j] * k
             v = 0.5 * ((P[i, j] - a - b + d) + (P[j, i] - a2 - b2 + d2))
             P[i, j] = v
             P[j, i] = v
