@@ -50,13 +50,15 @@ from omnifuse.estimator.jit import jitable
 from omnifuse.estimator.models import TRACKS_DOF, TRACKS_PARAMS, TRACKS_SEES_ROTATION, TRACKS_SLIP_MAX, TRACKS_SLIP_MIN
 from omnifuse.estimator.sensors.at_rest import zero_rotation_slots, zero_velocity_slots
 from omnifuse.estimator.sensors.yaw_evidence import EV_HAS_T, GN_HAS_T
+from omnifuse.estimator.state import YAW
 from omnifuse.estimator.validity import estimate_values
 
 OUT = 8  # ekf.tracks_step's out
 RESULTS = 6  # after the N innovations: residual, disagreement, noise scale, NIS, omega_tracks, healthy
 R_NIS, R_OMEGA, R_HEALTHY = 3, 4, 5  # offsets after the N innovations
-_EXTRA = 5  # after the parameters: sigma_s, the "disturbed" residual bound, max_step_s, the zero-rotation threshold,
-# whether the tracks' diagnostics are slotted (1/0: counters.TRACKS_DIAGNOSTICS and the innovations)
+_EXTRA = 6  # after the parameters: sigma_s, the "disturbed" residual bound, max_step_s, the zero-rotation threshold,
+# whether the tracks' diagnostics are slotted (1/0: counters.TRACKS_DIAGNOSTICS and the innovations), the yaw's
+# random-walk density squared while the tracks command rotation (``yaw_noise_rad_rthz`` squared)
 
 # tracks_apply's code: these bits
 MOVED = 1  # the track-speed update was tried (the results hold its bookings)
@@ -73,13 +75,14 @@ PROBLEM_SHIFT = 10
 
 def pack_constants(scale: np.ndarray, RO: np.ndarray, A: np.ndarray, outer: np.ndarray, prm: np.ndarray,
                    sigma: float, disturbed_rr: float, max_step_s: float, zero_rotation_radps: float,
-                   slotted: bool = False) -> np.ndarray:
+                   slotted: bool = False, yaw_walk2: float = 0.0) -> np.ndarray:
     """The constants of one layout in one array: scale (N), RO ((N + 1) x N), A (N x 3), a a^T (N x N), the
     ``models.TRACKS_*`` parameters, sigma_s [m/s], the squared residual per degree of freedom above which the
-    tracks are "disturbed", the core's ``max_predict_step_s`` and ``zero_rotation_threshold_radps``."""
+    tracks are "disturbed", the core's ``max_predict_step_s`` and ``zero_rotation_threshold_radps``, whether the
+    diagnostics are slotted and the yaw's random-walk density squared while the tracks command rotation."""
     return np.ascontiguousarray(np.concatenate([np.ravel(scale), np.ravel(RO), np.ravel(A), np.ravel(outer),
-                                                np.ravel(prm), [sigma, disturbed_rr, max_step_s,
-                                                                zero_rotation_radps, 1.0 if slotted else 0.0]]),
+                                                np.ravel(prm), [sigma, disturbed_rr, max_step_s, zero_rotation_radps,
+                                                                1.0 if slotted else 0.0, yaw_walk2]]),
                                 dtype=float)
 
 
@@ -122,6 +125,7 @@ def tracks_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, rates: Any, work: 
     max_step = constants[o + 2]
     zero_rotation = constants[o + 3]
     slotted = constants[o + 4] != 0.0
+    yaw_walk2 = constants[o + 5]
     y = work[0:n]
     r = n
     o = n + RESULTS
@@ -136,6 +140,7 @@ def tracks_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, rates: Any, work: 
         ekf.predict(x, P, dt, q, max_step, np.zeros((0, 0)))  # no Jacobian wanted
     tracks_step(x, P, r_in, scale, RO, A, outer, prm, gyro_fresh, gyro_rate, s, y, out)
     if out[3] == 0.0:  # every track at rest: AtRestUnit.tracks_still (its bookings the caller's)
+        q[YAW] = 0.0  # no commanded rotation: no yaw walk (TracksUnit.apply's generic path, the same)
         return AT_REST | (zero_velocity_slots(x, P, slots, stamp, gyro_stamp, gyro_fresh, gyro_rate,
                                               prm[TRACKS_SLIP_MIN], prm[TRACKS_SLIP_MAX]) << ROTATION_SHIFT)
     rr = out[0]
@@ -166,9 +171,11 @@ def tracks_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, rates: Any, work: 
     if ok:
         code |= APPLIED
     if prm[TRACKS_SEES_ROTATION] != 0.0 and abs(omega) < zero_rotation:
+        q[YAW] = 0.0
         code |= ZERO_ROTATION | (zero_rotation_slots(x, P, q, slots, stamp, gyro_stamp, gyro_fresh, gyro_rate,
                                                      prm[TRACKS_SLIP_MIN], prm[TRACKS_SLIP_MAX]) << ROTATION_SHIFT)
     else:  # AtRestUnit.tracks_moving without a zero-rotation update: the gyro noise and the evidence pause
+        q[YAW] = yaw_walk2
         ints[S_REST + GN_HAS_T] = 0
         ints[S_REST + EV_HAS_T] = 0
     if ok and values.shape[0] > 0:

@@ -15,6 +15,13 @@ k| stands in for the disagreement), and a = A[:, 2] the rotation column: the com
 :mod:`.at_rest` pseudo-measurements. Health (:mod:`omnifuse.estimator.health`): "disturbed" while their residual
 inflates the noise beyond ``health_noise_factor`` times ``track_speed_sigma_mps`` (the tracks disagree with each
 other: slip) or they are gated; their expected rotation slip, learned in k, does not count.
+
+The yaw's own random walk (``yaw_noise_rad_rthz``, ``core.q[YAW]``) is set by each message: the configured
+density while the tracks command rotation (or cannot see it), none while they command none (at rest or below
+``zero_rotation_threshold_radps``). Without commanded rotation the yaw changes only by omega, whose uncertainty the
+zero-rotation update's evidence and the gyro already carry; a yaw walk on top made the yaw look less certain than
+that, so an absolute yaw's correlated drift, which its offset psi should take, went partly into the yaw
+(docs/estimator.md, Arbitration rule 9).
 """
 
 from __future__ import annotations
@@ -50,6 +57,7 @@ from omnifuse.estimator.models import (
 )
 from omnifuse.estimator.sensors.at_rest import AtRestUnit
 from omnifuse.estimator.sensors.base import GYRO_FRESH_NS, Shared, gate_nis
+from omnifuse.estimator.state import YAW
 from omnifuse.estimator.tracks_kernel import (
     APPLIED,
     AT_REST,
@@ -122,6 +130,8 @@ class TracksUnit:
             diag[name] = 0.0
         diag["slip/track_noise_scale"] = 1.0
         self._sigma = fs.track_speed_sigma_mps
+        self._zero_rotation = fs.zero_rotation_threshold_radps
+        self._yaw_walk2 = fs.yaw_noise_rad_rthz**2  # the yaw's random walk while the tracks command rotation
         self.step: TracksStep | None = None
         if self.geometry is not None and self.joints is not None:
             g = self.geometry
@@ -161,7 +171,8 @@ class TracksUnit:
                 slots[S_TRACK_NOISE_SCALE] = 1.0
             constants = tracks_kernel.pack_constants(step.scale, step.RO, step.A, step.outer, step.prm, self._sigma,
                                                      self._disturbed_rr, fs.max_predict_step_s,
-                                                     fs.zero_rotation_threshold_radps, n <= MAX_SLOTTED_TRACKS)
+                                                     fs.zero_rotation_threshold_radps, n <= MAX_SLOTTED_TRACKS,
+                                                     self._yaw_walk2)
             self._work = tracks_kernel.make_work(n, constants)
             self._results = self._work[:n + tracks_kernel.RESULTS]  # a view: one tolist() per message
             self._nis = n + tracks_kernel.R_NIS
@@ -260,7 +271,10 @@ class TracksUnit:
         # speeds, statistics, noise (see the module docstring) and the update: one call
         (rr, omega, _, moved, var, disagreement, nis, ok), y = self.core.tracks_step(rates, step, gyro_fresh,
                                                                                       gyro.rate)
+        q = getattr(self.core, "q", None)
         if not moved:
+            if q is not None:  # no commanded rotation: no yaw walk (module docstring; the kernel does the same)
+                q[YAW] = 0.0
             still = self.at_rest.tracks_still(stamp)
             shared.rest_ns = stamp if still else None  # a gated update (pushed): not at rest
             return still
@@ -268,6 +282,8 @@ class TracksUnit:
         innovations = y.tolist()  # type: ignore[union-attr]  # y is the core's buffer: read it now
         shared.rest_ns = None
         sees_rotation = geometry.sees_rotation
+        if q is not None:
+            q[YAW] = 0.0 if sees_rotation and abs(omega) < self._zero_rotation else self._yaw_walk2
         self.at_rest.tracks_moving(stamp, omega if sees_rotation else None)
         residual = math.sqrt(rr) if geometry.residual_dof > 0 else 0.0
         scale = math.sqrt(var) / self._sigma
