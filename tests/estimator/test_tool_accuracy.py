@@ -88,10 +88,14 @@ def test_the_manifest_gives_tuning_and_heldout_logs_in_the_cache(tmp_path):
 # samples are large because the fixed-roller MuJoCo tracks are kinematically exact there: the encoders alone keep
 # yaw to 0.001-0.002 deg, the EKF to 0.02-0.05 deg (the zero-rotation update's sigma comes from evidence, with a
 # floor of zero_rotation_sigma_radps: square-magnetic was 37.6 at the start of this work; docs/estimator.md).
+# Lowered (square-magnetic 0.94 / 19.6 -> 0.83 / 2.32, translate-x yaw 24.6 -> 15.3) when the yaw's own random
+# walk was dropped while the tracks command no rotation (Arbitration rule 9): the ratios went 0.916 -> 0.797 /
+# 19.0 -> 2.25 (EKF 0.29 -> 0.26 cm, 0.042 -> 0.005 deg) and 0.797 -> 0.795 / 23.8 -> 14.8 (0.021 -> 0.013 deg);
+# circle 1.624 / 0.740 -> 1.625 / 0.741, the Jackal unchanged (0.157 m).
 PINNED = {
     "circle": {"ate": 1.67, "yaw": 0.77},
-    "square-magnetic": {"ate": 0.94, "yaw": 19.6},
-    "translate-x": {"ate": 0.82, "yaw": 24.6},
+    "square-magnetic": {"ate": 0.83, "yaw": 2.32},
+    "translate-x": {"ate": 0.82, "yaw": 15.3},
 }
 PINNED_JACKAL_OFF_M = 0.162
 

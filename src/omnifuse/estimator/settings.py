@@ -68,7 +68,7 @@ class FilterSettings:
     yaw_accel_noise_max_radps2_rthz: float = 10.0
     yaw_accel_noise_window_s: float = 1.0      # window of the rate changes' statistics [s]
     position_noise_m_rthz: float = 0.001       # x, y (keeps P well conditioned at rest)
-    yaw_noise_rad_rthz: float = 0.0005         # yaw
+    yaw_noise_rad_rthz: float = 0.0005         # yaw, while the tracks command rotation (none while they command none)
     gyro_bias_noise_radps_rthz: float = 0.0002  # gyro z bias random walk (the prior, until rests measure it)
     gyro_bias_walk_from_rests: bool = True     # measure the walk from the bias change between rests (imu.py)
     # the measured walk is kept at least this; a floor chosen above the prior is an error, the default one
