@@ -3,6 +3,7 @@ the filter predicts (state.process_noise)."""
 
 from __future__ import annotations
 
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -82,18 +83,24 @@ def test_the_adaptive_density_is_measured_and_rate_independent(paper, run):
     finals = []
     for rate in (0.0, 1000.0):
         _, pipeline = run(paper, data.inputs(), record=True, estimate_rate_hz=rate)
-        qs = [float(q[OMEGA]) for q in pipeline._recording.qs]
+        recorded = pipeline._recording.qs
+        # the recording takes a copy at every change of q: of the omega walk (per window at most) and of the
+        # yaw walk (on while the tracks command rotation, off while they command none: Arbitration rule 9)
+        qs = [float(q[OMEGA]) for q in recorded]
+        yaws = {float(q[YAW]) for q in recorded}
         finals.append((pipeline.core.x.copy(), pipeline.core.P.copy(), qs))
     (x0, P0, q0), (x1, P1, q1) = finals
     assert q0 == q1  # the same densities, in the same order
     assert len(set(q0)) >= 2  # measured, not fixed
     assert max(q0) < 0.2**2  # far below the configured 2 (the prior) for this smooth motion between readings
-    assert len(q0) < 40  # a change per window at most (the recording does not grow per message)
+    changes = sum(a != b for a, b in pairwise(q0))
+    assert changes < 40  # a change of the omega walk per window at most (not per message)
+    assert yaws == {0.0, FilterSettings().yaw_noise_rad_rthz**2}
     assert abs(x1[YAW] - x0[YAW]) < 1e-9
     assert P1[YAW, YAW] == pytest.approx(P0[YAW, YAW], rel=1e-6)
     # with the fixed density (yaw_accel_noise_from_gyro = false) the recording holds one density throughout
     _, fixed = run(paper, data.inputs(), record=True, yaw_accel_noise_from_gyro=False)
-    assert [float(q[OMEGA]) for q in fixed._recording.qs] == [4.0]
+    assert {float(q[OMEGA]) for q in fixed._recording.qs} == {4.0}
 
 
 def test_a_sample_log_gives_the_same_estimate_at_any_prediction_rate(run):
