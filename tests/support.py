@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import subprocess
 import sys
@@ -32,3 +34,24 @@ def run_omnifuse(*args: str, timeout: float = 120, cwd: Path | None = None,
     )
 
 
+def run_main(*args: str) -> subprocess.CompletedProcess[str]:
+    """Run the command line in this process (``omnifuse.cli.main``), its stdout and stderr captured: the same
+    code, exit code and output as :func:`run_omnifuse` without an interpreter's start-up (~0.3 s a run), for
+    tests about what a command does rather than about the process (each command keeps real subprocess runs).
+    The environment is left as it was (``main`` sets OpenBLAS's thread count for its process)."""
+    from omnifuse.cli import main
+
+    argv = [str(a) for a in args]
+    environ = dict(os.environ)
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(argv)
+        except SystemExit as exc:  # argparse's usage errors and --help
+            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+            if isinstance(exc.code, str):
+                print(exc.code, file=sys.stderr)
+        finally:
+            os.environ.clear()
+            os.environ.update(environ)
+    return subprocess.CompletedProcess(["omnifuse", *argv], code, out.getvalue(), err.getvalue())

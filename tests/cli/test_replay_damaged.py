@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from rosbags.rosbag2 import Reader
 
-from support import run_omnifuse
+from support import run_main, run_omnifuse
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "io"))
 from logs_testdata import write_motion_log
@@ -38,21 +38,23 @@ def test_every_reading_command_survives_cuts(estimate_log, tmp_path):
     offsets = [int(len(data) * k / (CUTS + 1)) for k in range(1, CUTS + 1)] + [len(data) - 20]
     previous = -1
     for cut in offsets:
+        # the first cut through real processes, as a user runs them; the others in this process (the same main)
+        run = run_omnifuse if cut == offsets[0] else run_main
         path = tmp_path / f"cut{cut}.mcap"
         path.write_bytes(data[:cut])
-        info = run_omnifuse("log", "info", str(path), "--json")
+        info = run("log", "info", str(path), "--json")
         _clean(info, (0,))
         report = json.loads(info.stdout)
         assert report["messages"] >= previous, cut
         previous = report["messages"]
         assert (report["loss"]["damaged"] and "damaged log" in info.stderr) or "damaged but no messages" in info.stderr
         for args in (("replay", str(path), "--quiet"), ("evaluate", str(path))):
-            proc = run_omnifuse(*args)
+            proc = run(*args)
             _clean(proc)
             if proc.returncode == 0:
                 assert "omnifuse: warning:" in proc.stderr
         fixed = tmp_path / f"fixed{cut}.mcap"
-        rec = run_omnifuse("log", "recover", str(path), str(fixed), "--json")
+        rec = run("log", "recover", str(path), str(fixed), "--json")
         _clean(rec, (0,))
         recovered = json.loads(rec.stdout)
         assert recovered["messages"] == report["messages"]

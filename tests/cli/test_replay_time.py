@@ -2,7 +2,8 @@
 
 Each test rewrites the stamps of some messages of ``datasets/samples/circle.mcap`` with omnifuse's own writer
 (log times, hence the order in which replay reads them, unchanged), replays the copy with ``omnifuse replay
---json`` as a user would, and compares with the replay of the untouched sample.
+--json`` (the command line's main in this process; the untouched sample in a real process, as a user runs it), and
+compares with the replay of the untouched sample.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import hashlib
 import json
 import math
 import random
+import subprocess
 from collections.abc import Callable
 from pathlib import Path
 
@@ -24,7 +26,7 @@ from omnifuse.io.mcap_reader import read_log
 from omnifuse.io.mcap_writer import LogWriter
 from omnifuse.messages import INPUT_ROLES, ROLE_IMU, ROLE_JOINT_STATES, Message
 
-from support import REPO, run_omnifuse
+from support import REPO, run_main, run_omnifuse
 
 CIRCLE = REPO / "datasets" / "samples" / "circle.mcap"
 YEAR_NS = 365 * 86400 * 10**9
@@ -50,8 +52,9 @@ def rewrite(dst: Path, change: Callable[[str, int, Message], Message]) -> Path:
     return dst
 
 
-def replay(path: Path) -> tuple[int, dict, str]:
-    proc = run_omnifuse("replay", path, "--json", "--quiet")
+def replay(path: Path, run: Callable[..., subprocess.CompletedProcess[str]] = run_main) -> tuple[int, dict, str]:
+    """``omnifuse replay PATH --json``: in this process (the same main), or as ``run`` runs it."""
+    proc = run("replay", path, "--json", "--quiet")
     return proc.returncode, json.loads(proc.stdout) if proc.stdout.strip() else {}, proc.stderr
 
 
@@ -62,7 +65,7 @@ def shifted(msg: Message, by_ns: int) -> Message:
 @pytest.fixture(scope="module")
 def clean() -> dict:
     digest = hashlib.sha256(CIRCLE.read_bytes()).hexdigest()
-    code, result, err = replay(CIRCLE)
+    code, result, err = replay(CIRCLE, run_omnifuse)  # the sample through a real process, as a user runs it
     assert code == 0, err
     assert hashlib.sha256(CIRCLE.read_bytes()).hexdigest() == digest  # the input is never touched
     return result

@@ -2,7 +2,9 @@
 target is never replaced by rename, and every write error is one clear line with a non-zero exit.
 
 Run as root (CI), so permissions cannot make a write fail: /dev/full gives a real ENOSPC, /proc a real refusal, a
-parent that is a regular file a real ENOTDIR."""
+parent that is a regular file a real ENOTDIR. The full-disk and file-size-limit cases run every command in a real
+process, as a user runs it; the others run the command line's main in this process (the same code, exit code and
+output, without an interpreter's start-up each)."""
 
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ import pytest
 from logs_testdata import write_motion_log
 from mcap.reader import make_reader
 
-from support import VEHICLES, run_omnifuse
+from support import VEHICLES, run_main, run_omnifuse
 
 FULL = Path("/dev/full")
 
@@ -75,7 +77,7 @@ def test_a_hard_link_to_the_input_is_the_input(logs, tmp_path):
         ("evaluate", str(est), "--plot", str(plot_link)),
     ]
     for case in cases:
-        _one_clear_error(run_omnifuse(*case, "--force"), "would overwrite the input")
+        _one_clear_error(run_main(*case, "--force"), "would overwrite the input")
     assert log.read_bytes() == original and est.read_bytes() == original_est
     _no_temporaries(tmp_path)
     _no_temporaries(log.parent)
@@ -87,7 +89,7 @@ def test_nothing_is_written_into_an_input_bag_directory(logs, tmp_path):
     inside = bag / "bag_0.mcap"
     inside.write_bytes(logs["log"].read_bytes())
     for out in (inside, bag / "other.mcap"):
-        _one_clear_error(run_omnifuse("replay", str(bag), "-o", str(out), "--force"), "input directory")
+        _one_clear_error(run_main("replay", str(bag), "-o", str(out), "--force"), "input directory")
     assert [p.name for p in bag.iterdir()] == ["bag_0.mcap"]
     assert inside.read_bytes() == logs["log"].read_bytes()
 
@@ -103,9 +105,9 @@ def test_an_existing_file_is_replaced_only_with_force(logs, tmp_path, scenario):
                  ("evaluate", str(est), "--plot", str(png)), ("simulate", str(scenario), "-o", str(existing)),
                  ("live", "--listen", "udp://127.0.0.1:0", "-o", str(existing), "--vehicle",
                   str(VEHICLES / "paper-omnitrack.toml"), "--duration", "0.1")]:
-        _one_clear_error(run_omnifuse(*case), "already exists", "--force")
+        _one_clear_error(run_main(*case), "already exists", "--force")
     assert existing.read_bytes() == b"my recording" and png.read_bytes() == b"my plot"
-    proc = run_omnifuse("log", "recover", str(log), str(existing), "--force")
+    proc = run_main("log", "recover", str(log), str(existing), "--force")
     assert proc.returncode == 0, proc.stderr
     assert _count(existing) == _count(log)
     _no_temporaries(tmp_path)
@@ -116,13 +118,13 @@ def test_a_symlink_is_written_through_and_stays_a_link(logs, tmp_path):
     target.write_bytes(b"old")
     link = tmp_path / "link.mcap"
     link.symlink_to(target)
-    proc = run_omnifuse("log", "recover", str(logs["log"]), str(link), "--force")
+    proc = run_main("log", "recover", str(logs["log"]), str(link), "--force")
     assert proc.returncode == 0, proc.stderr
     assert link.is_symlink() and os.readlink(link) == str(target)
     assert _count(target) == _count(logs["log"])
     dangling = tmp_path / "dangling.mcap"
     dangling.symlink_to(tmp_path / "new.mcap")
-    proc = run_omnifuse("log", "recover", str(logs["log"]), str(dangling))
+    proc = run_main("log", "recover", str(logs["log"]), str(dangling))
     assert proc.returncode == 0, proc.stderr
     assert dangling.is_symlink() and _count(tmp_path / "new.mcap") == _count(logs["log"])
 
@@ -150,18 +152,18 @@ def test_unwritable_places_are_one_clear_line(logs, tmp_path):
     not_a_dir = tmp_path / "file.txt"
     not_a_dir.write_text("x")
     for out in ("/proc/omnifuse-test.mcap", str(not_a_dir / "x.mcap"), str(tmp_path / "missing" / "x.mcap")):
-        _one_clear_error(run_omnifuse("log", "recover", str(log), out), out.split("/")[-1])
-        _one_clear_error(run_omnifuse("replay", str(log), "-o", out), out.split("/")[-1])
+        _one_clear_error(run_main("log", "recover", str(log), out), out.split("/")[-1])
+        _one_clear_error(run_main("replay", str(log), "-o", out), out.split("/")[-1])
 
 
 def test_empty_paths_and_bad_plot_extensions_are_errors(logs, tmp_path):
     log, est = logs["log"], logs["est"]
     for case in [("replay", str(log), "-o", ""), ("replay", str(log), "--rrd", ""),
                  ("view", str(log), "--rrd", ""), ("evaluate", str(est), "--plot", "")]:
-        _one_clear_error(run_omnifuse(*case), "empty path")
-    _one_clear_error(run_omnifuse("evaluate", str(est), "--plot", str(tmp_path / "plot.txt")), ".txt")
-    _one_clear_error(run_omnifuse("evaluate", str(est), "--plot", str(tmp_path / "plot")), "no extension")
-    proc = run_omnifuse("evaluate", str(est), "--plot", str(tmp_path / "plot.svg"), "--json")
+        _one_clear_error(run_main(*case), "empty path")
+    _one_clear_error(run_main("evaluate", str(est), "--plot", str(tmp_path / "plot.txt")), ".txt")
+    _one_clear_error(run_main("evaluate", str(est), "--plot", str(tmp_path / "plot")), "no extension")
+    proc = run_main("evaluate", str(est), "--plot", str(tmp_path / "plot.svg"), "--json")
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "plot.svg").read_bytes().lstrip().startswith(b"<?xml")
     assert json.loads(proc.stdout)["plot"] == str(tmp_path / "plot.svg")

@@ -14,13 +14,16 @@ from pathlib import Path
 
 import pytest
 
-from support import REPO, VEHICLES, cli_env, run_omnifuse
+from support import REPO, VEHICLES, cli_env, run_main, run_omnifuse
 
 FAST = "track_speed_sigma_mps,yaw_noise_rad_rthz,gyro_bias_noise_radps_rthz"
 
 
-def tune_json(*args: object, timeout: float = 240) -> dict:
-    proc = run_omnifuse("tune", *map(str, args), "--json", timeout=timeout)
+def tune_json(*args: object, process: bool = False) -> dict:
+    """``omnifuse tune ARGS --json``: the command line's main in this process (Optuna and scikit-learn imported
+    once, not ~2 s a run), or in a real process as a user runs it (``process=True``)."""
+    proc = (run_omnifuse("tune", *map(str, args), "--json", timeout=240) if process
+            else run_main("tune", *map(str, args), "--json"))
     assert proc.returncode == 0, proc.stderr
     assert "Traceback" not in proc.stderr
     return json.loads(proc.stdout)
@@ -34,7 +37,7 @@ def _trials(db: Path) -> list[tuple[int, str]]:
 
 def test_small_study_writes_a_config_replay_takes(short_logs: list[Path], tmp_path: Path) -> None:
     out, plot = tmp_path / "tuned.toml", tmp_path / "study.png"
-    result = tune_json(*short_logs, "--holdout", "1", "--trials", "4", "-o", out, "--plot", plot)
+    result = tune_json(*short_logs, "--holdout", "1", "--trials", "4", "-o", out, "--plot", plot, process=True)
     assert result["objective"] == "ate"  # both logs have ground truth
     assert result["study"]["finished"] == 4 and result["study"]["failed"] == 0
     db = tmp_path / "tuned.optuna.db"
@@ -137,7 +140,8 @@ def test_dask_local_cluster(short_logs: list[Path], reference: dict, tmp_path: P
 
 
 def test_local_worker_processes(short_logs: list[Path], tmp_path: Path) -> None:
-    result = tune_json(short_logs[0], "--params", FAST, "--trials", "4", "--workers", "2", "-o", tmp_path / "w.toml")
+    result = tune_json(short_logs[0], "--params", FAST, "--trials", "4", "--workers", "2", "-o", tmp_path / "w.toml",
+                       process=True)
     assert result["study"]["executor"] == "2 local processes" and result["study"]["finished"] == 4
     assert len(_trials(tmp_path / "w.optuna.db")) == 4
 
@@ -164,8 +168,8 @@ def test_bad_input_one_line_errors(short_logs: list[Path], jackal_log: Path, tmp
         ([tmp_path / "missing.mcap", "-o", tmp_path / "x.toml"], "no such log"),
         ([tmp_path, "-o", tmp_path / "x.toml"], f"{tmp_path}: is a directory; tune takes MCAP files"),  # not "no such"
     ]
-    for args, words in cases:
-        proc = run_omnifuse("tune", *map(str, args))
+    for args, words in cases:  # the first in a real process, the others in this one (the same main)
+        proc = (run_omnifuse if args is cases[0][0] else run_main)("tune", *map(str, args))
         assert proc.returncode == 2, (args, proc.stderr)
         line = proc.stderr.strip().splitlines()[-1]
         assert line.startswith("omnifuse: error: ") and words in line, line
