@@ -139,7 +139,9 @@ def test_stream_paces_by_stamps_at_the_rate_given() -> None:
     finally:
         receiver.stop()
         sender.close()
-    assert summary["wall_s"] >= 0.1
+    # the pacer sends a datagram due within 0.5 ms at once (omnifuse.live.sender.stream): after a late wake-up
+    # on a busy machine the last one may leave up to 0.5 ms before its time
+    assert summary["wall_s"] >= 0.1 - 0.0005
     fast = stream(((ROLE_JOINT_STATES, _joint(i)) for i in range(41)), DatagramSender("127.0.0.1", 9, CTX),
                   rate=None, max_rate_hz=400.0)
     assert fast["wall_s"] >= 40 / 400.0 * 0.9  # the datagram-rate cap holds without a rate
