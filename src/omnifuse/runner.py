@@ -36,7 +36,10 @@ class Sink(Protocol):
     """Where inputs and estimates go: an MCAP file, Rerun, a socket, a list in a test.
 
     A sink may have an ``input_roles`` attribute (a set of roles): then :func:`run` hands it only the inputs of
-    those roles (a trajectory that wants the ground truth only is not called for every message)."""
+    those roles (a trajectory that wants the ground truth only is not called for every message). A sink whose
+    ``inputs_in_any_order`` is True keeps its inputs apart from its estimates (the trajectory sink's reference):
+    it gets its inputs in their order, but not necessarily before the estimates made after them, so a log's runs
+    need not stop at its inputs (:func:`_run_batches`)."""
 
     def on_input(self, role: str, msg: Message) -> None: ...
 
@@ -161,9 +164,14 @@ def _run_batches(batches: Iterable[list[tuple[str, Message]]], pipeline: Pipelin
     n = 0
     routes: dict[str, list[Any]] = {}
     wants = [(getattr(s, "input_roles", None), s.on_input) for s in sinks]
+    any_order = {s.on_input for s in sinks if getattr(s, "inputs_in_any_order", False) is True}
     on_estimate = [s.on_estimate for s in sinks]
     fast: set[str] = set()  # roles routed to the pipeline only: these go in runs
-    inert: dict[str, list[Any]] = {}  # roles routed nowhere (the ground truth without a sink): runs pass over them
+    # roles not routed to the pipeline whose sinks (if any) take them in any order (the ground truth into the
+    # trajectory sink): runs pass over them (counted there); `later` holds the sinks' on_input per such role, called
+    # for the run's messages of that role after the run
+    inert: dict[str, list[Any]] = {}
+    later: dict[str, tuple[Any, ...]] = {}
     base = pipeline.received_counts()
     push_run = pipeline.push_run
     push = pipeline.push
@@ -177,6 +185,14 @@ def _run_batches(batches: Iterable[list[tuple[str, Message]]], pipeline: Pipelin
                 deliver_one(estimate)
         estimates += len(batch)
         last = batch[-1]
+
+    def hand_over(batch: list[tuple[str, Message]], start: int, stop: int) -> None:
+        """The inputs of ``later``'s roles among ``batch[start:stop]`` to their sinks, in order."""
+        for role, msg in batch[start:stop]:
+            takers = later.get(role)
+            if takers is not None:
+                for take in takers:
+                    take(role, msg)
 
     for batch in batches:
         size = len(batch)
@@ -193,7 +209,11 @@ def _run_batches(batches: Iterable[list[tuple[str, Message]]], pipeline: Pipelin
                 except BaseException:
                     if pipeline._out:  # what was made before the failure or the interruption is not lost
                         deliver(pipeline._out)
+                    if later:  # nor the inputs passed over (those of the whole slice: the sinks keep them apart)
+                        hand_over(batch, i, stop)
                     raise
+                if later:
+                    hand_over(batch, i, j)
                 n += j - i
                 i = j
                 if made:
@@ -208,8 +228,10 @@ def _run_batches(batches: Iterable[list[tuple[str, Message]]], pipeline: Pipelin
                                             role != ROLE_GROUND_TRUTH]
                     if route[2] and not route[1]:
                         fast.add(role)
-                    elif not route[2] and not route[1]:
+                    elif not route[2] and all(take in any_order for take in route[1]):
                         inert[role] = route
+                        if route[1]:
+                            later[role] = route[1]
                 route[0] += 1
                 for take in route[1]:
                     take(role, msg)

@@ -181,3 +181,45 @@ def test_the_runner_on_lists_makes_the_calls_it_makes_one_by_one(paper, inputs, 
     assert sum(1 for c in results[0][0] if c[1] == "estimate") > 1000
     if not with_all:
         assert runs[0] > 20  # the lists took the lane (the iterator never does)
+
+
+class _AnyOrder(_Recorder):
+    """A truth sink that keeps its inputs apart from its estimates (as the trajectory sink does)."""
+
+    inputs_in_any_order = True
+
+
+def test_a_sink_taking_inputs_in_any_order_gets_them_in_order_while_runs_pass_over_them(paper, inputs, monkeypatch):
+    """A sink with ``inputs_in_any_order`` gets the same inputs in the same order and the same estimates from a
+    source with lists as one message at a time, and the summary is the same; its inputs do not end the runs (far
+    fewer ``push_run`` calls than for a sink that needs them in turn)."""
+    runs = [0]
+    push_run = Pipeline.push_run
+
+    def counted(self, *args, **kwargs):
+        runs[0] += 1
+        return push_run(self, *args, **kwargs)
+
+    monkeypatch.setattr(Pipeline, "push_run", counted)
+    measurements, truth = inputs
+    stream = list(measurements)
+    rng = random.Random(7)
+    for msg in truth:
+        stream.insert(rng.randrange(len(stream)), msg)
+    cuts = sorted(rng.sample(range(1, len(stream)), 20))
+    lists = [stream[a:b] for a, b in zip([0, *cuts], [*cuts, len(stream)], strict=True)]
+    results, counts = [], []
+    for kind, source in (("any", iter(stream)), ("any", _Lists(lists)), ("turn", _Lists(lists))):
+        calls: list = []
+        sink = (_AnyOrder if kind == "any" else _Recorder)(calls, "truth", frozenset({ROLE_GROUND_TRUTH}))
+        runs[0] = 0
+        summary = runner.run(source, Pipeline(paper), [sink])
+        summary.pop("wall_time_s")
+        counts.append(runs[0])
+        inputs_seen = [c for c in calls if c[1] == "input"]
+        estimates = [c for c in calls if c[1] == "estimate"]
+        results.append((inputs_seen, estimates, json.dumps(summary, default=repr)))
+    assert results[1] == results[0]
+    assert results[2] == results[0]
+    assert len(results[0][0]) == len(truth) and len(results[0][1]) > 500
+    assert counts[0] == 0 and 0 < 2 * counts[1] < counts[2]

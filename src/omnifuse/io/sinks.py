@@ -345,6 +345,7 @@ class TrajectorySink:
     """Keeps the estimated trajectory and the reference (where the log has one: Odometry or NavSatFix)."""
 
     input_roles = frozenset({ROLE_GROUND_TRUTH})  # omnifuse.runner.run hands it only these inputs
+    inputs_in_any_order = True  # the reference and the estimates are kept apart: a log's runs pass over its inputs
 
     def __init__(self) -> None:
         from omnifuse.truth import TruthRecorder
