@@ -54,4 +54,18 @@ def run_main(*args: str) -> subprocess.CompletedProcess[str]:
         finally:
             os.environ.clear()
             os.environ.update(environ)
+    _unbind_log_handlers(out, err)
     return subprocess.CompletedProcess(["omnifuse", *argv], code, out.getvalue(), err.getvalue())
+
+
+def _unbind_log_handlers(*captured: io.StringIO) -> None:
+    """Point the logging handlers made during a :func:`run_main` (a library's default stderr handler, e.g.
+    Optuna's) back at the real stderr: they took the captured stream, which nothing reads afterwards."""
+    import logging
+
+    loggers = [logging.getLogger(), *(x for x in logging.Logger.manager.loggerDict.values()
+                                      if isinstance(x, logging.Logger))]
+    for logger in loggers:
+        for handler in logger.handlers:
+            if isinstance(handler, logging.StreamHandler) and handler.stream in captured:
+                handler.setStream(sys.stderr)

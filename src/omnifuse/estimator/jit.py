@@ -71,6 +71,7 @@ def invalidate_stale_cache(module_file: str, sources: list[str]) -> None:
     module) would otherwise run stale machine code. A hash of all the sources sits next to the cache.
     """
     import hashlib
+    import os
     from pathlib import Path
 
     digest = hashlib.sha256(b"".join(Path(s).read_bytes() for s in sources)).hexdigest()
@@ -82,6 +83,10 @@ def invalidate_stale_cache(module_file: str, sources: list[str]) -> None:
         for old in cache_dir.glob(f"{Path(module_file).stem}.*.nb[ic]"):
             old.unlink()
         cache_dir.mkdir(exist_ok=True)
-        stamp.write_text(digest)
+        # written whole, then renamed: a process starting meanwhile (two test workers on a fresh clone) reads the
+        # old stamp or the new one, never half of one (which would make it delete the other's fresh cache)
+        part = cache_dir / f"{stamp.name}.{os.getpid()}.part"
+        part.write_text(digest)
+        os.replace(part, stamp)
     except OSError:
         pass  # a read-only install: numba then caches elsewhere (NUMBA_CACHE_DIR) or not at all
