@@ -207,10 +207,13 @@ def _run_batches(batches: Iterable[list[tuple[str, Message]]], pipeline: Pipelin
                 try:
                     made, j = push_run(batch, i, stop, fast, inert)
                 except BaseException:
-                    if pipeline._out:  # what was made before the failure or the interruption is not lost
-                        deliver(pipeline._out)
-                    if later:  # nor the inputs passed over (those of the whole slice: the sinks keep them apart)
-                        hand_over(batch, i, stop)
+                    try:  # a walk of the compiled run loop a second interruption cut short (a no-op otherwise)
+                        pipeline.salvage()
+                    finally:
+                        if pipeline._out:  # what was made before the failure or the interruption is not lost
+                            deliver(pipeline._out)
+                        if later:  # nor the inputs passed over (those of the whole slice: the sinks keep them apart)
+                            hand_over(batch, i, stop)
                     raise
                 if later:
                     hand_over(batch, i, j)

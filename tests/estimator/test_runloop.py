@@ -8,15 +8,19 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import signal
 
 import pytest
 
 from omnifuse import runner
-from omnifuse.estimator import Pipeline
+from omnifuse.estimator import Pipeline, runloop
+from omnifuse.estimator.emission import Estimate
 from omnifuse.io.mcap_reader import read_log
 from omnifuse.io.mcap_writer import LogWriter
 from omnifuse.messages import ROLE_IMU, ROLE_JOINT_STATES
 from omnifuse.synthetic import SyntheticSpec, generate, plan_turning
+
+from support import REPO
 
 BASE = 7200 * 10**9  # stamps two hours in: room to jump back
 
@@ -145,3 +149,126 @@ def test_run_loop_gives_what_push_gives(paper, inputs, tmp_path, monkeypatch, ki
     assert json.loads(fast[1])["inputs"]["ground_truth"] >= 400
     if kind == "rest":
         assert json.loads(fast[1])["pipeline"]["zero_velocity_updates"] > 50
+
+
+# --- an interruption (Ctrl-C) or an exception around the compiled walk loses nothing ---------------------------
+
+CIRCLE = REPO / "datasets" / "samples" / "circle.mcap"
+
+
+class _Count:
+    """A sink that keeps each estimate's values (as _Sink does) and counts them."""
+
+    def __init__(self) -> None:
+        self.input_roles: set = set()
+        self.got: list[str] = []
+
+    def on_input(self, role, msg) -> None:  # pragma: no cover - not called: input_roles is empty
+        raise AssertionError(role)
+
+    def on_estimate(self, estimate) -> None:
+        self.got.append(repr([estimate.stamp_ns, estimate.x, estimate.y, estimate.yaw, *estimate.twist.tolist(),
+                                  *estimate.pose_covariance.ravel().tolist()])
+                        + repr(sorted(dict(estimate.diagnostics).items())))
+
+    def close(self) -> None:
+        pass
+
+
+@pytest.fixture(scope="module")
+def circle():
+    """circle.mcap's messages, its vehicle, and its uninterrupted replay: the estimates and the summary."""
+    with read_log(CIRCLE) as log:
+        vehicle = log.vehicle()
+        messages = list(log.messages())
+        pipeline = Pipeline(vehicle)
+        sink = _Count()
+        runner.run(log.messages(), pipeline, [sink])
+    return messages, vehicle, sink.got, pipeline.summary()
+
+
+def _interrupted(monkeypatch, at: int, how: str, cuts: int) -> tuple:
+    """circle.mcap replayed with a Ctrl-C right after the ``at``-th call of the compiled walk returned (``how``:
+    ``raise``, or ``signal``: a real SIGINT raised in the process), ``cuts`` more while the walk's estimates are
+    stored. Returns the pipeline, the sink and the walk's estimates."""
+    real = runloop._compiled_walk()
+    calls = [0]
+    made: list[int] = []
+
+    def walk(*args):
+        got = real(*args)
+        calls[0] += 1
+        if calls[0] == at:
+            made.append(int(args[14][runloop.S_N_EST]))
+            if how == "signal":
+                signal.raise_signal(signal.SIGINT)  # the default handler: KeyboardInterrupt at the next check
+            raise KeyboardInterrupt
+        return got
+
+    of_values = Estimate.of_values.__func__
+    left = [cuts]
+
+    def cut(cls, *args):  # a second (third) Ctrl-C while the walk's estimates are stored
+        if made and left[0]:
+            left[0] -= 1
+            raise KeyboardInterrupt
+        return of_values(cls, *args)
+
+    monkeypatch.setattr(runloop, "_compiled_walk", lambda: walk)
+    monkeypatch.setattr(Estimate, "of_values", classmethod(cut))
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with read_log(CIRCLE) as log:
+            pipeline = Pipeline(log.vehicle())
+            sink = _Count()
+            with pytest.raises(KeyboardInterrupt):
+                runner.run(log.messages(), pipeline, [sink])
+    finally:
+        signal.signal(signal.SIGINT, old)
+        monkeypatch.undo()
+    assert made and made[0] > 0, "the walk made estimates before the interruption"
+    return pipeline, sink
+
+
+def _counts_agree(summary: dict, delivered: int) -> None:
+    assert summary["estimates"] == delivered
+    assert summary["applied"]["joint_states"] == delivered - sum(summary["estimates_withheld"].values())
+
+
+@pytest.mark.parametrize(("at", "how", "cuts"), [(80, "raise", 0), (40, "signal", 0), (80, "signal", 1),
+                                                 (10, "raise", 2)])
+def test_an_interrupted_walk_loses_no_estimate(monkeypatch, circle, at, how, cuts):
+    """A Ctrl-C right after a compiled walk (also a second and a third one while its estimates are stored): what was
+    delivered is what an uninterrupted replay makes first, the counts agree with it, and going on with the rest of
+    the messages gives the uninterrupted replay to the bit (estimates and summary); ``finish()`` instead gives what
+    a pipeline that got the same messages one by one gives."""
+    messages, vehicle, whole, whole_summary = circle
+    pipeline, sink = _interrupted(monkeypatch, at, how, cuts)
+    delivered = list(sink.got)
+    assert delivered == whole[:len(delivered)]
+    assert 0 < len(delivered) < len(whole) // 2
+    _counts_agree(pipeline.summary(), len(delivered))
+    pushed = sum(pipeline.received_counts().values())
+    rest = [item for item in messages if item[0] != "ground_truth"][pushed:]
+    # going on: the rest one by one (the per-message path), then finish
+    for role, msg in rest:
+        for est in pipeline.push(role, msg):
+            sink.on_estimate(est)
+    for est in pipeline.finish():
+        sink.on_estimate(est)
+    assert sink.got == whole
+    assert pipeline.summary() == whole_summary
+    # finishing instead: what the same messages pushed one by one give
+    pipeline, sink = _interrupted(monkeypatch, at, how, cuts)
+    reference = Pipeline(vehicle)
+    wanted = _Count()
+    for role, msg in [item for item in messages if item[0] != "ground_truth"][:pushed]:
+        for est in reference.push(role, msg):
+            wanted.on_estimate(est)
+    for pipe, got in ((pipeline, sink), (reference, wanted)):
+        for est in pipe.finish():
+            got.on_estimate(est)
+    assert sink.got == wanted.got
+    assert pipeline.summary() == reference.summary()
+    pipeline.salvage()  # nothing left to store: another call changes nothing
+    assert pipeline.summary() == reference.summary()

@@ -127,6 +127,8 @@ class Pipeline:
     def push(self, role: str, msg: Message) -> list[Estimate]:
         """Add one measurement (any order within the reordering window); returns the estimates it completes."""
         out = self._out = []
+        if self._run_loop:  # replay only (live has none)
+            self._run_loop.resume(out)
         self._admit(role, msg)
         return out
 
@@ -154,15 +156,40 @@ class Pipeline:
         without a count, warning or rejection (those stop it). :func:`omnifuse.runner.run` uses it for a source
         that hands out lists (a log's :meth:`~omnifuse.io.mcap_reader.LogReader.messages`)."""
         out = self._out = []
+        loop = self._run_loop
+        if loop:
+            loop.resume(out)  # what an interruption cut short (see salvage)
         admissions = self._admission
         known = len(admissions)
         admit = self._admit_fast(roles)
         queue_run = self.queue.push_run
-        loop = self._run_loop
         if loop is None and getattr(items, "columns", None) is not None:  # a log's batch: the compiled run loop
             from omnifuse.estimator.runloop import run_loop_for
 
             loop = self._run_loop = run_loop_for(self) or False
+        try:
+            i = self._push_run(items, start, stop, roles, skip, loop, admissions, known, admit, queue_run)
+        except BaseException:  # what the run loop's walk made is in the state and in self._out (see salvage)
+            self.salvage()
+            raise
+        return out, i
+
+    def salvage(self) -> None:
+        """After an exception or an interruption (Ctrl-C) out of :meth:`push_run`: the compiled run loop's walk in
+        progress (if any) into the pipeline's state, its estimates into ``self._out`` (see
+        :meth:`RunLoop.salvage <omnifuse.estimator.runloop.RunLoop.salvage>`). :meth:`push_run` calls it on its way
+        out, :meth:`summary` on its way in; a second call does nothing. The measurements the window had released
+        to the loop and it had not applied yet are applied by the next :meth:`push`, :meth:`push_run` or
+        :meth:`finish` (first, in their order): continuing after an interruption gives what an uninterrupted run
+        gives."""
+        loop = self._run_loop
+        if loop:
+            loop.salvage(self._out)
+
+    def _push_run(self, items: Sequence[tuple[str, Message]], start: int, stop: int, roles: Container[str] | None,
+                  skip: dict[str, list[int]] | None, loop: Any, admissions: dict[str, _Admission], known: int,
+                  admit: dict[str, _Admission], queue_run: Any) -> int:
+        """:meth:`push_run`'s loop; returns the index where it stopped."""
         i = start
         while i < stop:
             if loop:  # as much as it takes of a run of bulk-decoded messages (runloop.py), in one go
@@ -188,7 +215,7 @@ class Pipeline:
                 if len(admissions) != known:  # a role's first message: it can take the in-order lane from now on
                     known = len(admissions)
                     admit = self._admit_fast(roles)
-        return out, i
+        return i
 
     def received_counts(self) -> dict[str, int]:
         """Messages pushed so far per role (whatever became of them), in the order the roles first came."""
@@ -235,6 +262,8 @@ class Pipeline:
     def finish(self) -> list[Estimate]:
         """Apply everything still held in the reordering window; the last estimate is at the last stamp."""
         out = self._out = []
+        if self._run_loop:
+            self._run_loop.resume(out)
         self._apply_all(self.queue.drain())
         if self._t is not None and self._period_ns and self._next_emit is not None and self._next_emit <= self._t:
             self._emit(self._t)
@@ -271,6 +300,7 @@ class Pipeline:
 
     def summary(self) -> dict[str, Any]:
         """JSON-able counts and the final state."""
+        self.salvage()
         c = self.counters
         for role, admission in self._admission.items():
             c.received[role] = admission.received

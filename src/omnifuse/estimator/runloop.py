@@ -63,7 +63,7 @@ MIN_RUN = 16  # a shorter run is not worth the numpy calls: it goes message by m
 
 # _walk's int64 state (si) and float state (sf)
 (S_T, S_HAS_T, S_GYRO_T, S_HAS_GYRO, S_REST, S_HAS_REST, S_LAST_EMIT, S_ROW, S_N_EST, S_N_IMU, S_N_JOINT,
- S_FORWARD_JUMP, S_MAX_GAP, S_IMU_READY, S_JOINT_READY, S_PRIOR, S_STATUS, S_CODE, NSI) = range(19)
+ S_FORWARD_JUMP, S_MAX_GAP, S_IMU_READY, S_JOINT_READY, S_PRIOR, S_STATUS, S_CODE, S_E, S_RETURNED, NSI) = range(21)
 F_GYRO_RATE, F_RATE_VAR, F_PRIOR2, NSF = range(4)
 # why _walk stopped: the end; before the measurement (nothing changed); after its kernel (the unit books the code);
 # after its unit (the pipeline counts it and emits)
@@ -100,6 +100,7 @@ def _walk(kind: np.ndarray, ok: np.ndarray, stamps: np.ndarray, data: np.ndarray
     prior2 = sf[F_PRIOR2]
     status = DONE
     code = 0
+    si[S_RETURNED] = -1  # running (RunLoop.salvage: a kernel raised if it stays so)
     while e < stop:
         s = stamps[e]
         # Pipeline._advance_dt's common case (or its no-op: a stamp not after the clock); else the generic path
@@ -161,6 +162,19 @@ def _walk(kind: np.ndarray, ok: np.ndarray, stamps: np.ndarray, data: np.ndarray
             emitted[n_est, 1] = row - 1
             n_est += 1
         e += 1
+        # the state after each complete measurement: what RunLoop.salvage stores if a kernel raises in the next
+        si[S_T] = t
+        si[S_GYRO_T] = gyro_t
+        si[S_HAS_GYRO] = 1 if has_gyro else 0
+        si[S_REST] = rest
+        si[S_HAS_REST] = 1 if has_rest else 0
+        si[S_LAST_EMIT] = last_emit
+        si[S_ROW] = row
+        si[S_N_EST] = n_est
+        si[S_N_IMU] = n_imu
+        si[S_N_JOINT] = n_joint
+        sf[F_GYRO_RATE] = gyro_rate
+        si[S_E] = e
     si[S_T] = t
     si[S_GYRO_T] = gyro_t
     si[S_HAS_GYRO] = 1 if has_gyro else 0
@@ -171,9 +185,11 @@ def _walk(kind: np.ndarray, ok: np.ndarray, stamps: np.ndarray, data: np.ndarray
     si[S_N_EST] = n_est
     si[S_N_IMU] = n_imu
     si[S_N_JOINT] = n_joint
+    sf[F_GYRO_RATE] = gyro_rate
+    si[S_E] = e
     si[S_STATUS] = status
     si[S_CODE] = code
-    sf[F_GYRO_RATE] = gyro_rate
+    si[S_RETURNED] = 1  # last: the state above is _walk's whole result (RunLoop.salvage stores it, once)
     return e
 
 
@@ -253,6 +269,14 @@ class RunLoop:
         # held measurements this loop put into the window: their arrival number -> (kind, ok, data row, columns)
         self._stash: dict[int, tuple[int, bool, np.ndarray, Any]] = {}
         self._columns: Any = None  # the batch being applied
+        # the walk in progress, until salvage stored it: (block, stamps, the emitter's count and the output list
+        # with its length before it, its start and end); the applied counts before it
+        self._pending: tuple[np.ndarray, np.ndarray, int, tuple[list[Estimate], int], int, int] | None = None
+        self._base = (0, 0)
+        # the released measurements _apply is at (what resume goes on with after an interruption): the arrays
+        # and where it is (see _go_on)
+        self._job: tuple[Any, ...] | None = None
+        self._at = (0, False)
         self.walked = 0  # measurements applied in the compiled loop (the rest went the per-message way)
 
     def run(self, items: Any, start: int, stop: int, admit: dict[str, Any],
@@ -438,40 +462,60 @@ class RunLoop:
     def _apply(self, order: np.ndarray, entry_of: Any, kinds: np.ndarray, ok: np.ndarray, stamps: np.ndarray,
                data: np.ndarray) -> None:
         """The released measurements (in order) through :func:`_walk`, with the generic path at each stop."""
-        p = self.pipeline
-        si, sf = self.si, self.sf
         m = len(order)
         block = np.empty((int((kinds == KIND_JOINT).sum()) + 1, ESTIMATE_VALUES))
         if self.emitted.shape[0] < m:
             self.emitted = np.zeros((m, 2), dtype=np.int64)
+        self.si[S_ROW] = 0
+        self._at = (0, False)
+        self._job = (order, entry_of, kinds, ok, stamps, data, block)
+        self._go_on()
+
+    def resume(self, out: list[Estimate]) -> None:
+        """After an exception or an interruption out of :meth:`_apply`: the walk it cut short stored
+        (:meth:`salvage`), the released measurements it had not applied yet applied (their estimates into ``out``):
+        what the window released is applied once, in its order, as if nothing had come between."""
+        self.salvage(out)
+        if self._job is not None:
+            self._go_on()
+
+    def _go_on(self) -> None:
+        """:meth:`_apply`'s loop from ``self._at``: (the next measurement, whether it is a walk's stop to book)."""
+        p = self.pipeline
+        si, sf = self.si, self.sf
+        order, entry_of, kinds, ok, stamps, data, block = self._job  # type: ignore[misc]
+        m = len(order)
         emitted = self.emitted
-        si[S_ROW] = 0
-        e = 0
         core = p.core
         tracks = p.units[ROLE_JOINT_STATES]
-        while e < m:
-            self._load()
-            e0 = e
-            e = self.walk(kinds, ok, stamps, data, e, m, core.x, core.P, core.q, p.imu._work, tracks._work,
-                          p.shared.slots, block, emitted, si, sf)
-            self._store(block, stamps, e0)
-            self.walked += e - e0
+        while True:
+            e, stop = self._at
+            if stop:  # the measurement _walk stopped at (si still holds why)
+                self._at = (e + 1, False)  # first: an interruption in it leaves it as the per-message path does
+                status = si[S_STATUS]
+                stamp, _, _, role, msg, _ = entry_of(int(order[e]))
+                if status == PRE:
+                    p._apply_all(((stamp, role, msg),))
+                elif status == POST:
+                    code = int(si[S_CODE])
+                    if role == ROLE_IMU:
+                        ok_ = p.imu._book(stamp, msg, code)
+                    else:
+                        ok_ = tracks._after_step(stamp, code, block[si[S_ROW] - 1])
+                    self._tail(stamp, role, ok_)
+                else:
+                    self._tail(stamp, role, True)
+                continue
             if e >= m:
                 break
-            status = si[S_STATUS]
-            stamp, _, _, role, msg, _ = entry_of(int(order[e]))
-            if status == PRE:
-                p._apply_all(((stamp, role, msg),))
-            elif status == POST:
-                code = int(si[S_CODE])
-                if role == ROLE_IMU:
-                    ok_ = p.imu._book(stamp, msg, code)
-                else:
-                    ok_ = tracks._after_step(stamp, code, block[si[S_ROW] - 1])
-                self._tail(stamp, role, ok_)
-            else:
-                self._tail(stamp, role, True)
-            e += 1
+            self._load(e)
+            self._pending = (block, stamps, p.emitter.count, self._target_of(p._out), e, m)
+            try:  # stored from si/sf, not from the return value: the call may end in an exception or a Ctrl-C
+                self.walk(kinds, ok, stamps, data, e, m, core.x, core.P, core.q, p.imu._work, tracks._work,
+                          p.shared.slots, block, emitted, si, sf)
+            finally:
+                self.salvage()
+        self._job = None
 
     def _tail(self, stamp: int, role: str, ok: bool) -> None:
         """``Pipeline._apply_all`` after the unit: the count and the estimate."""
@@ -485,10 +529,13 @@ class RunLoop:
                     p._last_emit_ns = stamp
                     p._out.append(est)
 
-    def _load(self) -> None:
-        """The Python state into ``si``/``sf`` (and whether each unit's common case applies now)."""
+    def _load(self, e: int) -> None:
+        """The Python state into ``si``/``sf`` for a walk from ``e`` (and whether each unit's common case applies
+        now)."""
         p = self.pipeline
         si, sf = self.si, self.sf
+        si[S_E] = e
+        si[S_RETURNED] = 0
         t = p._t
         si[S_HAS_T] = 0 if t is None else 1
         si[S_T] = 0 if t is None else t
@@ -502,6 +549,7 @@ class RunLoop:
         si[S_LAST_EMIT] = p._last_emit_ns
         si[S_N_EST] = si[S_N_IMU] = si[S_N_JOINT] = 0
         applied = p._applied
+        self._base = (applied.get(ROLE_IMU, 0), applied.get(ROLE_JOINT_STATES, 0))
         emitter = p.emitter
         imu = p.imu
         columns = self._columns
@@ -518,8 +566,30 @@ class RunLoop:
         si[S_JOINT_READY] = 1 if (ROLE_JOINT_STATES in applied and emitter._placed
                                   and columns.joint_names is tracks.joints.plain_names) else 0
 
-    def _store(self, block: np.ndarray, stamps: np.ndarray, e0: int) -> None:
-        """What :func:`_walk` changed, into the Python state; its estimates into the pipeline's output."""
+    @staticmethod
+    def _target_of(out: list[Estimate]) -> tuple[list[Estimate], int]:
+        """Where a walk's estimates go: the list and its length before them (the length counts what was put)."""
+        return out, len(out)
+
+    def salvage(self, out: list[Estimate] | None = None) -> None:
+        """What the walk in progress changed (if any), into the Python state; its estimates into its output list
+        (``out``, if given: the rest of them, where an earlier call was cut short).
+
+        :func:`_walk` keeps the pipeline's state in ``si``/``sf`` after each complete measurement and marks its
+        return (``si[S_RETURNED]``), so this stores the same whether it is called after the walk returned, after a
+        Ctrl-C landed right after the call (before its result was assigned), or after a kernel raised in it (the
+        measurements before the one in progress; that one's kernel may have changed the core, as it would through
+        the per-message path). Every step sets a value from ``si`` or puts the estimates not yet in the list, and
+        the walk counts as stored only at the end: a second interruption during it, or a second call, neither
+        counts nor puts anything twice."""
+        pending = self._pending
+        if pending is None:
+            return
+        block, stamps, count0, (target, length0), e0, m = pending
+        if out is not None and out is not target:  # the rest go to ``out``
+            length0 = len(out) - (len(target) - length0)
+            target = out
+            self._pending = (block, stamps, count0, (target, length0), e0, m)
         p = self.pipeline
         si, sf = self.si, self.sf
         if si[S_HAS_T]:
@@ -530,26 +600,35 @@ class RunLoop:
             gyro.rate = float(sf[F_GYRO_RATE])
         p.shared.rest_ns = int(si[S_REST]) if si[S_HAS_REST] else None
         applied = p._applied
+        imu0, joint0 = self._base
         if si[S_N_IMU]:
-            applied[ROLE_IMU] += int(si[S_N_IMU])
+            applied[ROLE_IMU] = imu0 + int(si[S_N_IMU])
         if si[S_N_JOINT]:
-            applied[ROLE_JOINT_STATES] += int(si[S_N_JOINT])
+            applied[ROLE_JOINT_STATES] = joint0 + int(si[S_N_JOINT])
         n_est = int(si[S_N_EST])
-        if not n_est:
-            return
-        p._last_emit_ns = int(si[S_LAST_EMIT])
-        emitter = p.emitter
-        emitter._ready = None
-        diag = emitter.diagnostics
-        if diag.version != emitter._snapshot_version:  # type: ignore[attr-defined]
-            emitter._snapshot = dict(diag)
-            emitter._snapshot_version = diag.version  # type: ignore[attr-defined]
-        snapshot, names = emitter._snapshot, emitter._counters.slot_names
-        pairs = self.emitted[:n_est]
-        at = pairs[:, 1].tolist()
-        firsts = block[pairs[:, 1], :3].tolist()
-        out = p._out
-        of_values = Estimate.of_values
-        for (x, y, yaw), stamp, r in zip(firsts, stamps[pairs[:, 0]].tolist(), at, strict=True):
-            out.append(of_values(stamp, x, y, yaw, block[r], snapshot, names, True))
-        emitter.count += n_est
+        if n_est:
+            p._last_emit_ns = int(si[S_LAST_EMIT])
+            emitter = p.emitter
+            emitter._ready = None
+            diag = emitter.diagnostics
+            if diag.version != emitter._snapshot_version:  # type: ignore[attr-defined]
+                emitter._snapshot = dict(diag)
+                emitter._snapshot_version = diag.version  # type: ignore[attr-defined]
+            snapshot, names = emitter._snapshot, emitter._counters.slot_names
+            emitter.count = count0 + n_est
+            done = len(target) - length0  # put before a cut
+            if done < n_est:
+                pairs = self.emitted[done:n_est]
+                rows = pairs[:, 1].tolist()
+                firsts = block[pairs[:, 1], :3].tolist()
+                append = target.append
+                of_values = Estimate.of_values
+                for (x, y, yaw), stamp, r in zip(firsts, stamps[pairs[:, 0]].tolist(), rows, strict=True):
+                    append(of_values(stamp, x, y, yaw, block[r], snapshot, names, True))
+        e = int(si[S_E])
+        returned = si[S_RETURNED]
+        # where to go on: the stop to book (it returned), past the measurement a kernel raised in (as the
+        # per-message path leaves it), or where it was to start (it did not)
+        self._at = (e, e < m) if returned > 0 else (e + 1, False) if returned < 0 else (e, False)
+        self._pending = None
+        self.walked += e - e0
