@@ -272,3 +272,34 @@ def test_an_interrupted_walk_loses_no_estimate(monkeypatch, circle, at, how, cut
     assert pipeline.summary() == reference.summary()
     pipeline.salvage()  # nothing left to store: another call changes nothing
     assert pipeline.summary() == reference.summary()
+
+
+def test_a_kernel_raising_in_the_walk_keeps_what_came_before(monkeypatch, circle):
+    """An exception inside the walk (here its Python form, a kernel raising at one IMU measurement: numba raises
+    after the same stores): the estimates of every measurement before it are delivered, the counts and the clock
+    agree with them."""
+    messages, vehicle, whole, _ = circle
+    runloop._compiled_walk()  # sets the kernels it calls
+    imu_apply = runloop._IMU_APPLY
+    stamps = sorted(m.stamp_ns for r, m in messages if r == ROLE_IMU)
+    bad = stamps[1000] + 1  # the first IMU measurement after it raises
+
+    def raising(*args):
+        if args[-3] >= bad:
+            raise ZeroDivisionError("float division by zero")
+        return imu_apply(*args)
+
+    monkeypatch.setattr(runloop, "_IMU_APPLY", raising)
+    monkeypatch.setattr(runloop, "_compiled_walk", lambda: runloop._walk)
+    with read_log(CIRCLE) as log:
+        pipeline = Pipeline(vehicle)
+        sink = _Count()
+        with pytest.raises(ZeroDivisionError):
+            runner.run(log.messages(), pipeline, [sink])
+    assert pipeline._run_loop.walked > 1000
+    got = sink.got
+    made = [int(e[1:e.index(",")]) for e in whole]
+    before = sum(1 for s in made if s <= stamps[1001])  # an estimate at the same stamp comes first (its rank)
+    assert got == whole[:before]
+    _counts_agree(pipeline.summary(), len(got))
+    assert pipeline._t <= stamps[1001] and pipeline.summary()["applied"]["imu"] == 1001
