@@ -20,6 +20,17 @@ and read again after it, so each measurement has the effect it has through the p
 the same to the bit (tests/estimator/test_runloop.py compares them on hostile streams; the digests and
 tests/estimator/test_push_run.py pin the rest).
 
+An exception or a Ctrl-C around the walk loses nothing: :func:`_walk` keeps the pipeline's state in its state
+arrays after each complete measurement and marks its start and its return, and :meth:`RunLoop.salvage` stores from
+them (not from the call's return value, which a KeyboardInterrupt raised right after the call never assigns) in a
+``finally``, once (a second interruption during it, or a second call, neither counts nor delivers twice);
+``Pipeline.push_run`` and the runner's handler call it before the runner delivers ``Pipeline._out``. The released
+measurements the loop had not applied yet are applied first by the next ``push``/``push_run``/``finish``
+(:meth:`RunLoop.resume`), so going on after an interruption gives what an uninterrupted run gives. A kernel that
+raises inside the walk (numba's ``error_model="python"``: e.g. a float division by zero) leaves the estimates,
+counts and clock of every measurement before it stored; the core's x and P may hold part of that measurement's
+update (as through the per-message path), and it is passed over.
+
 Only the EKF core with numba, 4 tracks with slotted diagnostics, an estimate after every joint-state message (no
 estimate grid, no recording, no error containment) take it; anything else goes message by message as before.
 """
