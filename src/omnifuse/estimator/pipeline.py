@@ -350,6 +350,8 @@ class Pipeline:
     def _advance(self, stamp: int) -> None:
         """Emit the grid estimates before ``stamp`` and predict the filter to it (called by the units once a
         measurement has passed its checks)."""
+        if self.shared.walk_off_ns is not None:
+            self.shared.walk_stale(stamp)
         t = self._t
         if t is not None and not self._period_ns and stamp - t <= self._forward_jump_ns:
             if stamp > t:  # the common case: _predict_to, inline
@@ -379,6 +381,8 @@ class Pipeline:
         (a step forward within the forward jump, no estimate grid, no recording) the clock moves to ``stamp`` and
         the dt [s] to predict by is returned, the same dt ``core.predict`` would get; otherwise :meth:`_advance`,
         and 0.0."""
+        if self.shared.walk_off_ns is not None:
+            self.shared.walk_stale(stamp)
         t = self._t
         if (t is not None and stamp > t and not self._period_ns and self._recording is None
                 and stamp - t <= self._forward_jump_ns):

@@ -36,9 +36,9 @@ from omnifuse.estimator.emission import Estimate
 from omnifuse.estimator.imu_kernel import O_RATE, W_O
 from omnifuse.estimator.ordering import _RECENT
 from omnifuse.estimator.sensors.at_rest import ZR_APPLIED
-from omnifuse.estimator.sensors.base import GYRO_FRESH_NS, REST_FRESH_NS
+from omnifuse.estimator.sensors.base import GYRO_FRESH_NS, REST_FRESH_NS, WALK_OFF_FRESH_NS
 from omnifuse.estimator.sensors.imu import _BOOKINGS
-from omnifuse.estimator.state import OMEGA
+from omnifuse.estimator.state import OMEGA, YAW
 from omnifuse.estimator.tracks_kernel import (
     APPLIED,
     AT_REST,
@@ -63,8 +63,9 @@ MIN_RUN = 16  # a shorter run is not worth the numpy calls: it goes message by m
 
 # _walk's int64 state (si) and float state (sf)
 (S_T, S_HAS_T, S_GYRO_T, S_HAS_GYRO, S_REST, S_HAS_REST, S_LAST_EMIT, S_ROW, S_N_EST, S_N_IMU, S_N_JOINT,
- S_FORWARD_JUMP, S_MAX_GAP, S_IMU_READY, S_JOINT_READY, S_PRIOR, S_STATUS, S_CODE, NSI) = range(19)
-F_GYRO_RATE, F_RATE_VAR, F_PRIOR2, NSF = range(4)
+ S_FORWARD_JUMP, S_MAX_GAP, S_IMU_READY, S_JOINT_READY, S_PRIOR, S_STATUS, S_CODE, S_WALK_OFF, S_HAS_WALK_OFF,
+ NSI) = range(21)
+F_GYRO_RATE, F_RATE_VAR, F_PRIOR2, F_YAW_WALK2, NSF = range(5)
 # why _walk stopped: the end; before the measurement (nothing changed); after its kernel (the unit books the code);
 # after its unit (the pipeline counts it and emits)
 DONE, PRE, POST, EMIT = range(4)
@@ -98,6 +99,9 @@ def _walk(kind: np.ndarray, ok: np.ndarray, stamps: np.ndarray, data: np.ndarray
     gyro_rate = sf[F_GYRO_RATE]
     rate_var = sf[F_RATE_VAR]
     prior2 = sf[F_PRIOR2]
+    walk_off = si[S_WALK_OFF]
+    has_walk_off = si[S_HAS_WALK_OFF] != 0
+    yaw_walk2 = sf[F_YAW_WALK2]
     status = DONE
     code = 0
     while e < stop:
@@ -113,6 +117,9 @@ def _walk(kind: np.ndarray, ok: np.ndarray, stamps: np.ndarray, data: np.ndarray
                 status = PRE
                 break
             at_rest = has_rest and 0 <= s - rest <= REST_FRESH_NS
+            if has_walk_off and not 0 <= s - walk_off <= WALK_OFF_FRESH_NS:  # Shared.walk_stale
+                q[YAW] = yaw_walk2
+                has_walk_off = False
             if s > t:
                 t = s
             code = _IMU_APPLY(x, P, q, imu_work, dt, d[0], d[1], d[2], rate_var, d[3], d[4], d[5], d[6], d[7], s,
@@ -134,12 +141,17 @@ def _walk(kind: np.ndarray, ok: np.ndarray, stamps: np.ndarray, data: np.ndarray
             fresh = has_gyro and s - gyro_t <= GYRO_FRESH_NS
             if not fresh and prior and q[OMEGA] != prior2:  # Shared.omega_prior
                 q[OMEGA] = prior2
+            if has_walk_off and not 0 <= s - walk_off <= WALK_OFF_FRESH_NS:  # Shared.walk_stale
+                q[YAW] = yaw_walk2
+                has_walk_off = False
             if s > t:
                 t = s
             values = block[row]
             row += 1
             code = _TRACKS_APPLY(x, P, q, (d[0], d[1], d[2], d[3]), tracks_work, values, slots, dt, fresh,
                                  gyro_rate, s, gyro_t if fresh else 0)
+            has_walk_off = q[YAW] == 0.0  # TracksUnit._after_step: the kernel switched the walk off
+            walk_off = s
             if code & AT_REST:
                 if not (code >> ROTATION_SHIFT) & ZR_APPLIED:
                     status = POST
@@ -173,6 +185,8 @@ def _walk(kind: np.ndarray, ok: np.ndarray, stamps: np.ndarray, data: np.ndarray
     si[S_N_JOINT] = n_joint
     si[S_STATUS] = status
     si[S_CODE] = code
+    si[S_WALK_OFF] = walk_off
+    si[S_HAS_WALK_OFF] = 1 if has_walk_off else 0
     sf[F_GYRO_RATE] = gyro_rate
     return e
 
@@ -249,6 +263,7 @@ class RunLoop:
         prior2 = pipeline.shared.omega_prior2
         self.si[S_PRIOR] = 0 if prior2 is None else 1
         self.sf[F_PRIOR2] = 0.0 if prior2 is None else prior2
+        self.sf[F_YAW_WALK2] = pipeline.shared.yaw_walk2
         self.emitted = np.zeros((0, 2), dtype=np.int64)
         # held measurements this loop put into the window: their arrival number -> (kind, ok, data row, columns)
         self._stash: dict[int, tuple[int, bool, np.ndarray, Any]] = {}
@@ -499,6 +514,9 @@ class RunLoop:
         rest = p.shared.rest_ns
         si[S_HAS_REST] = 0 if rest is None else 1
         si[S_REST] = 0 if rest is None else rest
+        walk_off = p.shared.walk_off_ns
+        si[S_HAS_WALK_OFF] = 0 if walk_off is None else 1
+        si[S_WALK_OFF] = 0 if walk_off is None else walk_off
         si[S_LAST_EMIT] = p._last_emit_ns
         si[S_N_EST] = si[S_N_IMU] = si[S_N_JOINT] = 0
         applied = p._applied
@@ -529,6 +547,7 @@ class RunLoop:
             gyro.stamp_ns = int(si[S_GYRO_T])
             gyro.rate = float(sf[F_GYRO_RATE])
         p.shared.rest_ns = int(si[S_REST]) if si[S_HAS_REST] else None
+        p.shared.walk_off_ns = int(si[S_WALK_OFF]) if si[S_HAS_WALK_OFF] else None
         applied = p._applied
         if si[S_N_IMU]:
             applied[ROLE_IMU] += int(si[S_N_IMU])

@@ -48,7 +48,7 @@ from omnifuse.estimator.ekf import tracks_step
 from omnifuse.estimator.health import CHANGED, UNBOOKED, report_slots
 from omnifuse.estimator.jit import jitable
 from omnifuse.estimator.models import TRACKS_DOF, TRACKS_PARAMS, TRACKS_SEES_ROTATION, TRACKS_SLIP_MAX, TRACKS_SLIP_MIN
-from omnifuse.estimator.sensors.at_rest import zero_rotation_slots, zero_velocity_slots
+from omnifuse.estimator.sensors.at_rest import ZR_APPLIED, zero_rotation_slots, zero_velocity_slots
 from omnifuse.estimator.sensors.yaw_evidence import EV_HAS_T, GN_HAS_T
 from omnifuse.estimator.state import YAW
 from omnifuse.estimator.validity import estimate_values
@@ -75,7 +75,7 @@ PROBLEM_SHIFT = 10
 
 def pack_constants(scale: np.ndarray, RO: np.ndarray, A: np.ndarray, outer: np.ndarray, prm: np.ndarray,
                    sigma: float, disturbed_rr: float, max_step_s: float, zero_rotation_radps: float,
-                   slotted: bool = False, yaw_walk2: float = 0.0) -> np.ndarray:
+                   slotted: bool, yaw_walk2: float) -> np.ndarray:
     """The constants of one layout in one array: scale (N), RO ((N + 1) x N), A (N x 3), a a^T (N x N), the
     ``models.TRACKS_*`` parameters, sigma_s [m/s], the squared residual per degree of freedom above which the
     tracks are "disturbed", the core's ``max_predict_step_s`` and ``zero_rotation_threshold_radps``, whether the
@@ -140,9 +140,12 @@ def tracks_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, rates: Any, work: 
         ekf.predict(x, P, dt, q, max_step, P[0:0])  # no Jacobian wanted (an empty view: no allocation)
     tracks_step(x, P, r_in, scale, RO, A, outer, prm, gyro_fresh, gyro_rate, s, y, out)
     if out[3] == 0.0:  # every track at rest: AtRestUnit.tracks_still (its bookings the caller's)
-        q[YAW] = 0.0  # no commanded rotation: no yaw walk (TracksUnit.apply's generic path, the same)
-        return AT_REST | (zero_velocity_slots(x, P, slots, stamp, gyro_stamp, gyro_fresh, gyro_rate,
-                                              prm[TRACKS_SLIP_MIN], prm[TRACKS_SLIP_MAX]) << ROTATION_SHIFT)
+        rest = zero_velocity_slots(x, P, slots, stamp, gyro_stamp, gyro_fresh, gyro_rate, prm[TRACKS_SLIP_MIN],
+                                   prm[TRACKS_SLIP_MAX])
+        # no yaw walk only after an applied update the fresh gyro did not contradict (TracksUnit.apply's generic
+        # path, the same)
+        q[YAW] = 0.0 if gyro_fresh and rest & ZR_APPLIED else yaw_walk2
+        return AT_REST | (rest << ROTATION_SHIFT)
     rr = out[0]
     ok = out[7] != 0.0
     omega = out[1]
@@ -171,9 +174,12 @@ def tracks_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, rates: Any, work: 
     if ok:
         code |= APPLIED
     if prm[TRACKS_SEES_ROTATION] != 0.0 and abs(omega) < zero_rotation:
-        q[YAW] = 0.0
-        code |= ZERO_ROTATION | (zero_rotation_slots(x, P, q, slots, stamp, gyro_stamp, gyro_fresh, gyro_rate,
-                                                     prm[TRACKS_SLIP_MIN], prm[TRACKS_SLIP_MAX]) << ROTATION_SHIFT)
+        rotation = zero_rotation_slots(x, P, q, slots, stamp, gyro_stamp, gyro_fresh, gyro_rate,
+                                       prm[TRACKS_SLIP_MIN], prm[TRACKS_SLIP_MAX])
+        # no yaw walk only after an applied track update and zero-rotation update with a fresh gyro (a gated one:
+        # the gyro sees a rotation the tracks do not command, which the yaw must be free to follow)
+        q[YAW] = 0.0 if ok and gyro_fresh and rotation & ZR_APPLIED else yaw_walk2
+        code |= ZERO_ROTATION | (rotation << ROTATION_SHIFT)
     else:  # AtRestUnit.tracks_moving without a zero-rotation update: the gyro noise and the evidence pause
         q[YAW] = yaw_walk2
         ints[S_REST + GN_HAS_T] = 0

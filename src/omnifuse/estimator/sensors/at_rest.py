@@ -171,9 +171,9 @@ class AtRestUnit:
             self._rest_ns = stamp
         return ok
 
-    def tracks_moving(self, stamp: int, omega_tracks: float | None) -> None:
+    def tracks_moving(self, stamp: int, omega_tracks: float | None) -> bool:
         """The tracks moved (their update done): the zero-rotation update when they command no rotation
-        (``omega_tracks`` None: a layout that cannot see rotation)."""
+        (``omega_tracks`` None: a layout that cannot see rotation); True when it was made and applied."""
         self._diag["zero_velocity"] = 0.0
         self.gyro_noise.pause()  # the gyro's noise is measured at rest only
         if omega_tracks is not None and abs(omega_tracks) < self.shared.settings.zero_rotation_threshold_radps:
@@ -183,9 +183,10 @@ class AtRestUnit:
             ok = self._update("zero_rotation", stamp, self._zero1, self._H_omega, self._R_rotation,
                               self._gate_rotation, sigma)
             self.zero_rotation_updates += ok
-        else:
-            # the evidence is averaged only over stretches without commanded rotation
-            self.evidence.pause()
+            return ok
+        # the evidence is averaged only over stretches without commanded rotation
+        self.evidence.pause()
+        return False
 
     def book_zero_velocity(self, code: int) -> bool:
         """:meth:`tracks_still`'s bookings of a zero-velocity update the tracks' compiled step made

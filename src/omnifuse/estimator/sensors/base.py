@@ -9,10 +9,13 @@ from omnifuse.estimator.core import FilterCore
 from omnifuse.estimator.counters import SLOT_HEALTH, Counters
 from omnifuse.estimator.health import Health
 from omnifuse.estimator.settings import FilterSettings
-from omnifuse.estimator.state import GYRO_BIAS, OMEGA
+from omnifuse.estimator.state import GYRO_BIAS, OMEGA, YAW
 
 GYRO_FRESH_NS = 100_000_000  # a gyro reading older than this is not used to judge the tracks or a twist source
 REST_FRESH_NS = 100_000_000  # a zero-velocity update older than this no longer says the body is at rest
+# an applied zero-rotation/zero-velocity update older than this no longer holds the yaw's walk off (tracks that
+# stop arriving: the configured walk is back for the next prediction; docs/estimator.md, Arbitration rule 9)
+WALK_OFF_FRESH_NS = 100_000_000
 
 
 class SensorUnit(Protocol):
@@ -78,6 +81,11 @@ class Shared:
         # set by the IMU unit), else None: without a fresh gyro reading there is no evidence, and the tracks
         # unit predicts with the prior (omega_prior)
         self.omega_prior2: float | None = None
+        # the stamp of the last joint-state message that switched the yaw's own walk off (core.q[YAW] = 0: its
+        # zero-rotation or zero-velocity update applied with a fresh gyro), None while it is on (set by the tracks
+        # unit); the pipeline restores the configured walk once it is older than WALK_OFF_FRESH_NS
+        self.walk_off_ns: int | None = None
+        self.yaw_walk2 = settings.yaw_noise_rad_rthz**2  # the configured walk (its density squared)
 
     def _advance_dt(self, stamp: int) -> float:
         self.advance(stamp)
@@ -92,6 +100,14 @@ class Shared:
         g = self.gyro.stamp_ns
         if (g is None or stamp - g > GYRO_FRESH_NS) and self.core.q[OMEGA] != prior:
             self.core.q[OMEGA] = prior
+
+    def walk_stale(self, stamp: int) -> None:
+        """Before a prediction to ``stamp``: the yaw's walk switched off by a joint-state message more than
+        ``WALK_OFF_FRESH_NS`` before it (or before a restarted clock) is restored to the configured one."""
+        off = self.walk_off_ns
+        if off is not None and not 0 <= stamp - off <= WALK_OFF_FRESH_NS:
+            self.core.q[YAW] = self.yaw_walk2  # type: ignore[attr-defined]
+            self.walk_off_ns = None
 
     def at_rest(self, stamp: int) -> bool:
         """The body is at rest at ``stamp``: a zero-velocity update was accepted at most ``REST_FRESH_NS``

@@ -16,11 +16,14 @@ k| stands in for the disagreement), and a = A[:, 2] the rotation column: the com
 inflates the noise beyond ``health_noise_factor`` times ``track_speed_sigma_mps`` (the tracks disagree with each
 other: slip) or they are gated; their expected rotation slip, learned in k, does not count.
 
-The yaw's own random walk (``yaw_noise_rad_rthz``, ``core.q[YAW]``) is set by each message: the configured
-density while the tracks command rotation (or cannot see it), none while they command none (at rest or below
-``zero_rotation_threshold_radps``). Without commanded rotation the yaw changes only by omega, whose uncertainty the
-zero-rotation update's evidence and the gyro already carry; a yaw walk on top made the yaw look less certain than
-that, so an absolute yaw's correlated drift, which its offset psi should take, went partly into the yaw
+The yaw's own random walk (``yaw_noise_rad_rthz``, ``core.q[YAW]``) is set by each message: none after a message
+whose zero-velocity update (at rest) or zero-rotation update (track update applied, below
+``zero_rotation_threshold_radps``) was applied with a fresh gyro, else the configured density (a gated update: the
+gyro sees a rotation the tracks do not command, which the yaw must be free to follow). Without commanded rotation
+the yaw changes only by omega, whose uncertainty the zero-rotation update's evidence and the gyro already carry; a
+yaw walk on top made the yaw look less certain than that, so an absolute yaw's correlated drift, which its offset
+psi should take, went partly into the yaw. Tracks that stop arriving give the walk back: the pipeline restores it
+before a prediction more than ``WALK_OFF_FRESH_NS`` after the message that switched it off (``Shared.walk_stale``)
 (docs/estimator.md, Arbitration rule 9).
 """
 
@@ -181,6 +184,12 @@ class TracksUnit:
             self._booked_names = (*self._innovation_names, "slip/track_residual_mps", "slip/gyro_disagreement_radps",
                                   "slip/track_noise_scale")
 
+    def _walk(self, q: np.ndarray, stamp: int, off: bool) -> None:
+        """The yaw's own walk after this message: none when ``off`` (its zero-velocity or zero-rotation update
+        applied with a fresh gyro), else the configured one; the stamp it went off at (``Shared.walk_off_ns``)."""
+        q[YAW] = 0.0 if off else self._yaw_walk2
+        self.shared.walk_off_ns = stamp if off else None
+
     def _after_step(self, stamp: int, code: int, values: np.ndarray) -> bool:
         """The compiled step's bookings left to the unit (its ``code``): the rest, the zero-rotation gate's count,
         the health report it did not book, the gate's count, the estimate's values handed to the emitter; True
@@ -188,6 +197,8 @@ class TracksUnit:
         leaves to the unit."""
         shared = self.shared
         emitter = self._emitter
+        # the kernel set the yaw's walk (off after an applied update, as _walk): when it went off
+        shared.walk_off_ns = stamp if self.core.q.item(YAW) == 0.0 else None  # type: ignore[attr-defined]
         if code & AT_REST:  # every track at rest: the kernel made the zero-velocity update
             still = self.at_rest.book_zero_velocity(code >> ROTATION_SHIFT)
             shared.rest_ns = stamp if still else None  # a gated update (pushed): not at rest
@@ -282,18 +293,18 @@ class TracksUnit:
                                                                                       gyro.rate)
         q = getattr(self.core, "q", None)
         if not moved:
-            if q is not None:  # no commanded rotation: no yaw walk (module docstring; the kernel does the same)
-                q[YAW] = 0.0
             still = self.at_rest.tracks_still(stamp)
             shared.rest_ns = stamp if still else None  # a gated update (pushed): not at rest
+            if q is not None:  # no yaw walk after an applied update (module docstring; the kernel the same)
+                self._walk(q, stamp, still and gyro_fresh)
             return still
         ok = ok != 0.0
         innovations = y.tolist()  # type: ignore[union-attr]  # y is the core's buffer: read it now
         shared.rest_ns = None
         sees_rotation = geometry.sees_rotation
+        rotation = self.at_rest.tracks_moving(stamp, omega if sees_rotation else None)
         if q is not None:
-            q[YAW] = 0.0 if sees_rotation and abs(omega) < self._zero_rotation else self._yaw_walk2
-        self.at_rest.tracks_moving(stamp, omega if sees_rotation else None)
+            self._walk(q, stamp, ok and gyro_fresh and rotation)
         residual = math.sqrt(rr) if geometry.residual_dof > 0 else 0.0
         scale = math.sqrt(var) / self._sigma
         if self._slotted:  # the compiled core's layout (the kernel writes the same values there)
