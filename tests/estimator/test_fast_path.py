@@ -16,13 +16,15 @@ import numpy as np
 import pytest
 
 from omnifuse.estimator.jit import NUMBA_AVAILABLE
+from omnifuse.estimator.settings import FilterSettings
+from omnifuse.estimator.state import YAW
 from omnifuse.synthetic import SyntheticSpec, generate, plan_turning
 
 pytestmark = pytest.mark.skipif(not NUMBA_AVAILABLE, reason="numba not installed (the fast extra)")
 
 
 def _estimates(vehicle, inputs, generic: bool, unit: str = "joint_states", backend: str = "numba",
-               record: bool = False, **settings):
+               record: bool = False, walks: list | None = None, **settings):
     from omnifuse.config import Config
     from omnifuse.estimator import Pipeline
     from omnifuse.estimator.settings import FilterSettings
@@ -35,6 +37,8 @@ def _estimates(vehicle, inputs, generic: bool, unit: str = "joint_states", backe
     out = []
     for role, msg in inputs:
         out.extend(pipeline.push(role, msg))
+        if walks is not None and role == "joint_states":  # the yaw's walk after it, and the gated updates so far
+            walks.append((float(pipeline.core.q[YAW]), pipeline.shared.counters.gated["zero_rotation"]))
     out.extend(pipeline.finish())
     if record:
         out.extend(pipeline.smoothed())
@@ -124,9 +128,18 @@ def test_the_compiled_zero_rotation_update_books_what_the_generic_one_books(pape
     """The zero-rotation update and the evidence's bookkeeping inside the tracks' compiled step
     (``at_rest.zero_rotation_slots``) against the at-rest unit's generic methods, to the bit."""
     inputs = _straight_inputs(paper)
-    fast, fast_summary = _estimates(paper, inputs, False, **settings)
-    slow, slow_summary = _estimates(paper, inputs, True, **settings)
+    fast_walks: list = []
+    slow_walks: list = []
+    fast, fast_summary = _estimates(paper, inputs, False, walks=fast_walks, **settings)
+    slow, slow_summary = _estimates(paper, inputs, True, walks=slow_walks, **settings)
     _same(fast, slow, fast_summary, slow_summary)
+    # Arbitration rule 9: the yaw's walk is off after an applied zero-rotation update, on after a gated one (the
+    # pushes the gyro sees while the tracks drive straight), the same on both paths
+    assert fast_walks == slow_walks
+    walk2 = FilterSettings().yaw_noise_rad_rthz**2
+    gated = [q for (q, n), (_, before) in zip(fast_walks[1:], fast_walks, strict=False) if n > before]
+    assert len(gated) > 5 and set(gated) == {walk2}
+    assert sum(q == 0.0 for q, _ in fast_walks) > 500
     assert fast_summary["zero_rotation_updates"] > 500 and fast_summary["zero_velocity_updates"] > 50
     assert fast_summary["gated"]["zero_rotation"] > 5  # the pushes the gyro sees (and the tight gate)
     creeps = {e.diagnostics["slip/yaw_creep_radps"] for e in fast}

@@ -32,6 +32,18 @@ def _shift(msg, ns):
     return dataclasses.replace(msg, stamp_ns=msg.stamp_ns + ns)
 
 
+def _straight(out: list, start: int, stop: int, still: int = 0) -> None:
+    """Messages ``start .. stop-1``: the tracks at rest before ``still``, then straight; the gyro sees no turn."""
+    for j in range(start, stop):
+        role, msg = out[j]
+        if role == ROLE_JOINT_STATES:
+            v = (0.0,) * 4 if j < still else (2.0, 2.0, 2.0, 2.0)
+            out[j] = (role, dataclasses.replace(msg, velocity=v))
+        elif role == ROLE_IMU:
+            w = msg.angular_velocity
+            out[j] = (role, dataclasses.replace(msg, angular_velocity=(w[0], w[1], 1e-4)))
+
+
 def _hostile(inputs: list, kind: str) -> list:
     """The stream with one kind of trouble, in its middle third (k: where)."""
     out = list(inputs)
@@ -71,20 +83,14 @@ def _hostile(inputs: list, kind: str) -> list:
     elif kind == "duplicate":
         out = [*out[:k], out[k], out[k], *out[k + 1:2 * k], out[2 * k], *out[2 * k:]]
     elif kind == "rest":  # the tracks stand still for 3 s, then drive straight (zero-rotation updates)
-        for j in range(k, min(n, k + 1200)):
-            role, msg = out[j]
-            if role == ROLE_JOINT_STATES:
-                v = (0.0,) * 4 if j < k + 900 else (2.0, 2.0, 2.0, 2.0)
-                out[j] = (role, dataclasses.replace(msg, velocity=v))
-            elif role == ROLE_IMU:
-                w = msg.angular_velocity
-                out[j] = (role, dataclasses.replace(msg, angular_velocity=(w[0], w[1], 1e-4)))
+        _straight(out, k, min(n, k + 1200), still=k + 900)
     elif kind == "huge":  # finite tracks far beyond any plausible speed
         for j in range(k, k + 60):
             role, msg = out[j]
             if role == ROLE_JOINT_STATES:
                 out[j] = (role, dataclasses.replace(msg, velocity=(1e155, -1e155, 1e155, -1e155)))
-    elif kind == "imu_only":  # the joint states stop: the IMU's gap estimates
+    elif kind == "imu_only":  # the joint states stop (at rest): the IMU's gap estimates, the yaw walk back
+        _straight(out, k - 600, k, still=k)
         out = out[:k] + [(r, m) for r, m in out[k:2 * k] if r == ROLE_IMU] + out[2 * k:]
     return out
 
@@ -145,3 +151,19 @@ def test_run_loop_gives_what_push_gives(paper, inputs, tmp_path, monkeypatch, ki
     assert json.loads(fast[1])["inputs"]["ground_truth"] >= 400
     if kind == "rest":
         assert json.loads(fast[1])["pipeline"]["zero_velocity_updates"] > 50
+    if kind == "imu_only":  # the last joint state (at rest) switched the walk off; the IMU's predictions restore it
+        from omnifuse.estimator.state import YAW
+
+        last = max(m.stamp_ns for r, m in stream[:len(inputs) // 3] if r == ROLE_JOINT_STATES)
+        for until, off in ((last, True), (last + 150_000_000, False)):
+            p = Pipeline(paper)
+            for role, msg in stream:
+                if msg.stamp_ns > until:
+                    break
+                if role in (ROLE_IMU, ROLE_JOINT_STATES):
+                    p.push(role, msg)
+            p.finish()
+            if off:
+                assert p.core.q[YAW] == 0.0 and p.shared.walk_off_ns == last
+            else:
+                assert p.core.q[YAW] == p.shared.yaw_walk2 > 0.0 and p.shared.walk_off_ns is None
