@@ -97,6 +97,21 @@ GYRO_BIAS, SLIP = _INDEX["gyro_bias"], _INDEX["rotation_slip"]
 IMU_YAW_OFFSET, IMU_YAW_DRIFT = _INDEX["imu_yaw_offset"], _INDEX["imu_yaw_drift"]
 
 
+@jitable
+def _jacobian(dt: float, c: float, s: float, vx: float, vy: float) -> np.ndarray:
+    """F of :func:`process_model` at cos(yaw) ``c``, sin(yaw) ``s`` and body velocity (``vx``, ``vy``)."""
+    F = EYE.copy()
+    F[X, YAW] = dt * (-s * vx - c * vy)
+    F[X, VX] = dt * c
+    F[X, VY] = -dt * s
+    F[Y, YAW] = dt * (c * vx - s * vy)
+    F[Y, VX] = dt * s
+    F[Y, VY] = dt * c
+    F[YAW, OMEGA] = dt
+    F[IMU_YAW_OFFSET, IMU_YAW_DRIFT] = dt
+    return F
+
+
 def _process_model_loops(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     # :func:`process_model` as numba compiles it (the same arithmetic on the array's elements)
     c = math.cos(x[YAW])
@@ -108,16 +123,7 @@ def _process_model_loops(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarr
     xn[Y] = x[Y] + dt * (s * vx + c * vy)
     xn[YAW] = (x[YAW] + dt * x[OMEGA] + math.pi) % (2.0 * math.pi) - math.pi
     xn[IMU_YAW_OFFSET] = (x[IMU_YAW_OFFSET] + dt * x[IMU_YAW_DRIFT] + math.pi) % (2.0 * math.pi) - math.pi
-    F = EYE.copy()
-    F[X, YAW] = dt * (-s * vx - c * vy)
-    F[X, VX] = dt * c
-    F[X, VY] = -dt * s
-    F[Y, YAW] = dt * (c * vx - s * vy)
-    F[Y, VX] = dt * s
-    F[Y, VY] = dt * c
-    F[YAW, OMEGA] = dt
-    F[IMU_YAW_OFFSET, IMU_YAW_DRIFT] = dt
-    return xn, F
+    return xn, _jacobian(dt, c, s, vx, vy)
 
 
 @jitable_as(_process_model_loops)
@@ -137,16 +143,7 @@ def process_model(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     xn[Y] = v[Y] + dt * (s * vx + c * vy)
     xn[YAW] = (yaw + dt * v[OMEGA] + math.pi) % (2.0 * math.pi) - math.pi
     xn[IMU_YAW_OFFSET] = (v[IMU_YAW_OFFSET] + dt * v[IMU_YAW_DRIFT] + math.pi) % (2.0 * math.pi) - math.pi
-    F = EYE.copy()
-    F[X, YAW] = dt * (-s * vx - c * vy)
-    F[X, VX] = dt * c
-    F[X, VY] = -dt * s
-    F[Y, YAW] = dt * (c * vx - s * vy)
-    F[Y, VX] = dt * s
-    F[Y, VY] = dt * c
-    F[YAW, OMEGA] = dt
-    F[IMU_YAW_OFFSET, IMU_YAW_DRIFT] = dt
-    return xn, F
+    return xn, _jacobian(dt, c, s, vx, vy)
 
 
 @jitable

@@ -292,6 +292,18 @@ def _int_field(k: int) -> property:
     return property(get, put)
 
 
+def _count_field(k: int) -> property:
+    """A count at offset ``k`` of the float block (the compiled step counts it there), read as an int."""
+
+    def get(self: Any) -> int:
+        return int(self._f.item(self._o + k))
+
+    def put(self: Any, value: int) -> None:
+        self._f[self._o + k] = value
+
+    return property(get, put)
+
+
 class SlotDiagnostics:
     """Writes diagnostics by name into their slots (``names`` from slot ``start`` on of ``f``)."""
 
@@ -340,21 +352,8 @@ class SlotAtRestUnit(AtRestUnit):
     _rest_ns = _stamp_field(AR_HAS_NS)
     _last_ns = _int_field(AR_LAST)
 
-    @property
-    def zero_velocity_updates(self) -> int:  # type: ignore[override]
-        return int(self._f.item(self._o + AR_ZV_UPDATES))
-
-    @zero_velocity_updates.setter
-    def zero_velocity_updates(self, value: int) -> None:
-        self._f[self._o + AR_ZV_UPDATES] = value
-
-    @property
-    def zero_rotation_updates(self) -> int:  # type: ignore[override]
-        return int(self._f.item(self._o + AR_UPDATES))
-
-    @zero_rotation_updates.setter
-    def zero_rotation_updates(self, value: int) -> None:
-        self._f[self._o + AR_UPDATES] = value
+    zero_velocity_updates = _count_field(AR_ZV_UPDATES)  # type: ignore[assignment]
+    zero_rotation_updates = _count_field(AR_UPDATES)  # type: ignore[assignment]
 
 
 @jitable
