@@ -12,14 +12,24 @@ Per log, ATE RMSE [cm] (no alignment, as tools/accuracy.py) of:
   every baseline integrates) with the EKF's yaw and with the truth's.
 
 Where ``ekf_v+true_yaw`` exceeds ``fk+true_yaw`` the EKF's velocity is worse than the kinematics it is built on.
+
+``fk+true_yaw`` is also a bound: it is what any yaw arbitration reaches with the tracks' translation, the truth's
+yaw being the best yaw there is. With ``--baselines ACC.json`` (``tools/accuracy.py --json``'s output for the same
+logs) a second table sets it beside the best dead-reckoning baseline's ATE and half of it (issue 10's target
+where the vehicle turns): where the bound exceeds that half, no better yaw can meet the target, only a sensor that
+sees the translation slip.
+
+    PYTHONPATH=src python tools/translation_split.py LOG.mcap ... --baselines acc.json
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -100,17 +110,62 @@ def split(path: str, config: Config) -> dict[str, float]:
             "fk+true_yaw": ate(integrate(stamps, fk, true_yaw))}
 
 
+def best_baselines(report: dict[str, Any]) -> dict[str, tuple[str, float]]:
+    """Per dataset of a ``tools/accuracy.py --json`` report: the baseline with the lowest ATE and that ATE [m]
+    (the EKF is not a baseline)."""
+    best = {}
+    for name, entry in report.get("datasets", {}).items():
+        methods = {m: r["ate_rmse_m"] for m, r in entry.get("methods", {}).items()
+                   if m != "ekf" and isinstance(r, dict) and r.get("ate_rmse_m") is not None}
+        if methods:
+            method = min(methods, key=methods.__getitem__)
+            best[Path(name).stem] = (method, float(methods[method]))
+    return best
+
+
+def bound_table(rows: dict[str, dict[str, float]], best: dict[str, tuple[str, float]]) -> list[str]:
+    """Markdown lines: per log the best baseline, half its ATE, the EKF's, the bound ``fk+true_yaw`` and the
+    bound over the baseline (above 0.5: the half target is out of reach of any yaw), then a count."""
+    lines = ["| log | best baseline | its ATE [cm] | half | EKF | FK + true yaw | bound / best |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    above = counted = 0
+    for name, row in rows.items():
+        if name not in best:
+            continue
+        method, base = best[name]
+        ratio = row["fk+true_yaw"] / base if base > 0 else math.inf
+        counted += 1
+        above += ratio > 0.5
+        lines.append(f"| {name} | {method} | {base * 100:.2f} | {base * 50:.2f} | {row['ekf'] * 100:.2f} | "
+                     f"{row['fk+true_yaw'] * 100:.2f} | {ratio:.2f} |")
+    lines.append(f"\n{above} of {counted} logs: the kinematics with the true yaw exceed half the best baseline's ATE")
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("logs", nargs="+", help="MCAP logs with a ground truth")
+    parser.add_argument("--baselines", metavar="ACC.json", action="append", default=[],
+                        help="tools/accuracy.py --json report(s) of the same logs: add the bound table")
     args = parser.parse_args(argv)
     try:
+        best: dict[str, tuple[str, float]] = {}
+        for report in args.baselines:
+            try:
+                best.update(best_baselines(json.loads(Path(report).read_text())))
+            except (OSError, ValueError, AttributeError) as exc:
+                raise OmnifuseError(f"{report}: not a tools/accuracy.py --json report ({exc})") from None
+        rows = {}
         for path in args.logs:
             row = split(path, Config())
+            rows[Path(path).stem] = row
             print(f"{Path(path).stem:40s} " + "  ".join(f"{k} {v * 100:.2f}" for k, v in row.items()), flush=True)
     except OmnifuseError as exc:
         print(f"translation_split: error: {exc}", file=sys.stderr)
         return 1
+    if args.baselines:
+        print()
+        print("\n".join(bound_table(rows, best)))
     return 0
 
 

@@ -91,3 +91,22 @@ def test_translation_split_tool_on_a_turning_log(vehicle, tmp_path):
     row = translation_split.split(str(path), Config())
     assert row["ekf_v+true_yaw"] <= 1.01 * row["fk+true_yaw"], row
     assert row["ekf_v+ekf_yaw"] <= 1.01 * row["fk+ekf_yaw"], row
+    # the bound table against a tools/accuracy.py --json report: a baseline at 1.5x the bound is out of reach of
+    # the half target (bound / best 0.67), one at 3x is not (0.33)
+    report = {"datasets": {"turning.mcap": {"methods": {
+        "ekf": {"ate_rmse_m": 0.0}, "encoders": {"ate_rmse_m": 1.5 * row["fk+true_yaw"]},
+        "encoders+gyro": {"ate_rmse_m": 2.0 * row["fk+true_yaw"]}}},
+        "other": {"methods": {"encoders": {"ate_rmse_m": 3.0 * row["fk+true_yaw"]}}}}}
+    best = translation_split.best_baselines(report)
+    assert best["turning"] == ("encoders", 1.5 * row["fk+true_yaw"])
+    lines = translation_split.bound_table({"turning": row, "other": row}, best)
+    assert lines[2].endswith("| 0.67 |") and lines[3].endswith("| 0.33 |"), lines
+    assert lines[-1].endswith("1 of 2 logs: the kinematics with the true yaw exceed half the best baseline's ATE")
+
+
+def test_translation_split_tool_refuses_a_report_that_is_not_one(tmp_path, capsys):
+    bad = tmp_path / "acc.json"
+    bad.write_text("[1, 2")
+    assert translation_split.main([str(tmp_path / "never-read.mcap"), "--baselines", str(bad)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("translation_split: error: ") and "acc.json" in err[0], err
