@@ -61,7 +61,63 @@ def njit(fn: F) -> F:
     while _pending_loops:
         plain, loops = _pending_loops.pop()
         overload(plain, strict=False)(lambda *args, loops=loops: loops)
-    return numba.njit(cache=True)(fn)
+    try:
+        dispatcher = numba.njit(cache=True)(fn)
+    except RuntimeError as e:  # numba found no writable cache directory (in the tree, NUMBA_CACHE_DIR, the user's)
+        _warn_uncached(str(e))
+        return numba.njit(fn)  # type: ignore[no-any-return]
+    if QUICK_LOAD:
+        _load_without_refresh(dispatcher)
+    return dispatcher
+
+
+def _warn_uncached(reason: str) -> None:
+    """One warning per process that the kernels are compiled anew in every process (seconds at each start)."""
+    if not _WARNED:
+        _WARNED.append(reason)
+        import warnings
+
+        warnings.warn(f"numba cannot cache omnifuse's kernels ({reason}); they are compiled in every process: "
+                      "set NUMBA_CACHE_DIR to a writable directory", RuntimeWarning, stacklevel=3)
+
+
+_WARNED: list[str] = []
+
+
+QUICK_LOAD = os.environ.get("OMNIFUSE_NUMBA_QUICK_LOAD", "1") != "0"
+"""Load cached kernels without numba's target-context refresh (:func:`_load_without_refresh`); ``0`` in the
+environment variable ``OMNIFUSE_NUMBA_QUICK_LOAD`` restores numba's own loading (a fallback, and for tests)."""
+
+
+def _load_without_refresh(dispatcher: Any) -> None:
+    """Make ``dispatcher``'s cache hits skip numba's ``BaseContext.refresh``.
+
+    numba refreshes its target context before every cache lookup (``Cache.load_overload``); the first refresh
+    imports and installs every implementation registry numba has (its numpy support, and with it scipy.linalg
+    for BLAS): about 0.4 s of CPU, more than loading all of a replay's kernels. Machine code loaded from the
+    cache needs none of that, only numba's runtime (NRT) set up, which the replacement does. A cache miss
+    compiles as before: numba's compiler refreshes both contexts itself before it types anything. This leans on
+    three numba internals (``Dispatcher._cache``, ``Cache._load_overload``, ``rtsys.initialize``): where any
+    is missing the dispatcher keeps numba's own loading, and a quick load that raises falls back to it.
+    """
+    try:
+        from numba.core.runtime.nrt import rtsys
+
+        cache = dispatcher._cache
+        load, guard, numba_load = cache._load_overload, cache._guard_against_spurious_io_errors, cache.load_overload
+        initialize = rtsys.initialize
+    except (ImportError, AttributeError):  # another numba, or a dispatcher without a disk cache
+        return
+
+    def load_overload(sig: Any, target_context: Any) -> Any:
+        try:
+            initialize(target_context)
+            with guard():
+                return load(sig, target_context)
+        except Exception:  # whatever went wrong, numba's own path decides (and reports)
+            return numba_load(sig, target_context)
+
+    cache.load_overload = load_overload
 
 
 def invalidate_stale_cache(module_file: str, sources: list[str]) -> None:

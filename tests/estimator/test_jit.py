@@ -1,0 +1,125 @@
+"""estimator/jit.py: a cached kernel is loaded without numba's context refresh, and numba's own loading takes over
+where that quick load cannot run."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import numpy as np
+import pytest
+
+from omnifuse.estimator import jit
+
+pytestmark = pytest.mark.skipif(not jit.NUMBA_AVAILABLE, reason="numba not installed (the fast extra)")
+
+SOURCE = '''
+import numpy as np
+
+
+def doubled(a):
+    b = np.empty_like(a)  # an allocation: the loaded code needs numba's runtime (NRT) set up
+    for i in range(a.size):
+        b[i] = 2.0 * a[i] + 0.1
+    return b
+'''
+
+
+def _module(tmp_path: Path) -> ModuleType:
+    """A module of its own (its numba cache in tmp_path/__pycache__), imported from its file."""
+    path = tmp_path / f"jit_probe_{tmp_path.name}.py"
+    path.write_text(SOURCE)
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[path.stem] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def _refreshes(monkeypatch: pytest.MonkeyPatch, dispatcher: object) -> list[int]:
+    """A list that grows by one at every refresh of ``dispatcher``'s target context."""
+    calls: list[int] = []
+    context_class = type(dispatcher.targetctx)  # type: ignore[attr-defined]
+    refresh = context_class.refresh
+
+    def counted(self: object) -> None:
+        calls.append(1)
+        refresh(self)
+
+    monkeypatch.setattr(context_class, "refresh", counted)
+    return calls
+
+
+def test_a_cached_kernel_loads_without_a_refresh_and_computes_the_same(tmp_path: Path,
+                                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(jit, "QUICK_LOAD", True)  # whatever OMNIFUSE_NUMBA_QUICK_LOAD says
+    module = _module(tmp_path)
+    a = np.linspace(-1.0, 1.0, 7)
+    compiled = jit.njit(module.doubled)
+    expected = compiled(a)  # compiled (a miss) and saved in the cache
+    assert sum(compiled.stats.cache_misses.values()) == 1
+    assert np.array_equal(expected, 2.0 * a + 0.1)
+
+    loaded = jit.njit(module.doubled)  # another dispatcher of the same function: its first call loads the cache
+    calls = _refreshes(monkeypatch, loaded)
+    assert np.array_equal(loaded(a), expected)
+    assert sum(loaded.stats.cache_hits.values()) == 1 and not loaded.stats.cache_misses
+    assert not calls  # no refresh of numba's context
+
+    monkeypatch.setattr(jit, "QUICK_LOAD", False)  # OMNIFUSE_NUMBA_QUICK_LOAD=0: numba's own loading
+    plain = jit.njit(module.doubled)
+    assert np.array_equal(plain(a), expected)
+    assert sum(plain.stats.cache_hits.values()) == 1
+    assert calls  # numba refreshed before its look-up
+
+
+def test_a_quick_load_that_fails_falls_back_to_numbas_own_loading(tmp_path: Path,
+                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    from numba.core import caching
+
+    monkeypatch.setattr(jit, "QUICK_LOAD", True)
+    module = _module(tmp_path)
+    a = np.arange(5.0)
+    expected = jit.njit(module.doubled)(a)
+    failures: list[int] = []
+    load = caching.Cache._load_overload
+
+    def fails_once(self: object, sig: object, target_context: object) -> object:
+        if not failures:
+            failures.append(1)
+            raise RuntimeError("an internal that changed")
+        return load(self, sig, target_context)
+
+    monkeypatch.setattr(caching.Cache, "_load_overload", fails_once)
+    loaded = jit.njit(module.doubled)
+    calls = _refreshes(monkeypatch, loaded)
+    assert np.array_equal(loaded(a), expected)
+    assert failures and calls  # the quick load raised; numba's load (with its refresh) found the cached entry
+    assert sum(loaded.stats.cache_hits.values()) == 1
+
+
+def test_a_dispatcher_without_the_internals_keeps_numbas_loading() -> None:
+    import numba
+
+    uncached = numba.njit(lambda x: x + 1.0)  # no disk cache: a NullCache without _load_overload
+    before = uncached._cache.load_overload
+    jit._load_without_refresh(uncached)
+    assert uncached._cache.load_overload == before
+    jit._load_without_refresh(object())  # no _cache at all: left alone, no error
+    assert uncached(1.0) == 2.0
+
+
+def test_without_a_writable_cache_directory_the_kernel_compiles_uncached(tmp_path: Path,
+                                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    from numba.core import caching
+
+    module = _module(tmp_path)
+    monkeypatch.setattr(caching.CacheImpl, "_locator_classes", [])  # numba finds no place it can write
+    monkeypatch.setattr(jit, "_WARNED", [])
+    with pytest.warns(RuntimeWarning, match="NUMBA_CACHE_DIR"):
+        uncached = jit.njit(module.doubled)
+    assert np.array_equal(uncached(np.ones(3)), np.full(3, 2.1))
+    assert not list((tmp_path / "__pycache__").glob("*.nbi"))
