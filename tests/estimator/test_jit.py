@@ -123,3 +123,36 @@ def test_without_a_writable_cache_directory_the_kernel_compiles_uncached(tmp_pat
         uncached = jit.njit(module.doubled)
     assert np.array_equal(uncached(np.ones(3)), np.full(3, 2.1))
     assert not list((tmp_path / "__pycache__").glob("*.nbi"))
+
+
+def test_a_changed_source_drops_the_kernels_cache_in_the_tree_and_under_numba_cache_dir(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from numba.core import config
+
+    monkeypatch.setattr(config, "CACHE_DIR", str(tmp_path / "numba-cache"))
+    module_file = tmp_path / "src" / "kern.py"
+    module_file.parent.mkdir()
+    module_file.write_text("x = 1\n")
+    callee = tmp_path / "src" / "model.py"
+    callee.write_text("y = 1\n")
+    in_tree, user = jit._cache_dirs(str(module_file))
+    assert in_tree == module_file.parent / "__pycache__" and user.parent == tmp_path / "numba-cache"
+
+    def cached() -> list[Path]:
+        for d in (in_tree, user):
+            d.mkdir(parents=True, exist_ok=True)
+            for name in ("kern.f-3.py311.nbi", "kern.f-3.py311.1.nbc", "other.g-1.py311.nbi"):
+                (d / name).write_bytes(b"entry")
+        return [d / "kern.f-3.py311.nbi" for d in (in_tree, user)]
+
+    sources = [str(module_file), str(callee)]
+    entries = cached()
+    jit.invalidate_stale_cache(str(module_file), sources)  # no stamp yet: whatever is cached is of unknown sources
+    assert not any(e.exists() for e in entries) and all((d / "other.g-1.py311.nbi").exists() for d in (in_tree, user))
+    entries = cached()
+    jit.invalidate_stale_cache(str(module_file), sources)  # the same sources: kept
+    assert all(e.exists() for e in entries)
+    callee.write_text("y = 2\n")  # a callee changed: dropped in both places
+    jit.invalidate_stale_cache(str(module_file), sources)
+    assert not any(e.exists() for e in entries)
+    assert not list(in_tree.glob("*.part")) and not list(user.glob("*.part"))

@@ -124,25 +124,44 @@ def invalidate_stale_cache(module_file: str, sources: list[str]) -> None:
     """Drop numba's on-disk cache of ``module_file`` when any of ``sources`` changed since it was written.
 
     numba keys its cache on the jitted function's own file only, so an edit to a model it calls (in another
-    module) would otherwise run stale machine code. A hash of all the sources sits next to the cache.
+    module) would otherwise run stale machine code. A hash of all the sources sits next to the cache: in the
+    source tree's ``__pycache__`` and, where ``NUMBA_CACHE_DIR`` is set, in the directory numba uses there.
     """
     import hashlib
-    import os
     from pathlib import Path
 
     digest = hashlib.sha256(b"".join(Path(s).read_bytes() for s in sources)).hexdigest()
-    cache_dir = Path(module_file).parent / "__pycache__"
-    stamp = cache_dir / f"{Path(module_file).stem}.sources.sha256"
+    stem = Path(module_file).stem
+    for cache_dir in _cache_dirs(module_file):
+        stamp = cache_dir / f"{stem}.sources.sha256"
+        try:
+            if stamp.exists() and stamp.read_text() == digest:
+                continue
+            for old in cache_dir.glob(f"{stem}.*.nb[ic]"):
+                old.unlink()
+            cache_dir.mkdir(parents=True, exist_ok=True)
+            # written whole, then renamed: a process starting meanwhile (two test workers on a fresh clone) reads
+            # the old stamp or the new one, never half of one (which would make it delete the other's fresh cache)
+            part = cache_dir / f"{stamp.name}.{os.getpid()}.part"
+            part.write_text(digest)
+            os.replace(part, stamp)
+        except OSError:
+            pass  # not writable: numba then caches elsewhere, or not at all (njit)
+
+
+def _cache_dirs(module_file: str) -> list[Any]:
+    """The directories numba may cache ``module_file``'s kernels in: its ``__pycache__``, and the one under
+    ``NUMBA_CACHE_DIR`` (numba's own mapping of a source directory; none where that numba has no such
+    mapping)."""
+    from pathlib import Path
+
+    dirs = [Path(module_file).parent / "__pycache__"]
     try:
-        if stamp.exists() and stamp.read_text() == digest:
-            return
-        for old in cache_dir.glob(f"{Path(module_file).stem}.*.nb[ic]"):
-            old.unlink()
-        cache_dir.mkdir(exist_ok=True)
-        # written whole, then renamed: a process starting meanwhile (two test workers on a fresh clone) reads the
-        # old stamp or the new one, never half of one (which would make it delete the other's fresh cache)
-        part = cache_dir / f"{stamp.name}.{os.getpid()}.part"
-        part.write_text(digest)
-        os.replace(part, stamp)
-    except OSError:
-        pass  # a read-only install: numba then caches elsewhere (NUMBA_CACHE_DIR) or not at all
+        from numba.core import config
+        from numba.core.caching import _CacheLocator
+
+        if config.CACHE_DIR:
+            dirs.append(Path(config.CACHE_DIR) / _CacheLocator.get_suitable_cache_subpath(module_file))
+    except (ImportError, AttributeError):
+        pass
+    return dirs
