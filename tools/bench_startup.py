@@ -72,7 +72,7 @@ def commands(log: Path, config: Path, args: argparse.Namespace) -> list[tuple[st
     py = sys.executable
     rows = [("python -c pass", [py, "-c", "pass"], {}, False),
             ("omnifuse --version", [py, "-c", CLI, "--version"], {}, True),
-            ("omnifuse replay (10 s log)", [py, "-c", CLI, "replay", str(log), "--quiet"], {}, True),
+            (f"omnifuse replay ({args.seconds:g} s log)", [py, "-c", CLI, "replay", str(log), "--quiet"], {}, True),
             ("  the same, OMNIFUSE_NUMBA=0", [py, "-c", CLI, "replay", str(log), "--quiet"],
              {"OMNIFUSE_NUMBA": "0"}, True)]
     if args.numba:
