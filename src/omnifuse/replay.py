@@ -254,9 +254,11 @@ def _add_metrics(out: ReplayResult, trajectory: Any, smoothed: Any, warning: Cal
         warning(f"no metrics: {exc}")
 
 
-SHORT_LOG_MESSAGES = 20_000
-"""Below this many messages ``backend = "auto"`` replays on numpy: loading numba's cached kernels costs about
-0.5-0.8 s a process, numba saves about 45 us a message (docs/logs.md, Speed), so short logs finish sooner without it."""
+SHORT_LOG_MESSAGES = 8_000
+"""Below this many messages ``backend = "auto"`` replays on numpy: numba's start-up (its import and loading the
+cached kernels) costs about 0.35 s CPU a process, numba saves about 70 us a message, so short logs finish sooner
+without it; the two cost the same at about 7 500 messages (``tools/bench_startup.py --numba --seconds 25``:
+docs/estimator.md, Speed)."""
 
 
 def backend_for_length(config: Config, messages: int | None) -> Config:

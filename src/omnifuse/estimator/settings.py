@@ -27,7 +27,7 @@ class FilterSettings:
     kind: str = "ekf"                          # "ekf" (fast path), "ukf" (filterpy's UnscentedKalmanFilter),
     #                                            "filterpy-ekf" (the reference: filterpy's EKF, slow)
     backend: str = "auto"                      # EKF kernels: "auto" (numba if installed; omnifuse.replay uses
-    #                                            numpy for a log under 20k messages), "numba", "numpy"
+    #                                            numpy for a log under 8k messages), "numba", "numpy"
     # measurement noise (used when a message carries no usable covariance, or use_message_covariance = false)
     track_speed_sigma_mps: float = 0.003       # per-track speed noise [m/s]
     gyro_sigma_radps: float = 0.005            # gyro z rate noise [rad/s]
