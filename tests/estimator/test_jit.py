@@ -112,6 +112,21 @@ def test_a_dispatcher_without_the_internals_keeps_numbas_loading() -> None:
     assert uncached(1.0) == 2.0
 
 
+def test_a_numba_release_not_checked_keeps_its_own_loading(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import numba
+
+    module = _module(tmp_path)
+    monkeypatch.setattr(jit, "QUICK_LOAD", True)
+    dispatcher = numba.njit(cache=True)(module.doubled)
+    before = dispatcher._cache.load_overload
+    monkeypatch.setattr(numba, "__version__", "0.99.0")
+    jit._load_without_refresh(dispatcher)
+    assert dispatcher._cache.load_overload == before
+    monkeypatch.setattr(numba, "__version__", "0.68.1")
+    jit._load_without_refresh(dispatcher)
+    assert dispatcher._cache.load_overload != before
+
+
 def test_without_a_writable_cache_directory_the_kernel_compiles_uncached(tmp_path: Path,
                                                                          monkeypatch: pytest.MonkeyPatch) -> None:
     from numba.core import caching

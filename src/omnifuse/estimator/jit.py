@@ -100,6 +100,8 @@ def _load_without_refresh(dispatcher: Any) -> None:
     three numba internals (``Dispatcher._cache``, ``Cache._load_overload``, ``rtsys.initialize``): where any
     is missing the dispatcher keeps numba's own loading, and a quick load that raises falls back to it.
     """
+    if not _numba_checked():
+        return
     try:
         from numba.core.runtime.nrt import rtsys
 
@@ -118,6 +120,25 @@ def _load_without_refresh(dispatcher: Any) -> None:
             return numba_load(sig, target_context)
 
     cache.load_overload = load_overload
+
+
+QUICK_LOAD_NUMBA = ((0, 60), (0, 68))
+"""The numba releases (major, minor; both included) whose loading the quick load was checked against (0.68.1 run,
+0.60-0.67's ``Cache.load_overload`` the same code); another release keeps numba's own loading until checked: the
+loaded machine code must need nothing that numba's registries set up when imported (in 0.68 only the hash
+secret's symbols, for hashing in compiled code, and ``parallel=True``'s; the kernels use neither)."""
+
+
+def _numba_checked() -> bool:
+    """Whether the installed numba is one of :data:`QUICK_LOAD_NUMBA`."""
+    import numba
+
+    try:
+        version = tuple(int(part) for part in numba.__version__.split(".")[:2])
+    except ValueError:  # a development build's odd version string
+        return False
+    low, high = QUICK_LOAD_NUMBA
+    return low <= version <= high
 
 
 def invalidate_stale_cache(module_file: str, sources: list[str]) -> None:
