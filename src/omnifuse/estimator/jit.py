@@ -61,32 +61,128 @@ def njit(fn: F) -> F:
     while _pending_loops:
         plain, loops = _pending_loops.pop()
         overload(plain, strict=False)(lambda *args, loops=loops: loops)
-    return numba.njit(cache=True)(fn)
+    try:
+        dispatcher = numba.njit(cache=True)(fn)
+    except RuntimeError as e:  # numba found no writable cache directory (in the tree, NUMBA_CACHE_DIR, the user's)
+        _warn_uncached(str(e))
+        return numba.njit(fn)  # type: ignore[no-any-return]
+    if QUICK_LOAD:
+        _load_without_refresh(dispatcher)
+    return dispatcher
+
+
+def _warn_uncached(reason: str) -> None:
+    """One warning per process that the kernels are compiled anew in every process (seconds at each start)."""
+    if not _WARNED:
+        _WARNED.append(reason)
+        import warnings
+
+        warnings.warn(f"numba cannot cache omnifuse's kernels ({reason}); they are compiled in every process: "
+                      "set NUMBA_CACHE_DIR to a writable directory", RuntimeWarning, stacklevel=3)
+
+
+_WARNED: list[str] = []
+
+
+QUICK_LOAD = os.environ.get("OMNIFUSE_NUMBA_QUICK_LOAD", "1") != "0"
+"""Load cached kernels without numba's target-context refresh (:func:`_load_without_refresh`); ``0`` in the
+environment variable ``OMNIFUSE_NUMBA_QUICK_LOAD`` restores numba's own loading (a fallback, and for tests)."""
+
+
+def _load_without_refresh(dispatcher: Any) -> None:
+    """Make ``dispatcher``'s cache hits skip numba's ``BaseContext.refresh``.
+
+    numba refreshes its target context before every cache lookup (``Cache.load_overload``); the first refresh
+    imports and installs every implementation registry numba has (its numpy support, and with it scipy.linalg
+    for BLAS): about 0.4 s of CPU, more than loading all of a replay's kernels. Machine code loaded from the
+    cache needs none of that, only numba's runtime (NRT) set up, which the replacement does. A cache miss
+    compiles as before: numba's compiler refreshes both contexts itself before it types anything. This leans on
+    three numba internals (``Dispatcher._cache``, ``Cache._load_overload``, ``rtsys.initialize``): where any
+    is missing the dispatcher keeps numba's own loading, and a quick load that raises falls back to it.
+    """
+    if not _numba_checked():
+        return
+    try:
+        from numba.core.runtime.nrt import rtsys
+
+        cache = dispatcher._cache
+        load, guard, numba_load = cache._load_overload, cache._guard_against_spurious_io_errors, cache.load_overload
+        initialize = rtsys.initialize
+    except (ImportError, AttributeError):  # another numba, or a dispatcher without a disk cache
+        return
+
+    def load_overload(sig: Any, target_context: Any) -> Any:
+        try:
+            initialize(target_context)
+            with guard():
+                return load(sig, target_context)
+        except Exception:  # whatever went wrong, numba's own path decides (and reports)
+            return numba_load(sig, target_context)
+
+    cache.load_overload = load_overload
+
+
+QUICK_LOAD_NUMBA = ((0, 60), (0, 68))
+"""The numba releases (major, minor; both included) whose loading the quick load was checked against (0.68.1 run,
+0.60-0.67's ``Cache.load_overload`` the same code); another release keeps numba's own loading until checked: the
+loaded machine code must need nothing that numba's registries set up when imported (in 0.68 only the hash
+secret's symbols, for hashing in compiled code, and ``parallel=True``'s; the kernels use neither)."""
+
+
+def _numba_checked() -> bool:
+    """Whether the installed numba is one of :data:`QUICK_LOAD_NUMBA`."""
+    import numba
+
+    try:
+        version = tuple(int(part) for part in numba.__version__.split(".")[:2])
+    except ValueError:  # a development build's odd version string
+        return False
+    low, high = QUICK_LOAD_NUMBA
+    return low <= version <= high
 
 
 def invalidate_stale_cache(module_file: str, sources: list[str]) -> None:
     """Drop numba's on-disk cache of ``module_file`` when any of ``sources`` changed since it was written.
 
     numba keys its cache on the jitted function's own file only, so an edit to a model it calls (in another
-    module) would otherwise run stale machine code. A hash of all the sources sits next to the cache.
+    module) would otherwise run stale machine code. A hash of all the sources sits next to the cache: in the
+    source tree's ``__pycache__`` and, where ``NUMBA_CACHE_DIR`` is set, in the directory numba uses there.
     """
     import hashlib
-    import os
     from pathlib import Path
 
     digest = hashlib.sha256(b"".join(Path(s).read_bytes() for s in sources)).hexdigest()
-    cache_dir = Path(module_file).parent / "__pycache__"
-    stamp = cache_dir / f"{Path(module_file).stem}.sources.sha256"
+    stem = Path(module_file).stem
+    for cache_dir in _cache_dirs(module_file):
+        stamp = cache_dir / f"{stem}.sources.sha256"
+        try:
+            if stamp.exists() and stamp.read_text() == digest:
+                continue
+            for old in cache_dir.glob(f"{stem}.*.nb[ic]"):
+                old.unlink()
+            cache_dir.mkdir(parents=True, exist_ok=True)
+            # written whole, then renamed: a process starting meanwhile (two test workers on a fresh clone) reads
+            # the old stamp or the new one, never half of one (which would make it delete the other's fresh cache)
+            part = cache_dir / f"{stamp.name}.{os.getpid()}.part"
+            part.write_text(digest)
+            os.replace(part, stamp)
+        except OSError:
+            pass  # not writable: numba then caches elsewhere, or not at all (njit)
+
+
+def _cache_dirs(module_file: str) -> list[Any]:
+    """The directories numba may cache ``module_file``'s kernels in: its ``__pycache__``, and the one under
+    ``NUMBA_CACHE_DIR`` (numba's own mapping of a source directory; none where that numba has no such
+    mapping)."""
+    from pathlib import Path
+
+    dirs = [Path(module_file).parent / "__pycache__"]
     try:
-        if stamp.exists() and stamp.read_text() == digest:
-            return
-        for old in cache_dir.glob(f"{Path(module_file).stem}.*.nb[ic]"):
-            old.unlink()
-        cache_dir.mkdir(exist_ok=True)
-        # written whole, then renamed: a process starting meanwhile (two test workers on a fresh clone) reads the
-        # old stamp or the new one, never half of one (which would make it delete the other's fresh cache)
-        part = cache_dir / f"{stamp.name}.{os.getpid()}.part"
-        part.write_text(digest)
-        os.replace(part, stamp)
-    except OSError:
-        pass  # a read-only install: numba then caches elsewhere (NUMBA_CACHE_DIR) or not at all
+        from numba.core import config
+        from numba.core.caching import _CacheLocator
+
+        if config.CACHE_DIR:
+            dirs.append(Path(config.CACHE_DIR) / _CacheLocator.get_suitable_cache_subpath(module_file))
+    except (ImportError, AttributeError):
+        pass
+    return dirs
