@@ -26,6 +26,7 @@ from collections.abc import Callable, Iterable
 from typing import Any, Protocol
 
 from omnifuse.estimator import Estimate, Pipeline
+from omnifuse.estimator.emission import EstimateBlock
 from omnifuse.messages import ROLE_GROUND_TRUTH, Message
 
 PROGRESS_EVERY = 4096
@@ -39,7 +40,15 @@ class Sink(Protocol):
     those roles (a trajectory that wants the ground truth only is not called for every message). A sink whose
     ``inputs_in_any_order`` is True keeps its inputs apart from its estimates (the trajectory sink's reference):
     it gets its inputs in their order, but not necessarily before the estimates made after them, so a log's runs
-    need not stop at its inputs (:func:`_run_batches`)."""
+    need not stop at its inputs (:func:`_run_batches`).
+
+    A sink may also have ``on_estimates(block)``: then a log's replay hands it the estimates of the compiled run
+    loop as :class:`~omnifuse.estimator.emission.EstimateBlock` items (arrays of stamps and values, no objects;
+    :meth:`EstimateBlock.estimates <omnifuse.estimator.emission.EstimateBlock.estimates>` gives the objects), the
+    others through ``on_estimate``, each in the order made: what it gets must be what ``on_estimate`` of each
+    of the block's estimates would give (the MCAP and trajectory sinks: tests/io/test_sinks_blocks.py). A sink
+    without it gets every estimate through ``on_estimate``, the same objects in the same order as without
+    blocks; only the order between sinks within a block differs (each sink gets the block's estimates in turn)."""
 
     def on_input(self, role: str, msg: Message) -> None: ...
 
@@ -85,9 +94,14 @@ def run(source: Iterable[tuple[str, Message]], pipeline: Pipeline, sinks: list[S
 
     lists = _lists_of(source) if isinstance(pipeline, Pipeline) else None
     if lists is not None:
+        blocks = pipeline.estimate_blocks
+        # the run loop's estimates as blocks where no sink needs objects or one takes blocks (else the loop
+        # builds the objects, as for push_run's other callers)
+        pipeline.estimate_blocks = not sinks or any(_block_taker(s) is not None for s in sinks)
         try:
             return _run_batches(lists, pipeline, sinks, progress, start)
         finally:
+            pipeline.estimate_blocks = blocks
             for sink in sinks:
                 sink.close()
     try:
@@ -130,6 +144,40 @@ def run(source: Iterable[tuple[str, Message]], pipeline: Pipeline, sinks: list[S
     }
 
 
+def _block_taker(sink: Sink) -> Callable[[EstimateBlock], None] | None:
+    """The sink's ``on_estimates`` (see :class:`Sink`), or None."""
+    take = getattr(sink, "on_estimates", None)
+    return take if callable(take) else None
+
+
+def _deliverer(sinks: list[Sink]) -> Callable[[EstimateBlock], None]:
+    """Hands a block to each sink in turn: to ``on_estimates`` where it has one, else its estimates one by one
+    (the objects built once, for every such sink)."""
+    calls = [(_block_taker(s), s.on_estimate) for s in sinks]
+
+    def deliver_block(block: EstimateBlock) -> None:
+        objects: list[Estimate] | None = None
+        for on_estimates, on_estimate in calls:
+            if on_estimates is not None:
+                on_estimates(block)
+            else:
+                if objects is None:
+                    objects = block.estimates()
+                for estimate in objects:
+                    on_estimate(estimate)
+
+    return deliver_block
+
+
+def _pose_of(last: Estimate | EstimateBlock | None) -> dict[str, float] | None:
+    """The summary's ``final_pose``: of the last estimate delivered (an estimate or a block's last)."""
+    if last is None:
+        return None
+    if type(last) is EstimateBlock:
+        return last.last_pose()
+    return {"x": last.x, "y": last.y, "yaw": last.yaw}  # type: ignore[union-attr]
+
+
 LIST_SLICE = 512
 """Messages per run of a source that is a list (decoded once, replayed many times): taken in slices of this many."""
 
@@ -158,7 +206,7 @@ def _run_batches(batches: Iterable[list[tuple[str, Message]]], pipeline: Pipelin
     to the pipeline (every message of it is pushed once, one way or the other), else the messages seen here.
     Runs end at the progress marks, so ``progress`` sees what it would see from :func:`run`."""
     estimates = 0
-    last: Estimate | None = None
+    last: Estimate | EstimateBlock | None = None
     first_stamp: int | None = None
     last_msg: Message | None = None
     n = 0
@@ -178,11 +226,17 @@ def _run_batches(batches: Iterable[list[tuple[str, Message]]], pipeline: Pipelin
     every = PROGRESS_EVERY if progress is not None else 0
     report_at = every or -1
 
-    def deliver(batch: list[Estimate]) -> None:
+    deliver_block = _deliverer(sinks)
+
+    def deliver(batch: list[Estimate | EstimateBlock]) -> None:
         nonlocal estimates, last
         for estimate in batch:
-            for deliver_one in on_estimate:
-                deliver_one(estimate)
+            if type(estimate) is EstimateBlock:  # the run loop's (Pipeline.estimate_blocks)
+                deliver_block(estimate)
+                estimates += len(estimate) - 1
+            else:
+                for deliver_one in on_estimate:
+                    deliver_one(estimate)
         estimates += len(batch)
         last = batch[-1]
 
@@ -256,7 +310,7 @@ def _run_batches(batches: Iterable[list[tuple[str, Message]]], pipeline: Pipelin
         "first_stamp_ns": first_stamp,
         "last_stamp_ns": None if last_msg is None else last_msg.stamp_ns,
         "wall_time_s": time.perf_counter() - start,
-        "final_pose": None if last is None else {"x": last.x, "y": last.y, "yaw": last.yaw},
+        "final_pose": _pose_of(last),
         "pipeline": pipeline.summary(),
     }
 

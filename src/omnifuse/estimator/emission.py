@@ -205,6 +205,48 @@ class Estimate:
                 f"twist_covariance={self.twist_covariance!r}, diagnostics={self.diagnostics!r})")
 
 
+class EstimateBlock:
+    """Consecutive estimates of the compiled run loop (:mod:`omnifuse.estimator.runloop`) as arrays, for sinks that
+    take them so (``on_estimates``, :class:`omnifuse.runner.Sink`): ``stamps`` (int64, one an estimate) and
+    ``rows`` (float64, ``(len, ESTIMATE_VALUES)``: each estimate's values in
+    :func:`~omnifuse.estimator.validity.estimate_values`' layout, x, y and yaw first), which sinks must not write
+    to; ``diagnostics`` (the state's dict at these estimates, shared, never written again) and ``names`` (the
+    slots' names) complete each one's diagnostics.
+
+    :meth:`estimates` gives the same :class:`Estimate` objects, in the same order, as the loop builds one by one
+    (``Estimate.of_values`` of each row: the same stamps, floats and views); x, y and yaw of an estimate are
+    ``rows[i, 0:3]`` (what its attributes hold)."""
+
+    __slots__ = ("diagnostics", "names", "rows", "stamps")
+
+    def __init__(self, stamps: np.ndarray, rows: np.ndarray, diagnostics: dict[str, float],
+                 names: tuple[str | None, ...] = SLOT_DIAGNOSTICS) -> None:
+        self.stamps = stamps
+        self.rows = rows
+        self.diagnostics = diagnostics
+        self.names = names
+
+    def __len__(self) -> int:
+        return len(self.stamps)
+
+    def estimates(self) -> list[Estimate]:
+        """The block's estimates as objects (their twist, covariances and diagnostics views of ``rows``)."""
+        rows = self.rows
+        of_values = Estimate.of_values
+        snapshot, names = self.diagnostics, self.names
+        return [of_values(stamp, x, y, yaw, row, snapshot, names, True)
+                for (x, y, yaw), stamp, row in zip(rows[:, :3].tolist(), self.stamps.tolist(), rows, strict=True)]
+
+    def after(self, n: int) -> EstimateBlock:
+        """The estimates after the first ``n``."""
+        return EstimateBlock(self.stamps[n:], self.rows[n:], self.diagnostics, self.names)
+
+    def last_pose(self) -> dict[str, float]:
+        """x, y, yaw of the last estimate (Python floats, as its attributes)."""
+        x, y, yaw = self.rows[-1, :3].tolist()
+        return {"x": x, "y": y, "yaw": yaw}
+
+
 _DONE, _OWN, _SHARED = 0, 1, 2  # Estimate._pending: diagnostics complete; to complete in the own dict; in a copy
 _ROW_FIELDS = operator.attrgetter("stamp_ns", "x", "y", "yaw", "_values")  # Estimate.rows' one pass (C)
 

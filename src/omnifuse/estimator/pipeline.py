@@ -121,6 +121,9 @@ class Pipeline:
         self._on_error: Callable[[Exception], None] | None = None  # see contain_errors
         self._fast_admit: tuple[Any, ...] | None = None  # see _admit_fast
         self._run_loop: Any = None  # push_run's compiled loop (runloop.RunLoop; False: not for this pipeline)
+        # push_run's compiled loop puts its estimates into the lists it returns as emission.EstimateBlock items
+        # (not Estimate objects): set by omnifuse.runner.run while it delivers to sinks that take blocks
+        self.estimate_blocks = False
 
     # --- public API ------------------------------------------------------------------------------------
 

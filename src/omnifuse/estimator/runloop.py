@@ -43,7 +43,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from omnifuse.estimator.emission import Estimate
+from omnifuse.estimator.emission import Estimate, EstimateBlock
 from omnifuse.estimator.imu_kernel import O_RATE, W_O
 from omnifuse.estimator.ordering import _RECENT
 from omnifuse.estimator.sensors.at_rest import ZR_APPLIED
@@ -649,7 +649,14 @@ class RunLoop:
             snapshot, names = emitter._snapshot, emitter._counters.slot_names
             emitter.count = count0 + n_est
             done = len(target) - length0  # put before a cut
-            if done < n_est:
+            if p.estimate_blocks:  # one block, put in one step (a cut puts it or not)
+                if not done:
+                    pairs = self.emitted[:n_est]
+                    first = int(pairs[0, 1])
+                    rows = (block[first:first + n_est] if int(pairs[-1, 1]) - first == n_est - 1
+                            else block[pairs[:, 1]])  # (a walk's rows are consecutive: each estimate takes the next)
+                    target.append(EstimateBlock(stamps[pairs[:, 0]], rows, snapshot, names))
+            elif done < n_est:
                 pairs = self.emitted[done:n_est]
                 rows = pairs[:, 1].tolist()
                 firsts = block[pairs[:, 1], :3].tolist()

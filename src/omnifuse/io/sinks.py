@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from omnifuse.estimator import Estimate
+from omnifuse.estimator.emission import EstimateBlock
 from omnifuse.geometry import yaw_from_quat
 from omnifuse.io.cdr import PlanarPoseEncoder, stamp_fields
 from omnifuse.io.ros2_types import ODOMETRY, TF_MESSAGE
@@ -64,7 +65,8 @@ class McapSink:
         self._encoder = PlanarPoseEncoder("odom", "base_link")  # Estimate.to_odometry's frames
         self._group: MessageGroup | None = None
         self._packer: _RowPacker | None = None
-        self._pending: list[Estimate] = []
+        self._pending: list[Estimate | EstimateBlock] = []  # estimates held back (blocks: on_estimates)
+        self._held = 0  # how many estimates _pending holds
         self._inputs: list[tuple[int, str, Message]] = []  # inputs copied after estimates held back: (before which)
         self._at_once = getattr(writer, "_flush_interval_s", None) is not None
         self._drain_ref = self._drain  # the one bound method LogWriter.deferred is compared with
@@ -92,7 +94,7 @@ class McapSink:
                 return
             if self._pending:  # after estimates held back: held back too, in order
                 inputs = self._inputs
-                inputs.append((len(self._pending), topic, msg))
+                inputs.append((self._held, topic, msg))
                 if len(inputs) >= BATCH:
                     self._drain()
                 return
@@ -104,47 +106,73 @@ class McapSink:
             self._hold(estimate)
             return
         pending.append(estimate)
-        if len(pending) >= BATCH:
+        self._held += 1
+        if self._held >= BATCH:
             self._drain()
 
-    def _hold(self, estimate: Estimate) -> None:
-        """The first estimate of a batch: the writer told to write the batch before anything else (another
-        sink's held-back estimates first); written at once with a flush interval."""
+    def on_estimates(self, block: EstimateBlock) -> None:
+        """A block of estimates (:class:`omnifuse.runner.Sink`): held back and packed from its rows, the same bytes
+        as :meth:`on_estimate` of each of its estimates."""
+        if not len(block):
+            return
         if self._at_once:
-            self._write_one(estimate)
+            for estimate in block.estimates():
+                self._write_one(estimate)
+            return
+        if not self._pending:
+            self._hold(block)
+        else:
+            self._pending.append(block)
+            self._held += len(block)
+        if self._held >= BATCH:
+            self._drain()
+
+    def _hold(self, estimate: Estimate | EstimateBlock) -> None:
+        """The first estimate (or block) of a batch: the writer told to write the batch before anything else
+        (another sink's held-back estimates first); an estimate written at once with a flush interval."""
+        if self._at_once:
+            self._write_one(estimate)  # type: ignore[arg-type]
             return
         writer = self.writer
         if writer.deferred is not self._drain_ref:
             writer._settle()
             writer.deferred = self._drain_ref
         self._pending.append(estimate)
+        self._held += len(estimate) if type(estimate) is EstimateBlock else 1
 
     def _drain(self) -> None:
         """Write the estimates held back, and the inputs copied between them."""
-        batch, inputs = self._pending, self._inputs
+        batch, inputs, held = self._pending, self._inputs, self._held
         if not batch:
             return
-        self._pending, self._inputs = [], []
+        self._pending, self._inputs, self._held = [], [], 0
         writer = self.writer
         if writer.deferred is self._drain_ref:
             writer.deferred = None
         group = self._group
         if group is None or not group.started:
-            self._write_one(batch[0])  # registers the channels, as writer.write would at the first estimate
-            batch = batch[1:]  # (an input is held back only after an estimate: none comes before this one)
+            first = batch[0]
+            if type(first) is EstimateBlock:
+                batch = [first.after(1), *batch[1:]] if len(first) > 1 else batch[1:]
+                first = EstimateBlock(first.stamps[:1], first.rows[:1], first.diagnostics,
+                                      first.names).estimates()[0]  # (the block's first, built alone)
+            else:
+                batch = batch[1:]
+            self._write_one(first)  # registers the channels, as writer.write would at the first estimate
+            held -= 1  # (an input is held back only after an estimate: none comes before this one)
             inputs = [(i - 1, topic, msg) for i, topic, msg in inputs]
             group = self._group
             assert group is not None
             if group.started:  # once (None: a layout the packer does not know; one by one then)
                 self._packer = _RowPacker.of(group, self._encoder, self.tf_topic is not None)
         times = None
-        if (self._packer is not None and len(batch) >= _FEW
+        if (self._packer is not None and held >= _FEW
                 and not any(topic in (self.estimate_topic, self.tf_topic) for _, topic, _ in inputs)):
             # packed straight into the open chunk where nothing comes between (MessageGroup.rows)
-            rows = group.rows(len(batch)) if not inputs else np.empty((len(batch), group.row_size), np.uint8)
+            rows = group.rows(held) if not inputs else np.empty((held, group.row_size), np.uint8)
             times = self._packer.pack(batch, rows)
         if times is None:  # few, or something only the reference path takes (it also says what is wrong)
-            self._write_in_order(batch, inputs)
+            self._write_in_order(_objects(batch), inputs)
             return
         group.write_rows(times, rows, inputs)
 
@@ -206,6 +234,41 @@ class McapSink:
                 self.writer.flush()
 
 
+def _objects(batch: list[Estimate | EstimateBlock]) -> list[Estimate]:
+    """The estimates held back, blocks as their objects."""
+    out: list[Estimate] = []
+    for item in batch:
+        if type(item) is EstimateBlock:
+            out += item.estimates()
+        else:
+            out.append(item)  # type: ignore[arg-type]
+    return out
+
+
+def _rows_of(batch: list[Estimate | EstimateBlock]) -> tuple[np.ndarray, np.ndarray] | None:
+    """The log times (int64) and :meth:`Estimate.rows <omnifuse.estimator.Estimate.rows>` (a new array) of the
+    estimates held back: a block's its own (copied), a run of estimates theirs; None where a stamp is no int64."""
+    parts: list[tuple[np.ndarray, np.ndarray]] = []
+    run: list[Estimate] = []
+    for item in (*batch, None):
+        if item is None or type(item) is EstimateBlock:
+            if run:
+                stamps, values = Estimate.rows(run)
+                times = np.array(stamps)
+                if times.dtype != np.int64 or times.ndim != 1:
+                    return None
+                parts.append((times, values))
+                run = []
+            if item is not None:
+                parts.append((item.stamps, item.rows))  # type: ignore[union-attr]
+        else:
+            run.append(item)
+    if len(parts) == 1 and type(batch[0]) is not EstimateBlock:
+        return parts[0]
+    return (np.concatenate([times for times, _ in parts]),
+            np.concatenate([values for _, values in parts]))  # (a new array: the rows' scratch columns are written)
+
+
 _STRUCT_ITEM = re.compile(r"(\d*)([a-zA-Z])")
 _ROW_COLUMNS = 29  # Estimate.rows' 24, the quaternion (x, y, z, w), a zero (in its scratch columns)
 
@@ -252,21 +315,23 @@ class _RowPacker:
             doubles.append((at + first, source))
         return cls(template, stamps, doubles)
 
-    def pack(self, estimates: list[Estimate], rows: np.ndarray) -> np.ndarray | None:
-        """The log times of ``estimates``, their records' payloads packed into ``rows`` (uint8, one row an
-        estimate; the message heads are zeros, left to the group), or None for a batch with something
+    def pack(self, estimates: list[Estimate | EstimateBlock], rows: np.ndarray) -> np.ndarray | None:
+        """The log times of ``estimates`` (blocks: their estimates), their records' payloads packed into ``rows``
+        (uint8, one row an estimate; the message heads are zeros, left to the group), or None for a batch with something
         :meth:`McapSink._write_one` alone takes (a stamp that is no int64 or outside the log times and the
         seconds of ROS, an infinite yaw, a value that is no number): written one by one, that path writes the
         estimates before it and raises its own error."""
         try:
-            stamps, values = Estimate.rows(estimates)  # columns 24 on are scratch: the quaternion, a zero
-            times = np.array(stamps)
-            if times.dtype != np.int64 or times.ndim != 1 or int(times.min()) < 0:
+            got = _rows_of(estimates)  # columns 24 on are scratch: the quaternion, a zero
+            if got is None:
+                return None
+            times, values = got
+            if int(times.min()) < 0:
                 return None
             sec, nanosec = np.divmod(times, 1_000_000_000)
             if int(sec.max()) > 2147483647:
                 return None
-            n = len(estimates)
+            n = len(times)
             halves = (values[:, 2] / 2).tolist()
             cy = np.fromiter(map(math.cos, halves), float, n)
             sy = np.fromiter(map(math.sin, halves), float, n)
@@ -324,6 +389,13 @@ class PoseRecorder:
         self.y.append(y)
         self.yaw.append(yaw)
 
+    def extend(self, block: EstimateBlock) -> None:
+        """The poses of a block of estimates (the same values as :meth:`add` of each)."""
+        self.stamps.frombytes(np.ascontiguousarray(block.stamps, np.int64).tobytes())
+        rows = block.rows
+        for column, values in enumerate((self.x, self.y, self.yaw)):
+            values.frombytes(np.ascontiguousarray(rows[:, column]).tobytes())
+
     def add_odometry(self, odom: Odometry) -> None:
         self.add(odom.stamp_ns, odom.position[0], odom.position[1], yaw_from_quat(odom.orientation))
 
@@ -365,6 +437,9 @@ class TrajectorySink:
         xs(estimate.x)
         ys(estimate.y)
         yaws(estimate.yaw)
+
+    def on_estimates(self, block: EstimateBlock) -> None:
+        self.estimate.extend(block)
 
     def close(self) -> None:
         pass
