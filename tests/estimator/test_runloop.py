@@ -123,14 +123,44 @@ class _Sink:
         self.calls.append("close")
 
 
-def _replay(source, vehicle, progress: bool) -> tuple:
+class _BlockSink(_Sink):
+    """A sink that takes the run loop's estimates as blocks (runner.Sink.on_estimates), each as its objects."""
+
+    taken = 0  # blocks taken (by every instance)
+
+    def on_estimates(self, block) -> None:
+        _BlockSink.taken += 1
+        for estimate in block.estimates():
+            self.on_estimate(estimate)
+
+
+def _replay(source, vehicle, progress: bool, sink_class=_Sink) -> tuple:
     pipeline = Pipeline(vehicle)
-    sink = _Sink()
+    sink = sink_class()
     sink.input_roles = set()
     marks: list = []
     summary = runner.run(source, pipeline, [sink], (lambda n, s: marks.append((n, s))) if progress else None)
     summary.pop("wall_time_s")
     return (sink.calls, json.dumps(summary, default=repr), list(pipeline.warnings), marks), pipeline
+
+
+@pytest.mark.parametrize("kind", ["clean", "nan", "frame", "imu_only"])
+def test_blocks_give_what_objects_give(paper, inputs, tmp_path, monkeypatch, kind):
+    """A sink that takes blocks gets the estimates a sink of objects gets through the per-message path, in order,
+    with the same summary, warnings and progress marks (hostile streams: the walk stops and resumes)."""
+    monkeypatch.setattr(runner, "PROGRESS_EVERY", 700)
+    path = tmp_path / f"{kind}.mcap"
+    _write(path, _hostile(inputs, kind), paper)
+    _BlockSink.taken = 0
+    with read_log(path) as log:
+        by_block, pipeline = _replay(log.messages(), paper, progress=True, sink_class=_BlockSink)
+    with read_log(path) as log:
+        one_by_one = list(log.messages())
+    reference, _ = _replay(iter(one_by_one), paper, progress=True)
+    assert by_block == reference
+    assert _BlockSink.taken > 5
+    assert pipeline._run_loop.walked > len(one_by_one) // 3
+    assert not pipeline.estimate_blocks  # the runner's setting, undone
 
 
 KINDS = ["clean", "out_of_order", "late", "nan", "frame", "quaternion", "gap", "back", "duplicate", "rest",
@@ -209,7 +239,7 @@ def circle():
     return messages, vehicle, sink.got, pipeline.summary()
 
 
-def _interrupted(monkeypatch, at: int, how: str, cuts: int) -> tuple:
+def _interrupted(monkeypatch, at: int, how: str, cuts: int, sink_class=None) -> tuple:
     """circle.mcap replayed with a Ctrl-C right after the ``at``-th call of the compiled walk returned (``how``:
     ``raise``, or ``signal``: a real SIGINT raised in the process), ``cuts`` more while the walk's estimates are
     stored. Returns the pipeline, the sink and the walk's estimates."""
@@ -242,7 +272,7 @@ def _interrupted(monkeypatch, at: int, how: str, cuts: int) -> tuple:
     try:
         with read_log(CIRCLE) as log:
             pipeline = Pipeline(log.vehicle())
-            sink = _Count()
+            sink = (sink_class or _Count)()
             with pytest.raises(KeyboardInterrupt):
                 runner.run(log.messages(), pipeline, [sink])
     finally:
@@ -294,6 +324,35 @@ def test_an_interrupted_walk_loses_no_estimate(monkeypatch, circle, at, how, cut
     assert pipeline.summary() == reference.summary()
     pipeline.salvage()  # nothing left to store: another call changes nothing
     assert pipeline.summary() == reference.summary()
+
+
+class _CountBlocks(_Count):
+    """_Count that takes blocks (runner.Sink.on_estimates)."""
+
+    def on_estimates(self, block) -> None:
+        for estimate in block.estimates():
+            self.on_estimate(estimate)
+
+
+@pytest.mark.parametrize(("at", "how"), [(80, "raise"), (40, "signal")])
+def test_an_interrupted_walk_loses_no_estimate_of_a_block(monkeypatch, circle, at, how):
+    """The same with a sink that takes blocks: the walk's block is delivered, the counts agree, and going on gives
+    the uninterrupted replay."""
+    messages, _, whole, whole_summary = circle
+    pipeline, sink = _interrupted(monkeypatch, at, how, 0, _CountBlocks)
+    delivered = list(sink.got)
+    assert 0 < len(delivered) < len(whole) // 2
+    assert delivered == whole[:len(delivered)]
+    _counts_agree(pipeline.summary(), len(delivered))
+    assert not pipeline.estimate_blocks
+    pushed = sum(pipeline.received_counts().values())
+    for role, msg in [item for item in messages if item[0] != "ground_truth"][pushed:]:
+        for est in pipeline.push(role, msg):
+            sink.on_estimate(est)
+    for est in pipeline.finish():
+        sink.on_estimate(est)
+    assert sink.got == whole
+    assert pipeline.summary() == whole_summary
 
 
 def test_a_kernel_raising_in_the_walk_keeps_what_came_before(monkeypatch, circle):
