@@ -622,24 +622,24 @@ class RunLoop:
             target = out
             self._pending = (block, stamps, count0, (target, length0), e0, m)
         p = self.pipeline
-        si, sf = self.si, self.sf
+        si, sf = self.si.tolist(), self.sf.tolist()  # Python ints and floats: one conversion each
         if si[S_HAS_T]:
-            p._t = int(si[S_T])
+            p._t = si[S_T]
         gyro = p.shared.gyro
         if si[S_HAS_GYRO]:
-            gyro.stamp_ns = int(si[S_GYRO_T])
-            gyro.rate = float(sf[F_GYRO_RATE])
-        p.shared.rest_ns = int(si[S_REST]) if si[S_HAS_REST] else None
-        p.shared.walk_off_ns = int(si[S_WALK_OFF]) if si[S_HAS_WALK_OFF] else None
+            gyro.stamp_ns = si[S_GYRO_T]
+            gyro.rate = sf[F_GYRO_RATE]
+        p.shared.rest_ns = si[S_REST] if si[S_HAS_REST] else None
+        p.shared.walk_off_ns = si[S_WALK_OFF] if si[S_HAS_WALK_OFF] else None
         applied = p._applied
         imu0, joint0 = self._base
         if si[S_N_IMU]:
-            applied[ROLE_IMU] = imu0 + int(si[S_N_IMU])
+            applied[ROLE_IMU] = imu0 + si[S_N_IMU]
         if si[S_N_JOINT]:
-            applied[ROLE_JOINT_STATES] = joint0 + int(si[S_N_JOINT])
-        n_est = int(si[S_N_EST])
+            applied[ROLE_JOINT_STATES] = joint0 + si[S_N_JOINT]
+        n_est = si[S_N_EST]
         if n_est:
-            p._last_emit_ns = int(si[S_LAST_EMIT])
+            p._last_emit_ns = si[S_LAST_EMIT]
             emitter = p.emitter
             emitter._ready = None
             diag = emitter.diagnostics
@@ -652,8 +652,8 @@ class RunLoop:
             if p.estimate_blocks:  # one block, put in one step (a cut puts it or not)
                 if not done:
                     pairs = self.emitted[:n_est]
-                    first = int(pairs[0, 1])
-                    rows = (block[first:first + n_est] if int(pairs[-1, 1]) - first == n_est - 1
+                    first, last = pairs[0, 1].item(), pairs[-1, 1].item()
+                    rows = (block[first:first + n_est] if last - first == n_est - 1
                             else block[pairs[:, 1]])  # (a walk's rows are consecutive: each estimate takes the next)
                     target.append(EstimateBlock(stamps[pairs[:, 0]], rows, snapshot, names))
             elif done < n_est:
@@ -664,7 +664,7 @@ class RunLoop:
                 of_values = Estimate.of_values
                 for (x, y, yaw), stamp, r in zip(firsts, stamps[pairs[:, 0]].tolist(), rows, strict=True):
                     append(of_values(stamp, x, y, yaw, block[r], snapshot, names, True))
-        e = int(si[S_E])
+        e = si[S_E]
         returned = si[S_RETURNED]
         # where to go on: the stop to book (it returned), past the measurement a kernel raised in (as the
         # per-message path leaves it), or where it was to start (it did not)
