@@ -67,6 +67,7 @@ class McapSink:
         self._packer: _RowPacker | None = None
         self._pending: list[Estimate | EstimateBlock] = []  # estimates held back (blocks: on_estimates)
         self._held = 0  # how many estimates _pending holds
+        self._blocks = False  # whether _pending holds a block
         self._inputs: list[tuple[int, str, Message]] = []  # inputs copied after estimates held back: (before which)
         self._at_once = getattr(writer, "_flush_interval_s", None) is not None
         self._drain_ref = self._drain  # the one bound method LogWriter.deferred is compared with
@@ -119,6 +120,7 @@ class McapSink:
             for estimate in block.estimates():
                 self._write_one(estimate)
             return
+        self._blocks = True
         if not self._pending:
             self._hold(block)
         else:
@@ -142,10 +144,10 @@ class McapSink:
 
     def _drain(self) -> None:
         """Write the estimates held back, and the inputs copied between them."""
-        batch, inputs, held = self._pending, self._inputs, self._held
+        batch, inputs, held, blocks = self._pending, self._inputs, self._held, self._blocks
         if not batch:
             return
-        self._pending, self._inputs, self._held = [], [], 0
+        self._pending, self._inputs, self._held, self._blocks = [], [], 0, False
         writer = self.writer
         if writer.deferred is self._drain_ref:
             writer.deferred = None
@@ -170,7 +172,7 @@ class McapSink:
                 and not any(topic in (self.estimate_topic, self.tf_topic) for _, topic, _ in inputs)):
             # packed straight into the open chunk where nothing comes between (MessageGroup.rows)
             rows = group.rows(held) if not inputs else np.empty((held, group.row_size), np.uint8)
-            times = self._packer.pack(batch, rows)
+            times = self._packer.pack(batch, rows, blocks)
         if times is None:  # few, or something only the reference path takes (it also says what is wrong)
             self._write_in_order(_objects(batch), inputs)
             return
@@ -246,27 +248,39 @@ def _objects(batch: list[Estimate | EstimateBlock]) -> list[Estimate]:
 
 
 def _rows_of(batch: list[Estimate | EstimateBlock]) -> tuple[np.ndarray, np.ndarray] | None:
-    """The log times (int64) and :meth:`Estimate.rows <omnifuse.estimator.Estimate.rows>` (a new array) of the
-    estimates held back: a block's its own (copied), a run of estimates theirs; None where a stamp is no int64."""
+    """The log times (int64) and the first 24 columns of :meth:`Estimate.rows <omnifuse.estimator.Estimate.rows>` in
+    a new ``(n, 29)`` array, of the estimates held back: a block's from its rows, a run of estimates' from theirs;
+    None where a stamp is no int64."""
     parts: list[tuple[np.ndarray, np.ndarray]] = []
     run: list[Estimate] = []
     for item in (*batch, None):
         if item is None or type(item) is EstimateBlock:
             if run:
-                stamps, values = Estimate.rows(run)
-                times = np.array(stamps)
-                if times.dtype != np.int64 or times.ndim != 1:
+                got = _rows_of_estimates(run)
+                if got is None:
                     return None
-                parts.append((times, values))
+                parts.append(got)
                 run = []
             if item is not None:
                 parts.append((item.stamps, item.rows))  # type: ignore[union-attr]
         else:
             run.append(item)
-    if len(parts) == 1 and type(batch[0]) is not EstimateBlock:
-        return parts[0]
-    return (np.concatenate([times for times, _ in parts]),
-            np.concatenate([values for _, values in parts]))  # (a new array: the rows' scratch columns are written)
+    # the 24 columns the records take, into a new array (its 5 more columns the packer's scratch)
+    values = np.empty((sum(len(times) for times, _ in parts), _ROW_COLUMNS))
+    at = 0
+    for times, rows in parts:
+        values[at:at + len(times), :24] = rows[:, :24]
+        at += len(times)
+    return np.concatenate([times for times, _ in parts]), values
+
+
+def _rows_of_estimates(estimates: list[Estimate]) -> tuple[np.ndarray, np.ndarray] | None:
+    """:func:`_rows_of` of estimates only."""
+    stamps, values = Estimate.rows(estimates)
+    times = np.array(stamps)
+    if times.dtype != np.int64 or times.ndim != 1:
+        return None
+    return times, values
 
 
 _STRUCT_ITEM = re.compile(r"(\d*)([a-zA-Z])")
@@ -315,14 +329,16 @@ class _RowPacker:
             doubles.append((at + first, source))
         return cls(template, stamps, doubles)
 
-    def pack(self, estimates: list[Estimate | EstimateBlock], rows: np.ndarray) -> np.ndarray | None:
+    def pack(self, estimates: list[Estimate | EstimateBlock], rows: np.ndarray,
+             blocks: bool = True) -> np.ndarray | None:
         """The log times of ``estimates`` (blocks: their estimates), their records' payloads packed into ``rows``
         (uint8, one row an estimate; the message heads are zeros, left to the group), or None for a batch with something
         :meth:`McapSink._write_one` alone takes (a stamp that is no int64 or outside the log times and the
         seconds of ROS, an infinite yaw, a value that is no number): written one by one, that path writes the
         estimates before it and raises its own error."""
         try:
-            got = _rows_of(estimates)  # columns 24 on are scratch: the quaternion, a zero
+            # columns 24 on are scratch: the quaternion, a zero (``blocks`` False: estimates only, no block)
+            got = _rows_of(estimates) if blocks else _rows_of_estimates(estimates)  # type: ignore[arg-type]
             if got is None:
                 return None
             times, values = got
