@@ -279,13 +279,13 @@ def main() -> None:
                     without = callgrind_child(data, src, "reference", feed)
                     counts[key] = ((with_sink[0] - without[0]) / n, (with_sink[1] - without[1]) / n)
             print("instructions per estimate (callgrind: the sink's run minus the same process without it)")
-            print("| source          | per estimate | of it: zstandard |")
-            print("|-----------------|-------------:|-----------------:|")
+            print("| source             | per estimate | of it: zstandard |")
+            print("|--------------------|-------------:|-----------------:|")
             for name, (per, zstd) in counts.items():
-                print(f"| {name:<15} | {per:12,.0f} | {zstd:16,.0f} |")
+                print(f"| {name:<18} | {per:12,.0f} | {zstd:16,.0f} |")
             if "baseline" in counts:
-                for name in [k for k in counts if k.startswith("now")]:
-                    now, base = counts[name], counts["baseline"]
+                for name in [k for k in counts if k.startswith("now")]:  # beside the baseline's same feed if it has it
+                    now, base = counts[name], counts.get(name.replace("now", "baseline"), counts["baseline"])
                     print(f"\n{name} / baseline: {now[0] / base[0]:.3f}; without zstandard's: "
                           f"{(now[0] - now[1]) / (base[0] - base[1]):.3f}")
             return
@@ -299,17 +299,18 @@ def main() -> None:
                         best[key] = got
     print("CPU us per estimate (one estimate per 3 input messages); of it zstd level 3 and the writer's CRC-32 of "
           "the same chunks")
-    print("| source          | per estimate | per input message | of it: zstd | CRC-32 | file SHA-256     |")
-    print("|-----------------|-------------:|------------------:|------------:|-------:|------------------|")
+    print("| source             | per estimate | per input message | of it: zstd | CRC-32 | file SHA-256     |")
+    print("|--------------------|-------------:|------------------:|------------:|-------:|------------------|")
     for name, got in best.items():
         per, n = got["cpu_s"] / got["estimates"] * 1e6, got["estimates"]
-        print(f"| {name:<15} | {per:12.2f} | {per / INPUTS_PER_ESTIMATE:17.2f} | {got['zstd_s'] / n * 1e6:11.2f} | "
+        print(f"| {name:<18} | {per:12.2f} | {per / INPUTS_PER_ESTIMATE:17.2f} | {got['zstd_s'] / n * 1e6:11.2f} | "
               f"{got['crc_s'] / n * 1e6:6.2f} | {got['sha256'][:16]} |")
     if "baseline" in best:
-        for name in [k for k in best if k.startswith("now")]:
-            ratio = best[name]["cpu_s"] / best["baseline"]["cpu_s"]
-            same = "the same file" if best[name]["sha256"] == best["baseline"]["sha256"] else "DIFFERENT FILES"
-            print(f"\n{name} / baseline: {ratio:.2f} ({same})")
+        for name in [k for k in best if k.startswith("now")]:  # beside the baseline's same feed if it has it
+            base_name = name.replace("now", "baseline") if name.replace("now", "baseline") in best else "baseline"
+            ratio = best[name]["cpu_s"] / best[base_name]["cpu_s"]
+            same = "the same file" if best[name]["sha256"] == best[base_name]["sha256"] else "DIFFERENT FILES"
+            print(f"\n{name} / {base_name}: {ratio:.2f} ({same})")
     if "codecs" in best.get("now", {}):
         print("\nthe output's chunks compressed by each codec (best of 3 x --repeat):")
         print_codecs({k: tuple(v) for k, v in best["now"]["codecs"].items()}, best["now"]["estimates"], "estimate")
