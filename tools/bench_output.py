@@ -3,7 +3,7 @@
 Replays a bench log (:func:`bench_replay.build_log`: IMU 200 Hz, joint states 100 Hz, one estimate per joint-state
 message, i.e. per 3 input messages) once to keep its estimates, then, each in a fresh process on one core, times
 ``McapSink(LogWriter(...)).on_estimate`` of every one of them and ``close`` (CPU time, best of ``--repeat``), and
-the part of it no packing can save: zstd level 3 and the writer's CRC-32 of the same chunks (the calls the writer
+the part of it no packing can save: zstd at the writer's level and its CRC-32 of the same chunks (the calls the writer
 makes, on the chunks of the file written; the baseline's column uses the current writer's CRC-32 too when its
 own sources have none). With ``--baseline-src DIR`` (another checkout's ``src``) the same runs on
 those sources, alternating with the current ones; the files' SHA-256 are printed to show they are the same.
@@ -167,7 +167,8 @@ def child(data: str, repeat: int, counted: str = "", feed: str = "objects", code
     from omnifuse.io import mcap_writer
 
     floors = {}
-    for name, call in (("zstd_s", zstandard.ZstdCompressor().compress),
+    level = getattr(mcap_writer, "ZSTD_LEVEL", 3)  # the writer's (mcap's default before it had one)
+    for name, call in (("zstd_s", zstandard.ZstdCompressor(level=level).compress),
                        ("crc_s", getattr(mcap_writer, "crc32", zlib.crc32))):  # the writer's CRC-32
         floors[name] = float("inf")
         for _ in range(3 * repeat):
@@ -297,7 +298,7 @@ def main() -> None:
                     got = run_child(data, src, args.repeat, feed, args.codecs and key == "now")
                     if key not in best or got["cpu_s"] < best[key]["cpu_s"]:
                         best[key] = got
-    print("CPU us per estimate (one estimate per 3 input messages); of it zstd level 3 and the writer's CRC-32 of "
+    print("CPU us per estimate (one estimate per 3 input messages); of it zstd at the writer's level and its CRC-32 of "
           "the same chunks")
     print("| source             | per estimate | per input message | of it: zstd | CRC-32 | file SHA-256     |")
     print("|--------------------|-------------:|------------------:|------------:|-------:|------------------|")

@@ -296,6 +296,7 @@ def test_message_group_on_mcap_own_message_path(tmp_path, monkeypatch):
     file."""
     import omnifuse.io.mcap_writer as mcap_writer
 
+    monkeypatch.setattr(mcap_writer, "ZSTD_LEVEL", 3)  # mcap's own path compresses at its default level
     lean = _write_planar_log(tmp_path / "lean.mcap", True, 2, 4096, None)
     monkeypatch.setattr(mcap_writer, "_MCAP_WRITER_ATTRIBUTES", ("no_such_attribute",))
     with LogWriter(tmp_path / "probe.mcap") as probe:

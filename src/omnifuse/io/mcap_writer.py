@@ -17,8 +17,10 @@ numpy (:meth:`MessageGroup.write_rows`: the bookkeeping in bulk, the index entri
 :meth:`MessageGroup.rows` are packed where they go in the open chunk, other rows copied there once;
 ``omnifuse.io.sinks.McapSink`` holds estimates back for it, through :attr:`LogWriter.deferred`); the chunks'
 CRC-32 is ISA-L's when the ``isal`` package is installed. The file stays byte for byte what mcap's own Writer
-makes of the same messages (tests/io/test_mcap_writer.py). More than half of what an estimate still costs is
-zstd's (tools/bench_output.py).
+makes of the same messages at the same zstd level (tests/io/test_mcap_writer.py). The chunks are compressed at
+zstd level :data:`ZSTD_LEVEL` (1; mcap's default is 3): on replay outputs level 1 takes 0.57-0.71 of level 3's
+compression time for 0.99-1.01 of its size (``tools/bench_output.py --codecs-of OUT.mcap``); zstd is still most
+of what an estimate costs.
 
 Crash safety for live recording: with ``flush_interval_s`` set, the chunk in progress is closed and handed to the
 operating system at least that often, so after ``kill -9`` (or a power cut after the OS wrote it) every chunk but
@@ -71,6 +73,8 @@ LIVE_CHUNK_SIZE = 64 * 1024
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
 _MESSAGE_HEAD_SIZE = _MESSAGE_HEAD.size
 _INDEX_HEAD = struct.Struct("<BQHI")      # opcode, record length, channel id, length of the (time, offset) pairs
+ZSTD_LEVEL = 1
+"""The zstd level of :class:`LogWriter`'s chunks (every zstd reader reads any level)."""
 _CHUNK_HEAD = struct.Struct("<BQQQQII")  # opcode, length, start and end time, size, CRC, compression's length
 _U64 = struct.Struct("<Q")
 _RUN = 16  # write_rows: rows from this many on in bulk, fewer one by one
@@ -247,7 +251,7 @@ class LeanMcapWriter(Writer):
     are missing (another mcap version) it falls back to mcap's own path (``chunk`` is then None).
     """
 
-    def __init__(self, *args: object, **kwargs: object) -> None:
+    def __init__(self, *args: object, zstd_level: int = 3, **kwargs: object) -> None:
         super().__init__(*args, **kwargs)  # type: ignore[arg-type]
         self.chunk: _Chunk | None = None
         if not (isinstance(getattr(self, "_Writer__chunk_builder", None), ChunkBuilder)
@@ -259,7 +263,7 @@ class LeanMcapWriter(Writer):
         self.chunk_size: int = self._Writer__chunk_size  # type: ignore[attr-defined]
         self.finalize_chunk = self._Writer__finalize_chunk  # type: ignore[attr-defined]
         compression = self._Writer__compression  # type: ignore[attr-defined]
-        compressor = {CompressionType.ZSTD: ("zstd", lambda: zstandard.ZstdCompressor().compress),
+        compressor = {CompressionType.ZSTD: ("zstd", lambda: zstandard.ZstdCompressor(level=zstd_level).compress),
                       CompressionType.NONE: ("", lambda: bytes)}.get(compression)
         if compressor is not None and not self._Writer__enable_data_crcs:  # type: ignore[attr-defined]
             # mcap's name-mangled call self.__finalize_chunk() finds this instance attribute first
@@ -742,7 +746,8 @@ class LogWriter:
             self._owns_file = False
         if chunk_size is None:
             chunk_size = DEFAULT_CHUNK_SIZE if flush_interval_s is None else LIVE_CHUNK_SIZE
-        self._writer = LeanMcapWriter(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer = LeanMcapWriter(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD,
+                                      zstd_level=ZSTD_LEVEL)
         self._writer.start(profile="ros2", library=f"omnifuse {__version__} (mcap-python)")
         self._channels: dict[str, tuple[int, str]] = {}   # topic -> (channel id, ROS type)
         self._schemas: dict[str, int] = {}
