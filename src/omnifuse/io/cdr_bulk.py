@@ -117,13 +117,6 @@ def _columns(plan: _Plan, joined: bytes, rows: np.ndarray, count: int) -> list[l
     return out
 
 
-def _stamps_and_frame(plan: _Plan, joined: bytes, rows: np.ndarray, count: int) -> tuple[list[int], str]:
-    head = np.frombuffer(joined, dtype=plan.stamp, count=count)
-    stamps = (head["sec"].astype(np.int64) * _NS + head["nanosec"].astype(np.int64)).tolist()
-    start, end = plan.frame
-    return stamps, cdr._frame_id(rows[0, start:end].tobytes())
-
-
 def _floats(plan: _Plan, joined: bytes, count: int, offset: int, n: int) -> np.ndarray:
     """The run of ``n`` float64 at ``offset`` of every message, as a (count, n) array in the machine's order (the
     same bits)."""
@@ -132,13 +125,75 @@ def _floats(plan: _Plan, joined: bytes, count: int, offset: int, n: int) -> np.n
     return values.astype(np.float64)
 
 
-def decode_imus(datas: Sequence[bytes | memoryview], columns: dict[str, Any] | None = None) -> list[Imu] | None:
-    """The Imu messages of ``datas`` (CDR bytes), or None when they are not all of the last layout seen.
+def _views(plan: _Plan, joined: bytes, count: int) -> list[np.ndarray | None]:
+    """Per float run: the (count, n) view of it in ``joined`` (the bytes' own order), None for an empty run."""
+    dtype = ">f8" if plan.big_endian else "<f8"
+    return [np.ndarray((count, n), dtype=dtype, buffer=joined, offset=offset, strides=(plan.size, 8)) if n else None
+            for offset, n in plan.floats]
 
-    ``columns`` (a dict), when given, gets what the replay's compiled run loop reads of them
-    (:mod:`omnifuse.estimator.runloop`): ``stamps`` (int64), ``fields`` ((count, 8) float64: angular_velocity,
-    orientation, orientation_covariance[8]), ``cov0`` (orientation_covariance[0]), ``rate_cov`` (the
-    angular_velocity_covariance tuple when every message has the same, else None) and ``frame_id``."""
+
+class Group:
+    """One channel's messages of a list, decoded in bulk (:func:`imu_group`, :func:`joint_group`): their stamps and
+    float runs as arrays over the joined bytes, and the message objects made only when asked: :meth:`all` (the
+    list the eager decoders return: :func:`decode_imus`, :func:`decode_joint_states`) or :meth:`one` (message
+    ``k`` alone, the same values to the bit: a row of the same arrays, ``tolist`` as :meth:`all` does)."""
+
+    __slots__ = ("count", "frame_id", "imu", "joined", "names", "plan", "rows", "stamps", "views")
+
+    def __init__(self, plan: _Plan, joined: bytes, rows: np.ndarray, count: int, imu: bool, names: object) -> None:
+        self.plan, self.joined, self.rows, self.count = plan, joined, rows, count
+        self.imu, self.names = imu, names
+        head = np.frombuffer(joined, dtype=plan.stamp, count=count)
+        self.stamps = head["sec"].astype(np.int64) * _NS + head["nanosec"].astype(np.int64)
+        start, end = plan.frame
+        self.frame_id = cdr._frame_id(rows[0, start:end].tobytes())
+        self.views: list[np.ndarray | None] | None = None  # made at the first one()
+
+    def all(self) -> list[Imu] | list[JointState]:
+        """Every message, as the eager decoders made them (a run the same in every message: one shared tuple)."""
+        stamps = self.stamps.tolist()
+        runs = _columns(self.plan, self.joined, self.rows, self.count)
+        if self.imu:
+            return list(map(Imu, stamps, repeat(self.frame_id), *runs))
+        position, velocity, effort = runs
+        return list(map(JointState, stamps, repeat(self.names), position, velocity, effort, repeat(self.frame_id)))
+
+    def one(self, k: int) -> Imu | JointState:
+        """Message ``k`` alone (what :meth:`all` gives at ``k``, field by field)."""
+        views = self.views
+        if views is None:
+            views = self.views = _views(self.plan, self.joined, self.count)
+        runs = [() if v is None else tuple(v[k].tolist()) for v in views]
+        stamp = int(self.stamps[k])
+        if self.imu:
+            return Imu(stamp, self.frame_id, *runs)
+        return JointState(stamp, self.names, runs[0], runs[1], runs[2], self.frame_id)
+
+    def columns(self, columns: dict[str, Any]) -> None:
+        """What the replay's run loop reads of them into ``columns`` (see :func:`decode_imus`,
+        :func:`decode_joint_states`)."""
+        plan, joined, count = self.plan, self.joined, self.count
+        if self.imu:
+            at = plan.floats[0][0]
+            fields = np.empty((count, 8))
+            fields[:, 0:3] = _floats(plan, joined, count, at + 104, 3)
+            fields[:, 3:7] = _floats(plan, joined, count, at, 4)
+            cov = _floats(plan, joined, count, at + 32, 9)
+            fields[:, 7] = cov[:, 8]
+            offset, n = plan.floats[3]  # angular_velocity_covariance
+            block = self.rows[:, offset:offset + 8 * n]
+            rate_cov = tuple(_floats(plan, joined, 1, offset, n)[0].tolist()) if (block == block[0]).all() else None
+            columns.update(stamps=self.stamps, fields=fields, cov0=cov[:, 0], rate_cov=rate_cov,
+                           frame_id=self.frame_id)
+        else:
+            offset, n = plan.floats[1]
+            columns.update(stamps=self.stamps, names=self.names, frame_id=self.frame_id,
+                           velocity=_floats(plan, joined, count, offset, n) if n else np.zeros((count, 0)))
+
+
+def imu_group(datas: Sequence[bytes | memoryview]) -> Group | None:
+    """The Imu messages of ``datas`` (CDR bytes) as a :class:`Group`, or None when they are not all of the last
+    layout seen."""
     layout = cdr._imu_last[0]
     if layout is None or len(datas) < MIN_MESSAGES:
         return None
@@ -148,27 +203,12 @@ def decode_imus(datas: Sequence[bytes | memoryview], columns: dict[str, Any] | N
                                                                        "little" if layout.kind else "big") != layout.n:
         return None
     joined, rows = got
-    count = len(datas)
-    stamps, frame_id = _stamps_and_frame(plan, joined, rows, count)
-    o, oc, av, avc, la, lac = _columns(plan, joined, rows, count)
-    if columns is not None:
-        at = plan.floats[0][0]
-        fields = np.empty((count, 8))
-        fields[:, 0:3] = _floats(plan, joined, count, at + 104, 3)
-        fields[:, 3:7] = _floats(plan, joined, count, at, 4)
-        cov = _floats(plan, joined, count, at + 32, 9)
-        fields[:, 7] = cov[:, 8]
-        columns.update(stamps=np.array(stamps, dtype=np.int64), fields=fields, cov0=cov[:, 0],
-                       rate_cov=next(avc) if isinstance(avc, repeat) else None, frame_id=frame_id)
-    return list(map(Imu, stamps, repeat(frame_id), o, oc, av, avc, la, lac))
+    return Group(plan, joined, rows, len(datas), True, None)
 
 
-def decode_joint_states(datas: Sequence[bytes | memoryview],
-                        columns: dict[str, Any] | None = None) -> list[JointState] | None:
-    """The JointState messages of ``datas`` (CDR bytes), or None when they are not all of the last layout seen.
-
-    ``columns`` (a dict), when given, gets ``stamps`` (int64), ``velocity`` ((count, n) float64, n the velocity
-    sequence's length), ``names`` (the names tuple every message shares) and ``frame_id``."""
+def joint_group(datas: Sequence[bytes | memoryview]) -> Group | None:
+    """The JointState messages of ``datas`` (CDR bytes) as a :class:`Group`, or None when they are not all of the
+    last layout seen."""
     layout = cdr._joint_last[0]
     if layout is None or len(datas) < MIN_MESSAGES:
         return None
@@ -180,14 +220,36 @@ def decode_joint_states(datas: Sequence[bytes | memoryview],
     first = cdr.decode_joint_state(rows[0].tobytes())  # the layout's own check (its names, counts) on one of them
     if cdr._joint_last[0] is not layout or len(first.position) != layout.counts[0]:
         return None
-    count = len(datas)
-    stamps, frame_id = _stamps_and_frame(plan, joined, rows, count)
-    position, velocity, effort = _columns(plan, joined, rows, count)
+    return Group(plan, joined, rows, len(datas), False, layout.names)
+
+
+def decode_imus(datas: Sequence[bytes | memoryview], columns: dict[str, Any] | None = None) -> list[Imu] | None:
+    """The Imu messages of ``datas`` (CDR bytes), or None when they are not all of the last layout seen.
+
+    ``columns`` (a dict), when given, gets what the replay's compiled run loop reads of them
+    (:mod:`omnifuse.estimator.runloop`): ``stamps`` (int64), ``fields`` ((count, 8) float64: angular_velocity,
+    orientation, orientation_covariance[8]), ``cov0`` (orientation_covariance[0]), ``rate_cov`` (the
+    angular_velocity_covariance tuple when every message has the same, else None) and ``frame_id``."""
+    group = imu_group(datas)
+    if group is None:
+        return None
     if columns is not None:
-        offset, n = plan.floats[1]
-        columns.update(stamps=np.array(stamps, dtype=np.int64), names=layout.names, frame_id=frame_id,
-                       velocity=_floats(plan, joined, count, offset, n) if n else np.zeros((count, 0)))
-    return list(map(JointState, stamps, repeat(layout.names), position, velocity, effort, repeat(frame_id)))
+        group.columns(columns)
+    return group.all()  # type: ignore[return-value]
+
+
+def decode_joint_states(datas: Sequence[bytes | memoryview],
+                        columns: dict[str, Any] | None = None) -> list[JointState] | None:
+    """The JointState messages of ``datas`` (CDR bytes), or None when they are not all of the last layout seen.
+
+    ``columns`` (a dict), when given, gets ``stamps`` (int64), ``velocity`` ((count, n) float64, n the velocity
+    sequence's length), ``names`` (the names tuple every message shares) and ``frame_id``."""
+    group = joint_group(datas)
+    if group is None:
+        return None
+    if columns is not None:
+        group.columns(columns)
+    return group.all()  # type: ignore[return-value]
 
 
 KIND_JOINT, KIND_IMU, KIND_OTHER = 0, 1, -1
@@ -242,7 +304,113 @@ class Columns:
             self.joint_width = velocity.shape[1]
 
 
-class Batch(list):  # type: ignore[type-arg]
-    """A list of ``(role, message)`` with its :class:`Columns` (``columns``, None when there are none)."""
+MATERIALISE_AFTER = 32
+"""Messages of a :class:`Batch` made one by one at most: a consumer that reads more of them (a sink that copies
+inputs, the per-message path) gets the whole list made at once from then on, which costs less per message."""
 
-    __slots__ = ("columns",)
+
+class Batch(Sequence):  # type: ignore[type-arg]
+    """A log's list of ``(role, message)`` (what :class:`omnifuse.io.mcap_reader.MessageStream`'s ``batches()``
+    hands out) with its :class:`Columns` (``columns``): the messages of a bulk-decoded channel (a :class:`Group`)
+    are made only when read, so that the replay's run loop, which reads the columns, makes only those it hands to
+    the per-message path. Indexing, iterating and slicing give the same pairs, the same values to the bit, as the
+    eager list did; one message is made at its first reading and kept (a second reading gives the same object);
+    after :data:`MATERIALISE_AFTER` of them, or at the first iteration or slice, the whole list is made at once
+    (:meth:`Group.all`, keeping those already made)."""
+
+    __slots__ = ("_built", "_groups", "_index", "_list", "_msgs", "_objects", "_role", "_roles", "_where", "columns")
+
+    def __init__(self, size: int, columns: Columns | None, roles: list[str] | str,
+                 objects: np.ndarray | None, groups: list[tuple[str, Group, np.ndarray | None]]) -> None:
+        """``roles``: one role (a list of one channel) or one per position; ``objects``: the messages already made
+        (an object array: None where a group's message goes; None for a list of one group); ``groups``: (role,
+        group, its positions: None for the whole list)."""
+        self.columns = columns
+        self._groups = groups
+        self._built: list[int] = []
+        self._list: list[tuple[str, Any]] | None = None
+        self._objects = objects
+        if isinstance(roles, str):
+            self._role, self._roles = roles, None
+        else:
+            self._role, self._roles = None, roles
+        if objects is None:
+            self._msgs: list[Any] = [None] * size
+            self._where = self._index = None
+        else:
+            self._msgs = objects.tolist()
+            self._where = np.full(size, -1, dtype=np.int8)
+            self._index = np.zeros(size, dtype=np.int64)
+            for g, (_role, group, at) in enumerate(groups):
+                self._where[at] = g
+                self._index[at] = np.arange(group.count)
+
+    @classmethod
+    def of(cls, pairs: list[tuple[str, Any]], columns: Columns | None) -> Batch:
+        """A batch of pairs already made."""
+        batch = cls(0, columns, "", None, [])
+        batch._list = pairs
+        return batch
+
+    def __len__(self) -> int:
+        full = self._list
+        return len(full) if full is not None else len(self._msgs)
+
+    def __getitem__(self, i: Any) -> Any:
+        full = self._list
+        if full is not None:
+            return full[i]
+        if isinstance(i, slice):
+            return self.pairs()[i]
+        msg = self._msgs[i]
+        if msg is None:
+            msg = self._one(i)
+        roles = self._roles
+        return (self._role if roles is None else roles[i]), msg
+
+    def __iter__(self) -> Any:
+        return iter(self.pairs())
+
+    def __repr__(self) -> str:
+        return f"Batch({self.pairs()!r})"
+
+    def _one(self, i: int) -> Any:
+        size = len(self._msgs)
+        if i < 0:
+            i += size
+        if self._where is None:
+            msg = self._groups[0][1].one(i)
+        else:
+            msg = self._groups[int(self._where[i])][1].one(int(self._index[i]))
+        self._msgs[i] = msg
+        self._built.append(i)
+        if len(self._built) > MATERIALISE_AFTER:
+            self.pairs()
+        return msg
+
+    def pairs(self) -> list[tuple[str, Any]]:
+        """The whole list of ``(role, message)`` (made now if it was not yet)."""
+        full = self._list
+        if full is not None:
+            return full
+        msgs, built = self._msgs, self._built
+        if self._objects is None:
+            ((role, group, _),) = self._groups
+            made = group.all()
+            for i in built:  # those already handed out stay the objects they were
+                made[i] = msgs[i]
+            full = list(zip(repeat(role), made, strict=False))
+        else:
+            objects, where, index = self._objects, self._where, self._index
+            kept: dict[int, list[int]] = {}
+            for i in built:
+                kept.setdefault(int(where[i]), []).append(i)  # type: ignore[index]
+            for g, (_role, group, at) in enumerate(self._groups):
+                made = group.all()
+                for i in kept.get(g, ()):
+                    made[int(index[i])] = msgs[i]  # type: ignore[index]
+                objects[at] = made
+            full = list(zip(self._roles, objects.tolist(), strict=True))  # type: ignore[arg-type]
+        self._list = full
+        self._msgs = self._objects = self._groups = None  # type: ignore[assignment]
+        return full

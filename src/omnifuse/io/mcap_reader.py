@@ -320,6 +320,8 @@ class _BatchDecoder:
 
             self.bulk = {cid: cdr_bulk.decode_imus if types[cid] == IMU else cdr_bulk.decode_joint_states
                          for cid in roles if types[cid] in (IMU, JOINT_STATE)}
+            self.groups = {cid: cdr_bulk.imu_group if types[cid] == IMU else cdr_bulk.joint_group
+                           for cid in roles if types[cid] in (IMU, JOINT_STATE)}
             self.np = cdr_bulk.np
             self.cdr_bulk = cdr_bulk
 
@@ -333,35 +335,34 @@ class _BatchDecoder:
             return self._plain(batch, channels, kinds)
         cdr_bulk = self.cdr_bulk
         columns = cdr_bulk.Columns(len(batch))
+        group_of = self.groups
         if len(kinds) == 1:
             (cid,) = kinds
             datas = list(map(_DATA, batch))
+            group = group_of[cid](datas) if cid in group_of else None
+            if group is None:
+                return cdr_bulk.Batch.of(list(zip(repeat(roles[cid]), map(decoders[cid], datas), strict=False)),
+                                         columns)
             got: dict[str, Any] = {}
-            msgs = self.bulk[cid](datas, got) if cid in self.bulk else None
-            if msgs is None:
-                msgs = list(map(decoders[cid], datas))
-            else:
-                columns.put(roles[cid], slice(None), got)
-            out = cdr_bulk.Batch(zip(repeat(roles[cid]), msgs, strict=False))
-            out.columns = columns
-            return out
+            group.columns(got)
+            columns.put(roles[cid], slice(None), got)
+            return cdr_bulk.Batch(len(batch), columns, roles[cid], None, [(roles[cid], group, None)])
         np = self.np
         ids = np.array(channels)
         objects = np.empty(len(batch), dtype=object)
+        groups = []
         for cid in kinds:
             at = np.flatnonzero(ids == cid)
             datas = list(map(_DATA, map(batch.__getitem__, at.tolist())))
-            got = {}
-            msgs = self.bulk[cid](datas, got) if cid in self.bulk else None
-            if msgs is None:
-                msgs = list(map(decoders[cid], datas))
+            group = group_of[cid](datas) if cid in group_of else None
+            if group is None:
+                objects[at] = list(map(decoders[cid], datas))
             else:
+                got = {}
+                group.columns(got)
                 columns.put(roles[cid], at, got)
-            objects[at] = msgs
-        out = cdr_bulk.Batch(zip(map(roles.__getitem__, channels), objects.tolist(), strict=True))
-        out.columns = columns
-        return out
-
+                groups.append((roles[cid], group, at))
+        return cdr_bulk.Batch(len(batch), columns, list(map(roles.__getitem__, channels)), objects, groups)
 
     def _plain(self, batch: list[tuple[int, int, Any]], channels: list[int], kinds: set[int]) -> list[
             tuple[str, Message]]:
