@@ -279,3 +279,52 @@ def test_batches_decode_what_one_by_one_decodes(tmp_path):
     first = [next(stream) for _ in range(3)]
     rest = [pair for batch in stream.batches() for pair in batch]
     assert [(role, repr(msg)) for role, msg in first + rest] == expected
+
+    # the replay's way: the lists' messages made only when read (cdr_bulk.Batch), one at a time, in any order,
+    # before or after the whole list; every way gives the eager decoders' messages to the bit
+    _lazy_reads_give_the_eager_messages(path, rng)
+    _lazy_reads_give_the_eager_messages(path, rng, (ROLE_IMU,))  # lists of one channel
+
+
+def _bits(msg) -> tuple:
+    """A message's fields, floats as their bits (a NaN's payload, -0.0), so that equal means the same bits."""
+    import dataclasses
+    import struct
+
+    def of(value):
+        if isinstance(value, float):
+            return struct.pack("<d", value)
+        if isinstance(value, tuple):
+            return tuple(map(of, value))
+        return value
+
+    return type(msg).__name__, tuple(of(getattr(msg, f.name)) for f in dataclasses.fields(msg))
+
+
+def _lazy_reads_give_the_eager_messages(path: Path, rng: random.Random, roles: tuple[str, ...] | None = None) -> None:
+    from omnifuse.io import cdr_bulk
+    from omnifuse.messages import INPUT_ROLES
+
+    roles = roles or INPUT_ROLES
+    eager = [(role, _bits(msg)) for role, msg in read_log(path, roles=roles).messages()]
+    lazy = list(read_log(path, roles=roles).messages().batches())
+    assert sum(isinstance(b, cdr_bulk.Batch) and b._list is None for b in lazy) > 10  # made lazily, not yet read
+    at = 0
+    for n, batch in enumerate(lazy):
+        size = len(batch)
+        want = eager[at:at + size]
+        at += size
+        # one at a time: a few (the run loop's stops and held messages) or more than MATERIALISE_AFTER
+        reads = rng.sample(range(-size, size), min(size, (3, 12, cdr_bulk.MATERIALISE_AFTER + 8)[n % 3]))
+        seen = {}
+        for i in reads:
+            role, msg = batch[i]
+            assert (role, _bits(msg)) == want[i]
+            assert batch[i][1] is seen.setdefault(i % size, msg)  # read again: the same object
+        if n % 4 == 1:
+            assert [(r, _bits(m)) for r, m in batch[size // 3:]] == want[size // 3:]  # a slice: all made at once
+        whole = list(batch)
+        assert [(r, _bits(m)) for r, m in whole] == want
+        assert all(whole[i][1] is msg for i, msg in seen.items())  # those handed out stay what they were
+        assert [(r, _bits(m)) for r, m in (batch[i] for i in range(size))] == want
+    assert at == len(eager)

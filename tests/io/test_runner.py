@@ -112,3 +112,61 @@ def test_a_sink_with_input_roles_gets_only_those_inputs_and_every_estimate():
     assert len(trajectory.truth) == 301
     assert list(trajectory.estimate.x) == [e.x for e in everything.estimates]
     assert list(trajectory.estimate.stamps) == [e.stamp_ns for e in everything.estimates]
+
+
+@pytest.fixture(scope="module")
+def cut_log(tmp_path_factory):
+    """A noisy synthetic log with ground truth, cut at two thirds (no summary: the reader walks what is left)."""
+    from logs_testdata import write_synthetic_log
+
+    path = write_synthetic_log(tmp_path_factory.mktemp("lazy") / "whole.mcap", seconds=16.0)
+    cut = path.with_name("cut.mcap")
+    data = path.read_bytes()
+    cut.write_bytes(data[:len(data) * 2 // 3])
+    return cut
+
+
+class Inputs(Recorder):
+    """Every input it takes, floats as their bits; every estimate's values."""
+
+    def __init__(self, roles) -> None:
+        super().__init__()
+        self.input_roles = roles
+
+    def on_input(self, role, msg) -> None:
+        import dataclasses
+        import struct
+
+        def of(value):
+            return struct.pack("<d", value) if isinstance(value, float) else (
+                tuple(map(of, value)) if isinstance(value, tuple) else value)
+
+        self.inputs.append((role, type(msg).__name__, *(of(getattr(msg, f.name)) for f in dataclasses.fields(msg))))
+
+    def on_estimate(self, estimate) -> None:
+        self.estimates.append((estimate.stamp_ns, estimate.x, estimate.y, estimate.yaw, *estimate.twist.tolist()))
+
+
+@pytest.mark.parametrize("takes", [ROLE_GROUND_TRUTH, ROLE_IMU, None])
+def test_a_sink_gets_every_input_of_a_log_whose_messages_are_made_lazily(cut_log, takes):
+    """A log's lists make their IMU and joint-state messages only when read (the run loop reads the columns): a
+    sink that takes inputs (the ground truth only, in any order as the metrics' trajectory does, the IMU, all of
+    them) gets every one of them, the same to the bit and in the same order, as from the messages read one by one,
+    and the estimates are the same."""
+    from omnifuse.io.mcap_reader import read_log
+
+    roles = None if takes is None else frozenset({takes})
+    got, want = Inputs(roles), Inputs(roles)
+    got.inputs_in_any_order = takes == ROLE_GROUND_TRUTH  # as the metrics' trajectory: the runs pass over truth
+    pipeline = Pipeline(paper_vehicle())
+    with read_log(cut_log) as log:
+        summary = run(log.messages(), pipeline, [got])
+        assert log.loss.damaged
+    with read_log(cut_log) as log:
+        eager = list(log.messages())
+    reference = run(iter(eager), Pipeline(paper_vehicle()), [want])  # not a list: message by message
+    assert got.inputs == want.inputs and len(got.inputs) == sum(takes in (None, r) for r, _ in eager) > 300
+    assert got.estimates == want.estimates and len(got.estimates) > 400
+    assert summary["inputs"] == reference["inputs"]
+    if takes == ROLE_GROUND_TRUTH:
+        assert pipeline._run_loop and pipeline._run_loop.walked > len(eager) // 2  # the run loop did the work
