@@ -48,11 +48,15 @@ _MSG = struct.Struct("<HIQQ")             # channel id, sequence, log time, publ
 _MSG_RECORD_HEAD = struct.Struct("<BQH4xQ8x")  # opcode, length, channel id, (sequence), log time, (publish time)
 _CHUNK_HEAD = struct.Struct("<QQQII")     # start, end, uncompressed size, uncompressed crc, compression length
 _U64 = struct.Struct("<Q")
+_INDEX_HEAD = struct.Struct("<BQHI")       # a message index record: opcode, length, channel id, pairs' byte length
 _FOOTER_LEN = 9 + 20
 _MAX_ATTACHMENT_KEPT = 16 * 1024 * 1024
 _SCAN_BLOCK = 1 << 20
 _RESYNC_OPS = (bytes([OP_CHUNK]), bytes([OP_DATA_END]), bytes([OP_ATTACHMENT]), bytes([OP_METADATA]))
 _MAX_RESYNC_METADATA = 1 << 20
+MIN_INDEXED = 64
+"""Fewer messages in a chunk than this are walked one by one: not worth the numpy calls of :meth:`McapWalker.
+_indexed_records`."""
 MAX_PENDING = 250_000
 """Messages held back for log-time ordering at most; beyond it the oldest go out anyway (bounded memory even when
 a file's chunks overlap in time across its whole length)."""
@@ -348,7 +352,9 @@ class McapWalker:
                     self._lost_tail(pos, "file ends inside a record")
                 return
             if op == OP_CHUNK:
-                batches = list(self._chunk(memoryview(f.read(length)), pos, accept, wanted_ids, thresholds))
+                content = f.read(length)
+                hint = self._message_offsets(pos + 9 + length)
+                batches = list(self._chunk(memoryview(content), pos, accept, wanted_ids, thresholds, hint=hint))
                 last_bad_chunk = index.damage[-1] if index.damage and index.damage[-1].offset == pos else None
                 yield from batches
             elif op == OP_MESSAGE_INDEX and length >= 6:
@@ -456,8 +462,26 @@ class McapWalker:
     def _lost_tail(self, pos: int, what: str) -> None:
         self.index.damage.append(Damage(pos, self.index.file_size - pos, f"{what} at offset {pos}"))
 
+    def _message_offsets(self, at: int) -> bytes | None:
+        """The (log time, offset) pairs of the message index records at ``at`` (those that follow a chunk), joined:
+        a hint of where the chunk's messages start, which :meth:`_chunk_records` checks in full before it uses it."""
+        f, end = self._file, self.index.data_end
+        parts = []
+        while at + 15 <= end:
+            f.seek(at)
+            head = f.read(15)
+            if len(head) < 15:
+                break
+            op, length, _channel, pairs = _INDEX_HEAD.unpack(head)
+            if op != OP_MESSAGE_INDEX or pairs != length - 6 or pairs % 16 or at + 9 + length > end:
+                break
+            parts.append(f.read(pairs))
+            at += 9 + length
+        return b"".join(parts) if parts else None
+
     def _chunk(self, content: memoryview, pos: int, accept: Callable[[int], bool], wanted_ids: set[int],
-               thresholds: dict[int, int], truncated: bool = False) -> Iterator[tuple[int, list[RawMessage]]]:
+               thresholds: dict[int, int], truncated: bool = False,
+               hint: bytes | None = None) -> Iterator[tuple[int, list[RawMessage]]]:
         index = self.index
         damage = Damage(pos, len(content) + 9, "", chunk=True)
         try:
@@ -479,7 +503,7 @@ class McapWalker:
             damage.messages_lost_estimate = 0
             index.damage.append(damage)
             return
-        batch, parsed_bytes, total = self._chunk_records(data, accept, wanted_ids)
+        batch, parsed_bytes, total = self._chunk_records(data, accept, wanted_ids, hint)
         if truncated:
             # Only estimates are possible: the cut chunk's message index went with the rest of the file.
             per_message = parsed_bytes / total if total else 0.0
@@ -500,21 +524,27 @@ class McapWalker:
         if batch:
             yield release_before, batch
 
-    def _chunk_records(self, data: bytes, accept: Callable[[int], bool],
-                       wanted_ids: set[int]) -> tuple[list[RawMessage], int, int]:
+    def _chunk_records(self, data: bytes, accept: Callable[[int], bool], wanted_ids: set[int],
+                       hint: bytes | None = None) -> tuple[list[RawMessage], int, int]:
         """The wanted messages of a chunk's records, how many bytes of complete records it held, how many messages.
 
         A message's bytes are a copy (a slice of ``data``, the decompressed chunk), not a memoryview of it: bytes
         are no work for the garbage collector, which walks every memoryview (and the tuple holding it) of a chunk
-        again and again while they wait to be read (measured: an eighth of walking a chunk)."""
+        again and again while they wait to be read (measured: an eighth of walking a chunk).
+
+        ``hint``, the chunk's message index (:meth:`_message_offsets`), lets :meth:`_indexed_records` take the
+        records it lists at once (numpy) where they are what walking the records one by one meets first; the walk
+        below goes on after them (or from the start, where the hint does not hold)."""
         counts = self.index.message_counts
         rec_unpack, head_unpack = _REC.unpack_from, _MSG_RECORD_HEAD.unpack_from
         seen: dict[int, list] = {}  # per channel in this chunk, in the order first met: [wanted, messages]
         out: list[RawMessage] = []
-        append = out.append
         size = len(data)
         pos = 0
         skip = self._skip
+        if hint is not None and len(hint) >= 16 * MIN_INDEXED:
+            pos = self._indexed_records(data, hint, accept, wanted_ids, seen, out)
+        append = out.append
         while pos + 31 <= size:
             # one unpack for the record header and the message header (most records are messages)
             op, length, channel_id, log_time = head_unpack(data, pos)
@@ -544,6 +574,48 @@ class McapWalker:
                 self._definition(op, data[pos + 9:end])
             pos = end
         return out, pos, total
+
+    def _indexed_records(self, data: bytes, hint: bytes, accept: Callable[[int], bool], wanted_ids: set[int],
+                         seen: dict[int, list], out: list[RawMessage]) -> int:
+        """:meth:`_chunk_records`' walk over the message records ``hint`` lists, all at once: where they are a run of
+        records from the chunk's start, each a message record (opcode, a length of at least its header) that ends
+        where the next begins, within the chunk, they are exactly the records the walk one by one meets first (no
+        other record lies between them), and their messages are taken as it takes them: channels decided in the
+        order first met (``seen``), the wanted ones' messages into ``out`` in record order. Returns where the walk
+        goes on: after the last of them, or 0 (nothing taken) where the hint does not hold."""
+        import numpy as np
+
+        size = len(data)
+        starts = np.sort(np.frombuffer(hint, dtype="<u8")[1::2])
+        if (starts[1:] == starts[:-1]).any():  # an offset listed twice (a damaged index): once is enough
+            starts = np.unique(starts)
+        n = len(starts)
+        if n < MIN_INDEXED or starts[0] != 0 or int(starts[-1]) + 31 > size:
+            return 0
+        starts = starts.astype(np.int64)
+        bytes_ = np.frombuffer(data, dtype=np.uint8)
+        words = np.ndarray((size - 7,), dtype="<u8", buffer=data, strides=(1,))  # the u64 at every byte offset
+        lengths = words[starts + 1]
+        if not ((bytes_[starts] == OP_MESSAGE).all() and (lengths >= 22).all() and (lengths <= size).all()):
+            return 0
+        ends = starts + 9 + lengths.astype(np.int64)
+        if not ((ends[:-1] == starts[1:]).all() and int(ends[-1]) <= size):
+            return 0
+        channels = bytes_[starts + 9].astype(np.int64) | (bytes_[starts + 10].astype(np.int64) << 8)
+        ids, first, counts = np.unique(channels, return_index=True, return_counts=True)
+        wanted = []
+        for j in np.argsort(first, kind="stable").tolist():
+            channel_id = int(ids[j])
+            keep = channel_id in wanted_ids or accept(channel_id)
+            seen[channel_id] = [keep, int(counts[j])]
+            if keep:
+                wanted.append(channel_id)
+        if wanted:
+            mine = slice(None) if len(wanted) == len(ids) else np.isin(channels, wanted)
+            times = words[starts[mine] + 15].tolist()
+            cuts = zip((starts[mine] + 9 + self._skip).tolist(), ends[mine].tolist(), strict=True)
+            out.extend(zip(times, channels[mine].tolist(), [data[a:b] for a, b in cuts], strict=True))
+        return int(ends[-1])
 
     def _resync(self, start: int) -> int:
         """The offset of the next plausible record at or after ``start``, else the data end: a chunk (consistent
