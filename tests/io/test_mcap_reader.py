@@ -328,3 +328,58 @@ def _lazy_reads_give_the_eager_messages(path: Path, rng: random.Random, roles: t
         assert all(whole[i][1] is msg for i, msg in seen.items())  # those handed out stay what they were
         assert [(r, _bits(m)) for r, m in (batch[i] for i in range(size))] == want
     assert at == len(eager)
+
+
+def test_a_chunk_index_that_lies_changes_nothing(tmp_path, monkeypatch):
+    """The walker takes a chunk's message records at once where its message index (the records after the chunk)
+    says where they start, after checking that they are what walking the records one by one meets: an index with
+    an offset moved, doubled, beyond the chunk or missing gives the same messages, counts and damage as the walk
+    one by one (the index is a hint only), on a sound file and on one cut short."""
+    import struct
+
+    from omnifuse.io import mcap_scan
+
+    path = write_motion_log(tmp_path / "m.mcap", duration_s=6.0, chunk_size=64 * 1024)
+    data = path.read_bytes()
+    pairs = []  # (file offset of a pair's chunk offset, the pairs of its record)
+    pos = 8
+    while pos + 9 <= len(data):
+        op, length = struct.unpack_from("<BQ", data, pos)
+        if op == mcap_scan.OP_MESSAGE_INDEX:
+            count = struct.unpack_from("<I", data, pos + 11)[0] // 16
+            pairs += [pos + 15 + 16 * k + 8 for k in range(count)]
+        if op == mcap_scan.OP_FOOTER:
+            break
+        pos += 9 + length
+    assert len(pairs) > 1000
+
+    def walk(blob: bytes, hinted: bool) -> tuple:
+        monkeypatch.setattr(mcap_scan, "MIN_INDEXED", 64 if hinted else 10**12)
+        p = tmp_path / "v.mcap"
+        p.write_bytes(blob)
+        with mcap_scan.McapWalker(p) as w:
+            got = [list(b) for b in w.batches(lambda c: c.topic != "/ground_truth/odom")]
+            return got, [(d.offset, d.what, d.messages_lost) for d in w.index.damage], w.index.message_counts
+
+    taken = []
+    indexed = mcap_scan.McapWalker._indexed_records
+    monkeypatch.setattr(mcap_scan.McapWalker, "_indexed_records",
+                        lambda self, *a: taken.append(indexed(self, *a)) or taken[-1])
+    rng = random.Random(3)
+    assert walk(data, True) == walk(data, False)
+    assert len(taken) > 3 and all(taken[1:])  # the sound file's chunks taken at once (the first one holds definitions)
+    for case in range(12):
+        blob = bytearray(data)
+        for at in rng.sample(pairs, 1 + case % 3):
+            (offset,) = struct.unpack_from("<Q", blob, at)
+            other = struct.unpack_from("<Q", blob, rng.choice(pairs))[0]
+            moved = (offset + 1, offset - 9, other, 2**40, 0, offset + 31)[case % 6]
+            struct.pack_into("<Q", blob, at, max(0, moved))
+        if case >= 8:
+            blob = blob[:len(blob) * (case - 3) // 10]  # cut short too
+        assert walk(bytes(blob), True) == walk(bytes(blob), False), case
+    blob = bytearray(data)  # the index of a chunk without its first message: the walk one by one still meets it
+    firsts = [at for at in pairs if struct.unpack_from("<Q", data, at)[0] == 0 and at + 16 in pairs]
+    for at in firsts:
+        blob[at:at + 8] = blob[at + 16:at + 24]
+    assert len(firsts) > 3 and walk(bytes(blob), True) == walk(data, False)
