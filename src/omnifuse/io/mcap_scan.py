@@ -284,8 +284,12 @@ class McapWalker:
                 yield pending[:cut] if cut < len(pending) else pending
             rest = pending[cut:]
             times = [m[0] for m in batch]
-            if not rest and all(map(operator.le, times, times[1:])):
+            in_order = all(map(operator.le, times, times[1:]))
+            if not rest and in_order:
                 pending, pending_times = batch, times  # the common case: a chunk in time order after the last
+            elif in_order and pending_times[-1] <= times[0]:
+                # what is left (in order) no later than the chunk: the stable sort below would keep this order
+                pending, pending_times = rest + batch, pending_times[cut:] + times
             else:
                 pending = sorted(rest + batch, key=itemgetter(0))
                 pending_times = [m[0] for m in pending]
