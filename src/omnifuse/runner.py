@@ -198,6 +198,14 @@ def _run_batches(batches: Iterable[list[tuple[str, Message]]], pipeline: Pipelin
         size = len(batch)
         if not size:
             continue
+        columns = getattr(batch, "columns", None)
+        lazy = columns is not None and hasattr(batch, "eager")
+        if lazy and (getattr(pipeline, "_run_loop", None) is False
+                     or not fast.issuperset(filter(None, columns.roles.values()))):
+            # a log's list whose messages are made when read (cdr_bulk.Batch): where the run loop will not read its
+            # columns (none for this pipeline, or a role that goes one by one, to a sink), every message is read:
+            # made at once
+            batch = batch.eager()
         if first_stamp is None:
             first_stamp = batch[0][1].stamp_ns
         i = 0

@@ -388,6 +388,13 @@ class Batch(Sequence):  # type: ignore[type-arg]
             self.pairs()
         return msg
 
+    def eager(self) -> Pairs:
+        """The whole list made now, as a list that carries the columns (for a consumer that reads every message:
+        list indexing, no method call per message)."""
+        out = Pairs(self.pairs())
+        out.columns = self.columns
+        return out
+
     def pairs(self) -> list[tuple[str, Any]]:
         """The whole list of ``(role, message)`` (made now if it was not yet)."""
         full = self._list
@@ -414,3 +421,9 @@ class Batch(Sequence):  # type: ignore[type-arg]
         self._list = full
         self._msgs = self._objects = self._groups = None  # type: ignore[assignment]
         return full
+
+
+class Pairs(list):  # type: ignore[type-arg]
+    """A list of ``(role, message)`` with its :class:`Columns` (``columns``): :meth:`Batch.eager`."""
+
+    __slots__ = ("columns",)
