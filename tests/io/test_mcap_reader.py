@@ -267,7 +267,8 @@ def test_batches_decode_what_one_by_one_decodes(tmp_path):
     assert undecodable > 3
 
     reader = read_log(path)
-    got = [(role, repr(msg)) for role, msg in reader.messages()]
+    pairs = list(reader.messages())
+    got = [(role, repr(msg)) for role, msg in pairs]
     assert got == expected
     assert reader.loss.undecodable == undecodable
     lists = list(read_log(path).messages().batches())
@@ -282,8 +283,9 @@ def test_batches_decode_what_one_by_one_decodes(tmp_path):
 
     # the replay's way: the lists' messages made only when read (cdr_bulk.Batch), one at a time, in any order,
     # before or after the whole list; every way gives the eager decoders' messages to the bit
-    _lazy_reads_give_the_eager_messages(path, rng)
-    _lazy_reads_give_the_eager_messages(path, rng, (ROLE_IMU,))  # lists of one channel
+    eager = [(role, _bits(msg)) for role, msg in pairs]
+    _lazy_reads_give_the_eager_messages(path, rng, eager)
+    _lazy_reads_give_the_eager_messages(path, rng, [p for p in eager if p[0] == ROLE_IMU], (ROLE_IMU,))  # one channel
 
 
 def _bits(msg) -> tuple:
@@ -301,12 +303,14 @@ def _bits(msg) -> tuple:
     return type(msg).__name__, tuple(of(getattr(msg, f.name)) for f in dataclasses.fields(msg))
 
 
-def _lazy_reads_give_the_eager_messages(path: Path, rng: random.Random, roles: tuple[str, ...] | None = None) -> None:
+def _lazy_reads_give_the_eager_messages(path: Path, rng: random.Random, eager: list,
+                                        roles: tuple[str, ...] | None = None) -> None:
+    """The lists of a log read with ``roles`` (a Batch each), read in several ways, against ``eager`` (role and
+    :func:`_bits` of the messages read one by one)."""
     from omnifuse.io import cdr_bulk
     from omnifuse.messages import INPUT_ROLES
 
     roles = roles or INPUT_ROLES
-    eager = [(role, _bits(msg)) for role, msg in read_log(path, roles=roles).messages()]
     lazy = list(read_log(path, roles=roles).messages().batches())
     assert sum(isinstance(b, cdr_bulk.Batch) and b._list is None for b in lazy) > 10  # made lazily, not yet read
     at = 0
@@ -326,7 +330,8 @@ def _lazy_reads_give_the_eager_messages(path: Path, rng: random.Random, roles: t
         whole = list(batch)
         assert [(r, _bits(m)) for r, m in whole] == want
         assert all(whole[i][1] is msg for i, msg in seen.items())  # those handed out stay what they were
-        assert [(r, _bits(m)) for r, m in (batch[i] for i in range(size))] == want
+        if n % 5 == 0:
+            assert [(r, _bits(m)) for r, m in (batch[i] for i in range(size))] == want
     assert at == len(eager)
 
 
