@@ -9,6 +9,11 @@ floats, bit for bit, as ``struct`` unpacks), and a covariance (or frame_id) the 
 shared tuple (one str). Anything else (a message of another length or layout, bytes that do not decode) and the
 functions return None: the caller decodes one by one, which is the reference (tests/io/test_cdr.py compares the
 two on hostile bytes).
+
+For the replay, the reader keeps a channel's decoded list as a :class:`Group` (the arrays) inside a :class:`Batch`
+(its list of ``(role, message)``), which makes a message object only when it is read: the compiled run loop reads
+the :class:`Columns`, and only the messages it hands to the per-message path, to a sink or to an iteration are
+made, the same to the bit as the eager decoders' (tests/io/test_mcap_reader.py, tests/io/test_runner.py).
 """
 
 from __future__ import annotations

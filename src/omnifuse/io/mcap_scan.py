@@ -11,7 +11,10 @@ wanted channels only, and on damage
 - unreadable bytes (a broken record length): searches forward for the next plausible chunk and carries on.
 
 Every loss is recorded as a :class:`Damage` (where, how many bytes, how many messages when knowable). The rare
-records (schemas, channels, attachments, metadata, summary) are parsed with mcap's own record classes.
+records (schemas, channels, attachments, metadata, summary) are parsed with mcap's own record classes. A chunk's
+message records are found at once (numpy) from the message index records after it, where every record they
+point to checks out as the one walking the records one by one would meet next; else (and for what follows them)
+the records are walked one by one: the index is a hint, never trusted.
 
 Messages come out in log-time order: each chunk is sorted by log time and merged with what is pending from earlier
 chunks, releasing only messages older than every chunk not yet read (known from the summary's chunk indexes; for
