@@ -420,8 +420,10 @@ class MessageStream:
         return next(self._messages)
 
     def batches(self) -> Iterator[list[tuple[str, Message]]]:
-        """The messages not yet taken, list by list (a list is never empty); decoded in bulk, a list also carries
-        the decoder's columns (``columns``: :class:`omnifuse.io.cdr_bulk.Columns`, for the replay's run loop)."""
+        """The messages not yet taken, list by list (a list is never empty); decoded in bulk, a list is a
+        :class:`omnifuse.io.cdr_bulk.Batch`: it carries the decoder's columns (``columns``:
+        :class:`omnifuse.io.cdr_bulk.Columns`, for the replay's run loop) and makes its IMU and joint-state messages
+        when they are read (indexing, iterating, slicing: the same pairs as a list of them)."""
         if self._wanted is not None:
             self._wanted[0] = True
         rest = list(self._it)  # what ``next`` left of its list
