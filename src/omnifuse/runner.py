@@ -188,6 +188,13 @@ def _run_batches(batches: Iterable[list[tuple[str, Message]]], pipeline: Pipelin
 
     def hand_over(batch: list[tuple[str, Message]], start: int, stop: int) -> None:
         """The inputs of ``later``'s roles among ``batch[start:stop]`` to their sinks, in order."""
+        positions = getattr(batch, "positions", None)
+        if positions is not None:  # a log's lazy list (cdr_bulk.Batch): only those messages are made
+            for k in positions(later, start, stop):
+                role, msg = batch[k]
+                for take in later[role]:
+                    take(role, msg)
+            return
         for role, msg in batch[start:stop]:
             takers = later.get(role)
             if takers is not None:

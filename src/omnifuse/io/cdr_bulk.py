@@ -393,6 +393,16 @@ class Batch(Sequence):  # type: ignore[type-arg]
             self.pairs()
         return msg
 
+    def positions(self, roles: Any, start: int, stop: int) -> list[int]:
+        """The positions in ``start .. stop-1`` whose role is in ``roles``, without making any message."""
+        full = self._list
+        if full is not None:
+            return [k for k in range(start, stop) if full[k][0] in roles]
+        if self._roles is None:
+            return list(range(start, stop)) if self._role in roles else []
+        got = self._roles[start:stop]
+        return [start + k for k, role in enumerate(got) if role in roles]
+
     def eager(self) -> Pairs:
         """The whole list made now, as a list that carries the columns (for a consumer that reads every message:
         list indexing, no method call per message)."""
