@@ -267,7 +267,8 @@ def test_batches_decode_what_one_by_one_decodes(tmp_path):
     assert undecodable > 3
 
     reader = read_log(path)
-    got = [(role, repr(msg)) for role, msg in reader.messages()]
+    pairs = list(reader.messages())
+    got = [(role, repr(msg)) for role, msg in pairs]
     assert got == expected
     assert reader.loss.undecodable == undecodable
     lists = list(read_log(path).messages().batches())
@@ -279,3 +280,111 @@ def test_batches_decode_what_one_by_one_decodes(tmp_path):
     first = [next(stream) for _ in range(3)]
     rest = [pair for batch in stream.batches() for pair in batch]
     assert [(role, repr(msg)) for role, msg in first + rest] == expected
+
+    # the replay's way: the lists' messages made only when read (cdr_bulk.Batch), one at a time, in any order,
+    # before or after the whole list; every way gives the eager decoders' messages to the bit
+    eager = [(role, _bits(msg)) for role, msg in pairs]
+    _lazy_reads_give_the_eager_messages(path, rng, eager)
+    _lazy_reads_give_the_eager_messages(path, rng, [p for p in eager if p[0] == ROLE_IMU], (ROLE_IMU,))  # one channel
+
+
+def _bits(msg) -> tuple:
+    """A message's fields, floats as their bits (a NaN's payload, -0.0), so that equal means the same bits."""
+    import dataclasses
+    import struct
+
+    def of(value):
+        if isinstance(value, float):
+            return struct.pack("<d", value)
+        if isinstance(value, tuple):
+            return tuple(map(of, value))
+        return value
+
+    return type(msg).__name__, tuple(of(getattr(msg, f.name)) for f in dataclasses.fields(msg))
+
+
+def _lazy_reads_give_the_eager_messages(path: Path, rng: random.Random, eager: list,
+                                        roles: tuple[str, ...] | None = None) -> None:
+    """The lists of a log read with ``roles`` (a Batch each), read in several ways, against ``eager`` (role and
+    :func:`_bits` of the messages read one by one)."""
+    from omnifuse.io import cdr_bulk
+    from omnifuse.messages import INPUT_ROLES
+
+    roles = roles or INPUT_ROLES
+    lazy = list(read_log(path, roles=roles).messages().batches())
+    assert sum(isinstance(b, cdr_bulk.Batch) and b._list is None for b in lazy) > 10  # made lazily, not yet read
+    at = 0
+    for n, batch in enumerate(lazy):
+        size = len(batch)
+        want = eager[at:at + size]
+        at += size
+        # one at a time: a few (the run loop's stops and held messages) or more than MATERIALISE_AFTER
+        reads = rng.sample(range(-size, size), min(size, (3, 12, cdr_bulk.MATERIALISE_AFTER + 8)[n % 3]))
+        seen = {}
+        for i in reads:
+            role, msg = batch[i]
+            assert (role, _bits(msg)) == want[i]
+            assert batch[i][1] is seen.setdefault(i % size, msg)  # read again: the same object
+        if n % 4 == 1:
+            assert [(r, _bits(m)) for r, m in batch[size // 3:]] == want[size // 3:]  # a slice: all made at once
+        whole = list(batch)
+        assert [(r, _bits(m)) for r, m in whole] == want
+        assert all(whole[i][1] is msg for i, msg in seen.items())  # those handed out stay what they were
+        if n % 5 == 0:
+            assert [(r, _bits(m)) for r, m in (batch[i] for i in range(size))] == want
+    assert at == len(eager)
+
+
+def test_a_chunk_index_that_lies_changes_nothing(tmp_path, monkeypatch):
+    """The walker takes a chunk's message records at once where its message index (the records after the chunk)
+    says where they start, after checking that they are what walking the records one by one meets: an index with
+    an offset moved, doubled, beyond the chunk or missing gives the same messages, counts and damage as the walk
+    one by one (the index is a hint only), on a sound file and on one cut short."""
+    import struct
+
+    from omnifuse.io import mcap_scan
+
+    path = write_motion_log(tmp_path / "m.mcap", duration_s=6.0, chunk_size=64 * 1024)
+    data = path.read_bytes()
+    pairs = []  # (file offset of a pair's chunk offset, the pairs of its record)
+    pos = 8
+    while pos + 9 <= len(data):
+        op, length = struct.unpack_from("<BQ", data, pos)
+        if op == mcap_scan.OP_MESSAGE_INDEX:
+            count = struct.unpack_from("<I", data, pos + 11)[0] // 16
+            pairs += [pos + 15 + 16 * k + 8 for k in range(count)]
+        if op == mcap_scan.OP_FOOTER:
+            break
+        pos += 9 + length
+    assert len(pairs) > 1000
+
+    def walk(blob: bytes, hinted: bool) -> tuple:
+        monkeypatch.setattr(mcap_scan, "MIN_INDEXED", 64 if hinted else 10**12)
+        p = tmp_path / "v.mcap"
+        p.write_bytes(blob)
+        with mcap_scan.McapWalker(p) as w:
+            got = [list(b) for b in w.batches(lambda c: c.topic != "/ground_truth/odom")]
+            return got, [(d.offset, d.what, d.messages_lost) for d in w.index.damage], w.index.message_counts
+
+    taken = []
+    indexed = mcap_scan.McapWalker._indexed_records
+    monkeypatch.setattr(mcap_scan.McapWalker, "_indexed_records",
+                        lambda self, *a: taken.append(indexed(self, *a)) or taken[-1])
+    rng = random.Random(3)
+    assert walk(data, True) == walk(data, False)
+    assert len(taken) > 3 and all(taken[1:])  # the sound file's chunks taken at once (the first one holds definitions)
+    for case in range(12):
+        blob = bytearray(data)
+        for at in rng.sample(pairs, 1 + case % 3):
+            (offset,) = struct.unpack_from("<Q", blob, at)
+            other = struct.unpack_from("<Q", blob, rng.choice(pairs))[0]
+            moved = (offset + 1, offset - 9, other, 2**40, 0, offset + 31)[case % 6]
+            struct.pack_into("<Q", blob, at, max(0, moved))
+        if case >= 8:
+            blob = blob[:len(blob) * (case - 3) // 10]  # cut short too
+        assert walk(bytes(blob), True) == walk(bytes(blob), False), case
+    blob = bytearray(data)  # the index of a chunk without its first message: the walk one by one still meets it
+    firsts = [at for at in pairs if struct.unpack_from("<Q", data, at)[0] == 0 and at + 16 in pairs]
+    for at in firsts:
+        blob[at:at + 8] = blob[at + 16:at + 24]
+    assert len(firsts) > 3 and walk(bytes(blob), True) == walk(data, False)
