@@ -55,7 +55,12 @@ S_HEALTH_IMU_YAW = S_HEALTH_GYRO + NH
 SLOT_HEALTH = {"gyro": S_HEALTH_GYRO, "imu_yaw": S_HEALTH_IMU_YAW}
 S_HEALTH_TRACKS = S_HEALTH_IMU_YAW + NH  # the tracks' health with the compiled core (TracksUnit: Health.slot)
 S_REST = S_HEALTH_TRACKS + NH  # the at-rest unit's block (sensors/yaw_evidence.py: EV_*, GN_*, AR_*)
-NSLOTS = S_REST + NREST
+# the omega walk's hold (Arbitration rule 10): what the last joint-state message asks of the gyro's omega walk (> 0:
+# hold its density at most at this [(rad/s^2)^2/s], -1: no hold, 0: nothing new; the IMU takes it,
+# ``imu_kernel.take_hold``), and the stamp of the last joint-state message (int64: its "is set" flag, the stamp)
+S_OMEGA_HOLD = S_REST + NREST
+S_HAS_TRACKS_LAST, S_TRACKS_LAST = S_OMEGA_HOLD + 1, S_OMEGA_HOLD + 2
+NSLOTS = S_TRACKS_LAST + 1
 _SLOT_NIS = {"gyro": S_NIS_GYRO, "imu_yaw": S_NIS_IMU_YAW}
 
 GATED = ("tracks", "gyro", "imu_yaw", "wheel_odom", "zero_velocity", "zero_rotation")

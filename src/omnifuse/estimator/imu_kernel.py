@@ -55,7 +55,7 @@ from omnifuse.estimator.counters import (
 from omnifuse.estimator.health import CHANGED, UNBOOKED, report_slots
 from omnifuse.estimator.jit import NUMBA_AVAILABLE, invalidate_stale_cache, jitable, jitable_as, njit
 from omnifuse.estimator.sensors import omega_walk
-from omnifuse.estimator.sensors.omega_walk import DENSITY_CHANGED, evidence
+from omnifuse.estimator.sensors.omega_walk import DENSITY_CHANGED, evidence, take_hold
 from omnifuse.estimator.state import ANGLES, GYRO_BIAS, IMU_YAW_OFFSET, OMEGA, SLIP, YAW
 
 FUSED, LEVEL_OFF, INCONSISTENT = 0, 1, 2  # the arbitration's outcomes (sensors/imu.py docstring c, d, b)
@@ -563,6 +563,8 @@ def imu_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, work: np.ndarray, dt:
     out[O_YAW_VAR] = yaw_var
     if dt > 0.0:
         ekf.predict(x, P, dt, q, p[P_MAX_STEP], P[0:0])  # no Jacobian wanted (an empty view: no allocation)
+    if p[P_OMEGA_WALK] != 0.0:  # the hold the tracks asked for (ImuUnit._omega_evidence, the same)
+        take_hold(w, slots, stamp)
     norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
     judge_first = p[P_JUDGE_FIRST] != 0.0
     code |= imu_step(x, P, q, ring, f, c, p, w, out, wx, wy, wz, rate_var, qx, qy, qz, qw, norm, yaw_var, stamp,

@@ -49,7 +49,8 @@ from omnifuse.estimator.health import CHANGED, UNBOOKED, report_slots
 from omnifuse.estimator.jit import jitable
 from omnifuse.estimator.models import TRACKS_DOF, TRACKS_PARAMS, TRACKS_SEES_ROTATION, TRACKS_SLIP_MAX, TRACKS_SLIP_MIN
 from omnifuse.estimator.sensors.at_rest import ZR_APPLIED, zero_rotation_slots, zero_velocity_slots
-from omnifuse.estimator.sensors.yaw_evidence import EV_HAS_T, GN_HAS_T
+from omnifuse.estimator.sensors.omega_walk import tracks_hold
+from omnifuse.estimator.sensors.yaw_evidence import AR_R, EV_HAS_T, GN_HAS_T
 from omnifuse.estimator.state import YAW
 from omnifuse.estimator.validity import estimate_values
 
@@ -145,6 +146,7 @@ def tracks_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, rates: Any, work: 
         # no yaw walk only after an applied update the fresh gyro did not contradict (TracksUnit.apply's generic
         # path, the same)
         q[YAW] = 0.0 if gyro_fresh and rest & ZR_APPLIED else yaw_walk2
+        tracks_hold(slots, stamp, False, 0.0)  # no omega walk's hold at rest (rule 10; TracksUnit._walk the same)
         return AT_REST | (rest << ROTATION_SHIFT)
     rr = out[0]
     ok = out[7] != 0.0
@@ -178,10 +180,13 @@ def tracks_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, rates: Any, work: 
                                        prm[TRACKS_SLIP_MIN], prm[TRACKS_SLIP_MAX])
         # no yaw walk only after an applied track update and zero-rotation update with a fresh gyro (a gated one:
         # the gyro sees a rotation the tracks do not command, which the yaw must be free to follow)
-        q[YAW] = 0.0 if ok and gyro_fresh and rotation & ZR_APPLIED else yaw_walk2
+        held = ok and gyro_fresh and rotation & ZR_APPLIED != 0
+        q[YAW] = 0.0 if held else yaw_walk2
+        tracks_hold(slots, stamp, held, slots[S_REST + AR_R])  # the omega walk's hold (Arbitration rule 10)
         code |= ZERO_ROTATION | (rotation << ROTATION_SHIFT)
     else:  # AtRestUnit.tracks_moving without a zero-rotation update: the gyro noise and the evidence pause
         q[YAW] = yaw_walk2
+        tracks_hold(slots, stamp, False, 0.0)
         ints[S_REST + GN_HAS_T] = 0
         ints[S_REST + EV_HAS_T] = 0
     if ok and values.shape[0] > 0:
@@ -202,11 +207,11 @@ def compiled_tracks_apply(n_tracks: int) -> Any:
 
         from omnifuse.estimator import counters, health, models, state, validity
         from omnifuse.estimator.jit import invalidate_stale_cache, njit
-        from omnifuse.estimator.sensors import at_rest, yaw_evidence
+        from omnifuse.estimator.sensors import at_rest, omega_walk, yaw_evidence
 
         invalidate_stale_cache(__file__, [__file__, ekf.__file__, models.__file__, state.__file__,
                                           validity.__file__, counters.__file__, health.__file__, at_rest.__file__,
-                                          yaw_evidence.__file__])
+                                          yaw_evidence.__file__, omega_walk.__file__])
         vec, mat, f64, i64 = types.float64[::1], types.float64[:, ::1], types.float64, types.int64
         fn = njit(tracks_apply)
         fn.compile((vec, mat, vec, types.UniTuple(f64, n_tracks), vec, vec, vec, f64, types.boolean, f64, i64,

@@ -98,7 +98,7 @@ from omnifuse.estimator.imu_kernel import (
 from omnifuse.estimator.inputs import GravityCheck, ImuDecoder
 from omnifuse.estimator.models import gyro_jacobian, yaw_jacobian
 from omnifuse.estimator.sensors.base import REST_FRESH_NS, Shared, gate_nis
-from omnifuse.estimator.sensors.omega_walk import DENSITY_CHANGED, W_DENSITY2, walk_array
+from omnifuse.estimator.sensors.omega_walk import DENSITY_CHANGED, W_DENSITY2, take_hold, walk_array
 from omnifuse.estimator.sensors.omega_walk import restart as omega_walk_restart
 from omnifuse.estimator.state import GYRO_BIAS, IMU_YAW_OFFSET, OMEGA, YAW
 from omnifuse.geometry import quat_from_rpy, wrap_angle
@@ -483,6 +483,7 @@ class ImuUnit:
     def _omega_evidence(self, stamp: int, rate: float, var: float) -> None:
         """``imu_kernel.omega_evidence`` (plain) on the core's x, P and q, the diagnostic with it."""
         core = self.core
+        take_hold(self._w, self._slots, stamp)  # the hold the tracks asked for (Arbitration rule 10)
         flags = kern.omega_evidence(core.x, core.P, core.q, self._w, self._c, stamp, rate, var)
         if flags & DENSITY_CHANGED:
             self._slots[S_OMEGA_WALK] = math.sqrt(core.q[OMEGA])

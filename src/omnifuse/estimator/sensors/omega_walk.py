@@ -48,6 +48,7 @@ import math
 
 import numpy as np
 
+from omnifuse.estimator.counters import S_HAS_TRACKS_LAST, S_OMEGA_HOLD, S_TRACKS_LAST
 from omnifuse.estimator.jit import jitable, jitable_as
 from omnifuse.estimator.state import GYRO_BIAS, OMEGA
 
@@ -63,7 +64,12 @@ W_FLOOR2, W_CAP2, W_WINDOW, W_GATE = 10, 11, 12, 13  # [(rad/s^2)^2/s], [s], the
 # the onset held until the next reading: held (1/0), its time [s], rate, variance, time since the reading before,
 # and the level and density before it; then the count of held onsets the next reading did not confirm (spikes)
 W_HELD, W_HELD_T, W_HELD_RATE, W_HELD_VAR, W_HELD_DT, W_HELD_LEVEL, W_HELD_DENSITY2, W_SPIKES = range(14, 22)
-NW = 22
+W_HOLD2 = 22  # the hold (Arbitration rule 10): the density in use is at most this while > 0
+NW = 23
+HOLD_FRESH_NS = 100_000_000
+"""A hold lapses once the joint-state message that set it is this old (as ``sensors.base.WALK_OFF_FRESH_NS``)."""
+HOLD_FACTOR = 2.0
+"""Var(omega_k - omega_(k-1)) <= 2 sigma^2 between two updates that each hold omega within sigma."""
 DENSITY_CHANGED = 1  # :func:`evidence`'s result bit (it never edits P: an onset reaches P through the predictions)
 
 
@@ -84,6 +90,49 @@ def _value(w: np.ndarray, level: float) -> float:
 
 
 @jitable
+def in_use(w: np.ndarray) -> float:
+    """The density in use: the measured one, at most the hold while there is one."""
+    d = w[W_DENSITY2]
+    h = w[W_HOLD2]
+    return h if 0.0 < h < d else d
+
+
+@jitable
+def tracks_hold(slots: np.ndarray, stamp: int, held: bool, sigma2: float) -> None:
+    """After a joint-state message at ``stamp`` [ns]: the hold it asks of the omega walk into the shared slots
+    (``counters.S_OMEGA_HOLD``): ``HOLD_FACTOR sigma2 / dt`` (dt since the previous joint-state message, at most
+    :data:`HOLD_FRESH_NS`) when ``held`` (its zero-velocity or zero-rotation update, of omega variance ``sigma2``,
+    was applied with a fresh gyro), else none; its stamp into ``counters.S_TRACKS_LAST``."""
+    i = slots.view(np.int64)
+    has = i[S_HAS_TRACKS_LAST] != 0
+    last = i[S_TRACKS_LAST]
+    i[S_HAS_TRACKS_LAST] = 1
+    i[S_TRACKS_LAST] = stamp
+    if held and has and 0 < stamp - last <= HOLD_FRESH_NS:
+        slots[S_OMEGA_HOLD] = HOLD_FACTOR * sigma2 / ((stamp - last) * 1e-9)
+    else:
+        slots[S_OMEGA_HOLD] = -1.0
+
+
+@jitable
+def take_hold(w: np.ndarray, slots: np.ndarray, stamp: int) -> None:
+    """Before a gyro reading at ``stamp`` [ns] joins the walk: the hold the last joint-state message asked for
+    (:func:`tracks_hold`), taken once; a hold whose message is older than :data:`HOLD_FRESH_NS` lapses (tracks
+    that stop arriving hold nothing). While an onset is held (the gyro saw a rate change the next reading has
+    not decided yet) a hold is not taken: the tracks' update that asked for it was judged against the gyro
+    reading before the onset, and the onset lifted the hold (:func:`onset`)."""
+    cmd = slots[S_OMEGA_HOLD]
+    if cmd != 0.0:
+        if w[W_HELD] == 0.0:
+            w[W_HOLD2] = cmd if cmd > 0.0 else 0.0
+        slots[S_OMEGA_HOLD] = 0.0
+    if w[W_HOLD2] != 0.0:
+        last = slots.view(np.int64)[S_TRACKS_LAST]
+        if not 0 <= stamp - last <= HOLD_FRESH_NS:
+            w[W_HOLD2] = 0.0
+
+
+@jitable
 def _quantised(w: np.ndarray, q2: float) -> float:
     q2 = min(max(q2, w[W_FLOOR2]), w[W_CAP2])
     return float(math.floor(math.log(q2 / w[W_FLOOR2]) / _LOG_STEP + 0.5))
@@ -96,7 +145,7 @@ def onset(w: np.ndarray, y: float, S: float, dt: float) -> float:
     gate = w[W_GATE]
     if dt <= 0.0 or gate <= 0.0 or not y * y > gate * S:
         return 0.0
-    density2 = w[W_DENSITY2]
+    density2 = in_use(w)
     cap2 = w[W_CAP2]
     q_new = min(density2 + (y * y / ONSET_NIS - S) / dt, cap2)
     add = q_new - density2
@@ -108,6 +157,7 @@ def onset(w: np.ndarray, y: float, S: float, dt: float) -> float:
     w[W_LEVEL] = level
     w[W_DENSITY2] = _value(w, level)
     w[W_ONSETS] += 1.0
+    w[W_HOLD2] = 0.0
     return add
 
 
@@ -153,8 +203,8 @@ def _evidence_loops(x: np.ndarray, P: np.ndarray, q: np.ndarray, w: np.ndarray, 
                     var: float) -> int:
     # :func:`evidence` as numba compiles it; uncompiled, every reading but the common one
     flags = 0
-    if q[OMEGA] != w[W_DENSITY2]:  # the prior, while there was no gyro reading (Shared.omega_prior)
-        q[OMEGA] = w[W_DENSITY2]
+    if q[OMEGA] != in_use(w):  # the prior, while there was no gyro reading (Shared.omega_prior)
+        q[OMEGA] = in_use(w)
         flags = DENSITY_CHANGED
     if w[W_HELD] != 0.0:
         w[W_HELD] = 0.0
@@ -162,15 +212,15 @@ def _evidence_loops(x: np.ndarray, P: np.ndarray, q: np.ndarray, w: np.ndarray, 
         if d * d <= w[W_GATE] * (var + w[W_HELD_VAR] + w[W_HELD_DENSITY2] * dt):
             # confirmed: the rate changed and stayed; the onset's difference joins the window before this one's
             if add_reading(w, w[W_HELD_T], w[W_HELD_RATE], w[W_HELD_VAR], w[W_HELD_DT]):
-                q[OMEGA] = w[W_DENSITY2]
+                q[OMEGA] = in_use(w)
                 flags |= DENSITY_CHANGED
         else:
             # a lone outlier: the density as before it, and this reading's difference across it
             w[W_LEVEL] = w[W_HELD_LEVEL]
             w[W_DENSITY2] = w[W_HELD_DENSITY2]
             w[W_SPIKES] += 1.0
-            if q[OMEGA] != w[W_DENSITY2]:
-                q[OMEGA] = w[W_DENSITY2]
+            if q[OMEGA] != in_use(w):
+                q[OMEGA] = in_use(w)
                 flags |= DENSITY_CHANGED
             dt += w[W_HELD_DT]
     else:
@@ -185,10 +235,10 @@ def _evidence_loops(x: np.ndarray, P: np.ndarray, q: np.ndarray, w: np.ndarray, 
             w[W_HELD_DT] = dt
             w[W_HELD_LEVEL] = level
             w[W_HELD_DENSITY2] = density2
-            q[OMEGA] = w[W_DENSITY2]
+            q[OMEGA] = in_use(w)
             return flags | DENSITY_CHANGED
     if add_reading(w, t, rate, var, dt):
-        q[OMEGA] = w[W_DENSITY2]
+        q[OMEGA] = in_use(w)
         flags |= DENSITY_CHANGED
     return flags
 
@@ -226,6 +276,9 @@ def evidence(x: np.ndarray, P: np.ndarray, q: np.ndarray, w: np.ndarray, dt: flo
         return _evidence_loops(x, P, q, w, dt, t, rate, var)
     flags = 0
     density2 = v[W_DENSITY2]
+    hold2 = v[W_HOLD2]
+    if 0.0 < hold2 < density2:
+        density2 = hold2
     if q.item(OMEGA) != density2:  # the prior, while there was no gyro reading (Shared.omega_prior)
         q[OMEGA] = density2
         flags = DENSITY_CHANGED

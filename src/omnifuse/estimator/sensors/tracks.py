@@ -60,6 +60,7 @@ from omnifuse.estimator.models import (
 )
 from omnifuse.estimator.sensors.at_rest import AtRestUnit
 from omnifuse.estimator.sensors.base import GYRO_FRESH_NS, Shared, gate_nis
+from omnifuse.estimator.sensors.omega_walk import tracks_hold
 from omnifuse.estimator.state import YAW
 from omnifuse.estimator.tracks_kernel import (
     APPLIED,
@@ -184,11 +185,14 @@ class TracksUnit:
             self._booked_names = (*self._innovation_names, "slip/track_residual_mps", "slip/gyro_disagreement_radps",
                                   "slip/track_noise_scale")
 
-    def _walk(self, q: np.ndarray, stamp: int, off: bool) -> None:
+    def _walk(self, q: np.ndarray, stamp: int, off: bool, held: bool, sigma2: float) -> None:
         """The yaw's own walk after this message: none when ``off`` (its zero-velocity or zero-rotation update
-        applied with a fresh gyro), else the configured one; the stamp it went off at (``Shared.walk_off_ns``)."""
+        applied with a fresh gyro), else the configured one; the stamp it went off at (``Shared.walk_off_ns``); the
+        omega walk's hold it asks for (``omega_walk.tracks_hold``, rule 10: ``held``, an applied zero-rotation
+        update of variance ``sigma2``; none at rest)."""
         q[YAW] = 0.0 if off else self._yaw_walk2
         self.shared.walk_off_ns = stamp if off else None
+        tracks_hold(self.shared.slots, stamp, held, sigma2)
 
     def _after_step(self, stamp: int, code: int, values: np.ndarray) -> bool:
         """The compiled step's bookings left to the unit (its ``code``): the rest, the zero-rotation gate's count,
@@ -296,7 +300,7 @@ class TracksUnit:
             still = self.at_rest.tracks_still(stamp)
             shared.rest_ns = stamp if still else None  # a gated update (pushed): not at rest
             if q is not None:  # no yaw walk after an applied update (module docstring; the kernel the same)
-                self._walk(q, stamp, still and gyro_fresh)
+                self._walk(q, stamp, still and gyro_fresh, False, 0.0)
             return still
         ok = ok != 0.0
         innovations = y.tolist()  # type: ignore[union-attr]  # y is the core's buffer: read it now
@@ -304,7 +308,8 @@ class TracksUnit:
         sees_rotation = geometry.sees_rotation
         rotation = self.at_rest.tracks_moving(stamp, omega if sees_rotation else None)
         if q is not None:
-            self._walk(q, stamp, ok and gyro_fresh and rotation)
+            off = ok and gyro_fresh and rotation
+            self._walk(q, stamp, off, off, float(self.at_rest._R_rotation[0, 0]))
         residual = math.sqrt(rr) if geometry.residual_dof > 0 else 0.0
         scale = math.sqrt(var) / self._sigma
         if self._slotted:  # the compiled core's layout (the kernel writes the same values there)
