@@ -101,14 +101,15 @@ def in_use(w: np.ndarray) -> float:
 def tracks_hold(slots: np.ndarray, stamp: int, held: bool, sigma2: float) -> None:
     """After a joint-state message at ``stamp`` [ns]: the hold it asks of the omega walk into the shared slots
     (``counters.S_OMEGA_HOLD``): ``HOLD_FACTOR sigma2 / dt`` (dt since the previous joint-state message, at most
-    :data:`HOLD_FRESH_NS`) when ``held`` (its zero-velocity or zero-rotation update, of omega variance ``sigma2``,
-    was applied with a fresh gyro), else none; its stamp into ``counters.S_TRACKS_LAST``."""
+    :data:`HOLD_FRESH_NS`) when ``held`` (its zero-rotation update, of omega variance ``sigma2``, was applied with a
+    fresh gyro) and the previous message held too, else none; its stamp into ``counters.S_TRACKS_LAST``."""
     i = slots.view(np.int64)
-    has = i[S_HAS_TRACKS_LAST] != 0
+    before = i[S_HAS_TRACKS_LAST]  # 0: none yet, 1: the message before did not hold, 2: it held omega too
     last = i[S_TRACKS_LAST]
-    i[S_HAS_TRACKS_LAST] = 1
+    i[S_HAS_TRACKS_LAST] = 2 if held else 1
     i[S_TRACKS_LAST] = stamp
-    if held and has and 0 < stamp - last <= HOLD_FRESH_NS:
+    # two consecutive updates bound the interval (a commanded rate sweeping through zero passes one message)
+    if held and before == 2 and 0 < stamp - last <= HOLD_FRESH_NS:
         slots[S_OMEGA_HOLD] = HOLD_FACTOR * sigma2 / ((stamp - last) * 1e-9)
     else:
         slots[S_OMEGA_HOLD] = -1.0
