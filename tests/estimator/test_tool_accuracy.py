@@ -92,10 +92,14 @@ def test_the_manifest_gives_tuning_and_heldout_logs_in_the_cache(tmp_path):
 # walk was dropped while the tracks command no rotation (Arbitration rule 9): the ratios went 0.916 -> 0.797 /
 # 19.0 -> 2.25 (EKF 0.29 -> 0.26 cm, 0.042 -> 0.005 deg) and 0.797 -> 0.795 / 23.8 -> 14.8 (0.021 -> 0.013 deg);
 # circle 1.624 / 0.740 -> 1.625 / 0.741, the Jackal unchanged (0.157 m).
+# Lowered (square-magnetic yaw 2.32 -> 1.36, translate-x yaw 15.3 -> 5.45) when the gyro's omega walk was held
+# while the tracks' zero-rotation update holds omega (Arbitration rule 10): the ratios went 0.797 -> 0.791 / 2.25 ->
+# 1.31 (EKF 0.0050 -> 0.0029 deg) and 0.795 -> 0.793 / 14.8 -> 5.28 (0.0128 -> 0.0046 deg); circle 1.625 / 0.741
+# and the Jackal (0.157 m) unchanged.
 PINNED = {
     "circle": {"ate": 1.67, "yaw": 0.77},
-    "square-magnetic": {"ate": 0.83, "yaw": 2.32},
-    "translate-x": {"ate": 0.82, "yaw": 15.3},
+    "square-magnetic": {"ate": 0.82, "yaw": 1.36},
+    "translate-x": {"ate": 0.82, "yaw": 5.45},
 }
 PINNED_JACKAL_OFF_M = 0.162
 
