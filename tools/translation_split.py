@@ -153,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
         for report in args.baselines:
             try:
                 best.update(best_baselines(json.loads(Path(report).read_text())))
-            except (OSError, ValueError, AttributeError) as exc:
+            except (OSError, ValueError, AttributeError, TypeError, KeyError) as exc:
                 raise OmnifuseError(f"{report}: not a tools/accuracy.py --json report ({exc})") from None
         rows = {}
         for path in args.logs:

@@ -256,9 +256,8 @@ def _add_metrics(out: ReplayResult, trajectory: Any, smoothed: Any, warning: Cal
 
 SHORT_LOG_MESSAGES = 8_000
 """Below this many messages ``backend = "auto"`` replays on numpy: numba's start-up (its import and loading the
-cached kernels) costs about 0.35 s CPU a process, numba saves about 70 us a message, so short logs finish sooner
-without it; the two cost the same at about 7 500 messages (``tools/bench_startup.py --numba --seconds 25``:
-docs/estimator.md, Speed)."""
+cached kernels) costs more than it saves on a short log; measured, the two cost the same at about 7 000-7 500
+messages (``tools/bench_startup.py --numba --seconds 20`` to ``30``: docs/estimator.md, Speed)."""
 
 
 def backend_for_length(config: Config, messages: int | None) -> Config:

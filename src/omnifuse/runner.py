@@ -157,14 +157,23 @@ def _deliverer(sinks: list[Sink]) -> Callable[[EstimateBlock], None]:
 
     def deliver_block(block: EstimateBlock) -> None:
         objects: list[Estimate] | None = None
+        failure: BaseException | None = None
         for on_estimates, on_estimate in calls:
-            if on_estimates is not None:
-                on_estimates(block)
-            else:
-                if objects is None:
-                    objects = block.estimates()
-                for estimate in objects:
-                    on_estimate(estimate)
+            # a sink that raises (or a Ctrl-C inside one) does not keep the block from the sinks after it: the
+            # output file and the metrics' trajectory end alike; the first failure is raised after the last sink
+            try:
+                if on_estimates is not None:
+                    on_estimates(block)
+                else:
+                    if objects is None:
+                        objects = block.estimates()
+                    for estimate in objects:
+                        on_estimate(estimate)
+            except BaseException as exc:
+                if failure is None:
+                    failure = exc
+        if failure is not None:
+            raise failure
 
     return deliver_block
 

@@ -134,3 +134,53 @@ def test_a_sink_without_blocks_beside_block_sinks_gets_the_same_estimates(tmp_pa
     assert by_block[3] > 10
     assert beside.got == alone.got
     assert len(beside.got) == by_block[2]["estimates"]
+
+
+class _Failing(_Seen):
+    """Takes blocks and raises at its ``at``-th estimate (in the middle of a block)."""
+
+    def __init__(self, at: int, exc: type[BaseException]) -> None:
+        super().__init__()
+        self.at, self.exc, self.count = at, exc, 0
+
+    def on_estimate(self, e) -> None:
+        if self.count == self.at:
+            raise self.exc("sink failed")
+        self.count += 1
+        super().on_estimate(e)
+
+    def on_estimates(self, block) -> None:
+        for estimate in block.estimates():
+            self.on_estimate(estimate)
+
+
+@pytest.mark.parametrize("exc", [RuntimeError, KeyboardInterrupt])
+def test_a_sink_that_fails_inside_a_block_keeps_it_from_no_sink_after_it(sparse_truth, exc):
+    """The sinks after a failing (or interrupted) block sink still get the whole block: the output file and the
+    metrics' trajectory end on the same estimate; the failure is raised after them."""
+    failing, after = _Failing(700, exc), _Seen()
+    with read_log(sparse_truth) as log:
+        pipeline = Pipeline(log.vehicle())
+        with pytest.raises(exc):
+            runner.run(log.messages(), pipeline, [failing, after])
+    assert pipeline._run_loop
+    assert len(failing.got) == 700
+    assert len(after.got) > 700, "the sink after the failing one got the rest of the block"
+
+
+def test_an_mcap_sink_whose_count_fell_behind_its_held_estimates_writes_them_all(tmp_path):
+    """A Ctrl-C between appending a held-back estimate and counting it leaves the count short: closing still
+    writes every held estimate (the rows are counted from the items)."""
+    got = _Seen()
+    objects = []
+    got.on_estimate = objects.append  # type: ignore[method-assign]
+    with read_log(CIRCLE) as log:
+        vehicle = log.vehicle()
+        runner.run(log.messages(), Pipeline(vehicle), [got])
+    path = tmp_path / "held.mcap"
+    sink = McapSink(LogWriter(path, vehicle=vehicle))
+    for estimate in objects[:300]:
+        sink.on_estimate(estimate)
+    sink._pending.append(objects[300])  # what the interrupted on_estimate had done
+    sink.close()
+    assert sum(1 for r in _records(path) if r[0] == "/omnifuse/odom") == 301

@@ -144,9 +144,12 @@ class McapSink:
 
     def _drain(self) -> None:
         """Write the estimates held back, and the inputs copied between them."""
-        batch, inputs, held, blocks = self._pending, self._inputs, self._held, self._blocks
+        batch, inputs, blocks = self._pending, self._inputs, self._blocks
         if not batch:
             return
+        # counted from the items, not from self._held: a Ctrl-C between an append and the count's increment would
+        # leave the count short, and the rows reserved below must be the rows packed
+        held = sum(len(item) if type(item) is EstimateBlock else 1 for item in batch)
         self._pending, self._inputs, self._held, self._blocks = [], [], 0, False
         writer = self.writer
         if writer.deferred is self._drain_ref:
