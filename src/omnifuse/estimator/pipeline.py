@@ -37,6 +37,7 @@ from omnifuse.estimator.ordering import TIME_RESET, ReorderQueue
 from omnifuse.estimator.sensors.at_rest import AtRestUnit
 from omnifuse.estimator.sensors.base import SensorUnit, Shared
 from omnifuse.estimator.sensors.imu import ImuUnit
+from omnifuse.estimator.sensors.omega_walk import W_HOLD2, hold_stale
 from omnifuse.estimator.sensors.tracks import TracksUnit
 from omnifuse.estimator.sensors.twist import TwistUnit
 from omnifuse.estimator.smoother import Recording, smooth_recording
@@ -385,6 +386,9 @@ class Pipeline:
         measurement has passed its checks)."""
         if self.shared.walk_off_ns is not None:
             self.shared.walk_stale(stamp)
+        w = self.shared.omega_walk
+        if w is not None and w[W_HOLD2] != 0.0:  # the omega walk's hold, lapsed as the yaw walk (rule 10)
+            hold_stale(w, self.shared.slots, self.core.q, stamp)
         t = self._t
         if t is not None and not self._period_ns and stamp - t <= self._forward_jump_ns:
             if stamp > t:  # the common case: _predict_to, inline
@@ -416,6 +420,9 @@ class Pipeline:
         and 0.0."""
         if self.shared.walk_off_ns is not None:
             self.shared.walk_stale(stamp)
+        w = self.shared.omega_walk
+        if w is not None and w[W_HOLD2] != 0.0:  # the omega walk's hold, lapsed as the yaw walk (rule 10)
+            hold_stale(w, self.shared.slots, self.core.q, stamp)
         t = self._t
         if (t is not None and stamp > t and not self._period_ns and self._recording is None
                 and stamp - t <= self._forward_jump_ns):

@@ -44,11 +44,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from omnifuse.estimator.emission import Estimate, EstimateBlock
-from omnifuse.estimator.imu_kernel import O_RATE, W_O
+from omnifuse.estimator.imu_kernel import O_RATE, W_O, W_W
 from omnifuse.estimator.ordering import _RECENT
 from omnifuse.estimator.sensors.at_rest import ZR_APPLIED
 from omnifuse.estimator.sensors.base import GYRO_FRESH_NS, REST_FRESH_NS, WALK_OFF_FRESH_NS
 from omnifuse.estimator.sensors.imu import _BOOKINGS
+from omnifuse.estimator.sensors.omega_walk import NW, W_HOLD2, hold_stale
 from omnifuse.estimator.state import OMEGA, YAW
 from omnifuse.estimator.tracks_kernel import (
     APPLIED,
@@ -113,6 +114,7 @@ def _walk(kind: np.ndarray, ok: np.ndarray, stamps: np.ndarray, data: np.ndarray
     walk_off = si[S_WALK_OFF]
     has_walk_off = si[S_HAS_WALK_OFF] != 0
     yaw_walk2 = sf[F_YAW_WALK2]
+    omega_walk = imu_work[W_W:W_W + NW]
     status = DONE
     code = 0
     si[S_RETURNED] = -1  # running (RunLoop.salvage: a kernel raised if it stays so)
@@ -132,6 +134,8 @@ def _walk(kind: np.ndarray, ok: np.ndarray, stamps: np.ndarray, data: np.ndarray
             if has_walk_off and not 0 <= s - walk_off <= WALK_OFF_FRESH_NS:  # Shared.walk_stale
                 q[YAW] = yaw_walk2
                 has_walk_off = False
+            if omega_walk[W_HOLD2] != 0.0:  # Pipeline._advance: the omega walk's hold lapses (rule 10)
+                hold_stale(omega_walk, slots, q, s)
             if s > t:
                 t = s
             code = _IMU_APPLY(x, P, q, imu_work, dt, d[0], d[1], d[2], rate_var, d[3], d[4], d[5], d[6], d[7], s,
@@ -156,6 +160,8 @@ def _walk(kind: np.ndarray, ok: np.ndarray, stamps: np.ndarray, data: np.ndarray
             if has_walk_off and not 0 <= s - walk_off <= WALK_OFF_FRESH_NS:  # Shared.walk_stale
                 q[YAW] = yaw_walk2
                 has_walk_off = False
+            if omega_walk[W_HOLD2] != 0.0:  # Pipeline._advance: the omega walk's hold lapses (rule 10)
+                hold_stale(omega_walk, slots, q, s)
             if s > t:
                 t = s
             values = block[row]

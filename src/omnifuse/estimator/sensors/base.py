@@ -86,6 +86,9 @@ class Shared:
         # unit); the pipeline restores the configured walk once it is older than WALK_OFF_FRESH_NS
         self.walk_off_ns: int | None = None
         self.yaw_walk2 = settings.yaw_noise_rad_rthz**2  # the configured walk (its density squared)
+        # the IMU unit's omega walk (sensors/omega_walk.py's array, None without an IMU): the pipeline lapses its
+        # hold (Arbitration rule 10) before a prediction, where walk_stale runs (omega_walk.hold_stale)
+        self.omega_walk: Any = None
 
     def _advance_dt(self, stamp: int) -> float:
         self.advance(stamp)

@@ -305,6 +305,7 @@ class ImuUnit:
         self._f = work[kern.W_F:kern.W_F + kern.NF]
         self._p = work[kern.W_P:kern.W_P + kern.NP_]
         self._w = work[kern.W_W:kern.W_W + kern.omega_walk.NW]
+        self.shared.omega_walk = self._w  # its hold lapses before a prediction (Pipeline._advance)
         self._out = work[kern.W_O:kern.W_O + kern.NO]
         self._c = work[kern.W_C:kern.W_C + kern.NC].view(np.int64)
         self._ring = work[kern.W_RING:].reshape(-1, 2)

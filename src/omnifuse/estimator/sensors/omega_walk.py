@@ -48,8 +48,9 @@ import math
 
 import numpy as np
 
-from omnifuse.estimator.counters import S_HAS_TRACKS_LAST, S_OMEGA_HOLD, S_TRACKS_LAST
+from omnifuse.estimator.counters import S_HAS_TRACKS_LAST, S_OMEGA_HOLD, S_OMEGA_WALK, S_TRACKS_LAST
 from omnifuse.estimator.jit import jitable, jitable_as
+from omnifuse.estimator.sensors.base import WALK_OFF_FRESH_NS
 from omnifuse.estimator.state import GYRO_BIAS, OMEGA
 
 STEP = math.sqrt(2.0)          # the grid of q (a factor 2^(1/4) in the density q^(1/2))
@@ -66,8 +67,8 @@ W_FLOOR2, W_CAP2, W_WINDOW, W_GATE = 10, 11, 12, 13  # [(rad/s^2)^2/s], [s], the
 W_HELD, W_HELD_T, W_HELD_RATE, W_HELD_VAR, W_HELD_DT, W_HELD_LEVEL, W_HELD_DENSITY2, W_SPIKES = range(14, 22)
 W_HOLD2 = 22  # the hold (Arbitration rule 10): the density in use is at most this while > 0
 NW = 23
-HOLD_FRESH_NS = 100_000_000
-"""A hold lapses once the joint-state message that set it is this old (as ``sensors.base.WALK_OFF_FRESH_NS``)."""
+HOLD_FRESH_NS = WALK_OFF_FRESH_NS
+"""A hold lapses once the joint-state message that set it is this old (the yaw walk's ``Shared.walk_stale``)."""
 HOLD_FACTOR = 2.0
 """Var(omega_k - omega_(k-1)) <= 2 sigma^2 between two updates that each hold omega within sigma."""
 DENSITY_CHANGED = 1  # :func:`evidence`'s result bit (it never edits P: an onset reaches P through the predictions)
@@ -134,6 +135,21 @@ def take_hold(w: np.ndarray, slots: np.ndarray, stamp: int) -> None:
 
 
 @jitable
+def hold_stale(w: np.ndarray, slots: np.ndarray, q: np.ndarray, stamp: int) -> None:
+    """Before a prediction to ``stamp`` [ns] (where ``Shared.walk_stale`` runs, in every path): a hold whose
+    joint-state message is more than :data:`HOLD_FRESH_NS` before ``stamp`` (or after it: a restarted clock)
+    lapses, and ``q[OMEGA]``, if it was the hold, goes back to the measured density (its diagnostic with it), so
+    a gap of silence is never predicted with the hold (the reading after the gap comes too late to lapse it)."""
+    if w[W_HOLD2] != 0.0:
+        last = slots.view(np.int64)[S_TRACKS_LAST]
+        if not 0 <= stamp - last <= HOLD_FRESH_NS:
+            if q[OMEGA] == in_use(w) and q[OMEGA] != w[W_DENSITY2]:
+                q[OMEGA] = w[W_DENSITY2]
+                slots[S_OMEGA_WALK] = math.sqrt(q[OMEGA])
+            w[W_HOLD2] = 0.0
+
+
+@jitable
 def _quantised(w: np.ndarray, q2: float) -> float:
     q2 = min(max(q2, w[W_FLOOR2]), w[W_CAP2])
     return float(math.floor(math.log(q2 / w[W_FLOOR2]) / _LOG_STEP + 0.5))
@@ -142,7 +158,9 @@ def _quantised(w: np.ndarray, q2: float) -> float:
 @jitable
 def onset(w: np.ndarray, y: float, S: float, dt: float) -> float:
     """Before the update: the density to add over ``dt`` (0: none) so that a reading beyond the gate
-    (y^2 > gate S) is judged at :data:`ONSET_NIS`; the density in use is raised to at least the sum."""
+    (y^2 > gate S) is judged at :data:`ONSET_NIS`; the density in use is raised to at least the sum, and a hold
+    is lifted. The measured level never drops (rule 7: an onset only raises it): an onset beyond the hold but
+    within the measured density keeps the measured one."""
     gate = w[W_GATE]
     if dt <= 0.0 or gate <= 0.0 or not y * y > gate * S:
         return 0.0
@@ -155,6 +173,7 @@ def onset(w: np.ndarray, y: float, S: float, dt: float) -> float:
     level = _quantised(w, q_new)
     while _value(w, level) < q_new and _value(w, level) < cap2:
         level += 1.0
+    level = max(level, w[W_LEVEL])  # judged against the hold (in_use), never below what the window measured
     w[W_LEVEL] = level
     w[W_DENSITY2] = _value(w, level)
     w[W_ONSETS] += 1.0
