@@ -57,7 +57,8 @@ S_HEALTH_TRACKS = S_HEALTH_IMU_YAW + NH  # the tracks' health with the compiled 
 S_REST = S_HEALTH_TRACKS + NH  # the at-rest unit's block (sensors/yaw_evidence.py: EV_*, GN_*, AR_*)
 # the omega walk's hold (Arbitration rule 10): what the last joint-state message asks of the gyro's omega walk (> 0:
 # hold its density at most at this [(rad/s^2)^2/s], -1: no hold, 0: nothing new; the IMU takes it,
-# ``imu_kernel.take_hold``), and the stamp of the last joint-state message (int64: its "is set" flag, the stamp)
+# ``omega_walk.take_hold``), and the last joint-state message (int64: S_HAS_TRACKS_LAST 0: none yet, 1: it did not
+# hold omega, 2: it held omega; S_TRACKS_LAST its stamp [ns])
 S_OMEGA_HOLD = S_REST + NREST
 S_HAS_TRACKS_LAST, S_TRACKS_LAST = S_OMEGA_HOLD + 1, S_OMEGA_HOLD + 2
 NSLOTS = S_TRACKS_LAST + 1

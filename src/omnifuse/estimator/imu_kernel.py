@@ -527,7 +527,10 @@ def imu_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, work: np.ndarray, dt:
       (``P_USE_MESSAGE``); ``out`` receives O_RATE_VAR and O_YAW_VAR;
     - the prediction to the message's stamp first when ``dt`` [s] > 0 (``ekf.predict`` with the core's q and
       ``P_MAX_STEP``, as ``EkfCore.predict``: the pipeline's common step, which it hands over,
-      ``Pipeline._advance_dt``);
+      ``Pipeline._advance_dt``; a stale omega walk's hold was lapsed before it there, or in the run loop:
+      ``omega_walk.hold_stale``);
+    - the omega walk's hold the last joint-state message asked for (Arbitration rule 10,
+      ``omega_walk.take_hold``), taken after the prediction and before the gyro's evidence;
     - the bookings: the NIS of the gyro, the arbitration's diagnostics and the omega walk's density as their
       slotted diagnostics, always; with the gyro used and nothing rare (no re-anchoring, no rest ended, room in
       the ring), the rest as ``ImuUnit._book`` books it: the health reports (``health.report_slots``: a

@@ -21,6 +21,9 @@ and the innovations, for a layout of at most ``counters.MAX_SLOTTED_TRACKS`` tra
 unit's state in the slots; at rest the zero-velocity update, ``at_rest.zero_velocity_slots``) and, when the
 tracks' update passed its gate, the estimate's values into ``values``
 (:func:`~omnifuse.estimator.validity.estimate_values`: the same function as the emitter's call, on the same x, P).
+After the step it sets the yaw's own walk and the omega walk's hold it asks for
+(``omega_walk.tracks_hold``, Arbitration rule 10: a hold after two consecutive messages whose track update was
+applied and whose zero-rotation update was applied with a fresh gyro; none at rest), as ``TracksUnit._walk``.
 The unit (:class:`~omnifuse.estimator.sensors.tracks.TracksUnit`) books what the code leaves to it (a gate's count,
 the first health report, a changed health state's diagnostic) as its generic path does, in the same order
 (``tests/estimator/test_fast_path.py`` checks the two to the bit).
@@ -107,7 +110,9 @@ def tracks_apply(x: np.ndarray, P: np.ndarray, q: np.ndarray, rates: Any, work: 
     (module docstring: sqrt(rr) (0 without residual degrees of freedom), the disagreement, sqrt(var) / sigma_s,
     NIS, omega_tracks, healthy = applied and rr within the bound) and, when nothing else updates the state in
     this message, the estimate into ``values`` (with its copy of the slotted diagnostics, ``slots``: the shared
-    ``counters.slots``, which only the IMU's bookings change, so they are the emitter's). Returns the code
+    ``counters.slots``: the diagnostics in them only the IMU's bookings change, so they are the emitter's; this
+    call writes the omega walk's hold it asks for and its stamp, ``counters.S_OMEGA_HOLD`` on, outside them).
+    Returns the code
     (:data:`MOVED` ...)."""
     n = len(rates)
     constants = work[constants_at(n):]

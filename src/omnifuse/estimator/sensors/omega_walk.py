@@ -33,6 +33,14 @@ RTS smoother records, so the smoother predicts what the filter predicted.
 Without a fresh gyro reading there is no evidence: the other units predict with the configured
 ``yaw_accel_noise_radps2_rthz`` (``Shared.omega_prior``).
 
+The tracks hold the walk (Arbitration rule 10): two consecutive joint-state messages whose zero-rotation update
+was applied with a fresh gyro bound omega's change between them (Var <= :data:`HOLD_FACTOR` sigma^2), so the
+density in use is at most ``HOLD_FACTOR sigma^2 / dt`` (:func:`tracks_hold` asks, :func:`take_hold` takes it before
+a gyro reading's evidence, :func:`in_use` applies it). A message that does not hold or an onset lifts it, and it
+lapses before any prediction more than :data:`HOLD_FRESH_NS` after the message that set it (:func:`hold_stale`,
+where the yaw walk's ``Shared.walk_stale`` runs), so a gap of silence is never predicted with it. The hold is off
+the grid below (the RTS recording keeps a q per change, so one per hold taken, changed or lapsed).
+
 The density in use is kept on a log grid (:data:`STEP` between levels, anchored at the floor): the
 RTS smoother records each change (``Recording.qs``), so it changes only when it moves by that factor (to a
 neighbouring level only beyond 3/4 of a step, so an estimate near a boundary does not flip it).
@@ -120,9 +128,10 @@ def tracks_hold(slots: np.ndarray, stamp: int, held: bool, sigma2: float) -> Non
 def take_hold(w: np.ndarray, slots: np.ndarray, stamp: int) -> None:
     """Before a gyro reading at ``stamp`` [ns] joins the walk: the hold the last joint-state message asked for
     (:func:`tracks_hold`), taken once; a hold whose message is older than :data:`HOLD_FRESH_NS` lapses (tracks
-    that stop arriving hold nothing). While an onset is held (the gyro saw a rate change the next reading has
-    not decided yet) a hold is not taken: the tracks' update that asked for it was judged against the gyro
-    reading before the onset, and the onset lifted the hold (:func:`onset`)."""
+    that stop arriving hold nothing; :func:`hold_stale` lapsed a taken one already before this reading's
+    prediction). While an onset is held (the gyro saw a rate change the next reading has not decided yet) a hold
+    is not taken: the tracks' update that asked for it was judged against the gyro reading before the onset, and
+    the onset lifted the hold (:func:`onset`)."""
     cmd = slots[S_OMEGA_HOLD]
     if cmd != 0.0:
         if w[W_HELD] == 0.0:

@@ -24,7 +24,11 @@ the yaw changes only by omega, whose uncertainty the zero-rotation update's evid
 yaw walk on top made the yaw look less certain than that, so an absolute yaw's correlated drift, which its offset
 psi should take, went partly into the yaw. Tracks that stop arriving give the walk back: the pipeline restores it
 before a prediction more than ``WALK_OFF_FRESH_NS`` after the message that switched it off (``Shared.walk_stale``)
-(docs/estimator.md, Arbitration rule 9).
+(docs/estimator.md, Arbitration rule 9). Each message also says whether it holds the gyro's omega walk
+(``omega_walk.tracks_hold``, Arbitration rule 10): two consecutive messages whose zero-rotation update was applied
+with a fresh gyro bound omega's change between them, so the walk's density is held at ``2 sigma^2 / dt`` until the
+next message; a message without one (at rest, a gated update, commanded rotation) drops it, and the pipeline lapses
+it before a prediction more than 100 ms after the message (``omega_walk.hold_stale``).
 """
 
 from __future__ import annotations
