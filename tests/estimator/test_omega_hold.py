@@ -224,3 +224,13 @@ def test_a_gap_then_a_gyro_reading_is_predicted_with_the_unheld_density(tmp_path
     (x0, P0), (x1, P1), (x2, P2) = finals
     assert np.array_equal(x0, x1) and np.array_equal(P0, P1)
     assert np.array_equal(x0, x2) and np.array_equal(P0, P2)
+    # on an estimate grid (100 Hz) the gap is predicted in steps to each estimate's stamp: each with the density
+    pipeline = Pipeline(log.vehicle(), Config(filter=FilterSettings(estimate_rate_hz=100.0)), record=True)
+    for r, m in kept:
+        pipeline.push(r, m)
+    pipeline.finish()
+    rec = pipeline._recording
+    stamps = np.array(rec.stamps)
+    across = [i for i in range(len(stamps) - 1) if stamps[i] >= start and stamps[i + 1] <= stop + 10 * MS]
+    assert len(across) >= 25
+    assert {float(rec.qs[rec.q_of_step[i]][OMEGA]) for i in across} == {density}
