@@ -300,14 +300,7 @@ def test_an_interrupted_walk_loses_no_estimate(monkeypatch, circle, at, how, cut
     assert delivered == whole[:len(delivered)]
     assert 0 < len(delivered) < len(whole) // 2
     _counts_agree(pipeline.summary(), len(delivered))
-    pushed = sum(pipeline.received_counts().values())
-    rest = [item for item in messages if item[0] != "ground_truth"][pushed:]
-    # going on: the rest one by one (the per-message path), then finish
-    for role, msg in rest:
-        for est in pipeline.push(role, msg):
-            sink.on_estimate(est)
-    for est in pipeline.finish():
-        sink.on_estimate(est)
+    pushed = _go_on(pipeline, sink, messages)
     assert sink.got == whole
     assert pipeline.summary() == whole_summary
     # finishing instead: what the same messages pushed one by one give
@@ -324,6 +317,18 @@ def test_an_interrupted_walk_loses_no_estimate(monkeypatch, circle, at, how, cut
     assert pipeline.summary() == reference.summary()
     pipeline.salvage()  # nothing left to store: another call changes nothing
     assert pipeline.summary() == reference.summary()
+
+
+def _go_on(pipeline, sink, messages) -> int:
+    """After an interruption: the messages the pipeline has not received pushed one by one (the per-message path)
+    into ``sink``, then finish; returns how many it had received."""
+    pushed = sum(pipeline.received_counts().values())
+    for role, msg in [item for item in messages if item[0] != "ground_truth"][pushed:]:
+        for est in pipeline.push(role, msg):
+            sink.on_estimate(est)
+    for est in pipeline.finish():
+        sink.on_estimate(est)
+    return pushed
 
 
 class _CountBlocks(_Count):
@@ -345,12 +350,7 @@ def test_an_interrupted_walk_loses_no_estimate_of_a_block(monkeypatch, circle, a
     assert delivered == whole[:len(delivered)]
     _counts_agree(pipeline.summary(), len(delivered))
     assert not pipeline.estimate_blocks
-    pushed = sum(pipeline.received_counts().values())
-    for role, msg in [item for item in messages if item[0] != "ground_truth"][pushed:]:
-        for est in pipeline.push(role, msg):
-            sink.on_estimate(est)
-    for est in pipeline.finish():
-        sink.on_estimate(est)
+    _go_on(pipeline, sink, messages)
     assert sink.got == whole
     assert pipeline.summary() == whole_summary
 
