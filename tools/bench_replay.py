@@ -9,7 +9,10 @@ Builds a log of ``--minutes`` (default 60) of a 4-track vehicle driving a circle
 - ``omnifuse replay``: ``omnifuse replay IN -o OUT`` in-process (read, Pipeline, write /omnifuse/odom and /tf),
 
 as messages/s, multiples of real time and peak resident memory; and the same for a ``--memory-minutes`` log
-(default 10), to show that peak memory does not grow with the log's length. The CPU time per message is then
+(default 10), to show that peak memory does not grow with the log's length. Each omnifuse measure runs
+``--repeat`` times (default 3, fresh processes, one after the other) and the table gives the best CPU time (as
+``timeit`` does: on a shared machine the noise only adds), with the spread of the runs beside it; mcap-ros2's
+decode runs once (it is 15x slower and only the scale). The CPU time per message is then
 split into decoding (``omnifuse decode``), estimation (``replay, no output`` minus decoding) and output
 (``omnifuse replay`` minus ``replay, no output``). With ``--baseline-src DIR`` (another checkout's ``src``,
 e.g. the code before a change) the decode and the two replay measures also run on those sources, alternating
@@ -156,6 +159,8 @@ def main() -> None:
                         help="another checkout's src directory: its replay measured side by side")
     parser.add_argument("--rounds", type=int, default=2,
                         help="with --baseline-src: alternating runs per source tree, best taken (default 2)")
+    parser.add_argument("--repeat", type=int, default=3,
+                        help="runs of each omnifuse measure for the first table, best CPU time taken (default 3)")
     parser.add_argument("--child", nargs=2, metavar=("MEASURE", "LOG"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
@@ -176,8 +181,12 @@ def main() -> None:
                   file=sys.stderr, flush=True)
         results[minutes] = {}
         for name in MEASURES:
-            print(f"{minutes:g} min: {name} ...", file=sys.stderr, flush=True)
-            results[minutes][name] = run_child(name, path)
+            runs = 1 if name == "mcap-ros2 decode" else max(1, args.repeat)
+            got = []
+            for k in range(runs):
+                print(f"{minutes:g} min: {name} ({k + 1}/{runs}) ...", file=sys.stderr, flush=True)
+                got.append(run_child(name, path))
+            results[minutes][name] = best_of(got)
     side = side_by_side(directory / f"bench-{args.minutes:g}min.mcap", args) if args.baseline_src else None
     if not args.keep:
         for p in directory.glob("*.mcap"):
@@ -189,6 +198,15 @@ def main() -> None:
 
 
 SIDE_BY_SIDE = ("omnifuse decode", "replay, no output", "omnifuse replay")
+
+
+def best_of(runs: list[dict]) -> dict:
+    """The run with the least CPU time, with every run's CPU seconds (``cpu_runs``) and the largest peak memory
+    of them (memory is not noise: it is reported at its worst)."""
+    best = dict(min(runs, key=lambda r: r["cpu_s"]))
+    best["cpu_runs"] = [r["cpu_s"] for r in runs]
+    best["peak_rss_kb"] = max(r["peak_rss_kb"] for r in runs)
+    return best
 
 
 def split(cpu: dict[str, float]) -> dict[str, float]:
@@ -230,17 +248,20 @@ def report(results: dict[float, dict[str, dict]], lengths: list[float]) -> None:
     rows = results[main_len]
     base = rows["mcap-ros2 decode"]["cpu_s"]
     decode = rows["omnifuse decode"]["cpu_s"]
+    repeats = max(len(row.get("cpu_runs", [0])) for row in rows.values())
     print(f"\nreplay benchmark: {main_len:g}-minute log, {messages:,} messages (IMU {IMU_HZ} Hz, joint states "
-          f"{JOINT_HZ} Hz), one core; rates from CPU time (the machine is shared: wall time shown too)\n")
-    header = (f"| {'measure':<18} | {'CPU s':>6} | {'wall s':>6} | {'messages/s':>10} | {'x real time':>11} | "
-              f"{'vs mcap-ros2':>12} | {'vs omnifuse decode':>18} | {'peak RSS MB':>11} |")
+          f"{JOINT_HZ} Hz), one core; rates from CPU time (the machine is shared: wall time shown too), the best of "
+          f"{repeats} runs of each omnifuse measure\n")
+    header = (f"| {'measure':<18} | {'CPU s':>6} | {'runs, CPU s':>17} | {'wall s':>6} | {'messages/s':>10} | "
+              f"{'x real time':>11} | {'vs mcap-ros2':>12} | {'vs omnifuse decode':>18} | {'peak RSS MB':>11} |")
     for minutes in lengths[1:]:
         header += f" {'peak RSS MB (' + format(minutes, 'g') + ' min)':>22} |"
     print(header)
     print("|" + "|".join("-" * (len(c)) for c in header.split("|")[1:-1]) + "|")
     for name, row in rows.items():
         cpu = row["cpu_s"]
-        line = (f"| {name:<18} | {cpu:6.2f} | {row['wall_s']:6.2f} | {messages / cpu:10,.0f} | "
+        spread = "-".join(f"{c:.2f}" for c in (min(row.get("cpu_runs", [cpu])), max(row.get("cpu_runs", [cpu]))))
+        line = (f"| {name:<18} | {cpu:6.2f} | {spread:>17} | {row['wall_s']:6.2f} | {messages / cpu:10,.0f} | "
                 f"{main_len * 60 / cpu:11,.0f} | {base / cpu:11.2f}x | {cpu / decode:17.2f}x | "
                 f"{row['peak_rss_kb'] / 1024:11.1f} |")
         for minutes in lengths[1:]:
@@ -249,6 +270,12 @@ def report(results: dict[float, dict[str, dict]], lengths: list[float]) -> None:
     print("\n'vs mcap-ros2': speed-up over mcap-ros2-support's decoding; 'vs omnifuse decode': time relative to "
           "omnifuse's own decoding (issue 12's target: <= 3x with -o); real time = log duration / CPU time "
           "(targets: >= 300x with -o, >= 500x without output).")
+    pairs = list(zip(rows["omnifuse replay"].get("cpu_runs", []), rows["omnifuse decode"].get("cpu_runs", []),
+                     strict=False))
+    if len(pairs) > 1:  # the same ratio run by run (the k-th replay over the k-th decode): how far the noise moves it
+        ratios = [r / d for r, d in pairs]
+        print(f"\n'omnifuse replay' over 'omnifuse decode' run by run: {min(ratios):.2f}x-{max(ratios):.2f}x "
+              f"({len(ratios)} pairs)")
     parts = split({name: row["cpu_s"] for name, row in rows.items()})
     print("\nCPU us per message: " + ", ".join(f"{part} {cpu / messages * 1e6:.2f}" for part, cpu in parts.items())
           + " (estimation: replay without output minus decoding; output: replay with -o minus replay without)")
