@@ -184,3 +184,31 @@ def test_an_mcap_sink_whose_count_fell_behind_its_held_estimates_writes_them_all
     sink._pending.append(objects[300])  # what the interrupted on_estimate had done
     sink.close()
     assert sum(1 for r in _records(path) if r[0] == "/omnifuse/odom") == 301
+
+
+def test_a_trajectory_interrupted_between_its_appends_keeps_whole_poses_only(sparse_truth):
+    """A Ctrl-C between the appends of one pose (object or block) leaves no pose without its stamp: the trajectory and
+    the final pose are the complete ones, and the poses appended after it line up."""
+    blocks: list = []
+    whole = TrajectorySink()
+    seen = _Seen()
+    seen.on_estimates = blocks.append  # type: ignore[attr-defined]
+    with read_log(sparse_truth) as log:
+        runner.run(log.messages(), Pipeline(log.vehicle()), [whole, seen])
+    assert blocks, "the run loop made no block"
+    block = blocks[0]
+    sink = TrajectorySink()
+    e = sink.estimate
+    e.x.frombytes(block.rows[:, 0].copy().tobytes())  # what an interrupted extend had done: x in, no stamps
+    assert len(sink.estimate.trajectory().stamps_ns) == 0 and sink.estimate.final_pose() is None
+    sink.on_estimates(block)
+    e.x.append(1.0)  # an interrupted on_estimate: x and y of the next pose, not its stamp
+    e.y.append(2.0)
+    traj = e.trajectory()
+    assert len(e.x) == len(e.y) == len(e.yaw) == len(e.stamps) == len(block)
+    assert len(traj.stamps_ns) == len(block) and e.final_pose() == {"x": block.rows[-1, 0], "y": block.rows[-1, 1],
+                                                            "yaw": block.rows[-1, 2]}
+    e.x.append(3.0)
+    sink.on_estimates(block)  # goes on after it: the poses line up
+    assert len(e.x) == len(e.y) == len(e.yaw) == len(e.stamps) == 2 * len(block)
+    assert list(e.x[len(block):]) == block.rows[:, 0].tolist()

@@ -394,7 +394,10 @@ def _payload_layout(fmt: str, head: int, names: int) -> tuple[int, list[int]] | 
 
 
 class PoseRecorder:
-    """Planar poses (stamp, x, y, yaw) in compact arrays: 32 bytes a pose."""
+    """Planar poses (stamp, x, y, yaw) in compact arrays: 32 bytes a pose.
+
+    A pose counts once its stamp is in: every append puts x, y and yaw first and the stamp last, and the readers
+    take ``len(stamps)`` poses, so an interruption (Ctrl-C) between the appends leaves no half pose behind."""
 
     def __init__(self) -> None:
         self.stamps = array("q")
@@ -403,17 +406,27 @@ class PoseRecorder:
         self.yaw = array("d")
 
     def add(self, stamp_ns: int, x: float, y: float, yaw: float) -> None:
-        self.stamps.append(stamp_ns)
+        self._settle()
         self.x.append(x)
         self.y.append(y)
         self.yaw.append(yaw)
+        self.stamps.append(stamp_ns)
 
     def extend(self, block: EstimateBlock) -> None:
         """The poses of a block of estimates (the same values as :meth:`add` of each)."""
-        self.stamps.frombytes(np.ascontiguousarray(block.stamps, np.int64).tobytes())
+        self._settle()
+        stamps = np.ascontiguousarray(block.stamps, np.int64).tobytes()
         rows = block.rows
         for column, values in enumerate((self.x, self.y, self.yaw)):
             values.frombytes(np.ascontiguousarray(rows[:, column]).tobytes())
+        self.stamps.frombytes(stamps)
+
+    def _settle(self) -> None:
+        """Drop what an interrupted append left of a pose without its stamp (x, y or yaw beyond the stamps)."""
+        n = len(self.stamps)
+        for values in (self.x, self.y, self.yaw):
+            if len(values) > n:
+                del values[n:]
 
     def add_odometry(self, odom: Odometry) -> None:
         self.add(odom.stamp_ns, odom.position[0], odom.position[1], yaw_from_quat(odom.orientation))
@@ -424,11 +437,13 @@ class PoseRecorder:
     def final_pose(self) -> dict[str, float] | None:
         if not self.stamps:
             return None
-        return {"x": self.x[-1], "y": self.y[-1], "yaw": self.yaw[-1]}
+        last = len(self.stamps) - 1
+        return {"x": self.x[last], "y": self.y[last], "yaw": self.yaw[last]}
 
     def trajectory(self) -> Trajectory:
         from omnifuse.metrics import Trajectory
 
+        self._settle()
         return Trajectory.from_lists(self.stamps, self.x, self.y, self.yaw)
 
 
@@ -451,11 +466,14 @@ class TrajectorySink:
             self.truth.add(msg)
 
     def on_estimate(self, estimate: Estimate) -> None:
-        stamps, xs, ys, yaws = self._append  # PoseRecorder.add, inline
-        stamps(estimate.stamp_ns)
+        stamps, xs, ys, yaws = self._append  # PoseRecorder.add, inline (the stamp last: a pose counts once it is in)
+        e = self.estimate
+        if len(e.x) != len(e.stamps):
+            e._settle()
         xs(estimate.x)
         ys(estimate.y)
         yaws(estimate.yaw)
+        stamps(estimate.stamp_ns)
 
     def on_estimates(self, block: EstimateBlock) -> None:
         self.estimate.extend(block)
