@@ -97,11 +97,39 @@ def _records(plan: _Plan, datas: Sequence[bytes | memoryview]) -> tuple[bytes, n
     if len(joined) != size * len(datas) or set(map(len, datas)) != {size}:
         return None
     rows = np.frombuffer(joined, np.uint8).reshape(len(datas), size)
+    return (joined, rows) if _fixed(plan, rows) else None
+
+
+def _fixed(plan: _Plan, rows: np.ndarray) -> bool:
+    """Whether every row has the first one's bytes wherever the layout is fixed."""
     for start, end in plan.check:
         block = rows[:, start:end]
         if not (block == block[0]).all():
-            return None
-    return joined, rows
+            return False
+    return True
+
+
+def _gathered(plan: _Plan, records: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """:func:`_records` of the messages of ``records`` (:class:`omnifuse.io.mcap_scan.Records`: their bytes where
+    they lie in the chunks read), gathered by numpy: the same rows, no Python object per message."""
+    size = plan.size
+    starts = records.starts
+    if not ((records.ends - starts) == size).all():
+        return None
+    bufs, src = records.bufs, records.src
+    if src is None:
+        rows = _window(bufs[0], size)[starts]
+    else:
+        rows = np.empty((len(starts), size), np.uint8)
+        for k in np.unique(src).tolist():
+            mine = src == k
+            rows[mine] = _window(bufs[k], size)[starts[mine]]
+    return (rows, rows) if _fixed(plan, rows) else None
+
+
+def _window(buf: Any, size: int) -> np.ndarray:
+    """The ``size`` bytes of ``buf`` from every offset on, as rows (a view: row k starts at byte k)."""
+    return np.ndarray((len(buf) - size + 1, size), np.uint8, buffer=buf, strides=(1, 1))
 
 
 def _columns(plan: _Plan, joined: bytes, rows: np.ndarray, count: int) -> list[list[tuple[float, ...]] | repeat]:
@@ -196,36 +224,37 @@ class Group:
                            velocity=_floats(plan, joined, count, offset, n) if n else np.zeros((count, 0)))
 
 
-def imu_group(datas: Sequence[bytes | memoryview]) -> Group | None:
+def imu_group(datas: Sequence[bytes | memoryview], records: Any = None) -> Group | None:
     """The Imu messages of ``datas`` (CDR bytes) as a :class:`Group`, or None when they are not all of the last
-    layout seen."""
+    layout seen. ``records`` (:class:`omnifuse.io.mcap_scan.Records`), when given, are the messages instead of
+    ``datas`` (None then)."""
     layout = cdr._imu_last[0]
-    if layout is None or len(datas) < MIN_MESSAGES:
+    if layout is None or len(datas if records is None else records) < MIN_MESSAGES:
         return None
     plan = _plan_of(layout, _imu_plan)
-    got = _records(plan, datas)
+    got = _records(plan, datas) if records is None else _gathered(plan, records)
     if got is None or got[1][0, 1] != layout.kind or int.from_bytes(got[1][0, 12:16].tobytes(),
                                                                        "little" if layout.kind else "big") != layout.n:
         return None
     joined, rows = got
-    return Group(plan, joined, rows, len(datas), True, None)
+    return Group(plan, joined, rows, len(rows), True, None)
 
 
-def joint_group(datas: Sequence[bytes | memoryview]) -> Group | None:
+def joint_group(datas: Sequence[bytes | memoryview], records: Any = None) -> Group | None:
     """The JointState messages of ``datas`` (CDR bytes) as a :class:`Group`, or None when they are not all of the
-    last layout seen."""
+    last layout seen; ``records`` as :func:`imu_group`'s."""
     layout = cdr._joint_last[0]
-    if layout is None or len(datas) < MIN_MESSAGES:
+    if layout is None or len(datas if records is None else records) < MIN_MESSAGES:
         return None
     plan = _plan_of(layout, _joint_plan)
-    got = _records(plan, datas)
+    got = _records(plan, datas) if records is None else _gathered(plan, records)
     if got is None:
         return None
     joined, rows = got
     first = cdr.decode_joint_state(rows[0].tobytes())  # the layout's own check (its names, counts) on one of them
     if cdr._joint_last[0] is not layout or len(first.position) != layout.counts[0]:
         return None
-    return Group(plan, joined, rows, len(datas), False, layout.names)
+    return Group(plan, joined, rows, len(rows), False, layout.names)
 
 
 def decode_imus(datas: Sequence[bytes | memoryview], columns: dict[str, Any] | None = None) -> list[Imu] | None:

@@ -29,7 +29,7 @@ from mcap import records as mr
 from omnifuse.config import Topics
 from omnifuse.errors import OmnifuseError
 from omnifuse.io.cdr import DECODERS, CdrError
-from omnifuse.io.mcap_scan import Damage, LogIndex, McapWalker
+from omnifuse.io.mcap_scan import Damage, LogIndex, McapWalker, Records
 from omnifuse.io.ros2_types import (
     IMU,
     JOINT_STATE,
@@ -270,18 +270,25 @@ class LogReader:
         roles = {cid: role for cid, (role, _) in route.items()}
         decoders = {cid: decode for cid, (_, decode) in route.items()}
         decode_batch = _BatchDecoder(roles, decoders, self._type_of_channel, wanted)
+        columns = decode_batch.wanted
         undecodable = 0
         read = 0
-        for whole in self._walker.batches(lambda c: c.id in role_of):
-            for at in range(0, len(whole), BATCH):
-                batch = whole[at:at + BATCH] if len(whole) > BATCH else whole
-                read += len(batch)
+        for whole in self._walker.tables(lambda c: c.id in role_of):
+            size = len(whole)
+            for at in range(0, size, BATCH):
+                records = whole[at:at + BATCH] if size > BATCH else whole
+                read += len(records)
+                batch = None
                 try:  # the common case: every message of the batch decodes, many at once where they can
-                    out = decode_batch(batch)
+                    if columns[0]:
+                        out = decode_batch.records(records)
+                    else:
+                        batch = records.tuples()
+                        out = decode_batch(batch)
                 except (CdrError, struct.error, ValueError, IndexError):
                     # one does not: again one by one, dropping those that do not (the decoders are pure)
                     out = []
-                    for _log_time, channel_id, data in batch:
+                    for _log_time, channel_id, data in batch if batch is not None else records.tuples():
                         role, decode = route[channel_id]
                         try:
                             msg = decode(data)
@@ -363,6 +370,52 @@ class _BatchDecoder:
                 columns.put(roles[cid], at, got)
                 groups.append((roles[cid], group, at))
         return cdr_bulk.Batch(len(batch), columns, list(map(roles.__getitem__, channels)), objects, groups)
+
+    def records(self, records: Records) -> list[tuple[str, Message]]:
+        """:meth:`__call__` with the columns of ``records`` (:class:`omnifuse.io.mcap_scan.Records`): the same list,
+        the bulk-decoded channels' bytes gathered from the chunks by numpy rather than sliced out one by one."""
+        size = len(records)
+        if size < 16 or not self.bulk:
+            return self(records.tuples())
+        np = self.np
+        ids = records.channels
+        first_id = int(ids[0])
+        if (ids == first_id).all():
+            order = [first_id]
+        else:
+            found, first = np.unique(ids, return_index=True)
+            order = found[np.argsort(first)].tolist()  # in the order first met: the set below is the same set
+        kinds = set(order)
+        if not any(cid in self.bulk for cid in kinds):
+            return self(records.tuples())
+        roles, decoders = self.roles, self.decoders
+        cdr_bulk = self.cdr_bulk
+        columns = cdr_bulk.Columns(size)
+        group_of = self.groups
+        if len(kinds) == 1:
+            cid = first_id
+            group = group_of[cid]((), records) if cid in group_of else None
+            if group is None:
+                return cdr_bulk.Batch.of(list(zip(repeat(roles[cid]), map(decoders[cid], records.datas()),
+                                                  strict=False)), columns)
+            got: dict[str, Any] = {}
+            group.columns(got)
+            columns.put(roles[cid], slice(None), got)
+            return cdr_bulk.Batch(size, columns, roles[cid], None, [(roles[cid], group, None)])
+        objects = np.empty(size, dtype=object)
+        groups = []
+        for cid in kinds:
+            at = np.flatnonzero(ids == cid)
+            mine = records.taken(at)
+            group = group_of[cid]((), mine) if cid in group_of else None
+            if group is None:
+                objects[at] = list(map(decoders[cid], mine.datas()))
+            else:
+                got = {}
+                group.columns(got)
+                columns.put(roles[cid], at, got)
+                groups.append((roles[cid], group, at))
+        return cdr_bulk.Batch(size, columns, list(map(roles.__getitem__, ids.tolist())), objects, groups)
 
     def _plain(self, batch: list[tuple[int, int, Any]], channels: list[int], kinds: set[int]) -> list[
             tuple[str, Message]]:

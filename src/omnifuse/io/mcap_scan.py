@@ -24,17 +24,15 @@ a file without summary, the next chunk's start time, which is exact for files wr
 
 from __future__ import annotations
 
-import bisect
-import operator
 import struct
 import zlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from io import BytesIO
-from operator import itemgetter
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import zstandard
 from mcap import records as mr
 from mcap.data_stream import ReadDataStream
@@ -70,6 +68,77 @@ SIZE_ESTIMATE_DISCOUNT = 0.75
 
 RawMessage = tuple[int, int, bytes | memoryview]
 """(log time [ns], channel id, CDR bytes): bytes from a chunk, a memoryview for a message outside chunks."""
+
+
+class Records:
+    """Messages as arrays, in their order: ``times`` (uint64 log times), ``channels`` and where each one's bytes lie,
+    ``starts`` to ``ends`` (int64) in ``bufs[src[k]]`` (``src`` None: all in ``bufs[0]``), the decompressed chunks
+    they came from. What :meth:`McapWalker.tables` hands out: a reader that takes the messages' bytes in bulk
+    (:mod:`omnifuse.io.cdr_bulk`) slices them out with numpy, no Python object per message; :meth:`tuples` gives
+    the same messages as :data:`RawMessage` (what :meth:`McapWalker.batches` hands out)."""
+
+    __slots__ = ("bufs", "channels", "ends", "src", "starts", "times")
+
+    def __init__(self, bufs: list[bytes | memoryview], src: np.ndarray | None, times: np.ndarray,
+                 channels: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> None:
+        self.bufs, self.src, self.times, self.channels = bufs, src, times, channels
+        self.starts, self.ends = starts, ends
+
+    def __len__(self) -> int:
+        return len(self.times)
+
+    def __getitem__(self, at: slice) -> Records:
+        src = self.src
+        return Records(self.bufs, None if src is None else src[at], self.times[at], self.channels[at],
+                       self.starts[at], self.ends[at])
+
+    def taken(self, order: np.ndarray) -> Records:
+        """The messages at the positions ``order`` (an index array)."""
+        src = self.src
+        return Records(self.bufs, None if src is None else src[order], self.times[order], self.channels[order],
+                       self.starts[order], self.ends[order])
+
+    def datas(self) -> list[bytes | memoryview]:
+        """Every message's bytes (a slice of its buffer: bytes of a chunk, a memoryview of a loose message)."""
+        starts, ends = self.starts.tolist(), self.ends.tolist()
+        if self.src is None:
+            buf = self.bufs[0]
+            return [buf[a:b] for a, b in zip(starts, ends, strict=True)]
+        bufs = self.bufs
+        return [bufs[k][a:b] for k, a, b in zip(self.src.tolist(), starts, ends, strict=True)]
+
+    def tuples(self) -> list[RawMessage]:
+        return list(zip(self.times.tolist(), self.channels.tolist(), self.datas(), strict=True))
+
+    def compact(self) -> Records:
+        """The same messages with their bytes copied into one buffer of their own (no more of a chunk kept alive
+        than they hold)."""
+        datas = self.datas()
+        lengths = np.fromiter(map(len, datas), dtype=np.int64, count=len(datas))
+        ends = np.cumsum(lengths)
+        return Records([b"".join(datas)], None, self.times, self.channels, ends - lengths, ends)
+
+    @staticmethod
+    def join(first: Records, then: Records) -> Records:
+        """``first``'s messages, then ``then``'s."""
+        if first.src is None and then.src is None and len(first.bufs) == 1 and first.bufs[0] is then.bufs[0]:
+            src = None
+            bufs = first.bufs
+        else:
+            a = first.src if first.src is not None else np.zeros(len(first), dtype=np.int64)
+            b = then.src if then.src is not None else np.zeros(len(then), dtype=np.int64)
+            src = np.concatenate((a, b + len(first.bufs)))
+            bufs = first.bufs + then.bufs
+        return Records(bufs, src, np.concatenate((first.times, then.times)),
+                       np.concatenate((first.channels, then.channels)), np.concatenate((first.starts, then.starts)),
+                       np.concatenate((first.ends, then.ends)))
+
+
+def _records_of(data: bytes | memoryview, rows: list[tuple[int, int, int, int]]) -> Records:
+    """Records of ``(log time, channel id, start, end)`` rows in ``data``."""
+    table = np.array(rows, dtype=np.uint64).reshape(-1, 4)
+    rest = table[:, 1:].astype(np.int64)
+    return Records([data], None, table[:, 0].copy(), rest[:, 0].copy(), rest[:, 1].copy(), rest[:, 2].copy())
 
 
 @dataclass(slots=True)
@@ -262,6 +331,13 @@ class McapWalker:
                 with_header: bool = False) -> Iterator[list[RawMessage]]:
         """:meth:`messages` as lists (a chunk's or less): the same messages in the same order, for a reader that
         handles each message in its own loop rather than through one more generator per message."""
+        for records in self.tables(wanted, with_header):
+            yield records.tuples()
+
+    def tables(self, wanted: Callable[[mr.Channel], bool] | None = None,
+               with_header: bool = False) -> Iterator[Records]:
+        """:meth:`batches` as :class:`Records` (arrays over the chunks' bytes): the same messages in the same
+        lists."""
         index = self.index
         index.damage = list(self._summary_damage)
         index.message_counts = {}
@@ -278,29 +354,32 @@ class McapWalker:
             return channel_id in wanted_ids
 
         thresholds = self._release_thresholds()
-        pending: list[RawMessage] = []
-        pending_times: list[int] = []
+        pending: Records | None = None
         self._skip = 0 if with_header else 22
         for release_before, batch in self._batches(accept, wanted_ids, thresholds):
-            cut = bisect.bisect_left(pending_times, release_before)
-            if cut:
-                yield pending[:cut] if cut < len(pending) else pending
-            rest = pending[cut:]
-            times = [m[0] for m in batch]
-            in_order = all(map(operator.le, times, times[1:]))
-            if not rest and in_order:
-                pending, pending_times = batch, times  # the common case: a chunk in time order after the last
-            elif in_order and pending_times[-1] <= times[0]:
-                # what is left (in order) no later than the chunk: the stable sort below would keep this order
-                pending, pending_times = rest + batch, pending_times[cut:] + times
+            rest = None
+            if pending is not None:
+                cut = int(np.searchsorted(pending.times, release_before, side="left")) if release_before < 2**64 \
+                    else len(pending)
+                if cut:
+                    yield pending[:cut] if cut < len(pending) else pending
+                rest = pending[cut:] if cut < len(pending) else None
+            times = batch.times
+            in_order = len(times) < 2 or bool((times[1:] >= times[:-1]).all())
+            if rest is None and in_order:
+                pending = batch  # the common case: a chunk in time order after the last
             else:
-                pending = sorted(rest + batch, key=itemgetter(0))
-                pending_times = [m[0] for m in pending]
+                # what is held back keeps no more of its chunk alive than its own bytes (bounded memory)
+                merged = batch if rest is None else Records.join(rest.compact(), batch)
+                if not (in_order and (rest is None or rest.times[-1] <= times[0])):
+                    # a stable sort: what came first stays first among messages of the same time
+                    merged = merged.taken(np.argsort(merged.times, kind="stable"))
+                pending = merged
             if len(pending) > MAX_PENDING:
                 excess = len(pending) - MAX_PENDING
                 yield pending[:excess]
-                pending, pending_times = pending[excess:], pending_times[excess:]
-        if pending:
+                pending = pending[excess:]
+        if pending is not None and len(pending):
             yield pending
         self._estimate_from_sizes()
         index.walked = True
@@ -326,7 +405,7 @@ class McapWalker:
         return out
 
     def _batches(self, accept: Callable[[int], bool], wanted_ids: set[int],
-                 thresholds: dict[int, int]) -> Iterator[tuple[int, list[RawMessage]]]:
+                 thresholds: dict[int, int]) -> Iterator[tuple[int, Records]]:
         """(release-before time, messages) per chunk (or per loose message), in file order."""
         index, f = self.index, self._file
         counts = index.message_counts
@@ -375,7 +454,8 @@ class McapWalker:
                 channel_id, _seq, log_time, _pub = _MSG.unpack_from(content)
                 counts[channel_id] = counts.get(channel_id, 0) + 1
                 if accept(channel_id):
-                    yield log_time, [(log_time, channel_id, memoryview(content)[self._skip:])]
+                    yield log_time, _records_of(memoryview(content), [(log_time, channel_id, self._skip,
+                                                                        len(content))])
             elif op in (OP_SCHEMA, OP_CHANNEL):
                 self._definition(op, f.read(length))
             elif op == OP_ATTACHMENT and collect_meta:
@@ -488,7 +568,7 @@ class McapWalker:
 
     def _chunk(self, content: memoryview, pos: int, accept: Callable[[int], bool], wanted_ids: set[int],
                thresholds: dict[int, int], truncated: bool = False,
-               hint: bytes | None = None) -> Iterator[tuple[int, list[RawMessage]]]:
+               hint: bytes | None = None) -> Iterator[tuple[int, Records]]:
         index = self.index
         damage = Damage(pos, len(content) + 9, "", chunk=True)
         try:
@@ -528,16 +608,18 @@ class McapWalker:
             self._chunk_records_bytes += len(data)
             self._chunk_messages += total
         release_before = thresholds.get(pos, start)
-        if batch:
+        if batch is not None:
             yield release_before, batch
 
     def _chunk_records(self, data: bytes, accept: Callable[[int], bool], wanted_ids: set[int],
-                       hint: bytes | None = None) -> tuple[list[RawMessage], int, int]:
-        """The wanted messages of a chunk's records, how many bytes of complete records it held, how many messages.
+                       hint: bytes | None = None) -> tuple[Records | None, int, int]:
+        """The wanted messages of a chunk's records (None: none), how many bytes of complete records it held, how
+        many messages.
 
-        A message's bytes are a copy (a slice of ``data``, the decompressed chunk), not a memoryview of it: bytes
-        are no work for the garbage collector, which walks every memoryview (and the tuple holding it) of a chunk
-        again and again while they wait to be read (measured: an eighth of walking a chunk).
+        The messages are :class:`Records` over ``data`` (the decompressed chunk); :meth:`Records.tuples` slices
+        each one's bytes out as a copy (bytes), not a memoryview: bytes are no work for the garbage collector,
+        which walks every memoryview (and the tuple holding it) of a chunk again and again while they wait to be
+        read (measured: an eighth of walking a chunk).
 
         ``hint``, the chunk's message index (:meth:`_message_offsets`), lets :meth:`_indexed_records` take the
         records it lists at once (numpy) where they are what walking the records one by one meets first; the walk
@@ -545,13 +627,14 @@ class McapWalker:
         counts = self.index.message_counts
         rec_unpack, head_unpack = _REC.unpack_from, _MSG_RECORD_HEAD.unpack_from
         seen: dict[int, list] = {}  # per channel in this chunk, in the order first met: [wanted, messages]
-        out: list[RawMessage] = []
+        taken: list[tuple[np.ndarray, ...]] = []   # what _indexed_records took: (times, channels, starts, ends)
+        rows: list[tuple[int, int, int, int]] = []  # what the walk one by one takes: (time, channel, start, end)
         size = len(data)
         pos = 0
         skip = self._skip
         if hint is not None and len(hint) >= 16 * MIN_INDEXED:
-            pos = self._indexed_records(data, hint, accept, wanted_ids, seen, out)
-        append = out.append
+            pos = self._indexed_records(data, hint, accept, wanted_ids, seen, taken)
+        append = rows.append
         while pos + 31 <= size:
             # one unpack for the record header and the message header (most records are messages)
             op, length, channel_id, log_time = head_unpack(data, pos)
@@ -564,7 +647,7 @@ class McapWalker:
                     channel = seen[channel_id] = [channel_id in wanted_ids or accept(channel_id), 0]
                 channel[1] += 1
                 if channel[0]:
-                    append((log_time, channel_id, data[pos + 9 + skip:end]))
+                    append((log_time, channel_id, pos + 9 + skip, end))
             elif op in (OP_SCHEMA, OP_CHANNEL):
                 self._definition(op, data[pos + 9:end])
             pos = end
@@ -580,18 +663,21 @@ class McapWalker:
             if op in (OP_SCHEMA, OP_CHANNEL):
                 self._definition(op, data[pos + 9:end])
             pos = end
+        out = Records([data], None, *taken[0]) if taken else None
+        if rows:
+            walked = _records_of(data, rows)
+            out = walked if out is None else Records.join(out, walked)
         return out, pos, total
 
     def _indexed_records(self, data: bytes, hint: bytes, accept: Callable[[int], bool], wanted_ids: set[int],
-                         seen: dict[int, list], out: list[RawMessage]) -> int:
+                         seen: dict[int, list], out: list[tuple[np.ndarray, ...]]) -> int:
         """:meth:`_chunk_records`' walk over the message records ``hint`` lists, all at once: where they are a run of
         records from the chunk's start, each a message record (opcode, a length of at least its header) that ends
         where the next begins, within the chunk, they are exactly the records the walk one by one meets first (no
         other record lies between them), and their messages are taken as it takes them: channels decided in the
-        order first met (``seen``), the wanted ones' messages into ``out`` in record order. Returns where the walk
-        goes on: after the last of them, or 0 (nothing taken) where the hint does not hold."""
-        import numpy as np
-
+        order first met (``seen``), the wanted ones' messages into ``out`` in record order (one tuple of arrays:
+        log times, channels, starts and ends of their bytes). Returns where the walk goes on: after the last of
+        them, or 0 (nothing taken) where the hint does not hold."""
         size = len(data)
         starts = np.sort(np.frombuffer(hint, dtype="<u8")[1::2])
         if (starts[1:] == starts[:-1]).any():  # an offset listed twice (a damaged index): once is enough
@@ -619,9 +705,8 @@ class McapWalker:
                 wanted.append(channel_id)
         if wanted:
             mine = slice(None) if len(wanted) == len(ids) else np.isin(channels, wanted)
-            times = words[starts[mine] + 15].tolist()
-            cuts = zip((starts[mine] + 9 + self._skip).tolist(), ends[mine].tolist(), strict=True)
-            out.extend(zip(times, channels[mine].tolist(), [data[a:b] for a, b in cuts], strict=True))
+            at = starts[mine]
+            out.append((words[at + 15].astype(np.uint64), channels[mine], at + (9 + self._skip), ends[mine]))
         return int(ends[-1])
 
     def _resync(self, start: int) -> int:
