@@ -35,7 +35,7 @@ MIN_MESSAGES = 8
 class _Plan:
     """Where the fields of one layout sit: byte offsets of the frame_id, the checked block and the float runs."""
 
-    __slots__ = ("big_endian", "check", "floats", "frame", "size", "stamp")
+    __slots__ = ("big_endian", "check", "fixed", "floats", "frame", "size", "stamp")
 
     def __init__(self, size: int, frame: tuple[int, int], floats: list[tuple[int, int]],
                  check: list[tuple[int, int]], big_endian: bool) -> None:
@@ -43,6 +43,7 @@ class _Plan:
         self.frame = frame                       # (start, end) of the frame_id's bytes, NUL included
         self.floats = floats                     # (offset, count) of each run of float64
         self.check = check                       # (start, end) byte ranges that must equal the first message's
+        self.fixed = np.concatenate([np.arange(a, b) for a, b in check])  # the bytes of those ranges
         # kept, not read back from the dtype: numpy calls the machine's own order "=", not "<" or ">"
         self.big_endian = big_endian
         order = ">" if big_endian else "<"
@@ -102,11 +103,8 @@ def _records(plan: _Plan, datas: Sequence[bytes | memoryview]) -> tuple[bytes, n
 
 def _fixed(plan: _Plan, rows: np.ndarray) -> bool:
     """Whether every row has the first one's bytes wherever the layout is fixed."""
-    for start, end in plan.check:
-        block = rows[:, start:end]
-        if not (block == block[0]).all():
-            return False
-    return True
+    block = rows[:, plan.fixed]  # one comparison for all the ranges
+    return bool((block == block[0]).all())
 
 
 def _gathered(plan: _Plan, records: Any) -> tuple[np.ndarray, np.ndarray] | None:
@@ -119,11 +117,14 @@ def _gathered(plan: _Plan, records: Any) -> tuple[np.ndarray, np.ndarray] | None
     bufs, src = records.bufs, records.src
     if src is None:
         rows = _window(bufs[0], size)[starts]
+    elif (src == src[0]).all():  # all in one of the buffers (the common case: a list of one chunk)
+        rows = _window(bufs[int(src[0])], size)[starts]
     else:
         rows = np.empty((len(starts), size), np.uint8)
-        for k in np.unique(src).tolist():
+        for k, buf in enumerate(bufs):
             mine = src == k
-            rows[mine] = _window(bufs[k], size)[starts[mine]]
+            if mine.any():
+                rows[mine] = _window(buf, size)[starts[mine]]
     return (rows, rows) if _fixed(plan, rows) else None
 
 

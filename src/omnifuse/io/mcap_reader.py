@@ -322,6 +322,7 @@ class _BatchDecoder:
         self.roles, self.decoders = roles, decoders
         self.wanted = wanted if wanted is not None else [False]  # [True]: with columns (cdr_bulk.Columns)
         self.bulk: dict[int, Callable[..., Any]] = {}
+        self.role_at: Any = None
         if any(types[cid] in (IMU, JOINT_STATE) for cid in roles):
             from omnifuse.io import cdr_bulk  # numpy: only for a log that has them
 
@@ -380,11 +381,16 @@ class _BatchDecoder:
         np = self.np
         ids = records.channels
         first_id = int(ids[0])
-        if (ids == first_id).all():
+        other = ids != first_id
+        if not other.any():
             order = [first_id]
-        else:
-            found, first = np.unique(ids, return_index=True)
-            order = found[np.argsort(first)].tolist()  # in the order first met: the set below is the same set
+        else:  # the channels in the order first met: the set below is the same set as __call__'s
+            second = int(ids[other.argmax()])
+            if (other & (ids != second)).any():
+                found, first = np.unique(ids, return_index=True)
+                order = found[np.argsort(first)].tolist()
+            else:
+                order = [first_id, second]
         kinds = set(order)
         if not any(cid in self.bulk for cid in kinds):
             return self(records.tuples())
@@ -415,7 +421,12 @@ class _BatchDecoder:
                 group.columns(got)
                 columns.put(roles[cid], at, got)
                 groups.append((roles[cid], group, at))
-        return cdr_bulk.Batch(size, columns, list(map(roles.__getitem__, ids.tolist())), objects, groups)
+        role_at = self.role_at
+        if role_at is None:  # channel id -> role, for a whole list at once
+            role_at = self.role_at = np.empty(max(roles) + 1, dtype=object)
+            for cid, role in roles.items():
+                role_at[cid] = role
+        return cdr_bulk.Batch(size, columns, role_at[ids].tolist(), objects, groups)
 
     def _plain(self, batch: list[tuple[int, int, Any]], channels: list[int], kinds: set[int]) -> list[
             tuple[str, Message]]:
