@@ -18,6 +18,7 @@ made, the same to the bit as the eager decoders' (tests/io/test_mcap_reader.py, 
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Callable, Sequence
 from itertools import repeat
 from typing import Any
@@ -35,7 +36,7 @@ MIN_MESSAGES = 8
 class _Plan:
     """Where the fields of one layout sit: byte offsets of the frame_id, the checked block and the float runs."""
 
-    __slots__ = ("big_endian", "check", "fixed", "floats", "frame", "size", "stamp")
+    __slots__ = ("big_endian", "check", "cuts", "first", "fixed", "floats", "frame", "runs", "size", "stamp")
 
     def __init__(self, size: int, frame: tuple[int, int], floats: list[tuple[int, int]],
                  check: list[tuple[int, int]], big_endian: bool) -> None:
@@ -49,6 +50,19 @@ class _Plan:
         order = ">" if big_endian else "<"
         self.stamp = np.dtype({"names": ["sec", "nanosec"], "formats": [order + "i4", order + "u4"],
                                "offsets": [4, 8], "itemsize": size})
+        # every float run of one message in one unpack (from ``first`` on, skipping the bytes between the runs),
+        # ``cuts`` the run's (start, end) in what it unpacks: for Group.one
+        self.first = floats[0][0] if floats else 0
+        fmt, cursor, taken = order, self.first, 0
+        self.cuts: list[tuple[int, int]] = []
+        for offset, n in floats:
+            if not n:
+                self.cuts.append((0, 0))
+                continue
+            fmt += (f"{offset - cursor}x" if offset > cursor else "") + f"{n}d"
+            self.cuts.append((taken, taken + n))
+            taken, cursor = taken + n, offset + 8 * n
+        self.runs = struct.Struct(fmt).unpack_from
 
 
 _plans: dict[int, tuple[object, _Plan]] = {}  # id of a cdr layout -> (the layout, kept alive so, its plan)
@@ -159,11 +173,11 @@ def _floats(plan: _Plan, joined: bytes, count: int, offset: int, n: int) -> np.n
     return values.astype(np.float64)
 
 
-def _views(plan: _Plan, joined: bytes, count: int) -> list[np.ndarray | None]:
-    """Per float run: the (count, n) view of it in ``joined`` (the bytes' own order), None for an empty run."""
-    dtype = ">f8" if plan.big_endian else "<f8"
-    return [np.ndarray((count, n), dtype=dtype, buffer=joined, offset=offset, strides=(plan.size, 8)) if n else None
-            for offset, n in plan.floats]
+def _view(plan: _Plan, joined: bytes, count: int, offset: int, n: int) -> np.ndarray:
+    """The run of ``n`` float64 at ``offset`` of every message, as a (count, n) view of ``joined`` (the bytes'
+    order)."""
+    return np.ndarray((count, n), dtype=">f8" if plan.big_endian else "<f8", buffer=joined, offset=offset,
+                      strides=(plan.size, 8))
 
 
 class Group:
@@ -172,7 +186,7 @@ class Group:
     list the eager decoders return: :func:`decode_imus`, :func:`decode_joint_states`) or :meth:`one` (message
     ``k`` alone, the same values to the bit: a row of the same arrays, ``tolist`` as :meth:`all` does)."""
 
-    __slots__ = ("count", "frame_id", "imu", "joined", "names", "plan", "rows", "stamps", "views")
+    __slots__ = ("count", "frame_id", "imu", "joined", "names", "plan", "rows", "stamps")
 
     def __init__(self, plan: _Plan, joined: bytes, rows: np.ndarray, count: int, imu: bool, names: object) -> None:
         self.plan, self.joined, self.rows, self.count = plan, joined, rows, count
@@ -181,7 +195,6 @@ class Group:
         self.stamps = head["sec"].astype(np.int64) * _NS + head["nanosec"].astype(np.int64)
         start, end = plan.frame
         self.frame_id = cdr._frame_id(rows[0, start:end].tobytes())
-        self.views: list[np.ndarray | None] | None = None  # made at the first one()
 
     def all(self) -> list[Imu] | list[JointState]:
         """Every message, as the eager decoders made them (a run the same in every message: one shared tuple)."""
@@ -193,11 +206,11 @@ class Group:
         return list(map(JointState, stamps, repeat(self.names), position, velocity, effort, repeat(self.frame_id)))
 
     def one(self, k: int) -> Imu | JointState:
-        """Message ``k`` alone (what :meth:`all` gives at ``k``, field by field)."""
-        views = self.views
-        if views is None:
-            views = self.views = _views(self.plan, self.joined, self.count)
-        runs = [() if v is None else tuple(v[k].tolist()) for v in views]
+        """Message ``k`` alone (what :meth:`all` gives at ``k``, field by field: its floats unpacked by ``struct``,
+        the same to the bit as numpy's ``tolist``)."""
+        plan = self.plan
+        flat = plan.runs(self.joined, k * plan.size + plan.first)
+        runs = [flat[a:b] for a, b in plan.cuts]
         stamp = int(self.stamps[k])
         if self.imu:
             return Imu(stamp, self.frame_id, *runs)
@@ -210,14 +223,15 @@ class Group:
         if self.imu:
             at = plan.floats[0][0]
             fields = np.empty((count, 8))
-            fields[:, 0:3] = _floats(plan, joined, count, at + 104, 3)
-            fields[:, 3:7] = _floats(plan, joined, count, at, 4)
-            cov = _floats(plan, joined, count, at + 32, 9)
+            # straight from the bytes (an assignment converts from the bytes' order as astype does)
+            fields[:, 0:3] = _view(plan, joined, count, at + 104, 3)
+            fields[:, 3:7] = _view(plan, joined, count, at, 4)
+            cov = _view(plan, joined, count, at + 32, 9)
             fields[:, 7] = cov[:, 8]
             offset, n = plan.floats[3]  # angular_velocity_covariance
             block = self.rows[:, offset:offset + 8 * n]
-            rate_cov = tuple(_floats(plan, joined, 1, offset, n)[0].tolist()) if (block == block[0]).all() else None
-            columns.update(stamps=self.stamps, fields=fields, cov0=cov[:, 0], rate_cov=rate_cov,
+            rate_cov = tuple(_view(plan, joined, 1, offset, n)[0].tolist()) if (block == block[0]).all() else None
+            columns.update(stamps=self.stamps, fields=fields, cov0=cov[:, 0].astype(np.float64), rate_cov=rate_cov,
                            frame_id=self.frame_id)
         else:
             offset, n = plan.floats[1]
