@@ -412,7 +412,7 @@ class _BatchDecoder:
         groups = []
         for cid in kinds:
             at = np.flatnonzero(ids == cid)
-            mine = records.taken(at)
+            mine = records.taken(at, bytes_only=True)
             group = group_of[cid]((), mine) if cid in group_of else None
             if group is None:
                 objects[at] = list(map(decoders[cid], mine.datas()))

@@ -85,16 +85,20 @@ class Records:
         self.starts, self.ends = starts, ends
 
     def __len__(self) -> int:
-        return len(self.times)
+        return len(self.starts)
 
     def __getitem__(self, at: slice) -> Records:
         src = self.src
         return Records(self.bufs, None if src is None else src[at], self.times[at], self.channels[at],
                        self.starts[at], self.ends[at])
 
-    def taken(self, order: np.ndarray) -> Records:
-        """The messages at the positions ``order`` (an index array)."""
+    def taken(self, order: np.ndarray, bytes_only: bool = False) -> Records:
+        """The messages at the positions ``order`` (an index array); with ``bytes_only`` only where their bytes lie
+        (``times`` and ``channels`` None: for a reader of one channel's bytes)."""
         src = self.src
+        if bytes_only:
+            return Records(self.bufs, None if src is None else src[order], None, None,  # type: ignore[arg-type]
+                           self.starts[order], self.ends[order])
         return Records(self.bufs, None if src is None else src[order], self.times[order], self.channels[order],
                        self.starts[order], self.ends[order])
 
@@ -679,7 +683,8 @@ class McapWalker:
         log times, channels, starts and ends of their bytes). Returns where the walk goes on: after the last of
         them, or 0 (nothing taken) where the hint does not hold."""
         size = len(data)
-        starts = np.sort(np.frombuffer(hint, dtype="<u8")[1::2])
+        # stable: a merge of the channels' sorted runs (the index lists each channel's records in order)
+        starts = np.sort(np.frombuffer(hint, dtype="<u8")[1::2], kind="stable")
         if (starts[1:] == starts[:-1]).any():  # an offset listed twice (a damaged index): once is enough
             starts = np.unique(starts)
         n = len(starts)
@@ -695,7 +700,13 @@ class McapWalker:
         if not ((ends[:-1] == starts[1:]).all() and int(ends[-1]) <= size):
             return 0
         channels = bytes_[starts + 9].astype(np.int64) | (bytes_[starts + 10].astype(np.int64) << 8)
-        ids, first, counts = np.unique(channels, return_index=True, return_counts=True)
+        counts = np.bincount(channels)
+        ids = np.flatnonzero(counts)
+        if len(ids) <= 8:  # the few channels of a chunk: cheaper than np.unique's sort
+            first = np.array([int((channels == i).argmax()) for i in ids.tolist()], dtype=np.int64)
+            counts = counts[ids]
+        else:
+            ids, first, counts = np.unique(channels, return_index=True, return_counts=True)
         wanted = []
         for j in np.argsort(first, kind="stable").tolist():
             channel_id = int(ids[j])
