@@ -280,7 +280,7 @@ class LogReader:
                 read += len(records)
                 batch = None
                 try:  # the common case: every message of the batch decodes, many at once where they can
-                    if columns[0]:
+                    if columns[0] and size >= 16:
                         out = decode_batch.records(records)
                     else:
                         batch = records.tuples()

@@ -112,6 +112,9 @@ class Records:
         return [bufs[k][a:b] for k, a, b in zip(self.src.tolist(), starts, ends, strict=True)]
 
     def tuples(self) -> list[RawMessage]:
+        if len(self.starts) == 1:  # a message outside chunks (a file written without them: one by one)
+            k = 0 if self.src is None else int(self.src[0])
+            return [(int(self.times[0]), int(self.channels[0]), self.bufs[k][int(self.starts[0]):int(self.ends[0])])]
         return list(zip(self.times.tolist(), self.channels.tolist(), self.datas(), strict=True))
 
     def compact(self) -> Records:
@@ -363,11 +366,16 @@ class McapWalker:
         for release_before, batch in self._batches(accept, wanted_ids, thresholds):
             rest = None
             if pending is not None:
-                cut = int(np.searchsorted(pending.times, release_before, side="left")) if release_before < 2**64 \
-                    else len(pending)
-                if cut:
-                    yield pending[:cut] if cut < len(pending) else pending
-                rest = pending[cut:] if cut < len(pending) else None
+                held = pending.times
+                size = len(held)
+                # what is older than release_before goes (bisect_left); the common case: all of it
+                cut = size if int(held[size - 1]) < release_before else int(held.searchsorted(release_before))
+                if cut == size:
+                    yield pending
+                else:
+                    if cut:
+                        yield pending[:cut]
+                    rest = pending[cut:]
             times = batch.times
             in_order = len(times) < 2 or bool((times[1:] >= times[:-1]).all())
             if rest is None and in_order:
@@ -379,8 +387,8 @@ class McapWalker:
                     # a stable sort: what came first stays first among messages of the same time
                     merged = merged.taken(np.argsort(merged.times, kind="stable"))
                 pending = merged
-            if len(pending) > MAX_PENDING:
-                excess = len(pending) - MAX_PENDING
+            if len(pending.times) > MAX_PENDING:
+                excess = len(pending.times) - MAX_PENDING
                 yield pending[:excess]
                 pending = pending[excess:]
         if pending is not None and len(pending):
@@ -458,8 +466,9 @@ class McapWalker:
                 channel_id, _seq, log_time, _pub = _MSG.unpack_from(content)
                 counts[channel_id] = counts.get(channel_id, 0) + 1
                 if accept(channel_id):
-                    yield log_time, _records_of(memoryview(content), [(log_time, channel_id, self._skip,
-                                                                        len(content))])
+                    yield log_time, Records([memoryview(content)], None, np.array((log_time,), np.uint64),
+                                            np.array((channel_id,), np.int64), np.array((self._skip,), np.int64),
+                                            np.array((len(content),), np.int64))
             elif op in (OP_SCHEMA, OP_CHANNEL):
                 self._definition(op, f.read(length))
             elif op == OP_ATTACHMENT and collect_meta:
