@@ -300,6 +300,7 @@ def test_an_interrupted_walk_loses_no_estimate(monkeypatch, circle, at, how, cut
     assert delivered == whole[:len(delivered)]
     assert 0 < len(delivered) < len(whole) // 2
     _counts_agree(pipeline.summary(), len(delivered))
+    assert len(pipeline.queue._deferred.ints)  # the window's messages not made yet: push makes them, loses none
     pushed = _go_on(pipeline, sink, messages)
     assert sink.got == whole
     assert pipeline.summary() == whole_summary
@@ -384,3 +385,54 @@ def test_a_kernel_raising_in_the_walk_keeps_what_came_before(monkeypatch, circle
     assert got == whole[:before]
     _counts_agree(pipeline.summary(), len(got))
     assert pipeline._t <= stamps[1001] and pipeline.summary()["applied"]["imu"] == 1001
+
+
+# --- what the loop leaves in the window: deferred, the same as the pushes leave it ------------------------------
+
+
+def _window(queue, entries) -> tuple:
+    """The window's state as tests/estimator/test_ordering.py compares it: the held entries (their messages by
+    value), the counters, each lane's stamps (settled)."""
+    lanes = {}
+    for role, lane in queue._lanes.items():
+        lane.settle()
+        lanes[role] = (list(lane.released), set(lane.known), lane.rank)
+    return ([(*h[:4], h[4]) for h in entries], queue._seq, queue.newest_ns, queue.released_ns, lanes)
+
+
+@pytest.mark.parametrize("kind", ["clean", "out_of_order", "duplicate", "back"])
+def test_the_window_the_loop_defers_is_the_one_push_leaves(paper, inputs, tmp_path, kind):
+    """After each batch through ``Pipeline.push_run`` (the run loop, the window's held measurements and the two
+    lanes' state deferred in its arrays) the window made from them is the one the same measurements pushed one by
+    one leave; its messages are made once (the same objects at each reading, the batch's own), and reading the
+    window does not change what the loop does next (checked at every batch, the replay goes on alike)."""
+    path = tmp_path / f"{kind}.mcap"
+    _write(path, _hostile(inputs, kind), paper)
+    with read_log(path) as log:
+        wanted = [item for item in log.messages() if item[0] != "ground_truth"]
+    pipeline = Pipeline(paper)
+    reference = Pipeline(paper).queue
+    skip = {"ground_truth": [0]}
+    pushed = deferred = 0
+    with read_log(path) as log:
+        for batch in log.messages().batches():
+            pipeline.push_run(batch, 0, len(batch), {ROLE_IMU, ROLE_JOINT_STATES}, skip)
+            received = sum(pipeline.received_counts().values())
+            for role, msg in wanted[pushed:received]:
+                reference.push(msg.stamp_ns, role, msg)
+            pushed = received
+            queue = pipeline.queue
+            tail = queue._deferred
+            if tail is None:
+                assert _window(queue, queue._held) == _window(reference, reference._held)
+                continue
+            deferred += tail.recent is not None
+            entries = tail.held()  # the queue's own reading (ReorderQueue._undefer) makes these
+            assert _window(queue, entries) == _window(reference, reference._held)
+            for entry, again, (*_, pos, src) in zip(entries, tail.held(), tail.ints.tolist(), strict=True):
+                assert entry[4] is again[4] is tail.sources[src].items[pos][1]
+    assert deferred > 3
+    assert pipeline._run_loop.walked > len(wanted) // 3
+    pipeline.queue._undefer()
+    assert _window(pipeline.queue, pipeline.queue._held) == _window(reference, reference._held)
+    assert [(s, r, m) for s, r, m in pipeline.queue.drain()] == reference.drain()

@@ -76,6 +76,9 @@ class ReorderQueue:
         # held measurements as (stamp, role rank, arrival, role, msg, lane), sorted by the first three (arrival is
         # unique, so the rest is never compared): in-order arrivals append, released from the front
         self._held: deque[tuple[int, int, int, str, Any, _Lane]] = deque()
+        # or, while not None, the held measurements as the replay's run loop left them: its object's ``held()``
+        # makes the entries (and their messages) when the queue next reads them (:meth:`_undefer`)
+        self._deferred: Any = None
         self._rank = {r: i for i, r in enumerate(role_order)}
         self._seq = 0
         # per role accepted since the clock (re)started: what spots its duplicates (see _Lane)
@@ -89,7 +92,16 @@ class ReorderQueue:
         self.warnings: list[str] = []
 
     def __len__(self) -> int:
+        if self._deferred is not None:
+            self._undefer()
         return len(self._held)
+
+    def _undefer(self) -> None:
+        """The held measurements a run loop left deferred (:attr:`_deferred`) made into :attr:`_held`'s entries,
+        before anything reads or changes the window: each method that does calls it first. Interrupted, it leaves
+        them deferred (``held()`` makes the same entries again: its messages are made once and kept)."""
+        self._held = self._deferred.held()
+        self._deferred = None
 
     @property
     def clock_mismatch(self) -> dict[str, float]:
@@ -113,6 +125,8 @@ class ReorderQueue:
         What it does is what :meth:`_place` and :meth:`_insert` do, which handle every case and are the
         reference (tests/estimator/test_ordering.py runs hostile streams through both and compares).
         """
+        if self._deferred is not None:
+            self._undefer()
         streams = self._streams
         pushes = streams.pushes = streams.pushes + 1  # StreamClocks.seen, inline
         streams.seen_at[role] = pushes
@@ -188,6 +202,8 @@ class ReorderQueue:
         newest = self.newest_ns
         if newest is None or newest < 0 or start >= stop:
             return [], start
+        if self._deferred is not None:
+            self._undefer()
         streams = self._streams
         seen_at = streams.seen_at
         pushes = streams.pushes
@@ -260,6 +276,8 @@ class ReorderQueue:
     def _push_generic(self, stamp_ns: int, role: str, msg: Any) -> list[tuple[int, str, Any]]:
         """:meth:`push` without its inline case: every measurement through :meth:`_place` (the reference the
         tests compare :meth:`push` with)."""
+        if self._deferred is not None:
+            self._undefer()
         self._streams.seen(role)
         return self._place(stamp_ns, role, msg, self._lanes.get(role))
 
@@ -386,6 +404,8 @@ class ReorderQueue:
 
         A stream too short to confirm a clock at all (fewer than :data:`JUMP_CONFIRM` messages) releases its
         largest consistent group."""
+        if self._deferred is not None:
+            self._undefer()
         out: list[tuple[int, str, Any]] = []
         if self.newest_ns is None:
             cluster, rest = self._pool.largest()

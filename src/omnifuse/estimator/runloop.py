@@ -285,6 +285,91 @@ class _Checked:
         self.ok = imu_ok | joint_ok
 
 
+# a held measurement's row in a _Tail: its key in the window (stamp, role rank, arrival), its kind, whether its
+# fields pass the checks of its batch, and where its message is (the position in its source's items, the source)
+_STAMP, _RANK, _SEQ, _KIND, _OK, _POS, _SRC, _NI = range(8)
+_SOURCES = 8  # a tail's sources kept at most beyond those its measurements come from (older batches let go)
+
+
+class _Source:
+    """Where held measurements come from: a batch (its items, columns, and per kind its role and lane at the
+    run), or one measurement the per-message path put (its pair as the items; its role and lane for every
+    kind)."""
+
+    __slots__ = ("columns", "items", "lanes", "roles")
+
+    def __init__(self, items: Any, columns: Any, roles: tuple[Any, Any], lanes: tuple[Any, Any]) -> None:
+        self.items = items
+        self.columns = columns
+        self.roles = roles
+        self.lanes = lanes
+
+
+def _entry(row: list[int], sources: list[_Source]) -> tuple[int, int, int, str, Any, Any]:
+    """The window's entry (``ReorderQueue._held``'s) of a tail's row: its message read from its source (a
+    :class:`omnifuse.io.cdr_bulk.Batch` makes it at its first reading and keeps it)."""
+    stamp, rank, seq, kind, _, pos, src = row
+    source = sources[src]
+    return stamp, rank, seq, source.roles[kind], source.items[pos][1], source.lanes[kind]
+
+
+class _Tail:
+    """What the window holds after a run of :class:`RunLoop` (``ints``: a row per measurement, in the window's
+    order; ``data``: their fields), deferred in ``ReorderQueue._deferred``: the queue makes its entries
+    (:meth:`held`) when it next reads the window; the loop's next run takes the rows as they are.
+
+    ``recent``, where not None, holds the state of the two lanes ``lanes`` (the joint states', the IMU's) in its
+    place: per lane its last :data:`omnifuse.estimator.ordering._RECENT` released stamps (oldest first), the
+    lane's stamps being those and its held ones (``_Lane``'s, settled); :meth:`held` puts it back into them."""
+
+    __slots__ = ("data", "ints", "lanes", "loop", "recent", "sources")
+
+    def __init__(self, ints: np.ndarray, data: np.ndarray, sources: list[_Source], loop: RunLoop,
+                 lanes: tuple[Any, Any], recent: tuple[np.ndarray, np.ndarray] | None) -> None:
+        self.ints = ints
+        self.data = data
+        self.sources = sources
+        self.loop = loop
+        self.lanes = lanes
+        self.recent = recent
+
+    def held(self) -> deque[tuple[int, int, int, str, Any, Any]]:
+        """The window's entries, their messages made now (the same objects each time), and the lanes' state."""
+        if self.recent is not None:
+            self.put_lanes()
+        sources = self.sources
+        return deque([_entry(row, sources) for row in self.ints.tolist()])
+
+    def put_lanes(self) -> None:
+        """``recent`` into the lanes (the same each time: interrupted, it is done again)."""
+        kinds = self.ints[:, _KIND]
+        stamps = self.ints[:, _STAMP]
+        for kind, lane in enumerate(self.lanes):
+            if lane is not None:
+                released = self.recent[kind].tolist()  # type: ignore[index]
+                known = lane.known
+                known.clear()
+                known.update(released)
+                known.update(stamps[kinds == kind].tolist())
+                lane.released[:] = released
+
+    def knows(self, kind: int, stamp: int) -> bool:
+        """Whether the lane of ``kind`` (one of ``lanes``, with ``recent``) has ``stamp``, the newest stamp."""
+        recent = self.recent[kind]  # type: ignore[index]
+        if recent.size and recent[-1] == stamp:  # released in order: the newest last
+            return True
+        return bool(((self.ints[:, _STAMP] == stamp) & (self.ints[:, _KIND] == kind)).any())
+
+    def compact(self) -> None:
+        """The sources no measurement comes from let go (but the last: the batch a next run may go on with)."""
+        src = self.ints[:, _SRC]
+        used = sorted({*src.tolist(), len(self.sources) - 1})
+        remap = np.zeros(len(self.sources), dtype=np.int64)
+        remap[used] = np.arange(len(used))
+        self.ints[:, _SRC] = remap[src]
+        self.sources = [self.sources[k] for k in used]
+
+
 class RunLoop:
     """:meth:`run`: a run of a batch with columns through the window and :func:`_walk` (see the module docstring)."""
 
@@ -300,8 +385,8 @@ class RunLoop:
         self.sf[F_PRIOR2] = 0.0 if prior2 is None else prior2
         self.sf[F_YAW_WALK2] = pipeline.shared.yaw_walk2
         self.emitted = np.zeros((0, 2), dtype=np.int64)
-        # held measurements this loop put into the window: their arrival number -> (kind, ok, data row, columns)
-        self._stash: dict[int, tuple[int, bool, np.ndarray, Any]] = {}
+        # what the window held after this loop's last run (in the queue's _deferred until it reads them)
+        self._last: _Tail | None = None
         self._columns: Any = None  # the batch being applied
         # the walk in progress, until salvage stored it: (block, stamps, the emitter's count and the output list
         # with its length before it, its start and end); the applied counts before it
@@ -370,9 +455,14 @@ class RunLoop:
             bad[mine[1:][s[1:] == s[:-1]]] = True
             if s[0] == newest:
                 lane = lanes[roles[kind]]
-                if len(lane.released) > _RECENT:
-                    lane.settle()
-                if newest in lane.known:
+                tail = queue._deferred
+                if tail is not None and tail.loop is self and tail.recent is not None and lane in tail.lanes:
+                    known = tail.knows(tail.lanes.index(lane), newest)  # the lane's state is in the tail
+                else:
+                    if len(lane.released) > _RECENT:
+                        lane.settle()
+                    known = newest in lane.known
+                if known:
                     bad[mine[0]] = True
         n = int(np.argmax(bad)) if bad.any() else len(bad)
         if n < MIN_RUN:
@@ -382,14 +472,17 @@ class RunLoop:
             if j >= end:
                 break
             skip[items[start + j][0]][0] += 1  # type: ignore[index]
-        self._take(items, columns, (start + at[:n]).tolist(), kinds[:n], stamps[:n], admit)
+        self._take(items, columns, start + at[:n] if passed else slice(start, start + n), kinds[:n], stamps[:n],
+                   admit)
         return start + end
 
-    def _take(self, items: Any, columns: Any, positions: list[int], kinds: np.ndarray, stamps: np.ndarray,
+    def _take(self, items: Any, columns: Any, positions: np.ndarray | slice, kinds: np.ndarray, stamps: np.ndarray,
               admit: dict[str, Any]) -> None:
-        """The items at ``positions`` (taken: a run, but for what was passed over) into the window, what it
-        releases applied."""
-        n = len(positions)
+        """The items at ``positions`` (taken: a run, but for what was passed over; a slice where nothing was) into
+        the window, what it releases applied. What the window still holds after it stays in this loop's arrays (a
+        :class:`_Tail`), its messages unmade until the queue reads them (``ReorderQueue._undefer``) or the next
+        run takes them; so does the state of the two lanes, while every measurement held is of one of them."""
+        n = len(stamps)
         p = self.pipeline
         queue = p.queue
         lanes = queue._lanes
@@ -397,101 +490,151 @@ class RunLoop:
         checked = columns.cache.get(self)
         if checked is None:
             checked = columns.cache[self] = _Checked(columns, p.imu._norm_tolerance)
-        # the window: the held measurements, then the run's, in its order (stamp, role rank, arrival)
-        held = list(queue._held)
-        h = len(held)
-        seq0 = queue._seq
-        rank_of = {kind: lanes[roles[kind]].rank for kind in (KIND_JOINT, KIND_IMU) if roles.get(kind) in lanes}
-        all_stamps = np.empty(h + n, dtype=np.int64)
-        all_ranks = np.empty(h + n, dtype=np.int64)
-        all_seq = np.empty(h + n, dtype=np.int64)
-        all_kind = np.empty(h + n, dtype=np.int8)
-        all_ok = np.zeros(h + n, dtype=bool)
-        all_data = np.zeros((h + n, 8))
-        stash = self._stash
-        for j, entry in enumerate(held):
-            all_stamps[j], all_ranks[j], all_seq[j] = entry[0], entry[1], entry[2]
-            got = stash.get(entry[2])
-            if got is not None:
-                kind, ok, data, source = got
-                all_kind[j] = kind
-                all_ok[j] = ok and self._same(source, columns, kind)
-                all_data[j] = data
-            else:  # put there by the per-message path: it goes that way again (not ok)
-                all_kind[j] = KIND_IMU if entry[3] == roles.get(KIND_IMU) else (
-                    KIND_JOINT if entry[3] == roles.get(KIND_JOINT) else KIND_OTHER)
-        all_stamps[h:] = stamps
-        ranks = np.array([rank_of.get(KIND_JOINT, 0), rank_of.get(KIND_IMU, 0)], dtype=np.int64)
-        all_ranks[h:] = ranks[kinds]
-        all_seq[h:] = np.arange(seq0, seq0 + n)
-        all_kind[h:] = kinds
-        all_ok[h:] = checked.ok[positions]
-        all_data[h:] = columns.data[positions]
-        order = np.lexsort((all_seq, all_ranks, all_stamps))
-        limit = int(stamps[-1]) - queue.window_ns
-        released = int(np.searchsorted(all_stamps[order], limit, side="right"))
-        # the queue as the n pushes leave it (ReorderQueue.push_run's inline path, message by message)
         role_of = (roles.get(KIND_JOINT), roles.get(KIND_IMU))
         lane_of = (lanes.get(role_of[0]), lanes.get(role_of[1]))
-
-        def entry_of(j: int) -> tuple[int, int, int, str, Any, Any]:
-            if j < h:
-                return held[j]
-            kind = int(all_kind[j])
-            return (int(all_stamps[j]), int(all_ranks[j]), int(all_seq[j]), role_of[kind], items[positions[j - h]][1],
-                    lane_of[kind])
-
-        order_list = order.tolist()
-        keep = order_list[released:]
-        queue._held = deque(map(entry_of, keep))
-        new_stash = {}
-        for j in keep:
-            seq = int(all_seq[j])
-            if j < h:
-                if seq in stash:
-                    new_stash[seq] = stash[seq]
-            else:
-                new_stash[seq] = (int(all_kind[j]), bool(all_ok[j]), all_data[j].copy(), columns)
-        self._stash = new_stash
+        # the window: the held measurements, then the run's, in its order (stamp, role rank, arrival)
+        tail = queue._deferred
+        if tail is None or tail.loop is not self:  # the per-message path had the window since (or nothing did)
+            if tail is not None:
+                queue._undefer()
+            tail = self._tail_of(queue._held, roles)
+        recent = tail.recent
+        if recent is not None and tail.lanes != lane_of:  # other lanes now: their state kept in them from here on
+            tail.put_lanes()
+            recent = None
+        held, sources = tail.ints, tail.sources
+        h = len(held)
+        source = sources[-1] if sources else None
+        if source is None or source.items is not items or source.lanes != lane_of or source.roles != role_of:
+            sources = [*sources, _Source(items, columns, role_of, lane_of)]
+        seq0 = queue._seq
+        rows = np.empty((h + n, _NI), dtype=np.int64)
+        rows[:h] = held
+        run = rows[h:]
+        run[:, _STAMP] = stamps
+        ranks = np.array([0 if lane is None else lane.rank for lane in lane_of], dtype=np.int64)
+        run[:, _RANK] = ranks[kinds]
+        run[:, _SEQ] = np.arange(seq0, seq0 + n)
+        run[:, _KIND] = kinds
+        run[:, _OK] = checked.ok[positions]
+        run[:, _POS] = np.arange(positions.start, positions.stop) if type(positions) is slice else positions
+        run[:, _SRC] = len(sources) - 1
+        all_data = np.empty((h + n, 8))
+        all_data[:h] = tail.data
+        all_data[h:] = columns.data[positions]
+        all_ok = rows[:, _OK].astype(bool)
+        if h:
+            self._held_ok(all_ok, held, sources, columns)
+        all_stamps = rows[:, _STAMP]
+        order = np.lexsort((rows[:, _SEQ], rows[:, _RANK], all_stamps))
+        limit = int(stamps[-1]) - queue.window_ns
+        released = int(np.searchsorted(all_stamps[order], limit, side="right"))
+        out_order = order[:released]
+        out = rows[out_order]
+        rel_kinds = out[:, _KIND]
+        rel_stamps = np.ascontiguousarray(out[:, _STAMP])
+        keep = order[released:]
+        if recent is not None:  # the lanes' state, in their place: their last released stamps
+            recent = tuple(np.concatenate((recent[kind], rel_stamps[rel_kinds == kind]))[-_RECENT:]
+                           for kind in (KIND_JOINT, KIND_IMU))
+        # the queue as the n pushes leave it (ReorderQueue.push_run's inline path, message by message)
+        self._last = kept = _Tail(rows[keep], all_data[keep], sources, self, lane_of, recent)
+        if len(sources) > _SOURCES:
+            kept.compact()
+        queue._deferred = kept
         queue._seq = seq0 + n
         queue.newest_ns = int(stamps[-1])
-        out_order = order[:released]
         if released:
-            queue.released_ns = int(all_stamps[out_order[-1]])
+            queue.released_ns = int(rel_stamps[-1])
         streams = queue._streams
         pushes = streams.pushes
-        rel_kinds = all_kind[out_order]
-        rel_stamps = all_stamps[out_order]
         for kind in (KIND_JOINT, KIND_IMU):
             mine = np.flatnonzero(kinds == kind)
             if mine.size:
                 role = role_of[kind]
                 admit[role].received += int(mine.size)
                 streams.seen_at[role] = pushes + int(mine[-1]) + 1
-                lane_of[kind].known.update(stamps[mine].tolist())
-            gone = rel_stamps[rel_kinds == kind]
-            if gone.size:  # what the window released of the role (held before the run, or pushed in it)
-                lane_of[kind].released.extend(gone.tolist())
-            lane = lane_of[kind]
-            if lane is not None and len(lane.released) > 2 * _RECENT:
-                lane.settle()
-        for j in out_order[rel_kinds == KIND_OTHER].tolist():  # another role's, held before the run
-            held[j][5].released.append(held[j][0])
+                if recent is None:
+                    lane_of[kind].known.update(stamps[mine].tolist())  # type: ignore[union-attr]
+        if recent is None:
+            self._book_lanes(out, rel_kinds, rel_stamps, held, sources, lane_of)
+            if not self._foreign(kept.ints[:, _SRC], kept.sources, lane_of):  # from here on, in the tail
+                kept.recent = tuple(np.array(lane.released if lane is not None else [], dtype=np.int64)
+                                    for lane in lane_of)
         streams.pushes = pushes + n
         self._columns = columns
         if released:
-            self._apply(out_order, entry_of, all_kind[out_order], all_ok[out_order], rel_stamps,
-                        np.ascontiguousarray(all_data[out_order]))
+            def entry_of(j: int) -> tuple[int, int, int, str, Any, Any]:
+                return _entry(rows[j].tolist(), sources)
+
+            self._apply(out_order, entry_of, rel_kinds.astype(np.int8), all_ok[out_order], rel_stamps,
+                        all_data[out_order])
 
     @staticmethod
-    def _same(source: Any, columns: Any, kind: int) -> bool:
-        """A held measurement's batch shares what the checks of this one's assume (the IMU's frame and rate
-        covariance, the joint states' names)."""
-        if source is columns:
-            return True
-        if kind == KIND_IMU:
-            return source.imu_frame == columns.imu_frame and source.imu_rate_cov == columns.imu_rate_cov
-        return source.joint_names is columns.joint_names
+    def _book_lanes(out: np.ndarray, kinds: np.ndarray, stamps: np.ndarray, held: np.ndarray,
+                    sources: list[_Source], lane_of: tuple[Any, Any]) -> None:
+        """What the window released (``out``: rows; their ``kinds`` and ``stamps``) into the lanes' released
+        stamps, in its order (as ``ReorderQueue._pop``), the lanes of this batch settled."""
+        if len(held) and RunLoop._foreign(held[:, _SRC], sources, lane_of):  # each measurement's own lane
+            for stamp, _, _, kind, _, _, src in out.tolist():
+                sources[src].lanes[kind].released.append(stamp)
+        else:
+            for kind in (KIND_JOINT, KIND_IMU):
+                gone = stamps[kinds == kind]
+                if gone.size:  # what the window released of the role (held before the run, or pushed in it)
+                    lane_of[kind].released.extend(gone.tolist())
+        for lane in lane_of:
+            if lane is not None and len(lane.released) > _RECENT:
+                lane.settle()
+
+    @staticmethod
+    def _foreign(src: np.ndarray, sources: list[_Source], lane_of: tuple[Any, Any]) -> bool:
+        """Whether a released measurement's lane may be other than its kind's in this batch (``lane_of``): one
+        the per-message path put, or of a batch with other roles or lanes."""
+        return any(sources[k].lanes != lane_of for k in set(src.tolist()))
+
+    def _tail_of(self, held: Any, roles: dict[int, str]) -> _Tail:
+        """The window's held measurements (``ReorderQueue._held``, as the per-message path left them) as a
+        :class:`_Tail`: those this loop put keep their rows (their batch's checks and data), the others go the
+        generic way (not ok)."""
+        last = self._last
+        mine = {} if last is None else dict(zip(last.ints[:, _SEQ].tolist(), range(len(last.ints)), strict=True))
+        h = len(held)
+        ints = np.zeros((h, _NI), dtype=np.int64)
+        data = np.zeros((h, 8))
+        sources = [] if last is None else list(last.sources)
+        for j, (stamp, rank, seq, role, msg, lane) in enumerate(held):
+            r = mine.get(seq)
+            if r is not None:
+                ints[j] = last.ints[r]  # type: ignore[union-attr]
+                data[j] = last.data[r]  # type: ignore[union-attr]
+            else:
+                kind = KIND_IMU if role == roles.get(KIND_IMU) else (
+                    KIND_JOINT if role == roles.get(KIND_JOINT) else KIND_OTHER)
+                ints[j] = (stamp, rank, seq, kind, 0, 0, len(sources))
+                sources.append(_Source(((role, msg),), None, (role, role), (lane, lane)))
+        return _Tail(ints, data, sources, self, (None, None), None)
+
+    @staticmethod
+    def _held_ok(ok: np.ndarray, held: np.ndarray, sources: list[_Source], columns: Any) -> None:
+        """``ok`` of the held measurements (the first ``len(held)``) whose batch is not this one: also whether it
+        shares what the checks of this one's assume (the IMU's frame and rate covariance, the joint states'
+        names)."""
+        src = held[:, _SRC]
+        for k in set(src.tolist()):
+            source = sources[k].columns
+            if source is columns or source is None:  # None: the per-message path's (not ok)
+                continue
+            imu_same = source.imu_frame == columns.imu_frame and source.imu_rate_cov == columns.imu_rate_cov
+            joint_same = source.joint_names is columns.joint_names
+            if not (imu_same and joint_same):
+                at = src == k
+                kinds = held[:, _KIND]
+                h = len(held)
+                if not imu_same:
+                    ok[:h][at & (kinds == KIND_IMU)] = False
+                if not joint_same:
+                    ok[:h][at & (kinds != KIND_IMU)] = False
 
     def _apply(self, order: np.ndarray, entry_of: Any, kinds: np.ndarray, ok: np.ndarray, stamps: np.ndarray,
                data: np.ndarray) -> None:
