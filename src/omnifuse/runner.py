@@ -217,7 +217,7 @@ def _run_batches(batches: Iterable[list[tuple[str, Message]]], pipeline: Pipelin
     estimates = 0
     last: Estimate | EstimateBlock | None = None
     first_stamp: int | None = None
-    last_msg: Message | None = None
+    last_stamp: int | None = None
     n = 0
     routes: dict[str, list[Any]] = {}
     wants = [(getattr(s, "input_roles", None), s.on_input) for s in sinks]
@@ -277,7 +277,7 @@ def _run_batches(batches: Iterable[list[tuple[str, Message]]], pipeline: Pipelin
             # made at once
             batch = batch.eager()
         if first_stamp is None:
-            first_stamp = batch[0][1].stamp_ns
+            first_stamp = _stamp_at(batch, columns, 0)
         i = 0
         while i < size:
             stop = min(size, i + report_at - n) if every else size
@@ -322,8 +322,8 @@ def _run_batches(batches: Iterable[list[tuple[str, Message]]], pipeline: Pipelin
                         deliver(made)
             if n == report_at:
                 report_at += every
-                progress(n, batch[i - 1][1].stamp_ns)  # type: ignore[misc]
-        last_msg = batch[-1][1]
+                progress(n, _stamp_at(batch, columns, i - 1))  # type: ignore[misc]
+        last_stamp = _stamp_at(batch, columns, size - 1)
     made = pipeline.finish()
     if made:
         deliver(made)
@@ -332,11 +332,19 @@ def _run_batches(batches: Iterable[list[tuple[str, Message]]], pipeline: Pipelin
         "inputs": {role: pushed[role] - base.get(role, 0) if route[2] else route[0] for role, route in routes.items()},
         "estimates": estimates,
         "first_stamp_ns": first_stamp,
-        "last_stamp_ns": None if last_msg is None else last_msg.stamp_ns,
+        "last_stamp_ns": last_stamp,
         "wall_time_s": time.perf_counter() - start,
         "final_pose": _pose_of(last),
         "pipeline": pipeline.summary(),
     }
+
+
+def _stamp_at(batch: list[tuple[str, Message]], columns: Any, k: int) -> Any:
+    """The stamp of ``batch[k]``'s message: from the bulk decoder's columns where they have it (a lazy batch
+    makes no message for it), else the message's."""
+    if columns is not None and columns.kind[k] >= 0:
+        return int(columns.stamps[k])
+    return batch[k][1].stamp_ns
 
 
 def emit_estimates(estimates: Iterable[Estimate], sinks: list[Sink]) -> dict[str, Any]:

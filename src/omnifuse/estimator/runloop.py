@@ -387,6 +387,7 @@ class RunLoop:
         self.emitted = np.zeros((0, 2), dtype=np.int64)
         # what the window held after this loop's last run (in the queue's _deferred until it reads them)
         self._last: _Tail | None = None
+        self._ranks: tuple[tuple[Any, Any], np.ndarray] = ((None, None), np.zeros(2, dtype=np.int64))
         self._columns: Any = None  # the batch being applied
         # the walk in progress, until salvage stored it: (block, stamps, the emitter's count and the output list
         # with its length before it, its start and end); the applied counts before it
@@ -512,8 +513,10 @@ class RunLoop:
         rows[:h] = held
         run = rows[h:]
         run[:, _STAMP] = stamps
-        ranks = np.array([0 if lane is None else lane.rank for lane in lane_of], dtype=np.int64)
-        run[:, _RANK] = ranks[kinds]
+        ranks = self._ranks
+        if ranks[0] != lane_of:
+            ranks = self._ranks = (lane_of, np.array([0 if lane is None else lane.rank for lane in lane_of]))
+        run[:, _RANK] = ranks[1][kinds]
         run[:, _SEQ] = np.arange(seq0, seq0 + n)
         run[:, _KIND] = kinds
         run[:, _OK] = checked.ok[positions]
@@ -548,14 +551,15 @@ class RunLoop:
             queue.released_ns = int(rel_stamps[-1])
         streams = queue._streams
         pushes = streams.pushes
-        for kind in (KIND_JOINT, KIND_IMU):
-            mine = np.flatnonzero(kinds == kind)
-            if mine.size:
+        imus = int(np.count_nonzero(kinds))  # the run's kinds are KIND_JOINT (0) and KIND_IMU (1)
+        backwards = kinds[::-1]
+        for kind, count, last in ((KIND_JOINT, n - imus, backwards.argmin()), (KIND_IMU, imus, backwards.argmax())):
+            if count:
                 role = role_of[kind]
-                admit[role].received += int(mine.size)
-                streams.seen_at[role] = pushes + int(mine[-1]) + 1
+                admit[role].received += count
+                streams.seen_at[role] = pushes + n - int(last)
                 if recent is None:
-                    lane_of[kind].known.update(stamps[mine].tolist())  # type: ignore[union-attr]
+                    lane_of[kind].known.update(stamps[kinds == kind].tolist())  # type: ignore[union-attr]
         if recent is None:
             self._book_lanes(out, rel_kinds, rel_stamps, held, sources, lane_of)
             if not self._foreign(kept.ints[:, _SRC], kept.sources, lane_of):  # from here on, in the tail
