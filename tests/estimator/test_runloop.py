@@ -436,3 +436,29 @@ def test_the_window_the_loop_defers_is_the_one_push_leaves(paper, inputs, tmp_pa
     pipeline.queue._undefer()
     assert _window(pipeline.queue, pipeline.queue._held) == _window(reference, reference._held)
     assert [(s, r, m) for s, r, m in pipeline.queue.drain()] == reference.drain()
+
+
+def test_a_duplicate_that_starts_a_run_is_found_in_the_deferred_lanes(paper, inputs, tmp_path, monkeypatch):
+    """A measurement repeated right after a progress mark (where a run ends): the next run's first item has the
+    newest stamp, and the lane's state (deferred in the loop's arrays) knows it: a duplicate, as push finds it."""
+    monkeypatch.setattr(runner, "PROGRESS_EVERY", 700)
+    stream = list(inputs)
+    for mark in (2100, 1400):
+        at = mark - 1
+        while stream[at][0] == "ground_truth":
+            at -= 1
+        stream.insert(mark, stream[at])  # the last measurement before the mark (the ground truth is not pushed)
+    path = tmp_path / "boundary.mcap"
+    _write(path, stream, paper)
+    found = []
+    knows = runloop._Tail.knows
+    monkeypatch.setattr(runloop._Tail, "knows", lambda self, kind, stamp: found.append(knows(self, kind, stamp))
+                        or found[-1])
+    with read_log(path) as log:
+        fast, _ = _replay(log.messages(), paper, progress=True)
+    with read_log(path) as log:
+        one_by_one = list(log.messages())
+    reference, _ = _replay(iter(one_by_one), paper, progress=True)
+    assert fast == reference
+    assert True in found
+    assert json.loads(fast[1])["pipeline"]["time"]["duplicates"] >= 2

@@ -354,10 +354,8 @@ class _Tail:
                 lane.released[:] = released
 
     def knows(self, kind: int, stamp: int) -> bool:
-        """Whether the lane of ``kind`` (one of ``lanes``, with ``recent``) has ``stamp``, the newest stamp."""
-        recent = self.recent[kind]  # type: ignore[index]
-        if recent.size and recent[-1] == stamp:  # released in order: the newest last
-            return True
+        """Whether the lane of ``kind`` (one of ``lanes``, with ``recent``) has ``stamp``, the newest stamp: held
+        (what the window released is at least its length older than the newest)."""
         return bool(((self.ints[:, _STAMP] == stamp) & (self.ints[:, _KIND] == kind)).any())
 
     def compact(self) -> None:
