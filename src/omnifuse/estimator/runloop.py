@@ -433,28 +433,35 @@ class RunLoop:
             at = np.ones(limit, dtype=bool)
             at[passed] = False
             at = np.flatnonzero(at)
+            kinds = kinds[at]
+            stamps = columns.stamps[start + at]
         else:
-            at = np.arange(limit)
-        kinds = kinds[at]
+            at = None
+            kinds = kinds[:limit]
+            stamps = columns.stamps[start:start + limit]
         if len(kinds) < MIN_RUN:
             return start
-        stamps = columns.stamps[start + at]
         bad = ~allowed[kinds]
         prev = np.empty_like(stamps)
         prev[0] = newest
         prev[1:] = stamps[:-1]
         bad |= (stamps < prev) | (stamps - prev > queue._ahead_ns)
-        for kind in (KIND_JOINT, KIND_IMU):  # duplicates: a role's stamp equal to its previous one (the newest)
-            if not allowed[kind]:
-                continue
-            mine = np.flatnonzero(kinds == kind)
-            if not mine.size:
-                continue
-            s = stamps[mine]
-            bad[mine[1:][s[1:] == s[:-1]]] = True
-            if s[0] == newest:
+        # duplicates: a role's stamp equal to one it has. Up to the first stamp out of order (where the run ends)
+        # equal stamps are neighbours: an item is one if its stamp is its neighbour's and so is its kind, or the
+        # neighbour's stamp is the one before (three items of two kinds); the first items, if of the newest stamp,
+        # may be one of the lane's
+        same = stamps == prev
+        dup = same[1:] & (kinds[1:] == kinds[:-1])
+        dup[1:] |= same[2:] & same[1:-1]
+        bad[1:] |= dup
+        if same[0]:
+            first = (0, 1) if same[1] and kinds[1] != kinds[0] else (0,)
+            tail = queue._deferred
+            for j in first:
+                kind = int(kinds[j])
+                if not allowed[kind]:
+                    continue
                 lane = lanes[roles[kind]]
-                tail = queue._deferred
                 if tail is not None and tail.loop is self and tail.recent is not None and lane in tail.lanes:
                     known = tail.knows(tail.lanes.index(lane), newest)  # the lane's state is in the tail
                 else:
@@ -462,16 +469,16 @@ class RunLoop:
                         lane.settle()
                     known = newest in lane.known
                 if known:
-                    bad[mine[0]] = True
+                    bad[j] = True
         n = int(np.argmax(bad)) if bad.any() else len(bad)
         if n < MIN_RUN:
             return start
-        end = int(at[n]) if n < len(at) else limit  # the items before it are taken or passed over
+        end = limit if n == len(kinds) else n if at is None else int(at[n])  # those before: taken or passed over
         for j in passed:
             if j >= end:
                 break
             skip[items[start + j][0]][0] += 1  # type: ignore[index]
-        self._take(items, columns, start + at[:n] if passed else slice(start, start + n), kinds[:n], stamps[:n],
+        self._take(items, columns, slice(start, start + n) if at is None else start + at[:n], kinds[:n], stamps[:n],
                    admit)
         return start + end
 
