@@ -17,7 +17,7 @@ from omnifuse.estimator import Pipeline, runloop
 from omnifuse.estimator.emission import Estimate
 from omnifuse.io.mcap_reader import read_log
 from omnifuse.io.mcap_writer import LogWriter
-from omnifuse.messages import ROLE_IMU, ROLE_JOINT_STATES
+from omnifuse.messages import ROLE_GROUND_TRUTH, ROLE_IMU, ROLE_JOINT_STATES
 from omnifuse.synthetic import SyntheticSpec, generate, plan_turning
 
 from support import REPO
@@ -86,6 +86,11 @@ def _hostile(inputs: list, kind: str) -> list:
         out = out[:k] + [(r, _shift(m, -5 * 10**9)) for r, m in out[k:]]
     elif kind == "duplicate":
         out = [*out[:k], out[k], out[k], *out[k + 1:2 * k], out[2 * k], *out[2 * k:]]
+    elif kind == "duplicate_around":  # repeated after the other role's message of the same stamp (A B A)
+        while not (out[k][1].stamp_ns == out[k + 1][1].stamp_ns and out[k][0] != out[k + 1][0]
+                   and ROLE_GROUND_TRUTH not in (out[k][0], out[k + 1][0])):
+            k += 1
+        out.insert(k + 2, out[k])
     elif kind == "rest":  # the tracks stand still for 3 s, then drive straight (zero-rotation updates)
         _straight(out, k, min(n, k + 1200), still=k + 900)
     elif kind == "huge":  # finite tracks far beyond any plausible speed
@@ -163,8 +168,8 @@ def test_blocks_give_what_objects_give(paper, inputs, tmp_path, monkeypatch, kin
     assert not pipeline.estimate_blocks  # the runner's setting, undone
 
 
-KINDS = ["clean", "out_of_order", "late", "nan", "frame", "quaternion", "gap", "back", "duplicate", "rest",
-         "huge", "imu_only"]
+KINDS = ["clean", "out_of_order", "late", "nan", "frame", "quaternion", "gap", "back", "duplicate",
+         "duplicate_around", "rest", "huge", "imu_only"]
 
 
 @pytest.mark.parametrize("kind", KINDS)
