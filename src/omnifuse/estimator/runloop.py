@@ -319,13 +319,15 @@ class _Tail:
     (:meth:`held`) when it next reads the window; the loop's next run takes the rows as they are.
 
     ``recent``, where not None, holds the state of the two lanes ``lanes`` (the joint states', the IMU's) in its
-    place: per lane its last :data:`omnifuse.estimator.ordering._RECENT` released stamps (oldest first), the
-    lane's stamps being those and its held ones (``_Lane``'s, settled); :meth:`held` puts it back into them."""
+    place: what the window released of them since (and the lanes' released stamps before), as chunks of (kinds,
+    stamps, how many of the IMU's) in its order, the oldest let go once the rest has :data:`omnifuse.estimator.
+    ordering._RECENT` stamps of each lane; a lane's stamps are its last ``_RECENT`` of those and its held ones
+    (``_Lane``'s, settled). :meth:`held` puts them back into the lanes."""
 
     __slots__ = ("data", "ints", "lanes", "loop", "recent", "sources")
 
     def __init__(self, ints: np.ndarray, data: np.ndarray, sources: list[_Source], loop: RunLoop,
-                 lanes: tuple[Any, Any], recent: tuple[np.ndarray, np.ndarray] | None) -> None:
+                 lanes: tuple[Any, Any], recent: list[tuple[np.ndarray, np.ndarray, int]] | None) -> None:
         self.ints = ints
         self.data = data
         self.sources = sources
@@ -342,16 +344,37 @@ class _Tail:
 
     def put_lanes(self) -> None:
         """``recent`` into the lanes (the same each time: interrupted, it is done again)."""
-        kinds = self.ints[:, _KIND]
-        stamps = self.ints[:, _STAMP]
+        chunks = self.recent or []
+        kinds = np.concatenate([kinds for kinds, _, _ in chunks] or [np.zeros(0, dtype=np.int64)])
+        stamps = np.concatenate([stamps for _, stamps, _ in chunks] or [np.zeros(0, dtype=np.int64)])
+        held_kinds = self.ints[:, _KIND]
+        held = self.ints[:, _STAMP]
         for kind, lane in enumerate(self.lanes):
             if lane is not None:
-                released = self.recent[kind].tolist()  # type: ignore[index]
+                released = stamps[kinds == kind][-_RECENT:].tolist()
                 known = lane.known
                 known.clear()
                 known.update(released)
-                known.update(stamps[kinds == kind].tolist())
+                known.update(held[held_kinds == kind].tolist())
                 lane.released[:] = released
+
+    @staticmethod
+    def chunks(recent: list[tuple[np.ndarray, np.ndarray, int]], kinds: np.ndarray,
+               stamps: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, int]]:
+        """``recent`` with what the window released now (``kinds``, ``stamps``), the oldest chunks no lane needs
+        let go (those whose stamps of each lane are older than its last ``_RECENT``)."""
+        out = [*recent, (kinds, stamps, int(np.count_nonzero(kinds)))]
+        joints = sum(len(k) - i for k, _, i in out)
+        imus = sum(i for _, _, i in out)
+        while len(out) > 1:
+            chunk_kinds, _, chunk_imus = out[0]
+            chunk_joints = len(chunk_kinds) - chunk_imus
+            if (chunk_joints and joints - chunk_joints < _RECENT) or (chunk_imus and imus - chunk_imus < _RECENT):
+                break
+            joints -= chunk_joints
+            imus -= chunk_imus
+            del out[0]
+        return out
 
     def knows(self, kind: int, stamp: int) -> bool:
         """Whether the lane of ``kind`` (one of ``lanes``, with ``recent``) has ``stamp``, the newest stamp: held
@@ -542,9 +565,8 @@ class RunLoop:
         rel_kinds = out[:, _KIND]
         rel_stamps = np.ascontiguousarray(out[:, _STAMP])
         keep = order[released:]
-        if recent is not None:  # the lanes' state, in their place: their last released stamps
-            recent = tuple(np.concatenate((recent[kind], rel_stamps[rel_kinds == kind]))[-_RECENT:]
-                           for kind in (KIND_JOINT, KIND_IMU))
+        if recent is not None:  # the lanes' state, in their place: what they released
+            recent = _Tail.chunks(recent, rel_kinds, rel_stamps)
         # the queue as the n pushes leave it (ReorderQueue.push_run's inline path, message by message)
         self._last = kept = _Tail(rows[keep], all_data[keep], sources, self, lane_of, recent)
         if len(sources) > _SOURCES:
@@ -568,8 +590,9 @@ class RunLoop:
         if recent is None:
             self._book_lanes(out, rel_kinds, rel_stamps, held, sources, lane_of)
             if not self._foreign(kept.ints[:, _SRC], kept.sources, lane_of):  # from here on, in the tail
-                kept.recent = tuple(np.array(lane.released if lane is not None else [], dtype=np.int64)
-                                    for lane in lane_of)
+                kept.recent = [(np.full(len(lane.released), kind, dtype=np.int64),
+                                np.array(lane.released, dtype=np.int64), len(lane.released) * kind)
+                               for kind, lane in enumerate(lane_of) if lane is not None]
         streams.pushes = pushes + n
         self._columns = columns
         if released:
