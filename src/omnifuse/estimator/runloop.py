@@ -6,7 +6,9 @@ decoder's columns (:class:`omnifuse.io.cdr_bulk.Columns`: a log's batches) to :m
 the longest prefix that :meth:`ReorderQueue.push_run <omnifuse.estimator.ordering.ReorderQueue.push_run>` would take
 (stamps in order from the newest, within the plausible range, of roles with a lane, no duplicate), works out in
 numpy what the window releases over it (the held measurements and the run's, in the window's order: stamp, role
-rank, arrival) and what it still holds after it, and updates the queue as those pushes would have. The released
+rank, arrival) and what it still holds after it, and updates the queue as those pushes would have (what the window
+holds, and the two lanes' duplicate stamps, stay in the loop's arrays, ``ReorderQueue._deferred``, until the next
+run takes them or the queue reads them: only then are their entries and messages made). The released
 measurements then go through :func:`_walk` (numba): for each, while it is the plain common case that the units'
 inline paths handle (``ImuUnit.apply``, ``TracksUnit.apply``'s compiled branch: the same checks, from the same
 floats), it calls the same compiled kernels with the same arguments (``imu_kernel.imu_apply``,
