@@ -17,7 +17,7 @@ from omnifuse.estimator import Pipeline, runloop
 from omnifuse.estimator.emission import Estimate
 from omnifuse.io.mcap_reader import read_log
 from omnifuse.io.mcap_writer import LogWriter
-from omnifuse.messages import ROLE_IMU, ROLE_JOINT_STATES
+from omnifuse.messages import ROLE_GROUND_TRUTH, ROLE_IMU, ROLE_JOINT_STATES
 from omnifuse.synthetic import SyntheticSpec, generate, plan_turning
 
 from support import REPO
@@ -86,6 +86,11 @@ def _hostile(inputs: list, kind: str) -> list:
         out = out[:k] + [(r, _shift(m, -5 * 10**9)) for r, m in out[k:]]
     elif kind == "duplicate":
         out = [*out[:k], out[k], out[k], *out[k + 1:2 * k], out[2 * k], *out[2 * k:]]
+    elif kind == "duplicate_around":  # repeated after the other role's message of the same stamp (A B A)
+        while not (out[k][1].stamp_ns == out[k + 1][1].stamp_ns and out[k][0] != out[k + 1][0]
+                   and ROLE_GROUND_TRUTH not in (out[k][0], out[k + 1][0])):
+            k += 1
+        out.insert(k + 2, out[k])
     elif kind == "rest":  # the tracks stand still for 3 s, then drive straight (zero-rotation updates)
         _straight(out, k, min(n, k + 1200), still=k + 900)
     elif kind == "huge":  # finite tracks far beyond any plausible speed
@@ -163,8 +168,8 @@ def test_blocks_give_what_objects_give(paper, inputs, tmp_path, monkeypatch, kin
     assert not pipeline.estimate_blocks  # the runner's setting, undone
 
 
-KINDS = ["clean", "out_of_order", "late", "nan", "frame", "quaternion", "gap", "back", "duplicate", "rest",
-         "huge", "imu_only"]
+KINDS = ["clean", "out_of_order", "late", "nan", "frame", "quaternion", "gap", "back", "duplicate",
+         "duplicate_around", "rest", "huge", "imu_only"]
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -300,6 +305,7 @@ def test_an_interrupted_walk_loses_no_estimate(monkeypatch, circle, at, how, cut
     assert delivered == whole[:len(delivered)]
     assert 0 < len(delivered) < len(whole) // 2
     _counts_agree(pipeline.summary(), len(delivered))
+    assert len(pipeline.queue._deferred.ints)  # the window's messages not made yet: push makes them, loses none
     pushed = _go_on(pipeline, sink, messages)
     assert sink.got == whole
     assert pipeline.summary() == whole_summary
@@ -384,3 +390,80 @@ def test_a_kernel_raising_in_the_walk_keeps_what_came_before(monkeypatch, circle
     assert got == whole[:before]
     _counts_agree(pipeline.summary(), len(got))
     assert pipeline._t <= stamps[1001] and pipeline.summary()["applied"]["imu"] == 1001
+
+
+# --- what the loop leaves in the window: deferred, the same as the pushes leave it ------------------------------
+
+
+def _window(queue, entries) -> tuple:
+    """The window's state as tests/estimator/test_ordering.py compares it: the held entries (their messages by
+    value), the counters, each lane's stamps (settled)."""
+    lanes = {}
+    for role, lane in queue._lanes.items():
+        lane.settle()
+        lanes[role] = (list(lane.released), set(lane.known), lane.rank)
+    return ([(*h[:4], h[4]) for h in entries], queue._seq, queue.newest_ns, queue.released_ns, lanes)
+
+
+@pytest.mark.parametrize("kind", ["clean", "out_of_order", "duplicate", "back"])
+def test_the_window_the_loop_defers_is_the_one_push_leaves(paper, inputs, tmp_path, kind):
+    """After each batch through ``Pipeline.push_run`` (the run loop, the window's held measurements and the two
+    lanes' state deferred in its arrays) the window made from them is the one the same measurements pushed one by
+    one leave; its messages are made once (the same objects at each reading, the batch's own), and reading the
+    window does not change what the loop does next (checked at every batch, the replay goes on alike)."""
+    path = tmp_path / f"{kind}.mcap"
+    _write(path, _hostile(inputs, kind), paper)
+    with read_log(path) as log:
+        wanted = [item for item in log.messages() if item[0] != "ground_truth"]
+    pipeline = Pipeline(paper)
+    reference = Pipeline(paper).queue
+    skip = {"ground_truth": [0]}
+    pushed = deferred = 0
+    with read_log(path) as log:
+        for batch in log.messages().batches():
+            pipeline.push_run(batch, 0, len(batch), {ROLE_IMU, ROLE_JOINT_STATES}, skip)
+            received = sum(pipeline.received_counts().values())
+            for role, msg in wanted[pushed:received]:
+                reference.push(msg.stamp_ns, role, msg)
+            pushed = received
+            queue = pipeline.queue
+            tail = queue._deferred
+            if tail is None:
+                assert _window(queue, queue._held) == _window(reference, reference._held)
+                continue
+            deferred += tail.recent is not None
+            entries = tail.held()  # the queue's own reading (ReorderQueue._undefer) makes these
+            assert _window(queue, entries) == _window(reference, reference._held)
+            for entry, again, (*_, pos, src) in zip(entries, tail.held(), tail.ints.tolist(), strict=True):
+                assert entry[4] is again[4] is tail.sources[src].items[pos][1]
+    assert deferred > 3
+    assert pipeline._run_loop.walked > len(wanted) // 3
+    pipeline.queue._undefer()
+    assert _window(pipeline.queue, pipeline.queue._held) == _window(reference, reference._held)
+    assert [(s, r, m) for s, r, m in pipeline.queue.drain()] == reference.drain()
+
+
+def test_a_duplicate_that_starts_a_run_is_found_in_the_deferred_lanes(paper, inputs, tmp_path, monkeypatch):
+    """A measurement repeated right after a progress mark (where a run ends): the next run's first item has the
+    newest stamp, and the lane's state (deferred in the loop's arrays) knows it: a duplicate, as push finds it."""
+    monkeypatch.setattr(runner, "PROGRESS_EVERY", 700)
+    stream = list(inputs)
+    for mark in (2100, 1400):
+        at = mark - 1
+        while stream[at][0] == "ground_truth":
+            at -= 1
+        stream.insert(mark, stream[at])  # the last measurement before the mark (the ground truth is not pushed)
+    path = tmp_path / "boundary.mcap"
+    _write(path, stream, paper)
+    found = []
+    knows = runloop._Tail.knows
+    monkeypatch.setattr(runloop._Tail, "knows", lambda self, kind, stamp: found.append(knows(self, kind, stamp))
+                        or found[-1])
+    with read_log(path) as log:
+        fast, _ = _replay(log.messages(), paper, progress=True)
+    with read_log(path) as log:
+        one_by_one = list(log.messages())
+    reference, _ = _replay(iter(one_by_one), paper, progress=True)
+    assert fast == reference
+    assert True in found
+    assert json.loads(fast[1])["pipeline"]["time"]["duplicates"] >= 2
