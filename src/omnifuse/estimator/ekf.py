@@ -32,7 +32,7 @@ import numpy as np
 
 from omnifuse.errors import OmnifuseError
 from omnifuse.estimator.core import ComposedUpdates
-from omnifuse.estimator.jit import NUMBA_AVAILABLE, invalidate_stale_cache, jitable, jitable_as, njit
+from omnifuse.estimator.jit import NUMBA_AVAILABLE, invalidate_stale_cache, jitable, jitable_as, njit, stack_zeros
 from omnifuse.estimator.models import (
     TRACKS_GATE,
     TRACKS_SEES_ROTATION,
@@ -157,6 +157,11 @@ def predict(x: np.ndarray, P: np.ndarray, dt: float, q: np.ndarray, max_step: fl
         x[:] = xn
         if jacobian:
             F_total[:, :] = F @ F_total
+
+
+SCRATCH = 512
+"""The floats of the compiled updates' scratch on the stack (``jit.stack_zeros``: 4 KB; four tracks' update over
+DIM_X states needs 280); a larger one is allocated."""
 
 
 def joseph_scratch(m: int, n: int) -> int:
@@ -433,8 +438,8 @@ def _joseph_pairs1(P: np.ndarray, K_T: np.ndarray, PHT_T: np.ndarray, HP: np.nda
 
 def _joseph_update_loops(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, R: np.ndarray,
                          gate_nis: float) -> tuple[float, bool]:
-    # compiled: :func:`_joseph_core` in one scratch allocation
-    return _joseph_core(x, P, y, H, R, gate_nis, np.zeros(joseph_scratch(H.shape[0], P.shape[0])))
+    # compiled: :func:`_joseph_core` in one zeroed scratch buffer (on the stack: no allocation)
+    return _joseph_core(x, P, y, H, R, gate_nis, stack_zeros(SCRATCH, joseph_scratch(H.shape[0], P.shape[0])))
 
 
 @jitable
@@ -567,10 +572,10 @@ def _tracks_innovation_into(x: np.ndarray, P: np.ndarray, z: np.ndarray, A: np.n
 
 def _update_tracks_loops(x: np.ndarray, P: np.ndarray, z: np.ndarray, A: np.ndarray, R: np.ndarray,
                          gate_nis: float, y: np.ndarray) -> tuple[float, bool]:
-    # compiled: H and the Joseph update's scratch in one allocation
+    # compiled: H and the Joseph update's scratch in one zeroed buffer (on the stack: no allocation)
     m = z.shape[0]
     n = P.shape[0]
-    buf = np.zeros(m * n + joseph_scratch(m, n))
+    buf = stack_zeros(SCRATCH, m * n + joseph_scratch(m, n))
     H = buf[0:m * n].reshape(m, n)
     _tracks_innovation_into(x, P, z, A, H, y)
     return _joseph_core(x, P, y, H, R, gate_nis, buf[m * n:])
@@ -630,10 +635,11 @@ _EYES: dict[int, np.ndarray] = {}
 
 def _update_tracks_noise_loops(x: np.ndarray, P: np.ndarray, z: np.ndarray, A: np.ndarray, var: float, c: float,
                                outer: np.ndarray, gate_nis: float, y: np.ndarray) -> tuple[float, bool]:
-    # compiled: R (as _tracks_noise_matrix_loops), H and the Joseph update's scratch in one allocation
+    # compiled: R (as _tracks_noise_matrix_loops), H and the Joseph update's scratch in one zeroed buffer (on the
+    # stack: no allocation)
     m = z.shape[0]
     n = P.shape[0]
-    buf = np.zeros(m * m + m * n + joseph_scratch(m, n))
+    buf = stack_zeros(SCRATCH, m * m + m * n + joseph_scratch(m, n))
     R = buf[0:m * m].reshape(m, m)
     for i in range(m):
         for j in range(m):
@@ -665,7 +671,7 @@ def _update_linear_loops(x: np.ndarray, P: np.ndarray, z: np.ndarray, H: np.ndar
         y[r] = z[r] - a
     if wrap_yaw:
         y[0] = (y[0] + math.pi) % (2.0 * math.pi) - math.pi
-    return _joseph_core(x, P, y, H, R, gate_nis, np.zeros(joseph_scratch(H.shape[0], P.shape[0])))
+    return _joseph_core(x, P, y, H, R, gate_nis, stack_zeros(SCRATCH, joseph_scratch(H.shape[0], P.shape[0])))
 
 
 @jitable_as(_update_linear_loops)

@@ -53,10 +53,10 @@ from omnifuse.estimator.counters import (
     S_SLOPE_IMU_YAW,
 )
 from omnifuse.estimator.health import CHANGED, UNBOOKED, report_slots
-from omnifuse.estimator.jit import NUMBA_AVAILABLE, invalidate_stale_cache, jitable, jitable_as, njit
+from omnifuse.estimator.jit import NUMBA_AVAILABLE, invalidate_stale_cache, jitable, jitable_as, njit, stack_zeros
 from omnifuse.estimator.sensors import omega_walk
 from omnifuse.estimator.sensors.omega_walk import DENSITY_CHANGED, evidence, take_hold
-from omnifuse.estimator.state import ANGLES, GYRO_BIAS, IMU_YAW_OFFSET, OMEGA, SLIP, YAW
+from omnifuse.estimator.state import ANGLES, DIM_X, GYRO_BIAS, IMU_YAW_OFFSET, OMEGA, SLIP, YAW
 
 FUSED, LEVEL_OFF, INCONSISTENT = 0, 1, 2  # the arbitration's outcomes (sensors/imu.py docstring c, d, b)
 OUTCOME = 3           # the outcome's bits in a step's code
@@ -75,6 +75,7 @@ FIRST_GATED_YAW = 4096     # the first IMU yaw held back: the place of its diagn
 YAW_STATE_CHANGED = 8192   # the IMU yaw's health state changed (its diagnostic, ``Health.state_changed``)
 GYRO_STATE_CHANGED = 16384  # the same for the gyro
 
+_ROWS = 3 * DIM_X     # update_pair's scratch on the stack (a larger state's is allocated)
 REBASE_S = 600.0      # the slope window's running sums are re-based this often (keeps them well conditioned)
 _TWO_PI = 2.0 * math.pi
 _DEG = 180.0 / math.pi  # math.degrees(x) is x * this, to the bit
@@ -366,32 +367,31 @@ def _update_pair_loops(x: np.ndarray, P: np.ndarray, a: int, b: int, z: float, v
     y = z - (x[a] + x[b])
     if wrap:
         y = (y + math.pi) % _TWO_PI - math.pi
-    rows = np.empty((3, n))  # P H^T, H P, K: one allocation
-    PH = rows[0]
-    HP = rows[1]
+    rows = stack_zeros(_ROWS, 3 * n)  # P H^T, H P, K (rows of n; on the stack: no allocation, no views)
+    HP = n
+    K = 2 * n
     for i in range(n):
-        PH[i] = P[i, a] + P[i, b]
-        HP[i] = P[a, i] + P[b, i]
-    S = (PH[a] + PH[b]) + var
+        rows[i] = P[i, a] + P[i, b]
+        rows[HP + i] = P[a, i] + P[b, i]
+    S = (rows[a] + rows[b]) + var
     si = 1.0 / S
     nis = y * si * y
     if gate > 0.0 and not nis <= gate:
         return nis, False
-    K = rows[2]
     for i in range(n):
-        k = PH[i] * si
-        K[i] = k
+        k = rows[i] * si
+        rows[K + i] = k
         x[i] += k * y
     for i in ANGLES:
         x[i] = (x[i] + math.pi) % _TWO_PI - math.pi
     for i in range(n):
-        ki = K[i]
-        phi = PH[i]
+        ki = rows[K + i]
+        phi = rows[i]
         ksi = ki * S
         for j in range(i, n):
-            kj = K[j]
-            v_ij = P[i, j] - ki * HP[j] - phi * kj + ksi * kj
-            v_ji = P[j, i] - kj * HP[i] - PH[j] * ki + (kj * S) * ki
+            kj = rows[K + j]
+            v_ij = P[i, j] - ki * rows[HP + j] - phi * kj + ksi * kj
+            v_ji = P[j, i] - kj * rows[HP + i] - rows[j] * ki + (kj * S) * ki
             v = 0.5 * (v_ij + v_ji)
             P[i, j] = v
             P[j, i] = v

@@ -13,6 +13,8 @@ import os
 from collections.abc import Callable
 from typing import Any, TypeVar
 
+import numpy as np
+
 F = TypeVar("F", bound=Callable[..., Any])
 
 
@@ -61,6 +63,8 @@ def njit(fn: F) -> F:
     while _pending_loops:
         plain, loops = _pending_loops.pop()
         overload(plain, strict=False)(lambda *args, loops=loops: loops)
+    if not _STACK:
+        _STACK.append(_register_stack_zeros())
     try:
         dispatcher = numba.njit(cache=True)(fn)
     except RuntimeError as e:  # numba found no writable cache directory (in the tree, NUMBA_CACHE_DIR, the user's)
@@ -69,6 +73,61 @@ def njit(fn: F) -> F:
     if QUICK_LOAD:
         _load_without_refresh(dispatcher)
     return dispatcher
+
+
+def stack_zeros(capacity: int, n: int) -> np.ndarray:
+    """``n`` zeros as a float64 array, for scratch that does not outlive the calling function: ``np.zeros(n)``;
+    compiled, where ``n`` <= ``capacity`` (a constant), the first ``n`` of ``capacity`` floats on the calling
+    function's stack (no allocation, and no reference count: the array has no meminfo), zeroed at each call."""
+    return np.zeros(n)
+
+
+_STACK: list[Any] = []  # the compiled form of stack_zeros, registered once
+
+
+def _register_stack_zeros() -> Any:
+    """Register :func:`stack_zeros`'s compiled form with numba (an ``alloca`` in the caller's entry block)."""
+    from llvmlite import ir
+    from numba import types
+    from numba.core import cgutils
+    from numba.extending import intrinsic, overload
+    from numba.np.arrayobj import make_array, populate_array
+
+    vector = types.Array(types.float64, 1, "C")
+
+    @intrinsic
+    def _on_stack(typingctx: Any, capacity: Any, n: Any) -> Any:
+        if not isinstance(capacity, types.IntegerLiteral) or not isinstance(n, types.Integer):
+            return None
+        size = capacity.literal_value
+
+        def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+            intp = context.get_value_type(types.intp)
+            with builder.goto_entry_block():  # once per call of the function, not per loop iteration
+                data = builder.alloca(ir.DoubleType(), size=ir.Constant(intp, size))
+            count = context.cast(builder, args[1], sig.args[1], types.intp)
+            eight = ir.Constant(intp, 8)
+            cgutils.memset(builder, data, builder.mul(count, eight), 0)
+            array = make_array(vector)(context, builder)
+            populate_array(array, data=data, shape=[count], strides=[eight], itemsize=eight, meminfo=None)
+            return array._getvalue()
+
+        return vector(capacity, n), codegen
+
+    @overload(stack_zeros, prefer_literal=True, inline="always")  # the alloca in the caller's frame
+    def _stack_zeros(capacity, n):  # type: ignore[no-untyped-def]  # (numba compares the two signatures)
+        if not isinstance(capacity, types.IntegerLiteral):
+            return None
+        size = capacity.literal_value
+
+        def impl(capacity, n):  # type: ignore[no-untyped-def]
+            if n > size or n < 0:
+                return np.zeros(n)
+            return _on_stack(size, n)
+
+        return impl
+
+    return _on_stack
 
 
 def _warn_uncached(reason: str) -> None:
