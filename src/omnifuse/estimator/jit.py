@@ -127,7 +127,33 @@ def _register_stack_zeros() -> Any:
 
         return impl
 
+    @intrinsic
+    def _borrowed(typingctx, array):  # type: ignore[no-untyped-def]
+        if not isinstance(array, types.Array):
+            return None
+
+        def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+            view = make_array(array)(context, builder, value=args[0])
+            view.meminfo = cgutils.get_null_value(view.meminfo.type)
+            return view._getvalue()
+
+        return array(array), codegen
+
+    @overload(borrowed, inline="always")
+    def _borrowed_overload(array):  # type: ignore[no-untyped-def]
+        def impl(array):  # type: ignore[no-untyped-def]
+            return _borrowed(array)
+
+        return impl
+
     return _on_stack
+
+
+def borrowed(array: np.ndarray) -> np.ndarray:
+    """``array`` itself; compiled, the same array without its meminfo: no reference counting on it or on any
+    view of it (numba's increfs and decrefs of a null meminfo return at once). Only for an array that outlives
+    every use of what is returned (the caller's arguments, for the length of the call)."""
+    return array
 
 
 def _warn_uncached(reason: str) -> None:

@@ -45,6 +45,7 @@ import numpy as np
 
 from omnifuse.estimator.emission import Estimate, EstimateBlock
 from omnifuse.estimator.imu_kernel import O_RATE, W_O, W_W
+from omnifuse.estimator.jit import borrowed
 from omnifuse.estimator.ordering import _RECENT
 from omnifuse.estimator.sensors.at_rest import ZR_APPLIED
 from omnifuse.estimator.sensors.base import GYRO_FRESH_NS, REST_FRESH_NS, WALK_OFF_FRESH_NS
@@ -92,6 +93,10 @@ def _walk(kind: np.ndarray, ok: np.ndarray, stamps: np.ndarray, data: np.ndarray
     the index where it stopped (``si[S_STATUS]`` says why, ``si[S_CODE]`` holds the last kernel's code). The
     pipeline's state in ``si``/``sf`` (see :class:`RunLoop`); each estimate's values in the next row of ``block``,
     its (measurement, row) in ``emitted``."""
+    # every array below is the caller's for the whole call: no reference counting on them or their views
+    kind, ok, stamps, data, emitted = borrowed(kind), borrowed(ok), borrowed(stamps), borrowed(data), borrowed(emitted)
+    x, P, q, imu_work, tracks_work = borrowed(x), borrowed(P), borrowed(q), borrowed(imu_work), borrowed(tracks_work)
+    slots, block, si, sf = borrowed(slots), borrowed(block), borrowed(si), borrowed(sf)
     t = si[S_T]
     has_t = si[S_HAS_T] != 0
     gyro_t = si[S_GYRO_T]
