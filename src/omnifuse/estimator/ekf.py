@@ -728,9 +728,10 @@ def kernels(backend: str = "auto") -> Kernels:
     if not NUMBA_AVAILABLE:
         raise OmnifuseError("[filter] backend = \"numba\" needs numba (pip install 'omnifuse[fast]')")
     if _NUMBA_KERNELS is None:
-        from omnifuse.estimator import models, state, validity
+        from omnifuse.estimator import jit, models, state, validity
 
-        invalidate_stale_cache(__file__, [__file__, state.__file__, models.__file__, validity.__file__])
+        invalidate_stale_cache(__file__, [__file__, state.__file__, models.__file__, validity.__file__,
+                                          jit.__file__])  # jit: stack_zeros' code
         _NUMBA_KERNELS = Kernels("numba", njit(_predict_loops), njit(_update_tracks_loops),
                                  njit(_update_linear_loops), njit(update_two_linear), njit(track_statistics),
                                  njit(_update_tracks_noise_loops),

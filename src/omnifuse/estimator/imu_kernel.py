@@ -614,10 +614,10 @@ _COMPILED: dict[str, Callable[..., int]] = {}  # name -> the numba form, compile
 
 def _sources() -> list[str]:
     """The sources compiled into this module's kernels (the state's indices, the omega walk, the prediction)."""
-    from omnifuse.estimator import models, state
+    from omnifuse.estimator import jit, models, state
 
     return [__file__, state.__file__, omega_walk.__file__, ekf.__file__, models.__file__, counters.__file__,
-            health.__file__]
+            health.__file__, jit.__file__]  # jit: stack_zeros' code
 
 
 def _compiled(fn: Callable[..., int], backend: str) -> Callable[..., int]:

@@ -130,7 +130,6 @@ def _walk(kind: np.ndarray, ok: np.ndarray, stamps: np.ndarray, data: np.ndarray
             status = PRE
             break
         dt = (s - t) * 1e-9 if s > t else 0.0
-        d = data[e]
         if kind[e] == KIND_IMU:
             if not imu_ready:
                 status = PRE
@@ -143,8 +142,8 @@ def _walk(kind: np.ndarray, ok: np.ndarray, stamps: np.ndarray, data: np.ndarray
                 hold_stale(omega_walk, slots, q, s)
             if s > t:
                 t = s
-            code = _IMU_APPLY(x, P, q, imu_work, dt, d[0], d[1], d[2], rate_var, d[3], d[4], d[5], d[6], d[7], s,
-                              at_rest, slots)
+            code = _IMU_APPLY(x, P, q, imu_work, dt, data[e, 0], data[e, 1], data[e, 2], rate_var, data[e, 3],
+                              data[e, 4], data[e, 5], data[e, 6], data[e, 7], s, at_rest, slots)
             if code & _BOOKINGS:
                 status = POST
                 break
@@ -171,8 +170,8 @@ def _walk(kind: np.ndarray, ok: np.ndarray, stamps: np.ndarray, data: np.ndarray
                 t = s
             values = block[row]
             row += 1
-            code = _TRACKS_APPLY(x, P, q, (d[0], d[1], d[2], d[3]), tracks_work, values, slots, dt, fresh,
-                                 gyro_rate, s, gyro_t if fresh else 0)
+            code = _TRACKS_APPLY(x, P, q, (data[e, 0], data[e, 1], data[e, 2], data[e, 3]), tracks_work, values,
+                                 slots, dt, fresh, gyro_rate, s, gyro_t if fresh else 0)
             has_walk_off = q[YAW] == 0.0  # TracksUnit._after_step: the kernel switched the walk off
             walk_off = s
             if code & AT_REST:

@@ -210,13 +210,13 @@ def compiled_tracks_apply(n_tracks: int) -> Any:
     if fn is None:
         from numba import types
 
-        from omnifuse.estimator import counters, health, models, state, validity
+        from omnifuse.estimator import counters, health, jit, models, state, validity
         from omnifuse.estimator.jit import invalidate_stale_cache, njit
         from omnifuse.estimator.sensors import at_rest, omega_walk, yaw_evidence
 
         invalidate_stale_cache(__file__, [__file__, ekf.__file__, models.__file__, state.__file__,
                                           validity.__file__, counters.__file__, health.__file__, at_rest.__file__,
-                                          yaw_evidence.__file__, omega_walk.__file__])
+                                          yaw_evidence.__file__, omega_walk.__file__, jit.__file__])
         vec, mat, f64, i64 = types.float64[::1], types.float64[:, ::1], types.float64, types.int64
         fn = njit(tracks_apply)
         fn.compile((vec, mat, vec, types.UniTuple(f64, n_tracks), vec, vec, vec, f64, types.boolean, f64, i64,
