@@ -171,3 +171,54 @@ def test_a_changed_source_drops_the_kernels_cache_in_the_tree_and_under_numba_ca
     jit.invalidate_stale_cache(str(module_file), sources)
     assert not any(e.exists() for e in entries)
     assert not list(in_tree.glob("*.part")) and not list(user.glob("*.part"))
+
+
+SCRATCH_SOURCE = '''
+import numpy as np
+
+from omnifuse.estimator.jit import borrowed, stack_zeros
+
+
+def scratch_sums(a, n, capacity_fits):
+    """Fill a scratch of n floats from a (after reading it: it must start zeroed), twice in one call."""
+    total = 0.0
+    for _ in range(2):
+        buf = stack_zeros(8, n) if capacity_fits else stack_zeros(2, n)
+        for i in range(n):
+            total += buf[i]  # zeros: any leftover of the previous round or call would show here
+            buf[i] = a[i]
+        for i in range(n):
+            total += buf[i]
+    return total
+
+
+def write_through(a):
+    b = borrowed(a)
+    v = b[1:3]
+    v[0] = 5.0
+    b[3] += 1.0
+    return b[0] + v[1]
+'''
+
+
+def test_stack_scratch_is_zeroed_per_use_and_a_larger_one_allocated_and_a_borrowed_array_is_the_callers(
+        tmp_path: Path) -> None:
+    path = tmp_path / f"jit_scratch_{tmp_path.name}.py"
+    path.write_text(SCRATCH_SOURCE)
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[path.stem] = module
+    spec.loader.exec_module(module)
+    a = np.arange(1.0, 7.0)
+    plain = module.scratch_sums(a, 6, True)  # numpy: fresh zeros each time
+    assert plain == 2 * a.sum()
+    sums = jit.njit(module.scratch_sums)
+    for _ in range(3):  # the frame's floats were written by the previous call: zeroed again
+        assert sums(a, 6, True) == plain  # on the stack (6 <= 8)
+        assert sums(a, 6, False) == plain  # allocated (6 > 2)
+    write = jit.njit(module.write_through)
+    b = a.copy()
+    assert write(b) == 1.0 + b[2]
+    assert b.tolist() == [1.0, 5.0, 3.0, 5.0, 5.0, 6.0]  # written in the caller's array
+    assert module.write_through(a.copy()) == 4.0  # numpy: the same
