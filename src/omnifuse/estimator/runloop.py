@@ -47,6 +47,7 @@ import numpy as np
 
 from omnifuse.estimator.emission import Estimate, EstimateBlock
 from omnifuse.estimator.imu_kernel import O_RATE, W_O, W_W
+from omnifuse.estimator.jit import borrowed
 from omnifuse.estimator.ordering import _RECENT
 from omnifuse.estimator.sensors.at_rest import ZR_APPLIED
 from omnifuse.estimator.sensors.base import GYRO_FRESH_NS, REST_FRESH_NS, WALK_OFF_FRESH_NS
@@ -94,6 +95,10 @@ def _walk(kind: np.ndarray, ok: np.ndarray, stamps: np.ndarray, data: np.ndarray
     the index where it stopped (``si[S_STATUS]`` says why, ``si[S_CODE]`` holds the last kernel's code). The
     pipeline's state in ``si``/``sf`` (see :class:`RunLoop`); each estimate's values in the next row of ``block``,
     its (measurement, row) in ``emitted``."""
+    # every array below is the caller's for the whole call: no reference counting on them or their views
+    kind, ok, stamps, data, emitted = borrowed(kind), borrowed(ok), borrowed(stamps), borrowed(data), borrowed(emitted)
+    x, P, q, imu_work, tracks_work = borrowed(x), borrowed(P), borrowed(q), borrowed(imu_work), borrowed(tracks_work)
+    slots, block, si, sf = borrowed(slots), borrowed(block), borrowed(si), borrowed(sf)
     t = si[S_T]
     has_t = si[S_HAS_T] != 0
     gyro_t = si[S_GYRO_T]
@@ -127,7 +132,6 @@ def _walk(kind: np.ndarray, ok: np.ndarray, stamps: np.ndarray, data: np.ndarray
             status = PRE
             break
         dt = (s - t) * 1e-9 if s > t else 0.0
-        d = data[e]
         if kind[e] == KIND_IMU:
             if not imu_ready:
                 status = PRE
@@ -140,8 +144,8 @@ def _walk(kind: np.ndarray, ok: np.ndarray, stamps: np.ndarray, data: np.ndarray
                 hold_stale(omega_walk, slots, q, s)
             if s > t:
                 t = s
-            code = _IMU_APPLY(x, P, q, imu_work, dt, d[0], d[1], d[2], rate_var, d[3], d[4], d[5], d[6], d[7], s,
-                              at_rest, slots)
+            code = _IMU_APPLY(x, P, q, imu_work, dt, data[e, 0], data[e, 1], data[e, 2], rate_var, data[e, 3],
+                              data[e, 4], data[e, 5], data[e, 6], data[e, 7], s, at_rest, slots)
             if code & _BOOKINGS:
                 status = POST
                 break
@@ -168,8 +172,8 @@ def _walk(kind: np.ndarray, ok: np.ndarray, stamps: np.ndarray, data: np.ndarray
                 t = s
             values = block[row]
             row += 1
-            code = _TRACKS_APPLY(x, P, q, (d[0], d[1], d[2], d[3]), tracks_work, values, slots, dt, fresh,
-                                 gyro_rate, s, gyro_t if fresh else 0)
+            code = _TRACKS_APPLY(x, P, q, (data[e, 0], data[e, 1], data[e, 2], data[e, 3]), tracks_work, values,
+                                 slots, dt, fresh, gyro_rate, s, gyro_t if fresh else 0)
             has_walk_off = q[YAW] == 0.0  # TracksUnit._after_step: the kernel switched the walk off
             walk_off = s
             if code & AT_REST:
