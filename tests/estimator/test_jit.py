@@ -27,10 +27,10 @@ def doubled(a):
 '''
 
 
-def _module(tmp_path: Path) -> ModuleType:
+def _module(tmp_path: Path, source: str = SOURCE, stem: str = "jit_probe") -> ModuleType:
     """A module of its own (its numba cache in tmp_path/__pycache__), imported from its file."""
-    path = tmp_path / f"jit_probe_{tmp_path.name}.py"
-    path.write_text(SOURCE)
+    path = tmp_path / f"{stem}_{tmp_path.name}.py"
+    path.write_text(source)
     spec = importlib.util.spec_from_file_location(path.stem, path)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
@@ -203,13 +203,7 @@ def write_through(a):
 
 def test_stack_scratch_is_zeroed_per_use_and_a_larger_one_allocated_and_a_borrowed_array_is_the_callers(
         tmp_path: Path) -> None:
-    path = tmp_path / f"jit_scratch_{tmp_path.name}.py"
-    path.write_text(SCRATCH_SOURCE)
-    spec = importlib.util.spec_from_file_location(path.stem, path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[path.stem] = module
-    spec.loader.exec_module(module)
+    module = _module(tmp_path, SCRATCH_SOURCE, "jit_scratch")
     a = np.arange(1.0, 7.0)
     plain = module.scratch_sums(a, 6, True)  # numpy: fresh zeros each time
     assert plain == 2 * a.sum()

@@ -148,6 +148,14 @@ def _replay(source, vehicle, progress: bool, sink_class=_Sink) -> tuple:
     summary.pop("wall_time_s")
     return (sink.calls, json.dumps(summary, default=repr), list(pipeline.warnings), marks), pipeline
 
+def _one_by_one(path, paper):
+    """The log at ``path`` replayed from a plain list of its messages (no columns: message by message), with its
+    number of messages."""
+    with read_log(path) as log:
+        messages = list(log.messages())
+    reference, _ = _replay(iter(messages), paper, progress=True)
+    return reference, len(messages)
+
 
 @pytest.mark.parametrize("kind", ["clean", "nan", "frame", "imu_only"])
 def test_blocks_give_what_objects_give(paper, inputs, tmp_path, monkeypatch, kind):
@@ -159,17 +167,16 @@ def test_blocks_give_what_objects_give(paper, inputs, tmp_path, monkeypatch, kin
     _BlockSink.taken = 0
     with read_log(path) as log:
         by_block, pipeline = _replay(log.messages(), paper, progress=True, sink_class=_BlockSink)
-    with read_log(path) as log:
-        one_by_one = list(log.messages())
-    reference, _ = _replay(iter(one_by_one), paper, progress=True)
+    reference, count = _one_by_one(path, paper)
     assert by_block == reference
     assert _BlockSink.taken > 5
-    assert pipeline._run_loop.walked > len(one_by_one) // 3
+    assert pipeline._run_loop.walked > count // 3
     assert not pipeline.estimate_blocks  # the runner's setting, undone
 
 
 KINDS = ["clean", "out_of_order", "late", "nan", "frame", "quaternion", "gap", "back", "duplicate",
          "duplicate_around", "rest", "huge", "imu_only"]
+
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -180,9 +187,7 @@ def test_run_loop_gives_what_push_gives(paper, inputs, tmp_path, monkeypatch, ki
     _write(path, stream, paper)
     with read_log(path) as log:
         fast, pipeline = _replay(log.messages(), paper, progress=True)
-    with read_log(path) as log:
-        one_by_one = list(log.messages())
-    reference, _ = _replay(iter(one_by_one), paper, progress=True)
+    reference, _ = _one_by_one(path, paper)
     assert fast == reference
     loop = pipeline._run_loop
     assert loop, "the log took the compiled run loop"
@@ -461,9 +466,7 @@ def test_a_duplicate_that_starts_a_run_is_found_in_the_deferred_lanes(paper, inp
                         or found[-1])
     with read_log(path) as log:
         fast, _ = _replay(log.messages(), paper, progress=True)
-    with read_log(path) as log:
-        one_by_one = list(log.messages())
-    reference, _ = _replay(iter(one_by_one), paper, progress=True)
+    reference, _ = _one_by_one(path, paper)
     assert fast == reference
     assert True in found
     assert json.loads(fast[1])["pipeline"]["time"]["duplicates"] >= 2
