@@ -75,6 +75,7 @@ __all__ = ["RunLoop", "run_loop_for"]
 KIND_JOINT, KIND_IMU, KIND_OTHER = 0, 1, -1  # omnifuse.io.cdr_bulk's kinds
 TRACKS = 4  # the number of tracks the loop is compiled for (every tracked vehicle in datasets/vehicles)
 MIN_RUN = 16  # a shorter run is not worth the numpy calls: it goes message by message
+_CHUNKS = 8  # the released-stamp chunks a deferred window keeps at most (_Tail.chunks)
 
 # _walk's int64 state (si) and float state (sf)
 (S_T, S_HAS_T, S_GYRO_T, S_HAS_GYRO, S_REST, S_HAS_REST, S_LAST_EMIT, S_ROW, S_N_EST, S_N_IMU, S_N_JOINT,
@@ -380,6 +381,14 @@ class _Tail:
             joints -= chunk_joints
             imus -= chunk_imus
             del out[0]
+        if len(out) > _CHUNKS:  # a sparse lane keeps old chunks for a few stamps each: one chunk of what is needed
+            kinds = np.concatenate([k for k, _, _ in out])
+            stamps = np.concatenate([t for _, t, _ in out])
+            keep = np.zeros(len(kinds), dtype=bool)
+            for kind in (KIND_JOINT, KIND_IMU):
+                keep[np.flatnonzero(kinds == kind)[-_RECENT:]] = True
+            kinds, stamps = kinds[keep], stamps[keep]
+            out = [(kinds, stamps, int(np.count_nonzero(kinds)))]
         return out
 
     def knows(self, kind: int, stamp: int) -> bool:
@@ -420,7 +429,9 @@ class RunLoop:
         # with its length before it, its start and end); the applied counts before it
         self._pending: tuple[np.ndarray, np.ndarray, int, tuple[list[Estimate], int], int, int] | None = None
         self._base = (0, 0)
-        # the released measurements _apply is at (what resume goes on with after an interruption): the arrays
+        # a run's commit in progress (_take, _finish_commit): the step it is at and what it sets
+        self._commit: list[Any] | None = None
+        # the released measurements _go_on is at (what resume goes on with after an interruption): the arrays
         # and where it is (see _go_on)
         self._job: tuple[Any, ...] | None = None
         self._at = (0, False)
@@ -577,53 +588,96 @@ class RunLoop:
         self._last = kept = _Tail(rows[keep], all_data[keep], sources, self, lane_of, recent)
         if len(sources) > _SOURCES:
             kept.compact()
-        queue._deferred = kept
-        queue._seq = seq0 + n
-        queue.newest_ns = int(stamps[-1])
-        if released:
-            queue.released_ns = int(rel_stamps[-1])
+        # what the n pushes change (ReorderQueue.push_run's inline path, message by message), worked out first and
+        # then committed in steps that an interruption can have done again (_finish_commit), the job last: a
+        # Ctrl-C anywhere in between loses no measurement and counts none twice (resume and salvage finish it)
         streams = queue._streams
         pushes = streams.pushes
         imus = int(np.count_nonzero(kinds))  # the run's kinds are KIND_JOINT (0) and KIND_IMU (1)
         backwards = kinds[::-1]
-        for kind, count, last in ((KIND_JOINT, n - imus, backwards.argmin()), (KIND_IMU, imus, backwards.argmax())):
-            if count:
-                role = role_of[kind]
-                admit[role].received += count
-                streams.seen_at[role] = pushes + n - int(last)
-                if recent is None:
-                    lane_of[kind].known.update(stamps[kinds == kind].tolist())  # type: ignore[union-attr]
-        if recent is None:
-            self._book_lanes(out, rel_kinds, rel_stamps, held, sources, lane_of)
-            if not self._foreign(kept.ints[:, _SRC], kept.sources, lane_of):  # from here on, in the tail
-                kept.recent = [(np.full(len(lane.released), kind, dtype=np.int64),
-                                np.array(lane.released, dtype=np.int64), len(lane.released) * kind)
-                               for kind, lane in enumerate(lane_of) if lane is not None]
-        streams.pushes = pushes + n
-        self._columns = columns
+        counts = [(admit[role_of[kind]], admit[role_of[kind]].received + count, role_of[kind],
+                   pushes + n - int(last), None if recent is not None else stamps[kinds == kind].tolist(),
+                   lane_of[kind])
+                  for kind, count, last in ((KIND_JOINT, n - imus, backwards.argmin()),
+                                            (KIND_IMU, imus, backwards.argmax())) if count]
+        booked = None if recent is not None else self._lanes_after(out, rel_kinds, rel_stamps, held, sources,
+                                                                   lane_of)
+        job = None
         if released:
             def entry_of(j: int) -> tuple[int, int, int, str, Any, Any]:
                 return _entry(rows[j].tolist(), sources)
 
-            self._apply(out_order, entry_of, rel_kinds.astype(np.int8), all_ok[out_order], rel_stamps,
-                        all_data[out_order])
+            job_kinds = rel_kinds.astype(np.int8)
+            block = np.empty((int((job_kinds == KIND_JOINT).sum()) + 1, ESTIMATE_VALUES))
+            job = (out_order, entry_of, job_kinds, all_ok[out_order], rel_stamps, all_data[out_order], block)
+        self._commit = [0, (kept, seq0 + n, int(stamps[-1]), int(rel_stamps[-1]) if released else None, counts,
+                            booked, lane_of, pushes + n, columns, job)]
+        self._finish_commit()
+        if job is not None:
+            self._go_on()
+
+    def _finish_commit(self) -> None:
+        """:meth:`_take`'s commit of a run from the step it is at: each step sets values (doing it again gives the
+        same), the step count moves on after it, and the job comes last."""
+        commit = self._commit
+        if commit is None:
+            return
+        kept, seq, newest, released_ns, counts, booked, lane_of, pushes, columns, job = commit[1]
+        queue = self.pipeline.queue
+        streams = queue._streams
+        while commit[0] < 5:
+            step = commit[0]
+            if step == 0:
+                queue._deferred = kept
+                queue._seq = seq
+                queue.newest_ns = newest
+                if released_ns is not None:
+                    queue.released_ns = released_ns
+            elif step == 1:
+                for admission, received, role, seen_at, known, lane in counts:
+                    admission.received = received
+                    streams.seen_at[role] = seen_at
+                    if known is not None:
+                        lane.known.update(known)
+            elif step == 2 and booked is not None:
+                for lane, length, added in booked:  # what the window released, after what each lane had
+                    lane.released[length:] = added
+            elif step == 3 and booked is not None:
+                for lane in lane_of:
+                    if lane is not None and len(lane.released) > _RECENT:
+                        lane.settle()
+                if not self._foreign(kept.ints[:, _SRC], kept.sources, lane_of):  # from here on, in the tail
+                    kept.recent = [(np.full(len(lane.released), kind, dtype=np.int64),
+                                    np.array(lane.released, dtype=np.int64), len(lane.released) * kind)
+                                   for kind, lane in enumerate(lane_of) if lane is not None]
+            elif step == 4:
+                streams.pushes = pushes
+                self._columns = columns
+                if job is not None:
+                    if self.emitted.shape[0] < len(job[0]):
+                        self.emitted = np.zeros((len(job[0]), 2), dtype=np.int64)
+                    self.si[S_ROW] = 0
+                    self._at = (0, False)
+                    self._job = job
+            commit[0] = step + 1
+        self._commit = None
 
     @staticmethod
-    def _book_lanes(out: np.ndarray, kinds: np.ndarray, stamps: np.ndarray, held: np.ndarray,
-                    sources: list[_Source], lane_of: tuple[Any, Any]) -> None:
-        """What the window released (``out``: rows; their ``kinds`` and ``stamps``) into the lanes' released
-        stamps, in its order (as ``ReorderQueue._pop``), the lanes of this batch settled."""
+    def _lanes_after(out: np.ndarray, kinds: np.ndarray, stamps: np.ndarray, held: np.ndarray,
+                     sources: list[_Source], lane_of: tuple[Any, Any]) -> list[tuple[Any, int, list[int]]]:
+        """What the window released (``out``: rows; their ``kinds`` and ``stamps``) for the lanes' released
+        stamps, in its order (as ``ReorderQueue._pop``): per lane, its length now and the stamps it gets."""
+        added: dict[int, tuple[Any, list[int]]] = {}
         if len(held) and RunLoop._foreign(held[:, _SRC], sources, lane_of):  # each measurement's own lane
             for stamp, _, _, kind, _, _, src in out.tolist():
-                sources[src].lanes[kind].released.append(stamp)
+                lane = sources[src].lanes[kind]
+                added.setdefault(id(lane), (lane, []))[1].append(stamp)
         else:
             for kind in (KIND_JOINT, KIND_IMU):
                 gone = stamps[kinds == kind]
                 if gone.size:  # what the window released of the role (held before the run, or pushed in it)
-                    lane_of[kind].released.extend(gone.tolist())
-        for lane in lane_of:
-            if lane is not None and len(lane.released) > _RECENT:
-                lane.settle()
+                    added[id(lane_of[kind])] = (lane_of[kind], gone.tolist())
+        return [(lane, len(lane.released), got) for lane, got in added.values()]
 
     @staticmethod
     def _foreign(src: np.ndarray, sources: list[_Source], lane_of: tuple[Any, Any]) -> bool:
@@ -674,28 +728,18 @@ class RunLoop:
                 if not joint_same:
                     ok[:h][at & (kinds != KIND_IMU)] = False
 
-    def _apply(self, order: np.ndarray, entry_of: Any, kinds: np.ndarray, ok: np.ndarray, stamps: np.ndarray,
-               data: np.ndarray) -> None:
-        """The released measurements (in order) through :func:`_walk`, with the generic path at each stop."""
-        m = len(order)
-        block = np.empty((int((kinds == KIND_JOINT).sum()) + 1, ESTIMATE_VALUES))
-        if self.emitted.shape[0] < m:
-            self.emitted = np.zeros((m, 2), dtype=np.int64)
-        self.si[S_ROW] = 0
-        self._at = (0, False)
-        self._job = (order, entry_of, kinds, ok, stamps, data, block)
-        self._go_on()
-
     def resume(self, out: list[Estimate]) -> None:
-        """After an exception or an interruption out of :meth:`_apply`: the walk it cut short stored
-        (:meth:`salvage`), the released measurements it had not applied yet applied (their estimates into ``out``):
-        what the window released is applied once, in its order, as if nothing had come between."""
+        """After an exception or an interruption out of :meth:`_take`: its commit finished (:meth:`_finish_commit`),
+        the walk it cut short stored (:meth:`salvage`), the released measurements it had not applied yet applied
+        (their estimates into ``out``): what the window released is applied once, in its order, as if nothing had
+        come between."""
         self.salvage(out)
         if self._job is not None:
             self._go_on()
 
     def _go_on(self) -> None:
-        """:meth:`_apply`'s loop from ``self._at``: (the next measurement, whether it is a walk's stop to book)."""
+        """The released measurements of ``self._job`` (:meth:`_take`'s) through :func:`_walk`, with the generic
+        path at each stop, from ``self._at``: (the next measurement, whether it is a walk's stop to book)."""
         p = self.pipeline
         si, sf = self.si, self.sf
         order, entry_of, kinds, ok, stamps, data, block = self._job  # type: ignore[misc]
@@ -706,9 +750,11 @@ class RunLoop:
         while True:
             e, stop = self._at
             if stop:  # the measurement _walk stopped at (si still holds why)
-                self._at = (e + 1, False)  # first: an interruption in it leaves it as the per-message path does
-                status = si[S_STATUS]
+                # its message made first (that changes no state: cut short, it is made again), then the mark: an
+                # interruption in what follows leaves the measurement as the per-message path does
                 stamp, _, _, role, msg, _ = entry_of(int(order[e]))
+                self._at = (e + 1, False)
+                status = si[S_STATUS]
                 if status == PRE:
                     p._apply_all(((stamp, role, msg),))
                 elif status == POST:
@@ -799,7 +845,10 @@ class RunLoop:
         measurements before the one in progress; that one's kernel may have changed the core, as it would through
         the per-message path). Every step sets a value from ``si`` or puts the estimates not yet in the list, and
         the walk counts as stored only at the end: a second interruption during it, or a second call, neither
-        counts nor puts anything twice."""
+        counts nor puts anything twice. A run's commit that an interruption cut short is finished first (the walk
+        comes after it)."""
+        if self._commit is not None:
+            self._finish_commit()
         pending = self._pending
         if pending is None:
             return
