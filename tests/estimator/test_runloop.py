@@ -470,3 +470,24 @@ def test_a_duplicate_that_starts_a_run_is_found_in_the_deferred_lanes(paper, inp
     assert fast == reference
     assert True in found
     assert json.loads(fast[1])["pipeline"]["time"]["duplicates"] >= 2
+
+
+def _holds_an_array(t) -> bool:
+    from numba import types
+
+    return isinstance(t, types.Array) or any(_holds_an_array(e) for e in getattr(t, "types", ()))
+
+
+def test_no_compiled_kernel_of_a_replay_returns_an_array(paper, inputs, tmp_path):
+    """The kernels' scratch on the stack and their borrowed arrays (``jit.stack_zeros``, ``jit.borrowed``) have no
+    owner once the call returns: no kernel a replay compiles may return an array (nor a tuple holding one)."""
+    from omnifuse.estimator import imu_kernel, tracks_kernel
+
+    path = tmp_path / "clean.mcap"
+    _write(path, _hostile(inputs, "clean"), paper)
+    with read_log(path) as log:
+        _, pipeline = _replay(log.messages(), paper, progress=False)
+    kernels = [pipeline._run_loop.walk, *imu_kernel._COMPILED.values(), *tracks_kernel._COMPILED.values()]
+    signatures = [(kernel, sig) for kernel in kernels for sig in kernel.nopython_signatures]
+    assert len({id(kernel) for kernel, _ in signatures}) >= 3  # the walk, the IMU's and the tracks' kernels ran
+    assert not [(kernel, sig) for kernel, sig in signatures if _holds_an_array(sig.return_type)]

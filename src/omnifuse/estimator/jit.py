@@ -64,7 +64,7 @@ def njit(fn: F) -> F:
         plain, loops = _pending_loops.pop()
         overload(plain, strict=False)(lambda *args, loops=loops: loops)
     if not _STACK:
-        _STACK.append(_register_stack_zeros())
+        _STACK.append(_register_stack_zeros() if _numba_checked() else _register_plain_scratch())
     try:
         dispatcher = numba.njit(cache=True)(fn)
     except RuntimeError as e:  # numba found no writable cache directory (in the tree, NUMBA_CACHE_DIR, the user's)
@@ -78,7 +78,12 @@ def njit(fn: F) -> F:
 def stack_zeros(capacity: int, n: int) -> np.ndarray:
     """``n`` zeros as a float64 array, for scratch that does not outlive the calling function: ``np.zeros(n)``;
     compiled, where ``n`` <= ``capacity`` (a constant), the first ``n`` of ``capacity`` floats on the calling
-    function's stack (no allocation, and no reference count: the array has no meminfo), zeroed at each call."""
+    function's stack (no allocation, and no reference count: the array has no meminfo), zeroed at each call.
+
+    The array is valid until its function returns (or yields) or the same call site runs again: never return it,
+    store it where it outlives the call, or keep it from one loop iteration to the next (a test checks that no
+    compiled kernel returns an array). On a numba release outside :data:`QUICK_LOAD_NUMBA` (whose internals the
+    intrinsic was checked against) it is ``np.zeros(n)`` compiled, as is :func:`borrowed` the identity."""
     return np.zeros(n)
 
 
@@ -86,12 +91,11 @@ _STACK: list[Any] = []  # the compiled form of stack_zeros, registered once
 
 
 def _register_stack_zeros() -> Any:
-    """Register :func:`stack_zeros`'s compiled form with numba (an ``alloca`` in the caller's entry block)."""
-    from llvmlite import ir
+    """Register :func:`stack_zeros`'s compiled form with numba (an ``alloca`` in the caller's entry block) and
+    :func:`borrowed`'s. numba's array internals are imported in the code generation only, which runs when a kernel
+    is compiled, not when its cached form is loaded (their import costs ~20 ms of every start)."""
     from numba import types
-    from numba.core import cgutils
     from numba.extending import intrinsic, overload
-    from numba.np.arrayobj import make_array, populate_array
 
     vector = types.Array(types.float64, 1, "C")
 
@@ -102,6 +106,10 @@ def _register_stack_zeros() -> Any:
         size = capacity.literal_value
 
         def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+            from llvmlite import ir
+            from numba.core import cgutils
+            from numba.np.arrayobj import make_array, populate_array
+
             intp = context.get_value_type(types.intp)
             with builder.goto_entry_block():  # once per call of the function, not per loop iteration
                 data = builder.alloca(ir.DoubleType(), size=ir.Constant(intp, size))
@@ -133,6 +141,9 @@ def _register_stack_zeros() -> Any:
             return None
 
         def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+            from numba.core import cgutils
+            from numba.np.arrayobj import make_array
+
             view = make_array(array)(context, builder, value=args[0])
             view.meminfo = cgutils.get_null_value(view.meminfo.type)
             return view._getvalue()
@@ -147,6 +158,16 @@ def _register_stack_zeros() -> Any:
         return impl
 
     return _on_stack
+
+
+def _register_plain_scratch() -> Any:
+    """:func:`stack_zeros` and :func:`borrowed` compiled as their plain forms (a numba release the intrinsics were
+    not checked against: the same results, with numba's allocation and reference counts)."""
+    from numba.extending import register_jitable
+
+    register_jitable(stack_zeros)
+    register_jitable(borrowed)
+    return None
 
 
 def borrowed(array: np.ndarray) -> np.ndarray:
