@@ -280,7 +280,10 @@ class LogReader:
                 read += len(records)
                 batch = None
                 try:  # the common case: every message of the batch decodes, many at once where they can
-                    if columns[0] and size >= 16:
+                    if type(records) is list:  # loose messages (a file without chunks), as the walker's batches
+                        batch = records
+                        out = decode_batch(batch)
+                    elif columns[0] and size >= 16:
                         out = decode_batch.records(records)
                     else:
                         batch = records.tuples()

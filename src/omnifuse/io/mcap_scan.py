@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import struct
 import zlib
+from bisect import bisect_left, bisect_right
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from io import BytesIO
@@ -67,7 +68,13 @@ SIZE_ESTIMATE_DISCOUNT = 0.75
 "at least": the estimate is discounted by a quarter so that the spread of message sizes keeps it below the truth."""
 
 RawMessage = tuple[int, int, bytes | memoryview]
-"""(log time [ns], channel id, CDR bytes): bytes from a chunk, a memoryview for a message outside chunks."""
+"""(log time [ns], channel id, CDR bytes): bytes from a chunk, a memoryview for a message outside chunks (bytes
+where one was held back for ordering together with a chunk's)."""
+
+_MAX_DEAD_SHARE = 2
+"""A buffer of held messages' own bytes is copied again (what its held messages use only) once it is more than this
+many times as big as that: released messages' bytes are let go (bounded memory)."""
+_KEPT, _WHOLE, _SLICED = 0, 1, 2  # what Records.compact does with a buffer
 
 
 class Records:
@@ -75,14 +82,17 @@ class Records:
     ``starts`` to ``ends`` (int64) in ``bufs[src[k]]`` (``src`` None: all in ``bufs[0]``), the decompressed chunks
     they came from. What :meth:`McapWalker.tables` hands out: a reader that takes the messages' bytes in bulk
     (:mod:`omnifuse.io.cdr_bulk`) slices them out with numpy, no Python object per message; :meth:`tuples` gives
-    the same messages as :data:`RawMessage` (what :meth:`McapWalker.batches` hands out)."""
+    the same messages as :data:`RawMessage` (what :meth:`McapWalker.batches` hands out).
 
-    __slots__ = ("bufs", "channels", "ends", "src", "starts", "times")
+    The first ``own`` buffers hold held-back messages' own bytes only (copies :meth:`compact` made, loose messages'
+    records), the rest are whole chunks: :meth:`compact` copies a message out of its chunk once."""
+
+    __slots__ = ("bufs", "channels", "ends", "own", "src", "starts", "times")
 
     def __init__(self, bufs: list[bytes | memoryview], src: np.ndarray | None, times: np.ndarray,
-                 channels: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> None:
+                 channels: np.ndarray, starts: np.ndarray, ends: np.ndarray, own: int = 0) -> None:
         self.bufs, self.src, self.times, self.channels = bufs, src, times, channels
-        self.starts, self.ends = starts, ends
+        self.starts, self.ends, self.own = starts, ends, own
 
     def __len__(self) -> int:
         return len(self.starts)
@@ -90,7 +100,7 @@ class Records:
     def __getitem__(self, at: slice) -> Records:
         src = self.src
         return Records(self.bufs, None if src is None else src[at], self.times[at], self.channels[at],
-                       self.starts[at], self.ends[at])
+                       self.starts[at], self.ends[at], self.own)
 
     def taken(self, order: np.ndarray, bytes_only: bool = False) -> Records:
         """The messages at the positions ``order`` (an index array); with ``bytes_only`` only where their bytes lie
@@ -98,9 +108,9 @@ class Records:
         src = self.src
         if bytes_only:
             return Records(self.bufs, None if src is None else src[order], None, None,  # type: ignore[arg-type]
-                           self.starts[order], self.ends[order])
+                           self.starts[order], self.ends[order], self.own)
         return Records(self.bufs, None if src is None else src[order], self.times[order], self.channels[order],
-                       self.starts[order], self.ends[order])
+                       self.starts[order], self.ends[order], self.own)
 
     def datas(self) -> list[bytes | memoryview]:
         """Every message's bytes (a slice of its buffer: bytes of a chunk, a memoryview of a loose message)."""
@@ -112,33 +122,109 @@ class Records:
         return [bufs[k][a:b] for k, a, b in zip(self.src.tolist(), starts, ends, strict=True)]
 
     def tuples(self) -> list[RawMessage]:
-        if len(self.starts) == 1:  # a message outside chunks (a file written without them: one by one)
+        if len(self.starts) == 1:  # one message: no numpy lists to build
             k = 0 if self.src is None else int(self.src[0])
             return [(int(self.times[0]), int(self.channels[0]), self.bufs[k][int(self.starts[0]):int(self.ends[0])])]
         return list(zip(self.times.tolist(), self.channels.tolist(), self.datas(), strict=True))
 
-    def compact(self) -> Records:
-        """The same messages with their bytes copied into one buffer of their own (no more of a chunk kept alive
-        than they hold)."""
-        datas = self.datas()
-        lengths = np.fromiter(map(len, datas), dtype=np.int64, count=len(datas))
-        ends = np.cumsum(lengths)
-        return Records([b"".join(datas)], None, self.times, self.channels, ends - lengths, ends)
+    @staticmethod
+    def of_loose(messages: list[RawMessage]) -> Records:
+        """Loose messages (each its own record's bytes, a memoryview) as Records: one own buffer each, no copy."""
+        n = len(messages)
+        times, channels, datas = zip(*messages, strict=True)
+        ends = np.fromiter(map(len, datas), dtype=np.int64, count=n)
+        return Records(list(datas), np.arange(n, dtype=np.int64), np.array(times, dtype=np.uint64),
+                       np.array(channels, dtype=np.int64), np.zeros(n, dtype=np.int64), ends, n)
+
+    def compact(self, then: Records | None = None) -> Records:
+        """The same messages, none of them in a chunk any more (no more of a chunk kept alive than they hold); with
+        ``then``: ``Records.join(self.compact(), then)``, each array built once.
+
+        A message is sliced out of its chunk once, into one new own buffer. The own buffers of earlier calls stay,
+        but those mostly let go (``_MAX_DEAD_SHARE``) give their messages to the new buffer the same way, and,
+        newest first, those no bigger than what goes into it anyway go into it whole (one copy of their bytes):
+        a message's buffer at least doubles at every copy (a few copies of its bytes at most, a few buffers)."""
+        bufs, own, size = self.bufs, self.own, len(self.starts)
+        nbufs = len(bufs)
+        src = self.src if self.src is not None else np.zeros(size, dtype=np.int64)
+        starts, ends = self.starts, self.ends
+        live = np.bincount(src, weights=ends - starts, minlength=nbufs).tolist()  # bytes in use per buffer
+        mode = [_SLICED] * nbufs  # the chunks, and the own buffers none uses or mostly let go
+        amount = sum(live[own:])
+        for k in range(own):
+            if live[k] and len(bufs[k]) <= _MAX_DEAD_SHARE * live[k]:
+                mode[k] = _KEPT
+            else:
+                amount += live[k]
+        for k in range(own - 1, -1, -1):  # newest first
+            if mode[k] == _KEPT:
+                if len(bufs[k]) > amount:
+                    break
+                mode[k] = _WHOLE
+                amount += len(bufs[k])
+        kept = [k for k in range(nbufs) if mode[k] == _KEPT]
+        n_kept = len(kept)
+        if n_kept == nbufs:  # all in own buffers, each mostly in use
+            return self if then is None else Records.join(self, then)
+        more = 0 if then is None else len(then)
+        out_src = np.empty(size + more, dtype=np.int64)
+        whole = [k for k in range(nbufs) if mode[k] == _WHOLE]
+        if kept == list(range(n_kept)):  # the common case: the buffers to copy from are the last ones
+            np.minimum(src, n_kept, out=out_src[:size])
+        else:
+            new_index = np.full(nbufs, n_kept, dtype=np.int64)
+            new_index[kept] = np.arange(n_kept, dtype=np.int64)
+            np.take(new_index, src, out=out_src[:size])
+        if not whole and kept == list(range(n_kept)):
+            sliced = np.flatnonzero(src >= n_kept)
+        else:
+            of_message = np.array(mode, dtype=np.int8)[src]
+            sliced = np.flatnonzero(of_message == _SLICED)
+        k_m, a_m, b_m = src[sliced].tolist(), starts[sliced].tolist(), ends[sliced].tolist()
+        parts = [bufs[k] for k in whole]
+        base = np.zeros(nbufs, dtype=np.int64)
+        offset = 0
+        for k in whole:
+            base[k] = offset
+            offset += len(bufs[k])
+        parts += [bufs[k][a:b] for k, a, b in zip(k_m, a_m, b_m, strict=True)]
+        lengths = ends[sliced] - starts[sliced]
+        new_ends = offset + np.cumsum(lengths)
+        out_bufs = [bufs[k] for k in kept] + [b"".join(parts)]
+        if then is None:
+            out_starts, out_ends = starts.copy(), ends.copy()
+            times, channels = self.times, self.channels
+        else:
+            out_src[size:] = len(out_bufs) if then.src is None else then.src + len(out_bufs)
+            out_starts, out_ends = np.concatenate((starts, then.starts)), np.concatenate((ends, then.ends))
+            times, channels = np.concatenate((self.times, then.times)), np.concatenate((self.channels, then.channels))
+            out_bufs += then.bufs
+        if whole:
+            moved = np.flatnonzero(of_message == _WHOLE)
+            shift = base[src[moved]]
+            out_starts[moved] += shift
+            out_ends[moved] += shift
+        out_starts[sliced] = new_ends - lengths
+        out_ends[sliced] = new_ends
+        return Records(out_bufs, out_src, times, channels, out_starts, out_ends,
+                       n_kept + 1 + (0 if then is None else then.own))
 
     @staticmethod
     def join(first: Records, then: Records) -> Records:
-        """``first``'s messages, then ``then``'s."""
+        """``first``'s messages, then ``then``'s (own buffers stay first while ``first`` holds no chunk)."""
         if first.src is None and then.src is None and len(first.bufs) == 1 and first.bufs[0] is then.bufs[0]:
             src = None
             bufs = first.bufs
+            own = first.own
         else:
             a = first.src if first.src is not None else np.zeros(len(first), dtype=np.int64)
             b = then.src if then.src is not None else np.zeros(len(then), dtype=np.int64)
             src = np.concatenate((a, b + len(first.bufs)))
             bufs = first.bufs + then.bufs
+            own = first.own + then.own if first.own == len(first.bufs) else first.own
         return Records(bufs, src, np.concatenate((first.times, then.times)),
                        np.concatenate((first.channels, then.channels)), np.concatenate((first.starts, then.starts)),
-                       np.concatenate((first.ends, then.ends)))
+                       np.concatenate((first.ends, then.ends)), own)
 
 
 def _records_of(data: bytes | memoryview, rows: list[tuple[int, int, int, int]]) -> Records:
@@ -339,12 +425,13 @@ class McapWalker:
         """:meth:`messages` as lists (a chunk's or less): the same messages in the same order, for a reader that
         handles each message in its own loop rather than through one more generator per message."""
         for records in self.tables(wanted, with_header):
-            yield records.tuples()
+            yield records if type(records) is list else records.tuples()
 
     def tables(self, wanted: Callable[[mr.Channel], bool] | None = None,
-               with_header: bool = False) -> Iterator[Records]:
+               with_header: bool = False) -> Iterator[Records | list[RawMessage]]:
         """:meth:`batches` as :class:`Records` (arrays over the chunks' bytes): the same messages in the same
-        lists."""
+        lists. Messages outside chunks (a file written without them) come as :meth:`batches`' lists while none of
+        a chunk's are held back with them: no arrays for a message or two."""
         index = self.index
         index.damage = list(self._summary_damage)
         index.message_counts = {}
@@ -361,28 +448,54 @@ class McapWalker:
             return channel_id in wanted_ids
 
         thresholds = self._release_thresholds()
-        pending: Records | None = None
+        pending: Records | list[RawMessage] | None = None
+        pending_times: list[int] = []  # a list's log times
         self._skip = 0 if with_header else 22
         for release_before, batch in self._batches(accept, wanted_ids, thresholds):
-            rest = None
+            rest: Records | list[RawMessage] | None = None
             if pending is not None:
-                held = pending.times
-                size = len(held)
                 # what is older than release_before goes (bisect_left); the common case: all of it
-                cut = size if int(held[size - 1]) < release_before else int(held.searchsorted(release_before))
+                if type(pending) is list:
+                    size = len(pending)
+                    cut = size if pending_times[-1] < release_before else bisect_left(pending_times, release_before)
+                else:
+                    held = pending.times
+                    size = len(held)
+                    cut = size if int(held[size - 1]) < release_before else int(held.searchsorted(release_before))
                 if cut == size:
                     yield pending
-                else:
-                    if cut:
-                        yield pending[:cut]
+                elif cut:
+                    yield pending[:cut]
                     rest = pending[cut:]
+                    if type(rest) is list:
+                        pending_times = pending_times[cut:]
+                else:
+                    rest = pending  # not handed out: a list of loose messages grows in place
+            if type(batch) is list:  # one loose message
+                if rest is None:
+                    pending, pending_times = batch, [batch[0][0]]
+                    continue
+                if type(rest) is list:
+                    # where the stable sort of ``rest + batch`` by log time puts it (the common case: last)
+                    message = batch[0]
+                    at = len(rest) if pending_times[-1] <= message[0] else bisect_right(pending_times, message[0])
+                    rest.insert(at, message)
+                    pending_times.insert(at, message[0])
+                    pending = rest
+                    if len(rest) > MAX_PENDING:
+                        yield rest[:1]
+                        pending, pending_times = rest[1:], pending_times[1:]
+                    continue
+                batch = Records.of_loose(batch)
+            elif type(rest) is list:
+                rest = Records.of_loose(rest)
             times = batch.times
             in_order = len(times) < 2 or bool((times[1:] >= times[:-1]).all())
             if rest is None and in_order:
                 pending = batch  # the common case: a chunk in time order after the last
             else:
                 # what is held back keeps no more of its chunk alive than its own bytes (bounded memory)
-                merged = batch if rest is None else Records.join(rest.compact(), batch)
+                merged = batch if rest is None else rest.compact(batch)
                 if not (in_order and (rest is None or rest.times[-1] <= times[0])):
                     # a stable sort: what came first stays first among messages of the same time
                     merged = merged.taken(np.argsort(merged.times, kind="stable"))
@@ -417,8 +530,9 @@ class McapWalker:
         return out
 
     def _batches(self, accept: Callable[[int], bool], wanted_ids: set[int],
-                 thresholds: dict[int, int]) -> Iterator[tuple[int, Records]]:
-        """(release-before time, messages) per chunk (or per loose message), in file order."""
+                 thresholds: dict[int, int]) -> Iterator[tuple[int, Records | list[RawMessage]]]:
+        """(release-before time, messages) per chunk (Records), or per loose message (a list of one), in file
+        order."""
         index, f = self.index, self._file
         counts = index.message_counts
         collect_meta = not index.has_summary
@@ -466,9 +580,7 @@ class McapWalker:
                 channel_id, _seq, log_time, _pub = _MSG.unpack_from(content)
                 counts[channel_id] = counts.get(channel_id, 0) + 1
                 if accept(channel_id):
-                    yield log_time, Records([memoryview(content)], None, np.array((log_time,), np.uint64),
-                                            np.array((channel_id,), np.int64), np.array((self._skip,), np.int64),
-                                            np.array((len(content),), np.int64))
+                    yield log_time, [(log_time, channel_id, memoryview(content)[self._skip:])]
             elif op in (OP_SCHEMA, OP_CHANNEL):
                 self._definition(op, f.read(length))
             elif op == OP_ATTACHMENT and collect_meta:
