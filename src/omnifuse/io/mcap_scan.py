@@ -74,6 +74,9 @@ where one was held back for ordering together with a chunk's)."""
 _MAX_DEAD_SHARE = 2
 """A buffer of held messages' own bytes is copied again (what its held messages use only) once it is more than this
 many times as big as that: released messages' bytes are let go (bounded memory)."""
+_MERGED_ANYWAY = 16 * 1024
+"""Own buffers up to this many bytes in all are merged whole by :meth:`Records.compact` even where nothing is
+sliced out of a chunk: loose messages held back one by one end up in a few buffers, not one each."""
 _KEPT, _WHOLE, _SLICED = 0, 1, 2  # what Records.compact does with a buffer
 
 
@@ -142,15 +145,16 @@ class Records:
 
         A message is sliced out of its chunk once, into one new own buffer. The own buffers of earlier calls stay,
         but those mostly let go (``_MAX_DEAD_SHARE``) give their messages to the new buffer the same way, and,
-        newest first, those no bigger than what goes into it anyway go into it whole (one copy of their bytes):
-        a message's buffer at least doubles at every copy (a few copies of its bytes at most, a few buffers)."""
+        newest first, those no bigger than what goes into it anyway (plus ``_MERGED_ANYWAY``) go into it whole (one
+        copy of their bytes): a message's buffer grows at least twofold at every copy (a few copies of its bytes at
+        most, a few buffers)."""
         bufs, own, size = self.bufs, self.own, len(self.starts)
         nbufs = len(bufs)
         src = self.src if self.src is not None else np.zeros(size, dtype=np.int64)
         starts, ends = self.starts, self.ends
         live = np.bincount(src, weights=ends - starts, minlength=nbufs).tolist()  # bytes in use per buffer
         mode = [_SLICED] * nbufs  # the chunks, and the own buffers none uses or mostly let go
-        amount = sum(live[own:])
+        amount = sum(live[own:]) + _MERGED_ANYWAY
         for k in range(own):
             if live[k] and len(bufs[k]) <= _MAX_DEAD_SHARE * live[k]:
                 mode[k] = _KEPT
@@ -166,48 +170,63 @@ class Records:
         n_kept = len(kept)
         if n_kept == nbufs:  # all in own buffers, each mostly in use
             return self if then is None else Records.join(self, then)
+        # loose messages' bytes stay memoryviews (as the walker hands them out), in a buffer of their own
+        views = [type(b) is memoryview for b in bufs]
+        groups = (False, True) if any(views[k] for k in range(nbufs) if mode[k] != _KEPT) else (False,)
         more = 0 if then is None else len(then)
         out_src = np.empty(size + more, dtype=np.int64)
-        whole = [k for k in range(nbufs) if mode[k] == _WHOLE]
-        if kept == list(range(n_kept)):  # the common case: the buffers to copy from are the last ones
+        prefix = kept == list(range(n_kept))
+        if prefix:  # the common case: the buffers to copy from are the last ones
             np.minimum(src, n_kept, out=out_src[:size])
         else:
             new_index = np.full(nbufs, n_kept, dtype=np.int64)
             new_index[kept] = np.arange(n_kept, dtype=np.int64)
             np.take(new_index, src, out=out_src[:size])
-        if not whole and kept == list(range(n_kept)):
-            sliced = np.flatnonzero(src >= n_kept)
-        else:
-            of_message = np.array(mode, dtype=np.int8)[src]
-            sliced = np.flatnonzero(of_message == _SLICED)
-        k_m, a_m, b_m = src[sliced].tolist(), starts[sliced].tolist(), ends[sliced].tolist()
-        parts = [bufs[k] for k in whole]
-        base = np.zeros(nbufs, dtype=np.int64)
-        offset = 0
-        for k in whole:
-            base[k] = offset
-            offset += len(bufs[k])
-        parts += [bufs[k][a:b] for k, a, b in zip(k_m, a_m, b_m, strict=True)]
-        lengths = ends[sliced] - starts[sliced]
-        new_ends = offset + np.cumsum(lengths)
-        out_bufs = [bufs[k] for k in kept] + [b"".join(parts)]
+        whole = [k for k in range(nbufs) if mode[k] == _WHOLE]
+        of_message = None
+        if whole or not prefix or len(groups) > 1:
+            of_message = np.array([mode[k] + 3 * views[k] for k in range(nbufs)], dtype=np.int8)[src]
         if then is None:
             out_starts, out_ends = starts.copy(), ends.copy()
             times, channels = self.times, self.channels
         else:
-            out_src[size:] = len(out_bufs) if then.src is None else then.src + len(out_bufs)
             out_starts, out_ends = np.concatenate((starts, then.starts)), np.concatenate((ends, then.ends))
             times, channels = np.concatenate((self.times, then.times)), np.concatenate((self.channels, then.channels))
+        base = np.zeros(nbufs, dtype=np.int64)
+        new_bufs: list[bytes | memoryview] = []
+        for view in groups:
+            sliced = np.flatnonzero(src >= n_kept if of_message is None else of_message == _SLICED + 3 * view)
+            parts: list[bytes | memoryview] = []
+            offset = 0
+            for k in whole:
+                if views[k] == view:
+                    parts.append(bufs[k])
+                    base[k] = offset
+                    offset += len(bufs[k])
+            k_m, a_m, b_m = src[sliced].tolist(), starts[sliced].tolist(), ends[sliced].tolist()
+            parts += [bufs[k][a:b] for k, a, b in zip(k_m, a_m, b_m, strict=True)]
+            lengths = ends[sliced] - starts[sliced]
+            new_ends = offset + np.cumsum(lengths)
+            out_starts[sliced] = new_ends - lengths
+            out_ends[sliced] = new_ends
+            moved = None
+            if offset:
+                moved = np.flatnonzero(of_message == _WHOLE + 3 * view)
+                shift = base[src[moved]]
+                out_starts[moved] += shift
+                out_ends[moved] += shift
+            if view:
+                out_src[sliced] = n_kept + 1
+                if moved is not None:
+                    out_src[moved] = n_kept + 1
+            joined = b"".join(parts)
+            new_bufs.append(memoryview(joined) if view else joined)
+        out_bufs = [bufs[k] for k in kept] + new_bufs
+        if then is not None:
+            out_src[size:] = len(out_bufs) if then.src is None else then.src + len(out_bufs)
             out_bufs += then.bufs
-        if whole:
-            moved = np.flatnonzero(of_message == _WHOLE)
-            shift = base[src[moved]]
-            out_starts[moved] += shift
-            out_ends[moved] += shift
-        out_starts[sliced] = new_ends - lengths
-        out_ends[sliced] = new_ends
         return Records(out_bufs, out_src, times, channels, out_starts, out_ends,
-                       n_kept + 1 + (0 if then is None else then.own))
+                       n_kept + len(new_bufs) + (0 if then is None else then.own))
 
     @staticmethod
     def join(first: Records, then: Records) -> Records:
