@@ -75,8 +75,8 @@ _MAX_DEAD_SHARE = 2
 """A buffer of held messages' own bytes is copied again (what its held messages use only) once it is more than this
 many times as big as that: released messages' bytes are let go (bounded memory)."""
 _MERGED_ANYWAY = 16 * 1024
-"""Own buffers up to this many bytes in all are merged whole by :meth:`Records.compact` even where nothing is
-sliced out of a chunk: loose messages held back one by one end up in a few buffers, not one each."""
+"""Own buffers up to this many bytes in all are merged whole by :meth:`Records.compact` where nothing is sliced
+out of a chunk: loose messages held back one by one end up in a few buffers, not one each."""
 _KEPT, _WHOLE, _SLICED = 0, 1, 2  # what Records.compact does with a buffer
 
 
@@ -145,7 +145,7 @@ class Records:
 
         A message is sliced out of its chunk once, into one new own buffer. The own buffers of earlier calls stay,
         but those mostly let go (``_MAX_DEAD_SHARE``) give their messages to the new buffer the same way, and,
-        newest first, those no bigger than what goes into it anyway (plus ``_MERGED_ANYWAY``) go into it whole (one
+        newest first, those no bigger than what goes into it anyway (or ``_MERGED_ANYWAY``) go into it whole (one
         copy of their bytes): a message's buffer grows at least twofold at every copy (a few copies of its bytes at
         most, a few buffers)."""
         bufs, own, size = self.bufs, self.own, len(self.starts)
@@ -154,7 +154,7 @@ class Records:
         starts, ends = self.starts, self.ends
         live = np.bincount(src, weights=ends - starts, minlength=nbufs).tolist()  # bytes in use per buffer
         mode = [_SLICED] * nbufs  # the chunks, and the own buffers none uses or mostly let go
-        amount = sum(live[own:]) + _MERGED_ANYWAY
+        amount = sum(live[own:]) or _MERGED_ANYWAY  # (nothing out of a chunk: loose messages held one by one)
         for k in range(own):
             if live[k] and len(bufs[k]) <= _MAX_DEAD_SHARE * live[k]:
                 mode[k] = _KEPT
