@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import bisect
 import struct
+from collections import Counter
 
 import pytest
 from logs_testdata import write_motion_log
@@ -16,7 +17,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
 from omnifuse.io.mcap_reader import read_log
-from omnifuse.io.mcap_scan import McapWalker, Records
+from omnifuse.io.mcap_scan import MAGIC, McapWalker, Records
 
 BASE = 10**18
 
@@ -40,6 +41,8 @@ def _one_by_one(path, with_header=False, loose=False):
     head = struct.Struct("<HIQQ")
     walked = [(m.log_time, m.channel_id, (head.pack(m.channel_id, m.sequence, m.log_time, m.publish_time)
                                           if with_header else b"") + m.data) for m in found]
+    if loose is None:  # in file order
+        return walked
     if not loose:
         return sorted(walked, key=lambda m: m[0])
     out, held, times = [], [], []
@@ -116,3 +119,45 @@ def test_reader_yields_the_same_without_chunks_and_with_overlapping_chunks(tmp_p
                       key=lambda rm: rm[1].stamp_ns)  # log time = stamp in these logs
     assert list(read_log(apart).messages()) == expected
     assert [m for b in read_log(apart).messages().batches() for m in b] == expected
+
+
+def _records(path, ops):
+    """The records of an MCAP file with the opcodes ``ops``, as bytes, in file order."""
+    data = path.read_bytes()
+    out, pos = [], 8
+    while pos + 9 <= len(data) - 8:
+        op, length = struct.unpack_from("<BQ", data, pos)
+        if op in ops:
+            out.append(data[pos:pos + 9 + length])
+        pos += 9 + length
+    return out
+
+
+def test_a_file_of_chunks_and_loose_messages_comes_out_as_its_records_say(tmp_path):
+    """Chunks (each one writer's only chunk) and loose messages (of a writer without chunks) spliced into one file
+    without summary: a chunk lets go what is older than its start, a loose message what is older than itself."""
+    messages = _overlapping()
+    parts, steps = [], []
+    for k, at in enumerate(range(0, len(messages), 110)):
+        chunked = k % 3 != 1
+        kw = {"chunk_size": 1 << 30} if chunked else {"use_chunking": False}
+        path = _write_raw(tmp_path / f"{k}.mcap", messages[at:at + 110], **kw)
+        if not parts:
+            parts += _records(path, (1, 3, 4))  # header, schema, channels
+        parts += _records(path, (6, 7) if chunked else (5,))
+        found = _one_by_one(path, loose=None)
+        steps += [(min(m[0] for m in found), found)] if chunked else [(m[0], [m]) for m in found]
+    spliced = tmp_path / "spliced.mcap"
+    spliced.write_bytes(MAGIC + b"".join(parts) + struct.pack("<BQI", 15, 4, 0) + MAGIC)
+    out, held = [], []
+    for release, some in steps:
+        cut = next((i for i, m in enumerate(held) if m[0] >= release), len(held))
+        out += held[:cut]
+        held = sorted(held[cut:] + some, key=lambda m: m[0])
+    expected = out + held
+    with McapWalker(spliced) as walker:
+        got = [m for b in walker.batches() for m in b]
+    assert [(t, c, bytes(d)) for t, c, d in got] == expected
+    loose = Counter(m for release, some in steps if len(some) == 1 and release == some[0][0] for m in some)
+    assert Counter((t, c, bytes(d)) for t, c, d in got if isinstance(d, memoryview)) == loose  # as loose records give
+    assert all(isinstance(d, (bytes, memoryview)) for _, _, d in got) and sum(loose.values()) > 100
