@@ -8,15 +8,16 @@ Builds a log of ``--minutes`` (default 60) of a 4-track vehicle driving a circle
 - ``replay, no output``: ``omnifuse replay IN`` in-process (read and estimate: the pipeline's share),
 - ``omnifuse replay``: ``omnifuse replay IN -o OUT`` in-process (read, Pipeline, write /omnifuse/odom and /tf),
 
-as messages/s, multiples of real time and peak resident memory; and the same for a ``--memory-minutes`` log
-(default 10), to show that peak memory does not grow with the log's length. Each omnifuse measure runs
-``--repeat`` times (default 3, fresh processes, one after the other) and the table gives the best CPU time (as
-``timeit`` does: on a shared machine the noise only adds), with the spread of the runs beside it; mcap-ros2's
-decode runs once (it is 15x slower and only the scale). The CPU time per message is then
-split into decoding (``omnifuse decode``), estimation (``replay, no output`` minus decoding) and output
-(``omnifuse replay`` minus ``replay, no output``). With ``--baseline-src DIR`` (another checkout's ``src``,
-e.g. the code before a change) the decode and the two replay measures also run on those sources, alternating
-with the current ones, and a second table gives them and the same split per message, with their ratio.
+as messages/s, multiples of real time and peak resident memory; and the same for a ``--memory-minutes`` log (default
+10), to show that peak memory does not grow with the log's length. A replay of a 30 s log on each source tree comes
+first, untimed, so that a compile of numba's kernels (after a change to them) lands in no measure. Each omnifuse
+measure runs ``--repeat`` times (default 3, fresh processes, one after the other) and the table gives the best CPU
+time (as ``timeit`` does: on a shared machine the noise only adds), with the spread of the runs beside it;
+mcap-ros2's decode runs once (it is 15x slower and only the scale). The CPU time per message is then split into
+decoding (``omnifuse decode``), estimation (``replay, no output`` minus decoding) and output (``omnifuse replay``
+minus ``replay, no output``). With ``--baseline-src DIR`` (another checkout's ``src``, e.g. the code before a
+change) the decode and the two replay measures also run on those sources, alternating with the current ones, and a
+second table gives them and the same split per message, with their ratio.
 
     PYTHONPATH=src python tools/bench_replay.py                  # the full hour (about 2-3 minutes)
     PYTHONPATH=src python tools/bench_replay.py --minutes 2 --memory-minutes 1   # quick
@@ -170,6 +171,7 @@ def main() -> None:
     directory.mkdir(parents=True, exist_ok=True)
     lengths = [args.minutes] + ([args.memory_minutes] if args.memory_minutes > 0 else [])
     results: dict[float, dict[str, dict]] = {}
+    warm_up(directory, [REPO / "src"] + ([args.baseline_src] if args.baseline_src else []))
     for minutes in lengths:
         path = directory / f"bench-{minutes:g}min.mcap"
         if not path.exists():
@@ -198,6 +200,18 @@ def main() -> None:
 
 
 SIDE_BY_SIDE = ("omnifuse decode", "replay, no output", "omnifuse replay")
+WARM_UP_MINUTES = 0.5  # 9 000 messages: enough for backend "auto" to take numba (replay.SHORT_LOG_MESSAGES)
+
+
+def warm_up(directory: Path, trees: list[Path]) -> None:
+    """One untimed replay of a short log on each source tree first: numba's cache of the kernels written where a
+    tree's sources changed (a compile costs about 30 s CPU and 390 MB, which would otherwise land in a measure)."""
+    path = directory / f"bench-{WARM_UP_MINUTES:g}min.mcap"
+    if not path.exists():
+        build_log(path, WARM_UP_MINUTES)
+    for src in trees:
+        print(f"warming up numba's cache of {src} ...", file=sys.stderr, flush=True)
+        run_child("replay, no output", path, src)
 
 
 def best_of(runs: list[dict]) -> dict:
