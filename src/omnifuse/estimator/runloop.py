@@ -584,7 +584,7 @@ class RunLoop:
         keep = order[released:]
         if recent is not None:  # the lanes' state, in their place: what they released
             recent = _Tail.chunks(recent, rel_kinds, rel_stamps)
-        # the queue as the n pushes leave it (ReorderQueue.push_run's inline path, message by message)
+        # what the window holds after the run
         self._last = kept = _Tail(rows[keep], all_data[keep], sources, self, lane_of, recent)
         if len(sources) > _SOURCES:
             kept.compact()
